@@ -9,8 +9,10 @@ TORCH  ?= torch==2.13.0
 # Hydra overrides forwarded to the world builder, e.g. make data WORLD=full
 WORLD  ?= default
 ARGS   ?=
+# Experiment of `make train` (conf/exp/<EXP>.yaml), e.g. make train EXP=mano ARGS="trainer=gpu"
+EXP    ?= mano
 
-.PHONY: install data contact-sheet test test-slow lint bench clean-data
+.PHONY: install data contact-sheet train ablate tensorboard test test-slow lint bench clean-data
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -27,6 +29,26 @@ data:
 # A PNG of sample true hands beside their fitted MANO-format (LBS) counterparts.
 contact-sheet:
 	$(PY) -m phrit.world.contact_sheet world=$(WORLD) $(ARGS)
+
+# Train (then test) a hand model on the world built by `make data` (built first if missing).
+# Outputs: outputs/train/<name>/<tag>/<time>/ (TensorBoard events, checkpoints/last.ckpt,
+# test_metrics.md). Resume: make train ARGS="ckpt_path=.../checkpoints/last.ckpt"
+train: data/world/world.json
+	$(PY) -m phrit.train exp=$(EXP) $(ARGS)
+
+# The paper's ablations (full, no E_norm, no skip connections, E_mano+) as one Hydra multirun;
+# writes ablation.md (test-scan V2V / V2S) in the multirun folder.
+ABLATE_DIR ?= multirun/ablate/$(shell date +%Y-%m-%d_%H-%M-%S)
+ablate: data/world/world.json
+	$(PY) -m phrit.train -m exp=$(EXP) ablation=full,no_enorm,no_skip,mano_plus \
+	  hydra.sweep.dir=$(ABLATE_DIR) $(ARGS)
+	$(PY) -m phrit.ablation_table $(ABLATE_DIR)
+
+tensorboard:
+	$(VENV)/bin/tensorboard --logdir outputs/train
+
+data/world/world.json:
+	$(PY) -m phrit.world.build world=default
 
 test:
 	$(PY) -m pytest -q

@@ -47,3 +47,64 @@ def tiny_world(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("world") / "world"
     build(compose_world(out))
     return out
+
+
+#: A few-second PHRIT training on the tiny world: tiny networks and samples, a few steps.
+def tiny_train_overrides(world: Path, out_dir: Path) -> list[str]:
+    return [
+        "exp=mano",
+        f"data.root={world / 'scans'}",
+        f"data.model_path={world / 'mano' / 'MANO_RIGHT.pkl'}",
+        "data.batch_size=2",
+        "data.num_val=1",
+        "data.num_surface=256",
+        "data.num_off_surface=16",
+        "task.network.refnet.hidden=32",
+        "task.network.refnet.layers=3",
+        "task.network.refnet.skip_in=[2]",
+        "task.network.deformnet.hidden=16",
+        "task.network.deformnet.stages=2",
+        "task.network.bone_encoder.hidden=16",
+        "task.sampling.cap=16",
+        "task.sampling.mano_cap=8",
+        "task.sampling.num_off=128",
+        "task.sampling.pool_size=2000",
+        "task.warmup.steps=20",
+        "task.warmup.num_points=256",
+        "task.validation.resolution=24",
+        "task.evaluation.resolution=24",
+        "task.evaluation.fit_steps=2",
+        "trainer.max_steps=4",
+        "trainer.check_val_every_n_epoch=2",
+        "trainer.log_every_n_steps=1",
+        "callbacks.model_checkpoint.every_n_train_steps=2",
+        "~callbacks.rich_progress_bar",
+        f"hydra.run.dir={out_dir}",
+    ]
+
+
+def compose_train(world: Path, out_dir: Path, overrides: list[str] = ()):
+    """The real ``train`` config, tiny, with ``${hydra:...}`` resolvable (as under @hydra.main)."""
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf import open_dict
+
+    with initialize_config_dir(version_base="1.3", config_dir=CONF_DIR):
+        cfg = compose(
+            config_name="train",
+            overrides=[*tiny_train_overrides(world, out_dir), *overrides],
+            return_hydra_config=True,
+        )
+    cfg.hydra.runtime.output_dir = str(out_dir)
+    HydraConfig.instance().set_config(cfg)
+    with open_dict(cfg):
+        del cfg.hydra
+    return cfg
+
+
+@pytest.fixture(scope="session")
+def trained_run(tiny_world, tmp_path_factory) -> dict:
+    """One tiny training + test run; returns ``train()``'s result (``log_dir``, ``metrics``)."""
+    from phrit.train import train
+
+    out = tmp_path_factory.mktemp("train")
+    return train(compose_train(tiny_world, out))

@@ -116,7 +116,7 @@ def test_masked_mean_ignores_padding_even_nan():
 
 def test_total_loss_weights_and_errors():
     assert PAPER_WEIGHTS == dict(
-        sdf=0.1, normal=1.0, cycle=0.1, mano=0.1, regu=1e-4, off=0.1, igr=1.0
+        sdf=0.1, normal=1.0, cycle=0.1, mano=0.1, regu=1e-4, off_surface=0.1, igr=1.0
     )
     terms = {"sdf": torch.tensor(2.0), "normal": torch.tensor(0.5), "regu": torch.tensor(10.0)}
     torch.testing.assert_close(total_loss(terms, PAPER_WEIGHTS), torch.tensor(0.2 + 0.5 + 1e-3))

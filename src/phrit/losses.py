@@ -32,7 +32,7 @@ import torch
 from torch import Tensor
 
 #: The paper's weights (§ Implementation details): w_S, w_n, w_c, w_m, w_r, w_O, w_I.
-PAPER_WEIGHTS = dict(sdf=0.1, normal=1.0, cycle=0.1, mano=0.1, regu=1e-4, off=0.1, igr=1.0)
+PAPER_WEIGHTS = dict(sdf=0.1, normal=1.0, cycle=0.1, mano=0.1, regu=1e-4, off_surface=0.1, igr=1.0)
 
 
 def masked_mean(values: Tensor, mask: Tensor | None = None) -> Tensor:

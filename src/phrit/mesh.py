@@ -48,6 +48,11 @@ Conventions and the choices made where SPEC and the paper leave one:
   keeps its largest part even if it is below the threshold). Kept weights are renormalised to
   sum 1; slots beyond a vertex's own count hold weight 0 and repeat its top part's index, so
   every index is valid for a gather and ``values > 0`` is the mask of live slots.
+* **Decimation for display** (:func:`cluster_decimate`): vertex clustering on a cubic grid whose
+  cell grows by 1.25× until the face count is at most ``max_faces``; a cluster's vertex is the
+  mean of its members; collapsed and duplicate faces are dropped. Crude but dependency-free;
+  meant for TensorBoard's mesh plugin (which garbles meshes above ~65k elements), never for
+  metrics.
 """
 
 from __future__ import annotations
@@ -65,6 +70,7 @@ from phrit.metrics import closest_points_on_mesh
 
 __all__ = [
     "barycentric_coordinates",
+    "cluster_decimate",
     "extract_mesh",
     "largest_component",
     "signed_volume",
@@ -360,3 +366,34 @@ def sparse_weights(weights, threshold: float = 1e-3, max_parts: int = 4):
     if is_torch:
         return idx.to(torch.int64), vals
     return idx.numpy().astype(np.int64), vals.numpy().astype(np.float64)
+
+
+def cluster_decimate(vertices, faces, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
+    """A mesh (V, 3)/(F, 3) reduced to at most ``max_faces`` faces by vertex clustering.
+
+    Returns the input unchanged (as arrays) when it is already small enough.
+    """
+    v = _points(vertices, "vertices")
+    f = _faces(faces, v.shape[0], "faces")
+    max_faces = _int_at_least(max_faces, 1, "max_faces")
+    if f.shape[0] <= max_faces:
+        return v, f
+    extent = float(np.max(v.max(0) - v.min(0)))
+    edge = np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1)
+    cell = max(float(np.median(edge)), extent * 1e-6)
+    while True:
+        keys = np.floor((v - v.min(0)) / cell).astype(np.int64)
+        _, label, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+        label = label.reshape(-1)
+        new_v = np.zeros((counts.shape[0], 3))
+        np.add.at(new_v, label, v)
+        new_v /= counts[:, None]
+        nf = label[f]
+        nf = nf[(nf[:, 0] != nf[:, 1]) & (nf[:, 1] != nf[:, 2]) & (nf[:, 0] != nf[:, 2])]
+        nf = np.unique(nf, axis=0) if nf.size else nf
+        if nf.shape[0] <= max_faces or cell > extent:
+            used = np.unique(nf)
+            remap = np.full(new_v.shape[0], -1, dtype=np.int64)
+            remap[used] = np.arange(used.shape[0])
+            return new_v[used], remap[nf]
+        cell *= 1.25

@@ -172,7 +172,8 @@ class ScanDataset(Dataset):
 
 class ScanDataModule(L.LightningDataModule):
     """Train on the ``train`` split, validate on ``num_val`` of its scans (deterministic points),
-    test on the ``test`` split (unseen subjects and poses).
+    test on each split of ``test_splits``: ``test`` (unseen subjects and poses) and/or
+    ``train`` (the training scans with deterministic points, to score the fit itself).
 
     Args:
         root: the MANO scan layout's root (the world's ``data/world/scans`` or the real archive).
@@ -188,14 +189,21 @@ class ScanDataModule(L.LightningDataModule):
         num_workers: int = 0,
         num_val: int = 4,
         seed: int = 0,
+        test_splits: tuple[str, ...] | list[str] = ("test",),
         **sampling,
     ) -> None:
         super().__init__()
+        bad = [s for s in test_splits if s not in ("train", "test")]
+        if not test_splits or bad:
+            raise ValueError(f"test_splits: expected a non-empty list of 'train'/'test', got "
+                             f"{list(test_splits)}")  # fmt: skip
+        self.test_splits = tuple(test_splits)
         self.root, self.model_path = root, model_path
         self.batch_size, self.num_workers, self.num_val, self.seed = (
             batch_size, num_workers, num_val, seed)  # fmt: skip
         self.sampling = sampling
         self.train_set = self.val_set = self.test_set = None
+        self.test_sets: dict[str, Dataset] = {}
 
     def setup(self, stage: str | None = None) -> None:
         if self.train_set is None:
@@ -204,9 +212,15 @@ class ScanDataModule(L.LightningDataModule):
             val_full = self.train_set.evaluation_view(seed=self.seed + 1)
             step = max(1, len(val_full) // max(self.num_val, 1))
             self.val_set = Subset(val_full, list(range(0, len(val_full), step))[: self.num_val])
-        if stage in (None, "test") and self.test_set is None:
-            self.test_set = ScanDataset(self.root, "test", self.model_path, deterministic=True,
-                                        seed=self.seed + 2, **self.sampling)  # fmt: skip
+        if stage in (None, "test") and not self.test_sets:
+            for split in self.test_splits:
+                if split == "train":
+                    self.test_sets[split] = self.train_set.evaluation_view(seed=self.seed + 3)
+                else:
+                    self.test_sets[split] = ScanDataset(self.root, "test", self.model_path,
+                                                        deterministic=True, seed=self.seed + 2,
+                                                        **self.sampling)  # fmt: skip
+            self.test_set = self.test_sets.get("test")
 
     def _loader(self, ds, shuffle: bool) -> DataLoader:
         return DataLoader(
@@ -223,5 +237,6 @@ class ScanDataModule(L.LightningDataModule):
     def val_dataloader(self) -> DataLoader:
         return self._loader(self.val_set, shuffle=False)
 
-    def test_dataloader(self) -> DataLoader:
-        return self._loader(self.test_set, shuffle=False)
+    def test_dataloader(self) -> list[DataLoader]:
+        """One loader per entry of ``test_splits`` (in that order)."""
+        return [self._loader(self.test_sets[s], shuffle=False) for s in self.test_splits]

@@ -1,0 +1,8 @@
+# @package _global_
+# Paper ablation "E_mano+": correspondences on the registration upsampled x10 by barycentric
+# points instead of its vertices.
+tag: mano_plus
+task:
+  correspondence:
+    _target_: phrit.objectives.barycentric_correspondences
+    factor: 10

@@ -1,0 +1,7 @@
+# @package _global_
+# Paper ablation "w/o D.S.C.": holistic DeformNets / InvDeformNets, the same total depth.
+tag: no_skip
+task:
+  network:
+    deformnet:
+      form: holistic

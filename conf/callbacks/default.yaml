@@ -1,0 +1,13 @@
+model_checkpoint:
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  dirpath: ${hydra:runtime.output_dir}/checkpoints
+  filename: "step{step:06d}"
+  auto_insert_metric_name: false
+  every_n_train_steps: 500
+  save_top_k: 1
+  save_last: true               # checkpoints/last.ckpt; resume with ckpt_path=...
+learning_rate_monitor:
+  _target_: lightning.pytorch.callbacks.LearningRateMonitor
+  logging_interval: step
+rich_progress_bar:
+  _target_: lightning.pytorch.callbacks.RichProgressBar

@@ -1,0 +1,7 @@
+# @package _global_
+# Local parallel jobs via hydra-joblib-launcher (pip install -e ".[launchers]").
+defaults:
+  - override /hydra/launcher: joblib
+hydra:
+  launcher:
+    n_jobs: 2

@@ -1,0 +1,60 @@
+# PHRIT (paper §3): RefNet + part DeformNets / InvDeformNets trained through the deformation
+# field with the seven terms. CPU-sized networks; exp=mano_paper sets the paper-scale ones.
+_target_: phrit.tasks.hand_model.HandModelTask
+network:
+  level0_frames: propagate     # smooth through a fist (see phrit.model)
+  box_padding: 0.15            # canonical box = template bbox grown by this fraction per side
+  refnet:
+    hidden: 128
+    layers: 6
+    skip_in: [3]
+    pos_enc_freqs: 0
+    softplus_beta: 100.0
+    sphere_radius: 0.08        # metres, geometric initialisation
+    scale: 0.1                 # metres per network unit
+  deformnet:                   # g_i; the InvDeformNets g_i^-1 use the same unless set below
+    hidden: 64
+    layers_per_stage: 2
+    stages: 4                  # N + 1 residual stages (deformation skip connections)
+    form: skip                 # skip | holistic (ablation=no_skip)
+    point_scale: 0.05
+  inv_deformnet: null
+  bone_encoder:
+    hidden: 64
+weights:                       # the paper's (§4 Implementation details)
+  sdf: 0.1
+  normal: 1.0
+  cycle: 0.1
+  mano: 0.1
+  regu: 1.0e-4
+  off_surface: 0.1
+  igr: 1.0
+correspondence:                # E_mano: registration vertices (ablation=mano_plus: x10 barycentric)
+  _target_: phrit.objectives.vertex_correspondences
+  _partial_: true
+sampling:
+  cap: 128                     # surface points per part per scan and step
+  mano_cap: 48                 # correspondences per part per scan and step
+  num_off: 2048                # canonical off-surface points per step (E_O, E_IGR)
+  near_std: 0.005              # metres, jitter of the near-surface E_IGR points
+  alpha: 100.0                 # 1/metres, E_O
+  length_unit: 0.1             # metres: E_SDF, E_cycle, E_mano are measured in this unit
+  pool_size: 100000
+  domain_radius: 0.01          # metres, Ω0 (E_O is over the box minus Ω0)
+optimizer:                     # Adam, lr halved at 25 % and 50 % of training (paper)
+  lr: 5.0e-4
+  milestones: [0.25, 0.5]
+  gamma: 0.5
+validation:
+  resolution: 64               # marching cubes of the canonical mesh at validation
+  num_logged_hands: 2
+  max_logged_faces: 20000      # TensorBoard's mesh plugin garbles > 65k elements
+evaluation:
+  resolution: 128              # canonical mesh of the test-time layer
+  fit_steps: 200               # γ fitting of unseen test scans (network frozen)
+  fit_lr: 0.01
+  fit_regu: 1.0e-3
+warmup:                        # RefNet fitted to the template before joint training (0 = none)
+  steps: 300
+  lr: 1.0e-3
+  num_points: 4096

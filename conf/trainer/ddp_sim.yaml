@@ -1,0 +1,5 @@
+# DDP simulated on CPU (two processes, gloo): tests the distributed code path without a GPU.
+defaults:
+  - cpu
+devices: 2
+strategy: ddp_spawn

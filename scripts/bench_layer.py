@@ -1,0 +1,115 @@
+"""Benchmark PHRIT's hand layer against the MANO-format LBS layer at the same vertex count.
+
+Usage: ``python scripts/bench_layer.py [--checkpoint PATH] [--resolution 128]
+[--batches 1 64] [--repeats 10] [--threads N]``. Prints one line per batch size: median forward
+wall time (no grad) of PHRIT (``HandModel``), of the LBS layer (``ManoLayer``) on the world's
+MANO-format model Loop-subdivided to about PHRIT's vertex count, and their ratio, measured in the
+same run. Without ``--checkpoint`` the newest ``outputs/train/**/last.ckpt`` is used, or, when
+there is none, a fresh network warm-started on the template (speed does not depend on training,
+only on the network sizes and the vertex count).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+import torch
+
+from phrit.formats.mano_model import ManoModelData, load_mano_model
+from phrit.mano import ManoLayer
+from phrit.model import HandModel, PhritNetwork, template_keypoints
+from phrit.objectives import fit_refnet_to_template
+from phrit.world.subdivision import loop_subdivision_operator
+
+WORLD = Path("data/world")
+
+
+def subdivided_model(model: ManoModelData, iterations: int) -> ManoModelData:
+    """The LBS model with every per-vertex array Loop-subdivided ``iterations`` times."""
+    if iterations == 0:
+        return model
+    v = model.v_template.shape[0]
+    op, faces = loop_subdivision_operator(model.f, v, iterations)
+    fine = op.shape[0]
+
+    def up(a):
+        return np.asarray(op @ a.reshape(v, -1)).reshape(fine, *a.shape[1:])
+
+    w = np.clip(up(model.weights), 0, None)
+    j_reg = sp.hstack([model.J_regressor, sp.csc_matrix((16, fine - v))]).tocsc()
+    w = w / w.sum(1, keepdims=True)
+    return ManoModelData(v_template=up(model.v_template), f=faces, weights=w,
+                         J_regressor=j_reg, kintree_table=model.kintree_table,
+                         shapedirs=up(model.shapedirs), posedirs=up(model.posedirs),
+                         hands_components=model.hands_components, hands_mean=model.hands_mean,
+                         J=model.J, tip_vertex_ids=model.tip_vertex_ids)  # fmt: skip
+
+
+def median_time(fn, repeats: int) -> float:
+    fn()  # warm-up
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def phrit_layer(checkpoint: str | None, resolution: int, model: ManoModelData) -> tuple:
+    if checkpoint is None:
+        found = sorted(Path("outputs/train").glob("**/checkpoints/last.ckpt"),
+                       key=lambda p: p.stat().st_mtime)  # fmt: skip
+        checkpoint = str(found[-1]) if found else None
+    if checkpoint is not None:
+        return HandModel.from_checkpoint(checkpoint, resolution=resolution), checkpoint
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(version_base="1.3", config_dir=str(Path("conf").resolve())):
+        net_cfg = compose("train").task.network
+    kp = template_keypoints(model.v_template, model.J_regressor, model.tip_vertex_ids)
+    net = PhritNetwork(model.v_template, model.f, model.weights, kp, num_identities=1,
+                       **dict(net_cfg))  # fmt: skip
+    fit_refnet_to_template(net, steps=150)
+    return HandModel.from_network(net, resolution=resolution), "fresh network (template warm start)"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--checkpoint", default=None)
+    parser.add_argument("--resolution", type=int, default=128)
+    parser.add_argument("--batches", type=int, nargs="+", default=[1, 64])
+    parser.add_argument("--repeats", type=int, default=10)
+    parser.add_argument("--threads", type=int, default=None)
+    args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    model = load_mano_model(WORLD / "mano" / "MANO_RIGHT.pkl")
+    layer, source = phrit_layer(args.checkpoint, args.resolution, model)
+    v_phrit = layer.num_vertices
+    its = int(np.argmin([abs(model.v_template.shape[0] * 4**i - v_phrit) for i in range(4)]))
+    lbs = ManoLayer(subdivided_model(model, its))
+    v_lbs = lbs.v_template.shape[0] if hasattr(lbs, "v_template") else None
+    print(f"PHRIT: {source}, marching cubes {args.resolution}^3 -> {v_phrit} vertices; "
+          f"LBS: MANO-format model x{its} Loop -> {v_lbs} vertices; threads "
+          f"{torch.get_num_threads()}")  # fmt: skip
+    g = torch.Generator().manual_seed(0)
+    for b in args.batches:
+        pose = 0.3 * torch.randn(b, 45, generator=g)
+        orient, betas = 0.3 * torch.randn(b, 3, generator=g), 0.5 * torch.randn(b, 10, generator=g)
+        with torch.no_grad():
+            kp = lbs(orient, pose, betas).keypoints
+            t_phrit = median_time(lambda kp=kp: layer(kp), args.repeats)
+            t_lbs = median_time(lambda o=orient, p=pose, s=betas: lbs(o, p, s), args.repeats)
+        print(
+            f"batch {b:3d}: PHRIT {t_phrit * 1e3:8.2f} ms  LBS {t_lbs * 1e3:8.2f} ms  "
+            f"ratio PHRIT/LBS {t_phrit / t_lbs:6.2f}  ({t_phrit / b * 1e3:.2f} ms per hand)"
+        )
+
+
+if __name__ == "__main__":
+    main()

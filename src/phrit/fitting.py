@@ -1,0 +1,69 @@
+"""Fitting PHRIT's shape code γ to a scan with the network frozen (test scans, point clouds).
+
+Shape letters: ``B`` scans, ``N`` surface points per scan, ``S`` = 128 code width.
+
+Choice made here: γ (one per scan, from the mean trained code) minimises
+``mean |f(C_i g_i⁻¹(D_i⁻¹ x))| + w_r ‖γ‖`` over the scan's surface points x (E_SDF + E_regu with
+the paper's training weights' ratio), by Adam; the keypoints (skeleton) are given. E_norm is
+left out: it needs a second-order graph per step and E_SDF alone pins the surface.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from phrit.losses import code_regularizer, sdf_loss
+from phrit.model import PhritNetwork
+from phrit.objectives import gather_grouped, group_by_part
+
+__all__ = ["fit_shape_codes"]
+
+
+def fit_shape_codes(
+    network: PhritNetwork,
+    keypoints: Tensor,
+    surface_points: Tensor,
+    surface_parts: Tensor,
+    steps: int = 200,
+    lr: float = 1e-2,
+    regu_weight: float = 1e-3,
+    cap: int = 128,
+    init: Tensor | None = None,
+) -> tuple[Tensor, list[float]]:
+    """γ ``(B, S)`` fitted to ``surface_points (B, N, 3)`` labelled ``surface_parts (B, N)``.
+
+    Returns ``(gamma, history)`` with the objective's value at every step. The network's
+    parameters are not changed (nor their ``.grad``).
+    """
+    if steps < 0:
+        raise ValueError(f"steps must be >= 0, got {steps}")
+    bsz = keypoints.shape[0]
+    start = network.mean_code().detach().expand(bsz, -1) if init is None else init.detach()
+    gamma = start.clone().requires_grad_(True)
+    optim = torch.optim.Adam([gamma], lr=lr)
+    was_training = network.training
+    network.eval()
+    flags = [p.requires_grad for p in network.parameters()]
+    for p in network.parameters():
+        p.requires_grad_(False)
+    history = []
+    try:
+        with torch.enable_grad():
+            feats = network.skeleton(keypoints)
+            frames = feats.part_frames
+            index, mask = group_by_part(surface_parts, frames.shape[1], cap)
+            pts = gather_grouped(surface_points, index)
+            for _ in range(steps):
+                cond = network.conditioning(feats, gamma)
+                xc, _ = network.to_canonical(pts, frames, cond)
+                loss = sdf_loss(network.refnet(xc), mask) + regu_weight * code_regularizer(gamma)
+                optim.zero_grad()
+                loss.backward()
+                optim.step()
+                history.append(float(loss.detach()))
+    finally:
+        for p, flag in zip(network.parameters(), flags, strict=True):
+            p.requires_grad_(flag)
+        network.train(was_training)
+    return gamma.detach(), history

@@ -1,0 +1,410 @@
+"""The PHRIT hand model: networks + canonical template (training), and the inference layer.
+
+Paper §3.1 and §3.3; SPEC §3. Two plain ``nn.Module`` classes, no Lightning inside:
+
+* :class:`PhritNetwork` holds RefNet ``f``, the part DeformNets ``g_i`` and InvDeformNets
+  ``g_i⁻¹`` (one part-batched module each), the global bone encoder, the per-identity shape-code
+  table γ, and the canonical template (the MANO-format model's rest mesh, skinning weights and
+  skeleton ``K̄``) as buffers, so that a checkpoint is self-contained.
+* :class:`HandModel` is the layer users import: marching cubes on ``f`` once, skinning weights
+  upsampled from the template to the new vertices, then
+  ``keypoints (B, 21, 3), γ (B, 128) -> vertices (B, V, 3)``, differentiable w.r.t. both.
+
+Shape letters
+-------------
+``B`` hands, ``P`` = 16 parts (or slots, see below), ``N`` points per part, ``T`` template
+vertices, ``V`` canonical-mesh vertices, ``F`` faces, ``C`` conditioning width (166),
+``S`` = 128 shape-code width, ``L`` slots of the inference layout, ``Q`` points per slot.
+
+Frames (SPEC §3)
+----------------
+``D_i`` = ``LCS_i`` of the input skeleton (``skeleton_features(...).part_frames``, part-local ->
+world) and ``C_i`` = the same construction on the canonical skeleton ``K̄`` (the template's
+joints). Training query of a scan point ``x`` on part ``i``: ``x_c = C_i · g_i⁻¹(D_i⁻¹ x)``,
+then ``f(x_c)``. Inference for a canonical vertex ``v``: ``v'_i = D_i · g_i(C_i⁻¹ v)``, blended
+``v' = Σ_i w_i v'_i`` over the vertex's parts with non-negligible weight.
+
+Choices made here (the paper and SPEC leave them open)
+------------------------------------------------------
+* Level-0 finger frames use ``level0_frames="propagate"`` by default (the minimal rotation from
+  the palmar frame, as HALO's code does): SPEC's reference-normal rule flips by 180° about the
+  bone at 90° MCP flexion (a fist), which would tear the deformation there. Canonical and posed
+  frames always use the same rule (it is a network hyper-parameter, saved in checkpoints).
+* The canonical template is the MANO-format model's ``v_template`` (zero pose, mean shape), its
+  skeleton ``K̄`` = ``J_regressor @ v_template`` + the tip vertices, in OpenPose order.
+* The inference-time shape code for "no γ" is the mean of the trained identities' codes
+  (:meth:`PhritNetwork.mean_code`), the paper's skeleton-driven setting.
+* Inference layout: each vertex's (part, weight) pairs are grouped by part and cut into slots of
+  at most ``slot_size`` points, one DeformNet call over all slots (``parts`` selects each slot's
+  network), so nothing is padded to the largest part.
+* Left hands: keypoints are mirrored ``x -> -x`` (right-hand space), deformed, and the vertices
+  mirrored back; :meth:`HandModel.faces` reverses the winding for left hands so that normals
+  still point outward.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from phrit.conventions import NUM_PARTS
+from phrit.mesh import extract_mesh, sparse_weights, upsample_weights
+from phrit.nets import DeformNet, GlobalBoneEncoder, RefNet, ShapeCodes, part_conditioning
+from phrit.skeleton import (
+    SkeletonFeatures,
+    invert_frames,
+    mirror_keypoints,
+    skeleton_features,
+    transform_points,
+)
+
+__all__ = ["HandModel", "HandOutput", "PhritNetwork", "template_keypoints"]
+
+
+def template_keypoints(v_template, j_regressor, tip_vertex_ids) -> np.ndarray:
+    """(21, 3) OpenPose keypoints of a rest mesh: ``J_regressor @ v`` + tip vertices."""
+    from phrit.data.scans import registration_keypoints
+
+    v = np.asarray(v_template, dtype=np.float64)
+    return registration_keypoints(v, None, j_regressor, np.asarray(tip_vertex_ids))
+
+
+class PhritNetwork(nn.Module):
+    """RefNet + DeformNets + InvDeformNets + bone encoder + shape codes + the canonical template.
+
+    Args:
+        template_vertices: (T, 3) rest mesh (zero pose, mean shape), metres.
+        template_faces: (F, 3) its triangles.
+        template_weights: (T, 16) its skinning weights (MANO joint order = part order).
+        canonical_keypoints: (21, 3) its skeleton ``K̄`` (OpenPose order).
+        num_identities: rows of the shape-code table (training subjects).
+        refnet, deformnet: keyword arguments of :class:`~phrit.nets.RefNet` (``centre`` is the
+            template's centroid) and :class:`~phrit.nets.DeformNet`.
+        inv_deformnet: those of the InvDeformNets (default: the same as ``deformnet``).
+        bone_encoder: keyword arguments of :class:`~phrit.nets.GlobalBoneEncoder`.
+        level0_frames: the skeleton's level-0 frame rule (see the module docstring).
+        box_padding: the canonical box (marching cubes, off-surface samples) is the template's
+            bounding box grown by this fraction of its extent on each side.
+    """
+
+    def __init__(
+        self,
+        template_vertices,
+        template_faces,
+        template_weights,
+        canonical_keypoints,
+        num_identities: int,
+        refnet: dict | None = None,
+        deformnet: dict | None = None,
+        inv_deformnet: dict | None = None,
+        bone_encoder: dict | None = None,
+        level0_frames: str = "propagate",
+        box_padding: float = 0.15,
+    ) -> None:
+        super().__init__()
+        tv = torch.as_tensor(np.asarray(template_vertices), dtype=torch.float32)
+        tf = torch.as_tensor(np.asarray(template_faces), dtype=torch.int64)
+        tw = torch.as_tensor(np.asarray(template_weights), dtype=torch.float32)
+        kp = torch.as_tensor(np.asarray(canonical_keypoints), dtype=torch.float32)
+        if tv.ndim != 2 or tv.shape[1] != 3:
+            raise ValueError(f"template_vertices: expected (T, 3), got {tuple(tv.shape)}")
+        if tw.shape != (tv.shape[0], NUM_PARTS):
+            raise ValueError(
+                f"template_weights: expected ({tv.shape[0]}, {NUM_PARTS}), got {tuple(tw.shape)}"
+            )
+        if kp.shape != (21, 3):
+            raise ValueError(f"canonical_keypoints: expected (21, 3), got {tuple(kp.shape)}")
+        self.level0_frames = level0_frames
+        self.register_buffer("template_vertices", tv)
+        self.register_buffer("template_faces", tf)
+        self.register_buffer("template_weights", tw)
+        self.register_buffer("canonical_keypoints", kp)
+        feats = skeleton_features(kp, level0_frames=level0_frames)
+        self.register_buffer("canonical_frames", feats.part_frames.clone())  # (16, 4, 4)
+        lo, hi = tv.min(0).values, tv.max(0).values
+        pad = box_padding * (hi - lo)
+        self.register_buffer("canonical_bounds", torch.stack([lo - pad, hi + pad]))  # (2, 3)
+        self.refnet = RefNet(centre=tv.mean(0), **(refnet or {}))
+        self.deform = DeformNet(**(deformnet or {}))
+        self.inv_deform = DeformNet(**(inv_deformnet or deformnet or {}))
+        self.bone_encoder = GlobalBoneEncoder(**(bone_encoder or {}))
+        self.shape_codes = ShapeCodes(num_identities)
+
+    @classmethod
+    def from_state_dict(cls, config: dict, state_dict: dict) -> PhritNetwork:
+        """Rebuild from a saved ``config`` (the constructor's keyword arguments without the
+        template) and a ``state_dict`` (which carries the template buffers)."""
+        net = cls(
+            state_dict["template_vertices"].numpy(),
+            state_dict["template_faces"].numpy(),
+            state_dict["template_weights"].numpy(),
+            state_dict["canonical_keypoints"].numpy(),
+            num_identities=state_dict["shape_codes.embedding.weight"].shape[0],
+            **config,
+        )
+        net.load_state_dict(state_dict)
+        return net
+
+    # ---------------------------------------------------------------------------------------
+    def skeleton(self, keypoints: Tensor, is_left: bool | Tensor = False) -> SkeletonFeatures:
+        """:func:`~phrit.skeleton.skeleton_features` of ``keypoints (B, 21, 3)`` (validated)."""
+        return skeleton_features(keypoints, is_left=is_left, level0_frames=self.level0_frames)
+
+    def mean_code(self) -> Tensor:
+        """(S,) the mean of the trained identities' shape codes."""
+        return self.shape_codes.embedding.weight.mean(0)
+
+    def conditioning(self, feats: SkeletonFeatures, gamma: Tensor) -> Tensor:
+        """``[θ_i ⊕ γ ⊕ F_g ⊕ L_i]`` ``(B, 16, C)`` for batched features and ``gamma (B, S)``."""
+        return part_conditioning(
+            feats.local_pose,
+            feats.pose_mask,
+            feats.part_lengths,
+            feats.length_mask,
+            self.bone_encoder(feats.bone_lengths),
+            gamma,
+        )
+
+    def to_canonical(self, points: Tensor, frames: Tensor, cond: Tensor) -> tuple[Tensor, Tensor]:
+        """Training query: deformed points ``(B, P, N, 3)`` (world) of part ``p`` -> canonical.
+
+        ``frames (B, P, 4, 4)`` are the posed ``D_i``. Returns ``(x_c (B, P, N, 3)`` in the
+        canonical global frame, ``y (B, P, N, 3)`` = ``g⁻¹(D⁻¹ x)`` in the canonical part frames).
+        """
+        local = transform_points(invert_frames(frames), points)
+        y = self.inv_deform(local, cond)
+        return transform_points(self.canonical_frames, y), y
+
+    def deformed_sdf(
+        self, points: Tensor, frames: Tensor, cond: Tensor, create_graph: bool = True
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """``f(C_i g_i⁻¹(D_i⁻¹ x))`` and its gradient w.r.t. the deformed point ``x``.
+
+        Returns ``(sdf (B, P, N), grad (B, P, N, 3)`` world frame, ``y (B, P, N, 3))``.
+        """
+        with torch.enable_grad():
+            x = points if points.requires_grad else points.detach().requires_grad_(True)
+            xc, y = self.to_canonical(x, frames, cond)
+            sdf = self.refnet(xc)
+            (grad,) = torch.autograd.grad(
+                sdf, x, grad_outputs=torch.ones_like(sdf), create_graph=create_graph
+            )
+        return sdf, grad, y
+
+    def canonical_mesh(self, resolution: int, chunk: int = 65536) -> tuple[np.ndarray, np.ndarray]:
+        """Marching cubes on ``f`` over the canonical box: vertices (V, 3), faces (F, 3)."""
+        lo, hi = self.canonical_bounds.detach().cpu().numpy().astype(np.float64)
+        device = self.canonical_bounds.device
+        return extract_mesh(self.refnet, lo, hi, resolution, chunk=chunk, device=device)
+
+
+@dataclass
+class HandOutput:
+    """Output of :class:`HandModel`: ``vertices (B, V, 3)`` metres, ``faces (F, 3)`` (or
+    ``(B, F, 3)`` when ``is_left`` was a per-hand tensor), the input ``keypoints (B, 21, 3)``."""
+
+    vertices: Tensor
+    faces: Tensor
+    keypoints: Tensor
+
+
+def _slot_layout(idx: np.ndarray, val: np.ndarray, slot_size: int):
+    """Group (vertex, part, weight) triples by part into slots of at most ``slot_size``.
+
+    Returns ``slot_part (L,)``, ``slot_vertex (L, Q)``, ``slot_weight (L, Q)`` (0 on padding,
+    whose vertex index is 0)."""
+    v_ids = np.repeat(np.arange(idx.shape[0]), idx.shape[1])
+    parts, weights = idx.reshape(-1), val.reshape(-1)
+    live = weights > 0
+    v_ids, parts, weights = v_ids[live], parts[live], weights[live]
+    order = np.argsort(parts, kind="stable")
+    v_ids, parts, weights = v_ids[order], parts[order], weights[order]
+    slot_part, slot_vertex, slot_weight = [], [], []
+    for p in np.unique(parts):
+        sel = np.flatnonzero(parts == p)
+        for start in range(0, len(sel), slot_size):
+            chunk = sel[start : start + slot_size]
+            sv = np.zeros(slot_size, dtype=np.int64)
+            sw = np.zeros(slot_size, dtype=np.float64)
+            sv[: len(chunk)], sw[: len(chunk)] = v_ids[chunk], weights[chunk]
+            slot_part.append(p)
+            slot_vertex.append(sv)
+            slot_weight.append(sw)
+    return np.array(slot_part), np.stack(slot_vertex), np.stack(slot_weight)
+
+
+class HandModel(nn.Module):
+    """PHRIT's differentiable hand layer (paper §3.3).
+
+    Build it with :meth:`from_checkpoint` (a training checkpoint) or :meth:`from_network`.
+    The canonical mesh is extracted once at ``resolution`` (the paper's "infinite resolution":
+    any value), its vertices get skinning weights upsampled from the template, and per vertex
+    only the parts with weight above ``weight_threshold`` (at most ``max_parts``) are evaluated.
+
+    Attributes:
+        network: the :class:`PhritNetwork` (put in eval mode; its parameters are not frozen,
+            so the layer can be fine-tuned).
+        canonical_vertices: (V, 3) buffer, the canonical mesh.
+        canonical_faces: (F, 3) buffer, outward winding for right hands.
+        skinning_weights: (V, 16) buffer, the upsampled weights.
+    """
+
+    def __init__(
+        self,
+        network: PhritNetwork,
+        canonical_vertices,
+        canonical_faces,
+        weight_threshold: float = 1e-3,
+        max_parts: int = 4,
+        slot_size: int = 1024,
+    ) -> None:
+        super().__init__()
+        self.network = network.eval()
+        cv = np.asarray(canonical_vertices, dtype=np.float64)
+        cf = np.asarray(canonical_faces, dtype=np.int64)
+        weights = upsample_weights(
+            cv,
+            network.template_vertices.detach().cpu().double().numpy(),
+            network.template_faces.detach().cpu().numpy(),
+            network.template_weights.detach().cpu().double().numpy(),
+        )
+        idx, val = sparse_weights(weights, threshold=weight_threshold, max_parts=max_parts)
+        slot_part, slot_vertex, slot_weight = _slot_layout(idx, val, slot_size)
+        dev = network.canonical_frames.device
+        f32 = dict(dtype=torch.float32, device=dev)
+        self.register_buffer("canonical_vertices", torch.as_tensor(cv, **f32))
+        self.register_buffer("canonical_faces", torch.as_tensor(cf, device=dev))
+        self.register_buffer("skinning_weights", torch.as_tensor(weights, **f32))
+        self.register_buffer("slot_part", torch.as_tensor(slot_part, device=dev))
+        self.register_buffer("slot_vertex", torch.as_tensor(slot_vertex, device=dev))
+        self.register_buffer("slot_weight", torch.as_tensor(slot_weight, **f32))
+        # canonical part-local coordinates C_i⁻¹ v of every slot's vertices: (L, Q, 3)
+        inv_c = invert_frames(network.canonical_frames)[self.slot_part]
+        local = transform_points(inv_c, self.canonical_vertices[self.slot_vertex])
+        self.register_buffer("slot_points", local)
+
+    @property
+    def num_vertices(self) -> int:
+        return int(self.canonical_vertices.shape[0])
+
+    @classmethod
+    def from_network(cls, network: PhritNetwork, resolution: int = 128, **kwargs) -> HandModel:
+        """Extract the canonical mesh of ``network`` at ``resolution`` and build the layer."""
+        with torch.no_grad():
+            v, f = network.canonical_mesh(resolution)
+        return cls(network, v, f, **kwargs)
+
+    @classmethod
+    def from_checkpoint(
+        cls,
+        path: str | Path,
+        resolution: int = 128,
+        map_location: str | torch.device = "cpu",
+        cache: bool = True,
+        **kwargs,
+    ) -> HandModel:
+        """Load a training checkpoint (``.ckpt`` of :class:`phrit.tasks.hand_model.HandModelTask`).
+
+        With ``cache=True`` the canonical mesh is stored beside the checkpoint as
+        ``<name>.canonical-r<resolution>.npz`` (keyed by the checkpoint's RefNet weights) and
+        reused by later calls; an unwritable folder just skips the cache.
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"checkpoint not found: {path}")
+        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+        try:
+            config = ckpt["hyper_parameters"]["network"]
+            state = {
+                k.removeprefix("network."): v
+                for k, v in ckpt["state_dict"].items()
+                if k.startswith("network.")
+            }
+        except KeyError as err:
+            raise ValueError(f"{path}: not a PHRIT training checkpoint (missing {err})") from None
+        network = PhritNetwork.from_state_dict(config, state).to(map_location)
+        digest = hashlib.sha1(
+            b"".join(t.cpu().numpy().tobytes() for k, t in state.items() if "refnet" in k)
+        ).hexdigest()[:16]
+        cache_path = path.with_name(f"{path.stem}.canonical-r{int(resolution)}.npz")
+        if cache and cache_path.is_file():
+            data = np.load(cache_path)
+            if str(data["digest"]) == digest:
+                return cls(network, data["vertices"], data["faces"], **kwargs)
+        with torch.no_grad():
+            v, f = network.canonical_mesh(resolution)
+        if cache:
+            try:
+                np.savez(cache_path, vertices=v, faces=f, digest=np.array(digest))
+            except OSError:
+                pass
+        return cls(network, v, f, **kwargs)
+
+    def faces(self, is_left: bool = False) -> Tensor:
+        """(F, 3) faces with outward winding for a right (or, ``is_left``, a left) hand."""
+        return self.canonical_faces.flip(-1) if is_left else self.canonical_faces
+
+    def forward(
+        self, keypoints: Tensor, gamma: Tensor | None = None, is_left: bool | Tensor = False
+    ) -> HandOutput:
+        """Deform the canonical mesh to ``keypoints (B, 21, 3)`` (metres, OpenPose order).
+
+        Args:
+            keypoints: (B, 21, 3) or (21, 3); validated (NaN, zero-length bones, ... raise a
+                ValueError naming the sample and keypoint).
+            gamma: (B, 128) shape codes, or None for the mean trained code.
+            is_left: bool or (B,) bool tensor; left hands are produced as mirror images.
+
+        Returns:
+            :class:`HandOutput` with ``vertices (B, V, 3)`` (unbatched input: ``(V, 3)``).
+        """
+        unbatched = keypoints.ndim == 2
+        kp = keypoints.unsqueeze(0) if unbatched else keypoints
+        bsz = kp.shape[0]
+        feats = self.network.skeleton(kp, is_left=is_left)
+        if gamma is None:
+            gamma = self.network.mean_code().expand(bsz, -1)
+        elif unbatched and gamma.ndim == 1:
+            gamma = gamma.unsqueeze(0)
+        if gamma.ndim != 2 or gamma.shape[0] != bsz:
+            width = self.network.shape_codes.embedding.weight.shape[1]
+            raise ValueError(f"gamma: expected shape ({bsz}, {width}), got {tuple(gamma.shape)}")
+        cond = self.network.conditioning(feats, gamma.to(kp.dtype))  # (B, 16, C)
+        parts = self.slot_part
+        x = self.slot_points.to(kp.dtype).expand(bsz, -1, -1, -1)  # (B, L, Q, 3)
+        y = self.network.deform(x, cond[:, parts], parts=parts)
+        world = transform_points(feats.part_frames[:, parts], y)  # (B, L, Q, 3)
+        contrib = (world * self.slot_weight.to(kp.dtype)[None, :, :, None]).flatten(1, 2)
+        verts = kp.new_zeros(bsz, self.num_vertices, 3)
+        verts = verts.index_add(1, self.slot_vertex.flatten(), contrib)
+        left = torch.as_tensor(is_left, device=kp.device)
+        if left.ndim == 0:
+            if bool(left):
+                verts = mirror_keypoints(verts)
+            faces = self.faces(bool(left))
+        else:
+            verts = torch.where(left[:, None, None], mirror_keypoints(verts), verts)
+            faces = torch.where(
+                left[:, None, None], self.faces(True)[None], self.faces(False)[None]
+            )
+        if unbatched:
+            verts = verts[0]
+        return HandOutput(vertices=verts, faces=faces, keypoints=keypoints)
+
+    def export(self, path: str | Path, vertices: Tensor, is_left: bool = False) -> Path:
+        """Write one hand ``vertices (V, 3)`` as .ply / .obj / any format trimesh knows."""
+        import trimesh
+
+        path = Path(path)
+        v = vertices.detach().cpu().numpy()
+        if v.shape != (self.num_vertices, 3):
+            raise ValueError(f"vertices: expected ({self.num_vertices}, 3), got {v.shape}")
+        mesh = trimesh.Trimesh(v, self.faces(is_left).cpu().numpy(), process=False)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        mesh.export(path)
+        return path

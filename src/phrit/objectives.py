@@ -1,0 +1,303 @@
+"""PHRIT's training objective through the deformation field (paper §3.2), without Lightning.
+
+:func:`loss_terms` evaluates the seven terms for one batch of scans; the LightningModule only
+weighs and logs them. Also here: grouping scan points by part into the part-batched layout,
+the sparse (E_mano) and dense (E_mano+) template correspondences, and the canonical
+off-surface sample pool.
+
+Shape letters: ``B`` scans, ``N`` surface points per scan, ``P`` = 16 parts, ``Q`` points per
+part after grouping (``cap``), ``T`` template vertices, ``M`` correspondence points, ``U``
+off-surface points.
+
+Choices made here (the paper and SPEC leave them open)
+------------------------------------------------------
+* **Part grouping** (:func:`group_by_part`): each scan's surface points go to their part's row
+  of a ``(B, P, cap)`` layout; a part with more than ``cap`` points keeps a random ``cap`` of
+  them (so the palm, ~1/3 of the surface, does not set the padding of all 16 parts); padding
+  is masked out of every term.
+* **E_mano** uses the registration's vertices, each assigned to its argmax-weight part; per step
+  a random ``cap`` of them per part. **E_mano+** (ablation ``mano_plus``) uses ``factor × T``
+  fixed barycentric points on the registration's faces (area-uniform, seeded) with the same
+  barycentric points on the template as targets, part = argmax of the interpolated weights,
+  the same per-step ``cap``: denser correspondences over training at equal cost per step.
+* **Canonical domain Ω₀** (E_O is over ``Ω \\ Ω₀``): points within ``domain_radius`` of the
+  template surface. A fixed pool of uniform points in the canonical box is drawn once, with
+  each point's distance to the template surface; per step ``U`` are drawn from it. E_O uses the
+  pool points outside Ω₀; E_IGR uses all of them plus ``U`` of the canonical images of the
+  surface points jittered by ``near_std``.
+* E_cycle is ``g(g⁻¹(x))`` vs ``x`` in the deformed part frame, both networks trained.
+* **Length unit.** E_SDF, E_cycle and E_mano are lengths, E_norm and E_IGR are unitless, so the
+  paper's weights only mean something in a stated unit. They are applied with lengths in
+  ``length_unit`` = 0.1 m, RefNet's normalisation (a hand is ~2 units long, the scale at which
+  IGR-style SDF weights are usually set). In metres the L1 terms' parameter gradients are 10×
+  smaller and, measured on the default world, E_norm then wins: E_SDF rose from 4 to 13 mm
+  and E_mano from 2.4 to 4.9 mm over the first 140 steps while E_norm fell.
+  E_O's ``alpha`` stays in 1/metre.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from phrit.losses import (
+    code_regularizer,
+    cycle_loss,
+    eikonal_loss,
+    mano_loss,
+    normal_loss,
+    off_surface_loss,
+    sdf_loss,
+)
+from phrit.metrics import sample_surface
+from phrit.model import PhritNetwork
+from phrit.skeleton import invert_frames, transform_points
+
+__all__ = [
+    "Correspondences",
+    "OffSurfacePool",
+    "barycentric_correspondences",
+    "fit_refnet_to_template",
+    "gather_grouped",
+    "group_by_part",
+    "loss_terms",
+    "vertex_correspondences",
+]
+
+
+def group_by_part(
+    parts: Tensor, num_parts: int, cap: int, generator: torch.Generator | None = None
+) -> tuple[Tensor, Tensor]:
+    """Indices of each part's points, ``parts (B, N)`` long -> ``(index, mask)`` ``(B, P, cap)``.
+
+    ``index[b, p, q]`` is a point of scan ``b`` labelled ``p`` where ``mask`` is True (a random
+    subset when the part has more than ``cap``); padded slots hold 0 and mask False.
+    """
+    if parts.ndim != 2:
+        raise ValueError(f"parts: expected shape (B, N), got {tuple(parts.shape)}")
+    if ((parts < 0) | (parts >= num_parts)).any():
+        raise ValueError(f"parts: labels must lie in 0..{num_parts - 1}")
+    bsz, n = parts.shape
+    dev = parts.device
+    noise = torch.rand(bsz, n, generator=generator, device=dev) if generator is not None else (
+        torch.rand(bsz, n, device=dev))  # fmt: skip
+    order = torch.argsort(parts.to(torch.float64) * 2.0 + noise.to(torch.float64), dim=1)
+    sorted_parts = torch.gather(parts, 1, order)
+    counts = torch.zeros(bsz, num_parts, dtype=torch.long, device=dev)
+    counts.scatter_add_(1, parts, torch.ones_like(parts))
+    starts = torch.cumsum(counts, 1) - counts
+    rank = torch.arange(n, device=dev)[None] - torch.gather(starts, 1, sorted_parts)
+    keep = rank < cap
+    b_ids = torch.arange(bsz, device=dev)[:, None].expand(bsz, n)
+    index = torch.zeros(bsz, num_parts, cap, dtype=torch.long, device=dev)
+    mask = torch.zeros(bsz, num_parts, cap, dtype=torch.bool, device=dev)
+    index[b_ids[keep], sorted_parts[keep], rank[keep]] = order[keep]
+    mask[b_ids[keep], sorted_parts[keep], rank[keep]] = True
+    return index, mask
+
+
+def gather_grouped(values: Tensor, index: Tensor) -> Tensor:
+    """``values (B, N, D)`` gathered by ``index (B, P, Q)`` -> ``(B, P, Q, D)``."""
+    bsz, p, q = index.shape
+    flat = torch.gather(values, 1, index.reshape(bsz, p * q, 1).expand(-1, -1, values.shape[-1]))
+    return flat.reshape(bsz, p, q, values.shape[-1])
+
+
+@dataclass
+class Correspondences:
+    """Fixed points on the template topology: ``corners (M, 3)`` vertex ids, ``bary (M, 3)``,
+    ``parts (M,)``. A point of a mesh ``(..., T, 3)`` is ``Σ_k bary_k · v[corners_k]``."""
+
+    corners: Tensor
+    bary: Tensor
+    parts: Tensor
+
+    def to(self, device) -> Correspondences:
+        return Correspondences(self.corners.to(device), self.bary.to(device),
+                               self.parts.to(device))  # fmt: skip
+
+    def points(self, vertices: Tensor) -> Tensor:
+        """``vertices (..., T, 3)`` -> ``(..., M, 3)``."""
+        corner_pts = vertices[..., self.corners, :]  # (..., M, 3, 3)
+        return (corner_pts * self.bary.to(vertices.dtype)[..., None]).sum(-2)
+
+
+def vertex_correspondences(vertices, faces, weights) -> Correspondences:
+    """E_mano: every template vertex, its part the argmax of its skinning weights."""
+    t = np.asarray(vertices).shape[0]
+    ids = torch.arange(t)
+    bary = torch.zeros(t, 3)
+    bary[:, 0] = 1.0
+    parts = torch.as_tensor(np.asarray(weights).argmax(1), dtype=torch.long)
+    return Correspondences(ids[:, None].expand(t, 3).clone(), bary, parts)
+
+
+def barycentric_correspondences(vertices, faces, weights, factor: int = 10, seed: int = 0):
+    """E_mano+: ``factor × T`` area-uniform barycentric points of the template's faces."""
+    v, f, w = np.asarray(vertices), np.asarray(faces), np.asarray(weights)
+    rng = np.random.default_rng(seed)
+    m = int(factor) * v.shape[0]
+    tri = v[f]
+    area = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    fid = rng.choice(len(f), size=m, p=area / area.sum())
+    r1, r2 = rng.random((2, m))
+    s = np.sqrt(r1)
+    bary = np.stack([1 - s, s * (1 - r2), s * r2], 1)
+    corners = f[fid]
+    parts = np.einsum("mk,mkp->mp", bary, w[corners]).argmax(1)
+    return Correspondences(
+        torch.as_tensor(corners, dtype=torch.long),
+        torch.as_tensor(bary, dtype=torch.float32),
+        torch.as_tensor(parts, dtype=torch.long),
+    )
+
+
+class OffSurfacePool:
+    """Uniform points of the canonical box with their distance to the template surface.
+
+    Args:
+        network: gives the canonical box and the template mesh.
+        size: pool size.
+        domain_radius: Ω₀ = points closer than this to the template surface, metres.
+        seed: of the pool.
+    """
+
+    def __init__(self, network: PhritNetwork, size: int = 100_000, domain_radius: float = 0.01,
+                 seed: int = 0) -> None:  # fmt: skip
+        from scipy.spatial import cKDTree
+
+        lo, hi = network.canonical_bounds.detach().cpu().double().numpy()
+        rng = np.random.default_rng(seed)
+        pts = rng.uniform(lo, hi, size=(size, 3))
+        tv = network.template_vertices.detach().cpu().double().numpy()
+        tf = network.template_faces.detach().cpu().numpy()
+        dense, _ = sample_surface(tv, tf, 200_000, rng=rng)
+        dist, _ = cKDTree(dense).query(pts, workers=-1)
+        self.points = torch.as_tensor(pts, dtype=torch.float32)
+        self.outside_domain = torch.as_tensor(dist > domain_radius)
+        self.domain_radius = float(domain_radius)
+
+    def sample(self, n: int, device, generator: torch.Generator | None = None):
+        """``(points (n, 3), outside_domain (n,) bool)``."""
+        idx = torch.randint(0, len(self.points), (n,), generator=generator)
+        return self.points[idx].to(device), self.outside_domain[idx].to(device)
+
+
+def loss_terms(
+    network: PhritNetwork,
+    batch: dict[str, Tensor],
+    correspondences: Correspondences,
+    pool: OffSurfacePool,
+    cap: int = 128,
+    mano_cap: int = 64,
+    num_off: int = 2048,
+    near_std: float = 0.005,
+    alpha: float = 100.0,
+    with_normals: bool = True,
+    length_unit: float = 0.1,
+) -> dict[str, Tensor]:
+    """The seven terms (scalars, unweighted) for a batch of the scan datamodule.
+
+    Length-valued terms (E_SDF, E_cycle, E_mano) are in units of ``length_unit`` metres (see
+    the module docstring); ``with_normals=False`` skips E_norm's second-order graph (its weight
+    is 0).
+    Keys: ``sdf, normal, cycle, mano, regu, off_surface, igr`` (``normal`` absent when skipped).
+    """
+    kp = batch["keypoints"]
+    feats = network.skeleton(kp)
+    gamma = network.shape_codes(batch["identity"])
+    cond = network.conditioning(feats, gamma)  # (B, 16, C)
+    frames = feats.part_frames  # (B, 16, 4, 4)
+    num_parts = frames.shape[1]
+
+    # surface points of the deformed scans, through the deformation field
+    index, mask = group_by_part(batch["surface_parts"], num_parts, cap)
+    pts = gather_grouped(batch["surface_points"], index)  # (B, P, Q, 3)
+    nrm = gather_grouped(batch["surface_normals"], index)
+    sdf, grad, y = network.deformed_sdf(pts, frames, cond, create_graph=with_normals)
+    terms = {"sdf": sdf_loss(sdf, mask) / length_unit}
+    if with_normals:
+        terms["normal"] = normal_loss(grad, nrm, mask)
+    local = transform_points(invert_frames(frames), pts)
+    terms["cycle"] = cycle_loss(local, network.deform(y, cond), mask) / length_unit
+
+    # sparse correspondences with the MANO-format registration (local frames)
+    corr = correspondences
+    c_parts = corr.parts[None].expand(kp.shape[0], -1)
+    c_index, c_mask = group_by_part(c_parts, num_parts, mano_cap)
+    reg_pts = gather_grouped(corr.points(batch["registration"]), c_index)  # (B, P, Qm, 3)
+    tmpl = corr.points(network.template_vertices)[None].expand(kp.shape[0], -1, -1)
+    tmpl_pts = gather_grouped(tmpl, c_index)
+    reg_local = transform_points(invert_frames(frames), reg_pts)
+    target = transform_points(invert_frames(network.canonical_frames), tmpl_pts)
+    terms["mano"] = mano_loss(network.inv_deform(reg_local, cond), target, c_mask) / length_unit
+    terms["regu"] = code_regularizer(gamma)
+
+    # canonical SDF regularisers
+    off, outside = pool.sample(num_off, kp.device)
+    near = y.new_zeros(0, 3)
+    if near_std > 0:
+        xc = transform_points(network.canonical_frames, y.detach())[mask]
+        xc = xc[torch.randperm(len(xc), device=xc.device)[:num_off]]
+        near = xc + near_std * torch.randn_like(xc)
+    eik_pts = torch.cat([off, near], 0)
+    f_eik, g_eik = network.refnet.gradient(eik_pts, create_graph=True)
+    f_off = f_eik[: len(off)]
+    terms["off_surface"] = off_surface_loss(f_off, alpha=alpha, mask=outside)
+    terms["igr"] = eikonal_loss(g_eik)
+    return terms
+
+
+def fit_refnet_to_template(
+    network: PhritNetwork,
+    steps: int = 300,
+    lr: float = 1e-3,
+    num_points: int = 4096,
+    alpha: float = 100.0,
+    seed: int = 0,
+) -> list[float]:
+    """Warm start: fit RefNet alone to the canonical template mesh (zero pose, mean shape).
+
+    Minimises ``mean |f| + mean ‖∇f − n‖`` on template surface samples (with their face
+    normals) ``+ E_IGR + E_O`` on the canonical off-surface pool, for ``steps`` Adam steps.
+    Returns the objective per step. ``steps=0`` leaves the geometric (sphere) initialisation.
+
+    Why: from the sphere, the cheapest way for E_SDF / E_norm to fall in the first steps is
+    for g⁻¹ to warp every scan onto the sphere (E_mano, in metres, is too weak to stop it),
+    a detour the short CPU schedule never recovers from. Starting f at the template's SDF
+    makes the rigid part-wise unposing (g = identity) already nearly right.
+    """
+    if steps <= 0:
+        return []
+    gen = torch.Generator().manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    tv = network.template_vertices.detach().cpu().double().numpy()
+    tf = network.template_faces.detach().cpu().numpy()
+    pts, nrm = sample_surface(tv, tf, 20 * num_points, rng=rng)
+    dev = network.template_vertices.device
+    pts_t = torch.as_tensor(pts, dtype=torch.float32, device=dev)
+    nrm_t = torch.as_tensor(nrm, dtype=torch.float32, device=dev)
+    pool = OffSurfacePool(network, size=50_000, seed=seed)
+    optim = torch.optim.Adam(network.refnet.parameters(), lr=lr)
+    history = []
+    for _ in range(steps):
+        idx = torch.randint(0, len(pts_t), (num_points,), generator=gen).to(dev)
+        off, outside = pool.sample(num_points, dev, generator=gen)
+        x = torch.cat([pts_t[idx], off])
+        sdf, grad = network.refnet.gradient(x, create_graph=True)
+        n = num_points
+        loss = (
+            sdf_loss(sdf[:n])
+            + normal_loss(grad[:n], nrm_t[idx])
+            + eikonal_loss(grad)
+            + 0.1 * off_surface_loss(sdf[n:], alpha=alpha, mask=outside)
+        )
+        optim.zero_grad()
+        loss.backward()
+        optim.step()
+        history.append(float(loss.detach()))
+    optim.zero_grad(set_to_none=True)
+    return history

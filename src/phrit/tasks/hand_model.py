@@ -1,0 +1,304 @@
+"""Training PHRIT on MANO-layout scans (paper §3.2): a thin LightningModule.
+
+The maths lives in :mod:`phrit.model` (networks, inference layer), :mod:`phrit.objectives`
+(the seven terms through the deformation field) and :mod:`phrit.fitting` (γ for unseen scans);
+this module builds them from config, weighs and logs the terms, schedules the learning rate,
+and at validation / test time extracts meshes and scores them.
+
+Logged (TensorBoard by default): ``train/<term>`` for every loss term and ``train/loss``;
+``val/<term>``, ``val/loss`` and ``val/v2s_*_mm`` / ``val/v2v_*_mm`` (the validation scans
+reconstructed from their own keypoints and γ); at every validation the canonical mesh and the
+first ``num_logged_hands`` deformed validation hands (decimated to ``max_logged_faces``) as
+TensorBoard meshes plus a rendered PNG (also written to ``<log dir>/renders/``); the learning
+rate (``LearningRateMonitor`` callback).
+
+Test: every split of the datamodule's ``test_splits``. Training scans are reconstructed with
+their own trained γ; test scans (unseen subjects) with γ fitted by
+:func:`phrit.fitting.fit_shape_codes` with the network frozen. Each scan is scored with
+:func:`phrit.metrics.pointcloud_metrics` for PHRIT and for the fitted MANO-format model (the
+scan's registration, i.e. the LBS model at its fitted pose and shape) on the same scan;
+``test_metrics.json`` and ``test_metrics.md`` go to the log directory.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import lightning as L
+import numpy as np
+import torch
+from hydra.utils import instantiate
+
+from phrit.fitting import fit_shape_codes
+from phrit.losses import total_loss
+from phrit.mesh import cluster_decimate
+from phrit.metrics import pointcloud_metrics
+from phrit.model import HandModel, PhritNetwork, template_keypoints
+from phrit.objectives import OffSurfacePool, fit_refnet_to_template, loss_terms
+
+METRIC_KEYS = (
+    "v2v_recon_to_scan_mm",
+    "v2v_scan_to_recon_mm",
+    "v2s_recon_to_scan_mm",
+    "v2s_scan_to_recon_mm",
+)
+
+
+class HandModelTask(L.LightningModule):
+    """PHRIT training on the scan datamodule (:class:`phrit.data.scans.ScanDataModule`).
+
+    Args:
+        network: keyword arguments of :class:`phrit.model.PhritNetwork` (sizes, frame rule).
+        weights: loss weights ``sdf, normal, cycle, mano, regu, off_surface, igr`` (the paper's
+            by default).
+        correspondence: Hydra config of a correspondence builder (``_partial_``), called with
+            the template's ``vertices, faces, weights``: E_mano or E_mano+.
+        sampling: per-step sample counts and Ω₀: ``cap``, ``mano_cap``, ``num_off``,
+            ``near_std``, ``alpha``, ``pool_size``, ``domain_radius``.
+        optimizer: ``lr``, ``milestones`` (fractions of the total steps), ``gamma`` (decay factor).
+        validation: ``resolution`` (marching cubes), ``num_logged_hands``,
+            ``max_logged_faces``.
+        evaluation: ``resolution``, ``fit_steps``, ``fit_lr``, ``fit_regu``.
+        warmup: keyword arguments of :func:`phrit.objectives.fit_refnet_to_template`, run once
+            when the network is built for a fresh fit (``steps: 0`` = none; skipped on resume).
+    """
+
+    def __init__(
+        self,
+        network: dict,
+        weights: dict,
+        correspondence: dict,
+        sampling: dict,
+        optimizer: dict,
+        validation: dict,
+        evaluation: dict,
+        warmup: dict | None = None,
+    ) -> None:
+        super().__init__()
+        self.save_hyperparameters()
+        self.network: PhritNetwork | None = None
+        self._test_rows: list[dict] = []
+
+    # -- building ----------------------------------------------------------------------------
+    def setup(self, stage: str) -> None:
+        if self.network is not None:
+            return
+        train_set = self.trainer.datamodule.train_set
+        mano = train_set.model
+        kp = template_keypoints(mano.v_template, mano.J_regressor, mano.tip_vertex_ids)
+        self.network = PhritNetwork(mano.v_template, mano.f, mano.weights, kp,
+                                    num_identities=len(train_set.subjects),
+                                    **self.hparams.network)  # fmt: skip
+        build = instantiate(self.hparams.correspondence)
+        self.correspondences = build(mano.v_template, mano.f, mano.weights)
+        s = self.hparams.sampling
+        self.pool = OffSurfacePool(self.network, size=s["pool_size"],
+                                   domain_radius=s["domain_radius"])  # fmt: skip
+        resuming = getattr(self.trainer, "ckpt_path", None) is not None
+        if stage == "fit" and not resuming and self.hparams.warmup:
+            history = fit_refnet_to_template(self.network, **self.hparams.warmup)
+            if history:
+                self.print(f"RefNet warm start on the template: objective {history[0]:.4f} -> "
+                           f"{history[-1]:.4f} in {len(history)} steps")  # fmt: skip
+
+    def configure_optimizers(self):
+        o = self.hparams.optimizer
+        optim = torch.optim.Adam(self.network.parameters(), lr=o["lr"])
+        total = max(int(self.trainer.estimated_stepping_batches), 1)
+        milestones = sorted({max(1, int(round(m * total))) for m in o["milestones"]})
+        sched = torch.optim.lr_scheduler.MultiStepLR(optim, milestones, gamma=o["gamma"])
+        return {"optimizer": optim, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
+
+    # -- losses ------------------------------------------------------------------------------
+    def _terms(self, batch) -> dict[str, torch.Tensor]:
+        s = self.hparams.sampling
+        corr = self.correspondences.to(self.device)
+        return loss_terms(self.network, batch, corr, self.pool, cap=s["cap"],
+                          mano_cap=s["mano_cap"], num_off=s["num_off"], near_std=s["near_std"],
+                          alpha=s["alpha"], length_unit=s["length_unit"],
+                          with_normals=float(self.hparams.weights["normal"]) != 0.0)  # fmt: skip
+
+    def _log_terms(self, prefix: str, terms: dict, loss: torch.Tensor, bsz: int) -> None:
+        on_step = prefix == "train"
+        for k, v in terms.items():
+            self.log(f"{prefix}/{k}", v, on_step=on_step, on_epoch=not on_step, batch_size=bsz)
+        self.log(f"{prefix}/loss", loss, on_step=on_step, on_epoch=not on_step,
+                 prog_bar=True, batch_size=bsz)  # fmt: skip
+
+    def training_step(self, batch, batch_idx):
+        terms = self._terms(batch)
+        loss = total_loss(terms, self.hparams.weights)
+        self._log_terms("train", terms, loss, batch["keypoints"].shape[0])
+        return loss
+
+    # -- validation --------------------------------------------------------------------------
+    def on_validation_epoch_start(self) -> None:
+        res = self.hparams.validation["resolution"]
+        try:
+            self._val_layer = HandModel.from_network(self.network, resolution=res)
+        except ValueError as err:  # an SDF without a zero level set early in training
+            self.print(f"validation: no canonical mesh yet ({err})")
+            self._val_layer = None
+        self._val_logged = 0
+
+    def validation_step(self, batch, batch_idx):
+        with torch.enable_grad():
+            terms = self._terms(batch)
+        loss = total_loss(terms, self.hparams.weights)
+        bsz = batch["keypoints"].shape[0]
+        self._log_terms("val", {k: v.detach() for k, v in terms.items()}, loss.detach(), bsz)
+        if self._val_layer is None:
+            return
+        with torch.no_grad():
+            gamma = self.network.shape_codes(batch["identity"])
+            verts = self._val_layer(batch["keypoints"], gamma).vertices
+        faces = self._val_layer.faces().cpu().numpy()
+        dataset = self.trainer.datamodule.val_set.dataset
+        for b in range(bsz):
+            scan = dataset.scans[int(batch["index"][b])]
+            m = pointcloud_metrics(verts[b].cpu().numpy(), faces, scan.vertices, scan.faces)
+            for k, v in m.items():
+                self.log(f"val/{k}", v, on_epoch=True, batch_size=1)
+            if self._val_logged < self.hparams.validation["num_logged_hands"]:
+                self._log_hand(f"val/hand_{self._val_logged}", verts[b].cpu().numpy(), faces,
+                               scan)  # fmt: skip
+                self._val_logged += 1
+
+    def on_validation_epoch_end(self) -> None:
+        if self._val_layer is None or self.trainer.sanity_checking:
+            return
+        layer = self._val_layer
+        v = layer.canonical_vertices.cpu().numpy()
+        f = layer.canonical_faces.cpu().numpy()
+        self._log_mesh("val/canonical_mesh", v, f)
+        self._log_render("val/canonical_render", [(v, f, "canonical")])
+
+    # -- logging helpers ---------------------------------------------------------------------
+    def _tensorboard(self):
+        for logger in self.loggers:
+            exp = getattr(logger, "experiment", None)
+            if exp is not None and hasattr(exp, "add_mesh"):
+                return exp
+        return None
+
+    def _log_mesh(self, tag: str, v: np.ndarray, f: np.ndarray) -> None:
+        tb = self._tensorboard()
+        if tb is None:
+            return
+        dv, df = cluster_decimate(v, f, self.hparams.validation["max_logged_faces"])
+        tb.add_mesh(tag, vertices=torch.as_tensor(dv[None], dtype=torch.float32),
+                    faces=torch.as_tensor(df[None].astype(np.int32)),
+                    global_step=self.global_step)  # fmt: skip
+
+    def _log_render(self, tag: str, meshes: list[tuple]) -> None:
+        from phrit.render import draw_mesh, plt
+
+        if self.trainer.sanity_checking:
+            return
+        fig, axes = plt.subplots(1, len(meshes), figsize=(2.6 * len(meshes), 2.6), squeeze=False)
+        for ax, (v, f, title) in zip(axes[0], meshes, strict=True):
+            dv, df = cluster_decimate(v, f, 40_000)
+            draw_mesh(ax, dv, df, view_dir=(0.0, 0.0, 1.0), title=title)
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=100)
+        plt.close(fig)
+        png = buf.getvalue()
+        if self.trainer.log_dir is not None:
+            out = Path(self.trainer.log_dir) / "renders"
+            out.mkdir(parents=True, exist_ok=True)
+            name = tag.replace("/", "_")
+            (out / f"{name}_step{self.global_step:06d}.png").write_bytes(png)
+        tb = self._tensorboard()
+        if tb is not None:
+            from PIL import Image
+
+            img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
+            tb.add_image(tag, img, global_step=self.global_step, dataformats="HWC")
+
+    def _log_hand(self, tag: str, v: np.ndarray, f: np.ndarray, scan) -> None:
+        if self.trainer.sanity_checking:
+            return
+        self._log_mesh(tag, v, f)
+        self._log_render(tag + "_render", [(v, f, "PHRIT"), (scan.vertices, scan.faces, "scan")])
+
+    # -- test --------------------------------------------------------------------------------
+    def on_test_epoch_start(self) -> None:
+        self._test_layer = HandModel.from_network(
+            self.network, resolution=self.hparams.evaluation["resolution"]
+        )
+        self._test_rows = []
+
+    def test_step(self, batch, batch_idx, dataloader_idx: int = 0):
+        dm = self.trainer.datamodule
+        split = dm.test_splits[dataloader_idx]
+        dataset = dm.test_sets[split]
+        e = self.hparams.evaluation
+        if split == "train":
+            gamma = self.network.shape_codes(batch["identity"]).detach()
+        else:
+            gamma, _ = fit_shape_codes(self.network, batch["keypoints"], batch["surface_points"],
+                                       batch["surface_parts"], steps=e["fit_steps"],
+                                       lr=e["fit_lr"], regu_weight=e["fit_regu"],
+                                       cap=self.hparams.sampling["cap"])  # fmt: skip
+        with torch.no_grad():
+            verts = self._test_layer(batch["keypoints"], gamma).vertices.cpu().numpy()
+        faces = self._test_layer.faces().cpu().numpy()
+        lbs_faces = np.asarray(dataset.model.f)
+        for b in range(verts.shape[0]):
+            i = int(batch["index"][b])
+            scan = dataset.scans[i]
+            row = {"split": split, "scan": dataset.records[i].scan_path.name}
+            for method, (v, f) in {
+                "phrit": (verts[b], faces),
+                "lbs": (dataset.registrations[i], lbs_faces),
+            }.items():
+                m = pointcloud_metrics(v, f, scan.vertices, scan.faces)
+                row.update({f"{method}/{k}": float(m[k]) for k in METRIC_KEYS})
+                for k in METRIC_KEYS:
+                    self.log(f"test/{split}/{method}/{k}", m[k], batch_size=1,
+                             add_dataloader_idx=False)  # fmt: skip
+            self._test_rows.append(row)
+
+    def on_test_epoch_end(self) -> None:
+        summary = summarise_rows(self._test_rows)
+        self.test_summary = summary
+        if self.trainer.log_dir is None or not self.trainer.is_global_zero:
+            return
+        out = Path(self.trainer.log_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "test_metrics.json").write_text(
+            json.dumps({"summary": summary, "scans": self._test_rows}, indent=2)
+        )
+        (out / "test_metrics.md").write_text(metrics_table(summary))
+
+
+def summarise_rows(rows: list[dict]) -> dict:
+    """Mean of every metric per split and method: ``{split: {method: {metric: mm}}}``."""
+    out: dict = {}
+    for split in sorted({r["split"] for r in rows}):
+        sel = [r for r in rows if r["split"] == split]
+        out[split] = {"num_scans": len(sel)}
+        for method in ("phrit", "lbs"):
+            out[split][method] = {
+                k: float(np.mean([r[f"{method}/{k}"] for r in sel])) for k in METRIC_KEYS
+            }
+    return out
+
+
+def metrics_table(summary: dict) -> str:
+    """Markdown: one row per (split, method), the paper's V2V / V2S columns in mm."""
+    head = ("| split | method | V2V recon→scan | V2S recon→scan | V2V scan→recon | "
+            "V2S scan→recon |\n|---|---|---|---|---|---|\n")  # fmt: skip
+    names = {"phrit": "PHRIT", "lbs": "LBS (fitted MANO-format model)"}
+    lines = []
+    for split, block in summary.items():
+        for method in ("phrit", "lbs"):
+            m = block[method]
+            lines.append(
+                f"| {split} ({block['num_scans']} scans) | {names[method]} | "
+                f"{m['v2v_recon_to_scan_mm']:.3f} | {m['v2s_recon_to_scan_mm']:.3f} | "
+                f"{m['v2v_scan_to_recon_mm']:.3f} | {m['v2s_scan_to_recon_mm']:.3f} |"
+            )
+    return head + "\n".join(lines) + "\n"

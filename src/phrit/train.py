@@ -1,0 +1,68 @@
+"""``python -m phrit.train`` / ``make train EXP=mano``: train a hand model from the Hydra config.
+
+Thin, in the lightning-hydra-template style: everything is instantiated from ``conf/train.yaml``
+and its groups (``data``, ``task``, ``trainer``, ``logger``, ``callbacks``, ``exp``, ``ablation``);
+``trainer.fit`` (resumable with ``ckpt_path=``), then, with ``test=true``, ``trainer.test`` on the
+final weights. Returns the value of ``optimized_metric`` for a Hydra sweeper.
+Output paths come from ``${hydra:runtime.output_dir}``, never the current directory.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import hydra
+import lightning as L
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+
+def _metric_value(v):
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return None
+
+
+def build_task(task_cfg: DictConfig) -> L.LightningModule:
+    """The task from its config, with plain containers as arguments (not instantiated
+    recursively: nested ``_target_`` entries, e.g. the correspondence builder, stay configs
+    that the task instantiates itself, and the saved hyper-parameters load with
+    ``torch.load(weights_only=True)``)."""
+    kwargs = OmegaConf.to_container(task_cfg, resolve=True)
+    cls = hydra.utils.get_class(kwargs.pop("_target_"))
+    return cls(**kwargs)
+
+
+def train(cfg: DictConfig) -> dict:
+    """Fit (and test) per ``cfg``; returns ``{"metrics": {...}, "log_dir": str}``."""
+    L.seed_everything(cfg.seed, workers=True)
+    datamodule = instantiate(cfg.data)
+    task = build_task(cfg.task)
+    loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values() if c is not None]
+    callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
+    trainer: L.Trainer = instantiate(cfg.trainer, logger=loggers or False, callbacks=callbacks)
+    if trainer.is_global_zero and trainer.log_dir is not None:
+        Path(trainer.log_dir).mkdir(parents=True, exist_ok=True)
+        OmegaConf.save(cfg, Path(trainer.log_dir) / "config.yaml", resolve=True)
+    trainer.fit(task, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+    metrics = {k: _metric_value(v) for k, v in trainer.callback_metrics.items()}
+    if cfg.get("test"):
+        trainer.test(task, datamodule=datamodule)
+        metrics.update({k: _metric_value(v) for k, v in trainer.callback_metrics.items()})
+    result = {"metrics": metrics, "log_dir": trainer.log_dir}
+    if trainer.is_global_zero and trainer.log_dir is not None:
+        (Path(trainer.log_dir) / "metrics.json").write_text(json.dumps(result, indent=2))
+    return result
+
+
+@hydra.main(version_base="1.3", config_path="../../conf", config_name="train")
+def main(cfg: DictConfig) -> float | None:
+    result = train(cfg)
+    name = cfg.get("optimized_metric")
+    return result["metrics"].get(name) if name else None
+
+
+if __name__ == "__main__":
+    main()

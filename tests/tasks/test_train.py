@@ -1,0 +1,120 @@
+"""`make train` end to end on the tiny world, the configs (ablations, trainers), resume, DDP."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from phrit.train import build_task, train
+from tests.conftest import CONF_DIR, compose_train
+
+TERMS = ("sdf", "normal", "cycle", "mano", "regu", "off_surface", "igr")
+
+
+def _events(log_dir: str) -> EventAccumulator:
+    ea = EventAccumulator(log_dir, size_guidance={"scalars": 0, "images": 0, "tensors": 0})
+    ea.Reload()
+    return ea
+
+
+def test_training_logs_checkpoints_and_test_metrics(trained_run):
+    log_dir = Path(trained_run["log_dir"])
+    assert (log_dir / "checkpoints" / "last.ckpt").is_file()
+    ea = _events(str(log_dir))
+    scalars = set(ea.Tags()["scalars"])
+    for term in (*TERMS, "loss"):
+        assert f"train/{term}" in scalars and f"val/{term}" in scalars, term
+    assert "lr-Adam" in scalars
+    assert {"val/v2s_scan_to_recon_mm", "val/v2s_recon_to_scan_mm"} <= scalars
+    assert "val/hand_0_render" in ea.Tags()["images"]
+    assert "val/canonical_render" in ea.Tags()["images"]
+    # meshes are stored by the mesh plugin as tensors (vertices / faces)
+    tensors = set(ea.Tags()["tensors"])
+    assert any(t.startswith("val/canonical_mesh") for t in tensors)
+    assert any(t.startswith("val/hand_0") for t in tensors)
+    assert list((log_dir / "renders").glob("val_hand_0_render_step*.png"))
+
+    result = json.loads((log_dir / "test_metrics.json").read_text())
+    assert set(result["summary"]) == {"train", "test"}
+    for split, block in result["summary"].items():
+        for method in ("phrit", "lbs"):
+            assert all(v >= 0 for v in block[method].values()), (split, method)
+    # the LBS row is the registration itself: far below a 4-step PHRIT
+    train_block = result["summary"]["train"]
+    assert train_block["lbs"]["v2s_scan_to_recon_mm"] < train_block["phrit"]["v2s_scan_to_recon_mm"]
+    assert "| train (" in (log_dir / "test_metrics.md").read_text()
+
+
+def test_learning_rate_halves_at_the_milestones(trained_run):
+    ea = _events(trained_run["log_dir"])
+    lrs = [e.value for e in ea.Scalars("lr-Adam")]
+    # 4 steps, milestones at 25 % and 50 %: lr 5e-4 -> 2.5e-4 -> 1.25e-4
+    assert lrs[0] == pytest.approx(5e-4)
+    assert lrs[-1] == pytest.approx(1.25e-4)
+
+
+def test_resume_from_last_checkpoint(trained_run, tiny_world, tmp_path):
+    ckpt = Path(trained_run["log_dir"]) / "checkpoints" / "last.ckpt"
+    cfg = compose_train(tiny_world, tmp_path, [f"ckpt_path={ckpt}", "trainer.max_steps=6",
+                                                "test=false"])  # fmt: skip
+    train(cfg)
+    state = torch.load(tmp_path / "checkpoints" / "last.ckpt", weights_only=True)
+    assert state["global_step"] == 6
+
+
+def _compose(overrides):
+    with initialize_config_dir(version_base="1.3", config_dir=CONF_DIR):
+        return compose(config_name="train", overrides=overrides)
+
+
+def test_ablations_are_configs():
+    full = _compose(["exp=mano"])
+    assert full.tag == "full" and full.task.weights.normal == 1.0
+    no_enorm = _compose(["exp=mano", "ablation=no_enorm"])
+    assert no_enorm.tag == "no_enorm" and no_enorm.task.weights.normal == 0.0
+    assert no_enorm.task.weights.sdf == full.task.weights.sdf
+    no_skip = _compose(["exp=mano", "ablation=no_skip"])
+    assert no_skip.task.network.deformnet.form == "holistic"
+    plus = _compose(["exp=mano", "ablation=mano_plus"])
+    assert plus.task.correspondence._target_.endswith("barycentric_correspondences")
+    assert plus.task.correspondence.factor == 10
+
+
+def test_no_skip_has_the_same_depth():
+    from phrit.nets import DeformNet
+
+    full = _compose(["exp=mano"]).task.network.deformnet
+    holistic = _compose(["exp=mano", "ablation=no_skip"]).task.network.deformnet
+    a, b = DeformNet(**full), DeformNet(**holistic)
+    assert a.num_linear_layers == b.num_linear_layers == full.stages * full.layers_per_stage
+    assert len(a.stages) == full.stages and len(b.stages) == 1
+
+
+def test_trainer_configs_compose():
+    for name, want in (("cpu", "cpu"), ("gpu", "gpu"), ("ddp", "gpu"), ("ddp_sim", "cpu")):
+        cfg = _compose(["exp=mano", f"trainer={name}"])
+        assert cfg.trainer.accelerator == want
+        assert cfg.trainer.inference_mode is False
+    assert _compose(["trainer=ddp"]).trainer.strategy == "ddp"
+    paper = _compose(["exp=mano_paper"])
+    assert paper.trainer.accelerator == "gpu" and paper.data.batch_size == 32
+    assert paper.task.network.refnet.hidden == 256
+
+
+def test_task_hparams_are_plain_containers(tiny_world, tmp_path):
+    task = build_task(compose_train(tiny_world, tmp_path).task)
+    assert isinstance(task.hparams["correspondence"], dict)
+    assert isinstance(task.hparams["network"]["refnet"]["skip_in"], list)
+
+
+@pytest.mark.slow
+def test_ddp_sim_trains_on_two_cpu_processes(tiny_world, tmp_path):
+    cfg = compose_train(tiny_world, tmp_path, ["trainer=ddp_sim", "test=false",
+                                               "~callbacks.rich_progress_bar"])  # fmt: skip
+    train(cfg)
+    assert (tmp_path / "checkpoints" / "last.ckpt").is_file()

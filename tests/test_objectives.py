@@ -1,0 +1,138 @@
+"""The training objective's plumbing (phrit.objectives) and γ fitting (phrit.fitting)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from phrit.fitting import fit_shape_codes
+from phrit.formats.mano_model import load_mano_model
+from phrit.metrics import closest_points_on_mesh
+from phrit.objectives import (
+    OffSurfacePool,
+    barycentric_correspondences,
+    fit_refnet_to_template,
+    gather_grouped,
+    group_by_part,
+    loss_terms,
+    vertex_correspondences,
+)
+from tests.test_model import _network, _randomise_deformations
+
+
+def test_group_by_part_known_layout():
+    parts = torch.tensor([[0, 2, 2, 1, 2, 0], [1, 1, 1, 1, 1, 1]])
+    index, mask = group_by_part(parts, num_parts=3, cap=2)
+    assert index.shape == mask.shape == (2, 3, 2)
+    assert mask.sum(-1).tolist() == [[2, 1, 2], [0, 2, 0]]
+    for b in range(2):
+        for p in range(3):
+            picked = index[b, p][mask[b, p]]
+            assert (parts[b, picked] == p).all()
+            assert len(set(picked.tolist())) == len(picked)
+    values = torch.arange(12.0).reshape(2, 6, 1)
+    grouped = gather_grouped(values, index)
+    assert grouped.shape == (2, 3, 2, 1)
+    assert torch.equal(grouped[0, 1, 0, 0], values[0, 3, 0])  # part 1's only point
+
+
+def test_group_by_part_rejects_bad_labels():
+    with pytest.raises(ValueError, match="labels"):
+        group_by_part(torch.tensor([[0, 5]]), num_parts=3, cap=2)
+
+
+@pytest.fixture(scope="module")
+def mano(tiny_world):
+    return load_mano_model(tiny_world / "mano" / "MANO_RIGHT.pkl")
+
+
+def test_vertex_correspondences_are_the_vertices(mano):
+    corr = vertex_correspondences(mano.v_template, mano.f, mano.weights)
+    v = torch.as_tensor(mano.v_template, dtype=torch.float32)
+    assert torch.equal(corr.points(v), v)
+    assert torch.equal(corr.parts, torch.as_tensor(mano.weights.argmax(1)))
+
+
+def test_barycentric_correspondences_lie_on_the_mesh(mano):
+    corr = barycentric_correspondences(mano.v_template, mano.f, mano.weights, factor=3)
+    v = torch.as_tensor(mano.v_template, dtype=torch.float64)
+    pts = corr.points(v).numpy()
+    assert pts.shape == (3 * len(v), 3)
+    d, _, _ = closest_points_on_mesh(pts, mano.v_template, mano.f)
+    assert d.max() < 1e-7  # float32 barycentric coordinates
+    assert torch.allclose(corr.bary.sum(1), torch.ones(len(pts)))
+    # a batch of meshes maps point-wise
+    assert corr.points(torch.stack([v, 2 * v])).shape == (2, len(pts), 3)
+
+
+def test_off_surface_pool_domain(tiny_world):
+    net = _network(tiny_world)
+    pool = OffSurfacePool(net, size=4000, domain_radius=0.01)
+    lo, hi = net.canonical_bounds
+    assert ((pool.points >= lo) & (pool.points <= hi)).all()
+    near = ~pool.outside_domain
+    d, _, _ = closest_points_on_mesh(pool.points.double().numpy(), net.template_vertices.double()
+                                     .numpy(), net.template_faces.numpy())  # fmt: skip
+    assert (d[near.numpy()] < 0.0105).all() and (d[~near.numpy()] > 0.0095).all()
+
+
+def test_template_warm_start_puts_the_template_on_the_zero_set(tiny_world):
+    torch.manual_seed(0)
+    net = _network(tiny_world)
+    v = net.template_vertices
+    before = net.refnet(v).abs().mean()
+    history = fit_refnet_to_template(net, steps=60, num_points=512)
+    after = net.refnet(v).abs().mean()
+    assert len(history) == 60 and history[-1] < history[0]
+    assert after < 0.5 * before
+
+
+def test_loss_terms_on_a_batch(tiny_world):
+    from phrit.data.scans import ScanDataModule
+
+    dm = ScanDataModule(str(tiny_world / "scans"), str(tiny_world / "mano" / "MANO_RIGHT.pkl"),
+                        batch_size=2, num_surface=256, num_off_surface=8)  # fmt: skip
+    dm.setup("fit")
+    batch = next(iter(dm.train_dataloader()))
+    net = _network(tiny_world)
+    corr = vertex_correspondences(net.template_vertices, net.template_faces, net.template_weights)
+    pool = OffSurfacePool(net, size=2000)
+    terms = loss_terms(net, batch, corr, pool, cap=32, mano_cap=8, num_off=64)
+    assert set(terms) == {"sdf", "normal", "cycle", "mano", "regu", "off_surface", "igr"}
+    for k, v in terms.items():
+        assert v.ndim == 0 and torch.isfinite(v), k
+    # fresh DeformNets are the identity, and g(g⁻¹(x)) = x exactly
+    assert terms["cycle"] < 1e-6
+    # E_mano of the rigid unposing is the registration's own non-rigid part: non-zero, < 2 cm
+    assert 1e-4 < float(terms["mano"].detach()) * 0.1 < 0.02
+    sum(terms.values()).backward()
+    assert net.inv_deform.stages[0].weights[-1].grad.abs().sum() > 0
+    skipped = loss_terms(net, batch, corr, pool, cap=32, mano_cap=8, num_off=64,
+                         with_normals=False)  # fmt: skip
+    assert "normal" not in skipped
+
+
+def test_fit_shape_codes_recovers_a_code(tiny_world):
+    """Points on the zero set of f through g⁻¹ with a known γ*: fitting from the mean code
+    brings E_SDF down and leaves the network untouched."""
+    torch.manual_seed(0)
+    net = _network(tiny_world)
+    fit_refnet_to_template(net, steps=40, num_points=512)
+    _randomise_deformations(net, scale=0.2)
+    kp = net.canonical_keypoints[None]
+    gamma_true = net.mean_code().detach()[None] + 0.5 * torch.randn(1, 128)
+    # scan points: the deformed template under γ*, by the inference-direction network g
+    from phrit.model import HandModel
+
+    layer = HandModel.from_network(net, resolution=32)
+    with torch.no_grad():
+        verts = layer(kp, gamma_true).vertices
+    parts = layer.skinning_weights.argmax(1)[None]
+    before = [p.detach().clone() for p in net.parameters()]
+    gamma, history = fit_shape_codes(net, kp, verts, parts, steps=60, lr=0.05, regu_weight=0.0)
+    assert history[-1] < 0.7 * history[0]
+    assert gamma.shape == (1, 128)
+    for a, b in zip(before, net.parameters(), strict=True):
+        assert torch.equal(a, b) and b.grad is None
+    assert np.isfinite(history).all()
