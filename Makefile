@@ -38,7 +38,9 @@ train: data/world/world.json
 
 # The paper's ablations (full, no E_norm, no skip connections, E_mano+) as one Hydra multirun;
 # writes ablation.md (test-scan V2V / V2S) in the multirun folder.
-ABLATE_DIR ?= multirun/ablate/$(shell date +%Y-%m-%d_%H-%M-%S)
+ifndef ABLATE_DIR
+ABLATE_DIR := multirun/ablate/$(shell date +%Y-%m-%d_%H-%M-%S)
+endif
 ablate: data/world/world.json
 	$(PY) -m phrit.train -m exp=$(EXP) ablation=full,no_enorm,no_skip,mano_plus \
 	  hydra.sweep.dir=$(ABLATE_DIR) $(ARGS)
@@ -60,6 +62,7 @@ test-slow:
 bench:
 	$(PY) scripts/bench_skeleton.py --batch 1024
 	$(PY) scripts/bench_metrics.py
+	$(PY) scripts/bench_layer.py --resolution 128 --batches 1 64
 
 lint:
 	$(PY) -m ruff check src tests scripts

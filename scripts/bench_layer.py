@@ -2,11 +2,11 @@
 
 Usage: ``python scripts/bench_layer.py [--checkpoint PATH] [--resolution 128]
 [--batches 1 64] [--repeats 10] [--threads N]``. Prints one line per batch size: median forward
-wall time (no grad) of PHRIT (``HandModel``), of the LBS layer (``ManoLayer``) on the world's
-MANO-format model Loop-subdivided to about PHRIT's vertex count, and their ratio, measured in the
-same run. Without ``--checkpoint`` the newest ``outputs/train/**/last.ckpt`` is used, or, when
-there is none, a fresh network warm-started on the template (speed does not depend on training,
-only on the network sizes and the vertex count).
+wall time (no grad) of PHRIT (``HandModel``) and of the LBS layer (``ManoLayer``) with the
+world's MANO-format model carried over to PHRIT's canonical mesh (so both produce exactly the
+same vertices), and their ratio, measured in the same run. Without ``--checkpoint`` the newest
+``outputs/train/**/last.ckpt`` is used, or, when there is none, a fresh network warm-started on
+the template (speed does not depend on training, only on the network sizes and vertex count).
 """
 
 from __future__ import annotations
@@ -24,30 +24,26 @@ from phrit.formats.mano_model import ManoModelData, load_mano_model
 from phrit.mano import ManoLayer
 from phrit.model import HandModel, PhritNetwork, template_keypoints
 from phrit.objectives import fit_refnet_to_template
-from phrit.world.subdivision import loop_subdivision_operator
 
 WORLD = Path("data/world")
 
 
-def subdivided_model(model: ManoModelData, iterations: int) -> ManoModelData:
-    """The LBS model with every per-vertex array Loop-subdivided ``iterations`` times."""
-    if iterations == 0:
-        return model
-    v = model.v_template.shape[0]
-    op, faces = loop_subdivision_operator(model.f, v, iterations)
-    fine = op.shape[0]
+def lbs_on_mesh(model: ManoModelData, vertices, faces, weights) -> ManoModelData:
+    """The LBS model carried over to another mesh of the same hand (PHRIT's canonical mesh):
+    skinning weights given, blend shapes and the joint regressor from the nearest template
+    vertex. Only for timing: it has exactly the other mesh's vertex count."""
+    from scipy.spatial import cKDTree
 
-    def up(a):
-        return np.asarray(op @ a.reshape(v, -1)).reshape(fine, *a.shape[1:])
-
-    w = np.clip(up(model.weights), 0, None)
-    j_reg = sp.hstack([model.J_regressor, sp.csc_matrix((16, fine - v))]).tocsc()
-    w = w / w.sum(1, keepdims=True)
-    return ManoModelData(v_template=up(model.v_template), f=faces, weights=w,
+    vertices = np.asarray(vertices, dtype=np.float64)
+    _, nearest = cKDTree(vertices).query(model.v_template)  # template vertex -> mesh vertex
+    _, source = cKDTree(model.v_template).query(vertices)  # mesh vertex -> template vertex
+    reg = model.J_regressor.tocoo()
+    j_reg = sp.csc_matrix((reg.data, (reg.row, nearest[reg.col])), shape=(16, len(vertices)))
+    return ManoModelData(v_template=vertices, f=np.asarray(faces), weights=np.asarray(weights),
                          J_regressor=j_reg, kintree_table=model.kintree_table,
-                         shapedirs=up(model.shapedirs), posedirs=up(model.posedirs),
+                         shapedirs=model.shapedirs[source], posedirs=model.posedirs[source],
                          hands_components=model.hands_components, hands_mean=model.hands_mean,
-                         J=model.J, tip_vertex_ids=model.tip_vertex_ids)  # fmt: skip
+                         J=model.J, tip_vertex_ids=nearest[model.tip_vertex_ids])  # fmt: skip
 
 
 def median_time(fn, repeats: int) -> float:
@@ -90,13 +86,16 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     model = load_mano_model(WORLD / "mano" / "MANO_RIGHT.pkl")
     layer, source = phrit_layer(args.checkpoint, args.resolution, model)
-    v_phrit = layer.num_vertices
-    its = int(np.argmin([abs(model.v_template.shape[0] * 4**i - v_phrit) for i in range(4)]))
-    lbs = ManoLayer(subdivided_model(model, its))
-    v_lbs = lbs.v_template.shape[0] if hasattr(lbs, "v_template") else None
-    print(f"PHRIT: {source}, marching cubes {args.resolution}^3 -> {v_phrit} vertices; "
-          f"LBS: MANO-format model x{its} Loop -> {v_lbs} vertices; threads "
-          f"{torch.get_num_threads()}")  # fmt: skip
+    mesh_model = lbs_on_mesh(
+        model,
+        layer.canonical_vertices.numpy(),
+        layer.canonical_faces.numpy(),
+        layer.skinning_weights.numpy(),
+    )
+    lbs = ManoLayer(mesh_model)
+    print(f"PHRIT: {source}; marching cubes {args.resolution}^3 -> {layer.num_vertices} "
+          f"vertices; LBS: the MANO-format model on the same {len(mesh_model.v_template)} "
+          f"vertices; threads {torch.get_num_threads()}")  # fmt: skip
     g = torch.Generator().manual_seed(0)
     for b in args.batches:
         pose = 0.3 * torch.randn(b, 45, generator=g)

@@ -114,7 +114,7 @@ def test_task_hparams_are_plain_containers(tiny_world, tmp_path):
 
 @pytest.mark.slow
 def test_ddp_sim_trains_on_two_cpu_processes(tiny_world, tmp_path):
-    cfg = compose_train(tiny_world, tmp_path, ["trainer=ddp_sim", "test=false",
-                                               "~callbacks.rich_progress_bar"])  # fmt: skip
+    cfg = compose_train(tiny_world, tmp_path, ["trainer=ddp_sim", "test=false"])
     train(cfg)
-    assert (tmp_path / "checkpoints" / "last.ckpt").is_file()
+    state = torch.load(tmp_path / "checkpoints" / "last.ckpt", weights_only=True)
+    assert state["global_step"] == 4
