@@ -30,10 +30,12 @@ data:
 contact-sheet:
 	$(PY) -m phrit.world.contact_sheet world=$(WORLD) $(ARGS)
 
-# Train (then test) a hand model on the world built by `make data` (built first if missing).
+# Train (then test) a hand model on the world built by `make data` (built first if missing,
+# unless ARGS points data.root elsewhere, e.g. at the real MANO scans).
 # Outputs: outputs/train/<name>/<tag>/<time>/ (TensorBoard events, checkpoints/last.ckpt,
 # test_metrics.md). Resume: make train ARGS="ckpt_path=.../checkpoints/last.ckpt"
-train: data/world/world.json
+WORLD_IF_NEEDED = $(if $(findstring data.root=,$(ARGS)),,data/world/world.json)
+train: $(WORLD_IF_NEEDED)
 	$(PY) -m phrit.train exp=$(EXP) $(ARGS)
 
 # The paper's ablations (full, no E_norm, no skip connections, E_mano+) as one Hydra multirun;
@@ -41,7 +43,7 @@ train: data/world/world.json
 ifndef ABLATE_DIR
 ABLATE_DIR := multirun/ablate/$(shell date +%Y-%m-%d_%H-%M-%S)
 endif
-ablate: data/world/world.json
+ablate: $(WORLD_IF_NEEDED)
 	$(PY) -m phrit.train -m exp=$(EXP) ablation=full,no_enorm,no_skip,mano_plus \
 	  hydra.sweep.dir=$(ABLATE_DIR) $(ARGS)
 	$(PY) -m phrit.ablation_table $(ABLATE_DIR)

@@ -12,13 +12,12 @@ the template (speed does not depend on training, only on the network sizes and v
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
 import torch
+from benchtools import median_time
 
 from phrit.formats.mano_model import ManoModelData, load_mano_model
 from phrit.mano import ManoLayer
@@ -44,16 +43,6 @@ def lbs_on_mesh(model: ManoModelData, vertices, faces, weights) -> ManoModelData
                          shapedirs=model.shapedirs[source], posedirs=model.posedirs[source],
                          hands_components=model.hands_components, hands_mean=model.hands_mean,
                          J=model.J, tip_vertex_ids=nearest[model.tip_vertex_ids])  # fmt: skip
-
-
-def median_time(fn, repeats: int) -> float:
-    fn()  # warm-up
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def phrit_layer(checkpoint: str | None, resolution: int, model: ManoModelData) -> tuple:

@@ -7,10 +7,9 @@ Usage: ``python scripts/bench_skeleton.py [--batch 1024] [--repeats 20] [--dtype
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 
 import torch
+from benchtools import median_time
 
 from phrit.conventions import BONE_START, FINGER_KEYPOINTS
 from phrit.skeleton import LEVEL0_FRAME_RULES, skeleton_features
@@ -69,16 +68,6 @@ def plausible_hands(batch: int, dtype: torch.dtype, seed: int = 0) -> torch.Tens
     return kp.to(dtype)
 
 
-def _time(fn, repeats: int) -> float:
-    fn()  # warm-up
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batch", type=int, default=1024)
@@ -102,8 +91,8 @@ def main() -> None:
         f = skeleton_features(x, validate=validate, level0_frames=args.level0_frames)
         (f.local_pose.sum() + f.part_frames.sum() + f.part_lengths.sum()).backward()
 
-    t_f = _time(forward, args.repeats)
-    t_fb = _time(forward_backward, args.repeats)
+    t_f = median_time(forward, args.repeats)
+    t_fb = median_time(forward_backward, args.repeats)
     print(
         f"skeleton_features B={args.batch} {args.dtype} validate={validate} "
         f"level0={args.level0_frames} threads={torch.get_num_threads()}: "

@@ -118,3 +118,13 @@ def test_ddp_sim_trains_on_two_cpu_processes(tiny_world, tmp_path):
     train(cfg)
     state = torch.load(tmp_path / "checkpoints" / "last.ckpt", weights_only=True)
     assert state["global_step"] == 4
+
+
+@pytest.mark.parametrize("launcher, key, value", [("slurm", "gpus_per_node", 1),
+                                                   ("joblib", "n_jobs", 2)])  # fmt: skip
+def test_launcher_configs_compose(launcher, key, value):
+    with initialize_config_dir(version_base="1.3", config_dir=CONF_DIR):
+        cfg = compose(config_name="train", overrides=["exp=mano", f"launcher={launcher}"],
+                      return_hydra_config=True)  # fmt: skip
+    assert cfg.hydra.launcher[key] == value
+    assert "Launcher" in cfg.hydra.launcher._target_
