@@ -108,9 +108,12 @@ def test_loss_terms_on_a_batch(tiny_world):
     assert 1e-4 < float(terms["mano"].detach()) * 0.1 < 0.02
     sum(terms.values()).backward()
     assert net.inv_deform.stages[0].weights[-1].grad.abs().sum() > 0
+    net.zero_grad()
     skipped = loss_terms(net, batch, corr, pool, cap=32, mano_cap=8, num_off=64,
                          with_normals=False)  # fmt: skip
     assert "normal" not in skipped
+    sum(skipped.values()).backward()  # the graph is intact without E_norm
+    assert net.refnet.linears[0].weight.grad.abs().sum() > 0
 
 
 def test_fit_shape_codes_recovers_a_code(tiny_world):

@@ -217,7 +217,11 @@ def loss_terms(
     index, mask = group_by_part(batch["surface_parts"], num_parts, cap)
     pts = gather_grouped(batch["surface_points"], index)  # (B, P, Q, 3)
     nrm = gather_grouped(batch["surface_normals"], index)
-    sdf, grad, y = network.deformed_sdf(pts, frames, cond, create_graph=with_normals)
+    if with_normals:
+        sdf, grad, y = network.deformed_sdf(pts, frames, cond, create_graph=True)
+    else:
+        xc, y = network.to_canonical(pts, frames, cond)
+        sdf = network.refnet(xc)
     terms = {"sdf": sdf_loss(sdf, mask) / length_unit}
     if with_normals:
         terms["normal"] = normal_loss(grad, nrm, mask)

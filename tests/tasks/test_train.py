@@ -128,3 +128,12 @@ def test_launcher_configs_compose(launcher, key, value):
                       return_hydra_config=True)  # fmt: skip
     assert cfg.hydra.launcher[key] == value
     assert "Launcher" in cfg.hydra.launcher._target_
+
+
+@pytest.mark.parametrize("ablation", ["no_enorm", "no_skip", "mano_plus"])
+def test_every_ablation_trains(ablation, tiny_world, tmp_path):
+    cfg = compose_train(tiny_world, tmp_path, [f"ablation={ablation}", "trainer.max_steps=2",
+                                               "test=false"])  # fmt: skip
+    result = train(cfg)
+    assert result["metrics"]["train/loss"] > 0
+    assert (tmp_path / "checkpoints" / "last.ckpt").is_file()
