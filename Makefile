@@ -12,7 +12,7 @@ ARGS   ?=
 # Experiment of `make train` (conf/exp/<EXP>.yaml), e.g. make train EXP=mano ARGS="trainer=gpu"
 EXP    ?= mano
 
-.PHONY: install data contact-sheet train ablate tensorboard test test-slow lint bench clean-data
+.PHONY: install data contact-sheet train ablate tensorboard test test-slow lint bench bench-yt3d clean-data
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -65,6 +65,23 @@ bench:
 	$(PY) scripts/bench_skeleton.py --batch 1024
 	$(PY) scripts/bench_metrics.py
 	$(PY) scripts/bench_layer.py --resolution 128 --batches 1 64
+
+# The skeleton-driven benchmark (paper §4, YT3D table) on the world's test sequences: trains
+# whatever is missing under $(YT3D_DIR) (PHRIT = exp=mano, NASA, HALO, HALO from keypoints; each
+# run's metrics.json marks it finished), then scores every method with the same metric code:
+# $(YT3D_DIR)/eval/yt3d_table.md, yt3d_metrics.json, yt3d_figure.png. About an hour on 2 CPU
+# cores. Retrain one method by deleting its folder. GPU sizes: YT3D_ARGS="trainer=gpu ...".
+YT3D_DIR  ?= outputs/bench-yt3d
+YT3D_ARGS ?=
+YT3D_RUNS := $(foreach m,phrit nasa halo halo_kp,$(YT3D_DIR)/$(m)/metrics.json)
+$(YT3D_DIR)/phrit/metrics.json: | data/world/world.json
+	$(PY) -m phrit.train exp=mano hydra.run.dir=$(YT3D_DIR)/phrit $(YT3D_ARGS)
+$(YT3D_DIR)/%/metrics.json: | data/world/world.json
+	$(PY) -m phrit.train exp=$* hydra.run.dir=$(YT3D_DIR)/$* $(YT3D_ARGS)
+bench-yt3d: $(YT3D_RUNS)
+	$(PY) -m phrit.evaluate exp=yt3d bench_dir=$(abspath $(YT3D_DIR)) \
+	  hydra.run.dir=$(YT3D_DIR)/eval $(ARGS)
+	cat $(YT3D_DIR)/eval/yt3d_table.md
 
 lint:
 	$(PY) -m ruff check src tests scripts

@@ -108,3 +108,53 @@ def trained_run(tiny_world, tmp_path_factory) -> dict:
 
     out = tmp_path_factory.mktemp("train")
     return train(compose_train(tiny_world, out))
+
+
+#: A few-second NASA / HALO training on the tiny world (its scans have holes, so occupancy is
+#: labelled against the registrations).
+def tiny_occupancy_overrides(world: Path, out_dir: Path, exp: str) -> list[str]:
+    return [
+        f"exp={exp}",
+        f"data.root={world / 'scans'}",
+        f"data.model_path={world / 'mano' / 'MANO_RIGHT.pkl'}",
+        "data.batch_size=2",
+        "data.num_val=1",
+        "data.num_points=128",
+        "data.pool_size=1024",
+        "data.label_mesh=registration",
+        "task.network.hidden=32",
+        "task.network.layers=3",
+        "task.optimizer.lr=1e-2",
+        "trainer.max_steps=80",
+        "trainer.check_val_every_n_epoch=10",
+        "trainer.log_every_n_steps=1",
+        "~callbacks.rich_progress_bar",
+        f"hydra.run.dir={out_dir}",
+    ]
+
+
+def compose_config(config_name: str, overrides: list[str], out_dir: Path):
+    """Any top-level config with ``${hydra:...}`` resolvable (as under @hydra.main)."""
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf import open_dict
+
+    with initialize_config_dir(version_base="1.3", config_dir=CONF_DIR):
+        cfg = compose(config_name=config_name, overrides=overrides, return_hydra_config=True)
+    cfg.hydra.runtime.output_dir = str(out_dir)
+    HydraConfig.instance().set_config(cfg)
+    with open_dict(cfg):
+        del cfg.hydra
+    return cfg
+
+
+@pytest.fixture(scope="session")
+def bench_dir(tiny_world, trained_run, tmp_path_factory) -> Path:
+    """``make bench-yt3d``'s layout, tiny: <dir>/{phrit,nasa,halo,halo_kp} trained runs."""
+    from phrit.train import train
+
+    root = tmp_path_factory.mktemp("bench")
+    (root / "phrit").symlink_to(Path(trained_run["log_dir"]).resolve(), target_is_directory=True)
+    for exp in ("nasa", "halo", "halo_kp"):
+        out = root / exp
+        train(compose_config("train", tiny_occupancy_overrides(tiny_world, out, exp), out))
+    return root

@@ -571,3 +571,34 @@ def test_fit_errors_name_the_input(layer64):
         fit_to_vertices(layer64, torch.zeros(1, nv, 3), init={"pose": torch.zeros(1, 45)})
     with pytest.raises(ValueError, match=r"target_points: expected shape \(B, N, 3\)"):
         fit_to_points(layer64, torch.zeros(10, 3))
+
+
+# --- joint frames (the bone transformations of NASA / HALO) --------------------------------
+def test_joint_frames_are_rigid_and_sit_on_the_posed_joints(model, layer64):
+    p = rand_params(3, seed=5)
+    out = layer64(**p)
+    frames = layer64.joint_frames(out.full_pose, p["betas"], p["transl"])
+    assert frames.shape == (3, 16, 4, 4)
+    rot = frames[..., :3, :3]
+    eye = torch.eye(3, dtype=torch.float64).expand_as(rot)
+    assert torch.allclose(rot @ rot.transpose(-1, -2), eye, atol=1e-12)
+    assert torch.allclose(torch.linalg.det(rot), torch.ones(3, 16, dtype=torch.float64))
+    assert torch.allclose(frames[..., :3, 3], out.joints, atol=1e-12)
+    assert torch.equal(frames[..., 3, :], torch.tensor([0, 0, 0, 1.0]).double().expand(3, 16, 4))
+
+
+def test_joint_frames_of_one_rotated_joint_rotate_its_subtree(model):
+    """Rotating index1 (joint 1) by R gives joints 1-3 the rotation R, every other joint I, and
+    frame 1 maps the rest neighbourhood of J_1 onto the posed one."""
+    layer = ManoLayer(model, flat_hand_mean=True, dtype=torch.float64)
+    pose = torch.zeros(1, 48, dtype=torch.float64)
+    pose[0, 3:6] = torch.tensor([0.2, 0.1, 1.0])
+    frames = layer.joint_frames(pose)[0]
+    rot = axis_angle_to_matrix(pose[0, 3:6])
+    for k in range(16):
+        want = rot if k in (1, 2, 3) else torch.eye(3, dtype=torch.float64)
+        assert torch.allclose(frames[k, :3, :3], want, atol=1e-14), k
+    j = torch.as_tensor(model.J_regressor @ model.v_template)
+    # joint 2 in joint 1's frame: rest offset J_2 - J_1, mapped by frame 1 onto the posed J_2
+    posed_j2 = frames[1, :3, :3] @ (j[2] - j[1]) + frames[1, :3, 3]
+    assert torch.allclose(posed_j2, frames[2, :3, 3], atol=1e-14)

@@ -9,7 +9,9 @@ import trimesh
 
 from phrit.mesh import (
     barycentric_coordinates,
+    close_holes,
     extract_mesh,
+    extract_mesh_mise,
     largest_component,
     signed_volume,
     sparse_weights,
@@ -204,3 +206,65 @@ def test_inward_winding_from_marching_cubes_is_flipped(monkeypatch):
     monkeypatch.setattr(mesh_mod.measure, "marching_cubes", inward)
     v, f = extract_mesh(sphere_sdf(), LO, HI, 24)
     assert signed_volume(v, f) == pytest.approx(4 / 3 * np.pi * R**3, rel=0.1)
+
+
+# --- coarse-to-fine extraction and hole capping ---------------------------------------------
+def test_mise_gives_the_dense_mesh_with_fewer_evaluations(sphere_mesh):
+    calls = []
+
+    def counted(p):
+        calls.append(p.shape[0])
+        return sphere_sdf()(p)
+
+    stats = {}
+    v, f = extract_mesh_mise(counted, LO, HI, 45, initial_resolution=12, stats=stats)
+    dense_v, dense_f = extract_mesh(sphere_sdf(), LO, HI, 45)
+    np.testing.assert_allclose(v, dense_v, atol=1e-7)
+    np.testing.assert_array_equal(f, dense_f)
+    assert stats == {"evaluations": sum(calls), "resolution": 45}
+    assert sum(calls) < 0.6 * 45**3
+
+
+def test_mise_rejects_a_resolution_off_the_refinement_ladder():
+    with pytest.raises(ValueError, match=r"resolution - 1 \(47\) must be initial_resolution - 1"):
+        extract_mesh_mise(sphere_sdf(), LO, HI, 48, initial_resolution=17)
+    with pytest.raises(ValueError, match="resolution"):
+        extract_mesh_mise(sphere_sdf(), LO, HI, 9, initial_resolution=17)
+
+
+def _box_without_top():
+    box = trimesh.creation.box(extents=(1.0, 2.0, 3.0))
+    top = np.flatnonzero(np.isclose(box.face_normals[:, 2], 1.0))
+    assert top.size == 2
+    return box, np.delete(box.faces, top, axis=0)
+
+
+def test_close_holes_caps_an_open_box_back_to_its_volume():
+    box, open_faces = _box_without_top()
+    v, f = close_holes(box.vertices, open_faces)
+    assert v.shape == (9, 3) and f.shape == (14, 3)
+    np.testing.assert_allclose(v[-1], [0.0, 0.0, 1.5])  # the top loop's centroid
+    assert signed_volume(v, f) == pytest.approx(6.0)  # planar loop: the exact volume
+    assert trimesh.Trimesh(v, f, process=False).is_watertight
+
+
+def test_close_holes_leaves_a_closed_mesh_alone(sphere_mesh):
+    v, f = close_holes(*sphere_mesh)
+    np.testing.assert_array_equal(v, sphere_mesh[0])
+    np.testing.assert_array_equal(f, sphere_mesh[1])
+
+
+def test_close_at_bounds_caps_a_surface_cut_by_the_box():
+    """A sphere of radius 0.05 cut by the plane z = 0.03: open without, a watertight capped
+    sphere with, capped within one spacing beyond the box."""
+    lo, hi = np.full(3, -0.08), np.array([0.08, 0.08, 0.03])
+    v, f = extract_mesh(sphere_sdf(), lo, hi, 41)
+    assert not trimesh.Trimesh(v, f, process=False).is_watertight
+    v, f = extract_mesh(sphere_sdf(), lo, hi, 41, close_at_bounds=True)
+    mesh = trimesh.Trimesh(v, f, process=False)
+    assert mesh.is_watertight and signed_volume(v, f) > 0
+    spacing = (hi - lo) / 40
+    assert 0.03 < v[:, 2].max() < 0.03 + spacing[2]  # capped between the box and the pad
+    h = R - 0.03  # the cap removes a spherical cap of height h (analytic volume)
+    cut_volume = 4 / 3 * np.pi * R**3 - np.pi * h**2 * (3 * R - h) / 3
+    assert signed_volume(v, f) == pytest.approx(cut_volume, rel=0.08)

@@ -531,6 +531,29 @@ class ManoLayer(nn.Module):
         full, b, t = self._assemble(self._to_right(given, sign), batch)
         return self._posed(full, b, t, sign)
 
+    def joint_frames(self, pose: Any, betas: Any = None, transl: Any = None) -> Tensor:
+        """The posed joints' rigid frames ``[G_k | G_k.t + transl]`` of a right hand, (B, 16, 4, 4).
+
+        ``G_k`` is the kinematic chain of the module docstring: it maps the shaped rest pose's
+        joint-``k`` neighbourhood, centred on the rest joint ``J_k``, to the posed hand, so
+        ``frames[:, k] @ [x - J_k, 1]`` is the rigid motion of bone ``k`` (no pose correctives)
+        and the translation column is the posed joint (:attr:`ManoOutput.joints`). These are
+        the "ground-truth bone transformations" NASA and HALO are driven by.
+
+        Args:
+            pose: (B, 48) full axis-angle pose (registration form).
+            betas: (B, S') shape coefficients (zero-padded), or None.
+            transl: (B, 3) metres, or None.
+        """
+        given, batch = self._validate(None, None, betas, transl, pose)
+        full, b, t = self._assemble(given, batch)
+        parts = self._lbs_parts(full, b)
+        frames = torch.zeros(batch, NUM_MANO_JOINTS, 4, 4, dtype=self.dtype, device=full.device)
+        frames[:, :, :3, :3] = parts["g_rot"]
+        frames[:, :, :3, 3] = parts["g_t"] + t[:, None]
+        frames[:, :, 3, 3] = 1.0
+        return frames
+
     def _posed(
         self, full: Tensor, betas: Tensor, transl: Tensor, sign: Tensor | None, parts=None
     ) -> ManoOutput:

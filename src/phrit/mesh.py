@@ -20,8 +20,11 @@ Conventions and the choices made where SPEC and the paper leave one:
   evaluated in chunks of ``chunk`` points under ``torch.no_grad()``; the grid coordinates of a
   chunk are made from its flat indices, so the full (R³, 3) coordinate array never exists.
 * **Sign**: SDF < 0 inside, > 0 outside (SPEC). The surface is the ``level`` set.
-  The SDF must be > ``level`` on the box's boundary for the mesh to be closed (a surface cut by
-  the box is returned open, no padding is added).
+  The SDF must be > ``level`` on the box's boundary for the mesh to be closed: a surface cut by
+  the box is returned open, unless ``close_at_bounds=True``, which surrounds the sampled grid
+  with one layer of "outside" samples (value ``max(SDF max, level) + 1``, one spacing beyond the
+  box) so that the cut is capped there and the mesh is always watertight (PHRIT's canonical
+  mesh uses it).
 * **Orientation**: faces are counter-clockwise seen from outside, i.e. the signed volume
   ``Σ a·(b×c)/6`` of the kept component is positive; the winding is flipped if it is not
   (scikit-image's winding depends on ``gradient_direction`` and the sign convention, so it is
@@ -59,6 +62,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from skimage import measure
@@ -70,8 +74,10 @@ from phrit.metrics import closest_points_on_mesh
 
 __all__ = [
     "barycentric_coordinates",
+    "close_holes",
     "cluster_decimate",
     "extract_mesh",
+    "extract_mesh_mise",
     "largest_component",
     "signed_volume",
     "sparse_weights",
@@ -179,6 +185,7 @@ def extract_mesh(
     level: float = 0.0,
     device: str | torch.device = "cpu",
     dtype: torch.dtype = torch.float32,
+    close_at_bounds: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Marching-cubes mesh of the ``level`` set of an SDF (SDF < level inside).
 
@@ -190,6 +197,7 @@ def extract_mesh(
         chunk: points per ``sdf_fn`` call.
         level: the iso-value.
         device, dtype: of the query points.
+        close_at_bounds: cap a surface cut by the box (module docstring), so the mesh is closed.
 
     Returns:
         vertices (V, 3) float64 in world coordinates and faces (F, 3) int64 of the largest
@@ -209,11 +217,19 @@ def extract_mesh(
         raise ValueError(f"sdf_fn: expected a callable, got {type(sdf_fn).__name__}")
     spacing = (hi - lo) / (res - 1)
     grid = _evaluate_grid(sdf_fn, lo, spacing, res, chunk, device, dtype)
+    if close_at_bounds:
+        grid = np.pad(grid, 1, constant_values=max(float(grid.max()), level) + 1.0)
+        lo, hi = lo - spacing, hi + spacing
+    return _mesh_from_grid(grid, lo, hi, spacing, level)
+
+
+def _mesh_from_grid(grid, lo, hi, spacing, level) -> tuple[np.ndarray, np.ndarray]:
+    """Marching cubes of a sampled grid, largest component, outward orientation."""
     g_min, g_max = float(grid.min()), float(grid.max())
     if not (g_min < level < g_max):
         raise ValueError(
             f"extract_mesh: empty level set, the SDF never crosses level {level} in the box "
-            f"[{lo.tolist()}, {hi.tolist()}] at resolution {res} "
+            f"[{lo.tolist()}, {hi.tolist()}] at resolution {grid.shape[0]} "
             f"(SDF min {g_min:.6g}, max {g_max:.6g})"
         )
     verts, faces, _, _ = measure.marching_cubes(grid, level=level, spacing=tuple(spacing))
@@ -228,6 +244,152 @@ def extract_mesh(
     if signed_volume(verts, faces) < 0:
         faces = faces[:, [0, 2, 1]]
     return verts, faces
+
+
+def _evaluate_points(sdf_fn, pts: torch.Tensor, chunk: int) -> np.ndarray:
+    """SDF (M,) float64 at torch points (M, 3), in chunks, with :func:`_evaluate_grid`'s checks."""
+    out = np.empty(pts.shape[0], dtype=np.float64)
+    with torch.no_grad():
+        for s in range(0, pts.shape[0], chunk):
+            e = min(s + chunk, pts.shape[0])
+            val = torch.as_tensor(sdf_fn(pts[s:e]))
+            if val.shape not in ((e - s,), (e - s, 1)):
+                raise ValueError(
+                    f"sdf_fn: expected {e - s} values of shape ({e - s},) or ({e - s}, 1) for "
+                    f"a chunk of points ({e - s}, 3), got shape {tuple(val.shape)}"
+                )
+            val = val.detach().to("cpu", torch.float64).reshape(-1).numpy()
+            if not np.isfinite(val).all():
+                bad = pts[s:e][torch.as_tensor(~np.isfinite(val))][0].cpu().tolist()
+                raise ValueError(f"sdf_fn: non-finite value at point {bad}")
+            out[s:e] = val
+    return out
+
+
+def extract_mesh_mise(
+    sdf_fn,
+    bounds_min,
+    bounds_max,
+    resolution: int,
+    initial_resolution: int = 33,
+    chunk: int = 65536,
+    level: float = 0.0,
+    device: str | torch.device = "cpu",
+    dtype: torch.dtype = torch.float32,
+    stats: dict | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`extract_mesh` on a coarse-to-fine grid (Occupancy Networks' MISE).
+
+    The field is sampled on an ``initial_resolution``-per-axis grid; then, ``k`` times, the grid
+    is refined ×2 per axis (``R -> 2 (R - 1) + 1``): values are trilinearly interpolated from the
+    coarser grid, and recomputed exactly at every new sample that touches an *active* coarse
+    cell -- one whose corners straddle ``level``, dilated by one cell. Marching cubes runs on the
+    final grid. Far from the surface the interpolated values keep their sign, so the mesh equals
+    :func:`extract_mesh`'s at ``resolution`` wherever the coarse grid resolves the shape (a part
+    thinner than a coarse cell can be missed).
+
+    Args:
+        resolution: final samples per axis ``R``; ``R - 1`` must be ``(initial_resolution - 1)``
+            times a power of two.
+        stats: if given, receives ``{"evaluations": number of sdf_fn points, "resolution": R}``.
+        Others as :func:`extract_mesh`.
+
+    Returns:
+        vertices (V, 3) float64 and faces (F, 3) int64 (largest component, outward).
+    """
+    lo, hi = _vec3(bounds_min, "bounds_min"), _vec3(bounds_max, "bounds_max")
+    if (hi <= lo).any():
+        raise ValueError(
+            f"bounds_max must exceed bounds_min on every axis, got {lo.tolist()} and {hi.tolist()}"
+        )
+    res0 = _int_at_least(initial_resolution, 2, "initial_resolution")
+    res = _int_at_least(resolution, res0, "resolution")
+    ratio = (res - 1) / (res0 - 1)
+    levels = int(round(np.log2(ratio))) if ratio >= 1 else -1
+    if levels < 0 or (res0 - 1) * 2**levels != res - 1:
+        raise ValueError(
+            f"resolution - 1 ({res - 1}) must be initial_resolution - 1 ({res0 - 1}) times a "
+            "power of two"
+        )
+    chunk = _int_at_least(chunk, 1, "chunk")
+    level = float(level)
+    if not np.isfinite(level):
+        raise ValueError(f"level: expected a finite number, got {level!r}")
+    if not callable(sdf_fn):
+        raise ValueError(f"sdf_fn: expected a callable, got {type(sdf_fn).__name__}")
+    n = res0
+    spacing = (hi - lo) / (n - 1)
+    grid = torch.from_numpy(_evaluate_grid(sdf_fn, lo, spacing, n, chunk, device, dtype))
+    evaluations = n**3
+    lo_t = torch.as_tensor(lo, dtype=dtype, device=device)
+    for _ in range(levels):
+        g = grid[None, None]
+        cell_max = F.max_pool3d(g, 2, stride=1)
+        cell_min = -F.max_pool3d(-g, 2, stride=1)
+        active = ((cell_min <= level) & (cell_max >= level)).to(g.dtype)
+        active = F.max_pool3d(active, 3, stride=1, padding=1)  # dilate by one cell
+        n = 2 * (n - 1) + 1
+        fine = F.interpolate(g, size=(n, n, n), mode="trilinear", align_corners=True)[0, 0]
+        cells = active
+        for dim in (2, 3, 4):
+            cells = cells.repeat_interleave(2, dim=dim)
+        touch = F.max_pool3d(cells, 2, stride=1, padding=1)[0, 0] > 0  # (n, n, n) samples
+        idx = touch.nonzero()
+        spacing = (hi - lo) / (n - 1)
+        pts = lo_t + idx.to(device=device, dtype=dtype) * torch.as_tensor(
+            spacing, dtype=dtype, device=device
+        )
+        fine[touch] = torch.from_numpy(_evaluate_points(sdf_fn, pts, chunk))
+        grid = fine
+        evaluations += int(idx.shape[0])
+    if stats is not None:
+        stats.update(evaluations=evaluations, resolution=n)
+    return _mesh_from_grid(grid.numpy(), lo, hi, spacing, level)
+
+
+def close_holes(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
+    """Cap every boundary loop of a mesh with a fan around the loop's centroid.
+
+    Real MANO's mesh is open at the wrist; volume metrics (IoU by winding number) need closed
+    meshes. Each boundary loop (edges used by one face) gets one new vertex at its centroid and
+    one triangle per boundary edge, wound consistently with the adjacent faces, so an
+    outward-oriented open mesh becomes an outward-oriented closed one. A closed mesh comes
+    back unchanged. Non-manifold boundaries (a vertex on two loops) raise ``ValueError``.
+
+    Returns:
+        vertices (V + L, 3) float64 and faces (F + E_b, 3) int64 (L loops, E_b boundary edges).
+    """
+    v = _points(vertices, "vertices")
+    f = _faces(faces, v.shape[0], "faces")
+    directed = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    key = directed.min(1) * v.shape[0] + directed.max(1)
+    uniq, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    boundary = directed[counts[inverse] == 1]  # each as oriented in its face
+    if boundary.shape[0] == 0:
+        return v, f
+    nxt = {}
+    for a, b in boundary:
+        if int(a) in nxt:
+            raise ValueError(f"faces: non-manifold boundary at vertex {int(a)}")
+        nxt[int(a)] = int(b)
+    new_v, new_f = [v], [f]
+    count = v.shape[0]
+    while nxt:
+        start = next(iter(nxt))
+        loop = [start]
+        while True:
+            b = nxt.pop(loop[-1], None)
+            if b is None:
+                raise ValueError(f"faces: open boundary chain at vertex {loop[-1]}")
+            if b == start:
+                break
+            loop.append(b)
+        loop_arr = np.array(loop)
+        new_v.append(v[loop_arr].mean(0, keepdims=True))
+        # the face holds edge a->b, so the cap traverses it b->a: (b, a, centre)
+        new_f.append(np.stack([np.roll(loop_arr, -1), loop_arr, np.full(len(loop), count)], 1))
+        count += 1
+    return np.concatenate(new_v), np.concatenate(new_f).astype(np.int64)
 
 
 # --------------------------------------------------------------------------------------------

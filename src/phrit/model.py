@@ -197,10 +197,12 @@ class PhritNetwork(nn.Module):
         return sdf, grad, y
 
     def canonical_mesh(self, resolution: int, chunk: int = 65536) -> tuple[np.ndarray, np.ndarray]:
-        """Marching cubes on ``f`` over the canonical box: vertices (V, 3), faces (F, 3)."""
+        """Marching cubes on ``f`` over the canonical box: vertices (V, 3), faces (F, 3);
+        watertight (a surface the box cuts is capped at the box, ``close_at_bounds``)."""
         lo, hi = self.canonical_bounds.detach().cpu().numpy().astype(np.float64)
         device = self.canonical_bounds.device
-        return extract_mesh(self.refnet, lo, hi, resolution, chunk=chunk, device=device)
+        return extract_mesh(self.refnet, lo, hi, resolution, chunk=chunk, device=device,
+                            close_at_bounds=True)  # fmt: skip
 
 
 @dataclass

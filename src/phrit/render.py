@@ -62,7 +62,8 @@ def draw_mesh(
 
 
 def contact_sheet(panels: list[list[dict]], path, panel_size: float = 2.2, dpi: int = 110) -> None:
-    """Write a grid of meshes to a PNG; ``panels[row][col]`` holds :func:`draw_mesh` kwargs."""
+    """Write a grid of meshes to a PNG; ``panels[row][col]`` holds :func:`draw_mesh` kwargs
+    (a dict without ``vertices`` is drawn as its ``title`` alone)."""
     rows, cols = len(panels), max(len(r) for r in panels)
     fig, axes = plt.subplots(
         rows, cols, figsize=(panel_size * cols, panel_size * rows), squeeze=False
@@ -70,10 +71,12 @@ def contact_sheet(panels: list[list[dict]], path, panel_size: float = 2.2, dpi: 
     for r in range(rows):
         for c in range(cols):
             ax = axes[r][c]
-            if c < len(panels[r]):
+            if c < len(panels[r]) and "vertices" in panels[r][c]:
                 draw_mesh(ax, **panels[r][c])
-            else:
+            else:  # an empty cell, or a panel with only a title (e.g. "no surface")
                 ax.axis("off")
+                if c < len(panels[r]):
+                    ax.set_title(panels[r][c].get("title", ""), fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=dpi)
     plt.close(fig)

@@ -1,0 +1,17 @@
+# Occupancy samples of the same scans PHRIT trains on (phrit.data.occupancy), for the NASA /
+# HALO baselines. Point `data.root` / `data.model_path` at the real MANO scans as for data=scans
+# (open real scans: label_mesh=registration).
+_target_: phrit.data.occupancy.OccupancyDataModule
+root: ${hydra:runtime.cwd}/data/world/scans
+model_path: ${hydra:runtime.cwd}/data/world/mano/MANO_RIGHT.pkl
+batch_size: 8
+num_workers: 0
+num_val: 4
+seed: 0
+num_points: 1024             # labelled points per scan and step
+pool_size: 32768             # labelled once per scan at set-up (winding-number inside test)
+near_fraction: 0.75          # of the pool near the surface (half N(0, near_std), half far_std)
+near_std: 0.005              # metres
+far_std: 0.02                # metres
+box_padding: 0.1             # the rest uniform in the bounding box, padded per side
+label_mesh: scan             # scan (closed scans) | registration

@@ -1,0 +1,49 @@
+# The skeleton-driven benchmark (phrit.tasks.skeleton_recon): every method meshed from the
+# skeleton alone and scored by the same metric code. Disable one with task.methods.<name>=null.
+_target_: phrit.tasks.skeleton_recon.SkeletonReconTask
+output_dir: ${hydra:runtime.output_dir}
+title: Skeleton-driven reconstruction
+methods:
+  nasa:
+    label: NASA
+    inputs: GT bone transformations
+    _target_: phrit.baselines.reconstruct.OccupancyReconstructor
+    checkpoint: ${bench_dir}/nasa/checkpoints/last.ckpt
+    resolution: 129            # final samples per axis (128 cells)
+    initial_resolution: 33     # MISE coarse grid
+    padding: 0.03              # metres around the keypoints' box
+  halo:
+    label: HALO
+    inputs: GT bone transformations
+    _target_: phrit.baselines.reconstruct.OccupancyReconstructor
+    checkpoint: ${bench_dir}/halo/checkpoints/last.ckpt
+    resolution: 129
+    initial_resolution: 33
+    padding: 0.03
+  halo_kp:
+    label: HALO (keypoints)
+    inputs: keypoints
+    _target_: phrit.baselines.reconstruct.OccupancyReconstructor
+    checkpoint: ${bench_dir}/halo_kp/checkpoints/last.ckpt
+    resolution: 129
+    initial_resolution: 33
+    padding: 0.03
+  lbs:
+    label: LBS oracle (fitted MANO-format model)
+    inputs: GT pose and shape
+    _target_: phrit.baselines.reconstruct.LbsOracle
+  phrit:
+    label: PHRIT
+    inputs: keypoints (mean γ)
+    _target_: phrit.baselines.reconstruct.PhritReconstructor
+    checkpoint: ${bench_dir}/phrit/checkpoints/last.ckpt
+    resolution: 128            # canonical mesh, extracted once (cached beside the checkpoint)
+metrics:                       # SPEC §5
+  n_points: 100000
+  n_samples: 100000
+  padding: 0.1
+  seed: 0
+figure:
+  hands: 3
+  columns: [halo_kp, phrit]
+  error_vmax_mm: 5.0
