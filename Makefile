@@ -54,6 +54,9 @@ tensorboard:
 data/world/world.json:
 	$(PY) -m phrit.world.build world=default
 
+data/world-full/world.json:
+	$(PY) -m phrit.world.build world=full
+
 test:
 	$(PY) -m pytest -q
 
@@ -71,15 +74,30 @@ bench:
 # run's metrics.json marks it finished), then scores every method with the same metric code:
 # $(YT3D_DIR)/eval/yt3d_table.md, yt3d_metrics.json, yt3d_figure.png. About an hour on 2 CPU
 # cores. Retrain one method by deleting its folder. GPU sizes: YT3D_ARGS="trainer=gpu ...".
-YT3D_DIR  ?= outputs/bench-yt3d
-YT3D_ARGS ?=
+# YT3D_SCALE=paper: GPU sizes on the full-size world (exp=mano_paper, +size=occupancy_paper).
+YT3D_SCALE ?= cpu
+YT3D_ARGS  ?=
+ifeq ($(YT3D_SCALE),paper)
+YT3D_DIR       ?= outputs/bench-yt3d-paper
+YT3D_WORLD     := data/world-full/world.json
+YT3D_PHRIT_EXP := mano_paper
+YT3D_OCC_ARGS  := +size=occupancy_paper
+YT3D_EVAL_ARGS := data.root=$(CURDIR)/data/world-full/yt3d \
+                  data.model_path=$(CURDIR)/data/world-full/mano/MANO_RIGHT.pkl
+else
+YT3D_DIR       ?= outputs/bench-yt3d
+YT3D_WORLD     := data/world/world.json
+YT3D_PHRIT_EXP := mano
+YT3D_OCC_ARGS  :=
+YT3D_EVAL_ARGS :=
+endif
 YT3D_RUNS := $(foreach m,phrit nasa halo halo_kp,$(YT3D_DIR)/$(m)/metrics.json)
-$(YT3D_DIR)/phrit/metrics.json: | data/world/world.json
-	$(PY) -m phrit.train exp=mano hydra.run.dir=$(YT3D_DIR)/phrit $(YT3D_ARGS)
-$(YT3D_DIR)/%/metrics.json: | data/world/world.json
-	$(PY) -m phrit.train exp=$* hydra.run.dir=$(YT3D_DIR)/$* $(YT3D_ARGS)
+$(YT3D_DIR)/phrit/metrics.json: | $(YT3D_WORLD)
+	$(PY) -m phrit.train exp=$(YT3D_PHRIT_EXP) hydra.run.dir=$(YT3D_DIR)/phrit $(YT3D_ARGS)
+$(YT3D_DIR)/%/metrics.json: | $(YT3D_WORLD)
+	$(PY) -m phrit.train exp=$* $(YT3D_OCC_ARGS) hydra.run.dir=$(YT3D_DIR)/$* $(YT3D_ARGS)
 bench-yt3d: $(YT3D_RUNS)
-	$(PY) -m phrit.evaluate exp=yt3d bench_dir=$(abspath $(YT3D_DIR)) \
+	$(PY) -m phrit.evaluate exp=yt3d bench_dir=$(abspath $(YT3D_DIR)) $(YT3D_EVAL_ARGS) \
 	  hydra.run.dir=$(YT3D_DIR)/eval $(ARGS)
 	cat $(YT3D_DIR)/eval/yt3d_table.md
 

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from phrit.train import build_task, train
@@ -104,6 +105,25 @@ def test_trainer_configs_compose():
     paper = _compose(["exp=mano_paper"])
     assert paper.trainer.accelerator == "gpu" and paper.data.batch_size == 32
     assert paper.task.network.refnet.hidden == 256
+
+
+@pytest.mark.parametrize(
+    ("exp", "frames", "shape_code"),
+    [("nasa", "ground_truth", False), ("halo", "ground_truth", True),
+     ("halo_kp", "keypoints", True)],
+)  # fmt: skip
+def test_baseline_configs_compose_at_cpu_and_paper_scale(exp, frames, shape_code):
+    cpu = _compose([f"exp={exp}"])
+    assert cpu.task._target_ == "phrit.tasks.occupancy.OccupancyTask"
+    assert cpu.data._target_ == "phrit.data.occupancy.OccupancyDataModule"
+    assert (cpu.task.network.frames, cpu.task.network.shape_code) == (frames, shape_code)
+    assert cpu.trainer.accelerator == "cpu" and cpu.trainer.max_steps == 1500
+    assert cpu.test is False  # scored by the skeleton-driven benchmark instead
+    paper = _compose([f"exp={exp}", "+size=occupancy_paper"])
+    assert paper.trainer.accelerator == "gpu" and paper.trainer.max_steps == -1
+    assert paper.data.batch_size == 32 and paper.task.network.hidden == 128
+    assert paper.task.network.frames == frames  # the size keeps the baseline's design
+    assert "world-full" in OmegaConf.to_container(paper.data)["root"]  # unresolved ${hydra:}
 
 
 def test_task_hparams_are_plain_containers(tiny_world, tmp_path):
