@@ -75,8 +75,11 @@ bench:
 # $(YT3D_DIR)/eval/yt3d_table.md, yt3d_metrics.json, yt3d_figure.png. About an hour on 2 CPU
 # cores. Retrain one method by deleting its folder. GPU sizes: YT3D_ARGS="trainer=gpu ...".
 # YT3D_SCALE=paper: GPU sizes on the full-size world (exp=mano_paper, +size=occupancy_paper).
+# YT3D_ARGS: Hydra overrides for every training; YT3D_BASELINE_ARGS: for NASA / HALO only (e.g.
+# data.label_mesh=registration for open real scans); ARGS: for the evaluation.
 YT3D_SCALE ?= cpu
 YT3D_ARGS  ?=
+YT3D_BASELINE_ARGS ?=
 ifeq ($(YT3D_SCALE),paper)
 YT3D_DIR       ?= outputs/bench-yt3d-paper
 YT3D_WORLD     := data/world-full/world.json
@@ -95,7 +98,8 @@ YT3D_RUNS := $(foreach m,phrit nasa halo halo_kp,$(YT3D_DIR)/$(m)/metrics.json)
 $(YT3D_DIR)/phrit/metrics.json: | $(YT3D_WORLD)
 	$(PY) -m phrit.train exp=$(YT3D_PHRIT_EXP) hydra.run.dir=$(YT3D_DIR)/phrit $(YT3D_ARGS)
 $(YT3D_DIR)/%/metrics.json: | $(YT3D_WORLD)
-	$(PY) -m phrit.train exp=$* $(YT3D_OCC_ARGS) hydra.run.dir=$(YT3D_DIR)/$* $(YT3D_ARGS)
+	$(PY) -m phrit.train exp=$* $(YT3D_OCC_ARGS) hydra.run.dir=$(YT3D_DIR)/$* $(YT3D_ARGS) \
+	  $(YT3D_BASELINE_ARGS)
 bench-yt3d: $(YT3D_RUNS)
 	$(PY) -m phrit.evaluate exp=yt3d bench_dir=$(abspath $(YT3D_DIR)) $(YT3D_EVAL_ARGS) \
 	  hydra.run.dir=$(YT3D_DIR)/eval $(ARGS)

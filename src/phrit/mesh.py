@@ -149,6 +149,22 @@ def largest_component(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
     return v[used], remap[keep_faces].astype(np.int64)
 
 
+def _evaluate_chunk(sdf_fn, pts: torch.Tensor) -> np.ndarray:
+    """``sdf_fn`` at torch points (n, 3) -> (n,) float64, checked for shape and finiteness."""
+    n = pts.shape[0]
+    val = torch.as_tensor(sdf_fn(pts))
+    if val.shape not in ((n,), (n, 1)):
+        raise ValueError(
+            f"sdf_fn: expected {n} values of shape ({n},) or ({n}, 1) for a chunk of points "
+            f"({n}, 3), got shape {tuple(val.shape)}"
+        )
+    val = val.detach().to("cpu", torch.float64).reshape(-1).numpy()
+    if not np.isfinite(val).all():
+        bad = pts[torch.as_tensor(~np.isfinite(val))][0].cpu().tolist()
+        raise ValueError(f"sdf_fn: non-finite value at point {bad}")
+    return val
+
+
 def _evaluate_grid(sdf_fn, lo, spacing, res, chunk, device, dtype) -> np.ndarray:
     """SDF on the (R, R, R) grid, float64, axis a = coordinate a (``indexing="ij"``)."""
     total = res**3
@@ -160,19 +176,7 @@ def _evaluate_grid(sdf_fn, lo, spacing, res, chunk, device, dtype) -> np.ndarray
             e = min(s + chunk, total)
             flat = torch.arange(s, e, device=device)
             ijk = torch.stack([flat // (res * res), (flat // res) % res, flat % res], dim=1)
-            pts = lo_t + ijk.to(dtype) * sp_t
-            val = sdf_fn(pts)
-            val = torch.as_tensor(val)
-            if val.shape not in ((e - s,), (e - s, 1)):
-                raise ValueError(
-                    f"sdf_fn: expected {e - s} values of shape ({e - s},) or ({e - s}, 1) for "
-                    f"a chunk of points ({e - s}, 3), got shape {tuple(val.shape)}"
-                )
-            val = val.detach().to("cpu", torch.float64).reshape(-1).numpy()
-            if not np.isfinite(val).all():
-                bad = pts[torch.as_tensor(~np.isfinite(val))][0].cpu().tolist()
-                raise ValueError(f"sdf_fn: non-finite value at point {bad}")
-            out[s:e] = val
+            out[s:e] = _evaluate_chunk(sdf_fn, lo_t + ijk.to(dtype) * sp_t)
     return out.reshape(res, res, res)
 
 
@@ -247,22 +251,12 @@ def _mesh_from_grid(grid, lo, hi, spacing, level) -> tuple[np.ndarray, np.ndarra
 
 
 def _evaluate_points(sdf_fn, pts: torch.Tensor, chunk: int) -> np.ndarray:
-    """SDF (M,) float64 at torch points (M, 3), in chunks, with :func:`_evaluate_grid`'s checks."""
+    """SDF (M,) float64 at torch points (M, 3), in chunks of ``chunk``."""
     out = np.empty(pts.shape[0], dtype=np.float64)
     with torch.no_grad():
         for s in range(0, pts.shape[0], chunk):
             e = min(s + chunk, pts.shape[0])
-            val = torch.as_tensor(sdf_fn(pts[s:e]))
-            if val.shape not in ((e - s,), (e - s, 1)):
-                raise ValueError(
-                    f"sdf_fn: expected {e - s} values of shape ({e - s},) or ({e - s}, 1) for "
-                    f"a chunk of points ({e - s}, 3), got shape {tuple(val.shape)}"
-                )
-            val = val.detach().to("cpu", torch.float64).reshape(-1).numpy()
-            if not np.isfinite(val).all():
-                bad = pts[s:e][torch.as_tensor(~np.isfinite(val))][0].cpu().tolist()
-                raise ValueError(f"sdf_fn: non-finite value at point {bad}")
-            out[s:e] = val
+            out[s:e] = _evaluate_chunk(sdf_fn, pts[s:e])
     return out
 
 

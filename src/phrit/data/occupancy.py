@@ -35,7 +35,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Subset
 
-from phrit.data.scans import ScanDataset
+from phrit.data.scans import ScanDataset, sample_rng
 from phrit.formats.mano_scans import read_registration
 from phrit.mano import ManoLayer, fit_to_vertices
 from phrit.metrics import contains
@@ -129,10 +129,7 @@ class OccupancyDataset(Dataset):
         return view
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
-        if self.deterministic:
-            rng = np.random.default_rng([self.seed, index])
-        else:
-            rng = np.random.default_rng([self.seed, index, int(torch.randint(0, 2**31 - 1, ()))])
+        rng = sample_rng(self.seed, index, self.deterministic)
         pick = rng.choice(len(self.pool_points[index]), size=self.num_points, replace=False)
         return {
             "points": torch.from_numpy(self.pool_points[index][pick]),

@@ -49,6 +49,14 @@ def registration_keypoints(
     return np.concatenate([joints, vertices[tip_vertex_ids]])[MANO21_TO_OPENPOSE]
 
 
+def sample_rng(seed: int, index: int, deterministic: bool) -> np.random.Generator:
+    """The generator of one sample: fixed by (seed, index) for evaluation, otherwise also drawn
+    from torch's RNG (which Lightning seeds, so runs repeat and data-loader workers differ)."""
+    if deterministic:
+        return np.random.default_rng([seed, index])
+    return np.random.default_rng([seed, index, int(torch.randint(0, 2**31 - 1, ()).item())])
+
+
 class ScanDataset(Dataset):
     """MANO-layout scans under ``root`` (see module docstring for the sample layout)."""
 
@@ -120,11 +128,7 @@ class ScanDataset(Dataset):
         return view
 
     def _rng(self, index: int) -> np.random.Generator:
-        if self.deterministic:
-            return np.random.default_rng([self.seed, index])
-        return np.random.default_rng(
-            [self.seed, index, int(torch.randint(0, 2**31 - 1, ()).item())]
-        )
+        return sample_rng(self.seed, index, self.deterministic)
 
     def _surface(self, scan, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         if scan.faces is None:

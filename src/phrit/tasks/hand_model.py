@@ -37,6 +37,7 @@ from phrit.mesh import cluster_decimate
 from phrit.metrics import pointcloud_metrics
 from phrit.model import HandModel, PhritNetwork, template_keypoints
 from phrit.objectives import OffSurfacePool, fit_refnet_to_template, loss_terms
+from phrit.tasks import adam_with_milestones
 
 METRIC_KEYS = (
     "v2v_recon_to_scan_mm",
@@ -104,12 +105,8 @@ class HandModelTask(L.LightningModule):
                            f"{history[-1]:.4f} in {len(history)} steps")  # fmt: skip
 
     def configure_optimizers(self):
-        o = self.hparams.optimizer
-        optim = torch.optim.Adam(self.network.parameters(), lr=o["lr"])
-        total = max(int(self.trainer.estimated_stepping_batches), 1)
-        milestones = sorted({max(1, int(round(m * total))) for m in o["milestones"]})
-        sched = torch.optim.lr_scheduler.MultiStepLR(optim, milestones, gamma=o["gamma"])
-        return {"optimizer": optim, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
+        return adam_with_milestones(self.network.parameters(), self.hparams.optimizer,
+                                    self.trainer.estimated_stepping_batches)  # fmt: skip
 
     # -- losses ------------------------------------------------------------------------------
     def _terms(self, batch) -> dict[str, torch.Tensor]:

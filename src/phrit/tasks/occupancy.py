@@ -14,6 +14,7 @@ import lightning as L
 import torch
 
 from phrit.baselines.occupancy import PartOccupancyNetwork, occupancy_loss
+from phrit.tasks import adam_with_milestones
 
 
 class OccupancyTask(L.LightningModule):
@@ -30,12 +31,8 @@ class OccupancyTask(L.LightningModule):
         self._val_counts = torch.zeros(2)
 
     def configure_optimizers(self):
-        o = self.hparams.optimizer
-        optim = torch.optim.Adam(self.network.parameters(), lr=o["lr"])
-        total = max(int(self.trainer.estimated_stepping_batches), 1)
-        milestones = sorted({max(1, int(round(m * total))) for m in o["milestones"]})
-        sched = torch.optim.lr_scheduler.MultiStepLR(optim, milestones, gamma=o["gamma"])
-        return {"optimizer": optim, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
+        return adam_with_milestones(self.network.parameters(), self.hparams.optimizer,
+                                    self.trainer.estimated_stepping_batches)  # fmt: skip
 
     def _step(self, batch) -> tuple[dict, torch.Tensor]:
         drive = self.network.drive(batch["keypoints"], batch["joint_frames"])
