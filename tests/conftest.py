@@ -85,20 +85,7 @@ def tiny_train_overrides(world: Path, out_dir: Path) -> list[str]:
 
 def compose_train(world: Path, out_dir: Path, overrides: list[str] = ()):
     """The real ``train`` config, tiny, with ``${hydra:...}`` resolvable (as under @hydra.main)."""
-    from hydra.core.hydra_config import HydraConfig
-    from omegaconf import open_dict
-
-    with initialize_config_dir(version_base="1.3", config_dir=CONF_DIR):
-        cfg = compose(
-            config_name="train",
-            overrides=[*tiny_train_overrides(world, out_dir), *overrides],
-            return_hydra_config=True,
-        )
-    cfg.hydra.runtime.output_dir = str(out_dir)
-    HydraConfig.instance().set_config(cfg)
-    with open_dict(cfg):
-        del cfg.hydra
-    return cfg
+    return compose_config("train", [*tiny_train_overrides(world, out_dir), *overrides], out_dir)
 
 
 @pytest.fixture(scope="session")

@@ -149,6 +149,22 @@ def largest_component(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
     return v[used], remap[keep_faces].astype(np.int64)
 
 
+def _extraction_args(sdf_fn, bounds_min, bounds_max, chunk, level):
+    """Checked ``lo (3,), hi (3,), chunk, level`` of the mesh extractors."""
+    lo, hi = _vec3(bounds_min, "bounds_min"), _vec3(bounds_max, "bounds_max")
+    if (hi <= lo).any():
+        raise ValueError(
+            f"bounds_max must exceed bounds_min on every axis, got {lo.tolist()} and {hi.tolist()}"
+        )
+    chunk = _int_at_least(chunk, 1, "chunk")
+    level = float(level)
+    if not np.isfinite(level):
+        raise ValueError(f"level: expected a finite number, got {level!r}")
+    if not callable(sdf_fn):
+        raise ValueError(f"sdf_fn: expected a callable, got {type(sdf_fn).__name__}")
+    return lo, hi, chunk, level
+
+
 def _evaluate_chunk(sdf_fn, pts: torch.Tensor) -> np.ndarray:
     """``sdf_fn`` at torch points (n, 3) -> (n,) float64, checked for shape and finiteness."""
     n = pts.shape[0]
@@ -207,18 +223,8 @@ def extract_mesh(
         vertices (V, 3) float64 in world coordinates and faces (F, 3) int64 of the largest
         connected component, oriented outward (positive signed volume).
     """
-    lo, hi = _vec3(bounds_min, "bounds_min"), _vec3(bounds_max, "bounds_max")
-    if (hi <= lo).any():
-        raise ValueError(
-            f"bounds_max must exceed bounds_min on every axis, got {lo.tolist()} and {hi.tolist()}"
-        )
+    lo, hi, chunk, level = _extraction_args(sdf_fn, bounds_min, bounds_max, chunk, level)
     res = _int_at_least(resolution, 2, "resolution")
-    chunk = _int_at_least(chunk, 1, "chunk")
-    level = float(level)
-    if not np.isfinite(level):
-        raise ValueError(f"level: expected a finite number, got {level!r}")
-    if not callable(sdf_fn):
-        raise ValueError(f"sdf_fn: expected a callable, got {type(sdf_fn).__name__}")
     spacing = (hi - lo) / (res - 1)
     grid = _evaluate_grid(sdf_fn, lo, spacing, res, chunk, device, dtype)
     if close_at_bounds:
@@ -291,11 +297,7 @@ def extract_mesh_mise(
     Returns:
         vertices (V, 3) float64 and faces (F, 3) int64 (largest component, outward).
     """
-    lo, hi = _vec3(bounds_min, "bounds_min"), _vec3(bounds_max, "bounds_max")
-    if (hi <= lo).any():
-        raise ValueError(
-            f"bounds_max must exceed bounds_min on every axis, got {lo.tolist()} and {hi.tolist()}"
-        )
+    lo, hi, chunk, level = _extraction_args(sdf_fn, bounds_min, bounds_max, chunk, level)
     res0 = _int_at_least(initial_resolution, 2, "initial_resolution")
     res = _int_at_least(resolution, res0, "resolution")
     ratio = (res - 1) / (res0 - 1)
@@ -305,12 +307,6 @@ def extract_mesh_mise(
             f"resolution - 1 ({res - 1}) must be initial_resolution - 1 ({res0 - 1}) times a "
             "power of two"
         )
-    chunk = _int_at_least(chunk, 1, "chunk")
-    level = float(level)
-    if not np.isfinite(level):
-        raise ValueError(f"level: expected a finite number, got {level!r}")
-    if not callable(sdf_fn):
-        raise ValueError(f"sdf_fn: expected a callable, got {type(sdf_fn).__name__}")
     n = res0
     spacing = (hi - lo) / (n - 1)
     grid = torch.from_numpy(_evaluate_grid(sdf_fn, lo, spacing, n, chunk, device, dtype))
