@@ -66,6 +66,11 @@ from phrit.skeleton import (
 __all__ = ["HandModel", "HandOutput", "PhritNetwork", "template_keypoints"]
 
 
+#: Salt of the canonical-mesh cache key: changes whenever the extraction rule does (now: capped
+#: at the canonical box, ``extract_mesh(close_at_bounds=True)``), so stale caches are rebuilt.
+_CANONICAL_MESH_RULE = b"marching-cubes/largest-component/closed-at-bounds"
+
+
 def template_keypoints(v_template, j_regressor, tip_vertex_ids) -> np.ndarray:
     """(21, 3) OpenPose keypoints of a rest mesh: ``J_regressor @ v`` + tip vertices."""
     from phrit.data.scans import registration_keypoints
@@ -330,9 +335,8 @@ class HandModel(nn.Module):
         except KeyError as err:
             raise ValueError(f"{path}: not a PHRIT training checkpoint (missing {err})") from None
         network = PhritNetwork.from_state_dict(config, state).to(map_location)
-        digest = hashlib.sha1(
-            b"".join(t.cpu().numpy().tobytes() for k, t in state.items() if "refnet" in k)
-        ).hexdigest()[:16]
+        weights = b"".join(t.cpu().numpy().tobytes() for k, t in state.items() if "refnet" in k)
+        digest = hashlib.sha1(_CANONICAL_MESH_RULE + weights).hexdigest()[:16]
         cache_path = path.with_name(f"{path.stem}.canonical-r{int(resolution)}.npz")
         if cache and cache_path.is_file():
             data = np.load(cache_path)
