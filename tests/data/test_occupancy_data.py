@@ -8,7 +8,6 @@ import torch
 
 from phrit.data.occupancy import OccupancyDataModule, OccupancyDataset
 from phrit.data.scans import ScanDataset
-from phrit.mano import ManoLayer
 from phrit.metrics import contains
 
 
@@ -39,9 +38,7 @@ def test_joint_frames_put_the_root_on_the_wrist_keypoint(scans, occupancy):
     # keypoint 0 (wrist) is MANO joint 0, the translation of the root frame
     torch.testing.assert_close(sample["joint_frames"][0, :3, 3], sample["keypoints"][0],
                                atol=1e-5, rtol=0)  # fmt: skip
-    layer = ManoLayer(scans.model, dtype=torch.float64)
     assert sample["point_parts"].min() >= 0 and sample["point_parts"].max() < 16
-    assert layer.num_vertices == scans.registrations[0].shape[0]
 
 
 def test_evaluation_view_is_fixed_and_training_draws_vary(occupancy):

@@ -35,7 +35,6 @@ from pathlib import Path
 
 import lightning as L
 import numpy as np
-import torch
 from hydra.utils import instantiate
 
 from phrit.conventions import MM_PER_M
@@ -132,7 +131,6 @@ class SkeletonReconTask(L.LightningModule):
         self.methods: dict = {}
         self.rows: list[dict] = []
         self._figure_hands: dict[int, dict] = {}
-        self._dummy = torch.nn.Parameter(torch.zeros(()))  # Lightning wants a module with state
 
     def setup(self, stage: str | None = None) -> None:
         if stage in (None, "test") and not self.methods:
