@@ -73,8 +73,9 @@ bench:
 # whatever is missing under $(YT3D_DIR) (PHRIT = exp=mano, NASA, HALO, HALO from keypoints; each
 # run's metrics.json marks it finished), then scores every method with the same metric code:
 # $(YT3D_DIR)/eval/yt3d_table.md, yt3d_metrics.json, yt3d_figure.png. About an hour on 2 CPU
-# cores. Retrain one method by deleting its folder. GPU sizes: YT3D_ARGS="trainer=gpu ...".
-# YT3D_SCALE=paper: GPU sizes on the full-size world (exp=mano_paper, +size=occupancy_paper).
+# cores. Retrain one method by deleting its folder (or reuse a `make train` run by copying
+# its folder to $(YT3D_DIR)/phrit). YT3D_SCALE=paper: GPU sizes on the full-size world
+# (exp=mano_paper, +size=occupancy_paper; the full world is built first if missing).
 # YT3D_ARGS: Hydra overrides for every training; YT3D_BASELINE_ARGS: for NASA / HALO only (e.g.
 # data.label_mesh=registration for open real scans); ARGS: for the evaluation.
 YT3D_SCALE ?= cpu
