@@ -14,11 +14,15 @@ Conventions and choices:
   a polygon with P > 3 corners is triangulated as a fan ``(c0, c_k, c_k+1)``, k = 1..P-2, so
   the winding is kept; a face with fewer than 3 corners is an error. Faces are ``int64``.
   Other elements (``edge``, ``material``, ...) are parsed past and dropped.
+* The header ends at the first line that *is* ``end_header`` (a comment may mention the word).
 * A file with fewer rows than its header announces raises ``ValueError`` naming the file, the
-  element and how many rows were expected vs found. Face indices out of range and non-finite
-  vertices are errors too. Units are whatever the file holds (the project writes metres).
+  element and how many rows were expected vs found; so does one with more data than announced
+  (bytes, or ascii values, after the last element: an undercounted element or trailing data),
+  naming the last element. Face indices out of range and non-finite vertices are errors too.
+  Units are whatever the file holds (the project writes metres).
 * The writer writes ``float`` (float32) coordinates by default (``double=True`` for float64),
   faces as ``list uchar int vertex_indices``, binary little endian by default, atomically.
+  Comments must be single ASCII lines without the word ``end_header``.
 """
 
 from __future__ import annotations
@@ -86,21 +90,45 @@ class _Element:
 
 
 # --- header -------------------------------------------------------------------------------
+def _header_lines(raw: bytes) -> tuple[list[str], int | None]:
+    """The header's lines before the ``end_header`` line, and the offset of the body.
+
+    The header ends at the first line that is exactly ``end_header`` (surrounding blanks
+    allowed), not at the first occurrence of the word: a comment may mention it. Lines end in
+    ``\\n``, ``\\r\\n`` or ``\\r``; the body starts after the ``end_header`` line's end. The offset
+    is None when there is no such line.
+    """
+    lines: list[str] = []
+    pos, n = 0, len(raw)
+    while pos < n:
+        nl = raw.find(b"\n", pos)
+        stop = n if nl < 0 else nl
+        chunk, start = raw[pos:stop], pos
+        if chunk.endswith(b"\r"):  # \r\n
+            chunk = chunk[:-1]
+        for part in chunk.split(b"\r"):  # old Mac line ends
+            if part.strip() == b"end_header":
+                after = start + len(part)  # the line's terminator (or the end of the file)
+                after += 2 if raw[after : after + 2] == b"\r\n" else min(1, n - after)
+                return lines, after
+            lines.append(part.decode("latin-1"))
+            start += len(part) + 1
+        pos = stop + 1
+    return lines, None
+
+
 def _parse_header(path: Path, raw: bytes) -> tuple[str, list[_Element], list[str], int]:
     """Return (format, elements, comments, offset of the body)."""
     if not raw.startswith(b"ply"):
         raise ValueError(f"{path}: not a PLY file (does not start with 'ply')")
-    end = raw.find(b"end_header")
-    if end < 0:
+    lines, body_start = _header_lines(raw)
+    if body_start is None:
         raise ValueError(f"{path}: PLY header has no 'end_header' line")
-    nl = raw.find(b"\n", end)
-    body_start = len(raw) if nl < 0 else nl + 1
-    text = raw[:end].decode("latin-1")
-    lines = [ln.strip() for ln in text.replace("\r", "\n").split("\n")]
     fmt: str | None = None
     elements: list[_Element] = []
     comments: list[str] = []
     for lineno, line in enumerate(lines[1:], start=2):
+        line = line.strip()
         if not line:
             continue
         words = line.split()
@@ -342,8 +370,8 @@ def read_ply(path: str | os.PathLike) -> PlyMesh:
 
     Raises:
         FileNotFoundError: ``path`` does not exist.
-        ValueError: malformed header, truncated data, missing ``x/y/z``, bad face indices,
-            NaN/inf vertices; the message names the file.
+        ValueError: malformed header, truncated data, data beyond the declared counts,
+            missing ``x/y/z``, bad face indices, NaN/inf vertices; the message names the file.
     """
     p = require_file(path, "PLY file")
     raw = p.read_bytes()
@@ -352,16 +380,24 @@ def read_ply(path: str | os.PathLike) -> PlyMesh:
     if "vertex" not in names:
         raise ValueError(f"{p}: PLY header has no 'vertex' element")
     data: dict[str, dict[str, object]] = {}
+    last = elements[-1]
+    beyond = f"after the last element '{last.name}' (the header declares {last.count} rows)"
     if fmt == "ascii":
         tokens = raw[body:].split()
         pos = 0
         for elem in elements:
             data[elem.name], pos = _read_ascii_element(p, tokens, pos, elem)
+        if pos != len(tokens):
+            raise ValueError(f"{p}: {len(tokens) - pos} values {beyond}: the header undercounts "
+                             "an element or the file has trailing data")  # fmt: skip
     else:
         bo = _FORMATS[fmt]
         pos = body
         for elem in elements:
             data[elem.name], pos = _read_binary_element(p, raw, pos, elem, bo)
+        if pos != len(raw):
+            raise ValueError(f"{p}: {len(raw) - pos} bytes {beyond}: the header undercounts "
+                             "an element or the file has trailing data")  # fmt: skip
 
     vert = data["vertex"]
     vprops = next(e for e in elements if e.name == "vertex").props
@@ -412,7 +448,7 @@ def write_ply(
         binary: binary little endian (default) or ascii.
         vertex_properties: extra per-vertex scalar properties, name -> (V,) array of a PLY
             type (int8..uint32, float32, float64).
-        comments: header comment lines.
+        comments: header comment lines (single ASCII lines, without ``end_header``).
         double: write coordinates and normals as float64 instead of float32.
     """
     v = as_array(vertices, "write_ply: vertices", (None, 3))
@@ -440,8 +476,12 @@ def write_ply(
         if f.size and (f.min() < 0 or f.max() >= nv):
             raise ValueError(f"write_ply: face index out of range for {nv} vertices")
     for c in comments:
-        if "\n" in c or "\r" in c:
-            raise ValueError("write_ply: a comment must be a single line")
+        if not isinstance(c, str) or "\n" in c or "\r" in c:
+            raise ValueError(f"write_ply: comment {c!r} must be a single line of text")
+        if "end_header" in c:  # readers that look for the word, not the line, would misread
+            raise ValueError(f"write_ply: comment {c!r} must not contain 'end_header'")
+        if not c.isascii():
+            raise ValueError(f"write_ply: comment {c!r} must be ASCII (a PLY header is ASCII)")
 
     header = ["ply", "format " + ("binary_little_endian" if binary else "ascii") + " 1.0"]
     header += [f"comment {c}" for c in comments]
