@@ -76,6 +76,7 @@ import torch
 from torch import Tensor, nn
 
 from phrit.conventions import MANO21_TO_OPENPOSE, MANO_PARENTS, NUM_MANO_JOINTS
+from phrit.skeleton import parse_is_left
 
 __all__ = [
     "ManoFit",
@@ -393,7 +394,7 @@ class ManoLayer(nn.Module):
 
     def faces(self, is_left: bool = False) -> Tensor:
         """Triangles (F, 3), long; the winding is flipped (columns 0, 2, 1) for a left hand."""
-        return self.faces_right[:, [0, 2, 1]] if is_left else self.faces_right
+        return self.faces_right[:, [0, 2, 1]] if parse_is_left(is_left, None) else self.faces_right
 
     # -- input handling -------------------------------------------------------------------
     def _param(self, name: str, x: Any, widths: tuple[int, int]) -> Tensor:
@@ -413,17 +414,12 @@ class ManoLayer(nn.Module):
 
     def _mirror_sign(self, is_left: Any, batch: int) -> Tensor | None:
         """None for right hands, else (B, 1) with -1 for left samples and +1 for right ones."""
-        if isinstance(is_left, bool | np.bool_):
-            if not is_left:
+        flags = parse_is_left(is_left, batch)  # strict: "false" / None / 2 are errors
+        if isinstance(flags, bool):
+            if not flags:
                 return None
             return torch.full((batch, 1), -1.0, dtype=self.dtype, device=self.v_template.device)
-        flags = torch.as_tensor(is_left, device=self.v_template.device)
-        if flags.dtype != torch.bool or flags.shape != (batch,):
-            raise ValueError(
-                f"is_left: expected a bool or a bool tensor of shape ({batch},), got "
-                f"{flags.dtype} {tuple(flags.shape)}"
-            )
-        return 1.0 - 2.0 * flags.to(self.dtype)[:, None]
+        return 1.0 - 2.0 * flags.to(device=self.v_template.device, dtype=self.dtype)[:, None]
 
     def full_pose(
         self,

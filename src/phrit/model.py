@@ -59,6 +59,8 @@ from phrit.skeleton import (
     SkeletonFeatures,
     invert_frames,
     mirror_keypoints,
+    parse_is_left,
+    sanity_check_hands,
     skeleton_features,
     transform_points,
 )
@@ -353,34 +355,81 @@ class HandModel(nn.Module):
 
     def faces(self, is_left: bool = False) -> Tensor:
         """(F, 3) faces with outward winding for a right (or, ``is_left``, a left) hand."""
-        return self.canonical_faces.flip(-1) if is_left else self.canonical_faces
+        return (
+            self.canonical_faces.flip(-1) if parse_is_left(is_left, None) else self.canonical_faces
+        )
+
+    @property
+    def dtype(self) -> torch.dtype:
+        """The network's floating dtype: inputs are cast to it, outputs come in it."""
+        return self.slot_points.dtype
+
+    def _shape_codes(self, gamma, bsz: int, unbatched: bool) -> Tensor:
+        """``gamma`` checked: ``(B, S)`` finite, in the network's dtype (None: the mean code)."""
+        width = self.network.shape_codes.embedding.weight.shape[1]
+        if gamma is None:
+            return self.network.mean_code().expand(bsz, -1).to(self.dtype)
+        if isinstance(gamma, np.ndarray):
+            gamma = torch.as_tensor(gamma)
+        if not isinstance(gamma, Tensor):
+            raise TypeError(f"gamma: expected a torch.Tensor or None, got {type(gamma).__name__}")
+        if unbatched and gamma.ndim == 1:
+            gamma = gamma.unsqueeze(0)
+        if tuple(gamma.shape) != (bsz, width):
+            raise ValueError(f"gamma: expected shape ({bsz}, {width}), got {tuple(gamma.shape)}")
+        bad = ~torch.isfinite(gamma.detach()).all(-1)
+        if bad.any():
+            b = int(bad.nonzero()[0])
+            cols = (~torch.isfinite(gamma[b].detach())).nonzero().flatten()[:10].tolist()
+            raise ValueError(
+                f"gamma: sample {b} has non-finite (NaN/inf) entries at {cols} "
+                f"({int(bad.sum())} sample(s) affected)"
+            )
+        return gamma.to(self.dtype)
 
     def forward(
-        self, keypoints: Tensor, gamma: Tensor | None = None, is_left: bool | Tensor = False
+        self,
+        keypoints: Tensor,
+        gamma: Tensor | None = None,
+        is_left: bool | Tensor = False,
+        sanity_checks: bool = True,
     ) -> HandOutput:
         """Deform the canonical mesh to ``keypoints (B, 21, 3)`` (metres, OpenPose order).
 
         Args:
-            keypoints: (B, 21, 3) or (21, 3); validated (NaN, zero-length bones, ... raise a
-                ValueError naming the sample and keypoint).
-            gamma: (B, 128) shape codes, or None for the mean trained code.
-            is_left: bool or (B,) bool tensor; left hands are produced as mirror images.
+            keypoints: (B, 21, 3) or (21, 3) floating tensor (or numpy array); any floating
+                dtype, cast to the network's (:attr:`dtype`, float32 unless the layer was
+                converted) -- differentiably, so a float64 input gets a float64 gradient.
+                Validated (NaN, zero-length bones, ... raise a ValueError naming the sample
+                and keypoint).
+            gamma: (B, 128) finite shape codes, or None for the mean trained code.
+            is_left: bool, or (B,) flags: a bool tensor / array / list (see
+                :func:`~phrit.skeleton.parse_is_left`; strings etc. are a ValueError); left
+                hands are produced as mirror images.
+            sanity_checks: run :func:`~phrit.skeleton.sanity_check_hands`: a ValueError for
+                keypoints whose scale is not a hand's in metres (naming the likely unit), a
+                :class:`~phrit.skeleton.HandInputWarning` for a hand that looks like the other
+                side than ``is_left`` says, or not in OpenPose order.
 
         Returns:
-            :class:`HandOutput` with ``vertices (B, V, 3)`` (unbatched input: ``(V, 3)``).
+            :class:`HandOutput` with ``vertices (B, V, 3)`` (unbatched input: ``(V, 3)``) in
+            the network's dtype.
         """
+        if isinstance(keypoints, np.ndarray):
+            keypoints = torch.as_tensor(keypoints)
+        if not isinstance(keypoints, Tensor):
+            raise TypeError(f"keypoints: expected a torch.Tensor, got {type(keypoints).__name__}")
         unbatched = keypoints.ndim == 2
         kp = keypoints.unsqueeze(0) if unbatched else keypoints
+        if kp.is_floating_point():
+            kp = kp.to(self.dtype)
         bsz = kp.shape[0]
-        feats = self.network.skeleton(kp, is_left=is_left)
-        if gamma is None:
-            gamma = self.network.mean_code().expand(bsz, -1)
-        elif unbatched and gamma.ndim == 1:
-            gamma = gamma.unsqueeze(0)
-        if gamma.ndim != 2 or gamma.shape[0] != bsz:
-            width = self.network.shape_codes.embedding.weight.shape[1]
-            raise ValueError(f"gamma: expected shape ({bsz}, {width}), got {tuple(gamma.shape)}")
-        cond = self.network.conditioning(feats, gamma.to(kp.dtype))  # (B, 16, C)
+        left = parse_is_left(is_left, bsz)
+        feats = self.network.skeleton(kp, is_left=left)
+        if sanity_checks:
+            sanity_check_hands(kp, left)
+        gamma = self._shape_codes(gamma, bsz, unbatched)
+        cond = self.network.conditioning(feats, gamma)  # (B, 16, C)
         parts = self.slot_part
         x = self.slot_points.to(kp.dtype).expand(bsz, -1, -1, -1)  # (B, L, Q, 3)
         y = self.network.deform(x, cond[:, parts], parts=parts)
@@ -388,12 +437,12 @@ class HandModel(nn.Module):
         contrib = (world * self.slot_weight.to(kp.dtype)[None, :, :, None]).flatten(1, 2)
         verts = kp.new_zeros(bsz, self.num_vertices, 3)
         verts = verts.index_add(1, self.slot_vertex.flatten(), contrib)
-        left = torch.as_tensor(is_left, device=kp.device)
-        if left.ndim == 0:
-            if bool(left):
+        if isinstance(left, bool):
+            if left:
                 verts = mirror_keypoints(verts)
-            faces = self.faces(bool(left))
+            faces = self.faces(left)
         else:
+            left = left.to(kp.device)
             verts = torch.where(left[:, None, None], mirror_keypoints(verts), verts)
             faces = torch.where(
                 left[:, None, None], self.faces(True)[None], self.faces(False)[None]

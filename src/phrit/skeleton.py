@@ -65,6 +65,13 @@ Conventions (keypoint order, bones, parts: :mod:`phrit.conventions`)
 * ``validate=False`` skips the checks; degenerate input then still gives finite values (never
   NaN/inf in the forward pass) but they are meaningless, and frames of zero-length bones are
   not orthonormal.
+* ``is_left`` is read by :func:`parse_is_left`: a bool (or 0/1), or one flag per hand as a
+  ``(B,)`` bool tensor / array / list; anything else (a string such as ``"false"``, a float,
+  a wrong length) is a ``ValueError``, never a truthy "mirror everything".
+* :func:`sanity_check_hands` is what the hand layers run on top of the geometric validation:
+  the scale must be a hand's in metres (else a ``ValueError`` naming the likely unit), and a
+  hand whose shape says it is the other side than ``is_left`` claims, or whose finger bones
+  do not shrink towards the tips (not OpenPose order), gives a :class:`HandInputWarning`.
 """
 
 from __future__ import annotations
@@ -72,7 +79,9 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import warnings
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -94,6 +103,8 @@ from phrit.conventions import (
 )
 
 __all__ = [
+    "HAND_MEDIAN_BONE_RANGE_M",
+    "HandInputWarning",
     "LENGTH_DIM",
     "LENGTH_ENTRY_NAMES",
     "LENGTH_MASK",
@@ -108,6 +119,7 @@ __all__ = [
     "bone_lengths",
     "bone_vectors",
     "frames_from_z_and_reference",
+    "handedness_score",
     "invert_frames",
     "joint_angles",
     "make_frames",
@@ -115,7 +127,9 @@ __all__ = [
     "mirror_frames",
     "mirror_keypoints",
     "palm_normals",
+    "parse_is_left",
     "reference_normals",
+    "sanity_check_hands",
     "skeleton_features",
     "transform_points",
     "validate_keypoints",
@@ -569,18 +583,192 @@ class SkeletonFeatures:
 _UNBATCHED_KEEP = ("pose_mask", "length_mask")
 
 
-def _mirror_if_left(keypoints: Tensor, is_left: bool | Tensor) -> Tensor:
+def parse_is_left(is_left: Any, batch: int | None, name: str = "is_left") -> bool | Tensor:
+    """The left/right flag(s) of ``batch`` hands: a Python bool, or a ``(batch,)`` bool tensor.
+
+    Accepted: ``bool`` / ``np.bool_`` / a 0-d bool tensor or array (one flag for every hand),
+    the integers 0 and 1, and for ``batch`` hands a ``(batch,)`` bool (or 0/1 integer) tensor,
+    numpy array, list or tuple. ``batch=None`` accepts one flag only. Anything else -- a string
+    (``"false"`` is truthy), None, a float, another integer, the wrong length -- raises a
+    ``ValueError`` naming ``name``; it is never read as truthy. A tensor keeps its device.
+    """
+    want = f"{name}: expected a bool"
+    if batch is not None:
+        want += f" or a ({batch},) tensor/array/list of bools"
+    if isinstance(is_left, bool | np.bool_):
+        return bool(is_left)
+    if isinstance(is_left, int | np.integer):
+        if is_left in (0, 1):
+            return bool(is_left)
+        raise ValueError(f"{want}, got the integer {int(is_left)}")
     if isinstance(is_left, Tensor):
-        flags = is_left.to(device=keypoints.device, dtype=torch.bool)
-        if flags.ndim == 0:
-            flags = flags.expand(keypoints.shape[0])
-        if flags.shape != (keypoints.shape[0],):
+        flags = is_left.detach()
+    elif isinstance(is_left, np.ndarray | list | tuple):
+        try:
+            arr = np.asarray(is_left)
+        except ValueError:
+            raise ValueError(f"{want}, got a ragged {type(is_left).__name__}") from None
+        if arr.size == 0:
+            arr = arr.astype(bool)
+        if not (arr.dtype == np.bool_ or np.issubdtype(arr.dtype, np.integer)):
             raise ValueError(
-                f"is_left: expected a bool or a ({keypoints.shape[0]},) tensor, got "
-                f"shape {tuple(flags.shape)}"
+                f"{want}, got a {type(is_left).__name__} of {arr.dtype} values "
+                f"{np.array2string(arr.ravel()[:4], separator=', ')}"
             )
-        return torch.where(flags[:, None, None], mirror_keypoints(keypoints), keypoints)
-    return mirror_keypoints(keypoints) if is_left else keypoints
+        flags = torch.as_tensor(arr)
+    else:
+        text = repr(is_left)
+        text = text if len(text) <= 40 else text[:37] + "..."
+        raise ValueError(f"{want}, got {type(is_left).__name__} {text}")
+    if flags.dtype != torch.bool:
+        if (
+            flags.is_floating_point()
+            or flags.is_complex()
+            or not bool(((flags == 0) | (flags == 1)).all())
+        ):
+            raise ValueError(f"{want}, got a tensor of {flags.dtype} values (not 0/1 flags)")
+        flags = flags != 0
+    if flags.ndim == 0:
+        return bool(flags)
+    if batch is None or flags.shape != (batch,):
+        raise ValueError(f"{want}, got shape {tuple(flags.shape)}")
+    return flags
+
+
+def _mirror_if_left(keypoints: Tensor, is_left: Any) -> Tensor:
+    flags = parse_is_left(is_left, keypoints.shape[0])
+    if isinstance(flags, bool):
+        return mirror_keypoints(keypoints) if flags else keypoints
+    flags = flags.to(keypoints.device)
+    return torch.where(flags[:, None, None], mirror_keypoints(keypoints), keypoints)
+
+
+# --- sanity checks of the layers' inputs: unit, side, keypoint order -----------------------
+class HandInputWarning(UserWarning):
+    """A hand input that is probably wrong but not impossible: the other side than ``is_left``
+    says, or keypoints that do not look like the OpenPose order."""
+
+
+#: The open world's template hand (WebXR generic hand) has bones of 1.2-9.2 cm, median
+#: 3.25 cm; the median bone length of a hand in metres must lie in this range (about 0.25x
+#: to 3x the template: a small child's hand to far beyond any adult's).
+HAND_MEDIAN_BONE_RANGE_M = (0.008, 0.1)
+_TEMPLATE_MEDIAN_BONE_M = 0.0325
+_OTHER_UNITS = (("centimetres", 0.01), ("millimetres", 0.001))
+#: |handedness score| below this is inconclusive (no warning). Right hands of the open world's
+#: natural poses (600 sampled, all closures, any global rotation) score >= 0.30, their
+#: mirror images <= -0.30; a flat right template scores 0.40.
+_HANDEDNESS_MARGIN = 0.15
+#: At least this many of the 4 long fingers must break the length order to warn.
+_ORDER_MIN_FINGERS = 2
+
+
+def handedness_score(keypoints: Tensor) -> Tensor:
+    """How right-handed keypoints ``(B, 21, 3)`` (OpenPose order) look: ``(B,)``, > 0 right.
+
+    The sum of two pose-robust cues, both odd under mirroring (a mirror image scores exactly the
+    negative): the mean signed height of the thumb's MCP, IP and tip above the plane of the
+    wrist and the index and pinky MCPs, along the normal ``(k5 - k0) × (k17 - k0)`` (palmar for
+    a right hand), in units of the middle palmar bone's length -- the thumb is opposed, in front
+    of the palm; plus the mean flexion (radians) of the 8 PIP and DIP joints of the four long
+    fingers, which bend towards the palm and barely hyperextend. A left hand passed as a right
+    one (or the reverse) scores negative.
+    """
+    kp = keypoints.detach()
+    kp = kp.unsqueeze(0) if kp.ndim == 2 else kp
+    kp = kp.to(torch.float64)
+    wrist = kp[:, 0]
+    normal = _normalize(torch.linalg.cross(kp[:, 5] - wrist, kp[:, 17] - wrist, dim=-1))
+    size = torch.linalg.vector_norm(kp[:, 9] - wrist, dim=-1).clamp_min(_TINY)
+    height = ((kp[:, [2, 3, 4]] - wrist[:, None]) * normal[:, None]).sum(-1).mean(-1) / size
+    feats = _features(kp, "propagate")
+    curl = feats.joint_angles[:, 1:, 1:, 1].mean((1, 2))  # (B,) PIP and DIP flexion
+    return height + curl
+
+
+def _unit_message(name: str, b: int, median: float, samples: list[int]) -> str:
+    lo, hi = HAND_MEDIAN_BONE_RANGE_M
+    head = (
+        f"{name}: sample {b}: median bone length {median:.4g} is not a hand's in metres "
+        f"(expected {lo:g}-{hi:g} m; the template's is {_TEMPLATE_MEDIAN_BONE_M:g} m)"
+    )
+    for unit, factor in _OTHER_UNITS:
+        if lo <= median * factor <= hi:
+            return (
+                f"{head}: the keypoints look like {unit}; multiply them by {factor:g} "
+                f"(phrit works in metres){_samples_note(samples)}"
+            )
+    return f"{head}: they are not the size of a hand in metres, millimetres or centimetres" + (
+        _samples_note(samples)
+    )
+
+
+def sanity_check_hands(keypoints: Tensor, is_left: Any = False, name: str = "keypoints") -> None:
+    """The hand layers' input checks on top of :func:`validate_keypoints` (run that first).
+
+    Args:
+        keypoints: (B, 21, 3) or (21, 3) tensor (or numpy array), as the caller gives them
+            (left hands as left hands); only detached values are read.
+        is_left: as :func:`parse_is_left`.
+        name: how the messages call the input.
+
+    Raises:
+        ValueError: a hand whose median bone length is not a hand's in metres
+            (:data:`HAND_MEDIAN_BONE_RANGE_M`), naming the sample and the likely unit
+            (centimetres, millimetres).
+
+    Warns:
+        HandInputWarning: (one warning per kind, naming the first sample and the count)
+            a hand whose :func:`handedness_score`, once mirrored per ``is_left``, says it is the
+            other side ("looks like a left hand; pass is_left=True", or the reverse); a hand
+            whose bone lengths do not shrink palm -> proximal -> middle/distal in at least two
+            long fingers (not the OpenPose order; e.g. MANO's joint order).
+    """
+    kp = torch.as_tensor(keypoints).detach()
+    kp = kp.unsqueeze(0) if kp.ndim == 2 else kp
+    if kp.shape[0] == 0:
+        return
+    flags = parse_is_left(is_left, kp.shape[0])
+    right = _mirror_if_left(kp.to(torch.float64), flags)
+    length = bone_lengths(right)  # (B, 20)
+    median = length.median(-1).values
+    lo, hi = HAND_MEDIAN_BONE_RANGE_M
+    bad = (median < lo) | (median > hi)
+    if bad.any():
+        b, samples = _first_bad(bad)
+        raise ValueError(_unit_message(name, b, float(median[b]), samples))
+
+    palmar = length[:, _PALMAR_IDX[1:]]  # (B, 4) wrist -> MCP, index..pinky
+    finger = length[:, _FINGER_IDX[1:]]  # (B, 4, 3) proximal, middle, distal
+    in_order = (palmar > finger[..., 0]) & (finger[..., :1] > finger[..., 1:]).all(-1)
+    misordered = (~in_order).sum(-1) >= _ORDER_MIN_FINGERS
+    if misordered.any():
+        b, samples = _first_bad(misordered)
+        names = [FINGERS[f + 1] for f in (~in_order[b]).nonzero().flatten().tolist()]
+        warnings.warn(
+            f"{name}: sample {b}: the bone lengths do not shrink from the palm to the tip in "
+            f"{len(names)} of 4 fingers ({', '.join(names)}); are the keypoints in OpenPose "
+            "order (0 wrist, 1-4 thumb CMC..tip, 5-8 index MCP..tip, ..., 17-20 pinky)? "
+            "MANO's 16 joints + 5 tips reorder by phrit.conventions.MANO21_TO_OPENPOSE"
+            f"{_samples_note(samples)}",
+            HandInputWarning,
+            stacklevel=2,
+        )
+
+    score = handedness_score(right)
+    wrong = (score < -_HANDEDNESS_MARGIN) & ~misordered
+    left = flags if isinstance(flags, Tensor) else torch.full_like(wrong, flags)
+    left = left.to(wrong.device)
+    for mask, side, fix in ((wrong & ~left, "left", "True"), (wrong & left, "right", "False")):
+        if mask.any():
+            b, samples = _first_bad(mask)
+            warnings.warn(
+                f"{name}: sample {b} looks like a {side} hand; pass is_left={fix} for it "
+                f"(handedness score {float(score[b]):+.2f} < -{_HANDEDNESS_MARGIN:g} as given: "
+                f"thumb behind the palm, fingers bent backwards){_samples_note(samples)}",
+                HandInputWarning,
+                stacklevel=2,
+            )
 
 
 def skeleton_features(
@@ -593,8 +781,9 @@ def skeleton_features(
 
     Args:
         keypoints: (B, 21, 3) or (21, 3) floating tensor, metres, OpenPose order.
-        is_left: bool, or a (B,) bool tensor; left hands are mirrored x -> -x first and every
-            output is in that mirrored right-hand space.
+        is_left: bool, or (B,) flags (tensor / array / list of bools; see
+            :func:`parse_is_left`); left hands are mirrored x -> -x first and every output is in
+            that mirrored right-hand space.
         validate: run :func:`validate_keypoints` (on detached values) first.
         level0_frames: ``"reference"`` (SPEC: Gram–Schmidt of the reference normal) or
             ``"propagate"`` (minimal rotation from the palmar frame) for level-0 finger bones.
