@@ -23,6 +23,14 @@ It is read here *without* chumpy or arbitrary imports, by :class:`RestrictedUnpi
   the stand-ins are allowed. Any other global -- ``os.system``, ``builtins.eval``, ... -- is
   refused with :class:`RefusedGlobalError` (an ``UnpicklingError`` and a ``ValueError``)
   naming the global and the file, before anything is called.
+* hostile *sizes* are refused too, each a ``ValueError`` naming the file (and the field):
+  an array or sparse matrix declaring more than ``MAX_ARRAY_BYTES`` / ``MAX_SPARSE_DIM``
+  (checked before anything is allocated), a tuple of more than ``MAX_KEY_OBJECTS`` objects
+  used as a dict key or set element (hashing it would visit them all), and -- while the
+  stand-ins are resolved, once per object (memoised), so shared objects stay shared -- a
+  cycle, nesting deeper than ``MAX_PICKLE_DEPTH``, or a structure that expands (counting each
+  reference to a shared object) to more than ``MAX_PICKLE_OBJECTS`` objects (a 444-byte list
+  shared 60 levels deep would be 2**60).
 
 Conventions and choices:
 
@@ -34,9 +42,10 @@ Conventions and choices:
   files lack: when absent and V == 778 (the real MANO mesh) it is
   ``conventions.MANO_RIGHT_TIP_VERTEX_IDS``; when absent otherwise it is None (a caller
   that needs keypoints must supply it).
-* ``weights`` rows must sum to 1 (within 1e-3); ``f`` and ``tip_vertex_ids`` must index
-  existing vertices; everything must be finite. ``J_regressor`` may be sparse or dense on
-  disk; it comes back as ``csc_matrix``.
+* ``weights`` must be >= 0 (within 1e-6) with rows summing to 1 (within 1e-3); ``f`` and
+  ``tip_vertex_ids`` must index existing vertices; everything must be finite.
+  ``J_regressor`` may be sparse or dense on disk; it comes back as ``csc_matrix``; its shape
+  must be ``(16, V)`` and no row may be all zero (that joint would sit at the origin).
 * :func:`save_mano_model` writes a protocol-2 pickle of plain numpy arrays, the csc matrix
   and strings (no chumpy), atomically; it loads with this reader and with a plain
   ``pickle.load(f, encoding='latin1')``.
@@ -46,6 +55,7 @@ from __future__ import annotations
 
 import os
 import pickle
+import reprlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -54,7 +64,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from phrit.conventions import MANO_PARENTS, MANO_RIGHT_TIP_VERTEX_IDS, NUM_MANO_JOINTS
-from phrit.formats._checks import as_array, as_vector, atomic_open, check_shape, require_file
+from phrit.formats._checks import as_array, as_vector, atomic_open, require_file
 
 __all__ = [
     "ManoModelData",
@@ -70,8 +80,23 @@ _NUM_POSE_FEATURE = 9 * (NUM_MANO_JOINTS - 1)  # 135
 _NUM_HAND_POSE = 3 * (NUM_MANO_JOINTS - 1)  # 45
 
 
+#: Limits of what a pickle may declare (a MANO pickle is far inside all of them): nesting
+#: depth, objects after expanding shared references (a list shared 60 levels deep is 2**60),
+#: objects in a tuple used as a dict key or set element (hashing visits them all, in C), bytes
+#: of one array, and the size of each dimension of a sparse matrix.
+MAX_PICKLE_DEPTH = 100
+MAX_PICKLE_OBJECTS = 10_000_000
+MAX_KEY_OBJECTS = 256
+MAX_ARRAY_BYTES = 2**31
+MAX_SPARSE_DIM = 10_000_000
+
+
 class RefusedGlobalError(pickle.UnpicklingError, ValueError):
     """A pickle referenced a global that the restricted reader does not allow."""
+
+
+class PickleLimitError(pickle.UnpicklingError, ValueError):
+    """A pickle declares more than the restricted reader allows (see the ``MAX_*`` limits)."""
 
 
 # --- stand-ins ----------------------------------------------------------------------------
@@ -112,10 +137,36 @@ def _numpy_reconstruct_fn():
 _NP_RECONSTRUCT, _NP_SCALAR = _numpy_reconstruct_fn()
 
 
+def _check_array_size(shape: Any, dtype: Any) -> None:
+    """Refuse (before numpy allocates it) an array of more than ``MAX_ARRAY_BYTES``."""
+    dims = (shape,) if isinstance(shape, int) else shape
+    if not isinstance(dims, tuple | list) or not all(
+        isinstance(d, int) and not isinstance(d, bool) for d in dims
+    ):
+        raise pickle.UnpicklingError("numpy array with a malformed shape refused")
+    try:
+        itemsize = np.dtype(dtype).itemsize
+    except (TypeError, ValueError):
+        itemsize = 1  # numpy rejects it itself
+    nbytes = itemsize * int(np.prod([max(d, 0) for d in dims], dtype=object))
+    if nbytes > MAX_ARRAY_BYTES:
+        raise PickleLimitError(
+            f"declares an array of shape {tuple(dims)} ({nbytes:,} bytes; at most "
+            f"{MAX_ARRAY_BYTES:,} allowed)"
+        )
+
+
+def _ndarray(shape: Any, dtype: Any = float) -> np.ndarray:
+    """``numpy.ndarray(shape, dtype)`` called by a pickle: size-checked, no buffer argument."""
+    _check_array_size(shape, dtype)
+    return np.ndarray(shape, dtype)
+
+
 def _reconstruct(subtype: Any, shape: Any, dtype: Any) -> np.ndarray:
-    if subtype is not np.ndarray:
+    if subtype is not np.ndarray and subtype is not _ndarray:
         raise pickle.UnpicklingError(f"numpy _reconstruct of {subtype!r} refused (ndarray only)")
-    return _NP_RECONSTRUCT(subtype, shape, dtype)
+    _check_array_size(shape, dtype)
+    return _NP_RECONSTRUCT(np.ndarray, shape, dtype)
 
 
 def _scalar(dtype: Any, *args: Any) -> Any:
@@ -147,7 +198,7 @@ def _reconstructor(cls: Any, base: Any, state: Any) -> Any:
 
 
 _ALLOWED = {
-    ("numpy", "ndarray"): np.ndarray,
+    ("numpy", "ndarray"): _ndarray,
     ("numpy", "dtype"): np.dtype,
     ("numpy.core.multiarray", "_reconstruct"): _reconstruct,
     ("numpy._core.multiarray", "_reconstruct"): _reconstruct,
@@ -158,29 +209,36 @@ _ALLOWED = {
     ("copyreg", "_reconstructor"): _reconstructor,
 }
 for _mod in ("__builtin__", "builtins"):
-    _ALLOWED[(_mod, "set")] = set
-    _ALLOWED[(_mod, "frozenset")] = frozenset
     _ALLOWED[(_mod, "bytes")] = _empty_bytes
     _ALLOWED[(_mod, "object")] = object
 
 
-class RestrictedUnpickler(pickle.Unpickler):
+class RestrictedUnpickler(pickle._Unpickler):
     """An unpickler that resolves only the globals a MANO pickle needs (module docstring).
+
+    It is Python's own (pure-Python) unpickler, so that it can check what the C one cannot:
+    a tuple used as a dict key or set element must hold at most ``MAX_KEY_OBJECTS`` objects
+    (counting shared ones each time), because hashing it visits them all.
 
     Args:
         file: a binary file object.
         path: the file's name, for error messages.
     """
 
+    dispatch = dict(pickle._Unpickler.dispatch)
+
     def __init__(self, file: Any, path: str | os.PathLike = "<pickle>") -> None:
         super().__init__(file, encoding="latin1")
         self._path = str(path)
         self._standins: dict[tuple[str, str], type] = {}
+        self._tuple_sizes: dict[int, tuple[tuple, int]] = {}  # id -> (tuple, objects in it)
 
     def find_class(self, module: str, name: str) -> Any:
         key = (module, name)
         if key in _ALLOWED:
             return _ALLOWED[key]
+        if module in ("__builtin__", "builtins") and name in ("set", "frozenset"):
+            return self._set if name == "set" else self._frozenset
         kind = _CHUMPY.get(key)
         if kind is None and module in _SPARSE_MODULES and name in _SPARSE_NAMES:
             kind = _SPARSE_NAMES[name]
@@ -193,61 +251,210 @@ class RestrictedUnpickler(pickle.Unpickler):
             "(not one of the numpy / scipy.sparse / chumpy classes a MANO pickle needs)"
         )
 
+    # --- tuples and what gets hashed ---------------------------------------------------
+    def _size(self, obj: Any) -> int:
+        return self._tuple_sizes[id(obj)][1] if type(obj) is tuple else 1
 
-def _resolve(obj: Any, path: str, memo: dict[int, Any]) -> Any:
-    """Replace stand-ins (recursively, in dicts / lists / tuples) by numpy / scipy objects."""
-    if isinstance(obj, dict):
-        return {k: _resolve(v, path, memo) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_resolve(v, path, memo) for v in obj]
-    if isinstance(obj, tuple):
-        return tuple(_resolve(v, path, memo) for v in obj)
-    if not isinstance(obj, _StandIn):
-        return obj
-    if id(obj) in memo:
-        if memo[id(obj)] is None:
-            raise ValueError(f"{path}: cyclic {obj.qualname} objects")
-        return memo[id(obj)]
-    memo[id(obj)] = None
-    state = obj.__dict__.get("_state", {})
+    def _note_tuple(self) -> None:
+        t = self.stack[-1]
+        if type(t) is tuple and id(t) not in self._tuple_sizes:
+            self._tuple_sizes[id(t)] = (t, 1 + sum(self._size(e) for e in t))
 
-    def get(key: str) -> Any:
-        if key not in state:
-            raise ValueError(f"{path}: pickled {obj.qualname} has no {key!r} in its state")
-        return _resolve(state[key], path, memo)
+    def _check_keys(self, keys: Any) -> None:
+        for k in keys:
+            if type(k) is tuple and self._size(k) > MAX_KEY_OBJECTS:
+                raise PickleLimitError(
+                    f"a dict key or set element is a tuple of {self._size(k):,} objects (counting "
+                    f"shared ones each time; at most {MAX_KEY_OBJECTS} allowed)"
+                )
 
-    try:
-        if obj.kind == "ch":
-            out = np.array(get("x"), dtype=np.float64)
-        elif obj.kind == "select":
-            a = np.asarray(get("a"))
-            out = a.ravel()[np.asarray(get("idxs"), dtype=np.int64).ravel()]
-            if "preferred_shape" in state:
-                out = out.reshape(get("preferred_shape"))
-        elif obj.kind == "reshape":
-            out = np.asarray(get("a")).reshape(get("newshape"))
-        elif obj.kind == "transpose":
-            axes = _resolve(state.get("axes"), path, memo)
-            out = np.ascontiguousarray(np.transpose(np.asarray(get("a")), axes))
-        else:  # csc / csr
-            shape = state.get("_shape", state.get("shape"))
-            if shape is None:
-                raise ValueError(f"{path}: pickled {obj.qualname} has no shape")
-            cls = sp.csc_matrix if obj.kind == "csc" else sp.csr_matrix
-            mat = cls(
-                (np.asarray(get("data")), np.asarray(get("indices")), np.asarray(get("indptr"))),
-                shape=tuple(int(s) for s in _resolve(shape, path, memo)),
+    def _set(self, items: Any = ()) -> set:
+        items = list(items)
+        self._check_keys(items)
+        return set(items)
+
+    def _frozenset(self, items: Any = ()) -> frozenset:
+        items = list(items)
+        self._check_keys(items)
+        return frozenset(items)
+
+    def _tuple_op(load: Any) -> Any:  # noqa: N805 - a decorator of the dispatch table
+        def op(self: RestrictedUnpickler) -> None:
+            load(self)
+            self._note_tuple()
+
+        return op
+
+    def _keys_op(load: Any, which: str) -> Any:  # noqa: N805
+        def op(self: RestrictedUnpickler) -> None:
+            stack = self.stack
+            if which == "setitem":
+                self._check_keys(stack[-2:-1])
+            elif which == "pairs":  # the items above the mark: key, value, key, value, ...
+                self._check_keys(stack[::2])
+            else:
+                self._check_keys(stack)
+            load(self)
+
+        return op
+
+    for _code, _load in (
+        (pickle.EMPTY_TUPLE, pickle._Unpickler.load_empty_tuple),
+        (pickle.TUPLE, pickle._Unpickler.load_tuple),
+        (pickle.TUPLE1, pickle._Unpickler.load_tuple1),
+        (pickle.TUPLE2, pickle._Unpickler.load_tuple2),
+        (pickle.TUPLE3, pickle._Unpickler.load_tuple3),
+    ):
+        dispatch[_code[0]] = _tuple_op(_load)
+    for _code, _load, _which in (
+        (pickle.SETITEM, pickle._Unpickler.load_setitem, "setitem"),
+        (pickle.SETITEMS, pickle._Unpickler.load_setitems, "pairs"),
+        (pickle.DICT, pickle._Unpickler.load_dict, "pairs"),
+        (pickle.ADDITEMS, pickle._Unpickler.load_additems, "all"),
+        (pickle.FROZENSET, pickle._Unpickler.load_frozenset, "all"),
+    ):
+        dispatch[_code[0]] = _keys_op(_load, _which)
+    del _code, _load, _which, _tuple_op, _keys_op
+
+
+def _label(where: str, key: Any) -> str:
+    if isinstance(key, bytes):
+        key = key.decode("latin-1")
+    if isinstance(key, str):
+        return f"{where}.{key}" if where else key
+    return f"{where}[{reprlib.repr(key)}]"
+
+
+class _Resolver:
+    """Replaces stand-ins (in dicts / lists / tuples, recursively) by numpy / scipy objects.
+
+    Every object is resolved once (memoised by ``id``), so shared references cost nothing and
+    stay shared; a reference to an object that is being resolved (a cycle), nesting deeper
+    than ``MAX_PICKLE_DEPTH`` and a structure that expands (counting shared objects each time
+    they are referenced, as numpy or a copy would) to more than ``MAX_PICKLE_OBJECTS`` objects
+    are ``ValueError`` s naming the file and the field (the chain of dict keys).
+    """
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+        self.memo: dict[int, tuple[Any, int]] = {}  # id -> (resolved object, expanded size)
+        self.active: set[int] = set()
+
+    def error(self, where: str, msg: str) -> ValueError:
+        return ValueError(f"{self.path}: {where}: {msg}" if where else f"{self.path}: {msg}")
+
+    def __call__(self, obj: Any, where: str = "", depth: int = 0) -> tuple[Any, int]:
+        if not isinstance(obj, dict | list | tuple | _StandIn):
+            return obj, 1
+        key = id(obj)
+        if key in self.memo:
+            return self.memo[key]
+        if key in self.active:
+            raise self.error(where, f"refers to itself (a cyclic {_kind_name(obj)})")
+        if depth >= MAX_PICKLE_DEPTH:
+            raise self.error(where, f"nested deeper than {MAX_PICKLE_DEPTH} levels")
+        self.active.add(key)
+        try:
+            out, size = self._build(obj, where, depth + 1)
+        finally:
+            self.active.discard(key)
+        if size > MAX_PICKLE_OBJECTS:
+            raise self.error(
+                where,
+                f"expands to more than {MAX_PICKLE_OBJECTS:,} objects (counting each reference "
+                f"to a shared object; {size:,})",
             )
-            mat.check_format(full_check=True)
-            out = mat.tocsc()
-    except (IndexError, TypeError) as err:
-        raise ValueError(f"{path}: cannot rebuild pickled {obj.qualname}: {err}") from None
-    except ValueError as err:
-        if str(err).startswith(path):
-            raise
-        raise ValueError(f"{path}: cannot rebuild pickled {obj.qualname}: {err}") from None
-    memo[id(obj)] = out
-    return out
+        self.memo[key] = (out, size)
+        return out, size
+
+    def _build(self, obj: Any, where: str, depth: int) -> tuple[Any, int]:
+        size = 1
+        if isinstance(obj, dict):
+            out = {}
+            for k, v in obj.items():
+                out[k], n = self(v, _label(where, k), depth)
+                size += n + 1
+            return out, size
+        if isinstance(obj, list | tuple):
+            items = []
+            for v in obj:
+                item, n = self(v, where, depth)
+                items.append(item)
+                size += n
+            return (items if isinstance(obj, list) else tuple(items)), size
+        return self._standin(obj, where, depth)
+
+    def _standin(self, obj: _StandIn, where: str, depth: int) -> tuple[Any, int]:
+        state = obj.__dict__.get("_state", {})
+        size = 1
+
+        def get(key: str, default: Any = KeyError) -> Any:
+            nonlocal size
+            if key not in state:
+                if default is KeyError:
+                    raise self.error(where, f"pickled {obj.qualname} has no {key!r} in its state")
+                return default
+            value, n = self(state[key], _label(where, key), depth)
+            size += n
+            return value
+
+        try:
+            if obj.kind == "ch":
+                out = np.array(get("x"), dtype=np.float64)
+            elif obj.kind == "select":
+                a = np.asarray(get("a"))
+                out = a.ravel()[np.asarray(get("idxs"), dtype=np.int64).ravel()]
+                if "preferred_shape" in state:
+                    out = out.reshape(get("preferred_shape"))
+            elif obj.kind == "reshape":
+                out = np.asarray(get("a")).reshape(get("newshape"))
+            elif obj.kind == "transpose":
+                out = np.ascontiguousarray(np.transpose(np.asarray(get("a")), get("axes", None)))
+            else:  # csc / csr
+                out = self._sparse(obj, where, get("_shape", None) or get("shape", None), get)
+        except (IndexError, TypeError) as err:
+            raise self.error(where, f"cannot rebuild pickled {obj.qualname}: {err}") from None
+        except ValueError as err:
+            if str(err).startswith(self.path):
+                raise
+            raise self.error(where, f"cannot rebuild pickled {obj.qualname}: {err}") from None
+        return out, size
+
+    def _sparse(self, obj: _StandIn, where: str, shape: Any, get: Any) -> sp.csc_matrix:
+        """A checked csc matrix; its declared shape is checked before anything is allocated."""
+        if shape is None:
+            raise self.error(where, f"pickled {obj.qualname} has no shape")
+        dims = tuple(shape) if isinstance(shape, tuple | list) else None
+        if (
+            dims is None
+            or len(dims) != 2
+            or not all(isinstance(d, int | np.integer) and not isinstance(d, bool) for d in dims)
+            or min(dims) < 0
+        ):
+            raise self.error(where, f"sparse matrix shape {shape!r} is not two sizes >= 0")
+        dims = tuple(int(d) for d in dims)
+        if max(dims) > MAX_SPARSE_DIM:
+            raise self.error(
+                where,
+                f"sparse matrix shape {dims} is too large (at most {MAX_SPARSE_DIM:,} per side)",
+            )
+        data, indices, indptr = (np.asarray(get(k)) for k in ("data", "indices", "indptr"))
+        major = dims[1] if obj.kind == "csc" else dims[0]
+        if indptr.shape != (major + 1,) or data.ndim != 1 or indices.shape != data.shape:
+            raise self.error(
+                where,
+                f"sparse matrix of shape {dims} has indptr {indptr.shape}, indices "
+                f"{indices.shape} and data {data.shape} (want indptr ({major + 1},), indices "
+                "and data of one length)",
+            )
+        cls = sp.csc_matrix if obj.kind == "csc" else sp.csr_matrix
+        mat = cls((data, indices, indptr), shape=dims)
+        mat.check_format(full_check=True)
+        return mat.tocsc()
+
+
+def _kind_name(obj: Any) -> str:
+    return obj.qualname if isinstance(obj, _StandIn) else type(obj).__name__
 
 
 def load_pickle(path: str | os.PathLike, what: str = "pickle") -> Any:
@@ -256,7 +463,9 @@ def load_pickle(path: str | os.PathLike, what: str = "pickle") -> Any:
     Raises:
         FileNotFoundError: no such file.
         RefusedGlobalError: the pickle names a global that is not allowed (nothing is run).
-        ValueError: the file is not a readable pickle (truncated, corrupt).
+        PickleLimitError: it declares more than the ``MAX_*`` limits allow (nothing allocated).
+        ValueError: the file is not a readable pickle (truncated, corrupt), is cyclic, nested
+            too deep or expands too far (see :class:`_Resolver`); the message names the file.
     """
     p = require_file(path, what)
     with p.open("rb") as fh:
@@ -264,9 +473,11 @@ def load_pickle(path: str | os.PathLike, what: str = "pickle") -> Any:
             obj = RestrictedUnpickler(fh, p).load()
         except RefusedGlobalError:
             raise
+        except PickleLimitError as err:
+            raise PickleLimitError(f"{p}: {err}") from None
         except Exception as err:  # corrupt data can make numpy / pickle raise anything
             raise ValueError(f"{p}: not a readable pickle ({type(err).__name__}: {err})") from None
-    return _resolve(obj, str(p), {})
+    return _Resolver(str(p))(obj)[0]
 
 
 # --- the model ----------------------------------------------------------------------------
@@ -333,6 +544,12 @@ class ManoModelData:
         if self.f.size and (self.f.min() < 0 or self.f.max() >= nv):
             raise ValueError(f"{where}: f has vertex indices outside [0, {nv})")
         self.weights = as_array(self.weights, f"{where}: weights", (nv, j))
+        if self.weights.size and self.weights.min() < -1e-6:
+            vert, joint = np.unravel_index(int(self.weights.argmin()), self.weights.shape)
+            raise ValueError(
+                f"{where}: weights must be >= 0; vertex {vert}, joint {joint} has "
+                f"{self.weights[vert, joint]:.6g}"
+            )
         if self.weights.size and np.abs(self.weights.sum(1) - 1.0).max() > 1e-3:
             worst = int(np.abs(self.weights.sum(1) - 1.0).argmax())
             raise ValueError(
@@ -342,10 +559,17 @@ class ManoModelData:
         reg = self.J_regressor
         if not sp.issparse(reg):
             reg = sp.csc_matrix(as_array(reg, f"{where}: J_regressor", (j, nv)))
-        check_shape(np.empty(reg.shape, dtype=np.bool_), (j, nv), f"{where}: J_regressor")
+        if tuple(reg.shape) != (j, nv):  # checked before any conversion allocates
+            raise ValueError(f"{where}: J_regressor: expected shape ({j}, {nv}), got {reg.shape}")
         reg = sp.csc_matrix(reg, dtype=np.float64)
         if not np.isfinite(reg.data).all():
             raise ValueError(f"{where}: J_regressor contains NaN or inf")
+        empty = np.flatnonzero(np.asarray(abs(reg).sum(axis=1)).ravel() == 0)
+        if empty.size:
+            raise ValueError(
+                f"{where}: J_regressor rows {empty.tolist()} are all zero (those joints would "
+                "sit at the origin whatever the mesh)"
+            )
         self.J_regressor = reg
         self.kintree_table = as_array(
             self.kintree_table, f"{where}: kintree_table", (2, j), kind="int"
