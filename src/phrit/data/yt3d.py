@@ -30,7 +30,6 @@ protocol makes by using the authors' metric MANO fits instead).
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import lightning as L
@@ -39,6 +38,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from phrit.data.scans import registration_keypoints
+from phrit.formats._checks import json_array, load_json
 from phrit.formats.mano_model import load_mano_model
 from phrit.formats.ply import read_ply
 from phrit.formats.yt3d import read_yt3d
@@ -124,16 +124,15 @@ class YT3DSkeletonDataset(Dataset):
         path = self.root / "truth" / f"{self.split}_keypoints.json"
         if not path.is_file():
             raise FileNotFoundError(f"keypoints=truth: {path} does not exist")
-        table = json.loads(path.read_text())
+        table = load_json(path, "YT3D truth keypoints file")
+        if not isinstance(table, dict):
+            raise ValueError(f"{path}: expected an object of annotation id -> (21, 3) keypoints")
         out = []
         for aid, s in zip(self.annotation_ids, sign, strict=True):
             key = f"{int(aid):06d}"
             if key not in table:
                 raise ValueError(f"{path}: no keypoints for annotation {key}")
-            k = np.asarray(table[key], dtype=np.float64)
-            if k.shape != (21, 3) or not np.isfinite(k).all():
-                raise ValueError(f"{path}: annotation {key}: expected finite (21, 3) keypoints")
-            out.append(k * s)
+            out.append(json_array(table[key], f"{path}: annotation {key}", (21, 3)) * s)
         return np.stack(out)
 
     def __len__(self) -> int:

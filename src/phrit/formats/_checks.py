@@ -2,6 +2,8 @@
 
 Every reader error names the file (and, where there is one, the field or sample) and what is
 wrong: :class:`FileNotFoundError` for a missing path, :class:`ValueError` for anything else.
+Numbers read from JSON are checked leaf by leaf first (:func:`check_json_leaves`,
+:func:`json_array`): ``np.asarray`` would turn ``true`` into 1.0 and ``"0.5"`` into 0.5.
 Writers write atomically (a temporary file in the target folder, then :func:`os.replace`), so
 a reader never sees half a file.
 """
@@ -9,8 +11,10 @@ a reader never sees half a file.
 from __future__ import annotations
 
 import contextlib
+import itertools
 import json
 import os
+import reprlib
 import tempfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -22,8 +26,10 @@ __all__ = [
     "as_array",
     "as_vector",
     "atomic_open",
+    "check_json_leaves",
     "check_shape",
     "fmt_shape",
+    "json_array",
     "load_json",
     "require_dir",
     "require_file",
@@ -134,6 +140,64 @@ def load_json(path: str | os.PathLike, what: str = "JSON file") -> Any:
         raise ValueError(f"{p}: invalid JSON ({err})") from None
     except UnicodeDecodeError as err:
         raise ValueError(f"{p}: not UTF-8 text ({err})") from None
+    except RecursionError:
+        raise ValueError(f"{p}: invalid JSON (nested too deeply)") from None
+
+
+#: The Python types a JSON leaf may have for each ``kind`` of :func:`json_array`.
+_JSON_LEAF_TYPES = {"float": {int, float}, "int": {int, float}, "bool": {bool, int}}
+
+
+def _describe_json(value: Any) -> str:
+    if isinstance(value, bool):
+        return f"{json.dumps(value)} (a boolean)"
+    if value is None:
+        return "null"
+    if isinstance(value, str):
+        return f"the string {reprlib.repr(value)}"
+    if isinstance(value, dict):
+        return "an object"
+    return reprlib.repr(value)
+
+
+def check_json_leaves(value: Any, where: str, kind: str = "float") -> None:
+    """Refuse what ``np.asarray`` would silently coerce in a value parsed from JSON.
+
+    Every leaf of the nested lists must be a JSON number (``kind`` ``"float"`` / ``"int"``)
+    or a JSON boolean / integer (``kind`` ``"bool"``): ``true`` is not 1.0 and ``"1.5"`` or
+    ``"false"`` are not numbers or flags. The error names ``where``, the leaf's index path and
+    what it is. Regular arrays are checked in one C-speed pass; structure (ragged lists) is
+    left to :func:`as_array`.
+    """
+    allowed = _JSON_LEAF_TYPES[kind]
+    depth, first = 0, value
+    while type(first) is list and first:
+        first, depth = first[0], depth + 1
+    leaves: Any = iter((value,))
+    for _ in range(depth):
+        leaves = itertools.chain.from_iterable(leaves)
+    try:
+        if set(map(type, leaves)) <= allowed:
+            return
+    except TypeError:  # ragged: a leaf where a list was expected
+        pass
+    stack: list[tuple[str, Any]] = [("", value)]  # the slow way, to name the first bad leaf
+    while stack:
+        path, v = stack.pop()
+        if type(v) is list:
+            stack.extend((f"{path}[{i}]", x) for i, x in reversed(list(enumerate(v))))
+        elif type(v) not in allowed:
+            want = "a boolean (or 0/1)" if kind == "bool" else "a number"
+            raise ValueError(f"{where}{path}: expected {want}, got {_describe_json(v)}")
+
+
+def json_array(
+    value: Any, where: str, shape: ShapePattern | None = None, kind: str = "float"
+) -> np.ndarray:
+    """:func:`as_array` of a value parsed from JSON, its leaves checked by
+    :func:`check_json_leaves` (``true`` is not 1.0, ``"1.5"`` is not a number)."""
+    check_json_leaves(value, where, kind)
+    return as_array(value, where, shape, kind)
 
 
 @contextlib.contextmanager

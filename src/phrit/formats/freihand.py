@@ -44,6 +44,7 @@ from phrit.formats._checks import (
     as_array,
     as_vector,
     atomic_open,
+    check_json_leaves,
     fmt_shape,
     load_json,
     write_json,
@@ -153,6 +154,12 @@ def _per_sample(path: Path, items: object, shape: tuple) -> np.ndarray:
         raise ValueError(f"{path}: expected a list with one entry per sample")
     if not items:
         return np.zeros((0, *(0 if s is None else s for s in shape)))
+    try:  # true / "1.5" would become numbers in np.asarray: name the sample holding one
+        check_json_leaves(items, str(path))
+    except ValueError:
+        for i, item in enumerate(items):
+            check_json_leaves(item, f"{path}: sample {i}: value ")
+        raise
     first = np.shape(items[0]) if _ndim(items[0]) == len(shape) else None
     want = tuple(
         (first[d] if first is not None else -1) if s is None else s for d, s in enumerate(shape)

@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from phrit.formats._checks import as_array, load_json, write_json
+from phrit.formats._checks import as_array, check_json_leaves, load_json, write_json
 
 __all__ = ["UNITS", "YT3DSet", "read_yt3d", "write_yt3d"]
 
@@ -210,6 +210,12 @@ def read_yt3d(path: str | os.PathLike) -> YT3DSet:
         verts.append(_field(ann, "vertices", where))
 
     if verts:
+        try:  # true / "1.5" would become numbers in np.asarray: name the annotation
+            check_json_leaves(verts, f"{p}: 'vertices'")
+        except ValueError:
+            for i, v in enumerate(verts):
+                check_json_leaves(v, f"{p}: annotations[{i}] (id {ann_ids[i]}): 'vertices'")
+            raise
         try:
             arr = np.asarray(verts, dtype=np.float64)
         except (ValueError, TypeError):
