@@ -30,16 +30,25 @@ Choices:
   in the real training archive are *mirrored* to right hands under other file names; they are
   not paired automatically.
 * A scan without a registration is an error naming the scan and the paths looked for; a
-  registration without a scan is ignored. Records are sorted by (subject, pose, side).
+  registration without a scan is a warning naming it (the real archive may hold such files).
+  Records are sorted by (subject, pose, side).
+* A layout may carry a manifest, ``root/manifest.json`` (:func:`write_manifest`; the open hand
+  world writes one), listing every scan and registration of each split. With a manifest the
+  listing is exactly the manifest's: a listed file that is missing is a
+  :class:`MissingLayoutFileError` naming it and the manifest (so a world with a scan deleted
+  does not silently train on the rest), and a scan or registration in the folders that the
+  manifest does not list is a ``ValueError`` naming it.
 * :class:`Registration` is a read-only mapping of its non-None fields, so it can be passed to
   ``phrit.mano.ManoLayer.forward_registration`` directly.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import pickle
 import re
+import warnings
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -48,13 +57,15 @@ from typing import Any
 import numpy as np
 
 from phrit.conventions import NUM_MANO_JOINTS
-from phrit.formats._checks import as_array, as_vector, atomic_open, require_dir
+from phrit.formats._checks import as_array, as_vector, atomic_open, load_json, require_dir
 from phrit.formats.mano_model import load_pickle
 from phrit.formats.ply import PlyMesh, read_ply, write_ply
 
 __all__ = [
+    "MANIFEST_NAME",
     "REGISTRATION_DIRS",
     "SCAN_DIRS",
+    "MissingLayoutFileError",
     "Registration",
     "ScanRecord",
     "list_mano_scans",
@@ -62,6 +73,7 @@ __all__ = [
     "read_scan",
     "registration_path",
     "scan_path",
+    "write_manifest",
     "write_registration",
     "write_scan",
 ]
@@ -72,6 +84,13 @@ REGISTRATION_DIRS = {
     "test": "handsOnly_testDataset_REGISTRATIONS",
 }
 _SCAN_NAME = re.compile(r"^(?P<subject>\d+)_(?P<pose>\d+)(?P<side>[rl])\.ply$")
+_REG_NAME = re.compile(r"^(?P<subject>\d+)_(?P<pose>\d+)(?P<side>[rl])\.(pkl|ply)$")
+MANIFEST_NAME = "manifest.json"
+_MANIFEST_FORMAT = "phrit-mano-scans"
+
+
+class MissingLayoutFileError(FileNotFoundError, ValueError):
+    """A file the layout needs (a scan's registration, a file its manifest lists) is missing."""
 
 
 def _check_split(split: str) -> str:
@@ -279,21 +298,10 @@ def write_scan(
     return write_ply(path, points, faces=faces, normals=normals, binary=binary)
 
 
-def list_mano_scans(
-    root: str | os.PathLike, split: str, sides: tuple[str, ...] = ("r",)
-) -> list[ScanRecord]:
-    """Every scan of ``split`` (``'train'`` / ``'test'``) with its registration, sorted.
-
-    Raises:
-        FileNotFoundError: the split's scan folder, or a scan's registration, is missing.
-        ValueError: unknown split / side.
-    """
-    _check_split(split)
-    bad = [s for s in sides if s not in ("r", "l")]
-    if bad:
-        raise ValueError(f"sides: expected 'r' and/or 'l', got {bad}")
-    scan_dir = require_dir(Path(root) / SCAN_DIRS[split], f"MANO {split} scan folder")
-    reg_dir = Path(root) / REGISTRATION_DIRS[split]
+def _from_folders(root: Path, split: str, sides: tuple[str, ...]) -> list[ScanRecord]:
+    """Every scan of the split's folder with its registration (no manifest)."""
+    scan_dir = require_dir(root / SCAN_DIRS[split], f"MANO {split} scan folder")
+    reg_dir = root / REGISTRATION_DIRS[split]
     records = []
     for entry in scan_dir.iterdir():
         m = _SCAN_NAME.match(entry.name)
@@ -303,10 +311,147 @@ def list_mano_scans(
         candidates = [reg_dir / f"{stem}.pkl", reg_dir / f"{stem}.ply"]
         reg = next((c for c in candidates if c.is_file()), None)
         if reg is None:
-            raise FileNotFoundError(
+            raise MissingLayoutFileError(
                 f"scan {entry} has no registration (looked for {candidates[0]} and "
                 f"{candidates[1].name})"
             )
         records.append(ScanRecord(int(m["subject"]), int(m["pose"]), m["side"], entry, reg))
+    if reg_dir.is_dir():
+        scans = {r.name for r in records}
+        orphans = sorted(
+            e.name
+            for e in reg_dir.iterdir()
+            if (m := _REG_NAME.match(e.name)) and m["side"] in sides and e.stem not in scans
+        )
+        if orphans:
+            more = f" and {len(orphans) - 5} more" if len(orphans) > 5 else ""
+            warnings.warn(
+                f"{reg_dir}: registration(s) {', '.join(orphans[:5])}{more} has no scan in "
+                f"{scan_dir}; not listed",
+                stacklevel=3,
+            )
+    return records
+
+
+def _manifest_entries(path: Path, split: str) -> list[tuple[str, str]] | None:
+    """The (scan, registration) relative paths a manifest lists for ``split``; checked."""
+    doc = load_json(path, "MANO layout manifest")
+    if not (
+        isinstance(doc, dict)
+        and doc.get("format") == _MANIFEST_FORMAT
+        and doc.get("version") == 1
+        and isinstance(doc.get("splits"), dict)
+    ):
+        raise ValueError(
+            f"{path}: not a MANO layout manifest (want an object with format "
+            f"{_MANIFEST_FORMAT!r}, version 1 and 'splits')"
+        )
+    entries = doc["splits"].get(split)
+    if entries is None:
+        return None
+    if not isinstance(entries, list):
+        raise ValueError(f"{path}: splits.{split} must be a list")
+    out = []
+    for i, e in enumerate(entries):
+        where = f"{path}: splits.{split}[{i}]"
+        if not (isinstance(e, dict) and set(e) == {"scan", "registration"}):
+            raise ValueError(f"{where}: expected an object with 'scan' and 'registration'")
+        scan, reg = e["scan"], e["registration"]
+        folder, _, name = scan.partition("/") if isinstance(scan, str) else ("", "", "")
+        rfolder, _, rname = reg.partition("/") if isinstance(reg, str) else ("", "", "")
+        if (
+            folder != SCAN_DIRS[split]
+            or not _SCAN_NAME.match(name)
+            or rfolder != REGISTRATION_DIRS[split]
+            or not _REG_NAME.match(rname)
+            or Path(rname).stem != Path(name).stem
+        ):
+            raise ValueError(
+                f"{where}: expected {SCAN_DIRS[split]}/NN_PPr.ply and its registration "
+                f"{REGISTRATION_DIRS[split]}/NN_PPr.pkl (or .ply), got {scan!r}, {reg!r}"
+            )
+        out.append((scan, reg))
+    return out
+
+
+def _from_manifest(root: Path, split: str, sides: tuple[str, ...], path: Path) -> list[ScanRecord]:
+    scan_dir = require_dir(root / SCAN_DIRS[split], f"MANO {split} scan folder")
+    entries = _manifest_entries(path, split)
+    if entries is None:
+        raise ValueError(f"{path}: lists no {split!r} split, but {scan_dir} exists")
+    records, listed = [], set()
+    for scan_rel, reg_rel in entries:
+        scan, reg = root / scan_rel, root / reg_rel
+        listed |= {scan.name, reg.name}
+        m = _SCAN_NAME.match(scan.name)
+        if m["side"] not in sides:
+            continue
+        for what, p in (("scan", scan), ("registration", reg)):
+            if not p.is_file():
+                raise MissingLayoutFileError(
+                    f"{path} lists {what} {p}, but it is missing (the layout is incomplete: "
+                    "restore it or rebuild the world)"
+                )
+        records.append(ScanRecord(int(m["subject"]), int(m["pose"]), m["side"], scan, reg))
+    for folder, pattern in ((scan_dir, _SCAN_NAME), (root / REGISTRATION_DIRS[split], _REG_NAME)):
+        if not folder.is_dir():
+            continue
+        for e in sorted(folder.iterdir()):
+            m = pattern.match(e.name)
+            if m and m["side"] in sides and e.name not in listed:
+                raise ValueError(
+                    f"{e} is not in {path} (added after the layout was written? remove it or "
+                    "rewrite the manifest)"
+                )
+    return records
+
+
+def list_mano_scans(
+    root: str | os.PathLike, split: str, sides: tuple[str, ...] = ("r",)
+) -> list[ScanRecord]:
+    """Every scan of ``split`` (``'train'`` / ``'test'``) with its registration, sorted.
+
+    With a manifest (``root/manifest.json``, module docstring) exactly the scans it lists.
+
+    Raises:
+        FileNotFoundError: the split's scan folder is missing; :class:`MissingLayoutFileError`
+            (also a ``ValueError``): a scan's registration, or a file the manifest lists.
+        ValueError: unknown split / side; a malformed manifest; a scan or registration the
+            manifest does not list.
+    """
+    _check_split(split)
+    bad = [s for s in sides if s not in ("r", "l")]
+    if bad:
+        raise ValueError(f"sides: expected 'r' and/or 'l', got {bad}")
+    root = Path(root)
+    manifest = root / MANIFEST_NAME
+    if manifest.is_file():
+        records = _from_manifest(root, split, tuple(sides), manifest)
+    else:
+        records = _from_folders(root, split, tuple(sides))
     records.sort(key=lambda r: (r.subject, r.pose, r.side))
     return records
+
+
+def write_manifest(root: str | os.PathLike) -> Path:
+    """Write ``root/manifest.json``: every scan (both sides) of each split folder present,
+    with its registration, as the folders hold them now; atomically. Returns its path."""
+    root = Path(root)
+    splits = {}
+    for split, folder in SCAN_DIRS.items():
+        if (root / folder).is_dir():
+            recs = sorted(
+                _from_folders(root, split, ("r", "l")), key=lambda r: (r.subject, r.pose, r.side)
+            )
+            splits[split] = [
+                {
+                    "scan": r.scan_path.relative_to(root).as_posix(),
+                    "registration": r.registration_path.relative_to(root).as_posix(),
+                }
+                for r in recs
+            ]
+    doc = {"format": _MANIFEST_FORMAT, "version": 1, "splits": splits}
+    path = root / MANIFEST_NAME
+    with atomic_open(path, "w") as fh:
+        fh.write(json.dumps(doc, indent=1) + "\n")
+    return path

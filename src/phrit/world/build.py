@@ -7,6 +7,7 @@ Layout of ``world.out_dir`` (``data/world`` by default)::
     scans/handsOnly_SCANS/NN_PPr.ply            training scans  (MANO scan layout, see
     scans/handsOnly_REGISTRATIONS_r_lm___POSES/  phrit.formats.mano_scans) + registrations
     scans/handsOnly_testDataset_SCANS/ ...      test scans: unseen subjects in unseen poses
+    scans/manifest.json                         every scan + registration written (checked on read)
     truth/{train,test}/NN_PPr.ply               the closed true surfaces the scans came from
     truth/{train,test}_keypoints.json           their true skeletons (21 x 3, metres)
     yt3d/{train,test}.json                      skeleton sequences in the YT3D json layout
@@ -33,7 +34,13 @@ from omegaconf import DictConfig, OmegaConf
 from phrit.conventions import MM_PER_M
 from phrit.formats.freihand import write_freihand
 from phrit.formats.mano_model import save_mano_model
-from phrit.formats.mano_scans import registration_path, scan_path, write_registration, write_scan
+from phrit.formats.mano_scans import (
+    registration_path,
+    scan_path,
+    write_manifest,
+    write_registration,
+    write_scan,
+)
 from phrit.formats.ply import write_ply
 from phrit.formats.yt3d import YT3DSet, write_yt3d
 from phrit.metrics import closest_points_on_mesh
@@ -106,6 +113,8 @@ def export_world(world: World, cfg: DictConfig, out: Path) -> dict:
             write_ply(out / "truth" / split / f"{_stem(s)}.ply", s.vertices, faces)
             keypoints[_stem(s)] = s.keypoints.tolist()
         (out / "truth" / f"{split}_keypoints.json").write_text(json.dumps(keypoints))
+
+    write_manifest(scans_root)  # lists every scan: one deleted later is an error, not less data
 
     # YT3D: MANO-topology meshes (the registrations) per frame; every other test sequence is a
     # left hand, mirrored x -> -x as in the real data.
