@@ -30,7 +30,10 @@ def evaluate(cfg: DictConfig) -> dict:
 
 @hydra.main(version_base="1.3", config_path="../../conf", config_name="evaluate")
 def main(cfg: DictConfig) -> None:
-    evaluate(cfg)
+    from phrit.cli import hydra_errors
+
+    with hydra_errors("phrit-evaluate"):  # a missing data path / checkpoint: one line, exit 2
+        evaluate(cfg)
 
 
 if __name__ == "__main__":

@@ -247,6 +247,69 @@ def _slot_layout(idx: np.ndarray, val: np.ndarray, slot_size: int):
     return np.array(slot_part), np.stack(slot_vertex), np.stack(slot_weight)
 
 
+def _first_line(err: BaseException, limit: int = 160) -> str:
+    text = (str(err).strip().splitlines() or [""])[0]
+    text = text if len(text) <= limit else text[: limit - 3] + "..."
+    return f"{type(err).__name__}: {text}" if text else type(err).__name__
+
+
+def _read_checkpoint(path: Path, map_location) -> tuple[dict, dict]:
+    """``(network config, network state dict)`` of a training checkpoint file.
+
+    Every way the file can be unusable (empty, truncated, not a checkpoint, objects that
+    ``weights_only`` refuses, not a PHRIT checkpoint) is a ``ValueError`` naming the file.
+    """
+    if path.stat().st_size == 0:
+        raise ValueError(f"{path}: empty file (0 bytes), not a checkpoint")
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except OSError:
+        raise
+    except Exception as err:  # any failure to deserialise: an unreadable file
+        raise ValueError(
+            f"{path}: not a readable PyTorch checkpoint (truncated, corrupt, or holding "
+            f"objects torch.load(weights_only=True) refuses; {_first_line(err)})"
+        ) from None
+    if not isinstance(ckpt, dict):
+        raise ValueError(
+            f"{path}: not a PHRIT training checkpoint (it holds a {type(ckpt).__name__}, "
+            "not a dict)"
+        )
+    hparams, state_dict = ckpt.get("hyper_parameters"), ckpt.get("state_dict")
+    if not isinstance(hparams, dict) or "network" not in hparams:
+        raise ValueError(f"{path}: not a PHRIT training checkpoint (missing 'hyper_parameters."
+                         "network', the network config)")  # fmt: skip
+    if not isinstance(hparams["network"], dict):
+        raise ValueError(
+            f"{path}: not a PHRIT training checkpoint ('hyper_parameters.network' is a "
+            f"{type(hparams['network']).__name__}, not a dict)"
+        )
+    if not isinstance(state_dict, dict):
+        raise ValueError(f"{path}: not a PHRIT training checkpoint (missing 'state_dict')")
+    state = {
+        k.removeprefix("network."): v
+        for k, v in state_dict.items()
+        if isinstance(k, str) and k.startswith("network.")
+    }
+    return hparams["network"], state
+
+
+def _network_from_checkpoint(path: Path, config: dict, state: dict) -> PhritNetwork:
+    """:meth:`PhritNetwork.from_state_dict`, its failures a ``ValueError`` naming ``path``."""
+    try:
+        return PhritNetwork.from_state_dict(config, state)
+    except KeyError as err:
+        raise ValueError(
+            f"{path}: not a PHRIT training checkpoint (no 'network.{err.args[0]}' in its "
+            "state_dict)"
+        ) from None
+    except (TypeError, ValueError, RuntimeError, AttributeError) as err:
+        raise ValueError(
+            f"{path}: the checkpoint's network config and weights do not build a PHRIT "
+            f"network ({_first_line(err)})"
+        ) from None
+
+
 class HandModel(nn.Module):
     """PHRIT's differentiable hand layer (paper §3.3).
 
@@ -326,17 +389,8 @@ class HandModel(nn.Module):
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"checkpoint not found: {path}")
-        ckpt = torch.load(path, map_location=map_location, weights_only=True)
-        try:
-            config = ckpt["hyper_parameters"]["network"]
-            state = {
-                k.removeprefix("network."): v
-                for k, v in ckpt["state_dict"].items()
-                if k.startswith("network.")
-            }
-        except KeyError as err:
-            raise ValueError(f"{path}: not a PHRIT training checkpoint (missing {err})") from None
-        network = PhritNetwork.from_state_dict(config, state).to(map_location)
+        config, state = _read_checkpoint(path, map_location)
+        network = _network_from_checkpoint(path, config, state).to(map_location)
         weights = b"".join(t.cpu().numpy().tobytes() for k, t in state.items() if "refnet" in k)
         digest = hashlib.sha1(_CANONICAL_MESH_RULE + weights).hexdigest()[:16]
         cache_path = path.with_name(f"{path.stem}.canonical-r{int(resolution)}.npz")

@@ -59,7 +59,10 @@ def train(cfg: DictConfig) -> dict:
 
 @hydra.main(version_base="1.3", config_path="../../conf", config_name="train")
 def main(cfg: DictConfig) -> float | None:
-    result = train(cfg)
+    from phrit.cli import hydra_errors
+
+    with hydra_errors("phrit-train"):  # a missing data path: one line naming it, exit code 2
+        result = train(cfg)
     name = cfg.get("optimized_metric")
     return result["metrics"].get(name) if name else None
 

@@ -212,7 +212,10 @@ def build(cfg: DictConfig) -> dict:
 
 @hydra.main(version_base="1.3", config_path="../../../conf", config_name="make_world")
 def main(cfg: DictConfig) -> None:
-    build(cfg.world)
+    from phrit.cli import hydra_errors
+
+    with hydra_errors("phrit-world"):  # a missing asset path: one line naming it, exit code 2
+        build(cfg.world)
 
 
 if __name__ == "__main__":
