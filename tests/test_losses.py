@@ -108,8 +108,8 @@ def test_masked_mean_ignores_padding_even_nan():
     assert cycle_loss(x, y, mask=pad) == 0
     assert cycle_loss(x, y) > 0
     assert masked_mean(values.detach(), torch.zeros_like(mask)) == 0
-    with pytest.raises(ValueError, match="mask: expected a bool"):
-        masked_mean(values, mask.float())
+    with pytest.raises(ValueError, match="mask: expected a bool or floating"):
+        masked_mean(values, mask.long())
     with pytest.raises(ValueError, match="does not broadcast"):
         masked_mean(values, torch.ones(3, 2, dtype=torch.bool))
 
@@ -126,3 +126,15 @@ def test_total_loss_weights_and_errors():
         total_loss({"sdf": torch.ones(3)}, PAPER_WEIGHTS)
     with pytest.raises(ValueError, match="no loss terms"):
         total_loss({}, PAPER_WEIGHTS)
+
+
+def test_masked_mean_with_weights_is_the_weighted_mean():
+    values = torch.tensor([1.0, 3.0, float("nan"), 10.0], requires_grad=True)
+    w = torch.tensor([3.0, 1.0, 0.0, 0.0])  # NaN entry weighted 0: excluded, no NaN gradient
+    out = masked_mean(values, w)
+    torch.testing.assert_close(out, torch.tensor((3 * 1.0 + 1 * 3.0) / 4))
+    out.backward()
+    torch.testing.assert_close(values.grad, torch.tensor([0.75, 0.25, 0.0, 0.0]))
+    assert masked_mean(values.detach(), torch.zeros(4)) == 0
+    with pytest.raises(ValueError, match="non-negative"):
+        masked_mean(values, torch.tensor([1.0, -1.0, 0.0, 0.0]))

@@ -16,6 +16,7 @@ from phrit.objectives import (
     gather_grouped,
     group_by_part,
     loss_terms,
+    part_area_weights,
     vertex_correspondences,
 )
 from tests.test_model import _network, _randomise_deformations
@@ -35,6 +36,22 @@ def test_group_by_part_known_layout():
     grouped = gather_grouped(values, index)
     assert grouped.shape == (2, 3, 2, 1)
     assert torch.equal(grouped[0, 1, 0, 0], values[0, 3, 0])  # part 1's only point
+
+
+def test_part_area_weights_restore_each_parts_share():
+    # 90 palm points capped at 10, 10 finger points all kept: the weighted mean of a value that
+    # is 1 on the palm and 0 elsewhere must be the palm's true share, 0.9 (uniform: 0.5)
+    parts = torch.cat([torch.zeros(90, dtype=torch.long), torch.ones(10, dtype=torch.long)])[None]
+    index, mask = group_by_part(parts, num_parts=3, cap=10)
+    weight = part_area_weights(parts, mask)
+    assert weight.shape == mask.shape and (weight[~mask] == 0).all()
+    assert weight[0, 0][mask[0, 0]].tolist() == [9.0] * 10
+    assert weight[0, 1][mask[0, 1]].tolist() == [1.0] * 10
+    on_palm = (gather_grouped(parts[..., None].float(), index)[..., 0] == 0).float()
+    from phrit.losses import masked_mean
+
+    assert masked_mean(on_palm, weight).item() == pytest.approx(0.9)
+    assert masked_mean(on_palm, mask).item() == pytest.approx(0.5)
 
 
 def test_group_by_part_rejects_bad_labels():

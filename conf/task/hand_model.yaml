@@ -37,7 +37,8 @@ sampling:
   mano_cap: 48                 # correspondences per part per scan and step
   num_off: 2048                # canonical off-surface points per step (E_O, E_IGR)
   near_std: 0.005              # metres, jitter of the near-surface E_IGR points
-  alpha: 100.0                 # 1/metres, E_O
+  alpha: 1000.0                # 1/metres, E_O: SIREN's 100 per unit of RefNet's 0.1 m (README)
+  part_weighting: area         # area | uniform: capped parts' points weighted by their area share
   length_unit: 0.1             # metres: E_SDF, E_cycle, E_mano are measured in this unit
   pool_size: 100000
   domain_radius: 0.01          # metres, Ω0 (E_O is over the box minus Ω0)
@@ -55,6 +56,9 @@ evaluation:
   fit_lr: 0.01
   fit_regu: 1.0e-3
 warmup:                        # RefNet fitted to the template before joint training (0 = none)
-  steps: 300
-  lr: 1.0e-3
+  steps: 600
+  lr: 2.0e-3
+  final_lr_fraction: 0.05      # exponential decay to 5 % (a constant lr oscillates ~1 mm)
   num_points: 4096
+  alpha: ${..sampling.alpha}
+  length_unit: ${..sampling.length_unit}

@@ -11,7 +11,7 @@ Conventions and choices
   points; the sum only rescales the weights by the number of points, and means keep the paper's
   weights (:data:`PAPER_WEIGHTS`) meaningful for any batch / sample size.
 * Every per-point term takes an optional ``mask`` (bool, broadcastable to the values without
-  the vector dimension; True = real point) for padded points; padded entries are ignored even
+  the vector dimension; True = real point, or non-negative float weights) for padded points; padded entries are ignored even
   if they are NaN/inf (:func:`masked_mean` selects with ``torch.where``, it does not multiply).
   A mask with no True entry gives 0 (with a gradient of 0), not NaN.
 * E_norm compares the *raw* gradient ``∇f`` with the unit normal, as the paper writes it
@@ -19,8 +19,11 @@ Conventions and choices
   same frame (the caller's job; the deformed scan frame in PHRIT).
 * Norms are Euclidean and unsquared (E_SDF, E_norm, E_cycle, E_mano, E_regu = ‖γ‖, as in the
   paper); E_IGR is squared, ``(‖∇f‖ − 1)²``.
-* E_O ``= mean exp(−α |f|)`` with ``α`` in 1/metre (``f`` is in metres): the default α = 100
-  gives e⁻¹ at 1 cm from the surface.
+* E_O ``= mean exp(−α |f|)`` with ``α`` in 1/metre (``f`` is in metres). The default
+  α = 1000 / m is SIREN's α = 100 for coordinates in [−1, 1], i.e. per 0.1 m (RefNet's
+  normalisation length): e⁻¹ at 1 mm from the surface. α = 100 / m (e⁻¹ at 1 cm, a finger's
+  radius) pushes |f| up throughout the hand and pulls the surface ~1 mm inwards (README,
+  fidelity experiments).
 * Lengths in metres throughout.
 """
 
@@ -36,15 +39,17 @@ PAPER_WEIGHTS = dict(sdf=0.1, normal=1.0, cycle=0.1, mano=0.1, regu=1e-4, off_su
 
 
 def masked_mean(values: Tensor, mask: Tensor | None = None) -> Tensor:
-    """Mean of ``values (...)`` over entries where ``mask`` (bool, broadcastable) is True.
+    """Mean of ``values (...)`` over entries where ``mask`` (broadcastable) selects them.
 
-    ``mask=None`` is the plain mean. Masked-out entries never reach the result or its gradient
-    (even NaN ones); an all-False mask gives 0.
+    ``mask=None`` is the plain mean. A bool ``mask`` selects entries (True = real); a floating
+    ``mask`` holds non-negative per-entry weights (a weighted mean; weight 0 = excluded), e.g.
+    the area weights that make a capped part count by its true share of the surface. Excluded
+    entries never reach the result or its gradient (even NaN ones); nothing selected gives 0.
     """
     if mask is None:
         return values.mean()
-    if mask.dtype != torch.bool:
-        raise ValueError(f"mask: expected a bool tensor, got {mask.dtype}")
+    if mask.dtype != torch.bool and not mask.is_floating_point():
+        raise ValueError(f"mask: expected a bool or floating tensor, got {mask.dtype}")
     try:
         mask = torch.broadcast_to(mask, values.shape)
     except RuntimeError as err:
@@ -52,8 +57,15 @@ def masked_mean(values: Tensor, mask: Tensor | None = None) -> Tensor:
             f"mask: shape {tuple(mask.shape)} does not broadcast to the values' shape "
             f"{tuple(values.shape)}"
         ) from err
-    total = torch.where(mask, values, values.new_zeros(())).sum()
-    return total / mask.sum().clamp_min(1).to(values.dtype)
+    zero = values.new_zeros(())
+    if mask.dtype == torch.bool:
+        total = torch.where(mask, values, zero).sum()
+        return total / mask.sum().clamp_min(1).to(values.dtype)
+    if not torch.isfinite(mask).all() or (mask < 0).any():
+        raise ValueError("mask: weights must be finite and non-negative")
+    w = mask.to(values.dtype)
+    total = (torch.where(w > 0, values, zero) * w).sum()
+    return total / w.sum().clamp_min(torch.finfo(values.dtype).tiny)
 
 
 def _check_vectors(name_a: str, a: Tensor, name_b: str, b: Tensor) -> None:
@@ -99,7 +111,7 @@ def code_regularizer(gamma: Tensor) -> Tensor:
     return torch.linalg.vector_norm(gamma, dim=-1).mean()
 
 
-def off_surface_loss(f_off: Tensor, alpha: float = 100.0, mask: Tensor | None = None) -> Tensor:
+def off_surface_loss(f_off: Tensor, alpha: float = 1000.0, mask: Tensor | None = None) -> Tensor:
     """E_O: ``mean exp(−α |f|)`` over off-surface points; ``f_off (...)`` metres, α in 1/m."""
     if not alpha > 0:
         raise ValueError(f"alpha must be > 0, got {alpha}")

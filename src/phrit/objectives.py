@@ -64,6 +64,7 @@ __all__ = [
     "gather_grouped",
     "group_by_part",
     "loss_terms",
+    "part_area_weights",
     "vertex_correspondences",
 ]
 
@@ -97,6 +98,23 @@ def group_by_part(
     index[b_ids[keep], sorted_parts[keep], rank[keep]] = order[keep]
     mask[b_ids[keep], sorted_parts[keep], rank[keep]] = True
     return index, mask
+
+
+def part_area_weights(parts: Tensor, mask: Tensor) -> Tensor:
+    """Per-slot weights ``(B, P, cap)`` that give each part its true share of the surface.
+
+    ``parts (B, N)`` are the labels of area-uniform samples, ``mask (B, P, cap)`` the slots
+    :func:`group_by_part` kept. A kept point of part ``p`` weighs ``count_p / kept_p``, so a
+    weighted mean over the slots equals (in expectation) the mean over all ``N`` points: the
+    palm, ~37 % of a hand's area but capped at ``cap`` points, is not under-weighted ~6×.
+    Padded slots weigh 0.
+    """
+    bsz, num_parts, _ = mask.shape
+    counts = torch.zeros(bsz, num_parts, dtype=torch.float32, device=parts.device)
+    counts.scatter_add_(1, parts, torch.ones_like(parts, dtype=torch.float32))
+    kept = mask.sum(-1).to(torch.float32)
+    per_point = counts / kept.clamp_min(1.0)
+    return per_point[..., None] * mask.to(torch.float32)
 
 
 def gather_grouped(values: Tensor, index: Tensor) -> Tensor:
@@ -195,15 +213,18 @@ def loss_terms(
     mano_cap: int = 64,
     num_off: int = 2048,
     near_std: float = 0.005,
-    alpha: float = 100.0,
+    alpha: float = 1000.0,
     with_normals: bool = True,
     length_unit: float = 0.1,
+    part_weighting: str = "area",
 ) -> dict[str, Tensor]:
     """The seven terms (scalars, unweighted) for a batch of the scan datamodule.
 
     Length-valued terms (E_SDF, E_cycle, E_mano) are in units of ``length_unit`` metres (see
     the module docstring); ``with_normals=False`` skips E_norm's second-order graph (its weight
-    is 0).
+    is 0). ``part_weighting``: ``"area"`` weighs the capped parts' points by
+    :func:`part_area_weights` in E_SDF, E_norm and E_cycle (every surface point counts by its
+    share of the scan's area), ``"uniform"`` counts every kept point once.
     Keys: ``sdf, normal, cycle, mano, regu, off_surface, igr`` (``normal`` absent when skipped).
     """
     kp = batch["keypoints"]
@@ -217,16 +238,22 @@ def loss_terms(
     index, mask = group_by_part(batch["surface_parts"], num_parts, cap)
     pts = gather_grouped(batch["surface_points"], index)  # (B, P, Q, 3)
     nrm = gather_grouped(batch["surface_normals"], index)
+    if part_weighting == "area":
+        weight = part_area_weights(batch["surface_parts"], mask)
+    elif part_weighting == "uniform":
+        weight = mask
+    else:
+        raise ValueError(f"part_weighting: expected 'area' or 'uniform', got {part_weighting!r}")
     if with_normals:
         sdf, grad, y = network.deformed_sdf(pts, frames, cond, create_graph=True)
     else:
         xc, y = network.to_canonical(pts, frames, cond)
         sdf = network.refnet(xc)
-    terms = {"sdf": sdf_loss(sdf, mask) / length_unit}
+    terms = {"sdf": sdf_loss(sdf, weight) / length_unit}
     if with_normals:
-        terms["normal"] = normal_loss(grad, nrm, mask)
+        terms["normal"] = normal_loss(grad, nrm, weight)
     local = transform_points(invert_frames(frames), pts)
-    terms["cycle"] = cycle_loss(local, network.deform(y, cond), mask) / length_unit
+    terms["cycle"] = cycle_loss(local, network.deform(y, cond), weight) / length_unit
 
     # sparse correspondences with the MANO-format registration (local frames)
     corr = correspondences
@@ -260,7 +287,10 @@ def fit_refnet_to_template(
     steps: int = 300,
     lr: float = 1e-3,
     num_points: int = 4096,
-    alpha: float = 100.0,
+    alpha: float = 1000.0,
+    length_unit: float = 0.1,
+    off_surface_weight: float = 0.1,
+    final_lr_fraction: float = 1.0,
     seed: int = 0,
 ) -> list[float]:
     """Warm start: fit RefNet alone to the canonical template mesh (zero pose, mean shape).
@@ -286,6 +316,8 @@ def fit_refnet_to_template(
     nrm_t = torch.as_tensor(nrm, dtype=torch.float32, device=dev)
     pool = OffSurfacePool(network, size=50_000, seed=seed)
     optim = torch.optim.Adam(network.refnet.parameters(), lr=lr)
+    decay = float(final_lr_fraction) ** (1.0 / max(steps - 1, 1))
+    sched = torch.optim.lr_scheduler.ExponentialLR(optim, gamma=decay)
     history = []
     for _ in range(steps):
         idx = torch.randint(0, len(pts_t), (num_points,), generator=gen).to(dev)
@@ -294,14 +326,15 @@ def fit_refnet_to_template(
         sdf, grad = network.refnet.gradient(x, create_graph=True)
         n = num_points
         loss = (
-            sdf_loss(sdf[:n])
+            sdf_loss(sdf[:n]) / length_unit
             + normal_loss(grad[:n], nrm_t[idx])
             + eikonal_loss(grad)
-            + 0.1 * off_surface_loss(sdf[n:], alpha=alpha, mask=outside)
+            + off_surface_weight * off_surface_loss(sdf[n:], alpha=alpha, mask=outside)
         )
         optim.zero_grad()
         loss.backward()
         optim.step()
+        sched.step()
         history.append(float(loss.detach()))
     optim.zero_grad(set_to_none=True)
     return history

@@ -1,0 +1,13 @@
+# @package _global_
+# Every fidelity fix undone: the previous default (α = 100 / m, E_SDF of the warm start in metres,
+# 300 warm-start steps at a constant lr, capped parts' points weighted uniformly).
+tag: fidelity_before
+task:
+  sampling:
+    alpha: 100.0
+    part_weighting: uniform
+  warmup:
+    steps: 300
+    lr: 1.0e-3
+    final_lr_fraction: 1.0
+    length_unit: 1.0

@@ -1,0 +1,89 @@
+"""``python -m phrit.fidelity_table <multirun dir>``: the fidelity experiments' table.
+
+Reads every ``<job>/metrics.json`` under the folder (written by :func:`phrit.train.train`: the
+final callback metrics, i.e. the last validation's) and writes ``fidelity.md`` there: one row per
+experiment (the run's ``tag``, ``conf/fidelity/*.yaml``) with the validation scans' V2S in both
+directions and the canonical surface against the template (signed offset, + = inside; volume
+ratio), and the test scans' V2S where the run was tested.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import yaml
+
+ORDER = ("fidelity_before", "fidelity_default", "fidelity_alpha_100", "fidelity_uniform_parts",
+         "fidelity_sdf_x10")  # fmt: skip
+NAMES = {
+    "fidelity_before": "before (α 100 / m, warm start in metres at constant lr, uniform parts)",
+    "fidelity_default": "**default** (all fixes)",
+    "fidelity_alpha_100": "default, but α = 100 / m",
+    "fidelity_uniform_parts": "default, but capped parts weighted uniformly",
+    "fidelity_sdf_x10": "default + w_S = 1 (×10)",
+}
+COLUMNS = (
+    ("val V2S r→s (mm)", "val/v2s_recon_to_scan_mm", "{:.3f}"),
+    ("val V2S s→r (mm)", "val/v2s_scan_to_recon_mm", "{:.3f}"),
+    ("canonical offset (mm)", "val/canonical/signed_offset_mm", "{:+.3f}"),
+    ("canonical mean abs offset (mm)", "val/canonical/mean_abs_offset_mm", "{:.3f}"),
+    ("volume ratio", "val/canonical/volume_ratio", "{:.3f}"),
+    ("test V2S r→s (mm)", "test/test/phrit/v2s_recon_to_scan_mm", "{:.3f}"),
+    ("test V2S s→r (mm)", "test/test/phrit/v2s_scan_to_recon_mm", "{:.3f}"),
+)
+
+
+def collect(folder: Path) -> dict[str, dict]:
+    """``{tag: metrics}`` of the finished runs under ``folder``."""
+    runs = {}
+    for path in sorted(folder.glob("**/metrics.json")):
+        cfg_path = path.parent / "config.yaml"
+        tag = path.parent.name
+        if cfg_path.is_file():
+            tag = yaml.safe_load(cfg_path.read_text()).get("tag", tag)
+        if tag in runs:
+            raise ValueError(f"{folder}: two runs with tag {tag!r} ({path})")
+        runs[tag] = json.loads(path.read_text())["metrics"]
+    return runs
+
+
+def table(runs: dict[str, dict]) -> str:
+    tags = [t for t in ORDER if t in runs] + sorted(set(runs) - set(ORDER))
+    head = "| experiment | " + " | ".join(c[0] for c in COLUMNS) + " |\n"
+    head += "|---" * (len(COLUMNS) + 1) + "|\n"
+    rows = []
+    for t in tags:
+        cells = []
+        for _, key, fmt in COLUMNS:
+            value = runs[t].get(key)
+            cells.append("–" if value is None else fmt.format(value))
+        rows.append(f"| {NAMES.get(t, t)} | " + " | ".join(cells) + " |")
+    return head + "\n".join(rows) + (
+        "\n\nval = the validation scans (training subjects) reconstructed from their own "
+        "keypoints and γ at the last validation; canonical offset = mean RefNet SDF on the "
+        "template surface (+ = the canonical surface lies inside the template); volume ratio "
+        "= canonical volume / template volume (phrit.diagnostics).\n"
+    )
+
+
+def main(argv: list[str] | None = None) -> Path:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("folder", type=Path, help="the multirun folder")
+    args = parser.parse_args(argv)
+    if not args.folder.is_dir():
+        raise SystemExit(f"{args.folder}: no such folder")
+    runs = collect(args.folder)
+    if not runs:
+        raise SystemExit(f"{args.folder}: no metrics.json found (did the runs finish?)")
+    out = args.folder / "fidelity.md"
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text(table(runs))
+    tmp.replace(out)
+    print(out.read_text())
+    return out
+
+
+if __name__ == "__main__":
+    main()
