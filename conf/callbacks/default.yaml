@@ -11,3 +11,5 @@ learning_rate_monitor:
   logging_interval: step
 rich_progress_bar:
   _target_: lightning.pytorch.callbacks.RichProgressBar
+rng_state:                      # RNG states in the checkpoint: a resumed run repeats an uninterrupted one
+  _target_: phrit.callbacks.RNGState

@@ -35,7 +35,8 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Subset
 
-from phrit.data.scans import ScanDataset, sample_rng
+from phrit.data.sampling import sample_key
+from phrit.data.scans import ScanDataset, make_loader, sample_rng
 from phrit.formats.mano_scans import read_registration
 from phrit.mano import ManoLayer, fit_to_vertices
 from phrit.metrics import contains
@@ -128,8 +129,10 @@ class OccupancyDataset(Dataset):
         view.deterministic, view.seed = True, seed
         return view
 
-    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
-        rng = sample_rng(self.seed, index, self.deterministic)
+    def __getitem__(self, key) -> dict[str, torch.Tensor]:
+        """``key``: an index, or a training sampler's ``(index, seed, epoch)``."""
+        index, draw = sample_key(key)
+        rng = sample_rng(self.seed, index, self.deterministic, draw)
         pick = rng.choice(len(self.pool_points[index]), size=self.num_points, replace=False)
         return {
             "points": torch.from_numpy(self.pool_points[index][pick]),
@@ -176,9 +179,9 @@ class OccupancyDataModule(L.LightningDataModule):
             self.val_set = Subset(view, list(range(0, len(view), step))[: self.num_val])
 
     def _loader(self, ds, shuffle: bool) -> DataLoader:
-        return DataLoader(ds, batch_size=self.batch_size, shuffle=shuffle,
-                          num_workers=self.num_workers,
-                          persistent_workers=self.num_workers > 0)  # fmt: skip
+        return make_loader(self, ds, shuffle, batch_size=self.batch_size,
+                           num_workers=self.num_workers,
+                           persistent_workers=self.num_workers > 0)  # fmt: skip
 
     def train_dataloader(self) -> DataLoader:
         return self._loader(self.train_set, shuffle=True)

@@ -19,9 +19,11 @@ vertices, K = 21 keypoints)::
 
 Scans with faces (real MANO scans, the world's) are sampled area-uniformly with barycentric
 vertex normals when the file has them (face normals otherwise); point-cloud scans (no faces)
-are subsampled and must carry normals. Training samples draw fresh points each time (from
-torch's RNG, which Lightning seeds, so runs are reproducible and workers differ); evaluation
-samples (``deterministic=True``) are the same on every pass.
+are subsampled and must carry normals. Training samples draw fresh points each epoch, from
+the key the training loader's :class:`phrit.data.sampling.ResumableSampler` hands out (the
+loader's seed, drawn from torch's RNG which Lightning seeds, and the epoch: runs repeat, workers
+differ, and a resumed run draws what the interrupted one would have); evaluation samples
+(``deterministic=True``) are the same on every pass.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from scipy.spatial import cKDTree
 from torch.utils.data import DataLoader, Dataset, Subset
 
 from phrit.conventions import MANO21_TO_OPENPOSE
+from phrit.data.sampling import ResumableLoader, ResumableSampler, loader_generator, sample_key
 from phrit.formats.mano_model import load_mano_model
 from phrit.formats.mano_scans import list_mano_scans, read_registration, read_scan
 
@@ -49,12 +52,36 @@ def registration_keypoints(
     return np.concatenate([joints, vertices[tip_vertex_ids]])[MANO21_TO_OPENPOSE]
 
 
-def sample_rng(seed: int, index: int, deterministic: bool) -> np.random.Generator:
-    """The generator of one sample: fixed by (seed, index) for evaluation, otherwise also drawn
-    from torch's RNG (which Lightning seeds, so runs repeat and data-loader workers differ)."""
+def sample_rng(
+    seed: int, index: int, deterministic: bool, draw: tuple[int, ...] = ()
+) -> np.random.Generator:
+    """The generator of one sample: fixed by (seed, index) for evaluation; for training also by
+    ``draw``, the sampler key's (loader seed, epoch) (:func:`phrit.data.sampling.sample_key`),
+    or, for a bare index (no sampler), by a draw from torch's RNG."""
     if deterministic:
         return np.random.default_rng([seed, index])
-    return np.random.default_rng([seed, index, int(torch.randint(0, 2**31 - 1, ()).item())])
+    if not draw:
+        draw = (int(torch.randint(0, 2**31 - 1, ()).item()),)
+    return np.random.default_rng([seed, index, *draw])
+
+
+def new_loader_seed() -> int:
+    """A training loader's seed, drawn once from torch's RNG (which Lightning seeds)."""
+    return int(torch.randint(0, 2**31 - 1, ()).item())
+
+
+def make_loader(datamodule: L.LightningDataModule, ds, shuffle: bool, **kwargs) -> DataLoader:
+    """A datamodule's loader: shuffled ones resumable (:class:`ResumableLoader`, seeded once
+    per datamodule and split over DDP ranks), every one with its own generator so that
+    building its iterator leaves torch's global RNG alone."""
+    if not shuffle:
+        return DataLoader(ds, shuffle=False, generator=loader_generator(), **kwargs)
+    if getattr(datamodule, "_loader_seed", None) is None:
+        datamodule._loader_seed = new_loader_seed()
+    trainer = datamodule.trainer
+    replicas, rank = (trainer.world_size, trainer.global_rank) if trainer is not None else (1, 0)
+    sampler = ResumableSampler(ds, datamodule._loader_seed, num_replicas=replicas, rank=rank)
+    return ResumableLoader(ds, sampler=sampler, generator=loader_generator(), **kwargs)
 
 
 class ScanDataset(Dataset):
@@ -127,8 +154,8 @@ class ScanDataset(Dataset):
         view.deterministic, view.seed = True, seed
         return view
 
-    def _rng(self, index: int) -> np.random.Generator:
-        return sample_rng(self.seed, index, self.deterministic)
+    def _rng(self, index: int, draw: tuple[int, ...] = ()) -> np.random.Generator:
+        return sample_rng(self.seed, index, self.deterministic, draw)
 
     def _surface(self, scan, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         if scan.faces is None:
@@ -149,8 +176,10 @@ class ScanDataset(Dataset):
         normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
         return points, normals
 
-    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
-        rng = self._rng(index)
+    def __getitem__(self, key) -> dict[str, torch.Tensor]:
+        """``key``: an index, or a training sampler's ``(index, seed, epoch)``."""
+        index, draw = sample_key(key)
+        rng = self._rng(index, draw)
         scan = self.scans[index]
         points, normals = self._surface(scan, self.num_surface, rng)
         _, nearest = self._trees[index].query(points)
@@ -227,13 +256,9 @@ class ScanDataModule(L.LightningDataModule):
             self.test_set = self.test_sets.get("test")
 
     def _loader(self, ds, shuffle: bool) -> DataLoader:
-        return DataLoader(
-            ds,
-            batch_size=self.batch_size,
-            shuffle=shuffle,
-            num_workers=self.num_workers,
-            persistent_workers=self.num_workers > 0,
-        )
+        return make_loader(self, ds, shuffle, batch_size=self.batch_size,
+                           num_workers=self.num_workers,
+                           persistent_workers=self.num_workers > 0)  # fmt: skip
 
     def train_dataloader(self) -> DataLoader:
         return self._loader(self.train_set, shuffle=True)

@@ -80,7 +80,26 @@ class HandModelTask(L.LightningModule):
         super().__init__()
         self.save_hyperparameters()
         self.network: PhritNetwork | None = None
+        self._val_layer: HandModel | None = None
+        self._test_layer: HandModel | None = None
         self._test_rows: list[dict] = []
+
+    #: Inference layers built from ``self.network`` for validation / test: plain attributes, not
+    #: submodules, so that neither they nor their buffers (the canonical mesh) are part of the
+    #: module tree or the checkpoint's ``state_dict`` (the network is saved once, as ``network``).
+    _UNREGISTERED = frozenset({"_val_layer", "_test_layer"})
+
+    def __setattr__(self, name, value) -> None:
+        if name in self._UNREGISTERED:
+            object.__setattr__(self, name, value)
+        else:
+            super().__setattr__(name, value)
+
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        # checkpoints written before the layers were kept out of the module tree hold them too
+        state = checkpoint.get("state_dict", {})
+        for key in [k for k in state if k.split(".", 1)[0] in self._UNREGISTERED]:
+            del state[key]
 
     # -- building ----------------------------------------------------------------------------
     def setup(self, stage: str) -> None:
