@@ -14,6 +14,9 @@ bench_dir: ${hydra:runtime.cwd}/outputs/bench-yt3d
 
 hydra:
   run:
-    dir: ${hydra:runtime.cwd}/outputs/eval/${name}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: ${unique_dir:${hydra:runtime.cwd}/outputs/eval/${name}/${now:%Y-%m-%d_%H-%M-%S}}
+  callbacks:
+    claim_run_dir:  # phrit.run_dir: never two runs in one folder
+      _target_: phrit.run_dir.ClaimRunDir
   job:
     chdir: false

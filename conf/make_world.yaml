@@ -4,6 +4,9 @@ defaults:
   - _self_
 hydra:
   run:
-    dir: ${hydra:runtime.cwd}/outputs/world/${now:%Y-%m-%d_%H-%M-%S}
+    dir: ${unique_dir:${hydra:runtime.cwd}/outputs/world/${now:%Y-%m-%d_%H-%M-%S}}
+  callbacks:
+    claim_run_dir:  # phrit.run_dir: never two runs in one folder
+      _target_: phrit.run_dir.ClaimRunDir
   job:
     chdir: false

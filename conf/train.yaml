@@ -1,5 +1,6 @@
 # `make train EXP=mano` / `python -m phrit.train exp=mano`: train (then test) a hand model.
 # Ablations: `ablation=no_enorm|no_skip|mano_plus`; `make ablate` runs all four as a multirun.
+# Fidelity experiments: `fidelity=before|alpha_100|uniform_parts|sdf_x10` (`make fidelity`).
 defaults:
   - _self_
   - data: scans
@@ -9,6 +10,7 @@ defaults:
   - callbacks: default
   - exp: null
   - ablation: null
+  - fidelity: null
   - launcher: null
 
 name: phrit                 # experiment name (the exp config sets it)
@@ -18,11 +20,17 @@ test: true                  # run trainer.test on the final weights (test_metric
 ckpt_path: null             # resume from a checkpoint, e.g. outputs/train/.../checkpoints/last.ckpt
 optimized_metric: null      # a callback metric returned to a Hydra sweeper
 
+# Run folders: `unique_dir` adds _2, _3, ... when a run started in the same second took the
+# time stamp; ClaimRunDir locks the folder, so an explicit hydra.run.dir=... in use by a live run
+# is refused (phrit.run_dir).
 hydra:
   run:
-    dir: ${hydra:runtime.cwd}/outputs/train/${name}/${tag}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: ${unique_dir:${hydra:runtime.cwd}/outputs/train/${name}/${tag}/${now:%Y-%m-%d_%H-%M-%S}}
   sweep:
-    dir: ${hydra:runtime.cwd}/multirun/${name}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: ${unique_dir:${hydra:runtime.cwd}/multirun/${name}/${now:%Y-%m-%d_%H-%M-%S}}
     subdir: ${hydra.job.num}_${tag}
+  callbacks:
+    claim_run_dir:
+      _target_: phrit.run_dir.ClaimRunDir
   job:
     chdir: false

@@ -4,18 +4,23 @@ Thin, in the lightning-hydra-template style: everything is instantiated from ``c
 and its groups (``data``, ``task``, ``trainer``, ``logger``, ``callbacks``, ``exp``, ``ablation``);
 ``trainer.fit`` (resumable with ``ckpt_path=``), then, with ``test=true``, ``trainer.test`` on the
 final weights. Returns the value of ``optimized_metric`` for a Hydra sweeper.
-Output paths come from ``${hydra:runtime.output_dir}``, never the current directory.
+Output paths come from ``${hydra:runtime.output_dir}``, never the current directory; the run
+holds that folder's lock while it runs (:mod:`phrit.run_dir`), and every file is written
+atomically (``config.yaml``, ``metrics.json`` and the checkpoints: :mod:`phrit.atomic`).
 """
 
 from __future__ import annotations
 
-import json
+import contextlib
 from pathlib import Path
 
 import hydra
 import lightning as L
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
+
+from phrit.atomic import write_json, write_text
+from phrit.run_dir import run_dir_lock  # also registers ${unique_dir:} for the configs
 
 
 def _metric_value(v):
@@ -42,18 +47,22 @@ def train(cfg: DictConfig) -> dict:
     task = build_task(cfg.task)
     loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values() if c is not None]
     callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
-    trainer: L.Trainer = instantiate(cfg.trainer, logger=loggers or False, callbacks=callbacks)
-    if trainer.is_global_zero and trainer.log_dir is not None:
-        Path(trainer.log_dir).mkdir(parents=True, exist_ok=True)
-        OmegaConf.save(cfg, Path(trainer.log_dir) / "config.yaml", resolve=True)
-    trainer.fit(task, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
-    metrics = {k: _metric_value(v) for k, v in trainer.callback_metrics.items()}
-    if cfg.get("test"):
-        trainer.test(task, datamodule=datamodule)
-        metrics.update({k: _metric_value(v) for k, v in trainer.callback_metrics.items()})
-    result = {"metrics": metrics, "log_dir": trainer.log_dir}
-    if trainer.is_global_zero and trainer.log_dir is not None:
-        (Path(trainer.log_dir) / "metrics.json").write_text(json.dumps(result, indent=2))
+    from phrit.callbacks import AtomicCheckpointIO
+
+    trainer: L.Trainer = instantiate(cfg.trainer, logger=loggers or False, callbacks=callbacks,
+                                     plugins=[AtomicCheckpointIO()])  # fmt: skip
+    writes = trainer.is_global_zero and trainer.log_dir is not None
+    with run_dir_lock(trainer.log_dir) if writes else contextlib.nullcontext():
+        if writes:
+            write_text(Path(trainer.log_dir) / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
+        trainer.fit(task, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+        metrics = {k: _metric_value(v) for k, v in trainer.callback_metrics.items()}
+        if cfg.get("test"):
+            trainer.test(task, datamodule=datamodule)
+            metrics.update({k: _metric_value(v) for k, v in trainer.callback_metrics.items()})
+        result = {"metrics": metrics, "log_dir": trainer.log_dir}
+        if writes:
+            write_json(Path(trainer.log_dir) / "metrics.json", result, indent=2)
     return result
 
 
