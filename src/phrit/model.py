@@ -310,6 +310,33 @@ def _network_from_checkpoint(path: Path, config: dict, state: dict) -> PhritNetw
         ) from None
 
 
+def _read_mesh_cache(path: Path, digest: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(vertices, faces)`` of a canonical-mesh cache made for ``digest``; None, with a warning
+    naming the file, when it is unreadable (truncated, not an ``.npz``), malformed or made for
+    other weights -- the caller then rebuilds it."""
+    import warnings
+
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            stored, v, f = str(data["digest"]), data["vertices"], data["faces"]
+    except Exception as err:  # BadZipFile, EOFError, KeyError, ValueError, OSError, ...
+        warnings.warn(f"{path}: unreadable canonical-mesh cache ({type(err).__name__}: {err}); "
+                      "rebuilding it", stacklevel=3)  # fmt: skip
+        return None
+    if stored != digest:
+        warnings.warn(f"{path}: canonical-mesh cache of other RefNet weights or another "
+                      "extraction rule; rebuilding it", stacklevel=3)  # fmt: skip
+        return None
+    ok = (v.ndim == 2 and v.shape[1] == 3 and len(v) > 0 and np.issubdtype(v.dtype, np.floating)
+          and np.isfinite(v).all() and f.ndim == 2 and f.shape[1] == 3 and len(f) > 0
+          and np.issubdtype(f.dtype, np.integer) and f.min() >= 0 and f.max() < len(v))  # fmt: skip
+    if not ok:
+        warnings.warn(f"{path}: malformed canonical-mesh cache (vertices {v.shape} {v.dtype}, "
+                      f"faces {f.shape} {f.dtype}); rebuilding it", stacklevel=3)  # fmt: skip
+        return None
+    return v, f
+
+
 class HandModel(nn.Module):
     """PHRIT's differentiable hand layer (paper §3.3).
 
@@ -384,7 +411,9 @@ class HandModel(nn.Module):
 
         With ``cache=True`` the canonical mesh is stored beside the checkpoint as
         ``<name>.canonical-r<resolution>.npz`` (keyed by the checkpoint's RefNet weights) and
-        reused by later calls; an unwritable folder just skips the cache.
+        reused by later calls; an unwritable folder just skips the cache. The cache is written
+        atomically (:mod:`phrit.atomic`: a failed write leaves none), and one that cannot be
+        read, is malformed or belongs to other weights is rebuilt with a warning naming it.
         """
         path = Path(path)
         if not path.is_file():
@@ -395,15 +424,17 @@ class HandModel(nn.Module):
         digest = hashlib.sha1(_CANONICAL_MESH_RULE + weights).hexdigest()[:16]
         cache_path = path.with_name(f"{path.stem}.canonical-r{int(resolution)}.npz")
         if cache and cache_path.is_file():
-            data = np.load(cache_path)
-            if str(data["digest"]) == digest:
-                return cls(network, data["vertices"], data["faces"], **kwargs)
+            cached = _read_mesh_cache(cache_path, digest)
+            if cached is not None:
+                return cls(network, *cached, **kwargs)
         with torch.no_grad():
             v, f = network.canonical_mesh(resolution)
         if cache:
+            from phrit.atomic import savez
+
             try:
-                np.savez(cache_path, vertices=v, faces=f, digest=np.array(digest))
-            except OSError:
+                savez(cache_path, vertices=v, faces=f, digest=np.array(digest))
+            except OSError:  # an unwritable folder, a full disk: no cache (and no partial one)
                 pass
         return cls(network, v, f, **kwargs)
 
