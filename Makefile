@@ -12,7 +12,7 @@ ARGS   ?=
 # Experiment of `make train` (conf/exp/<EXP>.yaml), e.g. make train EXP=mano ARGS="trainer=gpu"
 EXP    ?= mano
 
-.PHONY: install data contact-sheet train ablate tensorboard test test-slow lint bench bench-yt3d clean-data
+.PHONY: install data contact-sheet train ablate fidelity tensorboard test test-slow lint bench bench-yt3d clean-data
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -47,6 +47,17 @@ ablate: $(WORLD_IF_NEEDED)
 	$(PY) -m phrit.train -m exp=$(EXP) ablation=full,no_enorm,no_skip,mano_plus \
 	  hydra.sweep.dir=$(ABLATE_DIR) $(ARGS)
 	$(PY) -m phrit.ablation_table $(ABLATE_DIR)
+
+# The fidelity experiments (README, "PHRIT's fidelity"): the default and one run per fix undone
+# (conf/fidelity/), FIDELITY_STEPS steps each, validation at the end; writes fidelity.md.
+FIDELITY_STEPS ?= 500
+ifndef FIDELITY_DIR
+FIDELITY_DIR := multirun/fidelity/$(shell date +%Y-%m-%d_%H-%M-%S)
+endif
+fidelity: $(WORLD_IF_NEEDED)
+	$(PY) -m phrit.train -m exp=$(EXP) fidelity=before,default,alpha_100,uniform_parts,sdf_x10 \
+	  test=false trainer.max_steps=$(FIDELITY_STEPS) hydra.sweep.dir=$(FIDELITY_DIR) $(ARGS)
+	$(PY) -m phrit.fidelity_table $(FIDELITY_DIR)
 
 tensorboard:
 	$(VENV)/bin/tensorboard --logdir outputs/train

@@ -6,7 +6,9 @@ this module builds them from config, weighs and logs the terms, schedules the le
 and at validation / test time extracts meshes and scores them.
 
 Logged (TensorBoard by default): ``train/<term>`` for every loss term and ``train/loss``;
-``val/<term>``, ``val/loss`` and ``val/v2s_*_mm`` / ``val/v2v_*_mm`` (the validation scans
+``val/canonical/*`` (RefNet's surface against the template, :mod:`phrit.diagnostics`: signed
+offset, mean |offset|, volume ratio, in total and per part); ``val/<term>``, ``val/loss`` and
+``val/v2s_*_mm`` / ``val/v2v_*_mm`` (the validation scans
 reconstructed from their own keypoints and γ); at every validation the canonical mesh and the
 first ``num_logged_hands`` deformed validation hands (decimated to ``max_logged_faces``) as
 TensorBoard meshes plus a rendered PNG (also written to ``<log dir>/renders/``); the learning
@@ -17,7 +19,8 @@ their own trained γ; test scans (unseen subjects) with γ fitted by
 :func:`phrit.fitting.fit_shape_codes` with the network frozen. Each scan is scored with
 :func:`phrit.metrics.pointcloud_metrics` for PHRIT and for the fitted MANO-format model (the
 scan's registration, i.e. the LBS model at its fitted pose and shape) on the same scan;
-``test_metrics.json`` and ``test_metrics.md`` go to the log directory.
+``test_metrics.json`` and ``test_metrics.md`` (with the canonical-surface diagnostic) go to the
+log directory.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ import numpy as np
 import torch
 from hydra.utils import instantiate
 
+from phrit.diagnostics import CanonicalSurfaceProbe, diagnostic_table
 from phrit.fitting import fit_shape_codes
 from phrit.losses import total_loss
 from phrit.mesh import cluster_decimate
@@ -134,6 +138,7 @@ class HandModelTask(L.LightningModule):
         return loss_terms(self.network, batch, corr, self.pool, cap=s["cap"],
                           mano_cap=s["mano_cap"], num_off=s["num_off"], near_std=s["near_std"],
                           alpha=s["alpha"], length_unit=s["length_unit"],
+                          part_weighting=s.get("part_weighting", "area"),
                           with_normals=float(self.hparams.weights["normal"]) != 0.0)  # fmt: skip
 
     def _log_terms(self, prefix: str, terms: dict, loss: torch.Tensor, bsz: int) -> None:
@@ -182,8 +187,19 @@ class HandModelTask(L.LightningModule):
                                scan)  # fmt: skip
                 self._val_logged += 1
 
+    def _canonical_diagnostic(self):
+        """:class:`phrit.diagnostics.SurfaceDiagnostic` of RefNet against the template."""
+        if getattr(self, "_surface_probe", None) is None:
+            object.__setattr__(self, "_surface_probe",
+                               CanonicalSurfaceProbe.for_network(self.network))  # fmt: skip
+        return self._surface_probe.measure(self.network.refnet)
+
     def on_validation_epoch_end(self) -> None:
-        if self._val_layer is None or self.trainer.sanity_checking:
+        if self.trainer.sanity_checking:
+            return
+        diag = self._canonical_diagnostic()
+        self.log_dict({f"val/{k}": v for k, v in diag.scalars().items()})
+        if self._val_layer is None:
             return
         layer = self._val_layer
         v = layer.canonical_vertices.cpu().numpy()
@@ -280,14 +296,21 @@ class HandModelTask(L.LightningModule):
     def on_test_epoch_end(self) -> None:
         summary = summarise_rows(self._test_rows)
         self.test_summary = summary
+        diag = self._canonical_diagnostic()
+        self.canonical_surface = diag.to_dict()
         if self.trainer.log_dir is None or not self.trainer.is_global_zero:
             return
         out = Path(self.trainer.log_dir)
         out.mkdir(parents=True, exist_ok=True)
         (out / "test_metrics.json").write_text(
-            json.dumps({"summary": summary, "scans": self._test_rows}, indent=2)
+            json.dumps({"summary": summary, "canonical_surface": self.canonical_surface,
+                        "scans": self._test_rows}, indent=2)  # fmt: skip
         )
-        (out / "test_metrics.md").write_text(metrics_table(summary))
+        (out / "test_metrics.md").write_text(
+            metrics_table(summary)
+            + "\nCanonical surface (RefNet's zero level set) against the template:\n\n"
+            + diagnostic_table(diag)
+        )
 
 
 def summarise_rows(rows: list[dict]) -> dict:
