@@ -49,7 +49,8 @@ ablate: $(WORLD_IF_NEEDED)
 	$(PY) -m phrit.ablation_table $(ABLATE_DIR)
 
 # The fidelity experiments (README, "PHRIT's fidelity"): the default and one run per fix undone
-# (conf/fidelity/), FIDELITY_STEPS steps each, validation at the end; writes fidelity.md.
+# (conf/fidelity/), FIDELITY_STEPS steps each, validation at the end; writes fidelity.md, then
+# the RefNet warm-start variants on the template (scripts/fidelity_warmstart.py): warmstart.md.
 FIDELITY_STEPS ?= 500
 ifndef FIDELITY_DIR
 FIDELITY_DIR := multirun/fidelity/$(shell date +%Y-%m-%d_%H-%M-%S)
@@ -58,6 +59,7 @@ fidelity: $(WORLD_IF_NEEDED)
 	$(PY) -m phrit.train -m exp=$(EXP) fidelity=before,default,alpha_100,uniform_parts,sdf_x10 \
 	  test=false trainer.max_steps=$(FIDELITY_STEPS) hydra.sweep.dir=$(FIDELITY_DIR) $(ARGS)
 	$(PY) -m phrit.fidelity_table $(FIDELITY_DIR)
+	$(PY) scripts/fidelity_warmstart.py --out $(FIDELITY_DIR)/warmstart.md
 
 tensorboard:
 	$(VENV)/bin/tensorboard --logdir outputs/train

@@ -182,4 +182,3 @@ def diagnostic_table(diag: SurfaceDiagnostic, part_names=None) -> str:
             f"{diag.per_part_mean_abs_offset_mm[k]:.3f} | {diag.per_part_volume_ratio[k]:.3f} |"
         )
     return "\n".join(lines) + "\n"
-

@@ -60,11 +60,15 @@ def table(runs: dict[str, dict]) -> str:
             value = runs[t].get(key)
             cells.append("–" if value is None else fmt.format(value))
         rows.append(f"| {NAMES.get(t, t)} | " + " | ".join(cells) + " |")
-    return head + "\n".join(rows) + (
-        "\n\nval = the validation scans (training subjects) reconstructed from their own "
-        "keypoints and γ at the last validation; canonical offset = mean RefNet SDF on the "
-        "template surface (+ = the canonical surface lies inside the template); volume ratio "
-        "= canonical volume / template volume (phrit.diagnostics).\n"
+    return (
+        head
+        + "\n".join(rows)
+        + (
+            "\n\nval = the validation scans (training subjects) reconstructed from their own "
+            "keypoints and γ at the last validation; canonical offset = mean RefNet SDF on the "
+            "template surface (+ = the canonical surface lies inside the template); volume ratio "
+            "= canonical volume / template volume (phrit.diagnostics).\n"
+        )
     )
 
 

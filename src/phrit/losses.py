@@ -10,9 +10,10 @@ Conventions and choices
 * Every term is a *mean* over its (valid) elements, not the paper's sum over scans, parts and
   points; the sum only rescales the weights by the number of points, and means keep the paper's
   weights (:data:`PAPER_WEIGHTS`) meaningful for any batch / sample size.
-* Every per-point term takes an optional ``mask`` (bool, broadcastable to the values without
-  the vector dimension; True = real point, or non-negative float weights) for padded points; padded entries are ignored even
-  if they are NaN/inf (:func:`masked_mean` selects with ``torch.where``, it does not multiply).
+* Every per-point term takes an optional ``mask`` (broadcastable to the values without the
+  vector dimension): bool (True = real point) or non-negative float weights (0 = padding).
+  Padded entries are ignored even if they are NaN/inf (:func:`masked_mean` selects with
+  ``torch.where``, it does not multiply).
   A mask with no True entry gives 0 (with a gradient of 0), not NaN.
 * E_norm compares the *raw* gradient ``∇f`` with the unit normal, as the paper writes it
   (‖∇f − N‖, not normalised): it also pulls ``‖∇f‖`` to 1 on the surface. Both must be in the

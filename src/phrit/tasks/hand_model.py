@@ -303,8 +303,14 @@ class HandModelTask(L.LightningModule):
         out = Path(self.trainer.log_dir)
         out.mkdir(parents=True, exist_ok=True)
         (out / "test_metrics.json").write_text(
-            json.dumps({"summary": summary, "canonical_surface": self.canonical_surface,
-                        "scans": self._test_rows}, indent=2)  # fmt: skip
+            json.dumps(
+                {
+                    "summary": summary,
+                    "canonical_surface": self.canonical_surface,
+                    "scans": self._test_rows,
+                },
+                indent=2,
+            )  # fmt: skip
         )
         (out / "test_metrics.md").write_text(
             metrics_table(summary)
