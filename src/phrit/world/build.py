@@ -15,22 +15,33 @@ Layout of ``world.out_dir`` (``data/world`` by default)::
     freihand/{training,evaluation}_*.json       FreiHAND-layout annotations (no images yet)
     contact_sheet.png                           true hands beside their fitted-LBS registrations
 
-The world is written into a temporary sibling folder and renamed into place at the end, so an
-interrupted build leaves nothing half-written (a stale temporary folder is removed next time).
+The world is written into a temporary sibling folder of its own (``.<name>.build-XXXXXXXX``,
+one per build, so concurrent builds never share one) and renamed into place at the end, under
+a lock (``.<name>.lock``, ``fcntl.flock``): an interrupted build leaves nothing half-written
+(the temporary folder of a build that is no longer running is removed by the next one), and of
+two concurrent builds of one world the first publishes it and the second, finding that world
+complete with its config, keeps it (a build of another config replaces it). Every file is
+written atomically too (:mod:`phrit.atomic`).
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import logging
+import os
 import shutil
+import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import hydra
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
+from phrit.atomic import write_json, write_text
 from phrit.conventions import MM_PER_M
 from phrit.formats.freihand import write_freihand
 from phrit.formats.mano_model import save_mano_model
@@ -112,7 +123,7 @@ def export_world(world: World, cfg: DictConfig, out: Path) -> dict:
             )
             write_ply(out / "truth" / split / f"{_stem(s)}.ply", s.vertices, faces)
             keypoints[_stem(s)] = s.keypoints.tolist()
-        (out / "truth" / f"{split}_keypoints.json").write_text(json.dumps(keypoints))
+        write_json(out / "truth" / f"{split}_keypoints.json", keypoints)
 
     write_manifest(scans_root)  # lists every scan: one deleted later is an error, not less data
 
@@ -139,7 +150,7 @@ def export_world(world: World, cfg: DictConfig, out: Path) -> dict:
                     image_widths=np.full(len(ids), 640), image_heights=np.full(len(ids), 480),
                     unit="m"),
         )  # fmt: skip
-        (out / "yt3d" / "truth" / f"{split}_keypoints.json").write_text(json.dumps(truth_kp))
+        write_json(out / "yt3d" / "truth" / f"{split}_keypoints.json", truth_kp)
 
     fc = cfg.freihand
     K = np.array([[fc.focal, 0, fc.image_size / 2], [0, fc.focal, fc.image_size / 2], [0, 0, 1]])
@@ -168,10 +179,9 @@ def export_world(world: World, cfg: DictConfig, out: Path) -> dict:
             for split, samples in (("train", world.train), ("test", world.test))
         },
     }
-    (out / "world.json").write_text(
-        json.dumps({"config": OmegaConf.to_container(cfg, resolve=True), "stats": stats}, indent=2)
-    )
-    (out / "README.md").write_text(README.format(name=cfg.name, seed=cfg.seed))
+    meta = {"config": OmegaConf.to_container(cfg, resolve=True), "stats": stats}
+    write_json(out / "world.json", meta, indent=2)
+    write_text(out / "README.md", README.format(name=cfg.name, seed=cfg.seed))
     from phrit.world.contact_sheet import write_contact_sheet
 
     write_contact_sheet(world, out / "contact_sheet.png")
@@ -187,24 +197,103 @@ config, the sizes and the fitted MANO-format model's error against the true hand
 """
 
 
-def build(cfg: DictConfig) -> dict:
-    out = Path(cfg.out_dir)
-    tmp = out.with_name(out.name + ".partial")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
-    t0 = time.time()
+BUILDING = ".building"  # in a temporary build folder: locked while its build runs
+
+
+@contextlib.contextmanager
+def _locked(path: Path, blocking: bool = True) -> Iterator[bool]:
+    """``fcntl.flock`` on ``path`` (created) for the block; yields False when ``blocking`` is
+    off and another process holds it."""
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
     try:
-        world = generate_world(cfg)
-        stats = export_world(world, cfg, tmp)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    old = out.with_name(out.name + ".old")
-    if out.exists():
-        out.rename(old)
-    tmp.rename(out)
-    shutil.rmtree(old, ignore_errors=True)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
+        except BlockingIOError:
+            yield False
+            return
+        yield True
+    finally:
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def _building(tmp: Path) -> Iterator[None]:
+    """Mark ``tmp`` as the folder of a running build: ``tmp/.building``, locked for the block
+    (locked before it gets its name, so no cleaner ever sees it unlocked while the build runs).
+    """
+    new = tmp / (BUILDING + ".new")
+    fd = os.open(new, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        os.rename(new, tmp / BUILDING)
+        yield
+    finally:
+        os.close(fd)
+
+
+def _remove_stale_builds(out: Path) -> None:
+    """Remove the temporary folders of builds of ``out`` that are no longer running (and the
+    previous world of an interrupted replacement)."""
+    for tmp in out.parent.glob(f".{out.name}.build-*"):
+        marker = tmp / BUILDING
+        if not marker.is_file():  # just created by a build that has not marked it yet
+            continue
+        with _locked(marker, blocking=False) as free:
+            if free:
+                shutil.rmtree(tmp, ignore_errors=True)
+    with _locked(out.parent / f".{out.name}.lock"):  # replacements happen under this lock
+        for old in out.parent.glob(f".{out.name}.old-*"):
+            shutil.rmtree(old, ignore_errors=True)
+
+
+def _existing_world(out: Path, config: dict) -> dict | None:
+    """The stats of a complete world at ``out`` built from ``config``, else None."""
+    try:
+        meta = json.loads((out / "world.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return meta.get("stats") if isinstance(meta, dict) and meta.get("config") == config else None
+
+
+def _publish(tmp: Path, out: Path, config: dict) -> dict | None:
+    """Rename the finished ``tmp`` to ``out`` (under the world's lock). Returns the stats of an
+    identical complete world already at ``out`` (then ``tmp`` is discarded), else None."""
+    with _locked(out.parent / f".{out.name}.lock"):
+        existing = _existing_world(out, config)
+        if existing is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+            return existing
+        (tmp / BUILDING).unlink(missing_ok=True)
+        if out.exists():  # another world (config) or a broken one: replaced
+            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+            out.rename(old / out.name)
+            tmp.rename(out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            tmp.rename(out)
+    return None
+
+
+def build(cfg: DictConfig) -> dict:
+    out = Path(cfg.out_dir).absolute()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    _remove_stale_builds(out)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.build-", dir=out.parent))
+    umask = os.umask(0o022)
+    os.umask(umask)
+    tmp.chmod(0o777 & ~umask)  # the world folder gets a plain folder's mode, not mkdtemp's 0700
+    t0 = time.time()
+    with _building(tmp):
+        try:
+            world = generate_world(cfg)
+            stats = export_world(world, cfg, tmp)
+            existing = _publish(tmp, out, OmegaConf.to_container(cfg, resolve=True))
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+    if existing is not None:
+        log.info("%s: the same world was published by a concurrent build; kept it", out)
+        return existing
     stats["seconds"] = time.time() - t0
     log.info("world written to %s in %.0f s: %s", out, stats["seconds"], json.dumps(stats))
     return stats
