@@ -17,6 +17,7 @@ from pathlib import Path
 
 import torch
 
+from phrit.atomic import write_text
 from phrit.diagnostics import CanonicalSurfaceProbe
 from phrit.formats.mano_model import load_mano_model
 from phrit.model import PhritNetwork, template_keypoints
@@ -74,9 +75,7 @@ def main() -> None:
     table = "\n".join(lines) + "\n"
     print(table)
     if args.out is not None:
-        tmp = args.out.with_name(args.out.name + ".tmp")
-        tmp.write_text(table)
-        tmp.replace(args.out)
+        write_text(args.out, table)
 
 
 if __name__ == "__main__":

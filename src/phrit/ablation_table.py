@@ -14,6 +14,8 @@ from pathlib import Path
 
 import yaml
 
+from phrit.atomic import write_text
+
 ORDER = ("full", "no_enorm", "no_skip", "mano_plus")
 NAMES = {"full": "PHRIT (full)", "no_enorm": "w/o E_norm", "no_skip": "w/o D.S.C.",
          "mano_plus": "E_mano+"}  # fmt: skip
@@ -71,7 +73,7 @@ def main(argv: list[str] | None = None) -> Path:
     if not runs:
         raise SystemExit(f"{args.folder}: no test_metrics.json found (did the runs finish?)")
     out = args.folder / "ablation.md"
-    out.write_text(table(runs))
+    write_text(out, table(runs))
     print(out.read_text())
     return out
 

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import yaml
 
+from phrit.atomic import write_text
+
 ORDER = ("fidelity_before", "fidelity_default", "fidelity_alpha_100", "fidelity_uniform_parts",
          "fidelity_sdf_x10")  # fmt: skip
 NAMES = {
@@ -82,9 +84,7 @@ def main(argv: list[str] | None = None) -> Path:
     if not runs:
         raise SystemExit(f"{args.folder}: no metrics.json found (did the runs finish?)")
     out = args.folder / "fidelity.md"
-    tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text(table(runs))
-    tmp.replace(out)
+    write_text(out, table(runs))
     print(out.read_text())
     return out
 

@@ -545,6 +545,8 @@ class HandModel(nn.Module):
         if v.shape != (self.num_vertices, 3):
             raise ValueError(f"vertices: expected ({self.num_vertices}, 3), got {v.shape}")
         mesh = trimesh.Trimesh(v, self.faces(is_left).cpu().numpy(), process=False)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        mesh.export(path)
+        from phrit.atomic import atomic_path
+
+        with atomic_path(path) as tmp:  # written whole or not at all; keeps the suffix
+            mesh.export(tmp)
         return path

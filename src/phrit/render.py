@@ -6,6 +6,8 @@ for a handful of hands (~40k faces each). Optional per-vertex scalar colouring (
 
 from __future__ import annotations
 
+import os
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -78,5 +80,11 @@ def contact_sheet(panels: list[list[dict]], path, panel_size: float = 2.2, dpi: 
                 if c < len(panels[r]):
                     ax.set_title(panels[r][c].get("title", ""), fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=dpi)
+    if isinstance(path, str | os.PathLike):
+        from phrit.atomic import atomic_path
+
+        with atomic_path(path) as tmp:  # a temporary name with the suffix savefig reads
+            fig.savefig(tmp, dpi=dpi)
+    else:  # a file object
+        fig.savefig(path, dpi=dpi)
     plt.close(fig)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import errno
 import json
 import os
+import re
 import shutil
 import stat
 import warnings
@@ -120,3 +121,50 @@ def test_a_broken_cache_is_rebuilt_with_a_warning_naming_it(checkpoint, damage):
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # rebuilt: the next load uses it without a word
         HandModel.from_checkpoint(checkpoint, resolution=24)
+
+
+# -- every writer of the project ---------------------------------------------------------------
+SOURCES = sorted((Path(__file__).resolve().parents[2] / "src" / "phrit").rglob("*.py")) + sorted(
+    (Path(__file__).resolve().parents[2] / "scripts").glob("*.py")
+)
+#: Calls that write a file in place (a path argument, not a file object from atomic_open).
+IN_PLACE = re.compile(
+    r"\.write_text\(|\.write_bytes\(|OmegaConf\.save\(|np\.savez(_compressed)?\((?!fh\b)"
+    r"|torch\.save\((?!checkpoint, fh\b)|\bopen\([^)]*['\"][wax]b?['\"]|\.savefig\((?!buf\b|tmp\b)"
+    r"|\.export\((?!tmp\b|file_type=)"
+)
+#: (file, line) pairs that are not in-place writes.
+ALLOWED = {
+    ("render.py", "fig.savefig(path, dpi=dpi)"),  # the caller's file object
+}
+
+
+def test_no_writer_writes_in_place():
+    found = []
+    for src in SOURCES:
+        if src.name == "atomic.py":
+            continue
+        for n, line in enumerate(src.read_text().splitlines(), 1):
+            code = line.split("#", 1)[0]
+            if IN_PLACE.search(code) and (src.name, code.strip()) not in ALLOWED:
+                found.append(f"{src.relative_to(SOURCES[0].parents[2])}:{n}: {line.strip()}")
+    assert not found, "writes in place (use phrit.atomic):\n" + "\n".join(found)
+
+
+def test_a_training_run_leaves_no_temporary_files(trained_run):
+    log_dir = Path(trained_run["log_dir"])
+    names = [p.name for p in log_dir.rglob("*")]
+    assert {"config.yaml", "metrics.json", "test_metrics.json", "last.ckpt"} <= set(names)
+    assert not [n for n in names if ".tmp" in n]
+
+
+def test_format_writers_are_atomic_with_normal_permissions(tmp_path):
+    from phrit.formats.ply import read_ply, write_ply
+
+    v = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    path = write_ply(tmp_path / "tri.ply", v, np.array([[0, 1, 2]])) or tmp_path / "tri.ply"
+    assert read_ply(path).vertices.shape == (3, 3)
+    umask = os.umask(0)
+    os.umask(umask)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o666 & ~umask  # was mkstemp's 0600
+    assert _listing(tmp_path) == ["tri.ply"]

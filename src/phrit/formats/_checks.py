@@ -10,17 +10,17 @@ a reader never sees half a file.
 
 from __future__ import annotations
 
-import contextlib
 import itertools
 import json
 import os
 import reprlib
-import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import numpy as np
+
+from phrit.atomic import atomic_open  # the project's atomic writer (re-exported here)
 
 __all__ = [
     "as_array",
@@ -198,31 +198,6 @@ def json_array(
     :func:`check_json_leaves` (``true`` is not 1.0, ``"1.5"`` is not a number)."""
     check_json_leaves(value, where, kind)
     return as_array(value, where, shape, kind)
-
-
-@contextlib.contextmanager
-def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO]:
-    """Open a temporary file beside ``path``; on success it replaces ``path`` atomically.
-
-    The parent folder is created. On an exception the temporary file is removed and
-    ``path`` is left as it was.
-    """
-    if mode not in ("w", "wb"):
-        raise ValueError(f"atomic_open: mode must be 'w' or 'wb', got {mode!r}")
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-    try:
-        kwargs = {"encoding": "utf-8", "newline": "\n"} if mode == "w" else {}
-        with os.fdopen(fd, mode, **kwargs) as fh:
-            yield fh
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, p)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
 
 
 def write_json(path: str | os.PathLike, obj: Any) -> Path:

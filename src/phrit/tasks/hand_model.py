@@ -34,6 +34,7 @@ import numpy as np
 import torch
 from hydra.utils import instantiate
 
+from phrit.atomic import write_bytes, write_text
 from phrit.diagnostics import CanonicalSurfaceProbe, diagnostic_table
 from phrit.fitting import fit_shape_codes
 from phrit.losses import total_loss
@@ -241,7 +242,7 @@ class HandModelTask(L.LightningModule):
             out = Path(self.trainer.log_dir) / "renders"
             out.mkdir(parents=True, exist_ok=True)
             name = tag.replace("/", "_")
-            (out / f"{name}_step{self.global_step:06d}.png").write_bytes(png)
+            write_bytes(out / f"{name}_step{self.global_step:06d}.png", png)
         tb = self._tensorboard()
         if tb is not None:
             from PIL import Image
@@ -302,7 +303,8 @@ class HandModelTask(L.LightningModule):
             return
         out = Path(self.trainer.log_dir)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "test_metrics.json").write_text(
+        write_text(
+            out / "test_metrics.json",
             json.dumps(
                 {
                     "summary": summary,
@@ -310,12 +312,13 @@ class HandModelTask(L.LightningModule):
                     "scans": self._test_rows,
                 },
                 indent=2,
-            )  # fmt: skip
+            ),  # fmt: skip
         )
-        (out / "test_metrics.md").write_text(
+        write_text(
+            out / "test_metrics.md",
             metrics_table(summary)
             + "\nCanonical surface (RefNet's zero level set) against the template:\n\n"
-            + diagnostic_table(diag)
+            + diagnostic_table(diag),
         )
 
 

@@ -28,7 +28,6 @@ Logged: ``test/<method>/{iou,chamfer_l1_mm,normal_consistency,seconds_per_hand}`
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 from pathlib import Path
@@ -37,6 +36,7 @@ import lightning as L
 import numpy as np
 from hydra.utils import instantiate
 
+from phrit.atomic import write_json, write_text
 from phrit.conventions import MM_PER_M
 from phrit.metrics import closest_points_on_mesh, skeleton_recon_metrics
 from phrit.render import contact_sheet
@@ -197,10 +197,8 @@ class SkeletonReconTask(L.LightningModule):
         out.mkdir(parents=True, exist_ok=True)
         n = len({r["annotation_id"] for r in self.rows})
         title = f"{self.hparams.title} ({n} test hands)"
-        (out / "yt3d_table.md").write_text(table_markdown(summary, title))
-        (out / "yt3d_metrics.json").write_text(
-            json.dumps({"summary": summary, "rows": self.rows}, indent=2)
-        )
+        write_text(out / "yt3d_table.md", table_markdown(summary, title))
+        write_json(out / "yt3d_metrics.json", {"summary": summary, "rows": self.rows}, indent=2)
         if self._figure_hands:
             self._write_figure(out / "yt3d_figure.png")
 
