@@ -152,7 +152,8 @@ def test_loader_resumes_mid_epoch_with_the_same_keys():
     again = ResumableLoader(data, sampler=ResumableSampler(data, seed=0), batch_size=2,
                             collate_fn=list)  # fmt: skip
     again.load_state_dict(state)
-    again.sampler.set_epoch(3)
+    # no set_epoch before iterating: with workers, Lightning's first iterator after a resume
+    # takes its indices before it sets the epoch
     assert list(again) == batches[2:]
     assert list(again) == batches  # the skip applies to one pass only
     assert all(k[1:] == (11, 3) for b in batches for k in b)
@@ -160,3 +161,19 @@ def test_loader_resumes_mid_epoch_with_the_same_keys():
     # another epoch is another order (and another draw for each sample)
     again.sampler.set_epoch(4)
     assert list(again) != batches
+    # a checkpoint at the end of an epoch resumes at the start of the next one
+    done = ResumableLoader(data, sampler=ResumableSampler(data, seed=0), batch_size=2,
+                           collate_fn=list)  # fmt: skip
+    done.load_state_dict({"seed": 11, "epoch": 3, "batches": 4})
+    first.sampler.set_epoch(4)
+    assert list(done) == list(first)
+
+
+@pytest.mark.slow
+def test_resume_with_loader_workers_matches(tiny_world, tmp_path):
+    workers = [*RESUME, "data.num_workers=2"]
+    reference = train(compose_train(tiny_world, tmp_path / "full", workers))
+    ckpt = tmp_path / "full" / "checkpoints" / "step000003.ckpt"
+    resume = [*workers, f"ckpt_path={ckpt}"]
+    result = train(compose_train(tiny_world, tmp_path / "resumed", resume))
+    _assert_same_run(result, reference, tmp_path / "resumed", tmp_path / "full")

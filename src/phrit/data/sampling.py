@@ -92,5 +92,11 @@ class ResumableLoader(DataLoader):
                 "batches": int(self._batches)}  # fmt: skip
 
     def load_state_dict(self, state: dict) -> None:
+        epoch, items = int(state["epoch"]), int(state["batches"]) * self.batch_size
+        if items >= len(self.sampler):  # the epoch was over: the run goes on with the next one
+            epoch, items = epoch + 1, 0
         self.sampler.seed = int(state["seed"])
-        self.sampler.skip_on_resume(state["epoch"], int(state["batches"]) * self.batch_size)
+        # set now, not only when Lightning sets the epoch: with workers, the iterator that
+        # Lightning creates before that already takes its first indices from the sampler
+        self.sampler.set_epoch(epoch)
+        self.sampler.skip_on_resume(epoch, items)
