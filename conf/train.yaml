@@ -1,6 +1,7 @@
 # `make train EXP=mano` / `python -m phrit.train exp=mano`: train (then test) a hand model.
 # Ablations: `ablation=no_enorm|no_skip|mano_plus`; `make ablate` runs all four as a multirun.
-# Fidelity experiments: `fidelity=before|alpha_100|uniform_parts|sdf_x10` (`make fidelity`).
+# Fidelity experiments: `fidelity=before|alpha_100|uniform_parts|sdf_paper|mano_x10`
+# (`make fidelity`).
 defaults:
   - _self_
   - data: scans

@@ -21,8 +21,8 @@ network:
   inv_deformnet: null
   bone_encoder:
     hidden: 64
-weights:                       # the paper's (§4 Implementation details)
-  sdf: 0.1
+weights:                       # the paper's (§4 Implementation details), but w_S 1 (README)
+  sdf: 1.0
   normal: 1.0
   cycle: 0.1
   mano: 0.1

@@ -18,14 +18,7 @@ import yaml
 from phrit.atomic import write_text
 
 ORDER = ("fidelity_before", "fidelity_default", "fidelity_alpha_100", "fidelity_uniform_parts",
-         "fidelity_sdf_x10")  # fmt: skip
-NAMES = {
-    "fidelity_before": "before (α 100 / m, warm start in metres at constant lr, uniform parts)",
-    "fidelity_default": "**default** (all fixes)",
-    "fidelity_alpha_100": "default, but α = 100 / m",
-    "fidelity_uniform_parts": "default, but capped parts weighted uniformly",
-    "fidelity_sdf_x10": "default + w_S = 1 (×10)",
-}
+         "fidelity_sdf_paper", "fidelity_mano_x10")  # fmt: skip
 COLUMNS = (
     ("val V2S r→s (mm)", "val/v2s_recon_to_scan_mm", "{:.3f}"),
     ("val V2S s→r (mm)", "val/v2s_scan_to_recon_mm", "{:.3f}"),
@@ -37,31 +30,43 @@ COLUMNS = (
 )
 
 
+def describe(cfg: dict) -> str:
+    """The settings the experiments vary, read from a run's saved config."""
+    task = cfg.get("task", {})
+    smp, warm, w = task.get("sampling", {}), task.get("warmup") or {}, task.get("weights", {})
+    lr_end = warm.get("final_lr_fraction", 1.0)
+    return (
+        f"α {smp.get('alpha', '?'):g}/m; warm start {warm.get('steps', 0)} steps, lr "
+        f"{'decayed to ' + format(lr_end, 'g') if lr_end != 1.0 else 'constant'}, E_SDF unit "
+        f"{warm.get('length_unit', 1.0):g} m; parts {smp.get('part_weighting', 'uniform')}; "
+        f"w_S {w.get('sdf', '?'):g}, w_m {w.get('mano', '?'):g}"
+    )
+
+
 def collect(folder: Path) -> dict[str, dict]:
-    """``{tag: metrics}`` of the finished runs under ``folder``."""
+    """``{tag: {"metrics": ..., "settings": str}}`` of the finished runs under ``folder``."""
     runs = {}
     for path in sorted(folder.glob("**/metrics.json")):
         cfg_path = path.parent / "config.yaml"
-        tag = path.parent.name
-        if cfg_path.is_file():
-            tag = yaml.safe_load(cfg_path.read_text()).get("tag", tag)
+        cfg = yaml.safe_load(cfg_path.read_text()) if cfg_path.is_file() else {}
+        tag = cfg.get("tag", path.parent.name)
         if tag in runs:
             raise ValueError(f"{folder}: two runs with tag {tag!r} ({path})")
-        runs[tag] = json.loads(path.read_text())["metrics"]
+        runs[tag] = {"metrics": json.loads(path.read_text())["metrics"], "settings": describe(cfg)}
     return runs
 
 
 def table(runs: dict[str, dict]) -> str:
     tags = [t for t in ORDER if t in runs] + sorted(set(runs) - set(ORDER))
-    head = "| experiment | " + " | ".join(c[0] for c in COLUMNS) + " |\n"
-    head += "|---" * (len(COLUMNS) + 1) + "|\n"
+    head = "| run | settings | " + " | ".join(c[0] for c in COLUMNS) + " |\n"
+    head += "|---" * (len(COLUMNS) + 2) + "|\n"
     rows = []
     for t in tags:
         cells = []
         for _, key, fmt in COLUMNS:
-            value = runs[t].get(key)
+            value = runs[t]["metrics"].get(key)
             cells.append("–" if value is None else fmt.format(value))
-        rows.append(f"| {NAMES.get(t, t)} | " + " | ".join(cells) + " |")
+        rows.append(f"| {t} | {runs[t]['settings']} | " + " | ".join(cells) + " |")
     return (
         head
         + "\n".join(rows)
