@@ -1,9 +1,9 @@
 """RefNet's warm start on the template: how far each variant leaves the canonical surface.
 
 Usage: ``python scripts/fidelity_warmstart.py [--model data/world/mano/MANO_RIGHT.pkl]
-[--variants before,alpha_units,decay_300,default,pos_enc] [--out FILE]``. For each variant, a fresh
-PhritNetwork (the CPU default's sizes, seed 0) is warm-started on the MANO-format template
-(:func:`phrit.objectives.fit_refnet_to_template`) and measured by
+[--variants before,alpha_units,decay_300,decay_600,default,pos_enc] [--out FILE]``.
+For each variant, a fresh PhritNetwork (the CPU default's sizes, seed 0) is warm-started on
+the MANO-format template (:func:`phrit.objectives.fit_refnet_to_template`) and measured by
 :class:`phrit.diagnostics.CanonicalSurfaceProbe`: signed offset (+ = the surface lies inside
 the template), mean |offset| and volume ratio. Prints a Markdown table (the README's warm-start
 table) and each variant's wall time.
@@ -29,11 +29,15 @@ DEFAULT = dict(steps=600, lr=2e-3, final_lr_fraction=0.05, alpha=1000.0, length_
 VARIANTS = {
     "before": ("previous default: 300 steps, lr 1e-3 constant, E_SDF in metres, α 100 / m",
                dict(steps=300, lr=1e-3, final_lr_fraction=1.0, alpha=100.0, length_unit=1.0), 0),
-    "alpha_units": ("α 1000 / m, E_SDF in 0.1 m; 300 steps, constant lr",
+    "alpha_units": ("α 1000 / m, E_SDF in 0.1 m; 300 steps, lr 1e-3 constant",
                     dict(steps=300, lr=1e-3, final_lr_fraction=1.0), 0),
-    "decay_300": ("+ lr decayed to 5 %, 300 steps", dict(steps=300), 0),
+    "decay_300": ("+ lr 1e-3 decayed to 10 %, 300 steps",
+                  dict(steps=300, lr=1e-3, final_lr_fraction=0.1), 0),
+    "decay_600": ("+ 600 steps (lr 1e-3 to 10 %)",
+                  dict(steps=600, lr=1e-3, final_lr_fraction=0.1), 0),
     "default": ("**default**: 600 steps, lr 2e-3 decayed to 5 %", {}, 0),
-    "pos_enc": ("default + positional encoding, 6 frequencies", {}, 6),
+    "pos_enc": ("600 steps, lr 1e-3 to 10 %, positional encoding (6 frequencies)",
+                dict(steps=600, lr=1e-3, final_lr_fraction=0.1), 6),
 }  # fmt: skip
 
 
