@@ -63,19 +63,26 @@ def table(runs: dict[str, dict]) -> str:
             "train = the training scans with their own γ.\n")  # fmt: skip
 
 
-def main(argv: list[str] | None = None) -> Path:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def table_command(argv, description: str, collect_fn, table_fn, out_name: str, source: str):
+    """The shared ``python -m phrit.<x>_table <multirun dir>`` command: collect the runs under
+    the folder, write ``out_name`` there atomically, print it, return its path."""
+    parser = argparse.ArgumentParser(description=description)
     parser.add_argument("folder", type=Path, help="the multirun folder")
     args = parser.parse_args(argv)
     if not args.folder.is_dir():
         raise SystemExit(f"{args.folder}: no such folder")
-    runs = collect(args.folder)
+    runs = collect_fn(args.folder)
     if not runs:
-        raise SystemExit(f"{args.folder}: no test_metrics.json found (did the runs finish?)")
-    out = args.folder / "ablation.md"
-    write_text(out, table(runs))
+        raise SystemExit(f"{args.folder}: no {source} found (did the runs finish?)")
+    out = args.folder / out_name
+    write_text(out, table_fn(runs))
     print(out.read_text())
     return out
+
+
+def main(argv: list[str] | None = None) -> Path:
+    return table_command(argv, __doc__.splitlines()[0], collect, table, "ablation.md",
+                         "test_metrics.json")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -9,13 +9,12 @@ ratio), and the test scans' V2S where the run was tested.
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 import yaml
 
-from phrit.atomic import write_text
+from phrit.ablation_table import table_command
 
 ORDER = ("fidelity_before", "fidelity_default", "fidelity_alpha_100", "fidelity_uniform_parts",
          "fidelity_sdf_paper", "fidelity_mano_x10")  # fmt: skip
@@ -80,18 +79,8 @@ def table(runs: dict[str, dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> Path:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("folder", type=Path, help="the multirun folder")
-    args = parser.parse_args(argv)
-    if not args.folder.is_dir():
-        raise SystemExit(f"{args.folder}: no such folder")
-    runs = collect(args.folder)
-    if not runs:
-        raise SystemExit(f"{args.folder}: no metrics.json found (did the runs finish?)")
-    out = args.folder / "fidelity.md"
-    write_text(out, table(runs))
-    print(out.read_text())
-    return out
+    return table_command(argv, __doc__.splitlines()[0], collect, table, "fidelity.md",
+                         "metrics.json")  # fmt: skip
 
 
 if __name__ == "__main__":

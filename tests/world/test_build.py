@@ -90,4 +90,4 @@ def test_interrupted_build_leaves_nothing(tmp_path, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         build_mod.build(compose_world(out))
     assert not out.exists()
-    assert not (tmp_path / "w.partial").exists()
+    assert not list(tmp_path.glob(".w.build-*"))  # the build's temporary folder is gone too
