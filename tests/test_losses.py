@@ -8,7 +8,6 @@ import pytest
 import torch
 
 from phrit.losses import (
-    PAPER_WEIGHTS,
     code_regularizer,
     cycle_loss,
     eikonal_loss,
@@ -114,18 +113,24 @@ def test_masked_mean_ignores_padding_even_nan():
         masked_mean(values, torch.ones(3, 2, dtype=torch.bool))
 
 
-def test_total_loss_weights_and_errors():
-    assert PAPER_WEIGHTS == dict(
-        sdf=0.1, normal=1.0, cycle=0.1, mano=0.1, regu=1e-4, off_surface=0.1, igr=1.0
-    )
-    terms = {"sdf": torch.tensor(2.0), "normal": torch.tensor(0.5), "regu": torch.tensor(10.0)}
-    torch.testing.assert_close(total_loss(terms, PAPER_WEIGHTS), torch.tensor(0.2 + 0.5 + 1e-3))
+def test_total_loss_is_the_weighted_sum_and_names_bad_terms():
+    weights = {"sdf": 0.1, "normal": 1.0, "regu": 1e-4, "igr": 7.0}  # igr: no term, ignored
+    terms = {
+        "sdf": torch.tensor(2.0, requires_grad=True),
+        "normal": torch.tensor(0.5, requires_grad=True),
+        "regu": torch.tensor(10.0, requires_grad=True),
+    }
+    total = total_loss(terms, weights)
+    torch.testing.assert_close(total, torch.tensor(0.1 * 2.0 + 1.0 * 0.5 + 1e-4 * 10.0))
+    total.backward()
+    for k, v in terms.items():  # d total / d term_k = w_k
+        torch.testing.assert_close(v.grad, torch.tensor(weights[k]), msg=k)
     with pytest.raises(ValueError, match=r"no weight for loss term\(s\) \['extra'\]"):
-        total_loss({"extra": torch.tensor(1.0)}, PAPER_WEIGHTS)
+        total_loss({"extra": torch.tensor(1.0)}, weights)
     with pytest.raises(ValueError, match="non-scalar"):
-        total_loss({"sdf": torch.ones(3)}, PAPER_WEIGHTS)
+        total_loss({"sdf": torch.ones(3)}, weights)
     with pytest.raises(ValueError, match="no loss terms"):
-        total_loss({}, PAPER_WEIGHTS)
+        total_loss({}, weights)
 
 
 def test_masked_mean_with_weights_is_the_weighted_mean():

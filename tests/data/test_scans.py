@@ -10,8 +10,13 @@ from phrit.metrics import closest_points_on_mesh
 
 @pytest.fixture(scope="module")
 def dataset(tiny_world):
-    return ScanDataset(tiny_world / "scans", "train", tiny_world / "mano" / "MANO_RIGHT.pkl",
-                       num_surface=300, num_off_surface=200)  # fmt: skip
+    return ScanDataset(
+        tiny_world / "scans",
+        "train",
+        tiny_world / "mano" / "MANO_RIGHT.pkl",
+        num_surface=300,
+        num_off_surface=200,
+    )
 
 
 def test_sample_layout(dataset):
@@ -73,8 +78,14 @@ def test_near_surface_points_are_near(dataset):
 
 
 def test_datamodule_batches(tiny_world):
-    dm = ScanDataModule(str(tiny_world / "scans"), str(tiny_world / "mano" / "MANO_RIGHT.pkl"),
-                        batch_size=2, num_val=2, num_surface=64, num_off_surface=32)  # fmt: skip
+    dm = ScanDataModule(
+        str(tiny_world / "scans"),
+        str(tiny_world / "mano" / "MANO_RIGHT.pkl"),
+        batch_size=2,
+        num_val=2,
+        num_surface=64,
+        num_off_surface=32,
+    )
     dm.setup("fit")
     batch = next(iter(dm.train_dataloader()))
     assert batch["surface_points"].shape == (2, 64, 3)
@@ -101,9 +112,11 @@ def test_the_data_config_instantiates_the_datamodule(tiny_world):
                 f"data.root={tiny_world / 'scans'}",
                 f"data.model_path={tiny_world / 'mano' / 'MANO_RIGHT.pkl'}",
                 "data.num_surface=32",
+                "data.num_off_surface=16",
             ],
         )
     dm = instantiate(cfg.data)
     dm.setup("fit")
-    assert dm.train_set[0]["surface_points"].shape == (32, 3)
-    assert dm.train_set.num_off_surface == cfg.data.num_off_surface
+    sample = dm.train_set[0]
+    assert sample["surface_points"].shape == (32, 3)
+    assert sample["off_points"].shape == (16, 3)  # the overrides reach the samples

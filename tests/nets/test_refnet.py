@@ -65,12 +65,27 @@ def test_gradient_matches_finite_differences_and_keeps_graph():
 
 
 def test_gradient_wrt_upstream_input_and_under_no_grad():
-    net = RefNet(hidden=16, layers=2, skip_in=())
-    a = torch.tensor([[0.02, 0.0, 0.01]], requires_grad=True)
+    net = RefNet(hidden=16, layers=2, skip_in=()).double()
+    a = torch.tensor([[0.02, 0.0, 0.01]], dtype=torch.float64, requires_grad=True)
     x = 2.0 * a  # an upstream mapping; ∇ is taken w.r.t. x, the graph to `a` survives
-    _, grad = net.gradient(x)
+    d, grad = net.gradient(x)
+    # chain rule through the upstream map: ∂d/∂a = 2 ∇d(x)
+    (dd_da,) = torch.autograd.grad(d.sum(), a, retain_graph=True)
+    torch.testing.assert_close(dd_da, 2.0 * grad.detach())
+    # and the gradient itself reaches `a`: ∂(Σ ∇d)/∂a = 2 H(x) 1, against central differences
     grad.sum().backward()
-    assert a.grad is not None
+    eps = 1e-6
+    fd = torch.stack(
+        [
+            (
+                net.gradient(2.0 * (a + eps * e))[1].sum()
+                - net.gradient(2.0 * (a - eps * e))[1].sum()
+            )
+            / (2 * eps)
+            for e in torch.eye(3, dtype=a.dtype)
+        ]
+    )
+    torch.testing.assert_close(a.grad[0], fd.detach(), rtol=1e-5, atol=1e-6)
     with torch.no_grad():
         d, grad2 = net.gradient(x.detach())
     assert torch.isfinite(grad2).all() and d.shape == (1,)
