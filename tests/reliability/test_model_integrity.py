@@ -19,8 +19,12 @@ def _write(tmp_path, raw, name="m.pkl"):
 
 
 def test_valid_fields_load(tmp_path):
-    data = load_mano_model(_write(tmp_path, model_fields()))
+    raw = model_fields()
+    data = load_mano_model(_write(tmp_path, raw))
     assert data.J_regressor.shape == (16, 12)
+    np.testing.assert_array_equal(data.J_regressor.toarray(), raw["J_regressor"].toarray())
+    for key in ("v_template", "f", "weights", "shapedirs", "posedirs", "hands_mean", "J"):
+        np.testing.assert_array_equal(getattr(data, key), raw[key], err_msg=key)
 
 
 @pytest.mark.parametrize("sparse", [True, False])

@@ -56,9 +56,14 @@ def _freihand(root):
     rng = np.random.default_rng(0)
     n = 3
     K = np.repeat(np.array([[[500.0, 0, 112], [0, 500.0, 112], [0, 0, 1]]]), n, 0)
-    write_freihand(root, "training", K=K, scale=np.full(n, 0.03),
-                   xyz=rng.normal(size=(n, 21, 3)) * 0.05 + [0, 0, 0.5],
-                   mano=rng.normal(size=(n, 61)) * 0.1)  # fmt: skip
+    write_freihand(
+        root,
+        "training",
+        K=K,
+        scale=np.full(n, 0.03),
+        xyz=rng.normal(size=(n, 21, 3)) * 0.05 + [0, 0, 0.5],
+        mano=rng.normal(size=(n, 61)) * 0.1,
+    )
     return root
 
 
@@ -89,8 +94,12 @@ def test_freihand_refuses_booleans_and_numeric_strings(tmp_path, key, sample, ed
 
 
 def test_freihand_clean_files_still_read(tmp_path):
-    data = read_freihand(_freihand(tmp_path), "training")
+    root = _freihand(tmp_path)
+    data = read_freihand(root, "training")
     assert data.xyz.shape == (3, 21, 3)
+    for key in ("K", "scale", "xyz", "mano"):  # the files' own numbers, read independently
+        raw = np.asarray(json.loads((root / f"training_{key}.json").read_text()), dtype=float)
+        np.testing.assert_array_equal(getattr(data, key), raw.reshape(getattr(data, key).shape))
 
 
 # --- YT3D ----------------------------------------------------------------------------------
@@ -99,11 +108,15 @@ def _yt3d_doc() -> dict:
     return {
         "images": [{"name": "a.png", "width": 640, "height": 480, "id": 1}],
         "annotations": [
-            {"vertices": (rng.random((5, 3)) * 300).tolist(), "is_left": 0, "image_id": 1,
-             "id": aid}
+            {
+                "vertices": (rng.random((5, 3)) * 300).tolist(),
+                "is_left": 0,
+                "image_id": 1,
+                "id": aid,
+            }
             for aid in (10, 11)
         ],
-    }  # fmt: skip
+    }
 
 
 @pytest.mark.parametrize(("value", "what"), [(True, "true"), ("12.5", "the string '12.5'")])
