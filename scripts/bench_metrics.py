@@ -1,4 +1,4 @@
-"""Time the mesh metrics of :mod:`phrit.metrics` at the Occupancy Networks default counts.
+"""Time the mesh metrics (phrit.metrics, phrit.geometry) at the Occupancy Networks default counts.
 
 Usage::
 
@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from phrit import metrics
+from phrit import geometry, metrics
 
 ROOT = Path(__file__).resolve().parents[1]
 HAND_GLB = ROOT / "data" / "webxr-generic-hand" / "right.glb"
@@ -57,11 +57,11 @@ def bench(name: str, va, fa, vb, fb, n: int, n_v2s: int) -> None:
     lo, hi = va.min(axis=0), va.max(axis=0)
     pad = 0.05 * (hi - lo).max()
     q = rng.uniform(lo - pad, hi + pad, size=(n, 3))
-    inside = timed(f"contains, {n} points", lambda: int(metrics.contains(va, fa, q).sum()))
+    inside = timed(f"contains, {n} points", lambda: int(geometry.contains(va, fa, q).sum()))
     del inside
     sub = q[:300]
     err = np.abs(
-        metrics.winding_number(va, fa, sub) - metrics.winding_number(va, fa, sub, exact=True)
+        geometry.winding_number(va, fa, sub) - geometry.winding_number(va, fa, sub, exact=True)
     ).max()
     print(f"  {'fast vs exact winding number, max |error|':<44s} {err:10.2e}")
     timed(f"iou, n_points={n}", lambda: round(metrics.iou((va, fa), (vb, fb), n, rng=1), 4))
@@ -73,7 +73,7 @@ def bench(name: str, va, fa, vb, fb, n: int, n_v2s: int) -> None:
             if k in ("chamfer_l1", "normal_consistency")
         },
     )
-    src, _ = metrics.sample_surface(vb, fb, n_v2s, rng)
+    src, _ = geometry.sample_surface(vb, fb, n_v2s, rng)
     timed(f"v2s, {n_v2s} surface points of the other mesh", lambda: metrics.v2s(src, va, fa))
     far = rng.uniform(lo - pad, hi + pad, size=(n_v2s, 3))
     timed(f"v2s, {n_v2s} points uniform in the box", lambda: metrics.v2s(far, va, fa))

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from phrit.diagnostics import CanonicalSurfaceProbe
-from phrit.metrics import sample_surface
+from phrit.geometry import sample_surface
 from phrit.model import HandModel
 
 

@@ -1,4 +1,7 @@
-"""Tests for phrit.metrics on shapes with analytic answers (spheres, boxes, grids)."""
+"""Tests for phrit.metrics on shapes with analytic answers (spheres, boxes, grids).
+
+The geometry under the metrics (sampling, inside test, closest points) is tested in
+tests/geometry/."""
 
 from __future__ import annotations
 
@@ -9,128 +12,7 @@ import trimesh
 
 from phrit import metrics as M
 from phrit.conventions import MM_PER_M
-
-
-# --------------------------------------------------------------------------------------------
-# Shapes
-# --------------------------------------------------------------------------------------------
-def sphere(radius: float = 1.0, subdivisions: int = 3) -> tuple[np.ndarray, np.ndarray]:
-    s = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
-    return np.asarray(s.vertices), np.asarray(s.faces)
-
-
-def box(extents=(1.0, 1.0, 1.0), shift=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
-    b = trimesh.creation.box(extents=extents)
-    return np.asarray(b.vertices) + np.asarray(shift), np.asarray(b.faces)
-
-
-def grid(spacing: float = 0.05, n: int = 4) -> np.ndarray:
-    """(n^3, 3) points on a cubic lattice: nearest neighbours are `spacing` apart."""
-    ax = np.arange(n) * spacing
-    return np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), axis=-1).reshape(-1, 3)
-
-
-def random_rotation(rng: np.random.Generator) -> np.ndarray:
-    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
-    q = q * np.sign(np.diag(r))
-    if np.linalg.det(q) < 0:
-        q[:, 0] = -q[:, 0]
-    return q
-
-
-def directions(n: int, rng: np.random.Generator) -> np.ndarray:
-    d = rng.normal(size=(n, 3))
-    return d / np.linalg.norm(d, axis=1, keepdims=True)
-
-
-# --------------------------------------------------------------------------------------------
-# Surface sampling
-# --------------------------------------------------------------------------------------------
-def test_sample_surface_is_area_weighted_on_a_box():
-    ext = np.array([1.0, 2.0, 4.0])
-    v, f = box(ext)
-    pts, nrm = M.sample_surface(v, f, 20_000, np.random.default_rng(0))
-    half = ext / 2
-    on_face = np.isclose(np.abs(pts), half, atol=1e-12)  # which face pair each point is on
-    assert on_face.any(axis=1).all()
-    assert (np.abs(pts) <= half + 1e-12).all()
-    # face-pair areas: x: 2*2*4 = 16, y: 2*1*4 = 8, z: 2*1*2 = 4 of 28; binomial sd <= 0.0035
-    np.testing.assert_allclose(on_face.mean(axis=0), np.array([16, 8, 4]) / 28, atol=0.015)
-    axis = on_face.argmax(axis=1)
-    expected = np.zeros_like(nrm)
-    expected[np.arange(len(pts)), axis] = np.sign(pts[np.arange(len(pts)), axis])
-    np.testing.assert_allclose(nrm, expected, atol=1e-12)
-
-
-def test_sample_surface_on_a_sphere_is_outward_and_seeded():
-    v, f = sphere(0.5, 3)
-    pts, nrm = M.sample_surface(v, f, 5000, 3)
-    r = np.linalg.norm(pts, axis=1)
-    assert (r <= 0.5 + 1e-12).all() and (r > 0.5 * 0.99).all()  # on the inscribed facets
-    np.testing.assert_allclose(np.linalg.norm(nrm, axis=1), 1.0, atol=1e-12)
-    assert (np.einsum("ni,ni->n", nrm, pts) > 0).all()
-    again, _ = M.sample_surface(v, f, 5000, np.random.default_rng(3))
-    other, _ = M.sample_surface(v, f, 5000, 4)
-    np.testing.assert_array_equal(pts, again)
-    assert not np.allclose(pts, other)
-
-
-# --------------------------------------------------------------------------------------------
-# Winding number / contains
-# --------------------------------------------------------------------------------------------
-def test_winding_number_of_a_square_matches_the_analytic_solid_angle():
-    # Square of half-side a = 1 in z = 0, normal +z. Seen from (0, 0, h): Ω = 4 asin(a²/(a²+h²)).
-    v = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], dtype=float)
-    f = np.array([[0, 1, 2], [0, 2, 3]])
-    h = np.array([0.5, 1.0, 3.0])
-    q = np.stack([np.zeros(3), np.zeros(3), h], axis=1)
-    expected = 4 * np.arcsin(1 / (1 + h**2)) / (4 * np.pi)
-    # in front of an outward face counts negative, behind it positive (inside of a closed mesh)
-    np.testing.assert_allclose(M.winding_number(v, f, q, exact=True), -expected, atol=1e-12)
-    below = M.winding_number(v, f, q * [1, 1, -1], exact=True)
-    np.testing.assert_allclose(below, expected, atol=1e-12)
-    # the tree's far-field expansion (used at h = 3 > 2 * node radius) is close, not exact
-    np.testing.assert_allclose(M.winding_number(v, f, q * [1, 1, -1]), expected, atol=0.005)
-
-
-@pytest.mark.parametrize("shape", ["sphere", "box"])
-def test_fast_winding_number_matches_exact_sum(shape):
-    v, f = sphere(1.0, 3) if shape == "sphere" else box((1.0, 2.0, 0.5))
-    q = np.random.default_rng(1).uniform(-1.3, 1.3, size=(1500, 3))
-    exact = M.winding_number(v, f, q, exact=True)
-    fast = M.winding_number(v, f, q)
-    np.testing.assert_allclose(exact, np.round(exact), atol=1e-9)  # closed: integers 0 / 1
-    assert np.abs(fast - exact).max() < 0.1  # documented bound 0.08; contains tolerates 0.75
-
-
-def test_contains_on_a_sphere_by_radius():
-    v, f = sphere(1.0, 3)  # facets lie within radius [0.995, 1]
-    rng = np.random.default_rng(2)
-    d = directions(2000, rng)
-    radius = np.concatenate([rng.uniform(0.0, 0.97, 1000), rng.uniform(1.03, 3.0, 1000)])
-    inside = M.contains(v, f, d * radius[:, None])
-    np.testing.assert_array_equal(inside, radius < 1.0)
-
-
-def test_contains_on_a_box_is_exact():
-    half = np.array([0.5, 0.75, 0.35])
-    v, f = box(2 * half, shift=(0.1, -0.2, 0.3))
-    q = np.random.default_rng(3).uniform(-1, 1, size=(5000, 3))
-    rel = np.abs(q - [0.1, -0.2, 0.3])
-    keep = (np.abs(rel - half) > 1e-9).all(axis=1)
-    np.testing.assert_array_equal(M.contains(v, f, q[keep]), (rel[keep] < half).all(axis=1))
-
-
-def test_contains_rejects_open_and_inside_out_meshes():
-    v, f = box()
-    q = np.zeros((1, 3))
-    with pytest.raises(ValueError, match="mesh: mesh is not closed"):
-        M.contains(v, f[1:], q)
-    with pytest.raises(ValueError, match="inside out"):
-        M.contains(v, f[:, ::-1], q)
-    unwelded = v[f].reshape(-1, 3)  # each face with its own copies of the corners
-    with pytest.raises(ValueError, match="weld duplicate vertices"):
-        M.contains(unwelded, np.arange(len(unwelded)).reshape(-1, 3), q)
+from tests.geometry.shapes import box, directions, grid, random_rotation, sphere
 
 
 # --------------------------------------------------------------------------------------------
@@ -202,54 +84,16 @@ def test_v2v_against_itself_and_a_shifted_copy():
     assert M.v2v(torch.as_tensor(p + shift), p) == pytest.approx(0.01, abs=1e-12)
 
 
-def test_v2s_of_points_off_a_box():
-    v, f = box()  # half side 0.5
-    rng = np.random.default_rng(8)
-    h = rng.uniform(0.0, 0.3, 200)
-    top = np.column_stack([rng.uniform(-0.5, 0.5, (200, 2)), 0.5 + h])
-    d, cp, _ = M.closest_points_on_mesh(top, v, f)
-    np.testing.assert_allclose(d, h, atol=1e-12)
-    np.testing.assert_allclose(cp[:, 2], 0.5, atol=1e-12)
-    corner = 0.5 + rng.uniform(0.01, 0.2, (50, 3))  # nearest point is the corner (.5, .5, .5)
-    np.testing.assert_allclose(
-        M.closest_points_on_mesh(corner, v, f)[0], np.linalg.norm(corner - 0.5, axis=1), atol=1e-12
-    )
-    inner = rng.uniform(-0.45, 0.45, (100, 3))  # inside: distance to the nearest face plane
-    assert M.v2s(inner, v, f) == pytest.approx((0.5 - np.abs(inner)).min(axis=1).mean(), abs=1e-12)
-
-
-def test_v2s_is_exact_against_brute_force():
-    # fine sphere facets plus a few large box faces: several face-radius classes
-    vs, fs = sphere(1.0, 2)
-    vb, fb = box((3.0, 3.0, 3.0), shift=(2.5, 0.0, 0.0))
-    v, f = np.concatenate([vs, vb]), np.concatenate([fs, fb + len(vs)])
-    rng = np.random.default_rng(9)
-    q = directions(300, rng) * rng.uniform(0.0, 2.5, (300, 1))
-    d, cp, face = M.closest_points_on_mesh(q, v, f)
-    tri = v[f]
-    pairs = trimesh.triangles.closest_point(
-        np.tile(tri, (len(q), 1, 1)), np.repeat(q, len(tri), axis=0)
-    )
-    brute = np.linalg.norm(np.repeat(q, len(tri), axis=0) - pairs, axis=1).reshape(len(q), -1)
-    np.testing.assert_allclose(d, brute.min(axis=1), atol=1e-12)
-    np.testing.assert_allclose(np.linalg.norm(q - cp, axis=1), d, atol=1e-12)
-    np.testing.assert_allclose(brute[np.arange(len(q)), face], d, atol=1e-12)
-
-
-def test_v2s_handles_degenerate_triangles():
-    v = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 3, 3]], dtype=float)
-    f = np.array([[0, 1, 2], [3, 3, 3]])  # a collinear sliver and a point-triangle
-    q = np.array([[0.5, 1.0, 0.0], [2.5, 0.0, 0.0], [3.0, 3.0, 4.0]])
-    d, cp, face = M.closest_points_on_mesh(q, v, f)
-    np.testing.assert_allclose(d, [1.0, 0.5, 1.0], atol=1e-12)
-    np.testing.assert_allclose(cp, [[0.5, 0, 0], [2, 0, 0], [3, 3, 3]], atol=1e-12)
-    np.testing.assert_array_equal(face, [0, 0, 1])
-
-
 def test_v2s_of_points_at_a_known_distance_off_a_sphere():
     v, f = sphere(1.0, 4)  # facets within radius [0.9988, 1]
     q = directions(2000, np.random.default_rng(10)) * 1.1
     assert M.v2s(q, v, f) == pytest.approx(0.1, abs=0.002)
+
+
+def test_v2s_of_points_inside_a_box_is_the_distance_to_the_nearest_face():
+    v, f = box()  # half side 0.5
+    inner = np.random.default_rng(8).uniform(-0.45, 0.45, (100, 3))
+    assert M.v2s(inner, v, f) == pytest.approx((0.5 - np.abs(inner)).min(axis=1).mean(), abs=1e-12)
 
 
 # --------------------------------------------------------------------------------------------
@@ -399,18 +243,6 @@ def test_bad_inputs_raise_clear_errors():
         M.v2v(np.zeros((5, 2)), np.zeros((5, 3)))
     with pytest.raises(ValueError, match="dst_points: empty point set"):
         M.v2v(np.zeros((5, 3)), np.zeros((0, 3)))
-    with pytest.raises(ValueError, match=r"points: non-finite coordinates at rows \[1\]"):
-        M.contains(v, f, np.array([[0, 0, 0], [np.nan, 0, 0]]))
-    with pytest.raises(ValueError, match=r"mesh faces: face indices must lie in \[0, 8\)"):
-        M.sample_surface(v, f + 1, 10)
-    with pytest.raises(ValueError, match="mesh faces: no faces"):
-        M.sample_surface(v, np.zeros((0, 3), dtype=int), 10)
-    with pytest.raises(ValueError, match="total surface area is zero"):
-        M.sample_surface(np.zeros((3, 3)), [[0, 1, 2]], 10)
-    with pytest.raises(ValueError, match="n: expected a positive integer"):
-        M.sample_surface(v, f, 0)
-    with pytest.raises(ValueError, match="rng: expected a numpy Generator"):
-        M.sample_surface(v, f, 10, rng="seed")
     with pytest.raises(ValueError, match="mesh_b: expected a \\(vertices, faces\\) pair"):
         M.iou((v, f), v)
     with pytest.raises(ValueError, match="pred and gt: shapes differ"):

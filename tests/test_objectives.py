@@ -8,7 +8,7 @@ import torch
 
 from phrit.fitting import fit_shape_codes
 from phrit.formats.mano_model import load_mano_model
-from phrit.metrics import closest_points_on_mesh
+from phrit.geometry import closest_points_on_mesh
 from phrit.objectives import (
     OffSurfacePool,
     barycentric_correspondences,

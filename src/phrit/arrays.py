@@ -1,10 +1,12 @@
-"""Input validation shared by the pure numeric modules (metrics, mesh).
+"""Input validation shared by the pure numeric modules (geometry, metrics, mesh).
 
 Each function turns an array-like or torch tensor into a checked float64 / int64 numpy array,
 or raises a ``ValueError`` that names the argument and what is wrong with it.
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -50,3 +52,51 @@ def as_faces(faces, n_vertices: int, name: str) -> np.ndarray:
             f"{name}: face indices must lie in [0, {n_vertices}), got [{f.min()}, {f.max()}]"
         )
     return f
+
+
+def as_mesh_arrays(vertices, faces, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """Checked ``vertices (V, 3)`` float64 and ``faces (F, 3)`` int64 of a mesh named ``name``."""
+    v = as_points(vertices, f"{name} vertices")
+    return v, as_faces(faces, v.shape[0], f"{name} faces")
+
+
+def as_mesh(mesh, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """A ``(vertices, faces)`` pair or a ``trimesh.Trimesh`` -> :func:`as_mesh_arrays`."""
+    if hasattr(mesh, "vertices") and hasattr(mesh, "faces"):
+        return as_mesh_arrays(mesh.vertices, mesh.faces, name)
+    if isinstance(mesh, Sequence) and not isinstance(mesh, str) and len(mesh) == 2:
+        return as_mesh_arrays(mesh[0], mesh[1], name)
+    raise ValueError(
+        f"{name}: expected a (vertices, faces) pair or a trimesh.Trimesh, got {type(mesh).__name__}"
+    )
+
+
+def as_rng(rng) -> np.random.Generator:
+    """A numpy Generator from a Generator (returned as is), an int seed, or None (seed 0)."""
+    if rng is None:
+        return np.random.default_rng(0)
+    if isinstance(rng, np.random.Generator):
+        return rng
+    if isinstance(rng, (int, np.integer)) and not isinstance(rng, bool):
+        return np.random.default_rng(int(rng))
+    raise ValueError(
+        f"rng: expected a numpy Generator, an int seed or None, got {type(rng).__name__}"
+    )
+
+
+def as_count(n, name: str) -> int:
+    """A positive integer (bools rejected)."""
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"{name}: expected a positive integer, got {n!r}")
+    return int(n)
+
+
+def as_positive(x, name: str) -> float:
+    """A finite number > 0."""
+    try:
+        x = float(x)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected a positive number, got {x!r}") from None
+    if not np.isfinite(x) or x <= 0:
+        raise ValueError(f"{name}: expected a positive number, got {x!r}")
+    return x

@@ -38,7 +38,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from phrit.metrics import contains, sample_surface
+from phrit.geometry import contains, sample_surface
 
 __all__ = ["CanonicalSurfaceProbe", "SurfaceDiagnostic", "diagnostic_table"]
 

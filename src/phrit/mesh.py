@@ -41,7 +41,7 @@ Conventions and the choices made where SPEC and the paper leave one:
   sum to 1. Degenerate (zero-area) triangles fall back to the nearest point on their longest
   edge (coordinates on that edge's two corners, 0 on the third).
 * **Weight upsampling** (:func:`upsample_weights`): exact nearest point on the template surface
-  (:func:`phrit.metrics.closest_points_on_mesh`), its barycentric coordinates in that face
+  (:func:`phrit.geometry.closest_points_on_mesh`), its barycentric coordinates in that face
   (clipped to [0, 1] against round-off and renormalised), the barycentric blend of the corner
   weights; negative weights from round-off are clipped and every row renormalised to sum 1.
   A vertex at a template vertex gets that vertex's weights (up to round-off), whichever incident
@@ -70,7 +70,7 @@ from skimage import measure
 from phrit.arrays import as_array as _array
 from phrit.arrays import as_faces as _faces
 from phrit.arrays import as_points as _points
-from phrit.metrics import closest_points_on_mesh
+from phrit.geometry.closest import closest_points_on_mesh
 
 __all__ = [
     "barycentric_coordinates",

@@ -75,7 +75,7 @@ _CANONICAL_MESH_RULE = b"marching-cubes/largest-component/closed-at-bounds"
 
 def template_keypoints(v_template, j_regressor, tip_vertex_ids) -> np.ndarray:
     """(21, 3) OpenPose keypoints of a rest mesh: ``J_regressor @ v`` + tip vertices."""
-    from phrit.data.scans import registration_keypoints
+    from phrit.mano import registration_keypoints
 
     v = np.asarray(v_template, dtype=np.float64)
     return registration_keypoints(v, None, j_regressor, np.asarray(tip_vertex_ids))

@@ -43,6 +43,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from phrit.geometry.sampling import sample_barycentric, sample_surface
 from phrit.losses import (
     code_regularizer,
     cycle_loss,
@@ -52,7 +53,6 @@ from phrit.losses import (
     off_surface_loss,
     sdf_loss,
 )
-from phrit.metrics import sample_surface
 from phrit.model import PhritNetwork
 from phrit.skeleton import invert_frames, transform_points
 
@@ -156,14 +156,8 @@ def vertex_correspondences(vertices, faces, weights) -> Correspondences:
 def barycentric_correspondences(vertices, faces, weights, factor: int = 10, seed: int = 0):
     """E_mano+: ``factor × T`` area-uniform barycentric points of the template's faces."""
     v, f, w = np.asarray(vertices), np.asarray(faces), np.asarray(weights)
-    rng = np.random.default_rng(seed)
     m = int(factor) * v.shape[0]
-    tri = v[f]
-    area = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    fid = rng.choice(len(f), size=m, p=area / area.sum())
-    r1, r2 = rng.random((2, m))
-    s = np.sqrt(r1)
-    bary = np.stack([1 - s, s * (1 - r2), s * r2], 1)
+    fid, bary = sample_barycentric(v, f, m, np.random.default_rng(seed))
     corners = f[fid]
     parts = np.einsum("mk,mkp->mp", bary, w[corners]).argmax(1)
     return Correspondences(

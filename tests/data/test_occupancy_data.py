@@ -8,7 +8,7 @@ import torch
 
 from phrit.data.occupancy import OccupancyDataModule, OccupancyDataset
 from phrit.data.scans import ScanDataset
-from phrit.metrics import contains
+from phrit.geometry import contains
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,7 @@ import torch
 from phrit.data.scans import ScanDataModule, ScanDataset
 from phrit.formats.mano_model import load_mano_model
 from phrit.formats.mano_scans import list_mano_scans, read_registration
-from phrit.metrics import closest_points_on_mesh
+from phrit.geometry import closest_points_on_mesh
 
 
 @pytest.fixture(scope="module")

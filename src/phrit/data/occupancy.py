@@ -5,7 +5,7 @@ Each scan gets, once at set-up, a pool of ``pool_size`` labelled points: a
 ``near_fraction`` of them on the surface plus N(0, ``near_std``) noise, half of that with the
 wider ``far_std``, the rest uniform in the scan's bounding box padded by ``box_padding``
 (relative) -- Occupancy Networks' / NASA's mix. Labels are the inside test
-(:func:`phrit.metrics.contains`, generalised winding number) against the scan mesh, which must
+(:func:`phrit.geometry.contains`, generalised winding number) against the scan mesh, which must
 therefore be closed (the world's scans are; for open real scans, set
 ``label_mesh: registration`` to label against the registration mesh, as HALO trains on MANO
 meshes). Each point also carries its part (argmax skinning weight of the nearest registration
@@ -38,8 +38,8 @@ from torch.utils.data import DataLoader, Dataset, Subset
 from phrit.data.sampling import sample_key
 from phrit.data.scans import ScanDataset, make_loader, sample_rng
 from phrit.formats.mano_scans import read_registration
+from phrit.geometry.winding import contains
 from phrit.mano import ManoLayer, fit_to_vertices
-from phrit.metrics import contains
 
 LABEL_MESHES = ("scan", "registration")
 

@@ -37,19 +37,11 @@ import torch
 from scipy.spatial import cKDTree
 from torch.utils.data import DataLoader, Dataset, Subset
 
-from phrit.conventions import MANO21_TO_OPENPOSE
 from phrit.data.sampling import ResumableLoader, ResumableSampler, loader_generator, sample_key
 from phrit.formats.mano_model import load_mano_model
 from phrit.formats.mano_scans import list_mano_scans, read_registration, read_scan
-
-
-def registration_keypoints(
-    vertices: np.ndarray, joints: np.ndarray | None, j_regressor, tip_vertex_ids: np.ndarray
-) -> np.ndarray:
-    """(K, 3) OpenPose keypoints of a registration: its 16 joints + 5 tip vertices."""
-    if joints is None:
-        joints = j_regressor @ vertices
-    return np.concatenate([joints, vertices[tip_vertex_ids]])[MANO21_TO_OPENPOSE]
+from phrit.geometry.sampling import sample_surface
+from phrit.mano.layer import registration_keypoints
 
 
 def sample_rng(
@@ -161,20 +153,7 @@ class ScanDataset(Dataset):
         if scan.faces is None:
             idx = rng.choice(len(scan.vertices), size=n, replace=len(scan.vertices) < n)
             return scan.vertices[idx], scan.normals[idx]
-        tri = scan.vertices[scan.faces]
-        cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        area = np.linalg.norm(cross, axis=1)
-        fid = rng.choice(len(area), size=n, p=area / area.sum())
-        r1, r2 = rng.random((2, n))
-        s = np.sqrt(r1)
-        bary = np.stack([1 - s, s * (1 - r2), s * r2], 1)
-        points = np.einsum("nk,nkc->nc", bary, tri[fid])
-        if scan.normals is not None:
-            normals = np.einsum("nk,nkc->nc", bary, scan.normals[scan.faces[fid]])
-        else:
-            normals = cross[fid]
-        normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
-        return points, normals
+        return sample_surface(scan.vertices, scan.faces, n, rng, vertex_normals=scan.normals)
 
     def __getitem__(self, key) -> dict[str, torch.Tensor]:
         """``key``: an index, or a training sampler's ``(index, seed, epoch)``."""

@@ -37,12 +37,11 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
-from phrit.data.scans import registration_keypoints
 from phrit.formats._checks import json_array, load_json
 from phrit.formats.mano_model import load_mano_model
 from phrit.formats.ply import read_ply
 from phrit.formats.yt3d import read_yt3d
-from phrit.mano import ManoLayer, fit_to_vertices
+from phrit.mano import ManoLayer, fit_to_vertices, registration_keypoints
 from phrit.mesh import close_holes
 from phrit.skeleton import bone_lengths
 

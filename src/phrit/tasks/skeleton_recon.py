@@ -38,7 +38,8 @@ from hydra.utils import instantiate
 
 from phrit.atomic import write_json, write_text
 from phrit.conventions import MM_PER_M
-from phrit.metrics import closest_points_on_mesh, skeleton_recon_metrics
+from phrit.geometry.closest import closest_points_on_mesh
+from phrit.metrics import skeleton_recon_metrics
 from phrit.render import contact_sheet
 
 log = logging.getLogger(__name__)

@@ -54,7 +54,7 @@ from phrit.formats.mano_scans import (
 )
 from phrit.formats.ply import write_ply
 from phrit.formats.yt3d import YT3DSet, write_yt3d
-from phrit.metrics import closest_points_on_mesh
+from phrit.geometry.closest import closest_points_on_mesh
 from phrit.world.generate import HandSample, World, generate_world
 
 log = logging.getLogger(__name__)

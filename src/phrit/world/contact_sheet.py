@@ -14,7 +14,7 @@ import numpy as np
 from omegaconf import DictConfig
 
 from phrit.conventions import MM_PER_M
-from phrit.metrics import closest_points_on_mesh
+from phrit.geometry.closest import closest_points_on_mesh
 from phrit.render import contact_sheet
 
 

@@ -27,6 +27,7 @@ from scipy.optimize import nnls
 from scipy.spatial.transform import Rotation
 
 from phrit.conventions import BONE_PART, BONE_START, FINGER_KEYPOINTS, MANO_PARENTS, NUM_PARTS
+from phrit.geometry.transforms import lbs_transforms
 
 
 def fit_joint_regressor(
@@ -85,24 +86,6 @@ def pose_feature(mano_pose: np.ndarray) -> np.ndarray:
     return (R[:, 1:] - np.eye(3)).reshape(len(mano_pose), -1)
 
 
-def lbs_transforms(joints: np.ndarray, mano_pose: np.ndarray) -> np.ndarray:
-    """MANO's kinematics: (N, 16, 3) rest joints, (N, 48) pose -> (N, 16, 4, 4) transforms."""
-    n = len(joints)
-    R = Rotation.from_rotvec(mano_pose.reshape(-1, 3)).as_matrix().reshape(n, NUM_PARTS, 3, 3)
-    G = np.zeros((n, NUM_PARTS, 4, 4))
-    G[:, :, 3, 3] = 1
-    for k in range(NUM_PARTS):
-        local = np.zeros((n, 4, 4))
-        local[:, :3, :3] = R[:, k]
-        local[:, 3, 3] = 1
-        p = MANO_PARENTS[k]
-        local[:, :3, 3] = joints[:, k] - (joints[:, p] if p >= 0 else 0)
-        G[:, k] = local if p < 0 else G[:, p] @ local
-    A = G.copy()
-    A[:, :, :3, 3] -= np.einsum("nkij,nkj->nki", G[:, :, :3, :3], joints)
-    return A
-
-
 def fit_pose_correctives(
     posed_vertices: np.ndarray,
     shaped_vertices: np.ndarray,
@@ -119,7 +102,7 @@ def fit_pose_correctives(
             v_shaped for each sample's betas; joints: (N, 16, 3) J_regressor @ v_shaped;
             mano_pose: (N, 48); transl: (N, 3); weights: (V, 16).
     """
-    A = lbs_transforms(joints, mano_pose)  # (N, 16, 4, 4)
+    A = lbs_transforms(joints, mano_pose, MANO_PARENTS)  # (N, 16, 4, 4)
     T = np.einsum("vk,nkij->nvij", weights, A)  # (N, V, 4, 4)
     Rinv = np.linalg.inv(T[..., :3, :3])
     unposed = np.einsum("nvij,nvj->nvi", Rinv, posed_vertices - transl[:, None] - T[..., :3, 3])
@@ -165,7 +148,6 @@ __all__ = [
     "fit_shape_space",
     "project_betas",
     "pose_feature",
-    "lbs_transforms",
     "fit_pose_correctives",
     "fit_pose_space",
     "tip_vertex_ids",

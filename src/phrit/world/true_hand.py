@@ -43,7 +43,7 @@ from phrit.conventions import (
     PART_BONE,
     PART_FINGER,
 )
-from phrit.world.fit import lbs_transforms
+from phrit.geometry.transforms import lbs_transforms
 from phrit.world.poses import local_rotations
 from phrit.world.subdivision import loop_subdivision_operator
 from phrit.world.template import HandTemplate
@@ -213,11 +213,11 @@ class TrueHandModel:
     ) -> np.ndarray:
         """(16, 4, 4) skinning transforms (rest -> posed) of a (48,) MANO-format pose.
 
-        The kinematics are MANO's (:func:`phrit.world.fit.lbs_transforms`) about the subject's
-        true joints, then ``transl``.
+        The kinematics are MANO's (:func:`phrit.geometry.transforms.lbs_transforms`) about the
+        subject's true joints, then ``transl``.
         """
         pivots = rest_keypoints[MANO_JOINT_TO_KEYPOINT]
-        A = lbs_transforms(pivots[None], np.asarray(mano_pose)[None])[0]
+        A = lbs_transforms(pivots[None], np.asarray(mano_pose)[None], MANO_PARENTS)[0]
         A[:, :3, 3] += transl
         return A
 

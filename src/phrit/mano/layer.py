@@ -1,4 +1,4 @@
-"""A batched, differentiable MANO-format linear blend skinning layer and its fitting tools.
+"""A batched, differentiable MANO-format linear blend skinning layer.
 
 The layer evaluates any model in the MANO file format (the real MANO pickle or the open hand
 world's fitted linear model, SPEC §4) the way MANO does (manopth ``manolayer.py``, smplx
@@ -45,22 +45,11 @@ Conventions (where SPEC and the paper leave a choice):
   ``left(mirror(params)) == mirror(right(params))`` exactly. Mirroring flips the triangle
   winding: use ``faces(is_left=True)`` (columns 0, 2, 1) for left meshes. ``is_left`` is a
   bool or a ``(B,)`` bool tensor (mixed batches).
-* **Rodrigues** is ``I + a K + b K²`` with ``K = [r]x``, ``a = sin θ / θ``,
-  ``b = 2 sin²(θ/2) / θ²`` and their Taylor series below θ² = 1e-6, so values and gradients
-  are exact and finite at θ = 0.
+* **Rotations** and the kinematic chain are :mod:`phrit.geometry.transforms`'s.
 * ``betas`` may have fewer columns than the model's S (the rest are zero), never more.
 * Precision: the layer runs in its ``dtype`` (float32 or float64) end to end.
 
-Fitting (:func:`fit_to_vertices`, :func:`fit_to_keypoints`, :func:`fit_to_points`) optimises
-the full pose (48), trans and betas by batched Levenberg-Marquardt (one damping per sample,
-Marquardt's diagonal scaling) on the layer's exact analytic Jacobian
-(:meth:`ManoLayer.jacobian`); samples do not interact, and a fit typically takes 5-20
-iterations. Costs are mean *squared* distances in mm² (the geometry is metres; the cost is
-scaled by 1000² so that tolerances are meaningful) plus the priors
-``pose_prior_weight · |θ_hand - mean|²`` (rad², about the layer's mean pose, mirrored for
-left hands) and ``betas_weight · |betas|²``. Without ``init`` the rigid part is initialised by
-a batched Kabsch alignment of the mean-pose hand onto the target. Fits return a
-:class:`ManoFit` whose ``pose`` is the full pose (registration form).
+The fitting tools (Levenberg-Marquardt registration) are :mod:`phrit.mano.fit`.
 """
 
 from __future__ import annotations
@@ -76,138 +65,34 @@ import torch
 from torch import Tensor, nn
 
 from phrit.conventions import MANO21_TO_OPENPOSE, MANO_PARENTS, NUM_MANO_JOINTS
+from phrit.geometry.transforms import (
+    axis_angle_to_matrix,
+    kinematic_chain,
+    skew,
+    skinning_transforms,
+    so3_left_jacobian,
+)
 from phrit.skeleton import parse_is_left
 
-__all__ = [
-    "ManoFit",
-    "ManoLayer",
-    "ManoOutput",
-    "axis_angle_to_matrix",
-    "batch_rodrigues",
-    "chamfer_l1",
-    "fit_to_keypoints",
-    "fit_to_points",
-    "fit_to_vertices",
-    "matrix_to_axis_angle",
-    "mirror_axis_angle",
-]
+__all__ = ["NUM_POSE", "ManoLayer", "ManoOutput", "registration_keypoints"]
 
 NUM_POSE = 3 * NUM_MANO_JOINTS  # 48
 NUM_HAND_POSE = NUM_POSE - 3  # 45
 NUM_POSE_FEATURE = 9 * (NUM_MANO_JOINTS - 1)  # 135
-_SMALL_ANGLE2 = 1e-6
-_MM2 = 1e6  # (mm per m)^2: the fits' data terms are in mm^2
 
 
-# --- rotations ----------------------------------------------------------------------------
-def _skew(r: Tensor) -> Tensor:
-    """(..., 3) -> (..., 3, 3) cross-product matrices [r]x."""
-    zero = torch.zeros_like(r[..., 0])
-    rx, ry, rz = r.unbind(-1)
-    rows = (zero, -rz, ry, rz, zero, -rx, -ry, rx, zero)
-    return torch.stack(rows, dim=-1).reshape(*r.shape[:-1], 3, 3)
+def registration_keypoints(
+    vertices: np.ndarray, joints: np.ndarray | None, j_regressor, tip_vertex_ids: np.ndarray
+) -> np.ndarray:
+    """(K, 3) OpenPose keypoints of a registration (V, 3): its 16 joints + 5 tip vertices.
 
-
-def axis_angle_to_matrix(rotvec: Tensor) -> Tensor:
-    """Rodrigues' formula, batched: axis-angle (..., 3) -> rotation matrices (..., 3, 3).
-
-    ``R = I + a K + b K²``, ``K = [r]x``, ``a = sin θ / θ``, ``b = 2 sin²(θ/2) / θ²`` (no
-    cancellation), Taylor series below θ² = 1e-6. Values and gradients are finite at θ = 0,
-    where ``dR/dr_i = [e_i]x``.
+    ``joints`` (16, 3) are the registration's posed joints (``J_transformed``); when None they
+    are regressed, ``j_regressor (16, V) @ vertices``. The order is
+    ``conventions.MANO21_TO_OPENPOSE``, as :attr:`ManoOutput.keypoints`.
     """
-    theta2 = (rotvec * rotvec).sum(-1)[..., None, None]
-    small = theta2 < _SMALL_ANGLE2
-    theta2_safe = torch.where(small, torch.ones_like(theta2), theta2)
-    theta = theta2_safe.sqrt()
-    half = 0.5 * theta
-    a = torch.where(small, 1.0 - theta2 / 6.0 + theta2 * theta2 / 120.0, torch.sin(theta) / theta)
-    b = torch.where(
-        small,
-        0.5 - theta2 / 24.0 + theta2 * theta2 / 720.0,
-        0.5 * (torch.sin(half) / half) ** 2,
-    )
-    k = _skew(rotvec)
-    eye = torch.eye(3, dtype=rotvec.dtype, device=rotvec.device)
-    return eye + a * k + b * (k @ k)
-
-
-def _so3_left_jacobian(rotvec: Tensor) -> Tensor:
-    """Left Jacobian of SO(3), (..., 3) -> (..., 3, 3): ``R(r + δ) ≈ R([J_l(r) δ]x) R(r)``.
-
-    ``J_l = I + b K + c K²``, ``b = (1 - cos θ) / θ²``, ``c = (θ - sin θ) / θ³`` (Taylor
-    series below θ² = 1e-2, where the closed form cancels)."""
-    theta2 = (rotvec * rotvec).sum(-1)[..., None, None]
-    small = theta2 < 1e-2
-    theta2_safe = torch.where(small, torch.ones_like(theta2), theta2)
-    theta = theta2_safe.sqrt()
-    half = 0.5 * theta
-    t2, t4 = theta2, theta2 * theta2
-    b = torch.where(
-        small, 0.5 - t2 / 24.0 + t4 / 720.0 - t4 * t2 / 40320.0, 0.5 * (torch.sin(half) / half) ** 2
-    )
-    c = torch.where(
-        small,
-        1.0 / 6.0 - t2 / 120.0 + t4 / 5040.0 - t4 * t2 / 362880.0,
-        (theta - torch.sin(theta)) / (theta2_safe * theta),
-    )
-    k = _skew(rotvec)
-    eye = torch.eye(3, dtype=rotvec.dtype, device=rotvec.device)
-    return eye + b * k + c * (k @ k)
-
-
-#: smplx / manopth name for the same function.
-batch_rodrigues = axis_angle_to_matrix
-
-
-def matrix_to_axis_angle(rot: Tensor) -> Tensor:
-    """Rotation matrices (..., 3, 3) -> axis-angle (..., 3), angle in [0, π].
-
-    Through the quaternion (Shepperd's method: the best-conditioned of the four candidate
-    formulas per matrix), so it is accurate near 0 and near π.
-    """
-    m = rot
-    m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
-    # Four candidates of 4*q_i*q (w, x, y, z); pick the one with the largest |q_i|.
-    cands = torch.stack(
-        [
-            torch.stack(
-                [1 + m00 + m11 + m22, m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0],
-                 m[..., 1, 0] - m[..., 0, 1]], -1),
-            torch.stack(
-                [m[..., 2, 1] - m[..., 1, 2], 1 + m00 - m11 - m22, m[..., 0, 1] + m[..., 1, 0],
-                 m[..., 0, 2] + m[..., 2, 0]], -1),
-            torch.stack(
-                [m[..., 0, 2] - m[..., 2, 0], m[..., 0, 1] + m[..., 1, 0], 1 - m00 + m11 - m22,
-                 m[..., 1, 2] + m[..., 2, 1]], -1),
-            torch.stack(
-                [m[..., 1, 0] - m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0],
-                 m[..., 1, 2] + m[..., 2, 1], 1 - m00 - m11 + m22], -1),
-        ],
-        dim=-2,
-    )  # fmt: skip
-    diag = torch.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22,
-                        1 - m00 - m11 + m22], -1)  # fmt: skip
-    best = diag.argmax(-1)
-    q = torch.take_along_dim(cands, best[..., None, None].expand(*best.shape, 1, 4), dim=-2)
-    q = q[..., 0, :]
-    q = q / q.norm(dim=-1, keepdim=True)
-    q = torch.where(q[..., :1] < 0, -q, q)  # w >= 0: angle in [0, pi]
-    w, v = q[..., 0], q[..., 1:]
-    n = v.norm(dim=-1)
-    angle = 2.0 * torch.atan2(n, w)
-    small = n < 1e-7
-    factor = torch.where(small, 2.0 / w.clamp_min(1e-12), angle / torch.where(small, 1.0, n))
-    return v * factor[..., None]
-
-
-def mirror_axis_angle(rotvec: Tensor) -> Tensor:
-    """The x -> -x mirror of rotations: (..., 3k) axis-angle, each (rx, ry, rz) -> (rx, -ry, -rz).
-
-    For ``M = diag(-1, 1, 1)``, ``M R(r) M = R(mirror(r))``.
-    """
-    shape = rotvec.shape
-    sign = rotvec.new_tensor([1.0, -1.0, -1.0])
-    return (rotvec.reshape(*shape[:-1], -1, 3) * sign).reshape(shape)
+    if joints is None:
+        joints = j_regressor @ vertices
+    return np.concatenate([joints, vertices[tip_vertex_ids]])[MANO21_TO_OPENPOSE]
 
 
 # --- output -------------------------------------------------------------------------------
@@ -596,18 +481,9 @@ class ManoLayer(nn.Module):
         feature = (rot[:, 1:] - eye).reshape(batch, NUM_POSE_FEATURE)
         v_posed = v_shaped + (feature @ self.posedirs).reshape(batch, -1, 3)
 
-        # Kinematic chain: G_k = G_parent . [R_k | J_k - J_parent]  (rotation / translation).
-        g_rot = [rot[:, 0]]
-        g_t = [joints[:, 0]]
-        for k in range(1, NUM_MANO_JOINTS):
-            p = self.parents[k]
-            rel = joints[:, k] - joints[:, p]
-            g_rot.append(g_rot[p] @ rot[:, k])
-            g_t.append(g_t[p] + (g_rot[p] @ rel[..., None])[..., 0])
-        g_rot_t = torch.stack(g_rot, dim=1)  # (B, 16, 3, 3)
-        g_t_t = torch.stack(g_t, dim=1)  # (B, 16, 3) = posed joints
-        # Skinning transforms A_k = G_k . [I | -J_k]
-        a_t = g_t_t - (g_rot_t @ joints[..., None])[..., 0]
+        # Kinematic chain G_k: (B, 16, 3, 3), (B, 16, 3) = posed joints; A_k = G_k [I | -J_k]
+        g_rot_t, g_t_t = kinematic_chain(rot, joints, self.parents)
+        a_t = skinning_transforms(g_rot_t, g_t_t, joints)
         t_rot = torch.einsum("vj,bjcd->bvcd", self.weights, g_rot_t)
         t_t = torch.einsum("vj,bjc->bvc", self.weights, a_t)
         verts = (t_rot @ v_posed[..., None])[..., 0] + t_t
@@ -664,7 +540,7 @@ class ManoLayer(nn.Module):
         desc = self.descendant_mask  # (16, 16): [m, k] = k is m or below it
 
         # World-frame angular velocities omega[b, m, j, :] of axis-angle component j.
-        j_left = _so3_left_jacobian(full.reshape(batch, nj, 3))  # (B, 16, 3, 3)
+        j_left = so3_left_jacobian(full.reshape(batch, nj, 3))  # (B, 16, 3, 3)
         g_parent = torch.cat([eye.expand(batch, 1, 3, 3), g_rot[:, self.parents_index[1:]]], 1)
         omega = (g_parent @ j_left).transpose(-1, -2)  # (B, 16 m, 3 j, 3)
 
@@ -674,11 +550,11 @@ class ManoLayer(nn.Module):
         w_below = self.descendant_weights[None, :, None, :]  # (1, 16, 1, V)
         y = (desc @ wu).reshape(batch, nj, 3, nv) - w_below * g_t[..., None]  # (B, 16, 3, V)
         # omega x y = [omega]x y: (B*16, 3j*3c, 3) @ (B*16, 3, V)
-        skew_omega = _skew(omega).reshape(batch * nj, 9, 3)
+        skew_omega = skew(omega).reshape(batch * nj, 9, 3)
         dv_pose = (skew_omega @ y.reshape(batch * nj, 3, nv)).reshape(batch, nj, 3, 3, nv)
         # Pose correctives: dvec(R_m) / dr_mj = ([J_l e_j]x R_m).ravel() for m >= 1, rotated by
         # the vertex's blended transform T_i.
-        d_rot = _skew(j_left[:, 1:].transpose(-1, -2)) @ rot[:, 1:, None]  # (B,15,3j,3,3)
+        d_rot = skew(j_left[:, 1:].transpose(-1, -2)) @ rot[:, 1:, None]  # (B,15,3j,3,3)
         d_rot = d_rot.reshape(batch, nj - 1, 3, 9).transpose(0, 1)  # (15, B, 3j, 9)
         dvp = d_rot.reshape(nj - 1, batch * 3, 9) @ self.posedirs_cv  # (15, B*3j, 3d*V)
         dvp = dvp.reshape(nj - 1, batch, 3, 3, nv).transpose(0, 1)  # (B, 15, 3j, 3d, V)
@@ -736,414 +612,3 @@ class ManoLayer(nn.Module):
             pose=batched("pose"), betas=batched("betas"), transl=batched("trans"),
             is_left=is_left,
         )  # fmt: skip
-
-
-# --- fitting ------------------------------------------------------------------------------
-@dataclass
-class ManoFit:
-    """Fitted parameters (detached) in the registration form, and their result.
-
-    pose (B, 48) full axis-angle; betas (B, S); trans (B, 3); vertices (B, V, 3);
-    joints (B, 16, 3); mean_error (B,) metres (the fit's per-sample error, see each fit).
-    """
-
-    pose: Tensor
-    betas: Tensor
-    trans: Tensor
-    vertices: Tensor
-    joints: Tensor
-    mean_error: Tensor
-
-    def params(self) -> dict[str, Tensor]:
-        """``{'pose', 'betas', 'trans'}`` -- usable as ``init`` of another fit."""
-        return {"pose": self.pose, "betas": self.betas, "trans": self.trans}
-
-    def registrations(self) -> list[dict[str, np.ndarray]]:
-        """One MANO-style registration dict per sample (float64 numpy): pose (48,),
-        betas (S,), trans (3,), v (V, 3), J_transformed (16, 3)."""
-
-        def arr(t: Tensor) -> np.ndarray:
-            return t.detach().cpu().to(torch.float64).numpy()
-
-        pose, betas, trans, v, j = map(
-            arr, (self.pose, self.betas, self.trans, self.vertices, self.joints)
-        )
-        return [
-            {"pose": pose[i], "betas": betas[i], "trans": trans[i], "v": v[i],
-             "J_transformed": j[i]}
-            for i in range(pose.shape[0])
-        ]  # fmt: skip
-
-
-def _check_target(name: str, target: Any, layer: ManoLayer, count: int | None) -> Tensor:
-    t = target if isinstance(target, Tensor) else torch.as_tensor(np.asarray(target))
-    t = t.detach().to(dtype=layer.dtype, device=layer.v_template.device)
-    want = f"(B, {count}, 3)" if count is not None else "(B, N, 3)"
-    if t.ndim != 3 or t.shape[2] != 3 or (count is not None and t.shape[1] != count):
-        raise ValueError(f"{name}: expected shape {want}, got {tuple(t.shape)}")
-    if t.shape[0] == 0 or t.shape[1] == 0:
-        raise ValueError(f"{name}: empty, shape {tuple(t.shape)}")
-    finite = torch.isfinite(t).flatten(1).all(dim=1)
-    if not bool(finite.all()):
-        idx = int((~finite).nonzero()[0, 0])
-        raise ValueError(f"{name}: NaN or inf at sample index {idx}")
-    return t
-
-
-def _check_fit_args(iters: int, **weights: float) -> None:
-    if int(iters) != iters or iters < 1:
-        raise ValueError(f"iters: expected a positive integer, got {iters}")
-    for name, w in weights.items():
-        if not (np.isfinite(w) and w >= 0):
-            raise ValueError(f"{name}: expected a finite weight >= 0, got {w}")
-
-
-def _mean_pose(layer: ManoLayer, batch: int, sign: Tensor | None) -> Tensor:
-    """(B, 48) the layer's mean pose (zero orient + hands_mean) in the caller's frame."""
-    pose = torch.cat([layer.v_template.new_zeros(batch, 3), layer.hands_mean.expand(batch, -1)], 1)
-    return pose if sign is None else layer._mirror(pose, sign)
-
-
-def _init_params(layer: ManoLayer, init: Any, batch: int, sign: Tensor | None) -> dict:
-    """Initial pose (B, 48), betas (B, S), trans (B, 3) from ``init`` or the mean pose."""
-    zeros = layer.v_template.new_zeros
-    out = {"pose": _mean_pose(layer, batch, sign), "betas": zeros(batch, layer.num_betas),
-           "trans": zeros(batch, 3)}  # fmt: skip
-    if init is None:
-        return out
-    if isinstance(init, ManoFit):
-        init = init.params()
-    if not isinstance(init, Mapping):
-        raise ValueError(f"init: expected a mapping with pose/betas/trans, got {type(init)}")
-    unknown = set(init) - {"pose", "betas", "trans", "v", "J_transformed"}
-    if unknown:
-        raise ValueError(f"init: unknown keys {sorted(unknown)} (expected pose, betas, trans)")
-    for key, width in (("pose", NUM_POSE), ("betas", layer.num_betas), ("trans", 3)):
-        value = init.get(key)
-        if value is None:
-            continue
-        value = value if isinstance(value, Tensor) else torch.as_tensor(np.asarray(value))
-        value = value.detach().to(dtype=layer.dtype, device=layer.v_template.device)
-        if value.ndim == 1:
-            value = value[None].expand(batch, -1)
-        if key == "betas" and value.ndim == 2 and value.shape[1] < width:
-            value = torch.cat([value, zeros(value.shape[0], width - value.shape[1])], dim=1)
-        if tuple(value.shape) != (batch, width):
-            raise ValueError(
-                f"init[{key!r}]: expected shape ({batch}, {width}), got {tuple(value.shape)}"
-            )
-        if not bool(torch.isfinite(value).all()):
-            raise ValueError(f"init[{key!r}]: contains NaN or inf")
-        out[key] = value.clone()
-    return out
-
-
-def _kabsch(source: Tensor, target: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """Batched least-squares rotation of (B, N, 3) onto (B, N, 3):
-    ``target ≈ R (source - ms) + mt``; returns R (B, 3, 3), ms (B, 3), mt (B, 3)."""
-    ms, mt = source.mean(1, keepdim=True), target.mean(1, keepdim=True)
-    h = (source - ms).transpose(1, 2) @ (target - mt)  # (B, 3, 3)
-    u, _, vh = torch.linalg.svd(h)
-    d = torch.sign(torch.linalg.det(vh.transpose(1, 2) @ u.transpose(1, 2)))
-    d = torch.where(d == 0, torch.ones_like(d), d)
-    diag = torch.cat([torch.ones_like(h[:, 0, :2]), d[:, None]], dim=1)
-    rot = vh.transpose(1, 2) @ torch.diag_embed(diag) @ u.transpose(1, 2)
-    return rot, ms[:, 0], mt[:, 0]
-
-
-def _rigid_init(layer, params: dict, target: Tensor, which: str, sign) -> None:
-    """Set the global orient and trans by aligning the hand (at its initial articulation)
-    onto ``target``: Kabsch on 'vertices' / 'keypoints' correspondences, or the centroids
-    only ('centroid', orient zero)."""
-    with torch.no_grad():
-        pose = params["pose"].clone()
-        pose[:, :3] = 0.0
-        out = layer._evaluate(pose, params["betas"], torch.zeros_like(params["trans"]), sign)
-        src = out.keypoints if which == "keypoints" else out.vertices
-        params["pose"] = pose
-        if which == "centroid":
-            params["trans"] = target.mean(1) - src.mean(1)
-            return
-        rot, ms, mt = _kabsch(src, target)
-        root = out.joints[:, 0]
-        # R (v - J0) + J0 + t = R (v - ms) + mt  =>  t = mt - J0 - R (ms - J0); this holds in
-        # the left frame too, since M R(mirror(r)) M = R(r).
-        pose[:, :3] = matrix_to_axis_angle(rot)
-        params["trans"] = mt - root - (rot @ (ms - root)[..., None])[..., 0]
-
-
-class _Params:
-    """Packs pose (48), trans (3) and, when fitted, betas (S) into one (B, P) vector, the
-    column order of :meth:`ManoLayer.jacobian`."""
-
-    def __init__(self, params: dict, fit_betas: bool) -> None:
-        self.fixed_betas = None if fit_betas else params["betas"]
-        parts = [params["pose"], params["trans"]] + ([params["betas"]] if fit_betas else [])
-        self.x0 = torch.cat(parts, dim=1)
-        self.size = self.x0.shape[1]
-
-    def unpack(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        pose, trans = x[:, :NUM_POSE], x[:, NUM_POSE : NUM_POSE + 3]
-        betas = x[:, NUM_POSE + 3 :] if self.fixed_betas is None else self.fixed_betas
-        return pose, betas, trans
-
-
-class _Prior:
-    """``wp |θ_hand - mean|² + wb |β|²`` (B,) with its gradient and (diagonal) Hessian
-    (Gauss-Newton halves: g = Jᵀr, H = JᵀJ for r = (√wp (θ_hand - mean), √wb β))."""
-
-    def __init__(self, mean_pose: Tensor, packer: _Params, wp: float, wb: float) -> None:
-        self.mean, self.packer = mean_pose, packer
-        diag = mean_pose.new_zeros(packer.size)
-        diag[3:NUM_POSE] = wp
-        if packer.fixed_betas is None:
-            diag[NUM_POSE + 3 :] = wb
-        self.diag = diag
-        self.target = torch.cat(
-            [mean_pose, mean_pose.new_zeros(mean_pose.shape[0], packer.size - NUM_POSE)], 1
-        )
-
-    def cost(self, x: Tensor) -> Tensor:
-        return (self.diag * (x - self.target) ** 2).sum(1)
-
-    def normal(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        return self.cost(x), torch.diag_embed(self.diag.expand_as(x)), self.diag * (x - self.target)
-
-
-def _levenberg_marquardt(cost_fn, normal_fn, x0: Tensor, iters: int, rtol: float | None = None):
-    """Batched Levenberg-Marquardt on per-sample least-squares costs (B,).
-
-    ``cost_fn(x) -> (B,)``; ``normal_fn(x) -> (cost, H = JᵀJ (B, P, P), g = Jᵀr (B, P))``.
-    One damping per sample with Marquardt's diagonal scaling (so the parameters' units do not
-    matter); a sample stops once an accepted step lowers its cost by less than ``rtol``
-    (relative; default max(1e-10, 10 eps of the dtype)), or its damping exceeds 1e12."""
-    if rtol is None:
-        rtol = max(1e-10, 10 * torch.finfo(x0.dtype).eps)
-    x = x0.detach().clone()
-    cost, h, g = normal_fn(x)
-    lam = torch.full_like(cost, 1e-3)
-    done = torch.zeros_like(cost, dtype=torch.bool)
-    for _ in range(iters):
-        d = torch.diagonal(h, dim1=1, dim2=2)
-        d = d.clamp_min(1e-12 * d.amax(1, keepdim=True).clamp_min(1e-30))
-        step = -torch.linalg.solve(h + torch.diag_embed(lam[:, None] * d), g[..., None])[..., 0]
-        step = torch.where(torch.isfinite(step) & ~done[:, None], step, torch.zeros_like(step))
-        cost_new = cost_fn(x + step)
-        accept = (cost_new < cost) & torch.isfinite(cost_new) & ~done
-        small = (cost - cost_new) <= rtol * cost
-        done = done | (accept & small) | (lam > 1e12) | (cost <= 1e-30)
-        x = torch.where(accept[:, None], x + step, x)
-        lam = torch.where(accept, (lam / 3.0).clamp_min(1e-12), lam * 4.0)
-        if bool(done.all()):
-            break
-        if bool(accept.any()):
-            cost, h, g = normal_fn(x)
-    return x
-
-
-def _finish(layer, packer: _Params, x: Tensor, sign, error_fn) -> ManoFit:
-    pose, betas, trans = (t.detach().clone() for t in packer.unpack(x))
-    with torch.no_grad():
-        out = layer._evaluate(pose, betas, trans, sign)
-        err = error_fn(out)
-    return ManoFit(pose, betas, trans, out.vertices, out.joints, err)
-
-
-def _keypoint_jacobian(layer: ManoLayer, jv_t: Tensor, jj_t: Tensor) -> Tensor:
-    """(B, P, 3, 21) from the transposed vertex and joint Jacobians, like the keypoints."""
-    return torch.cat([jj_t, jv_t[..., layer.tip_vertex_ids]], dim=-1)[..., layer.keypoint_order]
-
-
-def _normal_terms(jac_t: Tensor, res: Tensor, weight: Tensor | None = None):
-    """H = Jᵀ diag(weight) J (B, P, P) and g = Jᵀ res (B, P) from the transposed Jacobian
-    (B, P, 3, N), residuals (B, N, 3) (already weighted) and row weights (B, N) or None."""
-    j = jac_t.flatten(2)  # (B, P, 3N)
-    jw = j if weight is None else (jac_t * weight[:, None, None, :]).flatten(2)
-    h = jw @ j.transpose(1, 2)
-    g = (j @ res.transpose(1, 2).reshape(res.shape[0], -1, 1))[..., 0]
-    return h, g
-
-
-def _fit_correspondences(
-    layer, target, which, init, iters, pose_prior_weight, betas_weight, is_left, fit_betas
-) -> ManoFit:
-    batch = target.shape[0]
-    sign = layer._mirror_sign(is_left, batch)
-    with torch.no_grad():
-        params = _init_params(layer, init, batch, sign)
-        if init is None:
-            _rigid_init(layer, params, target, which, sign)
-        packer = _Params(params, fit_betas)
-        prior = _Prior(_mean_pose(layer, batch, sign), packer, pose_prior_weight, betas_weight)
-        scale2 = _MM2 / target.shape[1]  # cost = mean squared distance in mm² + priors
-
-        def points(out: ManoOutput) -> Tensor:
-            return out.keypoints if which == "keypoints" else out.vertices
-
-        def cost_fn(x: Tensor) -> Tensor:
-            out = layer._evaluate(*packer.unpack(x), sign)
-            return scale2 * ((points(out) - target) ** 2).sum((1, 2)) + prior.cost(x)
-
-        def normal_fn(x: Tensor):
-            out, jv, jj = layer._evaluate_jacobian(*packer.unpack(x), sign)
-            jac = _keypoint_jacobian(layer, jv, jj) if which == "keypoints" else jv
-            res = points(out) - target
-            h, g = _normal_terms(jac[:, : packer.size], res)
-            p_cost, p_h, p_g = prior.normal(x)
-            cost = scale2 * (res**2).sum((1, 2)) + p_cost
-            return cost, scale2 * h + p_h, scale2 * g + p_g
-
-        x = _levenberg_marquardt(cost_fn, normal_fn, packer.x0, iters)
-        return _finish(
-            layer, packer, x, sign, lambda out: (points(out) - target).norm(dim=-1).mean(-1)
-        )
-
-
-def fit_to_vertices(
-    layer: ManoLayer,
-    target_vertices: Any,
-    init: Any = None,
-    iters: int = 50,
-    pose_prior_weight: float = 1e-4,
-    betas_weight: float = 1e-4,
-    is_left: Any = False,
-    fit_betas: bool = True,
-) -> ManoFit:
-    """Register the layer's model to target surfaces with known vertex correspondence.
-
-    Minimises, per sample, ``mean_v |v(θ, β, t) - target_v|²`` (mm²)
-    ``+ pose_prior_weight |θ_hand - mean|²`` (rad²) ``+ betas_weight |β|²`` over the full pose
-    (48), trans and betas (unless ``fit_betas`` is False) by batched Levenberg-Marquardt with
-    the layer's analytic Jacobian (at most ``iters`` iterations; typically 5-20 are used).
-    Without ``init`` the hand starts in the mean pose with zero betas and a Kabsch alignment
-    of its vertices onto the target. The default priors are weak: they only pin directions
-    the vertices leave free and bias an exact fit by far less than 1e-4 m.
-
-    Args:
-        layer: the :class:`ManoLayer` (its dtype is the fit's; float64 for registrations).
-        target_vertices: (B, V, 3) metres, in the layer's vertex order.
-        init: ``{'pose' (B, 48) | (48,), 'betas', 'trans'}`` (registration form) or a
-            :class:`ManoFit`.
-        is_left: fit a left hand (parameters in the left convention).
-    Returns:
-        :class:`ManoFit`; ``mean_error`` (B,) is the mean vertex distance in metres.
-    """
-    _check_fit_args(iters, pose_prior_weight=pose_prior_weight, betas_weight=betas_weight)
-    target = _check_target("target_vertices", target_vertices, layer, layer.num_vertices)
-    return _fit_correspondences(
-        layer, target, "vertices", init, iters, pose_prior_weight, betas_weight, is_left,
-        fit_betas,
-    )  # fmt: skip
-
-
-def fit_to_keypoints(
-    layer: ManoLayer,
-    target_keypoints: Any,
-    init: Any = None,
-    iters: int = 50,
-    pose_prior_weight: float = 1e-2,
-    betas_weight: float = 1e-2,
-    is_left: Any = False,
-    fit_betas: bool = True,
-) -> ManoFit:
-    """Fit to 21 keypoints (B, 21, 3), OpenPose order, metres -- e.g. to initialise
-    :func:`fit_to_points`. The objective and solver of :func:`fit_to_vertices` on the
-    keypoints (mm²); the priors are stronger by default, since 21 points leave finger twist
-    and most of the shape free. ``mean_error`` is the mean keypoint distance in metres."""
-    _check_fit_args(iters, pose_prior_weight=pose_prior_weight, betas_weight=betas_weight)
-    target = _check_target("target_keypoints", target_keypoints, layer, 21)
-    return _fit_correspondences(
-        layer, target, "keypoints", init, iters, pose_prior_weight, betas_weight, is_left,
-        fit_betas,
-    )  # fmt: skip
-
-
-def _nearest(src: Tensor, dst: Tensor, chunk: int = 4096) -> Tensor:
-    """Index (B, P) into dst (B, Q, 3) of the nearest neighbour of each src (B, P, 3) point."""
-    idx = [
-        torch.cdist(src[:, s : s + chunk], dst).argmin(-1) for s in range(0, src.shape[1], chunk)
-    ]
-    return torch.cat(idx, dim=1)
-
-
-def _gather(points: Tensor, idx: Tensor) -> Tensor:
-    """points (B, Q, 3), idx (B, P) -> (B, P, 3)."""
-    return torch.take_along_dim(points, idx[..., None], dim=1)
-
-
-def chamfer_l1(a: Tensor, b: Tensor) -> Tensor:
-    """(B,) symmetric Chamfer-L1 between point sets a (B, P, 3) and b (B, Q, 3):
-    ½ (mean_a min_b |a - b| + mean_b min_a |a - b|), unsquared distances."""
-    ab = (a - _gather(b, _nearest(a, b))).norm(dim=-1).mean(-1)
-    ba = (b - _gather(a, _nearest(b, a))).norm(dim=-1).mean(-1)
-    return 0.5 * (ab + ba)
-
-
-def fit_to_points(
-    layer: ManoLayer,
-    target_points: Any,
-    init: Any = None,
-    rounds: int = 10,
-    iters: int = 5,
-    pose_prior_weight: float = 1e-3,
-    betas_weight: float = 1e-3,
-    is_left: Any = False,
-    fit_betas: bool = True,
-) -> ManoFit:
-    """Correspondence-free fit to point sets (B, N, 3) metres (e.g. scans), ICP-style.
-
-    ``rounds`` times: pair every model vertex with its nearest target point and every target
-    point with its nearest model vertex (no gradient through the pairing), then at most
-    ``iters`` Levenberg-Marquardt iterations on
-    ``½ (mean_v |v - p(v)|² + mean_n |p_n - v(n)|²)`` (mm²) + the priors of
-    :func:`fit_to_vertices`, the pairs fixed. Nearest-neighbour fits converge only from
-    nearby: pass ``init`` from :func:`fit_to_keypoints` or :func:`fit_to_vertices` (without it
-    the hand starts in the mean pose, unrotated, centred on the points). ``mean_error`` (B,)
-    is :func:`chamfer_l1` between the model vertices and the points, metres.
-    """
-    _check_fit_args(iters, pose_prior_weight=pose_prior_weight, betas_weight=betas_weight)
-    if int(rounds) != rounds or rounds < 1:
-        raise ValueError(f"rounds: expected a positive integer, got {rounds}")
-    target = _check_target("target_points", target_points, layer, None)
-    batch, npts = target.shape[:2]
-    sign = layer._mirror_sign(is_left, batch)
-    with torch.no_grad():
-        params = _init_params(layer, init, batch, sign)
-        if init is None:
-            _rigid_init(layer, params, target, "centroid", sign)
-        packer = _Params(params, fit_betas)
-        prior = _Prior(_mean_pose(layer, batch, sign), packer, pose_prior_weight, betas_weight)
-        w_v = 0.5 * _MM2 / layer.num_vertices  # vertex -> nearest point term
-        w_n = 0.5 * _MM2 / npts  # point -> nearest vertex term
-        x = packer.x0
-        for _ in range(rounds):
-            verts = layer._evaluate(*packer.unpack(x), sign).vertices
-            to_target = _gather(target, _nearest(verts, target))  # (B, V, 3)
-            to_model = _nearest(target, verts)  # (B, N)
-            # per vertex: how many points pair with it, and the sum of those points
-            count = torch.zeros_like(verts[..., 0]).scatter_add_(
-                1, to_model, torch.ones_like(target[..., 0])
-            )
-            point_sum = torch.zeros_like(verts).scatter_add_(
-                1, to_model[..., None].expand(-1, -1, 3), target
-            )
-
-            def cost_fn(x: Tensor, to_target=to_target, to_model=to_model) -> Tensor:
-                v = layer._evaluate(*packer.unpack(x), sign).vertices
-                ab = ((v - to_target) ** 2).sum((1, 2))
-                ba = ((target - _gather(v, to_model)) ** 2).sum((1, 2))
-                return w_v * ab + w_n * ba + prior.cost(x)
-
-            def normal_fn(x: Tensor, to_target=to_target, count=count, point_sum=point_sum):
-                out, jv, _ = layer._evaluate_jacobian(*packer.unpack(x), sign)
-                v = out.vertices
-                # sum over the pairs of each vertex: residual v_i - p and Jacobian J_i
-                res = w_v * (v - to_target) + w_n * (count[..., None] * v - point_sum)
-                weight = w_v + w_n * count  # (B, V)
-                p_cost, p_h, p_g = prior.normal(x)
-                cost = cost_fn(x)
-                h, g = _normal_terms(jv[:, : packer.size], res, weight)
-                return cost, h + p_h, g + p_g
-
-            x = _levenberg_marquardt(cost_fn, normal_fn, x, iters)
-        return _finish(layer, packer, x, sign, lambda out: chamfer_l1(out.vertices, target))
