@@ -20,7 +20,7 @@ def test_winding_number_of_a_square_matches_the_analytic_solid_angle():
     np.testing.assert_allclose(G.winding_number(v, f, q, exact=True), -expected, atol=1e-12)
     below = G.winding_number(v, f, q * [1, 1, -1], exact=True)
     np.testing.assert_allclose(below, expected, atol=1e-12)
-    # the tree's far-field expansion (used at h = 3 > 2 * node radius) is close, not exact
+    # libigl's fast winding number (far-field expansion) is close, not exact
     np.testing.assert_allclose(G.winding_number(v, f, q * [1, 1, -1]), expected, atol=0.005)
 
 
@@ -31,7 +31,7 @@ def test_fast_winding_number_matches_exact_sum(shape):
     exact = G.winding_number(v, f, q, exact=True)
     fast = G.winding_number(v, f, q)
     np.testing.assert_allclose(exact, np.round(exact), atol=1e-9)  # closed: integers 0 / 1
-    assert np.abs(fast - exact).max() < 0.1  # documented bound 0.08; contains tolerates 0.75
+    assert np.abs(fast - exact).max() < 0.01  # measured <= 0.002 here; contains tolerates 0.75
 
 
 def test_contains_on_a_sphere_by_radius():
@@ -68,3 +68,14 @@ def test_contains_rejects_non_finite_points():
     v, f = box()
     with pytest.raises(ValueError, match=r"points: non-finite coordinates at rows \[1\]"):
         G.contains(v, f, np.array([[0, 0, 0], [np.nan, 0, 0]]))
+
+
+def test_contains_recomputes_unsure_points_exactly(monkeypatch):
+    # a fast winding number that is useless (0.5 everywhere) must not change the answer
+    from phrit.geometry import winding
+
+    monkeypatch.setattr(winding, "_fast_winding", lambda v, f, q: np.full(len(q), 0.5))
+    v, f = sphere(1.0, 2)
+    d = directions(300, np.random.default_rng(4))
+    radius = np.concatenate([np.full(150, 0.9), np.full(150, 1.1)])
+    np.testing.assert_array_equal(G.contains(v, f, d * radius[:, None]), radius < 1.0)

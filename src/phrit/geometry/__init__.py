@@ -8,7 +8,7 @@
 Nothing here knows of Lightning, datasets or metrics; :mod:`phrit.metrics` builds on it.
 """
 
-from phrit.geometry.closest import closest_points_on_mesh, closest_points_on_triangles
+from phrit.geometry.closest import closest_points_on_mesh
 from phrit.geometry.sampling import sample_barycentric, sample_surface
 from phrit.geometry.transforms import (
     axis_angle_to_matrix,
@@ -24,7 +24,6 @@ __all__ = [
     "axis_angle_to_matrix",
     "check_closed",
     "closest_points_on_mesh",
-    "closest_points_on_triangles",
     "contains",
     "kinematic_chain",
     "lbs_transforms",
