@@ -1,6 +1,6 @@
 """Fitting a MANO-format layer (:mod:`phrit.mano.layer`) to targets.
 
-The fits (:func:`fit_to_vertices`, :func:`fit_to_keypoints`, :func:`fit_to_points`) optimises
+The fits (:func:`fit_to_vertices`, :func:`fit_to_keypoints`, :func:`fit_to_points`) optimise
 the full pose (48), trans and betas by batched Levenberg-Marquardt (one damping per sample,
 Marquardt's diagonal scaling) on the layer's exact analytic Jacobian
 (:meth:`ManoLayer.jacobian`); samples do not interact, and a fit typically takes 5-20
