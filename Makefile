@@ -11,6 +11,10 @@ WORLD  ?= default
 ARGS   ?=
 # Experiment of `make train` (conf/exp/<EXP>.yaml), e.g. make train EXP=mano ARGS="trainer=gpu"
 EXP    ?= mano
+# Scale of every training / evaluation target (conf/size/): cpu | paper (the paper's sizes on a
+# GPU, on the full-size world data/world-full, which is built first if missing).
+SIZE   ?= cpu
+WORLD_DIR := $(if $(filter paper,$(SIZE)),data/world-full,data/world)
 
 .PHONY: install data contact-sheet train ablate fidelity tensorboard test test-slow lint bench bench-yt3d clean-data
 
@@ -34,9 +38,9 @@ contact-sheet:
 # unless ARGS points data.root elsewhere, e.g. at the real MANO scans).
 # Outputs: outputs/train/<name>/<tag>/<time>/ (TensorBoard events, checkpoints/last.ckpt,
 # test_metrics.md). Resume: make train ARGS="ckpt_path=.../checkpoints/last.ckpt"
-WORLD_IF_NEEDED = $(if $(findstring data.root=,$(ARGS)),,data/world/world.json)
+WORLD_IF_NEEDED = $(if $(findstring data.root=,$(ARGS)),,$(WORLD_DIR)/world.json)
 train: $(WORLD_IF_NEEDED)
-	$(PY) -m phrit.train exp=$(EXP) $(ARGS)
+	$(PY) -m phrit.train exp=$(EXP) size=$(SIZE) $(ARGS)
 
 # The paper's ablations (full, no E_norm, no skip connections, E_mano+) as one Hydra multirun;
 # writes ablation.md (test-scan V2V / V2S) in the multirun folder.
@@ -44,7 +48,7 @@ ifndef ABLATE_DIR
 ABLATE_DIR := multirun/ablate/$(shell date +%Y-%m-%d_%H-%M-%S)
 endif
 ablate: $(WORLD_IF_NEEDED)
-	$(PY) -m phrit.train -m exp=$(EXP) ablation=full,no_enorm,no_skip,mano_plus \
+	$(PY) -m phrit.train -m exp=$(EXP) size=$(SIZE) ablation=full,no_enorm,no_skip,mano_plus \
 	  hydra.sweep.dir=$(ABLATE_DIR) $(ARGS)
 	$(PY) -m phrit.ablation_table $(ABLATE_DIR)
 
@@ -56,7 +60,7 @@ ifndef FIDELITY_DIR
 FIDELITY_DIR := multirun/fidelity/$(shell date +%Y-%m-%d_%H-%M-%S)
 endif
 fidelity: $(WORLD_IF_NEEDED)
-	$(PY) -m phrit.train -m exp=$(EXP) fidelity=before,default,alpha_100,uniform_parts,sdf_paper,mano_x10 \
+	$(PY) -m phrit.train -m exp=$(EXP) size=$(SIZE) fidelity=before,default,alpha_100,uniform_parts,sdf_paper,mano_x10 \
 	  test=false trainer.max_steps=$(FIDELITY_STEPS) hydra.sweep.dir=$(FIDELITY_DIR) $(ARGS)
 	$(PY) -m phrit.fidelity_table $(FIDELITY_DIR)
 	$(PY) scripts/fidelity_warmstart.py --out $(FIDELITY_DIR)/warmstart.md
@@ -87,35 +91,22 @@ bench:
 # run's metrics.json marks it finished), then scores every method with the same metric code:
 # $(YT3D_DIR)/eval/yt3d_table.md, yt3d_metrics.json, yt3d_figure.png. About an hour on 2 CPU
 # cores. Retrain one method by deleting its folder (or reuse a `make train` run by copying
-# its folder to $(YT3D_DIR)/phrit). YT3D_SCALE=paper: GPU sizes on the full-size world
-# (exp=mano_paper, +size=occupancy_paper; the full world is built first if missing).
+# its folder to $(YT3D_DIR)/phrit). SIZE=paper: the paper's sizes on a GPU for every method
+# and the full-size world (conf/size/paper.yaml; the world is built first if missing), under
+# outputs/bench-yt3d-paper.
 # YT3D_ARGS: Hydra overrides for every training; YT3D_BASELINE_ARGS: for NASA / HALO only (e.g.
 # data.label_mesh=registration for open real scans); ARGS: for the evaluation.
-YT3D_SCALE ?= cpu
 YT3D_ARGS  ?=
 YT3D_BASELINE_ARGS ?=
-ifeq ($(YT3D_SCALE),paper)
-YT3D_DIR       ?= outputs/bench-yt3d-paper
-YT3D_WORLD     := data/world-full/world.json
-YT3D_PHRIT_EXP := mano_paper
-YT3D_OCC_ARGS  := +size=occupancy_paper
-YT3D_EVAL_ARGS := data.root=$(CURDIR)/data/world-full/yt3d \
-                  data.model_path=$(CURDIR)/data/world-full/mano/MANO_RIGHT.pkl
-else
-YT3D_DIR       ?= outputs/bench-yt3d
-YT3D_WORLD     := data/world/world.json
-YT3D_PHRIT_EXP := mano
-YT3D_OCC_ARGS  :=
-YT3D_EVAL_ARGS :=
-endif
+YT3D_DIR   ?= outputs/bench-yt3d$(if $(filter paper,$(SIZE)),-paper)
 YT3D_RUNS := $(foreach m,phrit nasa halo halo_kp,$(YT3D_DIR)/$(m)/metrics.json)
-$(YT3D_DIR)/phrit/metrics.json: | $(YT3D_WORLD)
-	$(PY) -m phrit.train exp=$(YT3D_PHRIT_EXP) hydra.run.dir=$(YT3D_DIR)/phrit $(YT3D_ARGS)
-$(YT3D_DIR)/%/metrics.json: | $(YT3D_WORLD)
-	$(PY) -m phrit.train exp=$* $(YT3D_OCC_ARGS) hydra.run.dir=$(YT3D_DIR)/$* $(YT3D_ARGS) \
+$(YT3D_DIR)/phrit/metrics.json: | $(WORLD_DIR)/world.json
+	$(PY) -m phrit.train exp=mano size=$(SIZE) hydra.run.dir=$(YT3D_DIR)/phrit $(YT3D_ARGS)
+$(YT3D_DIR)/%/metrics.json: | $(WORLD_DIR)/world.json
+	$(PY) -m phrit.train exp=$* size=$(SIZE) hydra.run.dir=$(YT3D_DIR)/$* $(YT3D_ARGS) \
 	  $(YT3D_BASELINE_ARGS)
 bench-yt3d: $(YT3D_RUNS)
-	$(PY) -m phrit.evaluate exp=yt3d bench_dir=$(abspath $(YT3D_DIR)) $(YT3D_EVAL_ARGS) \
+	$(PY) -m phrit.evaluate exp=yt3d size=$(SIZE) bench_dir=$(abspath $(YT3D_DIR)) \
 	  hydra.run.dir=$(YT3D_DIR)/eval $(ARGS)
 	cat $(YT3D_DIR)/eval/yt3d_table.md
 

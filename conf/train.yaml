@@ -1,21 +1,26 @@
 # `make train EXP=mano` / `python -m phrit.train exp=mano`: train (then test) a hand model.
 # Ablations: `ablation=no_enorm|no_skip|mano_plus`; `make ablate` runs all four as a multirun.
 # Fidelity experiments: `fidelity=before|alpha_100|uniform_parts|sdf_paper|mano_x10`
-# (`make fidelity`).
+# (`make fidelity`). Scale: `size=cpu` (default) | `size=paper` (every model family; the
+# task's paper sizes are conf/size_task/<task>_paper.yaml).
 defaults:
   - _self_
+  - paths: default
   - data: scans
   - task: hand_model
   - trainer: cpu
   - logger: tensorboard
   - callbacks: default
   - exp: null
+  - size: cpu
+  - optional size_task: ${task}_${size}
   - ablation: null
   - fidelity: null
   - launcher: null
 
 name: phrit                 # experiment name (the exp config sets it)
 tag: full                   # model variant (an ablation config sets it)
+label: ${tag}               # the variant's name in tables (ablation.md; an ablation config sets it)
 seed: 0
 test: true                  # run trainer.test on the final weights (test_metrics.md/json)
 ckpt_path: null             # resume from a checkpoint, e.g. outputs/train/.../checkpoints/last.ckpt
@@ -26,9 +31,9 @@ optimized_metric: null      # a callback metric returned to a Hydra sweeper
 # is refused (phrit.run_dir).
 hydra:
   run:
-    dir: ${unique_dir:${hydra:runtime.cwd}/outputs/train/${name}/${tag}/${now:%Y-%m-%d_%H-%M-%S}}
+    dir: ${unique_dir:${paths.outputs}/train/${name}/${tag}/${now:%Y-%m-%d_%H-%M-%S}}
   sweep:
-    dir: ${unique_dir:${hydra:runtime.cwd}/multirun/${name}/${now:%Y-%m-%d_%H-%M-%S}}
+    dir: ${unique_dir:${paths.root}/multirun/${name}/${now:%Y-%m-%d_%H-%M-%S}}
     subdir: ${hydra.job.num}_${tag}
   callbacks:
     claim_run_dir:

@@ -145,3 +145,26 @@ def bench_dir(tiny_world, trained_run, tmp_path_factory) -> Path:
         out = root / exp
         train(compose_config("train", tiny_occupancy_overrides(tiny_world, out, exp), out))
     return root
+
+
+def save_task_checkpoint(task, path: Path) -> Path:
+    """``task`` written as Lightning writes a training checkpoint (hyper-parameters, weights,
+    the version key), without training: what ``<Task>.load_from_checkpoint`` reads."""
+    import lightning
+    import torch
+
+    torch.save({"hyper_parameters": dict(task.hparams), "state_dict": task.state_dict(),
+                "pytorch-lightning_version": lightning.__version__}, path)  # fmt: skip
+    return path
+
+
+def tiny_phrit_checkpoint(world: Path, out_dir: Path, overrides: list[str] = ()) -> Path:
+    """An untrained PHRIT task of the tiny training config (2 identities) written as a
+    training checkpoint: ``out_dir/tiny.ckpt``."""
+    import torch
+
+    from phrit.train import build_task
+
+    torch.manual_seed(0)
+    cfg = compose_train(world, out_dir, ["task.num_identities=2", *overrides])
+    return save_task_checkpoint(build_task(cfg.task), out_dir / "tiny.ckpt")

@@ -9,12 +9,16 @@ import numpy as np
 import pytest
 import torch
 import trimesh
+import yaml
 
 from phrit.ablation_table import main as ablation_main
 from phrit.infer import main as infer_main
 from phrit.infer import read_keypoints
 from phrit.mesh import cluster_decimate
 from phrit.model import HandModel
+from tests.conftest import CONF_DIR
+
+CONF = Path(CONF_DIR)
 
 
 @pytest.fixture(scope="module")
@@ -81,15 +85,18 @@ def test_ablation_table_from_run_folders(tmp_path):
         return {s: {"num_scans": 2, "phrit": block, "lbs": {k: 9.0 for k in block}}
                 for s in ("train", "test")}  # fmt: skip
 
-    for i, (tag, v) in enumerate((("no_skip", 2.0), ("full", 1.0))):
+    # the runs' saved configs carry the label of their conf/ablation/*.yaml; rows follow the
+    # sweep's job numbers (10 after 2), not the folder names' order
+    for i, (tag, v) in ((10, ("full", 1.0)), (2, ("no_skip", 2.0))):
         run = tmp_path / f"{i}_{tag}"
         run.mkdir()
-        (run / "config.yaml").write_text(f"tag: {tag}\n")
+        label = yaml.safe_load((CONF / "ablation" / f"{tag}.yaml").read_text())["label"]
+        (run / "config.yaml").write_text(yaml.safe_dump({"tag": tag, "label": label}))
         (run / "test_metrics.json").write_text(json.dumps({"summary": summary(v)}))
     ablation_main([str(tmp_path)])
     lines = (tmp_path / "ablation.md").read_text().splitlines()
-    assert lines[2].startswith("| PHRIT (full) | 1.000 | 1.000 | 1.000 | 1.000 |")
-    assert lines[3].startswith("| w/o D.S.C. | 2.000 |")
+    assert lines[2].startswith("| w/o D.S.C. | 2.000 |")
+    assert lines[3].startswith("| PHRIT (full) | 1.000 | 1.000 | 1.000 | 1.000 |")
     assert lines[4].startswith("| LBS (fitted MANO-format model) | 9.000 |")
 
 

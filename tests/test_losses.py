@@ -8,7 +8,6 @@ import pytest
 import torch
 
 from phrit.losses import (
-    PAPER_WEIGHTS,
     code_regularizer,
     cycle_loss,
     eikonal_loss,
@@ -114,18 +113,20 @@ def test_masked_mean_ignores_padding_even_nan():
         masked_mean(values, torch.ones(3, 2, dtype=torch.bool))
 
 
+#: The paper's weights (§4 Implementation details), as a test input.
+WEIGHTS = dict(sdf=0.1, normal=1.0, cycle=0.1, mano=0.1, regu=1e-4, off_surface=0.1, igr=1.0)
+
+
 def test_total_loss_weights_and_errors():
-    assert PAPER_WEIGHTS == dict(
-        sdf=0.1, normal=1.0, cycle=0.1, mano=0.1, regu=1e-4, off_surface=0.1, igr=1.0
-    )
     terms = {"sdf": torch.tensor(2.0), "normal": torch.tensor(0.5), "regu": torch.tensor(10.0)}
-    torch.testing.assert_close(total_loss(terms, PAPER_WEIGHTS), torch.tensor(0.2 + 0.5 + 1e-3))
+    # the weights of absent terms (cycle, mano, off_surface, igr) are ignored
+    torch.testing.assert_close(total_loss(terms, WEIGHTS), torch.tensor(0.2 + 0.5 + 1e-3))
     with pytest.raises(ValueError, match=r"no weight for loss term\(s\) \['extra'\]"):
-        total_loss({"extra": torch.tensor(1.0)}, PAPER_WEIGHTS)
+        total_loss({"extra": torch.tensor(1.0)}, WEIGHTS)
     with pytest.raises(ValueError, match="non-scalar"):
-        total_loss({"sdf": torch.ones(3)}, PAPER_WEIGHTS)
+        total_loss({"sdf": torch.ones(3)}, WEIGHTS)
     with pytest.raises(ValueError, match="no loss terms"):
-        total_loss({}, PAPER_WEIGHTS)
+        total_loss({}, WEIGHTS)
 
 
 def test_masked_mean_with_weights_is_the_weighted_mean():

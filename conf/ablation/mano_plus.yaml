@@ -2,6 +2,7 @@
 # Paper ablation "E_mano+": correspondences on the registration upsampled x10 by barycentric
 # points instead of its vertices.
 tag: mano_plus
+label: E_mano+
 task:
   correspondence:
     _target_: phrit.objectives.barycentric_correspondences

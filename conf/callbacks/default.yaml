@@ -13,3 +13,7 @@ rich_progress_bar:
   _target_: lightning.pytorch.callbacks.RichProgressBar
 rng_state:                      # RNG states in the checkpoint: a resumed run repeats an uninterrupted one
   _target_: phrit.callbacks.RNGState
+validation_meshes:              # TensorBoard meshes + renders of the canonical mesh and validation hands
+  _target_: phrit.callbacks.ValidationMeshes
+  num_hands: 2
+  max_faces: 20000              # TensorBoard's mesh plugin garbles > 65k elements

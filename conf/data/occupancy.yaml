@@ -2,8 +2,8 @@
 # HALO baselines. Point `data.root` / `data.model_path` at the real MANO scans as for data=scans
 # (open real scans: label_mesh=registration).
 _target_: phrit.data.occupancy.OccupancyDataModule
-root: ${hydra:runtime.cwd}/data/world/scans
-model_path: ${hydra:runtime.cwd}/data/world/mano/MANO_RIGHT.pkl
+root: ${paths.world}/scans
+model_path: ${paths.world}/mano/MANO_RIGHT.pkl
 batch_size: 8
 num_workers: 0
 num_val: 4

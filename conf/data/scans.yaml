@@ -1,8 +1,8 @@
 # The scan datamodule (phrit.data.scans): the open hand world by default; point `data.root`
 # and `data.model_path` at the real MANO scans archive and MANO_RIGHT.pkl to train on them.
 _target_: phrit.data.scans.ScanDataModule
-root: ${hydra:runtime.cwd}/data/world/scans
-model_path: ${hydra:runtime.cwd}/data/world/mano/MANO_RIGHT.pkl
+root: ${paths.world}/scans
+model_path: ${paths.world}/mano/MANO_RIGHT.pkl
 batch_size: 8
 num_workers: 0
 num_val: 4

@@ -1,6 +1,10 @@
 # PHRIT (paper §3): RefNet + part DeformNets / InvDeformNets trained through the deformation
-# field with the seven terms. CPU-sized networks; exp=mano_paper sets the paper-scale ones.
+# field with the seven terms. CPU-sized networks; size=paper sets the paper-scale ones
+# (conf/size_task/hand_model_paper.yaml).
 _target_: phrit.tasks.hand_model.HandModelTask
+template: ${data.model_path}   # the MANO-format model: its rest mesh is the canonical template
+num_identities: null           # rows of γ: phrit.train fills in the datamodule's training subjects
+normal_term: true              # E_norm through the deformation field (ablation=no_enorm: false)
 network:
   level0_frames: propagate     # smooth through a fist (see phrit.model)
   box_padding: 0.15            # canonical box = template bbox grown by this fraction per side
@@ -48,8 +52,6 @@ optimizer:                     # Adam, lr halved at 25 % and 50 % of training (p
   gamma: 0.5
 validation:
   resolution: 64               # marching cubes of the canonical mesh at validation
-  num_logged_hands: 2
-  max_logged_faces: 20000      # TensorBoard's mesh plugin garbles > 65k elements
 evaluation:
   resolution: 128              # canonical mesh of the test-time layer
   fit_steps: 200               # γ fitting of unseen test scans (network frozen)

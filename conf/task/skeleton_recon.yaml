@@ -1,5 +1,10 @@
 # The skeleton-driven benchmark (phrit.tasks.skeleton_recon): every method meshed from the
 # skeleton alone and scored by the same metric code. Disable one with task.methods.<name>=null.
+defaults:                      # the occupancy block, written once (task/method/occupancy.yaml)
+  - method@methods.nasa: occupancy
+  - method@methods.halo: occupancy
+  - method@methods.halo_kp: occupancy
+  - _self_
 _target_: phrit.tasks.skeleton_recon.SkeletonReconTask
 output_dir: ${hydra:runtime.output_dir}
 title: Skeleton-driven reconstruction
@@ -7,27 +12,15 @@ methods:
   nasa:
     label: NASA
     inputs: GT bone transformations
-    _target_: phrit.baselines.reconstruct.OccupancyReconstructor
     checkpoint: ${bench_dir}/nasa/checkpoints/last.ckpt
-    resolution: 129            # final samples per axis (128 cells)
-    initial_resolution: 33     # MISE coarse grid
-    padding: 0.03              # metres around the keypoints' box
   halo:
     label: HALO
     inputs: GT bone transformations
-    _target_: phrit.baselines.reconstruct.OccupancyReconstructor
     checkpoint: ${bench_dir}/halo/checkpoints/last.ckpt
-    resolution: 129
-    initial_resolution: 33
-    padding: 0.03
   halo_kp:
     label: HALO (keypoints)
     inputs: keypoints
-    _target_: phrit.baselines.reconstruct.OccupancyReconstructor
     checkpoint: ${bench_dir}/halo_kp/checkpoints/last.ckpt
-    resolution: 129
-    initial_resolution: 33
-    padding: 0.03
   lbs:
     label: LBS oracle (fitted MANO-format model)
     inputs: GT pose and shape

@@ -1,24 +1,23 @@
 """``python -m phrit.ablation_table <multirun dir>``: the paper's ablation table from a multirun.
 
 Reads every ``<job>/test_metrics.json`` under the folder (written by the hand-model task's test
-phase), and writes ``ablation.md`` there: one row per model variant (the run's ``tag``: full,
-no_enorm, no_skip, mano_plus), the test scans' V2V / V2S in both directions (mm, as the paper's
-ablation table), plus the training scans' V2S for reference, and the LBS model on the same scans.
+phase), and writes ``ablation.md`` there: one row per model variant, named by the run's
+``label`` (``conf/ablation/*.yaml``; the ``tag`` for a run without one), in the sweep's order
+(the job number Hydra puts before the tag in the folder name), with the test scans' V2V / V2S
+in both directions (mm, as the paper's ablation table), plus the training scans' V2S for
+reference, and the LBS model on the same scans.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
+import re
 from pathlib import Path
 
 import yaml
 
-from phrit.atomic import write_text
+from phrit.reporting import cell, markdown_table, table_command
 
-ORDER = ("full", "no_enorm", "no_skip", "mano_plus")
-NAMES = {"full": "PHRIT (full)", "no_enorm": "w/o E_norm", "no_skip": "w/o D.S.C.",
-         "mano_plus": "E_mano+"}  # fmt: skip
 COLUMNS = (
     ("test", "v2v_recon_to_scan_mm"),
     ("test", "v2s_recon_to_scan_mm"),
@@ -29,55 +28,46 @@ COLUMNS = (
 )
 
 
+def sweep_order(run_dir: Path) -> tuple:
+    """Sort key of a multirun job folder: Hydra's job number (``<num>_<tag>``), then the name."""
+    match = re.match(r"(\d+)_", run_dir.name)
+    return (0, int(match.group(1)), run_dir.name) if match else (1, 0, run_dir.name)
+
+
+def run_config(run_dir: Path) -> dict:
+    """The run's saved ``config.yaml`` (resolved), or ``{}`` without one."""
+    path = run_dir / "config.yaml"
+    return (yaml.safe_load(path.read_text()) or {}) if path.is_file() else {}
+
+
 def collect(folder: Path) -> dict[str, dict]:
-    """``{tag: summary}`` of the runs under ``folder`` (tag from the run's saved config)."""
+    """``{tag: {"label": str, "summary": ...}}`` of the runs under ``folder``, in sweep order."""
     runs = {}
-    for path in sorted(folder.glob("**/test_metrics.json")):
-        cfg_path = path.parent / "config.yaml"
-        tag = path.parent.name
-        if cfg_path.is_file():
-            tag = yaml.safe_load(cfg_path.read_text()).get("tag", tag)
+    paths = sorted(folder.glob("**/test_metrics.json"), key=lambda p: sweep_order(p.parent))
+    for path in paths:
+        cfg = run_config(path.parent)
+        tag = cfg.get("tag", path.parent.name)
         if tag in runs:
             raise ValueError(f"{folder}: two runs with tag {tag!r} ({path})")
-        runs[tag] = json.loads(path.read_text())["summary"]
+        runs[tag] = {"label": str(cfg.get("label", tag)),
+                     "summary": json.loads(path.read_text())["summary"]}  # fmt: skip
     return runs
 
 
 def table(runs: dict[str, dict]) -> str:
-    head = ("| model | test V2V r→s | test V2S r→s | test V2V s→r | test V2S s→r | "
-            "train V2S r→s | train V2S s→r |\n|---|---|---|---|---|---|---|\n")  # fmt: skip
-    tags = [t for t in ORDER if t in runs] + sorted(set(runs) - set(ORDER))
+    """``ablation.md`` from :func:`collect`'s runs (rows in their order, the LBS row last)."""
 
     def cells(summary, method):
-        out = []
-        for split, key in COLUMNS:
-            value = summary.get(split, {}).get(method, {}).get(key)
-            out.append("–" if value is None else f"{value:.3f}")
-        return " | ".join(out)
+        return [cell(summary.get(split, {}).get(method, {}).get(key)) for split, key in COLUMNS]
 
-    rows = [f"| {NAMES.get(t, t)} | {cells(runs[t], 'phrit')} |" for t in tags]
-    first = runs[tags[0]]
-    rows.append(f"| LBS (fitted MANO-format model) | {cells(first, 'lbs')} |")
-    return (head + "\n".join(rows) + "\n\nmm; r→s = reconstruction to scan, s→r = scan to "
+    rows = [[run["label"], *cells(run["summary"], "phrit")] for run in runs.values()]
+    first = next(iter(runs.values()))["summary"]
+    rows.append(["LBS (fitted MANO-format model)", *cells(first, "lbs")])
+    head = ["model", "test V2V r→s", "test V2S r→s", "test V2V s→r", "test V2S s→r",
+            "train V2S r→s", "train V2S s→r"]  # fmt: skip
+    return (markdown_table(head, rows) + "\nmm; r→s = reconstruction to scan, s→r = scan to "
             "reconstruction; test = unseen subjects and poses (γ fitted, network frozen), "
             "train = the training scans with their own γ.\n")  # fmt: skip
-
-
-def table_command(argv, description: str, collect_fn, table_fn, out_name: str, source: str):
-    """The shared ``python -m phrit.<x>_table <multirun dir>`` command: collect the runs under
-    the folder, write ``out_name`` there atomically, print it, return its path."""
-    parser = argparse.ArgumentParser(description=description)
-    parser.add_argument("folder", type=Path, help="the multirun folder")
-    args = parser.parse_args(argv)
-    if not args.folder.is_dir():
-        raise SystemExit(f"{args.folder}: no such folder")
-    runs = collect_fn(args.folder)
-    if not runs:
-        raise SystemExit(f"{args.folder}: no {source} found (did the runs finish?)")
-    out = args.folder / out_name
-    write_text(out, table_fn(runs))
-    print(out.read_text())
-    return out
 
 
 def main(argv: list[str] | None = None) -> Path:

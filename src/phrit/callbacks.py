@@ -13,20 +13,35 @@ writes each checkpoint to a temporary file beside it and renames it into place
 (:mod:`phrit.atomic`): a process killed while writing ``last.ckpt`` leaves the previous one.
 Lightning's own writer goes through the system temporary folder, and a rename from there is a
 copy -- not atomic -- when that folder is on another file system.
+
+:class:`ValidationMeshes` is the training's visualisation: at every validation (not the sanity
+check) the task's canonical mesh and its first deformed validation hands, as TensorBoard meshes
+(decimated) and rendered PNGs (also written to ``<log dir>/renders/``). It reads only what the
+task hands out -- ``validation_step``'s return value and ``canonical_mesh()`` -- so a task
+without meshes (the occupancy baselines) is left alone.
 """
 
 from __future__ import annotations
 
+import io
 import random
+from pathlib import Path
 
 import lightning as L
 import numpy as np
 import torch
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
-from phrit.atomic import atomic_open
+from phrit.atomic import atomic_open, write_bytes
+from phrit.mesh import cluster_decimate
 
-__all__ = ["AtomicCheckpointIO", "RNGState", "get_rng_states", "set_rng_states"]
+__all__ = [
+    "AtomicCheckpointIO",
+    "RNGState",
+    "ValidationMeshes",
+    "get_rng_states",
+    "set_rng_states",
+]
 
 
 def get_rng_states() -> dict:
@@ -96,3 +111,90 @@ class AtomicCheckpointIO(TorchCheckpointIO):
             return super().save_checkpoint(checkpoint, path, storage_options)
         with atomic_open(path, "wb") as fh:
             torch.save(checkpoint, fh)
+
+
+class ValidationMeshes(L.Callback):
+    """TensorBoard meshes and renders at every validation (module docstring).
+
+    Tags: ``val/canonical_mesh`` and ``val/canonical_render``; ``val/hand_<k>`` (mesh) and
+    ``val/hand_<k>_render`` (the reconstruction beside its scan) for the first ``num_hands``
+    validation hands.
+
+    Args:
+        num_hands: validation hands drawn per validation.
+        max_faces: faces of a logged mesh (TensorBoard's mesh plugin garbles > 65k elements).
+        render_faces: faces of a rendered mesh.
+    """
+
+    def __init__(self, num_hands: int = 2, max_faces: int = 20_000,
+                 render_faces: int = 40_000) -> None:  # fmt: skip
+        self.num_hands, self.max_faces, self.render_faces = num_hands, max_faces, render_faces
+        self._drawn = 0
+
+    @staticmethod
+    def _tensorboard(trainer):
+        for logger in trainer.loggers:
+            exp = getattr(logger, "experiment", None)
+            if exp is not None and hasattr(exp, "add_mesh"):
+                return exp
+        return None
+
+    def _mesh(self, trainer, tag: str, v: np.ndarray, f: np.ndarray) -> None:
+        tb = self._tensorboard(trainer)
+        if tb is None:
+            return
+        dv, df = cluster_decimate(v, f, self.max_faces)
+        tb.add_mesh(tag, vertices=torch.as_tensor(dv[None], dtype=torch.float32),
+                    faces=torch.as_tensor(df[None].astype(np.int32)),
+                    global_step=trainer.global_step)  # fmt: skip
+
+    def _render(self, trainer, tag: str, meshes: list[tuple]) -> None:
+        from phrit.render import draw_mesh, plt
+
+        fig, axes = plt.subplots(1, len(meshes), figsize=(2.6 * len(meshes), 2.6), squeeze=False)
+        for ax, (v, f, title) in zip(axes[0], meshes, strict=True):
+            dv, df = cluster_decimate(v, f, self.render_faces)
+            draw_mesh(ax, dv, df, view_dir=(0.0, 0.0, 1.0), title=title)
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=100)
+        plt.close(fig)
+        png = buf.getvalue()
+        if trainer.log_dir is not None and trainer.is_global_zero:
+            out = Path(trainer.log_dir) / "renders"
+            out.mkdir(parents=True, exist_ok=True)
+            write_bytes(out / f"{tag.replace('/', '_')}_step{trainer.global_step:06d}.png", png)
+        tb = self._tensorboard(trainer)
+        if tb is not None:
+            from PIL import Image
+
+            img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
+            tb.add_image(tag, img, global_step=trainer.global_step, dataformats="HWC")
+
+    def on_validation_epoch_start(self, trainer, pl_module) -> None:
+        self._drawn = 0
+
+    def on_validation_batch_end(self, trainer, pl_module, outputs, batch, batch_idx,
+                                dataloader_idx: int = 0) -> None:  # fmt: skip
+        if trainer.sanity_checking or not isinstance(outputs, dict) or "vertices" not in outputs:
+            return
+        faces = outputs["faces"]
+        for b in range(len(outputs["vertices"])):
+            if self._drawn >= self.num_hands:
+                return
+            v = outputs["vertices"][b]
+            sv, sf = outputs["scan_vertices"][b], outputs["scan_faces"][b]
+            tag = f"val/hand_{self._drawn}"
+            self._mesh(trainer, tag, v, faces)
+            self._render(trainer, tag + "_render", [(v, faces, "PHRIT"), (sv, sf, "scan")])
+            self._drawn += 1
+
+    def on_validation_epoch_end(self, trainer, pl_module) -> None:
+        mesh = getattr(pl_module, "canonical_mesh", None)
+        if trainer.sanity_checking or mesh is None:
+            return
+        canonical = mesh()
+        if canonical is None:
+            return
+        v, f = canonical
+        self._mesh(trainer, "val/canonical_mesh", v, f)
+        self._render(trainer, "val/canonical_render", [(v, f, "canonical")])

@@ -39,6 +39,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from phrit.metrics import contains, sample_surface
+from phrit.reporting import markdown_table
 
 __all__ = ["CanonicalSurfaceProbe", "SurfaceDiagnostic", "diagnostic_table"]
 
@@ -169,16 +170,13 @@ def diagnostic_table(diag: SurfaceDiagnostic, part_names=None) -> str:
     from phrit.conventions import PART_NAMES
 
     names = part_names or PART_NAMES
-    lines = [
-        "| part | signed offset (mm, + = inside the template) | mean abs offset (mm) | "
-        "volume ratio |",
-        "|---|---|---|---|",
-        f"| all | {diag.signed_offset_mm:+.3f} | {diag.mean_abs_offset_mm:.3f} | "
-        f"{diag.volume_ratio:.3f} |",
-    ]
+    head = ["part", "signed offset (mm, + = inside the template)", "mean abs offset (mm)",
+            "volume ratio"]  # fmt: skip
+    rows = [["all", f"{diag.signed_offset_mm:+.3f}", f"{diag.mean_abs_offset_mm:.3f}",
+             f"{diag.volume_ratio:.3f}"]]  # fmt: skip
     for k in range(len(diag.per_part_signed_offset_mm)):
-        lines.append(
-            f"| {names[k] if k < len(names) else k} | {diag.per_part_signed_offset_mm[k]:+.3f} | "
-            f"{diag.per_part_mean_abs_offset_mm[k]:.3f} | {diag.per_part_volume_ratio[k]:.3f} |"
-        )
-    return "\n".join(lines) + "\n"
+        rows.append([str(names[k] if k < len(names) else k),
+                     f"{diag.per_part_signed_offset_mm[k]:+.3f}",
+                     f"{diag.per_part_mean_abs_offset_mm[k]:.3f}",
+                     f"{diag.per_part_volume_ratio[k]:.3f}"])  # fmt: skip
+    return markdown_table(head, rows)

@@ -13,6 +13,7 @@ import lightning as L
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
+from phrit.config_dir import config_dir
 from phrit.train import build_task
 
 
@@ -20,7 +21,7 @@ def evaluate(cfg: DictConfig) -> dict:
     """Test per ``cfg``; returns ``{"metrics": {...}, "output_dir": str}``."""
     L.seed_everything(cfg.seed, workers=True)
     datamodule = instantiate(cfg.data)
-    task = build_task(cfg.task)
+    task = build_task(cfg.task, datamodule)
     loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values() if c is not None]
     trainer: L.Trainer = instantiate(cfg.trainer, logger=loggers or False, callbacks=[])
     trainer.test(task, datamodule=datamodule)
@@ -28,7 +29,7 @@ def evaluate(cfg: DictConfig) -> dict:
     return {"metrics": metrics, "output_dir": task.hparams.output_dir}
 
 
-@hydra.main(version_base="1.3", config_path="../../conf", config_name="evaluate")
+@hydra.main(version_base="1.3", config_path=config_dir(), config_name="evaluate")
 def main(cfg: DictConfig) -> None:
     from phrit.cli import hydra_errors
 

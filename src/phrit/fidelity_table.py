@@ -2,8 +2,8 @@
 
 Reads every ``<job>/metrics.json`` under the folder (written by :func:`phrit.train.train`: the
 final callback metrics, i.e. the last validation's) and writes ``fidelity.md`` there: one row per
-experiment (the run's ``tag``, ``conf/fidelity/*.yaml``) with the validation scans' V2S in both
-directions and the canonical surface against the template (signed offset, + = inside; volume
+experiment (the run's ``tag``, ``conf/fidelity/*.yaml``, in the sweep's order) with the
+validation scans' V2S in both directions and the canonical surface against the template (signed offset, + = inside; volume
 ratio), and the test scans' V2S where the run was tested.
 """
 
@@ -12,12 +12,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import yaml
+from phrit.ablation_table import run_config, sweep_order
+from phrit.reporting import cell, markdown_table, table_command
 
-from phrit.ablation_table import table_command
-
-ORDER = ("fidelity_before", "fidelity_default", "fidelity_alpha_100", "fidelity_uniform_parts",
-         "fidelity_sdf_paper", "fidelity_mano_x10")  # fmt: skip
 COLUMNS = (
     ("val V2S r→s (mm)", "val/v2s_recon_to_scan_mm", "{:.3f}"),
     ("val V2S s→r (mm)", "val/v2s_scan_to_recon_mm", "{:.3f}"),
@@ -45,9 +42,8 @@ def describe(cfg: dict) -> str:
 def collect(folder: Path) -> dict[str, dict]:
     """``{tag: {"metrics": ..., "settings": str}}`` of the finished runs under ``folder``."""
     runs = {}
-    for path in sorted(folder.glob("**/metrics.json")):
-        cfg_path = path.parent / "config.yaml"
-        cfg = yaml.safe_load(cfg_path.read_text()) if cfg_path.is_file() else {}
+    for path in sorted(folder.glob("**/metrics.json"), key=lambda p: sweep_order(p.parent)):
+        cfg = run_config(path.parent)
         tag = cfg.get("tag", path.parent.name)
         if tag in runs:
             raise ValueError(f"{folder}: two runs with tag {tag!r} ({path})")
@@ -56,25 +52,14 @@ def collect(folder: Path) -> dict[str, dict]:
 
 
 def table(runs: dict[str, dict]) -> str:
-    tags = [t for t in ORDER if t in runs] + sorted(set(runs) - set(ORDER))
-    head = "| run | settings | " + " | ".join(c[0] for c in COLUMNS) + " |\n"
-    head += "|---" * (len(COLUMNS) + 2) + "|\n"
-    rows = []
-    for t in tags:
-        cells = []
-        for _, key, fmt in COLUMNS:
-            value = runs[t]["metrics"].get(key)
-            cells.append("–" if value is None else fmt.format(value))
-        rows.append(f"| {t} | {runs[t]['settings']} | " + " | ".join(cells) + " |")
-    return (
-        head
-        + "\n".join(rows)
-        + (
-            "\n\nval = the validation scans (training subjects) reconstructed from their own "
-            "keypoints and γ at the last validation; canonical offset = mean RefNet SDF on the "
-            "template surface (+ = the canonical surface lies inside the template); volume ratio "
-            "= canonical volume / template volume (phrit.diagnostics).\n"
-        )
+    """``fidelity.md`` from :func:`collect`'s runs (rows in their order)."""
+    rows = [[tag, run["settings"], *(cell(run["metrics"].get(key), fmt) for _, key, fmt in COLUMNS)]
+            for tag, run in runs.items()]  # fmt: skip
+    return markdown_table(["run", "settings", *(c[0] for c in COLUMNS)], rows) + (
+        "\nval = the validation scans (training subjects) reconstructed from their own "
+        "keypoints and γ at the last validation; canonical offset = mean RefNet SDF on the "
+        "template surface (+ = the canonical surface lies inside the template); volume ratio "
+        "= canonical volume / template volume (phrit.diagnostics).\n"
     )
 
 

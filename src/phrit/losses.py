@@ -9,7 +9,9 @@ Conventions and choices
 -----------------------
 * Every term is a *mean* over its (valid) elements, not the paper's sum over scans, parts and
   points; the sum only rescales the weights by the number of points, and means keep the paper's
-  weights (:data:`PAPER_WEIGHTS`) meaningful for any batch / sample size.
+  weights meaningful for any batch / sample size. The weights are configuration
+  (``conf/task/hand_model.yaml``: the paper's, but w_S 1; ``fidelity=sdf_paper``: w_S 0.1), not
+  constants here.
 * Every per-point term takes an optional ``mask`` (broadcastable to the values without the
   vector dimension): bool (True = real point) or non-negative float weights (0 = padding).
   Padded entries are ignored even if they are NaN/inf (:func:`masked_mean` selects with
@@ -34,9 +36,6 @@ from collections.abc import Mapping
 
 import torch
 from torch import Tensor
-
-#: The paper's weights (§ Implementation details): w_S, w_n, w_c, w_m, w_r, w_O, w_I.
-PAPER_WEIGHTS = dict(sdf=0.1, normal=1.0, cycle=0.1, mano=0.1, regu=1e-4, off_surface=0.1, igr=1.0)
 
 
 def masked_mean(values: Tensor, mask: Tensor | None = None) -> Tensor:
@@ -130,7 +129,7 @@ def total_loss(terms: Mapping[str, Tensor], weights: Mapping[str, float]) -> Ten
     """``Σ_k weights[k] * terms[k]`` over the terms given.
 
     Every term needs a weight (ValueError naming the missing ones); weights without a term are
-    ignored, so :data:`PAPER_WEIGHTS` can weigh any subset (e.g. an ablation without E_norm).
+    ignored, so one weight table can weigh any subset (e.g. an ablation without E_norm).
     """
     if not terms:
         raise ValueError("terms: no loss terms given")

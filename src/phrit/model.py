@@ -253,8 +253,8 @@ def _first_line(err: BaseException, limit: int = 160) -> str:
     return f"{type(err).__name__}: {text}" if text else type(err).__name__
 
 
-def _read_checkpoint(path: Path, map_location) -> tuple[dict, dict]:
-    """``(network config, network state dict)`` of a training checkpoint file.
+def _check_checkpoint(path: Path) -> dict:
+    """The hyper-parameters of a PHRIT training checkpoint, after checking that the file is one.
 
     Every way the file can be unusable (empty, truncated, not a checkpoint, objects that
     ``weights_only`` refuses, not a PHRIT checkpoint) is a ``ValueError`` naming the file.
@@ -262,7 +262,7 @@ def _read_checkpoint(path: Path, map_location) -> tuple[dict, dict]:
     if path.stat().st_size == 0:
         raise ValueError(f"{path}: empty file (0 bytes), not a checkpoint")
     try:
-        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except OSError:
         raise
     except Exception as err:  # any failure to deserialise: an unreadable file
@@ -286,28 +286,39 @@ def _read_checkpoint(path: Path, map_location) -> tuple[dict, dict]:
         )
     if not isinstance(state_dict, dict):
         raise ValueError(f"{path}: not a PHRIT training checkpoint (missing 'state_dict')")
-    state = {
-        k.removeprefix("network."): v
-        for k, v in state_dict.items()
-        if isinstance(k, str) and k.startswith("network.")
-    }
-    return hparams["network"], state
+    return hparams
 
 
-def _network_from_checkpoint(path: Path, config: dict, state: dict) -> PhritNetwork:
-    """:meth:`PhritNetwork.from_state_dict`, its failures a ``ValueError`` naming ``path``."""
-    try:
-        return PhritNetwork.from_state_dict(config, state)
-    except KeyError as err:
+def _network_from_checkpoint(path: Path, map_location, template: str | None) -> PhritNetwork:
+    """The network of a :class:`phrit.tasks.hand_model.HandModelTask` checkpoint, loaded by
+    Lightning's ``HandModelTask.load_from_checkpoint`` (the one way a checkpoint is loaded);
+    its failures a ``ValueError`` (a missing template file: ``FileNotFoundError``) naming
+    ``path``."""
+    from phrit.tasks.hand_model import HandModelTask  # the task owns its checkpoint format
+
+    hparams = _check_checkpoint(path)
+    overrides = {"template": str(template)} if template is not None else {}
+    missing = sorted({"template", "num_identities"} - set(hparams) - set(overrides))
+    if missing:
         raise ValueError(
-            f"{path}: not a PHRIT training checkpoint (no 'network.{err.args[0]}' in its "
-            "state_dict)"
-        ) from None
+            f"{path}: a checkpoint from before the task built its network from config (no "
+            f"'hyper_parameters.{missing[0]}'): retrain it, or load it with "
+            "HandModelTask.load_from_checkpoint(path, template=<MANO_RIGHT.pkl>, "
+            "num_identities=<the shape-code rows>)"
+        )
+    try:
+        task = HandModelTask.load_from_checkpoint(path, map_location=map_location,
+                                                  weights_only=True, **overrides)  # fmt: skip
+    except FileNotFoundError as err:
+        raise FileNotFoundError(f"{path}: {err}") from None
+    except KeyError as err:
+        raise ValueError(f"{path}: not a PHRIT training checkpoint (no {err.args[0]!r})") from None
     except (TypeError, ValueError, RuntimeError, AttributeError) as err:
         raise ValueError(
-            f"{path}: the checkpoint's network config and weights do not build a PHRIT "
-            f"network ({_first_line(err)})"
+            f"{path}: the checkpoint's config and weights do not build a PHRIT network "
+            f"({_first_line(err)})"
         ) from None
+    return task.network
 
 
 def _read_mesh_cache(path: Path, digest: str) -> tuple[np.ndarray, np.ndarray] | None:
@@ -405,9 +416,12 @@ class HandModel(nn.Module):
         resolution: int = 128,
         map_location: str | torch.device = "cpu",
         cache: bool = True,
+        template: str | Path | None = None,
         **kwargs,
     ) -> HandModel:
-        """Load a training checkpoint (``.ckpt`` of :class:`phrit.tasks.hand_model.HandModelTask`).
+        """Load a training checkpoint (``.ckpt`` of :class:`phrit.tasks.hand_model.HandModelTask`)
+        through ``HandModelTask.load_from_checkpoint``; ``template`` replaces the MANO-format
+        model path saved in it (for a checkpoint moved from the machine it was trained on).
 
         With ``cache=True`` the canonical mesh is stored beside the checkpoint as
         ``<name>.canonical-r<resolution>.npz`` (keyed by the checkpoint's RefNet weights) and
@@ -418,8 +432,8 @@ class HandModel(nn.Module):
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"checkpoint not found: {path}")
-        config, state = _read_checkpoint(path, map_location)
-        network = _network_from_checkpoint(path, config, state).to(map_location)
+        network = _network_from_checkpoint(path, map_location, template).to(map_location)
+        state = network.state_dict()
         weights = b"".join(t.cpu().numpy().tobytes() for k, t in state.items() if "refnet" in k)
         digest = hashlib.sha1(_CANONICAL_MESH_RULE + weights).hexdigest()[:16]
         cache_path = path.with_name(f"{path.stem}.canonical-r{int(resolution)}.npz")

@@ -20,6 +20,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from phrit.atomic import write_json, write_text
+from phrit.config_dir import config_dir
 from phrit.run_dir import run_dir_lock  # also registers ${unique_dir:} for the configs
 
 
@@ -30,13 +31,21 @@ def _metric_value(v):
         return None
 
 
-def build_task(task_cfg: DictConfig) -> L.LightningModule:
+def build_task(task_cfg: DictConfig, datamodule: L.LightningDataModule | None = None):
     """The task from its config, with plain containers as arguments (not instantiated
     recursively: nested ``_target_`` entries, e.g. the correspondence builder, stay configs
     that the task instantiates itself, and the saved hyper-parameters load with
-    ``torch.load(weights_only=True)``)."""
+    ``torch.load(weights_only=True)``).
+
+    Arguments the config leaves ``null`` that the datamodule's ``task_arguments()`` provides
+    (e.g. PHRIT's ``num_identities``, the training subjects) are filled in from it; they are
+    then saved with the task's hyper-parameters like the rest."""
     kwargs = OmegaConf.to_container(task_cfg, resolve=True)
     cls = hydra.utils.get_class(kwargs.pop("_target_"))
+    if datamodule is not None and hasattr(datamodule, "task_arguments"):
+        for key, value in datamodule.task_arguments().items():
+            if key in kwargs and kwargs[key] is None:
+                kwargs[key] = value
     return cls(**kwargs)
 
 
@@ -44,7 +53,7 @@ def train(cfg: DictConfig) -> dict:
     """Fit (and test) per ``cfg``; returns ``{"metrics": {...}, "log_dir": str}``."""
     L.seed_everything(cfg.seed, workers=True)
     datamodule = instantiate(cfg.data)
-    task = build_task(cfg.task)
+    task = build_task(cfg.task, datamodule)
     loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values() if c is not None]
     callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
     from phrit.callbacks import AtomicCheckpointIO
@@ -66,7 +75,7 @@ def train(cfg: DictConfig) -> dict:
     return result
 
 
-@hydra.main(version_base="1.3", config_path="../../conf", config_name="train")
+@hydra.main(version_base="1.3", config_path=config_dir(), config_name="train")
 def main(cfg: DictConfig) -> float | None:
     from phrit.cli import hydra_errors
 

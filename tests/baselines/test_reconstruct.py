@@ -9,6 +9,8 @@ import torch
 from phrit.baselines.occupancy import PartOccupancyNetwork
 from phrit.baselines.reconstruct import LbsOracle, OccupancyReconstructor
 from phrit.mesh import signed_volume
+from phrit.tasks.occupancy import OccupancyTask
+from tests.conftest import save_task_checkpoint
 from tests.test_skeleton import template
 
 RADIUS = 0.02
@@ -16,18 +18,11 @@ RADIUS = 0.02
 
 @pytest.fixture
 def checkpoint(tmp_path):
-    """An OccupancyTask-style checkpoint of a small HALO (keypoints) network."""
+    """An OccupancyTask checkpoint of a small HALO (keypoints) network."""
     config = {"frames": "keypoints", "shape_code": True, "hidden": 8, "layers": 2}
-    net = PartOccupancyNetwork(**config)
-    path = tmp_path / "halo.ckpt"
-    torch.save(
-        {
-            "hyper_parameters": {"network": config},
-            "state_dict": {f"network.{k}": v for k, v in net.state_dict().items()},
-        },
-        path,
-    )
-    return path, net
+    task = OccupancyTask(network=config, loss={"part_weight": 0.5},
+                         optimizer={"lr": 1e-3, "milestones": [0.5], "gamma": 0.5})  # fmt: skip
+    return save_task_checkpoint(task, tmp_path / "halo.ckpt"), task.network
 
 
 def test_checkpoint_round_trip(checkpoint):

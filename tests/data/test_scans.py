@@ -83,6 +83,42 @@ def test_datamodule_batches(tiny_world):
     assert len(dm.test_set) == 1
 
 
+def test_evaluation_batches_carry_the_ground_truth(tiny_world):
+    """Validation / test batches hold each scan (as read), its split and name; training batches
+    do not; the datamodule tells the task its number of training subjects."""
+    dm = ScanDataModule(str(tiny_world / "scans"), str(tiny_world / "mano" / "MANO_RIGHT.pkl"),
+                        batch_size=2, num_val=2, num_surface=64, num_off_surface=32,
+                        test_splits=["train", "test"])  # fmt: skip
+    assert dm.task_arguments() == {"num_identities": 2}
+    dm.setup("test")
+    assert "scan_vertices" not in next(iter(dm.train_dataloader()))
+    val = next(iter(dm.val_dataloader()))
+    for b, i in enumerate(val["index"].tolist()):
+        scan = dm.train_set.scans[i]
+        assert val["scan_vertices"][b] is scan.vertices and val["scan_faces"][b] is scan.faces
+        assert val["split"][b] == "train"
+        assert val["scan_name"][b] == dm.train_set.records[i].scan_path.name
+    loaders = dm.test_dataloader()
+    for split, loader in zip(dm.test_splits, loaders, strict=True):
+        batch = next(iter(loader))
+        ds = dm.test_sets[split]
+        assert set(batch["split"]) == {split}
+        i = int(batch["index"][0])
+        np.testing.assert_array_equal(batch["scan_vertices"][0], ds.scans[i].vertices)
+        np.testing.assert_array_equal(batch["registration"][0].numpy(), ds.registrations[i])
+
+
+def test_collate_keeps_ragged_arrays_as_lists():
+    from phrit.data.scans import collate_samples
+
+    a = {"x": torch.zeros(2), "scan_vertices": np.zeros((3, 3)), "scan_faces": None, "split": "t"}
+    b = {"x": torch.ones(2), "scan_vertices": np.ones((5, 3)), "scan_faces": None, "split": "t"}
+    batch = collate_samples([a, b])
+    assert batch["x"].shape == (2, 2) and batch["split"] == ["t", "t"]
+    assert [v.shape for v in batch["scan_vertices"]] == [(3, 3), (5, 3)]
+    assert batch["scan_faces"] == [None, None]
+
+
 def test_missing_root_is_named(tmp_path, tiny_world):
     with pytest.raises(FileNotFoundError, match="handsOnly_SCANS"):
         ScanDataset(tmp_path, "train", tiny_world / "mano" / "MANO_RIGHT.pkl")

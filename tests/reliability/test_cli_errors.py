@@ -15,32 +15,21 @@ import pytest
 import torch
 import trimesh
 
-from phrit.formats.mano_model import load_mano_model
 from phrit.infer import main as infer_main
 from phrit.infer import read_keypoints
 from phrit.infer import run as infer_run
-from phrit.model import HandModel, PhritNetwork, template_keypoints
+from phrit.model import HandModel
 from phrit.skeleton import mirror_keypoints
+from tests.conftest import tiny_phrit_checkpoint
 
-SMALL = dict(
-    refnet=dict(hidden=32, layers=3, skip_in=[2], sphere_radius=0.03),
-    deformnet=dict(hidden=16, stages=2),
-    bone_encoder=dict(hidden=16),
-)
 REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
 def checkpoint(tiny_world, tmp_path_factory) -> Path:
     """A tiny PHRIT checkpoint in the training task's layout (no training needed)."""
-    torch.manual_seed(0)
-    m = load_mano_model(tiny_world / "mano" / "MANO_RIGHT.pkl")
-    kp = template_keypoints(m.v_template, m.J_regressor, m.tip_vertex_ids)
-    net = PhritNetwork(m.v_template, m.f, m.weights, kp, num_identities=2, **SMALL)
-    path = tmp_path_factory.mktemp("ckpt") / "tiny.ckpt"
-    state = {f"network.{k}": v for k, v in net.state_dict().items()}
-    torch.save({"hyper_parameters": {"network": SMALL}, "state_dict": state}, path)
-    return path
+    out = tmp_path_factory.mktemp("ckpt")
+    return tiny_phrit_checkpoint(tiny_world, out, ["task.network.refnet.sphere_radius=0.03"])
 
 
 @pytest.fixture(scope="module")

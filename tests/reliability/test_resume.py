@@ -24,7 +24,7 @@ RESUME = [
     "trainer.check_val_every_n_epoch=1",
     "callbacks.model_checkpoint.every_n_train_steps=1",
     "callbacks.model_checkpoint.save_top_k=-1",
-    "task.validation.num_logged_hands=0",
+    "callbacks.validation_meshes.num_hands=0",
     "test=false",
 ]
 
@@ -103,11 +103,11 @@ def test_resumed_from_the_end_of_an_epoch_before_its_validation_matches(
 
 
 def test_validation_and_test_layers_are_not_in_the_state_dict(tiny_world, tmp_path):
-    task = build_task(compose_train(tiny_world, tmp_path).task)
+    task = build_task(compose_train(tiny_world, tmp_path, ["task.num_identities=2"]).task)
     task._val_layer = torch.nn.Linear(2, 2)
     task._test_layer = torch.nn.Linear(2, 2)
     assert not any(k.startswith(("_val_layer", "_test_layer")) for k in task.state_dict())
-    assert [n for n, _ in task.named_modules()] == [""]
+    assert {n.split(".")[0] for n, _ in task.named_modules()} == {"", "network"}
     # a checkpoint written before the fix still loads: the stray keys are dropped
     ckpt = {"state_dict": {"network.x": torch.zeros(1), "_val_layer.canonical_vertices": 0,
                            "_test_layer.network.x": 0}}  # fmt: skip

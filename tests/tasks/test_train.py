@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
+from hydra.utils import instantiate
 from omegaconf import OmegaConf
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
@@ -75,10 +76,10 @@ def _compose(overrides):
 
 def test_ablations_are_configs():
     full = _compose(["exp=mano"])
-    assert full.tag == "full" and full.task.weights.normal == 1.0
+    assert full.tag == "full" and full.task.normal_term is True
     no_enorm = _compose(["exp=mano", "ablation=no_enorm"])
-    assert no_enorm.tag == "no_enorm" and no_enorm.task.weights.normal == 0.0
-    assert no_enorm.task.weights.sdf == full.task.weights.sdf
+    assert no_enorm.tag == "no_enorm" and no_enorm.task.normal_term is False
+    assert no_enorm.task.weights == full.task.weights  # the switch, not a zero weight
     no_skip = _compose(["exp=mano", "ablation=no_skip"])
     assert no_skip.task.network.deformnet.form == "holistic"
     plus = _compose(["exp=mano", "ablation=mano_plus"])
@@ -102,9 +103,14 @@ def test_trainer_configs_compose():
         assert cfg.trainer.accelerator == want
         assert cfg.trainer.inference_mode is False
     assert _compose(["trainer=ddp"]).trainer.strategy == "ddp"
-    paper = _compose(["exp=mano_paper"])
+    paper = _compose(["exp=mano", "size=paper"])
     assert paper.trainer.accelerator == "gpu" and paper.data.batch_size == 32
+    assert paper.trainer.max_epochs == 1000 and paper.trainer.max_steps == -1
     assert paper.task.network.refnet.hidden == 256
+    assert OmegaConf.to_container(paper.paths)["world"].endswith("/data/world-full")
+    # the size keeps a trainer chosen on the command line (here DDP) and sets its scale
+    ddp = _compose(["exp=mano", "size=paper", "trainer=ddp"])
+    assert ddp.trainer.strategy == "ddp" and ddp.trainer.max_epochs == 1000
 
 
 @pytest.mark.parametrize(
@@ -119,17 +125,22 @@ def test_baseline_configs_compose_at_cpu_and_paper_scale(exp, frames, shape_code
     assert (cpu.task.network.frames, cpu.task.network.shape_code) == (frames, shape_code)
     assert cpu.trainer.accelerator == "cpu" and cpu.trainer.max_steps == 1500
     assert cpu.test is False  # scored by the skeleton-driven benchmark instead
-    paper = _compose([f"exp={exp}", "+size=occupancy_paper"])
+    paper = _compose([f"exp={exp}", "size=paper"])
     assert paper.trainer.accelerator == "gpu" and paper.trainer.max_steps == -1
     assert paper.data.batch_size == 32 and paper.task.network.hidden == 128
     assert paper.task.network.frames == frames  # the size keeps the baseline's design
-    assert "world-full" in OmegaConf.to_container(paper.data)["root"]  # unresolved ${hydra:}
+    assert OmegaConf.to_container(paper.paths)["world"].endswith("/data/world-full")
+    assert OmegaConf.to_container(paper.data)["root"] == "${paths.world}/scans"
 
 
 def test_task_hparams_are_plain_containers(tiny_world, tmp_path):
-    task = build_task(compose_train(tiny_world, tmp_path).task)
+    cfg = compose_train(tiny_world, tmp_path)
+    task = build_task(cfg.task, instantiate(cfg.data))
     assert isinstance(task.hparams["correspondence"], dict)
     assert isinstance(task.hparams["network"]["refnet"]["skip_in"], list)
+    # the datamodule fills in what the config leaves null: the tiny world's 2 training subjects
+    assert task.hparams["num_identities"] == 2
+    assert task.network.shape_codes.embedding.weight.shape[0] == 2
 
 
 @pytest.mark.slow

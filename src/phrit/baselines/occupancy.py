@@ -167,20 +167,20 @@ class PartOccupancyNetwork(nn.Module):
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, map_location: str = "cpu") -> PartOccupancyNetwork:
-        """The network of an :class:`phrit.tasks.occupancy.OccupancyTask` checkpoint."""
+        """The network of an :class:`phrit.tasks.occupancy.OccupancyTask` checkpoint, loaded by
+        Lightning's ``OccupancyTask.load_from_checkpoint`` (the one way a checkpoint is
+        loaded); a file that is not one is a ``ValueError`` naming it."""
+        from phrit.tasks.occupancy import OccupancyTask  # the task owns its checkpoint format
+
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"occupancy checkpoint {path}: no such file")
-        ckpt = torch.load(path, map_location=map_location, weights_only=True)
         try:
-            config = ckpt["hyper_parameters"]["network"]
-            state = {k[len("network."):]: v for k, v in ckpt["state_dict"].items()
-                     if k.startswith("network.")}  # fmt: skip
-        except (KeyError, TypeError) as err:
-            raise ValueError(f"{path}: not an occupancy-task checkpoint (missing {err})") from err
-        net = cls(**config)
-        net.load_state_dict(state)
-        return net.eval()
+            task = OccupancyTask.load_from_checkpoint(path, map_location=map_location,
+                                                      weights_only=True)  # fmt: skip
+        except (KeyError, TypeError, RuntimeError) as err:
+            raise ValueError(f"{path}: not an occupancy-task checkpoint ({err})") from None
+        return task.network.eval()
 
 
 def occupancy_loss(

@@ -17,6 +17,17 @@ vertices, K = 21 keypoints)::
     identity         ()      int64    index of the scan's subject in ``dataset.subjects``
     index            ()      int64    index of the scan in the dataset
 
+Evaluation samples (``deterministic=True``: validation and test) also carry the ground truth
+the tasks score against, so that no task reads the datamodule's datasets::
+
+    scan_vertices    (S, 3)  the scan's vertices as read (float64), unequal S across scans
+    scan_faces       (G, 3)  its triangles, or None for a point-cloud scan
+    split            str     the dataset's split (``train`` / ``test``)
+    scan_name        str     the scan file's name
+
+:func:`collate_samples` (every loader's ``collate_fn``) batches those two arrays as lists and
+the rest as usual.
+
 Scans with faces (real MANO scans, the world's) are sampled area-uniformly with barycentric
 vertex normals when the file has them (face normals otherwise); point-cloud scans (no faces)
 are subsampled and must carry normals. Training samples draw fresh points each epoch, from
@@ -35,7 +46,7 @@ import lightning as L
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
-from torch.utils.data import DataLoader, Dataset, Subset
+from torch.utils.data import DataLoader, Dataset, Subset, default_collate
 
 from phrit.conventions import MANO21_TO_OPENPOSE
 from phrit.data.sampling import ResumableLoader, ResumableSampler, loader_generator, sample_key
@@ -63,6 +74,19 @@ def sample_rng(
     if not draw:
         draw = (int(torch.randint(0, 2**31 - 1, ()).item()),)
     return np.random.default_rng([seed, index, *draw])
+
+
+#: Sample entries whose size differs from scan to scan: :func:`collate_samples` keeps them as
+#: lists (one array, or None, per sample).
+RAGGED_KEYS = ("scan_vertices", "scan_faces")
+
+
+def collate_samples(samples: list[dict]) -> dict:
+    """:func:`torch.utils.data.default_collate`, with :data:`RAGGED_KEYS` as plain lists."""
+    ragged = {k: [s[k] for s in samples] for k in RAGGED_KEYS if k in samples[0]}
+    batch = default_collate([{k: v for k, v in s.items() if k not in ragged} for s in samples])
+    batch.update(ragged)
+    return batch
 
 
 def new_loader_seed() -> int:
@@ -191,7 +215,7 @@ class ScanDataset(Dataset):
         lo, hi = scan.vertices.min(0), scan.vertices.max(0)
         pad = self.box_padding * (hi - lo)
         box = rng.uniform(lo - pad, hi + pad, size=(self.num_off_surface - n_near, 3))
-        return {
+        sample = {
             "surface_points": torch.as_tensor(points, dtype=torch.float32),
             "surface_normals": torch.as_tensor(normals, dtype=torch.float32),
             "surface_parts": torch.as_tensor(parts, dtype=torch.int64),
@@ -201,6 +225,10 @@ class ScanDataset(Dataset):
             "identity": torch.tensor(self.identities[index], dtype=torch.int64),
             "index": torch.tensor(index, dtype=torch.int64),
         }
+        if self.deterministic:  # evaluation: the ground truth too (module docstring)
+            sample.update(scan_vertices=scan.vertices, scan_faces=scan.faces, split=self.split,
+                          scan_name=self.records[index].scan_path.name)  # fmt: skip
+        return sample
 
 
 class ScanDataModule(L.LightningDataModule):
@@ -238,6 +266,14 @@ class ScanDataModule(L.LightningDataModule):
         self.train_set = self.val_set = self.test_set = None
         self.test_sets: dict[str, Dataset] = {}
 
+    def task_arguments(self) -> dict:
+        """What the task's config leaves to the data (:func:`phrit.train.build_task`):
+        ``num_identities``, the training subjects (the shape-code table's rows)."""
+        records = list_mano_scans(self.root, "train")
+        if not records:
+            raise ValueError(f"no train scans found under {self.root}")
+        return {"num_identities": len({r.subject for r in records})}
+
     def setup(self, stage: str | None = None) -> None:
         if self.train_set is None:
             self.train_set = ScanDataset(self.root, "train", self.model_path, seed=self.seed,
@@ -257,7 +293,7 @@ class ScanDataModule(L.LightningDataModule):
 
     def _loader(self, ds, shuffle: bool) -> DataLoader:
         return make_loader(self, ds, shuffle, batch_size=self.batch_size,
-                           num_workers=self.num_workers,
+                           num_workers=self.num_workers, collate_fn=collate_samples,
                            persistent_workers=self.num_workers > 0)  # fmt: skip
 
     def train_dataloader(self) -> DataLoader:

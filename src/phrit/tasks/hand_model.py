@@ -5,27 +5,40 @@ The maths lives in :mod:`phrit.model` (networks, inference layer), :mod:`phrit.o
 this module builds them from config, weighs and logs the terms, schedules the learning rate,
 and at validation / test time extracts meshes and scores them.
 
+The network is built in ``__init__`` from the hyper-parameters alone: the canonical template
+comes from the MANO-format model file ``template`` (the data's ``model_path``) and the size of
+the shape-code table from ``num_identities`` (:func:`phrit.train.train` fills it in from the
+datamodule's training subjects). Both are saved with the other hyper-parameters, so
+``HandModelTask.load_from_checkpoint(path)`` rebuilds the task (and
+:meth:`phrit.model.HandModel.from_checkpoint` goes through it); the checkpoint's weights and
+template buffers then replace the freshly built ones. The template file must still exist at
+load time (for the buffers' shapes): a checkpoint moved elsewhere loads with
+``load_from_checkpoint(path, template=<MANO_RIGHT.pkl>)``. Checkpoints written before these two
+hyper-parameters existed are refused with that remedy in the message
+(:meth:`phrit.model.HandModel.from_checkpoint`), or load with both given as keyword arguments.
+Validation and test ground truth (the scans, the registrations, the split and the scan's name)
+come in the batch (:func:`phrit.data.scans.collate_samples`), never from the datamodule.
+
 Logged (TensorBoard by default): ``train/<term>`` for every loss term and ``train/loss``;
 ``val/canonical/*`` (RefNet's surface against the template, :mod:`phrit.diagnostics`: signed
 offset, mean |offset|, volume ratio, in total and per part); ``val/<term>``, ``val/loss`` and
 ``val/v2s_*_mm`` / ``val/v2v_*_mm`` (the validation scans
 reconstructed from their own keypoints and γ); at every validation the canonical mesh and the
-first ``num_logged_hands`` deformed validation hands (decimated to ``max_logged_faces``) as
-TensorBoard meshes plus a rendered PNG (also written to ``<log dir>/renders/``); the learning
-rate (``LearningRateMonitor`` callback).
+first deformed validation hands as TensorBoard meshes and renders
+(:class:`phrit.callbacks.ValidationMeshes`, from what :meth:`HandModelTask.validation_step`
+returns and :meth:`HandModelTask.canonical_mesh`); the learning rate (``LearningRateMonitor``).
 
-Test: every split of the datamodule's ``test_splits``. Training scans are reconstructed with
-their own trained γ; test scans (unseen subjects) with γ fitted by
+Test: every split the datamodule's test loaders hold (each sample names its split). Training
+scans are reconstructed with their own trained γ; test scans (unseen subjects) with γ fitted by
 :func:`phrit.fitting.fit_shape_codes` with the network frozen. Each scan is scored with
 :func:`phrit.metrics.pointcloud_metrics` for PHRIT and for the fitted MANO-format model (the
 scan's registration, i.e. the LBS model at its fitted pose and shape) on the same scan;
-``test_metrics.json`` and ``test_metrics.md`` (with the canonical-surface diagnostic) go to the
-log directory.
+``test_metrics.json`` and ``test_metrics.md`` (with the canonical-surface diagnostic,
+:mod:`phrit.reporting`) go to the log directory.
 """
 
 from __future__ import annotations
 
-import io
 import json
 from pathlib import Path
 
@@ -34,14 +47,15 @@ import numpy as np
 import torch
 from hydra.utils import instantiate
 
-from phrit.atomic import write_bytes, write_text
+from phrit.atomic import write_text
 from phrit.diagnostics import CanonicalSurfaceProbe, diagnostic_table
 from phrit.fitting import fit_shape_codes
+from phrit.formats.mano_model import load_mano_model
 from phrit.losses import total_loss
-from phrit.mesh import cluster_decimate
 from phrit.metrics import pointcloud_metrics
 from phrit.model import HandModel, PhritNetwork, template_keypoints
 from phrit.objectives import OffSurfacePool, fit_refnet_to_template, loss_terms
+from phrit.reporting import markdown_table
 from phrit.tasks import adam_with_milestones
 
 METRIC_KEYS = (
@@ -64,11 +78,15 @@ class HandModelTask(L.LightningModule):
         sampling: per-step sample counts and Ω₀: ``cap``, ``mano_cap``, ``num_off``,
             ``near_std``, ``alpha``, ``pool_size``, ``domain_radius``.
         optimizer: ``lr``, ``milestones`` (fractions of the total steps), ``gamma`` (decay factor).
-        validation: ``resolution`` (marching cubes), ``num_logged_hands``,
-            ``max_logged_faces``.
+        validation: ``resolution`` (marching cubes of the canonical mesh).
         evaluation: ``resolution``, ``fit_steps``, ``fit_lr``, ``fit_regu``.
+        template: path of the MANO-format model (``MANO_RIGHT.pkl``) whose rest mesh, skinning
+            weights and skeleton are the canonical template (module docstring).
+        num_identities: rows of the shape-code table γ (the training subjects).
+        normal_term: compute E_norm through the deformation field (``ablation=no_enorm``:
+            false; ``weights.normal`` is then unused).
         warmup: keyword arguments of :func:`phrit.objectives.fit_refnet_to_template`, run once
-            when the network is built for a fresh fit (``steps: 0`` = none; skipped on resume).
+            at the start of a fresh fit (``steps: 0`` = none; skipped on resume).
     """
 
     def __init__(
@@ -80,11 +98,30 @@ class HandModelTask(L.LightningModule):
         optimizer: dict,
         validation: dict,
         evaluation: dict,
+        template: str,
+        num_identities: int,
+        normal_term: bool = True,
         warmup: dict | None = None,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
-        self.network: PhritNetwork | None = None
+        if not isinstance(num_identities, int) or num_identities < 1:
+            raise ValueError(f"num_identities: expected a positive int (the training subjects), "
+                             f"got {num_identities!r}")  # fmt: skip
+        if not Path(template).is_file():
+            raise FileNotFoundError(
+                f"template {template}: no such MANO-format model file (the canonical template; "
+                "a checkpoint moved from elsewhere loads with template=<MANO_RIGHT.pkl>)"
+            )
+        mano = load_mano_model(template)
+        if mano.tip_vertex_ids is None:
+            raise ValueError(f"{template}: the model has no tip vertex ids (needed for keypoints)")
+        kp = template_keypoints(mano.v_template, mano.J_regressor, mano.tip_vertex_ids)
+        self.network = PhritNetwork(mano.v_template, mano.f, mano.weights, kp,
+                                    num_identities=num_identities, **network)  # fmt: skip
+        build = instantiate(self.hparams.correspondence)  # seeded: no global RNG drawn
+        self.correspondences = build(mano.v_template, mano.f, mano.weights)
+        self.pool: OffSurfacePool | None = None
         self._val_layer: HandModel | None = None
         self._test_layer: HandModel | None = None
         self._test_rows: list[dict] = []
@@ -108,25 +145,19 @@ class HandModelTask(L.LightningModule):
 
     # -- building ----------------------------------------------------------------------------
     def setup(self, stage: str) -> None:
-        if self.network is not None:
-            return
-        train_set = self.trainer.datamodule.train_set
-        mano = train_set.model
-        kp = template_keypoints(mano.v_template, mano.J_regressor, mano.tip_vertex_ids)
-        self.network = PhritNetwork(mano.v_template, mano.f, mano.weights, kp,
-                                    num_identities=len(train_set.subjects),
-                                    **self.hparams.network)  # fmt: skip
-        build = instantiate(self.hparams.correspondence)
-        self.correspondences = build(mano.v_template, mano.f, mano.weights)
-        s = self.hparams.sampling
-        self.pool = OffSurfacePool(self.network, size=s["pool_size"],
-                                   domain_radius=s["domain_radius"])  # fmt: skip
-        resuming = getattr(self.trainer, "ckpt_path", None) is not None
-        if stage == "fit" and not resuming and self.hparams.warmup:
-            history = fit_refnet_to_template(self.network, **self.hparams.warmup)
-            if history:
-                self.print(f"RefNet warm start on the template: objective {history[0]:.4f} -> "
-                           f"{history[-1]:.4f} in {len(history)} steps")  # fmt: skip
+        """The off-surface pool of E_O / E_IGR (seeded, independent of the global RNG), and on
+        a fresh fit RefNet's warm start on the template."""
+        if self.pool is None:
+            s = self.hparams.sampling
+            self.pool = OffSurfacePool(self.network, size=s["pool_size"],
+                                       domain_radius=s["domain_radius"])  # fmt: skip
+            resuming = getattr(self.trainer, "ckpt_path", None) is not None
+            if stage == "fit" and not resuming and self.hparams.warmup:
+                history = fit_refnet_to_template(self.network, **self.hparams.warmup)
+                if history:
+                    self.print(f"RefNet warm start on the template: objective "
+                               f"{history[0]:.4f} -> {history[-1]:.4f} in {len(history)} "
+                               "steps")  # fmt: skip
 
     def configure_optimizers(self):
         return adam_with_milestones(self.network.parameters(), self.hparams.optimizer,
@@ -140,7 +171,7 @@ class HandModelTask(L.LightningModule):
                           mano_cap=s["mano_cap"], num_off=s["num_off"], near_std=s["near_std"],
                           alpha=s["alpha"], length_unit=s["length_unit"],
                           part_weighting=s.get("part_weighting", "area"),
-                          with_normals=float(self.hparams.weights["normal"]) != 0.0)  # fmt: skip
+                          with_normals=bool(self.hparams.normal_term))  # fmt: skip
 
     def _log_terms(self, prefix: str, terms: dict, loss: torch.Tensor, bsz: int) -> None:
         on_step = prefix == "train"
@@ -163,30 +194,36 @@ class HandModelTask(L.LightningModule):
         except ValueError as err:  # an SDF without a zero level set early in training
             self.print(f"validation: no canonical mesh yet ({err})")
             self._val_layer = None
-        self._val_logged = 0
 
     def validation_step(self, batch, batch_idx):
+        """Terms and metrics of a validation batch; returns what the visualisation callback
+        draws: ``vertices (B, V, 3)``, ``faces (F, 3)``, the scans' ``scan_vertices`` /
+        ``scan_faces`` (lists), or None before the canonical mesh exists."""
         with torch.enable_grad():
             terms = self._terms(batch)
         loss = total_loss(terms, self.hparams.weights)
         bsz = batch["keypoints"].shape[0]
         self._log_terms("val", {k: v.detach() for k, v in terms.items()}, loss.detach(), bsz)
         if self._val_layer is None:
-            return
+            return None
         with torch.no_grad():
             gamma = self.network.shape_codes(batch["identity"])
-            verts = self._val_layer(batch["keypoints"], gamma).vertices
+            verts = self._val_layer(batch["keypoints"], gamma).vertices.cpu().numpy()
         faces = self._val_layer.faces().cpu().numpy()
-        dataset = self.trainer.datamodule.val_set.dataset
         for b in range(bsz):
-            scan = dataset.scans[int(batch["index"][b])]
-            m = pointcloud_metrics(verts[b].cpu().numpy(), faces, scan.vertices, scan.faces)
+            m = pointcloud_metrics(verts[b], faces, batch["scan_vertices"][b],
+                                   batch["scan_faces"][b])  # fmt: skip
             for k, v in m.items():
                 self.log(f"val/{k}", v, on_epoch=True, batch_size=1)
-            if self._val_logged < self.hparams.validation["num_logged_hands"]:
-                self._log_hand(f"val/hand_{self._val_logged}", verts[b].cpu().numpy(), faces,
-                               scan)  # fmt: skip
-                self._val_logged += 1
+        return {"vertices": verts, "faces": faces, "scan_vertices": batch["scan_vertices"],
+                "scan_faces": batch["scan_faces"]}  # fmt: skip
+
+    def canonical_mesh(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(vertices (V, 3), faces (F, 3))`` of this validation's canonical mesh, or None."""
+        if self._val_layer is None:
+            return None
+        layer = self._val_layer
+        return layer.canonical_vertices.cpu().numpy(), layer.canonical_faces.cpu().numpy()
 
     def _canonical_diagnostic(self):
         """:class:`phrit.diagnostics.SurfaceDiagnostic` of RefNet against the template."""
@@ -200,61 +237,6 @@ class HandModelTask(L.LightningModule):
             return
         diag = self._canonical_diagnostic()
         self.log_dict({f"val/{k}": v for k, v in diag.scalars().items()})
-        if self._val_layer is None:
-            return
-        layer = self._val_layer
-        v = layer.canonical_vertices.cpu().numpy()
-        f = layer.canonical_faces.cpu().numpy()
-        self._log_mesh("val/canonical_mesh", v, f)
-        self._log_render("val/canonical_render", [(v, f, "canonical")])
-
-    # -- logging helpers ---------------------------------------------------------------------
-    def _tensorboard(self):
-        for logger in self.loggers:
-            exp = getattr(logger, "experiment", None)
-            if exp is not None and hasattr(exp, "add_mesh"):
-                return exp
-        return None
-
-    def _log_mesh(self, tag: str, v: np.ndarray, f: np.ndarray) -> None:
-        tb = self._tensorboard()
-        if tb is None:
-            return
-        dv, df = cluster_decimate(v, f, self.hparams.validation["max_logged_faces"])
-        tb.add_mesh(tag, vertices=torch.as_tensor(dv[None], dtype=torch.float32),
-                    faces=torch.as_tensor(df[None].astype(np.int32)),
-                    global_step=self.global_step)  # fmt: skip
-
-    def _log_render(self, tag: str, meshes: list[tuple]) -> None:
-        from phrit.render import draw_mesh, plt
-
-        if self.trainer.sanity_checking:
-            return
-        fig, axes = plt.subplots(1, len(meshes), figsize=(2.6 * len(meshes), 2.6), squeeze=False)
-        for ax, (v, f, title) in zip(axes[0], meshes, strict=True):
-            dv, df = cluster_decimate(v, f, 40_000)
-            draw_mesh(ax, dv, df, view_dir=(0.0, 0.0, 1.0), title=title)
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=100)
-        plt.close(fig)
-        png = buf.getvalue()
-        if self.trainer.log_dir is not None:
-            out = Path(self.trainer.log_dir) / "renders"
-            out.mkdir(parents=True, exist_ok=True)
-            name = tag.replace("/", "_")
-            write_bytes(out / f"{name}_step{self.global_step:06d}.png", png)
-        tb = self._tensorboard()
-        if tb is not None:
-            from PIL import Image
-
-            img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
-            tb.add_image(tag, img, global_step=self.global_step, dataformats="HWC")
-
-    def _log_hand(self, tag: str, v: np.ndarray, f: np.ndarray, scan) -> None:
-        if self.trainer.sanity_checking:
-            return
-        self._log_mesh(tag, v, f)
-        self._log_render(tag + "_render", [(v, f, "PHRIT"), (scan.vertices, scan.faces, "scan")])
 
     # -- test --------------------------------------------------------------------------------
     def on_test_epoch_start(self) -> None:
@@ -264,10 +246,11 @@ class HandModelTask(L.LightningModule):
         self._test_rows = []
 
     def test_step(self, batch, batch_idx, dataloader_idx: int = 0):
-        dm = self.trainer.datamodule
-        split = dm.test_splits[dataloader_idx]
-        dataset = dm.test_sets[split]
         e = self.hparams.evaluation
+        splits = set(batch["split"])
+        if len(splits) != 1:
+            raise ValueError(f"test batch {batch_idx}: scans of several splits {sorted(splits)}")
+        split = splits.pop()
         if split == "train":
             gamma = self.network.shape_codes(batch["identity"]).detach()
         else:
@@ -278,16 +261,16 @@ class HandModelTask(L.LightningModule):
         with torch.no_grad():
             verts = self._test_layer(batch["keypoints"], gamma).vertices.cpu().numpy()
         faces = self._test_layer.faces().cpu().numpy()
-        lbs_faces = np.asarray(dataset.model.f)
+        lbs_faces = self.network.template_faces.cpu().numpy()
+        registrations = batch["registration"].cpu().numpy()
         for b in range(verts.shape[0]):
-            i = int(batch["index"][b])
-            scan = dataset.scans[i]
-            row = {"split": split, "scan": dataset.records[i].scan_path.name}
+            scan_v, scan_f = batch["scan_vertices"][b], batch["scan_faces"][b]
+            row = {"split": split, "scan": batch["scan_name"][b]}
             for method, (v, f) in {
                 "phrit": (verts[b], faces),
-                "lbs": (dataset.registrations[i], lbs_faces),
+                "lbs": (registrations[b], lbs_faces),
             }.items():
-                m = pointcloud_metrics(v, f, scan.vertices, scan.faces)
+                m = pointcloud_metrics(v, f, scan_v, scan_f)
                 row.update({f"{method}/{k}": float(m[k]) for k in METRIC_KEYS})
                 for k in METRIC_KEYS:
                     self.log(f"test/{split}/{method}/{k}", m[k], batch_size=1,
@@ -337,16 +320,15 @@ def summarise_rows(rows: list[dict]) -> dict:
 
 def metrics_table(summary: dict) -> str:
     """Markdown: one row per (split, method), the paper's V2V / V2S columns in mm."""
-    head = ("| split | method | V2V recon→scan | V2S recon→scan | V2V scan→recon | "
-            "V2S scan→recon |\n|---|---|---|---|---|---|\n")  # fmt: skip
     names = {"phrit": "PHRIT", "lbs": "LBS (fitted MANO-format model)"}
-    lines = []
+    rows = []
     for split, block in summary.items():
         for method in ("phrit", "lbs"):
             m = block[method]
-            lines.append(
-                f"| {split} ({block['num_scans']} scans) | {names[method]} | "
-                f"{m['v2v_recon_to_scan_mm']:.3f} | {m['v2s_recon_to_scan_mm']:.3f} | "
-                f"{m['v2v_scan_to_recon_mm']:.3f} | {m['v2s_scan_to_recon_mm']:.3f} |"
-            )
-    return head + "\n".join(lines) + "\n"
+            rows.append([f"{split} ({block['num_scans']} scans)", names[method],
+                         *(f"{m[k]:.3f}" for k in ("v2v_recon_to_scan_mm", "v2s_recon_to_scan_mm",
+                                                   "v2v_scan_to_recon_mm",
+                                                   "v2s_scan_to_recon_mm"))])  # fmt: skip
+    head = ["split", "method", "V2V recon→scan", "V2S recon→scan", "V2V scan→recon",
+            "V2S scan→recon"]  # fmt: skip
+    return markdown_table(head, rows)

@@ -40,6 +40,7 @@ from phrit.atomic import write_json, write_text
 from phrit.conventions import MM_PER_M
 from phrit.metrics import closest_points_on_mesh, skeleton_recon_metrics
 from phrit.render import contact_sheet
+from phrit.reporting import markdown_table
 
 log = logging.getLogger(__name__)
 
@@ -79,22 +80,22 @@ def summarise(rows: list[dict], order: list[str]) -> list[dict]:
 
 def table_markdown(summary: list[dict], title: str) -> str:
     """The Markdown table of :func:`summarise`'s output, and the paper's for reference."""
-    lines = [f"### {title}", "",
-             "| method | driven by | IoU ↑ | Chamfer-L1 (mm) ↓ | normal consistency ↑ | "
-             "time / hand (s) | × PHRIT | meshed | mesh |",
-             "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    head = ["method", "driven by", "IoU ↑", "Chamfer-L1 (mm) ↓", "normal consistency ↑",
+            "time / hand (s)", "× PHRIT", "meshed", "mesh"]  # fmt: skip
+    rows = []
     for e in summary:
         ratio = f"{e['ratio_to_phrit']:.1f}" if e["ratio_to_phrit"] is not None else "–"
         size = "–" if np.isnan(e["vertices"]) else f"{e['vertices']:.0f}"
-        lines.append(
-            f"| {e['label']} | {e['inputs']} | {e['iou']:.3f} | {e['chamfer_l1_mm']:.3f} | "
-            f"{e['normal_consistency']:.3f} | {e['seconds']:.3f} | {ratio} | "
-            f"{e['hands'] - e['failed']}/{e['hands']} | {e['mesh']}; {size} vertices |"
-        )
-    lines += ["", "Paper (real YT3D, for reference): "
-              + "; ".join(f"{k} {a:.3f} / {b:.3f} / {c:.3f}" for k, (a, b, c) in PAPER_YT3D.items())
-              + " (IoU / Chamfer-L1 mm / NC)."]  # fmt: skip
-    return "\n".join(lines) + "\n"
+        rows.append([e["label"], e["inputs"], f"{e['iou']:.3f}", f"{e['chamfer_l1_mm']:.3f}",
+                     f"{e['normal_consistency']:.3f}", f"{e['seconds']:.3f}", ratio,
+                     f"{e['hands'] - e['failed']}/{e['hands']}",
+                     f"{e['mesh']}; {size} vertices"])  # fmt: skip
+    paper = "; ".join(f"{k} {a:.3f} / {b:.3f} / {c:.3f}" for k, (a, b, c) in PAPER_YT3D.items())
+    return (
+        f"### {title}\n\n"
+        + markdown_table(head, rows)
+        + f"\nPaper (real YT3D, for reference): {paper} (IoU / Chamfer-L1 mm / NC).\n"
+    )
 
 
 def _palm_normal(keypoints: np.ndarray) -> np.ndarray:
@@ -144,7 +145,8 @@ class SkeletonReconTask(L.LightningModule):
 
     def on_test_epoch_start(self) -> None:
         self.rows, self._figure_hands, self._warm = [], {}, set()
-        self._wanted = self._figure_indices(len(self.trainer.datamodule.test_set))
+        # the test loader has one annotation per batch: its length is the number of hands
+        self._wanted = self._figure_indices(int(self.trainer.num_test_batches[0]))
 
     def test_step(self, sample, batch_idx):
         m = self.hparams.metrics

@@ -1,0 +1,90 @@
+"""The PHRIT task built from config: Lightning's load_from_checkpoint on a trained checkpoint is
+the one way a PHRIT checkpoint loads (HandModel.from_checkpoint goes through it)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import lightning as L
+import pytest
+import torch
+from hydra.utils import instantiate
+
+from phrit.model import HandModel
+from phrit.tasks.hand_model import HandModelTask
+from tests.conftest import compose_train
+
+
+@pytest.fixture(scope="module")
+def last_ckpt(trained_run) -> Path:
+    return Path(trained_run["log_dir"]) / "checkpoints" / "last.ckpt"
+
+
+def test_load_from_checkpoint_restores_the_trained_task(last_ckpt, trained_run, tiny_world,
+                                                       tmp_path):  # fmt: skip
+    task = HandModelTask.load_from_checkpoint(last_ckpt, map_location="cpu", weights_only=True)
+    saved = torch.load(last_ckpt, weights_only=True)["state_dict"]
+    state = task.state_dict()
+    assert state.keys() == saved.keys()
+    assert all(torch.equal(state[k], saved[k]) for k in saved)
+    assert task.hparams["num_identities"] == 2
+    # the loaded task scores the training scans as the run's own test did (same weights, own γ)
+    cfg = compose_train(tiny_world, tmp_path, ["data.test_splits=[train]"])
+    trainer = L.Trainer(accelerator="cpu", logger=False, enable_progress_bar=False,
+                        default_root_dir=str(tmp_path), inference_mode=False)  # fmt: skip
+    trainer.test(task, datamodule=instantiate(cfg.data))
+    run = json.loads((Path(trained_run["log_dir"]) / "test_metrics.json").read_text())
+    got, want = task.test_summary["train"], run["summary"]["train"]
+    assert got["num_scans"] == want["num_scans"]
+    for method in ("phrit", "lbs"):
+        assert got[method] == pytest.approx(want[method], rel=1e-9), method
+
+
+def test_hand_model_from_checkpoint_is_the_tasks_network(last_ckpt):
+    task = HandModelTask.load_from_checkpoint(last_ckpt, map_location="cpu", weights_only=True)
+    layer = HandModel.from_checkpoint(last_ckpt, resolution=24, cache=False)
+    want = task.network.state_dict()
+    got = layer.network.state_dict()
+    assert got.keys() == want.keys() and all(torch.equal(got[k], want[k]) for k in want)
+
+
+def test_a_moved_template_is_named_and_can_be_given(last_ckpt, tiny_world, tmp_path):
+    ckpt = torch.load(last_ckpt, weights_only=True)
+    ckpt["hyper_parameters"]["template"] = str(tmp_path / "gone" / "MANO_RIGHT.pkl")
+    moved = tmp_path / "moved.ckpt"
+    torch.save(ckpt, moved)
+    with pytest.raises(FileNotFoundError, match=r"moved.ckpt: .*gone/MANO_RIGHT.pkl"):
+        HandModel.from_checkpoint(moved, resolution=24, cache=False)
+    layer = HandModel.from_checkpoint(moved, resolution=24, cache=False,
+                                      template=tiny_world / "mano" / "MANO_RIGHT.pkl")  # fmt: skip
+    got = layer.network.state_dict()
+    assert all(torch.equal(v, ckpt["state_dict"][f"network.{k}"]) for k, v in got.items())
+
+
+def test_a_checkpoint_from_before_is_refused_with_the_remedy(last_ckpt, tiny_world, tmp_path):
+    ckpt = torch.load(last_ckpt, weights_only=True)
+    for key in ("template", "num_identities", "normal_term"):
+        del ckpt["hyper_parameters"][key]
+    old = tmp_path / "old.ckpt"
+    torch.save(ckpt, old)
+    with pytest.raises(ValueError, match=r"old.ckpt: a checkpoint from before .* retrain it"):
+        HandModel.from_checkpoint(old, resolution=24, cache=False)
+    # ... and loads with what it lacks given (normal_term has a default)
+    task = HandModelTask.load_from_checkpoint(
+        old, weights_only=True, template=str(tiny_world / "mano" / "MANO_RIGHT.pkl"),
+        num_identities=2)  # fmt: skip
+    assert torch.equal(task.network.shape_codes.embedding.weight,
+                       ckpt["state_dict"]["network.shape_codes.embedding.weight"])  # fmt: skip
+
+
+def test_bad_task_arguments_are_named(tiny_world, tmp_path):
+    cfg = compose_train(tiny_world, tmp_path).task
+    from phrit.train import build_task
+
+    with pytest.raises(ValueError, match="num_identities: expected a positive int"):
+        build_task(cfg)  # null and no datamodule to fill it in
+    cfg.template = str(tmp_path / "nope.pkl")
+    cfg.num_identities = 2
+    with pytest.raises(FileNotFoundError, match="nope.pkl: no such MANO-format model file"):
+        build_task(cfg)
