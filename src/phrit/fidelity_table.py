@@ -3,8 +3,8 @@
 Reads every ``<job>/metrics.json`` under the folder (written by :func:`phrit.train.train`: the
 final callback metrics, i.e. the last validation's) and writes ``fidelity.md`` there: one row per
 experiment (the run's ``tag``, ``conf/fidelity/*.yaml``, in the sweep's order) with the
-validation scans' V2S in both directions and the canonical surface against the template (signed offset, + = inside; volume
-ratio), and the test scans' V2S where the run was tested.
+validation scans' V2S in both directions and the canonical surface against the template (signed
+offset, + = inside; volume ratio), and the test scans' V2S where the run was tested.
 """
 
 from __future__ import annotations
