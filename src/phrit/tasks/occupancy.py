@@ -3,9 +3,10 @@
 The network and the loss are :mod:`phrit.baselines.occupancy`; the data
 :class:`phrit.data.occupancy.OccupancyDataModule`. Logged: ``train/{occupancy,part,loss}``,
 ``val/{occupancy,part,loss}`` and ``val/iou_points`` (IoU of the max-blended prediction
-against the labels over the validation scans' fixed points), and the learning rate. The
-trained network loads with :meth:`PartOccupancyNetwork.from_checkpoint`; the skeleton-driven
-benchmark (:mod:`phrit.tasks.skeleton_recon`) turns it into meshes.
+against the labels over the validation scans' fixed points), and the learning rate. A
+checkpoint loads with Lightning's ``OccupancyTask.load_from_checkpoint`` (the network is built
+from the hyper-parameters alone); :meth:`PartOccupancyNetwork.from_checkpoint` goes through it,
+and the skeleton-driven benchmark (:mod:`phrit.tasks.skeleton_recon`) turns it into meshes.
 """
 
 from __future__ import annotations
