@@ -53,7 +53,6 @@ def train(cfg: DictConfig) -> dict:
     """Fit (and test) per ``cfg``; returns ``{"metrics": {...}, "log_dir": str}``."""
     L.seed_everything(cfg.seed, workers=True)
     datamodule = instantiate(cfg.data)
-    task = build_task(cfg.task, datamodule)
     loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values() if c is not None]
     callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
     from phrit.callbacks import AtomicCheckpointIO
@@ -64,6 +63,10 @@ def train(cfg: DictConfig) -> dict:
     with run_dir_lock(trainer.log_dir) if writes else contextlib.nullcontext():
         if writes:
             write_text(Path(trainer.log_dir) / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
+        # built once the run holds its folder (the task reads the template and the data's
+        # subjects); nothing before it draws from the global RNG, which the network's
+        # initialisation does
+        task = build_task(cfg.task, datamodule)
         trainer.fit(task, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
         metrics = {k: _metric_value(v) for k, v in trainer.callback_metrics.items()}
         if cfg.get("test"):
