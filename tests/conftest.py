@@ -26,6 +26,14 @@ TINY_WORLD = [
     "world.yt3d.frames=2",
     "world.freihand.training=2",
     "world.freihand.evaluation=1",
+    "world.freihand.image_size=96",
+    "world.images.freihand.versions=[gs,sample]",
+    "world.images.dhm.train_poses=2",
+    "world.images.dhm.test_poses=1",
+    "world.images.dhm.frames_per_pose=1",
+    "world.images.dhm.cameras=2",
+    "world.images.dhm.width=96",
+    "world.images.dhm.height=72",
 ]
 
 
