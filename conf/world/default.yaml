@@ -38,3 +38,24 @@ freihand:                     # FreiHAND-layout annotations (no images yet)
   evaluation: 8
   image_size: 224
   focal: 480.0
+images:                       # rendered image sets (phrit.world.images)
+  enabled: true
+  renderer: auto              # gl (moderngl, EGL) | ray (trimesh + embreex) | auto
+  samples: 4                  # GL multisampling (ray caster: rays per pixel side)
+  freihand:                   # images of world.freihand's samples, at freihand.image_size
+    versions: [gs, hom, sample, auto]   # training images per sample, FreiHAND's versions
+    fill: [0.55, 0.85]        # the hand's bounding box / crop side
+    shift: 0.06               # crop-centre offset, fraction of the crop
+    jpeg_quality: [55, 95]
+  dhm:                        # one identity, a dome of fixed cameras, split by pose
+    enabled: true
+    train_poses: 10
+    test_poses: 4
+    frames_per_pose: 2
+    cameras: 6
+    width: 192
+    height: 144
+    distance: 0.6
+    scan_stride: 3            # every 3rd true-surface vertex as the 3D reconstruction
+    effects: 0.2
+    jpeg_quality: [85, 95]

@@ -21,3 +21,13 @@ yt3d:
 freihand:
   training: 2000
   evaluation: 400
+images:
+  dhm:
+    train_poses: 120
+    test_poses: 30
+    frames_per_pose: 4
+    cameras: 16
+    width: 512
+    height: 334
+    distance: 0.8
+    scan_stride: 1

@@ -16,6 +16,7 @@ Layout (the DeepHandMesh release: ``hand_model.zip``, ``keypoints.zip``, ``KRT_5
     root/annotations/keypoints/subject_S/keypoints%04d.pts   'idx x y z score num_views', mm
     root/annotations/3D_scans_decimated/subject_S/%06d.ply   scans, world frame, mm
     root/images/subject_S/{train,test}/SEQ/camCAM/image%04d.jpg
+    root/depthmaps/subject_S/{train,test}/SEQ/camCAM/depth%04d.png   (ours, see below)
 
 **Units.** DHM's own loader reads ``hand.obj`` in cm and multiplies by 10 (mm); the pose
 matrices, keypoints and camera translations are mm (the code compares them to the mm mesh
@@ -32,6 +33,10 @@ Conventions and choices:
   a 22nd joint ``b_r_thumb0`` with no keypoint.
 * ``KRT`` extrinsics map world to camera: ``x_cam = R x_world + t`` (DHM's ``campos`` is
   ``-R^T t``); ``K`` is in pixels of the 512-pixel images of ``KRT_512``.
+* Depth maps are not part of the public release (DHM renders its depth supervision from the
+  scans during training); the open hand world writes them beside the images as 16-bit
+  grey PNGs in units of 0.1 mm (:data:`DEPTH_UNITS_PER_M`), 0 = no surface
+  (:func:`read_dhm_depth` / :func:`write_dhm_depth`).
 * Checks: skeleton ids cover 0..J-1 once, one root, no cycles; skinning rows cover every
   vertex, non-negative, summing to 1 (``sum_tol``); every joint has exactly one pose, last row
   (0, 0, 0, 1); ``global_pose @ global_pose_inv = I`` and (``check_kinematics``)
@@ -53,17 +58,20 @@ from phrit.formats.ply import PlyMesh, read_ply, write_ply
 
 __all__ = [
     "CM_PER_M",
+    "DEPTH_UNITS_PER_M",
     "DHM_PTS_JOINT_NAMES",
     "DHM_PTS_TO_OPENPOSE",
     "DHMCameras",
     "DHMHandModel",
     "DHMKeypoints",
     "DHMSkeleton",
+    "dhm_depth_path",
     "dhm_image_path",
     "dhm_keypoints_path",
     "dhm_krt_path",
     "dhm_scan_path",
     "list_dhm_keypoint_frames",
+    "read_dhm_depth",
     "read_dhm_hand_model",
     "read_dhm_keypoints",
     "read_dhm_obj",
@@ -72,6 +80,7 @@ __all__ = [
     "read_dhm_skeleton",
     "read_dhm_skinning_weights",
     "read_krt",
+    "write_dhm_depth",
     "write_dhm_hand_model",
     "write_dhm_keypoints",
     "write_dhm_obj",
@@ -83,6 +92,8 @@ __all__ = [
 ]
 
 CM_PER_M = 100.0
+#: Depth-map units per metre (0.1 mm; a 16-bit map reaches 6.55 m).
+DEPTH_UNITS_PER_M = 10_000.0
 _FINGERS = ("thumb", "index", "middle", "ring", "pinky")
 #: Names of the right-hand joints 0..20 of a ``.pts`` file (21..41: the same with ``b_l_``).
 DHM_PTS_JOINT_NAMES = tuple(f"b_r_{f}{s}" for f in _FINGERS for s in ("_null", "3", "2", "1")) + (
@@ -118,6 +129,47 @@ def dhm_image_path(
         Path(root) / "images" / f"subject_{subject}" / split / sequence / f"cam{camera}"
         / f"image{frame:04d}.jpg"
     )  # fmt: skip
+
+
+def dhm_depth_path(
+    root: str | os.PathLike, subject: int, split: str, sequence: str, camera: str, frame: int
+) -> Path:
+    """The depth map beside :func:`dhm_image_path`'s image (``depthmaps/`` for ``images/``)."""
+    img = dhm_image_path(root, subject, split, sequence, camera, frame)
+    rel = img.relative_to(Path(root) / "images")
+    return Path(root) / "depthmaps" / rel.parent / f"depth{frame:04d}.png"
+
+
+def write_dhm_depth(path: str | os.PathLike, depth: np.ndarray) -> Path:
+    """Write an (H, W) depth map in metres (0 = no surface) as a 16-bit PNG, atomically."""
+    from PIL import Image
+
+    where = f"write_dhm_depth({path})"
+    d = as_array(depth, f"{where}: depth", (None, None))
+    if (d < 0).any():
+        raise ValueError(f"{where}: negative depth")
+    units = np.round(d * DEPTH_UNITS_PER_M)
+    if units.max(initial=0) > np.iinfo(np.uint16).max:
+        raise ValueError(f"{where}: depth beyond {np.iinfo(np.uint16).max / DEPTH_UNITS_PER_M} m")
+    with atomic_open(path, "wb") as fh:
+        Image.fromarray(units.astype(np.uint16)).save(fh, format="PNG")
+    return Path(path)
+
+
+def read_dhm_depth(path: str | os.PathLike) -> np.ndarray:
+    """Read a depth map written by :func:`write_dhm_depth`: (H, W) float64 metres, 0 = none."""
+    from PIL import Image, UnidentifiedImageError
+
+    p = require_file(path, "DHM depth map")
+    try:
+        with Image.open(p) as im:
+            mode = im.mode
+            arr = np.asarray(im)
+    except (UnidentifiedImageError, OSError) as err:
+        raise ValueError(f"{p}: not a readable image ({err})") from None
+    if arr.ndim != 2 or mode not in ("I;16", "I;16B", "I"):
+        raise ValueError(f"{p}: expected a 16-bit single-channel PNG, got mode {mode!r}")
+    return arr.astype(np.float64) / DEPTH_UNITS_PER_M
 
 
 def list_dhm_keypoint_frames(root: str | os.PathLike, subject: int) -> list[int]:

@@ -12,7 +12,9 @@ Layout of ``world.out_dir`` (``data/world`` by default)::
     truth/{train,test}_keypoints.json           their true skeletons (21 x 3, metres)
     yt3d/{train,test}.json                      skeleton sequences in the YT3D json layout
     yt3d/truth/{train,test}/<id>.ply, ..._keypoints.json   true meshes and skeletons per annotation
-    freihand/{training,evaluation}_*.json       FreiHAND-layout annotations (no images yet)
+    freihand/{training,evaluation}_*.json       FreiHAND-layout annotations, and with
+    freihand/{training,evaluation}/rgb/, mask/  world.images its images (phrit.world.images)
+    dhm/annotations/, images/, depthmaps/       DeepHandMesh-layout image set (idem)
     contact_sheet.png                           true hands beside their fitted-LBS registrations
 
 The world is written into a temporary sibling folder of its own (``.<name>.build-XXXXXXXX``,
@@ -168,12 +170,19 @@ def export_world(world: World, cfg: DictConfig, out: Path) -> dict:
             scale=np.array([np.linalg.norm(s.keypoints[10] - s.keypoints[9]) for s in samples]),
         )
 
+    images = {}
+    if cfg.get("images") is not None and cfg.images.enabled:  # rewrites freihand/ with images
+        from phrit.world.images import write_image_sets
+
+        images = write_image_sets(world, cfg, out)
+
     stats = {
         "template": {"vertices": len(world.template.vertices), "faces": len(world.template.faces)},
         "true_hand": {"vertices": len(world.true_model.rest_vertices), "faces": len(faces)},
         "scans": {"train": len(world.train), "test": len(world.test)},
         "yt3d_frames": {k: sum(len(f) for f in v) for k, v in world.sequences.items()},
         "freihand": {k: len(v) for k, v in world.freihand.items()},
+        "images": images,
         "fit_error": {
             split: fit_errors_mm(samples, world.model.f, faces)
             for split, samples in (("train", world.train), ("test", world.test))

@@ -1,0 +1,299 @@
+"""Image sets of the open hand world: FreiHAND- and DeepHandMesh-layout photographs of the true
+hands, written by ``make data`` (``world.images``; :func:`write_image_sets`).
+
+Rendering: :mod:`phrit.imaging` (skin albedo per identity, forearm, 1-3 lights, backgrounds,
+occluders, camera effects, JPEG). Every image is drawn from its own seed
+(``world.seed``, set, split, sample, version), so an image does not change when a count does.
+
+**FreiHAND layout** (``freihand/``, read by :func:`phrit.formats.freihand.read_freihand`
+unchanged): the world's FreiHAND samples (``world.freihand``: true hands posed in the camera
+frame, with MANO-format registrations) rendered at ``world.freihand.image_size``. Each sample
+gets its own intrinsics, as in FreiHAND, chosen so that the hand's projected bounding box fills
+``images.freihand.fill`` of the crop with a random offset of up to ``images.freihand.shift``
+of it: the annotation files are written again with these K (xyz, verts and mano unchanged).
+Training samples come in FreiHAND's versions (``images.freihand.versions``; image
+``i + N k`` is version k of sample i), which here differ in the scene, not just in the
+post-processing: ``gs`` a green screen, ``hom`` a plain or cluttered backdrop, ``sample`` a
+photograph with occluders, ``auto`` a photograph or clutter with occluders and strong camera
+effects; lights and skin speckle are drawn per image. ``training/mask/%08d.jpg``: the ``gs``
+image's hand mask (the hand, not the forearm; 255 = hand). The evaluation split has one
+version, photographs / clutter / plain backdrops with occluders.
+
+**DHM layout** (``dhm/``, :mod:`phrit.formats.dhm`): one identity (drawn from
+``world.identity``'s ranges with a stream of its own), ``images.dhm.train_poses`` +
+``test_poses`` key poses, each a sequence ``NN_pose`` of ``frames_per_pose`` frames (the key
+pose, then small jitters of it): the split is by pose. ``images.dhm.cameras`` fixed cameras on
+a dome (Fibonacci points over the upper 80 % of a sphere of radius ``distance`` around the
+hand, looking at it), one studio lighting fixed in the world and a dark backdrop, as in a
+capture dome. Per frame: ``annotations/keypoints/subject_1/keypointsFFFF.pts`` (the 21 right
+keypoints, world frame, mm), ``annotations/3D_scans_decimated/subject_1/FFFFFF.ply`` (every
+``scan_stride``-th vertex of the true surface: the "3D reconstruction"), and per camera
+``images/subject_1/{train,test}/NN_pose/camCAM/imageFFFF.jpg`` with its depth map
+``depthmaps/...`` (:func:`phrit.formats.dhm.write_dhm_depth`). ``annotations/KRT_512`` holds
+the cameras; its K is in pixels of the images written (``width`` x ``height``), not of
+DeepHandMesh's 512-pixel images. DHM's hand model files are not written (the image heads do
+not read them).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+from omegaconf import DictConfig
+
+from phrit.conventions import NUM_KEYPOINTS
+from phrit.formats.dhm import (
+    DHM_PTS_TO_OPENPOSE,
+    DHMCameras,
+    dhm_depth_path,
+    dhm_image_path,
+    dhm_keypoints_path,
+    dhm_krt_path,
+    dhm_scan_path,
+    write_dhm_depth,
+    write_dhm_keypoints,
+    write_dhm_scan,
+    write_krt,
+)
+from phrit.formats.freihand import freihand_image_path, write_freihand, write_jpeg
+from phrit.imaging.appearance import (
+    SkinMaps,
+    kelvin_to_rgb,
+    sample_skin_tone,
+    skin_colors,
+    skin_maps,
+)
+from phrit.imaging.backgrounds import Backgrounds
+from phrit.imaging.renderer import Camera, Light, Lighting, make_renderer
+from phrit.imaging.scene import ImageStyle, render_hand_image
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "DHM_SUBJECT",
+    "FREIHAND_STYLES",
+    "crop_intrinsics",
+    "dome_cameras",
+    "write_dhm_images",
+    "write_freihand_images",
+    "write_image_sets",
+]
+
+DHM_SUBJECT = 1
+_SET_IDS = {"freihand": 1, "dhm": 2}
+_SPLIT_IDS = {"training": 0, "evaluation": 1, "train": 0, "test": 1}
+
+
+def _rng(seed: int, *keys: int) -> np.random.Generator:
+    return np.random.default_rng([int(seed), *map(int, keys)])
+
+
+#: Scene of each FreiHAND version: (background kinds to draw from, occluder probability,
+#: camera-effect strength).
+FREIHAND_STYLES = {
+    "gs": (("green_screen",), 0.0, 0.3),
+    "hom": (("plain", "clutter"), 0.15, 0.6),
+    "sample": (("photo",), 0.3, 0.8),
+    "auto": (("photo", "clutter"), 0.35, 1.0),
+    "evaluation": (("photo", "clutter", "plain"), 0.25, 0.7),
+}
+
+
+def crop_intrinsics(points: np.ndarray, size: int, fill: float, shift: np.ndarray) -> np.ndarray:
+    """(3, 3) K that frames camera-frame (N, 3) ``points`` in a ``size``² crop: their
+    bounding box's longer side spans ``fill`` of it, its centre offset by ``shift`` (2,)
+    times the crop from the crop's centre."""
+    uv = points[:, :2] / points[:, 2:3]
+    lo, hi = uv.min(0), uv.max(0)
+    f = fill * size / max(float((hi - lo).max()), 1e-9)
+    c = (size - 1) / 2 + shift * size - f * (lo + hi) / 2
+    return np.array([[f, 0.0, c[0]], [0.0, f, c[1]], [0.0, 0.0, 1.0]])
+
+
+class _Painter:
+    """Renderer, backgrounds and skin maps shared by the sets of one build."""
+
+    def __init__(self, world, cfg: DictConfig):
+        self.renderer = make_renderer(str(cfg.renderer), int(cfg.samples))
+        self.backgrounds = Backgrounds()
+        self.maps: SkinMaps = skin_maps(world.true_model)
+        self.faces = world.true_model.faces
+        self.seed = int(cfg.seed)
+        self._tones: dict = {}
+
+    def colors(self, key: tuple[int, ...], rng: np.random.Generator) -> np.ndarray:
+        if key not in self._tones:
+            self._tones[key] = sample_skin_tone(_rng(self.seed, 7, *key))
+        return skin_colors(self.maps, self._tones[key], rng)
+
+
+def write_freihand_images(world, cfg: DictConfig, painter: _Painter, root: Path) -> dict:
+    """Render the FreiHAND layout under ``root`` (module docstring). Returns its counts."""
+    fc, ic = cfg.freihand, cfg.images.freihand
+    size = int(fc.image_size)
+    versions = list(ic.versions)
+    counts = {}
+    for split, samples in world.freihand.items():
+        if not samples:
+            continue
+        sid = _SPLIT_IDS[split]
+        n = len(samples)
+        Ks, names = [], (versions if split == "training" else ["gs"])
+        for i, s in enumerate(samples):
+            rng = _rng(painter.seed, _SET_IDS["freihand"], sid, i, 99)
+            K = crop_intrinsics(
+                np.concatenate([s.vertices, s.keypoints]), size,
+                float(rng.uniform(*ic.fill)), rng.uniform(-1, 1, 2) * float(ic.shift),
+            )  # fmt: skip
+            Ks.append(K)
+            cam = Camera(K, size, size)
+            for k, version in enumerate(names):
+                style_key = version if split == "training" else "evaluation"
+                kinds, occ, fx = FREIHAND_STYLES[style_key]
+                rng = _rng(painter.seed, _SET_IDS["freihand"], sid, i, k)
+                style = ImageStyle(str(kinds[int(rng.integers(len(kinds)))]), occ, fx,
+                                   jpeg_quality=tuple(ic.jpeg_quality))  # fmt: skip
+                colors = painter.colors((sid, s.subject), rng)
+                img = render_hand_image(
+                    painter.renderer, painter.backgrounds, s.vertices, painter.faces, colors,
+                    s.keypoints, cam, style, rng,
+                )  # fmt: skip
+                write_jpeg(
+                    freihand_image_path(root, split, i, n, version), img.rgb, img.jpeg_quality
+                )
+                if split == "training" and k == 0:
+                    m = np.repeat((img.mask * 255).astype(np.uint8)[..., None], 3, 2)
+                    write_jpeg(root / "training" / "mask" / f"{i:08d}.jpg", m, 95)
+        reg = [s.registration for s in samples]
+        write_freihand(
+            root, split, K=np.stack(Ks), xyz=np.stack([s.keypoints for s in samples]),
+            verts=np.stack([r["v"] for r in reg]),
+            mano=np.stack([np.concatenate([r["pose"], r["betas"], r["trans"]]) for r in reg]),
+            scale=np.array([np.linalg.norm(s.keypoints[10] - s.keypoints[9]) for s in samples]),
+        )  # fmt: skip
+        counts[split] = {"samples": n, "images": n * len(names)}
+    return counts
+
+
+def dome_cameras(
+    count: int, distance: float, width: int, height: int, focal: float, names: list[str]
+) -> DHMCameras:
+    """``count`` cameras at Fibonacci points of a sphere of radius ``distance`` between
+    heights ``y = -0.95`` and ``+0.6`` (times ``distance``; -y is the dome's top), looking at
+    the origin with image rows along +y; K has ``focal`` and the centre of the image."""
+    i = np.arange(count) + 0.5
+    y = -0.95 + 1.55 * i / count
+    phi = np.pi * (3.0 - np.sqrt(5.0)) * i
+    r = np.sqrt(1 - y**2)
+    centres = distance * np.stack([r * np.cos(phi), y, r * np.sin(phi)], 1)
+    Rs, ts = [], []
+    for c in centres:
+        z = -c / np.linalg.norm(c)  # forward, towards the hand
+        up = np.array([0.0, -1.0, 0.0]) if abs(z[1]) < 0.95 else np.array([0.0, 0.0, 1.0])
+        x = np.cross(z, up)
+        x /= np.linalg.norm(x)
+        y_ = np.cross(z, x)
+        R = np.stack([x, y_, z])
+        Rs.append(R)
+        ts.append(-R @ c)
+    K = np.array([[focal, 0, (width - 1) / 2], [0, focal, (height - 1) / 2], [0, 0, 1.0]])
+    return DHMCameras(list(names), np.repeat(K[None], count, 0), np.zeros((count, 5)),
+                      np.stack(Rs), np.stack(ts))  # fmt: skip
+
+
+def _identity_ranges(cfg):
+    from phrit.world.true_hand import IdentityRanges
+
+    return IdentityRanges(**{k: tuple(v) if not isinstance(v, float) else v
+                             for k, v in cfg.identity.items()})  # fmt: skip
+
+
+def write_dhm_images(world, cfg: DictConfig, painter: _Painter, root: Path) -> dict:
+    """Render the DHM layout under ``root`` (module docstring). Returns its counts."""
+    from phrit.world.poses import random_global_rotations, sample_local_poses
+    from phrit.world.true_hand import sample_identities
+
+    dc = cfg.images.dhm
+    rng = _rng(painter.seed, _SET_IDS["dhm"], 0)
+    identity = sample_identities(1, rng, _identity_ranges(cfg))[0]
+    tm = world.true_model
+    rest_v, rest_k = tm.shape(identity)
+    n_train, n_test = int(dc.train_poses), int(dc.test_poses)
+    keys = sample_local_poses(n_train + n_test, rng)
+    w, h = int(dc.width), int(dc.height)
+    focal = 0.8 * min(w, h) * float(dc.distance) / 0.22
+    names = [f"{400002 + 2 * c:06d}" for c in range(int(dc.cameras))]
+    cams = dome_cameras(int(dc.cameras), float(dc.distance), w, h, focal, names)
+    write_krt(dhm_krt_path(root), cams)
+    # the studio: three lights fixed in the world, 5,500 K, a dark backdrop
+    studio = [(np.array([0.3, -1.0, 0.2]), 0.55), (np.array([-0.8, -0.2, 0.6]), 0.35),
+              (np.array([0.6, 0.3, -0.8]), 0.3)]  # fmt: skip
+    white = kelvin_to_rgb(5500.0) ** 2.2
+    tone = sample_skin_tone(_rng(painter.seed, _SET_IDS["dhm"], 1))
+    style = ImageStyle("plain", 0.0, float(dc.effects), jpeg_quality=tuple(dc.jpeg_quality))
+    frame = 0
+    counts = {"train": 0, "test": 0}
+    for p, key in enumerate(keys):
+        split = "train" if p < n_train else "test"
+        seq = f"{p:02d}_pose"
+        go = random_global_rotations(1, rng, True)[0]
+        for j in range(int(dc.frames_per_pose)):
+            lp = key if j == 0 else key + rng.normal(0, 0.05, key.shape) * (key != 0)
+            v, k, _ = tm.pose(rest_v, rest_k, lp, go + rng.normal(0, 0.05, 3) * (j > 0),
+                              np.zeros(3))  # fmt: skip
+            centre = v.mean(0)
+            v, k = v - centre, k - centre
+            pts = np.zeros((NUM_KEYPOINTS, 3))
+            pts[DHM_PTS_TO_OPENPOSE] = k
+            write_dhm_keypoints(dhm_keypoints_path(root, DHM_SUBJECT, frame), pts)
+            write_dhm_scan(dhm_scan_path(root, DHM_SUBJECT, frame), v[:: int(dc.scan_stride)])
+            for c, name in enumerate(names):
+                irng = _rng(painter.seed, _SET_IDS["dhm"], 2, frame, c)
+                cam = Camera(cams.K[c], w, h, cams.R[c], cams.t[c])
+                lights = tuple(
+                    Light(tuple(cams.R[c] @ (d / np.linalg.norm(d))), tuple(white * s))
+                    for d, s in studio
+                )
+                lighting = Lighting((0.12, 0.12, 0.12), lights, specular=0.12, shininess=25.0,
+                                    wrap=0.35)  # fmt: skip
+                bg = np.full((h, w, 3), 0.04) + irng.normal(0, 0.01, (h, w, 3))
+                img = render_hand_image(painter.renderer, painter.backgrounds, v, painter.faces,
+                                        skin_colors(painter.maps, tone, irng), k, cam, style,
+                                        irng, lighting=lighting, background=bg)  # fmt: skip
+                write_jpeg(dhm_image_path(root, DHM_SUBJECT, split, seq, name, frame), img.rgb,
+                           img.jpeg_quality)  # fmt: skip
+                write_dhm_depth(dhm_depth_path(root, DHM_SUBJECT, split, seq, name, frame),
+                                img.depth)  # fmt: skip
+                counts[split] += 1
+            frame += 1
+    return {"frames": frame, "cameras": len(names), "images": counts}
+
+
+def write_image_sets(world, cfg: DictConfig, out: Path) -> dict:
+    """Write the image sets of ``cfg.images`` under ``out`` (``freihand/``, ``dhm/``).
+
+    Returns counts and timings (seconds, and milliseconds per image) for ``world.json``.
+    """
+    ic = cfg.images
+    t0 = time.time()
+    painter = _Painter(world, DictConfig({"renderer": ic.renderer, "samples": ic.samples,
+                                          "seed": cfg.seed}))  # fmt: skip
+    stats: dict = {"renderer": painter.renderer.name}
+    t1 = time.time()
+    stats["freihand"] = write_freihand_images(world, cfg, painter, out / "freihand")
+    t2 = time.time()
+    n_fh = sum(v["images"] for v in stats["freihand"].values())
+    stats["dhm"] = write_dhm_images(world, cfg, painter, out / "dhm") if ic.dhm.enabled else {}
+    t3 = time.time()
+    n_dhm = sum(stats["dhm"].get("images", {}).values())
+    stats["seconds"] = {"setup": t1 - t0, "freihand": t2 - t1, "dhm": t3 - t2}
+    stats["ms_per_image"] = {
+        "freihand": 1000 * (t2 - t1) / max(n_fh, 1),
+        "dhm": 1000 * (t3 - t2) / max(n_dhm, 1),
+    }
+    log.info("image sets: %d FreiHAND and %d DHM images in %.0f s (%s renderer)", n_fh, n_dhm,
+             t3 - t0, painter.renderer.name)  # fmt: skip
+    return stats
