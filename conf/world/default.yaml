@@ -42,7 +42,8 @@ images:                       # rendered image sets (phrit.world.images)
   enabled: true
   renderer: auto              # gl (moderngl, EGL) | ray (trimesh + embreex) | auto
   samples: 4                  # GL multisampling (ray caster: rays per pixel side)
-  freihand:                   # images of world.freihand's samples, at freihand.image_size
+  freihand:                   # images of world.freihand's samples
+    image_size: 128           # crop side (px); each sample's K is chosen for it
     versions: [gs, hom, sample, auto]   # training images per sample, FreiHAND's versions
     fill: [0.55, 0.85]        # the hand's bounding box / crop side
     shift: 0.06               # crop-centre offset, fraction of the crop

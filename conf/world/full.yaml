@@ -22,6 +22,8 @@ freihand:
   training: 2000
   evaluation: 400
 images:
+  freihand:
+    image_size: 224
   dhm:
     train_poses: 120
     test_poses: 30

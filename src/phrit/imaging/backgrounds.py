@@ -140,28 +140,35 @@ class Backgrounds:
         return gaussian_filter(img, (sigma, sigma, 0)) if sigma > 0.3 else img
 
     def _clutter(self, rng, h, w):
-        img = self._gradient(rng, h, w, rng.uniform(0.1, 0.9, 3), rng.uniform(0.1, 0.9, 3))
-        yy, xx = np.mgrid[0:h, 0:w]
+        from PIL import Image, ImageDraw, ImageFilter
+
+        base = self._gradient(rng, h, w, rng.uniform(0.1, 0.9, 3), rng.uniform(0.1, 0.9, 3))
+        im = Image.fromarray((np.clip(base, 0, 1) * 255).astype(np.uint8))
+        draw = ImageDraw.Draw(im)
         for _ in range(int(rng.integers(6, 25))):
-            col = rng.uniform(0, 1, 3)
+            col = tuple(int(x) for x in rng.integers(0, 256, 3))
             cx, cy = rng.uniform(-0.1, 1.1) * w, rng.uniform(-0.1, 1.1) * h
             sx, sy = rng.uniform(0.03, 0.4) * w, rng.uniform(0.03, 0.4) * h
+            box = (cx - sx, cy - sy, cx + sx, cy + sy)
             kind = rng.integers(4)
-            if kind == 0:  # ellipse
-                m = ((xx - cx) / sx) ** 2 + ((yy - cy) / sy) ** 2 < 1
-            elif kind == 1:  # box
-                m = (np.abs(xx - cx) < sx) & (np.abs(yy - cy) < sy)
-            elif kind == 2:  # stripes in a box
-                ang, f = rng.uniform(0, np.pi), rng.uniform(0.05, 0.3)
-                m = (np.abs(xx - cx) < sx) & (np.abs(yy - cy) < sy)
-                m &= np.sin((np.cos(ang) * xx + np.sin(ang) * yy) * f) > 0
-            else:  # a line
+            if kind == 0:
+                draw.ellipse(box, fill=col)
+            elif kind == 1:
+                draw.rectangle(box, fill=col)
+            elif kind == 2:  # stripes
+                step = rng.uniform(3, 12)
+                x = box[0]
+                while x < box[2]:
+                    draw.rectangle((x, box[1], x + step / 2, box[3]), fill=col)
+                    x += step
+            else:
                 ang = rng.uniform(0, np.pi)
-                m = np.abs(-np.sin(ang) * (xx - cx) + np.cos(ang) * (yy - cy)) < rng.uniform(1, 4)
-            shade = 1.0 + 0.15 * ((yy - cy) / max(sy, 1)).clip(-1, 1)
-            img = np.where(m[..., None], col * shade[..., None], img)
-        sigma = rng.uniform(0.5, 3.0)
-        return gaussian_filter(img, (sigma, sigma, 0)) + rng.normal(0, 0.01, (h, w, 3))
+                dx, dy = np.cos(ang) * w, np.sin(ang) * h
+                draw.line((cx - dx, cy - dy, cx + dx, cy + dy), fill=col,
+                          width=int(rng.integers(1, 5)))  # fmt: skip
+        im = im.filter(ImageFilter.GaussianBlur(rng.uniform(0.5, 3.0)))
+        img = np.asarray(im, dtype=np.float32) / 255.0
+        return img + rng.normal(0, 0.01, (h, w, 3)).astype(np.float32)
 
 
 def composite(foreground: np.ndarray, alpha: np.ndarray, background: np.ndarray) -> np.ndarray:
@@ -199,7 +206,7 @@ def camera_effects(
     image: np.ndarray, rng: np.random.Generator, strength: float = 1.0
 ) -> np.ndarray:
     """Blur, colour jitter and noise (module docstring), scaled by ``strength`` in [0, 1]."""
-    img = image
+    img = np.asarray(image, dtype=np.float32)
     if rng.random() < 0.35 * strength:
         s = rng.uniform(0.3, 1.3)
         img = gaussian_filter(img, (s, s, 0))
@@ -210,7 +217,8 @@ def camera_effects(
     grey = img.mean(axis=2, keepdims=True)
     img = grey + sat * (img - grey)
     img = (img - 0.5) * c + 0.5
-    img = img * b * wb
-    img = np.clip(img, 0, 1) ** (1.0 + strength * rng.uniform(-0.2, 0.2))
-    img = img + rng.normal(0, strength * rng.uniform(0.0, 0.03), img.shape)
+    img = img * (b * wb).astype(np.float32)
+    img = np.clip(img, 0, 1) ** np.float32(1.0 + strength * rng.uniform(-0.2, 0.2))
+    noise = rng.standard_normal(img.shape, dtype=np.float32)
+    img = img + np.float32(strength * rng.uniform(0.0, 0.03)) * noise
     return np.clip(img, 0.0, 1.0)

@@ -7,17 +7,18 @@ occluders, camera effects, JPEG). Every image is drawn from its own seed
 
 **FreiHAND layout** (``freihand/``, read by :func:`phrit.formats.freihand.read_freihand`
 unchanged): the world's FreiHAND samples (``world.freihand``: true hands posed in the camera
-frame, with MANO-format registrations) rendered at ``world.freihand.image_size``. Each sample
-gets its own intrinsics, as in FreiHAND, chosen so that the hand's projected bounding box fills
-``images.freihand.fill`` of the crop with a random offset of up to ``images.freihand.shift``
-of it: the annotation files are written again with these K (xyz, verts and mano unchanged).
-Training samples come in FreiHAND's versions (``images.freihand.versions``; image
-``i + N k`` is version k of sample i), which here differ in the scene, not just in the
-post-processing: ``gs`` a green screen, ``hom`` a plain or cluttered backdrop, ``sample`` a
-photograph with occluders, ``auto`` a photograph or clutter with occluders and strong camera
-effects; lights and skin speckle are drawn per image. ``training/mask/%08d.jpg``: the ``gs``
-image's hand mask (the hand, not the forearm; 255 = hand). The evaluation split has one
-version, photographs / clutter / plain backdrops with occluders.
+frame, with MANO-format registrations) rendered as ``images.freihand.image_size``² crops.
+Each sample gets its own intrinsics, as in FreiHAND, chosen so that the hand's projected
+bounding box fills ``images.freihand.fill`` of the crop with a random offset of up to
+``images.freihand.shift`` of it: the annotation files are written again with these K (xyz,
+verts and mano unchanged). Training samples come in FreiHAND's versions
+(``images.freihand.versions``; image ``i + N k`` is version k of sample i), which here differ
+in the scene, not just in the post-processing: ``gs`` a green screen, ``hom`` a plain or
+cluttered backdrop, ``sample`` a photograph with occluders, ``auto`` a photograph or clutter
+with occluders and strong camera effects; lights are drawn per image, the skin once per
+identity. ``training/mask/%08d.jpg``: the ``gs`` image's hand mask (the hand, not the
+forearm; 255 = hand). The evaluation split has one version: photographs, clutter or plain
+backdrops, with occluders.
 
 **DHM layout** (``dhm/``, :mod:`phrit.formats.dhm`): one identity (drawn from
 ``world.identity``'s ranges with a stream of its own), ``images.dhm.train_poses`` +
@@ -124,16 +125,18 @@ class _Painter:
         self.seed = int(cfg.seed)
         self._tones: dict = {}
 
-    def colors(self, key: tuple[int, ...], rng: np.random.Generator) -> np.ndarray:
+    def colors(self, key: tuple[int, ...]) -> np.ndarray:
+        """(Vf, 3) albedo of identity ``key``, drawn once from its own seed."""
         if key not in self._tones:
-            self._tones[key] = sample_skin_tone(_rng(self.seed, 7, *key))
-        return skin_colors(self.maps, self._tones[key], rng)
+            rng = _rng(self.seed, 7, *key)
+            self._tones[key] = skin_colors(self.maps, sample_skin_tone(rng), rng)
+        return self._tones[key]
 
 
 def write_freihand_images(world, cfg: DictConfig, painter: _Painter, root: Path) -> dict:
     """Render the FreiHAND layout under ``root`` (module docstring). Returns its counts."""
-    fc, ic = cfg.freihand, cfg.images.freihand
-    size = int(fc.image_size)
+    ic = cfg.images.freihand
+    size = int(ic.image_size)
     versions = list(ic.versions)
     counts = {}
     for split, samples in world.freihand.items():
@@ -156,7 +159,7 @@ def write_freihand_images(world, cfg: DictConfig, painter: _Painter, root: Path)
                 rng = _rng(painter.seed, _SET_IDS["freihand"], sid, i, k)
                 style = ImageStyle(str(kinds[int(rng.integers(len(kinds)))]), occ, fx,
                                    jpeg_quality=tuple(ic.jpeg_quality))  # fmt: skip
-                colors = painter.colors((sid, s.subject), rng)
+                colors = painter.colors((sid, s.subject))
                 img = render_hand_image(
                     painter.renderer, painter.backgrounds, s.vertices, painter.faces, colors,
                     s.keypoints, cam, style, rng,
@@ -232,7 +235,7 @@ def write_dhm_images(world, cfg: DictConfig, painter: _Painter, root: Path) -> d
     studio = [(np.array([0.3, -1.0, 0.2]), 0.55), (np.array([-0.8, -0.2, 0.6]), 0.35),
               (np.array([0.6, 0.3, -0.8]), 0.3)]  # fmt: skip
     white = kelvin_to_rgb(5500.0) ** 2.2
-    tone = sample_skin_tone(_rng(painter.seed, _SET_IDS["dhm"], 1))
+    colors = painter.colors((_SET_IDS["dhm"], 1_000_000))
     style = ImageStyle("plain", 0.0, float(dc.effects), jpeg_quality=tuple(dc.jpeg_quality))
     frame = 0
     counts = {"train": 0, "test": 0}
@@ -261,7 +264,7 @@ def write_dhm_images(world, cfg: DictConfig, painter: _Painter, root: Path) -> d
                                     wrap=0.35)  # fmt: skip
                 bg = np.full((h, w, 3), 0.04) + irng.normal(0, 0.01, (h, w, 3))
                 img = render_hand_image(painter.renderer, painter.backgrounds, v, painter.faces,
-                                        skin_colors(painter.maps, tone, irng), k, cam, style,
+                                        colors, k, cam, style,
                                         irng, lighting=lighting, background=bg)  # fmt: skip
                 write_jpeg(dhm_image_path(root, DHM_SUBJECT, split, seq, name, frame), img.rgb,
                            img.jpeg_quality)  # fmt: skip

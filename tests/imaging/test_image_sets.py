@@ -1,0 +1,152 @@
+"""The image sets that `make data` writes: FreiHAND and DHM layouts read back by the readers,
+keypoints projected with the stored cameras land on the rendered hands."""
+
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from phrit.formats.dhm import (
+    DHM_PTS_TO_OPENPOSE,
+    dhm_krt_path,
+    dhm_scan_path,
+    list_dhm_keypoint_frames,
+    read_dhm_depth,
+    read_dhm_keypoints,
+    read_dhm_scan,
+    read_krt,
+)
+from phrit.formats.freihand import read_freihand
+
+
+def load(path):
+    with Image.open(path) as im:
+        return np.asarray(im.convert("RGB"))
+
+
+def keypoints_on(mask, uv):
+    ij = np.round(uv).astype(int)
+    h, w = mask.shape
+    inside = (ij[:, 0] >= 0) & (ij[:, 0] < w) & (ij[:, 1] >= 0) & (ij[:, 1] < h)
+    hit = np.zeros(len(uv), bool)
+    hit[inside] = mask[ij[inside, 1], ij[inside, 0]]
+    return hit
+
+
+def test_freihand_layout_reads_back_with_images(tiny_world):
+    root = tiny_world / "freihand"
+    train = read_freihand(root, "training", check_images=True)
+    ev = read_freihand(root, "evaluation", check_images=True)
+    assert len(train) == 2 and len(ev) == 1
+    stats = json.loads((tiny_world / "world.json").read_text())["stats"]["images"]
+    assert stats["freihand"]["training"] == {"samples": 2, "images": 4}
+    for i in range(len(train)):
+        for version in ("gs", "sample"):
+            img = load(train.image_path(i, version))
+            assert img.shape == (64, 64, 3) and img.std() > 5
+        assert load(train.mask_path(i)).shape == (64, 64, 3)
+    assert not train.image_path(0, "hom").exists()  # only the configured versions
+    assert not np.array_equal(load(train.image_path(0, "gs")), load(train.image_path(0, "sample")))
+    # the per-sample intrinsics frame the hand: every keypoint inside the crop
+    for data in (train, ev):
+        uv = np.einsum("nij,nkj->nki", data.K, data.xyz)
+        uv = uv[..., :2] / uv[..., 2:]
+        assert (uv > -2).all() and (uv < 66).all()
+
+
+def test_keypoints_projected_with_K_land_on_the_mask(tiny_world):
+    data = read_freihand(tiny_world / "freihand", "training")
+    hits = []
+    for i in range(len(data)):
+        mask = load(data.mask_path(i))[..., 0] > 127
+        assert 0.03 < mask.mean() < 0.8
+        uv = data.xyz[i] @ data.K[i].T
+        hits.append(keypoints_on(mask, uv[:, :2] / uv[:, 2:]))
+    # the gs mask has no occluders; a keypoint can still hide behind the forearm or fall on
+    # the mask's edge (JPEG, anti-aliasing)
+    assert np.mean(hits) >= 0.85
+
+
+def test_rendered_silhouette_contains_the_projected_keypoints(tiny_world):
+    """Without forearm or occluders, the keypoints (inside the true surface) project onto it."""
+    from phrit.formats.ply import read_ply
+    from phrit.imaging.backgrounds import Backgrounds
+    from phrit.imaging.renderer import Camera, make_renderer
+    from phrit.imaging.scene import ImageStyle, render_hand_image
+    from phrit.world.images import crop_intrinsics
+
+    hits = []
+    renderer = make_renderer("auto")
+    for split in ("train", "test"):
+        keypoints = json.loads((tiny_world / "truth" / f"{split}_keypoints.json").read_text())
+        for stem, kp in keypoints.items():
+            kp = np.asarray(kp) + [0, 0, 0.5]
+            mesh = read_ply(tiny_world / "truth" / split / f"{stem}.ply")
+            v = mesh.vertices + [0, 0, 0.5]
+            K = crop_intrinsics(np.concatenate([v, kp]), 96, 0.8, np.zeros(2))
+            img = render_hand_image(
+                renderer, Backgrounds([]), v, mesh.faces, np.full((len(v), 3), 0.6), kp,
+                Camera(K, 96, 96), ImageStyle("plain", 0.0, 0.0, forearm=False),
+                np.random.default_rng(0),
+            )  # fmt: skip
+            uv = kp @ K.T
+            hits.append(keypoints_on(img.silhouette, uv[:, :2] / uv[:, 2:]))
+    assert len(hits) == 5 and np.mean(hits) >= 0.98
+
+
+def test_dhm_layout_cameras_keypoints_scans_images_depth(tiny_world):
+    root = tiny_world / "dhm"
+    cams = read_krt(dhm_krt_path(root))
+    assert len(cams) == 2
+    frames = list_dhm_keypoint_frames(root, 1)
+    assert frames == [0, 1, 2]
+    images = sorted((root / "images" / "subject_1").glob("*/*/cam*/image*.jpg"))
+    assert len(images) == 6
+    splits = {p.relative_to(root / "images" / "subject_1").parts[0] for p in images}
+    assert splits == {"train", "test"}
+    poses = {split: {p.parts[-3] for p in images if f"/{split}/" in str(p)}
+             for split in ("train", "test")}  # fmt: skip
+    assert not poses["train"] & poses["test"]  # split by pose
+    fractions = []
+    for path in images:
+        frame = int(path.stem[-4:])
+        cam = path.parent.name[3:]
+        img = load(path)
+        depth = read_dhm_depth(
+            root / "depthmaps" / path.relative_to(root / "images").parent / f"depth{frame:04d}.png"
+        )
+        assert img.shape == (72, 96, 3) and depth.shape == (72, 96)
+        kp = read_dhm_keypoints(root / "annotations" / "keypoints" / "subject_1"
+                                / f"keypoints{frame:04d}.pts")  # fmt: skip
+        xyz, valid = kp.right_openpose()
+        assert valid.all()
+        uv, z = cams.project(xyz, cam)
+        fractions.append(keypoints_on(depth > 0, uv).mean())
+        # depth = camera z of the scan's surface: compare with the projected scan points
+        scan = read_dhm_scan(dhm_scan_path(root, 1, frame)).vertices
+        suv, sz = cams.project(scan, cam)
+        ij = np.round(suv).astype(int)
+        ok = (ij[:, 0] >= 0) & (ij[:, 0] < 96) & (ij[:, 1] >= 0) & (ij[:, 1] < 72)
+        front = np.full(depth.shape, np.inf)
+        np.minimum.at(front, (ij[ok, 1], ij[ok, 0]), sz[ok])
+        both = (depth > 0) & np.isfinite(front)
+        assert both.sum() > 20
+        assert np.median(np.abs(depth[both] - front[both])) < 0.003
+        assert 0.2 < np.median(z) < 2.0
+    assert np.mean(fractions) >= 0.9
+    assert DHM_PTS_TO_OPENPOSE.shape == (21,)
+
+
+def test_depth_files_reject_rgb(tmp_path):
+    from phrit.formats.dhm import write_dhm_depth
+
+    Image.fromarray(np.zeros((4, 4, 3), np.uint8)).save(tmp_path / "rgb.png")
+    with pytest.raises(ValueError, match="16-bit"):
+        read_dhm_depth(tmp_path / "rgb.png")
+    with pytest.raises(ValueError, match="negative"):
+        write_dhm_depth(tmp_path / "d.png", -np.ones((2, 2)))
+    d = np.zeros((3, 5))
+    d[1, 2] = 0.6123
+    write_dhm_depth(tmp_path / "d.png", d)
+    np.testing.assert_allclose(read_dhm_depth(tmp_path / "d.png"), d, atol=5e-5)
