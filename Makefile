@@ -12,7 +12,7 @@ ARGS   ?=
 # Experiment of `make train` (conf/exp/<EXP>.yaml), e.g. make train EXP=mano ARGS="trainer=gpu"
 EXP    ?= mano
 
-.PHONY: install data contact-sheet train ablate fidelity tensorboard test test-slow lint bench bench-yt3d clean-data
+.PHONY: install data contact-sheet contact-sheet-images train ablate fidelity tensorboard test test-slow lint bench bench-yt3d clean-data
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -29,6 +29,11 @@ data:
 # A PNG of sample true hands beside their fitted MANO-format (LBS) counterparts.
 contact-sheet:
 	$(PY) -m phrit.world.contact_sheet world=$(WORLD) $(ARGS)
+
+# A PNG of the world's rendered images (FreiHAND versions, evaluation with projected
+# keypoints, DHM views): <world>/images_contact_sheet.png
+contact-sheet-images:
+	$(PY) -m phrit.world.images world=$(WORLD) $(ARGS)
 
 # Train (then test) a hand model on the world built by `make data` (built first if missing,
 # unless ARGS points data.root elsewhere, e.g. at the real MANO scans).

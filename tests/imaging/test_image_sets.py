@@ -150,3 +150,14 @@ def test_depth_files_reject_rgb(tmp_path):
     d[1, 2] = 0.6123
     write_dhm_depth(tmp_path / "d.png", d)
     np.testing.assert_allclose(read_dhm_depth(tmp_path / "d.png"), d, atol=5e-5)
+
+
+def test_make_data_draws_the_image_contact_sheet(tiny_world, tmp_path):
+    from phrit.world.images import write_image_contact_sheet
+
+    sheet = load(tiny_world / "images_contact_sheet.png")
+    # rows: FreiHAND gs and sample, evaluation (with keypoints), DHM views; 128-pixel tiles
+    assert sheet.shape == (4 * 128, 2 * 128, 3)
+    assert sheet.std() > 20
+    with pytest.raises(FileNotFoundError, match="no FreiHAND or DHM images"):
+        write_image_contact_sheet(tmp_path, tmp_path / "s.png")

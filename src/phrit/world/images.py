@@ -80,6 +80,7 @@ __all__ = [
     "dome_cameras",
     "write_dhm_images",
     "write_freihand_images",
+    "write_image_contact_sheet",
     "write_image_sets",
 ]
 
@@ -299,4 +300,77 @@ def write_image_sets(world, cfg: DictConfig, out: Path) -> dict:
     }
     log.info("image sets: %d FreiHAND and %d DHM images in %.0f s (%s renderer)", n_fh, n_dhm,
              t3 - t0, painter.renderer.name)  # fmt: skip
+    write_image_contact_sheet(out, out / "images_contact_sheet.png")
     return stats
+
+
+def _tile(path: Path, size: int, points: np.ndarray | None = None) -> np.ndarray:
+    from PIL import Image, ImageDraw
+
+    with Image.open(path) as im:
+        im = im.convert("RGB")
+        scale = size / max(im.size)
+        im = im.resize((max(1, round(im.size[0] * scale)), max(1, round(im.size[1] * scale))))
+        if points is not None:
+            draw = ImageDraw.Draw(im)
+            for u, v in (points + 0.5) * scale - 0.5:
+                draw.ellipse((u - 1.5, v - 1.5, u + 1.5, v + 1.5), fill=(255, 255, 0))
+        canvas = Image.new("RGB", (size, size))
+        canvas.paste(im, ((size - im.size[0]) // 2, (size - im.size[1]) // 2))
+        return np.asarray(canvas)
+
+
+def write_image_contact_sheet(root: Path, path: Path, columns: int = 8, tile: int = 128) -> Path:
+    """A PNG of a built world's images: one row per FreiHAND training version, the evaluation
+    split with its keypoints projected by the stored K (yellow), and one row of DHM views."""
+    from phrit.atomic import atomic_open
+    from phrit.formats.freihand import VERSIONS, read_freihand
+
+    rows = []
+    fh = root / "freihand"
+    if (fh / "training" / "rgb").is_dir():
+        train = read_freihand(fh, "training")
+        for version in VERSIONS:
+            paths = [train.image_path(i, version) for i in range(min(columns, len(train)))]
+            if paths and paths[0].is_file():
+                rows.append([_tile(p, tile) for p in paths])
+    if (fh / "evaluation" / "rgb").is_dir():
+        ev = read_freihand(fh, "evaluation")
+        row = []
+        for i in range(min(columns, len(ev))):
+            uv = ev.xyz[i] @ ev.K[i].T
+            row.append(_tile(ev.image_path(i), tile, uv[:, :2] / uv[:, 2:]))
+        rows.append(row)
+    views = sorted((root / "dhm" / "images").glob("subject_*/test/*/cam*/image*.jpg"))
+    if views:
+        step = max(1, len(views) // columns)
+        rows.append([_tile(p, tile) for p in views[::step][:columns]])
+    if not rows:
+        raise FileNotFoundError(f"{root}: no FreiHAND or DHM images to draw")
+    width = max(len(r) for r in rows)
+    blank = np.zeros((tile, tile, 3), np.uint8)
+    sheet = np.concatenate([np.concatenate(r + [blank] * (width - len(r)), 1) for r in rows], 0)
+    from PIL import Image
+
+    with atomic_open(path, "wb") as fh_out:
+        Image.fromarray(sheet).save(fh_out, format="PNG")
+    return path
+
+
+def main() -> None:
+    """``make contact-sheet-images``: redraw ``images_contact_sheet.png`` of a built world."""
+    import hydra
+
+    @hydra.main(version_base="1.3", config_path="../../../conf", config_name="make_world")
+    def run(cfg: DictConfig) -> None:
+        from phrit.cli import hydra_errors
+
+        root = Path(cfg.world.out_dir)
+        with hydra_errors("phrit-image-sheet"):
+            print(write_image_contact_sheet(root, root / "images_contact_sheet.png"))
+
+    run()
+
+
+if __name__ == "__main__":
+    main()
