@@ -160,3 +160,29 @@ def test_the_hydra_config_instantiates(tiny_world):
     dm.setup()
     assert isinstance(dm, ImageDataModule) and dm.augment.flip == 0.5
     assert dm.sets["train"].augment.rotation == 30.0 and dm.sets["test"].augment is None
+
+
+def test_dhm_frames_with_missing_keypoints_are_masked(tiny_world, tmp_path):
+    import shutil
+
+    from phrit.formats.dhm import (
+        DHM_PTS_TO_OPENPOSE,
+        dhm_keypoints_path,
+        read_dhm_keypoints,
+        write_dhm_keypoints,
+    )
+
+    root = tmp_path / "dhm"
+    shutil.copytree(tiny_world / "dhm", root)
+    path = dhm_keypoints_path(root, 1, 2)
+    kp = read_dhm_keypoints(path)
+    valid = kp.valid[:21].copy()
+    valid[DHM_PTS_TO_OPENPOSE[8]] = False  # the index tip
+    write_dhm_keypoints(path, kp.coords[:21], valid)
+    full = DHMImages(tiny_world / "dhm", 1, "test", size=32)[0]
+    item = DHMImages(root, 1, "test", size=32)[0]
+    assert full["keypoint_valid"].all()
+    assert item["keypoint_valid"].sum() == 20 and not item["keypoint_valid"][8]
+    ok = item["keypoint_valid"]
+    # the crop now frames the 20 others only; their 3D positions are unchanged
+    np.testing.assert_allclose(item["keypoints"][ok], full["keypoints"][ok], atol=1e-6)

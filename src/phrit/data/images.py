@@ -33,6 +33,8 @@ Each item::
     R             (3, 3)    float32   rotation from the source camera to the crop's camera
     keypoints     (K, 3)    float32   crop camera frame, metres (mirrored when flipped)
     keypoints_2d  (K, 2)    float32   K_crop-projected keypoints, pixels of the crop
+    keypoint_valid (K,)     bool      annotated keypoints (DHM files may lack some; the others
+                                      hold the valid ones' mean)
     vertices      (V, 3)    float32   FreiHAND only, when annotated: MANO vertices, same frame
     mask          (1, S, S) float32   the hand mask, when the dataset has one (1 = hand)
     depth         (1, S, S) float32   DHM only: depth in metres, 0 = none
@@ -189,14 +191,16 @@ class _CropDataset(Dataset):
 
     def _crop(
         self, index: int, rgb: np.ndarray, K: np.ndarray, xyz: np.ndarray | None,
-        extra_3d: dict, planes: dict,
+        extra_3d: dict, planes: dict, valid: np.ndarray | None = None,
     ) -> dict:  # fmt: skip
         """The item of the module docstring from a source image, its K, keypoints (K, 3) in the
-        source camera (or None), further 3D arrays and per-pixel planes (name -> (h, w))."""
+        source camera (or None) and their validity (K,) (None = all), further 3D arrays and
+        per-pixel planes (name -> (h, w))."""
         aug = self._draw(index)
         S = self.size
         if xyz is not None:
-            uv = xyz @ K.T
+            valid = np.ones(len(xyz), bool) if valid is None else valid
+            uv = xyz[valid] @ K.T
             uv = uv[:, :2] / uv[:, 2:]
         else:  # no annotation: the centre of the image
             h, w = rgb.shape[:2]
@@ -230,6 +234,7 @@ class _CropDataset(Dataset):
             p = kc @ Kc.T
             item["keypoints"] = torch.from_numpy(kc.astype(np.float32))
             item["keypoints_2d"] = torch.from_numpy((p[:, :2] / p[:, 2:]).astype(np.float32))
+            item["keypoint_valid"] = torch.from_numpy(valid.copy())
         for k, v in extra_3d.items():
             item[k] = torch.from_numpy((v @ R.T @ F).astype(np.float32))
         for k, v in out_planes.items():
@@ -327,18 +332,19 @@ class DHMImages(_CropDataset):
         c = self.cameras.index(cam)
         kp = read_dhm_keypoints(dhm_keypoints_path(self.root, self.subject, frame))
         xyz_world, valid = kp.right_openpose()
-        if not valid.all():
+        if valid.sum() < 2:
             raise ValueError(
-                f"{dhm_keypoints_path(self.root, self.subject, frame)}: right-hand keypoints "
-                f"{np.flatnonzero(~valid).tolist()} missing"
+                f"{dhm_keypoints_path(self.root, self.subject, frame)}: fewer than 2 right-hand "
+                "keypoints, nothing to crop around"
             )
         xyz = xyz_world @ self.cameras.R[c].T + self.cameras.t[c]
+        xyz[~valid] = xyz[valid].mean(0)  # placeholders (keypoint_valid says which)
         depth_path = dhm_depth_path(self.root, self.subject, self.split, seq, cam, frame)
         planes = {}
         if depth_path.is_file():
             depth = read_dhm_depth(depth_path)
             planes = {"depth": depth, "mask": depth > 0}
-        item = self._crop(index, _load_rgb(path), self.cameras.K[c], xyz, {}, planes)
+        item = self._crop(index, _load_rgb(path), self.cameras.K[c], xyz, {}, planes, valid)
         item["frame"] = frame
         return item
 
