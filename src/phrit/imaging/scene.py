@@ -59,8 +59,9 @@ def render_hand_image(
     v, f, c = vertices, faces, colors
     subject = np.ones(len(v), dtype=bool)
     axis = camera.R @ (keypoints[0] - keypoints[9])
-    if style.forearm and axis[2] / np.linalg.norm(axis) > -0.6:  # not pointing into the lens
-        av, af, dist = forearm_mesh(vertices, keypoints)
+    # an arm coming at the lens would show its open end: such views get none
+    if style.forearm and axis[2] / np.linalg.norm(axis) > -0.35:
+        av, af, dist = forearm_mesh(vertices, keypoints, length=0.45)
         skin = np.median(colors, axis=0)
         arm = np.broadcast_to(skin, av.shape).copy()
         if rng.random() < 0.5:  # a sleeve from a few centimetres up the arm

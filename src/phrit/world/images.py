@@ -228,7 +228,7 @@ def write_dhm_images(world, cfg: DictConfig, painter: _Painter, root: Path) -> d
     n_train, n_test = int(dc.train_poses), int(dc.test_poses)
     keys = sample_local_poses(n_train + n_test, rng)
     w, h = int(dc.width), int(dc.height)
-    focal = 0.8 * min(w, h) * float(dc.distance) / 0.22
+    focal = 0.8 * min(w, h) * float(dc.distance) / 0.18  # a 18 cm hand spans 80 % of the frame
     names = [f"{400002 + 2 * c:06d}" for c in range(int(dc.cameras))]
     cams = dome_cameras(int(dc.cameras), float(dc.distance), w, h, focal, names)
     write_krt(dhm_krt_path(root), cams)
