@@ -242,3 +242,27 @@ def test_corrupt_keypoints_and_krt(tmp_path):
         read_krt(path)
     with pytest.raises(FileNotFoundError, match="KRT_512"):
         read_krt(tmp_path / "nowhere" / "KRT_512")
+
+
+def test_depth_maps_round_trip_and_reject_other_images(tmp_path):
+    from PIL import Image
+
+    from phrit.formats.dhm import dhm_depth_path, read_dhm_depth, write_dhm_depth
+
+    d = np.zeros((3, 5))
+    d[1, 2], d[2, 4] = 0.6123, 6.5
+    write_dhm_depth(tmp_path / "d.png", d)
+    np.testing.assert_allclose(read_dhm_depth(tmp_path / "d.png"), d, atol=5e-5)
+    Image.fromarray(np.zeros((4, 4, 3), np.uint8)).save(tmp_path / "rgb.png")
+    with pytest.raises(ValueError, match="rgb.png.*16-bit"):
+        read_dhm_depth(tmp_path / "rgb.png")
+    (tmp_path / "junk.png").write_bytes(b"not a png")
+    with pytest.raises(ValueError, match="junk.png.*not a readable image"):
+        read_dhm_depth(tmp_path / "junk.png")
+    with pytest.raises(ValueError, match="negative"):
+        write_dhm_depth(tmp_path / "e.png", -np.ones((2, 2)))
+    with pytest.raises(ValueError, match="beyond"):
+        write_dhm_depth(tmp_path / "e.png", np.full((2, 2), 7.0))
+    assert dhm_depth_path("/r", 1, "test", "03_pose", "400002", 7).as_posix() == (
+        "/r/depthmaps/subject_1/test/03_pose/cam400002/depth0007.png"
+    )

@@ -138,20 +138,6 @@ def test_dhm_layout_cameras_keypoints_scans_images_depth(tiny_world):
     assert DHM_PTS_TO_OPENPOSE.shape == (21,)
 
 
-def test_depth_files_reject_rgb(tmp_path):
-    from phrit.formats.dhm import write_dhm_depth
-
-    Image.fromarray(np.zeros((4, 4, 3), np.uint8)).save(tmp_path / "rgb.png")
-    with pytest.raises(ValueError, match="16-bit"):
-        read_dhm_depth(tmp_path / "rgb.png")
-    with pytest.raises(ValueError, match="negative"):
-        write_dhm_depth(tmp_path / "d.png", -np.ones((2, 2)))
-    d = np.zeros((3, 5))
-    d[1, 2] = 0.6123
-    write_dhm_depth(tmp_path / "d.png", d)
-    np.testing.assert_allclose(read_dhm_depth(tmp_path / "d.png"), d, atol=5e-5)
-
-
 def test_make_data_draws_the_image_contact_sheet(tiny_world, tmp_path):
     from phrit.world.images import write_image_contact_sheet
 
