@@ -138,3 +138,22 @@ def test_bad_inputs_are_named():
         make_renderer("vulkan")
     with pytest.raises(ValueError, match="at most"):
         Lighting(lights=(Light((0, 0, -1), (1, 1, 1)),) * 5)
+
+
+@needs_gl
+def test_triangles_crossing_the_camera_plane_never_give_negative_depth():
+    # random triangles in front of and behind the camera: without the fragment shader's
+    # near-plane guard, llvmpipe let through a few fragments behind the camera (3 of 300)
+    rng = np.random.default_rng(0)
+    r = GLRenderer(samples=4)
+    cam = Camera(K, 64, 64)
+    worst = np.inf
+    for _ in range(300):
+        v = rng.normal(0, 0.3, (30, 3))
+        v[:, 2] = rng.uniform(-0.5, 0.6, 30)
+        f = rng.integers(0, 30, (40, 3))
+        f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
+        out = r.render(v, f, np.full((30, 3), 0.5), cam, Lighting())
+        worst = min(worst, out.depth[out.mask].min(initial=np.inf))
+        assert (out.depth >= 0).all()
+    assert worst >= r.near * 0.999

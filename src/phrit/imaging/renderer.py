@@ -321,7 +321,10 @@ uniform float shininess;
 uniform float wrap;
 layout(location = 0) out vec4 out_color;
 layout(location = 1) out vec2 out_depth;
+uniform vec2 clip;
 void main() {
+    // guard against rasteriser artefacts of triangles that cross the camera plane
+    if (v_pos.z < clip.x) discard;
     vec3 view = normalize(-v_pos);
     vec3 n = normalize(v_normal);
     if (dot(n, view) < 0.0) n = -n;
