@@ -7,9 +7,8 @@ Everything is per vertex on the true-hand topology, computed once from the rest 
 
 * **Skin tone**: a "melanin" value ``m`` uniform in ``[0, 1]`` picks a base sRGB albedo on a
   piecewise-linear ramp from very light (0.95, 0.80, 0.71) to very dark (0.30, 0.19, 0.13)
-  skin (Fitzpatrick I-VI as rendered sRGB; the end points are typical of measured skin
-  reflectance, e.g. Jablonski & Chaplin 2000, not a fit to any data set), then jittered in
-  redness and yellowness per identity.
+  skin (Fitzpatrick I-VI as rendered sRGB, chosen by eye, not fitted to measured
+  reflectance), then jittered in redness, yellowness and lightness per identity.
 * **Palm**: lighter and pinker on the palmar side (palmar skin has little melanin), the more so
   the darker the skin: ``mix(base, palm, 0.2 + 0.45 m)``.
 * **Creases**: the world's own static skin grooves (:meth:`TrueHandModel.skin_relief`) darken
