@@ -26,6 +26,7 @@ TINY_WORLD = [
     "world.yt3d.frames=2",
     "world.freihand.training=2",
     "world.freihand.evaluation=1",
+    "world.images.workers=1",
     "world.images.freihand.image_size=64",
     "world.images.freihand.versions=[gs,sample]",
     "world.images.dhm.train_poses=2",

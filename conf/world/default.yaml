@@ -42,6 +42,7 @@ images:                       # rendered image sets (phrit.world.images)
   enabled: true
   renderer: auto              # gl (moderngl, EGL) | ray (trimesh + embreex) | auto
   samples: 4                  # GL multisampling (ray caster: rays per pixel side)
+  workers: 2                  # rendering processes (spawned, one EGL context each)
   freihand:                   # images of world.freihand's samples
     image_size: 128           # crop side (px); each sample's K is chosen for it
     versions: [gs, hom, sample, auto]   # training images per sample, FreiHAND's versions

@@ -147,3 +147,41 @@ def test_make_data_draws_the_image_contact_sheet(tiny_world, tmp_path):
     assert sheet.std() > 20
     with pytest.raises(FileNotFoundError, match="no FreiHAND or DHM images"):
         write_image_contact_sheet(tmp_path, tmp_path / "s.png")
+
+
+def test_worker_processes_write_the_same_files(tmp_path):
+    """images.workers > 1 renders in spawned processes: same seeds, byte-identical files."""
+    from omegaconf import DictConfig
+
+    from phrit.world.generate import HandSample
+    from phrit.world.images import _Painter, write_freihand_images
+    from phrit.world.template import load_webxr_hand
+    from phrit.world.true_hand import TrueHandModel
+
+    tm = TrueHandModel(load_webxr_hand(), refine_iterations=1)
+    rng = np.random.default_rng(0)
+    samples = []
+    for i in range(3):
+        v = tm.rest_vertices + [0.0, 0.0, 0.5 + 0.05 * i]
+        kp = tm.template.keypoints + [0.0, 0.0, 0.5 + 0.05 * i]
+        reg = {"pose": rng.normal(size=48), "betas": np.zeros(10), "trans": np.zeros(3),
+               "v": v[:100]}  # fmt: skip
+        samples.append(HandSample(i % 2, i, v, kp, np.zeros(48), np.zeros(3), reg))
+
+    class World:
+        true_model = tm
+        freihand = {"training": samples, "evaluation": samples[:1]}
+
+    cfg = DictConfig({"images": {"freihand": {"image_size": 48, "versions": ["gs", "auto"],
+                                              "fill": [0.6, 0.8], "shift": 0.05,
+                                              "jpeg_quality": [70, 90]}}})  # fmt: skip
+    out = {}
+    for workers in (1, 2):
+        painter = _Painter(World, DictConfig({"renderer": "auto", "samples": 4, "seed": 0,
+                                              "workers": workers}))  # fmt: skip
+        counts = write_freihand_images(World, cfg, painter, tmp_path / str(workers))
+        assert counts["training"] == {"samples": 3, "images": 6}
+        out[workers] = {p.relative_to(tmp_path / str(workers)): p.read_bytes()
+                        for p in sorted((tmp_path / str(workers)).rglob("*.jpg"))}  # fmt: skip
+    assert len(out[1]) == 6 + 3 + 1  # images, masks, evaluation
+    assert out[1] == out[2]

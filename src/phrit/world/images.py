@@ -116,14 +116,18 @@ def crop_intrinsics(points: np.ndarray, size: int, fill: float, shift: np.ndarra
 
 
 class _Painter:
-    """Renderer, backgrounds and skin maps shared by the sets of one build."""
+    """Renderer, backgrounds and skin maps shared by the sets of one build; renders the jobs
+    in this process or, with ``workers`` > 1, in as many spawned processes (each with its own
+    EGL context: a forked one would inherit llvmpipe's threads and hang)."""
 
     def __init__(self, world, cfg: DictConfig):
         self.renderer = make_renderer(str(cfg.renderer), int(cfg.samples))
+        self.samples = int(cfg.samples)
         self.backgrounds = Backgrounds()
         self.maps: SkinMaps = skin_maps(world.true_model)
         self.faces = world.true_model.faces
         self.seed = int(cfg.seed)
+        self.workers = int(cfg.get("workers", 1))
         self._tones: dict = {}
 
     def colors(self, key: tuple[int, ...]) -> np.ndarray:
@@ -132,6 +136,71 @@ class _Painter:
             rng = _rng(self.seed, 7, *key)
             self._tones[key] = skin_colors(self.maps, sample_skin_tone(rng), rng)
         return self._tones[key]
+
+    def run(self, jobs) -> int:
+        """Render and write every job of the iterable ``jobs`` (see :func:`_render_job`)."""
+        if self.workers <= 1:
+            _WORKER.update(renderer=self.renderer, backgrounds=self.backgrounds, faces=self.faces)
+            count = 0
+            for job in jobs:
+                _render_job(job)
+                count += 1
+            return count
+        import multiprocessing
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+        count, pending = 0, set()
+        with ProcessPoolExecutor(
+            self.workers, mp_context=multiprocessing.get_context("spawn"),
+            initializer=_init_worker, initargs=(self.renderer.name, self.samples, self.faces),
+        ) as pool:  # fmt: skip
+            for job in jobs:
+                pending.add(pool.submit(_render_job, job))
+                count += 1
+                if len(pending) >= 4 * self.workers:  # bounded: a job holds a posed hand
+                    done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for d in done:
+                        d.result()
+            for d in wait(pending).done:
+                d.result()
+        return count
+
+
+_WORKER: dict = {}
+
+
+def _init_worker(renderer: str, samples: int, faces: np.ndarray) -> None:
+    _WORKER.update(renderer=make_renderer(renderer, samples), backgrounds=Backgrounds(),
+                   faces=faces)  # fmt: skip
+
+
+def _render_job(job: dict) -> None:
+    """Render one image and write it (and its mask / depth map).
+
+    ``job``: vertices (Vf, 3), keypoints (21, 3), colors (Vf, 3), camera, seed (ints),
+    kinds (background kinds to draw from), occluders, effects, jpeg_quality, image (path),
+    optional mask / depth (paths), lighting (camera frame; drawn when absent), backdrop (a
+    grey level: a dark studio backdrop instead of ``kinds``).
+    """
+    w = _WORKER
+    rng = np.random.default_rng(list(job["seed"]))
+    kinds = job["kinds"]
+    style = ImageStyle(str(kinds[int(rng.integers(len(kinds)))]), job["occluders"],
+                       job["effects"], jpeg_quality=tuple(job["jpeg_quality"]))  # fmt: skip
+    cam = job["camera"]
+    bg = None
+    if job.get("backdrop") is not None:
+        bg = np.full((cam.height, cam.width, 3), job["backdrop"])
+        bg = bg + rng.normal(0, 0.01, bg.shape)
+    img = render_hand_image(
+        w["renderer"], w["backgrounds"], job["vertices"], w["faces"], job["colors"],
+        job["keypoints"], cam, style, rng, lighting=job.get("lighting"), background=bg,
+    )  # fmt: skip
+    write_jpeg(job["image"], img.rgb, img.jpeg_quality)
+    if job.get("mask") is not None:
+        write_jpeg(job["mask"], np.repeat((img.mask * 255).astype(np.uint8)[..., None], 3, 2), 95)
+    if job.get("depth") is not None:
+        write_dhm_depth(job["depth"], img.depth)
 
 
 def write_freihand_images(world, cfg: DictConfig, painter: _Painter, root: Path) -> dict:
@@ -145,32 +214,32 @@ def write_freihand_images(world, cfg: DictConfig, painter: _Painter, root: Path)
             continue
         sid = _SPLIT_IDS[split]
         n = len(samples)
-        Ks, names = [], (versions if split == "training" else ["gs"])
+        names = versions if split == "training" else ["gs"]
+        Ks = []
         for i, s in enumerate(samples):
             rng = _rng(painter.seed, _SET_IDS["freihand"], sid, i, 99)
-            K = crop_intrinsics(
+            Ks.append(crop_intrinsics(
                 np.concatenate([s.vertices, s.keypoints]), size,
                 float(rng.uniform(*ic.fill)), rng.uniform(-1, 1, 2) * float(ic.shift),
-            )  # fmt: skip
-            Ks.append(K)
-            cam = Camera(K, size, size)
-            for k, version in enumerate(names):
-                style_key = version if split == "training" else "evaluation"
-                kinds, occ, fx = FREIHAND_STYLES[style_key]
-                rng = _rng(painter.seed, _SET_IDS["freihand"], sid, i, k)
-                style = ImageStyle(str(kinds[int(rng.integers(len(kinds)))]), occ, fx,
-                                   jpeg_quality=tuple(ic.jpeg_quality))  # fmt: skip
-                colors = painter.colors((sid, s.subject))
-                img = render_hand_image(
-                    painter.renderer, painter.backgrounds, s.vertices, painter.faces, colors,
-                    s.keypoints, cam, style, rng,
-                )  # fmt: skip
-                write_jpeg(
-                    freihand_image_path(root, split, i, n, version), img.rgb, img.jpeg_quality
-                )
-                if split == "training" and k == 0:
-                    m = np.repeat((img.mask * 255).astype(np.uint8)[..., None], 3, 2)
-                    write_jpeg(root / "training" / "mask" / f"{i:08d}.jpg", m, 95)
+            ))  # fmt: skip
+
+        def jobs(split=split, samples=samples, sid=sid, n=n, names=names, Ks=Ks):
+            for i, s in enumerate(samples):
+                for k, version in enumerate(names):
+                    kinds, occ, fx = FREIHAND_STYLES[version if split == "training" else split]
+                    yield {
+                        "vertices": s.vertices, "keypoints": s.keypoints,
+                        "colors": painter.colors((sid, s.subject)),
+                        "camera": Camera(Ks[i], size, size),
+                        "seed": (painter.seed, _SET_IDS["freihand"], sid, i, k),
+                        "kinds": kinds, "occluders": occ, "effects": fx,
+                        "jpeg_quality": tuple(ic.jpeg_quality),
+                        "image": freihand_image_path(root, split, i, n, version),
+                        "mask": root / "training" / "mask" / f"{i:08d}.jpg"
+                        if split == "training" and k == 0 else None,
+                    }  # fmt: skip
+
+        painter.run(jobs())
         reg = [s.registration for s in samples]
         write_freihand(
             root, split, K=np.stack(Ks), xyz=np.stack([s.keypoints for s in samples]),
@@ -237,43 +306,49 @@ def write_dhm_images(world, cfg: DictConfig, painter: _Painter, root: Path) -> d
               (np.array([0.6, 0.3, -0.8]), 0.3)]  # fmt: skip
     white = kelvin_to_rgb(5500.0) ** 2.2
     colors = painter.colors((_SET_IDS["dhm"], 1_000_000))
-    style = ImageStyle("plain", 0.0, float(dc.effects), jpeg_quality=tuple(dc.jpeg_quality))
-    frame = 0
+    lightings = [
+        Lighting((0.12, 0.12, 0.12),
+                 tuple(Light(tuple(cams.R[c] @ (d / np.linalg.norm(d))), tuple(white * s))
+                       for d, s in studio),
+                 specular=0.12, shininess=25.0, wrap=0.35)
+        for c in range(len(names))
+    ]  # fmt: skip
     counts = {"train": 0, "test": 0}
-    for p, key in enumerate(keys):
-        split = "train" if p < n_train else "test"
-        seq = f"{p:02d}_pose"
-        go = random_global_rotations(1, rng, True)[0]
-        for j in range(int(dc.frames_per_pose)):
-            lp = key if j == 0 else key + rng.normal(0, 0.05, key.shape) * (key != 0)
-            v, k, _ = tm.pose(rest_v, rest_k, lp, go + rng.normal(0, 0.05, 3) * (j > 0),
-                              np.zeros(3))  # fmt: skip
-            centre = v.mean(0)
-            v, k = v - centre, k - centre
-            pts = np.zeros((NUM_KEYPOINTS, 3))
-            pts[DHM_PTS_TO_OPENPOSE] = k
-            write_dhm_keypoints(dhm_keypoints_path(root, DHM_SUBJECT, frame), pts)
-            write_dhm_scan(dhm_scan_path(root, DHM_SUBJECT, frame), v[:: int(dc.scan_stride)])
-            for c, name in enumerate(names):
-                irng = _rng(painter.seed, _SET_IDS["dhm"], 2, frame, c)
-                cam = Camera(cams.K[c], w, h, cams.R[c], cams.t[c])
-                lights = tuple(
-                    Light(tuple(cams.R[c] @ (d / np.linalg.norm(d))), tuple(white * s))
-                    for d, s in studio
-                )
-                lighting = Lighting((0.12, 0.12, 0.12), lights, specular=0.12, shininess=25.0,
-                                    wrap=0.35)  # fmt: skip
-                bg = np.full((h, w, 3), 0.04) + irng.normal(0, 0.01, (h, w, 3))
-                img = render_hand_image(painter.renderer, painter.backgrounds, v, painter.faces,
-                                        colors, k, cam, style,
-                                        irng, lighting=lighting, background=bg)  # fmt: skip
-                write_jpeg(dhm_image_path(root, DHM_SUBJECT, split, seq, name, frame), img.rgb,
-                           img.jpeg_quality)  # fmt: skip
-                write_dhm_depth(dhm_depth_path(root, DHM_SUBJECT, split, seq, name, frame),
-                                img.depth)  # fmt: skip
-                counts[split] += 1
-            frame += 1
-    return {"frames": frame, "cameras": len(names), "images": counts}
+    written = []  # frames
+
+    def jobs():
+        frame = 0
+        for p, key in enumerate(keys):
+            split = "train" if p < n_train else "test"
+            seq = f"{p:02d}_pose"
+            go = random_global_rotations(1, rng, True)[0]
+            for j in range(int(dc.frames_per_pose)):
+                lp = key if j == 0 else key + rng.normal(0, 0.05, key.shape) * (key != 0)
+                v, k, _ = tm.pose(rest_v, rest_k, lp, go + rng.normal(0, 0.05, 3) * (j > 0),
+                                  np.zeros(3))  # fmt: skip
+                centre = v.mean(0)
+                v, k = v - centre, k - centre
+                pts = np.zeros((NUM_KEYPOINTS, 3))
+                pts[DHM_PTS_TO_OPENPOSE] = k
+                write_dhm_keypoints(dhm_keypoints_path(root, DHM_SUBJECT, frame), pts)
+                write_dhm_scan(dhm_scan_path(root, DHM_SUBJECT, frame), v[:: int(dc.scan_stride)])
+                for c, name in enumerate(names):
+                    counts[split] += 1
+                    yield {
+                        "vertices": v, "keypoints": k, "colors": colors,
+                        "camera": Camera(cams.K[c], w, h, cams.R[c], cams.t[c]),
+                        "seed": (painter.seed, _SET_IDS["dhm"], 2, frame, c),
+                        "kinds": ("plain",), "occluders": 0.0, "effects": float(dc.effects),
+                        "jpeg_quality": tuple(dc.jpeg_quality), "lighting": lightings[c],
+                        "backdrop": 0.04,
+                        "image": dhm_image_path(root, DHM_SUBJECT, split, seq, name, frame),
+                        "depth": dhm_depth_path(root, DHM_SUBJECT, split, seq, name, frame),
+                    }  # fmt: skip
+                written.append(frame)
+                frame += 1
+
+    painter.run(jobs())
+    return {"frames": len(written), "cameras": len(names), "images": counts}
 
 
 def write_image_sets(world, cfg: DictConfig, out: Path) -> dict:
@@ -283,8 +358,9 @@ def write_image_sets(world, cfg: DictConfig, out: Path) -> dict:
     """
     ic = cfg.images
     t0 = time.time()
-    painter = _Painter(world, DictConfig({"renderer": ic.renderer, "samples": ic.samples,
-                                          "seed": cfg.seed}))  # fmt: skip
+    options = {"renderer": ic.renderer, "samples": ic.samples, "seed": cfg.seed,
+               "workers": ic.get("workers", 1)}  # fmt: skip
+    painter = _Painter(world, DictConfig(options))
     stats: dict = {"renderer": painter.renderer.name}
     t1 = time.time()
     stats["freihand"] = write_freihand_images(world, cfg, painter, out / "freihand")
