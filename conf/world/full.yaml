@@ -21,7 +21,8 @@ yt3d:
 freihand:
   training: 2000
   evaluation: 400
-images:
+images:                       # for a GPU machine (EGL on the GPU) with many cores
+  workers: 8
   freihand:
     image_size: 224
   dhm:
