@@ -149,10 +149,11 @@ def test_make_data_draws_the_image_contact_sheet(tiny_world, tmp_path):
         write_image_contact_sheet(tmp_path, tmp_path / "s.png")
 
 
-def test_worker_processes_write_the_same_files(tmp_path):
+def test_worker_processes_write_the_same_files(tmp_path, monkeypatch):
     """images.workers > 1 renders in spawned processes: same seeds, byte-identical files."""
     from omegaconf import DictConfig
 
+    import phrit.world.images as images
     from phrit.world.generate import HandSample
     from phrit.world.images import _Painter, write_freihand_images
     from phrit.world.template import load_webxr_hand
@@ -175,11 +176,18 @@ def test_worker_processes_write_the_same_files(tmp_path):
     cfg = DictConfig({"images": {"freihand": {"image_size": 48, "versions": ["gs", "auto"],
                                               "fill": [0.6, 0.8], "shift": 0.05,
                                               "jpeg_quality": [70, 90]}}})  # fmt: skip
+    small = _Painter(World, DictConfig({"renderer": "auto", "samples": 4, "seed": 0,
+                                        "workers": 2}))  # fmt: skip
+    write_freihand_images(World, cfg, small, tmp_path / "small")
+    assert small._pool is None  # too few images to start workers
+    monkeypatch.setattr(images, "MIN_PARALLEL_IMAGES", 0)
     out = {}
     for workers in (1, 2):
         painter = _Painter(World, DictConfig({"renderer": "auto", "samples": 4, "seed": 0,
                                               "workers": workers}))  # fmt: skip
         counts = write_freihand_images(World, cfg, painter, tmp_path / str(workers))
+        assert (painter._pool is not None) == (workers == 2)
+        painter.close()
         assert counts["training"] == {"samples": 3, "images": 6}
         out[workers] = {p.relative_to(tmp_path / str(workers)): p.read_bytes()
                         for p in sorted((tmp_path / str(workers)).rglob("*.jpg"))}  # fmt: skip

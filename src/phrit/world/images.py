@@ -129,6 +129,7 @@ class _Painter:
         self.seed = int(cfg.seed)
         self.workers = int(cfg.get("workers", 1))
         self._tones: dict = {}
+        self._pool = None
 
     def colors(self, key: tuple[int, ...]) -> np.ndarray:
         """(Vf, 3) albedo of identity ``key``, drawn once from its own seed."""
@@ -137,34 +138,46 @@ class _Painter:
             self._tones[key] = skin_colors(self.maps, sample_skin_tone(rng), rng)
         return self._tones[key]
 
-    def run(self, jobs) -> int:
-        """Render and write every job of the iterable ``jobs`` (see :func:`_render_job`)."""
-        if self.workers <= 1:
+    def run(self, jobs, count: int) -> None:
+        """Render and write the ``count`` jobs of the iterable ``jobs`` (:func:`_render_job`):
+        here, or in the worker processes when there are workers and at least
+        :data:`MIN_PARALLEL_IMAGES` jobs (starting a worker costs seconds)."""
+        if self.workers <= 1 or count < MIN_PARALLEL_IMAGES:
             _WORKER.update(renderer=self.renderer, backgrounds=self.backgrounds, faces=self.faces)
-            count = 0
             for job in jobs:
                 _render_job(job)
-                count += 1
-            return count
-        import multiprocessing
-        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+            return
+        from concurrent.futures import FIRST_COMPLETED, wait
 
-        count, pending = 0, set()
-        with ProcessPoolExecutor(
-            self.workers, mp_context=multiprocessing.get_context("spawn"),
-            initializer=_init_worker, initargs=(self.renderer.name, self.samples, self.faces),
-        ) as pool:  # fmt: skip
-            for job in jobs:
-                pending.add(pool.submit(_render_job, job))
-                count += 1
-                if len(pending) >= 4 * self.workers:  # bounded: a job holds a posed hand
-                    done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                    for d in done:
-                        d.result()
-            for d in wait(pending).done:
-                d.result()
-        return count
+        pool, pending = self._workers(), set()
+        for job in jobs:
+            pending.add(pool.submit(_render_job, job))
+            if len(pending) >= 4 * self.workers:  # bounded: a job holds a posed hand
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for d in done:
+                    d.result()
+        for d in wait(pending).done:
+            d.result()
 
+    def _workers(self):
+        if self._pool is None:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            self._pool = ProcessPoolExecutor(
+                self.workers, mp_context=multiprocessing.get_context("spawn"),
+                initializer=_init_worker, initargs=(self.renderer.name, self.samples, self.faces),
+            )  # fmt: skip
+        return self._pool
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+
+#: Fewer images than this are rendered in the building process whatever ``images.workers``.
+MIN_PARALLEL_IMAGES = 256
 
 _WORKER: dict = {}
 
@@ -239,7 +252,7 @@ def write_freihand_images(world, cfg: DictConfig, painter: _Painter, root: Path)
                         if split == "training" and k == 0 else None,
                     }  # fmt: skip
 
-        painter.run(jobs())
+        painter.run(jobs(), n * len(names))
         reg = [s.registration for s in samples]
         write_freihand(
             root, split, K=np.stack(Ks), xyz=np.stack([s.keypoints for s in samples]),
@@ -347,7 +360,7 @@ def write_dhm_images(world, cfg: DictConfig, painter: _Painter, root: Path) -> d
                 written.append(frame)
                 frame += 1
 
-    painter.run(jobs())
+    painter.run(jobs(), len(keys) * int(dc.frames_per_pose) * len(names))
     return {"frames": len(written), "cameras": len(names), "images": counts}
 
 
@@ -363,11 +376,14 @@ def write_image_sets(world, cfg: DictConfig, out: Path) -> dict:
     painter = _Painter(world, DictConfig(options))
     stats: dict = {"renderer": painter.renderer.name}
     t1 = time.time()
-    stats["freihand"] = write_freihand_images(world, cfg, painter, out / "freihand")
-    t2 = time.time()
-    n_fh = sum(v["images"] for v in stats["freihand"].values())
-    stats["dhm"] = write_dhm_images(world, cfg, painter, out / "dhm") if ic.dhm.enabled else {}
+    try:
+        stats["freihand"] = write_freihand_images(world, cfg, painter, out / "freihand")
+        t2 = time.time()
+        stats["dhm"] = write_dhm_images(world, cfg, painter, out / "dhm") if ic.dhm.enabled else {}
+    finally:
+        painter.close()
     t3 = time.time()
+    n_fh = sum(v["images"] for v in stats["freihand"].values())
     n_dhm = sum(stats["dhm"].get("images", {}).values())
     stats["seconds"] = {"setup": t1 - t0, "freihand": t2 - t1, "dhm": t3 - t2}
     stats["ms_per_image"] = {
