@@ -18,6 +18,7 @@ from phrit.formats.dhm import (
     read_krt,
 )
 from phrit.formats.freihand import read_freihand
+from phrit.imaging.renderer import egl_available
 
 
 def load(path):
@@ -149,13 +150,10 @@ def test_make_data_draws_the_image_contact_sheet(tiny_world, tmp_path):
         write_image_contact_sheet(tmp_path, tmp_path / "s.png")
 
 
-def test_worker_processes_write_the_same_files(tmp_path, monkeypatch):
-    """images.workers > 1 renders in spawned processes: same seeds, byte-identical files."""
-    from omegaconf import DictConfig
-
-    import phrit.world.images as images
+@pytest.fixture(scope="module")
+def small_world():
+    """Three true hands (refined once) posed at the origin, as a world's FreiHAND samples."""
     from phrit.world.generate import HandSample
-    from phrit.world.images import _Painter, write_freihand_images
     from phrit.world.template import load_webxr_hand
     from phrit.world.true_hand import TrueHandModel
 
@@ -173,9 +171,23 @@ def test_worker_processes_write_the_same_files(tmp_path, monkeypatch):
         true_model = tm
         freihand = {"training": samples, "evaluation": samples[:1]}
 
-    cfg = DictConfig({"images": {"freihand": {"image_size": 48, "versions": ["gs", "auto"],
-                                              "fill": [0.6, 0.8], "shift": 0.05,
-                                              "jpeg_quality": [70, 90]}}})  # fmt: skip
+    return World
+
+
+SMALL_CFG = {"images": {"freihand": {"image_size": 48, "versions": ["gs", "auto"],
+                                     "fill": [0.6, 0.8], "shift": 0.05,
+                                     "jpeg_quality": [70, 90]}}}  # fmt: skip
+
+
+def test_worker_processes_write_the_same_files(small_world, tmp_path, monkeypatch):
+    """images.workers > 1 renders in spawned processes: same seeds, byte-identical files."""
+    from omegaconf import DictConfig
+
+    import phrit.world.images as images
+    from phrit.world.images import _Painter, write_freihand_images
+
+    World = small_world
+    cfg = DictConfig(SMALL_CFG)
     small = _Painter(World, DictConfig({"renderer": "auto", "samples": 4, "seed": 0,
                                         "workers": 2}))  # fmt: skip
     write_freihand_images(World, cfg, small, tmp_path / "small")
@@ -193,3 +205,22 @@ def test_worker_processes_write_the_same_files(tmp_path, monkeypatch):
                         for p in sorted((tmp_path / str(workers)).rglob("*.jpg"))}  # fmt: skip
     assert len(out[1]) == 6 + 3 + 1  # images, masks, evaluation
     assert out[1] == out[2]
+
+
+@pytest.mark.skipif(not egl_available(), reason="no EGL context here")
+def test_the_ray_casting_fallback_renders_the_same_hands(small_world, tmp_path):
+    from omegaconf import DictConfig
+
+    from phrit.world.images import _Painter, write_freihand_images
+
+    masks = {}
+    for backend in ("gl", "ray"):
+        painter = _Painter(small_world, DictConfig({"renderer": backend, "samples": 1,
+                                                    "seed": 0, "workers": 1}))  # fmt: skip
+        assert painter.renderer.name == backend
+        write_freihand_images(small_world, DictConfig(SMALL_CFG), painter, tmp_path / backend)
+        files = sorted((tmp_path / backend / "training" / "mask").glob("*.jpg"))
+        masks[backend] = np.stack([load(p)[..., 0] > 127 for p in files])
+    gl, ray = masks["gl"], masks["ray"]
+    assert gl.shape == (3, 48, 48) and gl.sum() > 300
+    assert (gl & ray).sum() / (gl | ray).sum() > 0.97
