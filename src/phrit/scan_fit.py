@@ -1,0 +1,923 @@
+"""Fitting hand models to a scan (paper §4.3, "hand reconstruction from point clouds").
+
+Pure PyTorch / numpy, no Lightning. A scan (points with normals, from ``.ply`` / ``.obj`` /
+``.npz`` or the MANO test-scan layout) goes in; a fitted mesh and its parameters come out, for
+the MANO-format LBS model (:class:`phrit.mano.ManoLayer`: pose, betas, translation) and for
+PHRIT (:class:`phrit.model.HandModel`: 21 keypoints and the shape code γ). Nothing assumes
+vertex correspondence between the scan and a model, a complete scan, or the scan's placement,
+units or side.
+
+Shape letters: ``N`` scan points, ``F`` scan faces, ``V`` model vertices, ``K = 21`` keypoints
+(OpenPose order), ``S`` shape-code width (128), ``P = 16`` parts.
+
+The protocol (the paper does not say how PHRIT was fitted; this is the choice, the same for
+every method of the benchmark)
+----------------------------------------------------------------------------------------------
+1. **The scan** (:func:`prepare_scan`). Non-finite points, fewer than :data:`MIN_SCAN_POINTS`
+   points, a degenerate (flat or line-like) cloud are errors naming the scan. Units: with
+   ``units="auto"`` the file unit is the one of metres / centimetres / millimetres that makes the
+   cloud's longest extent (1st–99th percentile along its principal axis) a hand's,
+   :data:`HAND_EXTENT_M`; none fits -> an error asking for ``units``. A left hand
+   (``is_left``) is mirrored x -> -x and fitted as a right hand; every output is mirrored back.
+   A mesh scan's normals are its area-weighted vertex normals (its own ``nx ny nz`` if it has
+   them); a point cloud without normals gets PCA normals of its 16 nearest neighbours, whose
+   sign is unknown: the normal terms are then unsigned, and once the LBS model is placed each
+   estimated normal is flipped to agree with the fitted surface. Fits use
+   :attr:`ScanFitConfig.num_points` points (area-uniform samples of a mesh scan, a random subset
+   of a cloud); metrics use the whole scan.
+2. **Outliers.** Before placement, points whose 8th-nearest-neighbour distance exceeds
+   8 × the median are set aside (isolated far points); after the LBS fit, every scan point
+   farther than :attr:`ScanFitConfig.outlier_mm` from the fitted surface is an outlier for the
+   rest of the fit (not for the metrics).
+3. **Placement of the LBS model (scan-only track).** The mean-pose hand is aligned to the
+   scan's principal axes in all 24 proper axis assignments (the rotation group of the cube),
+   centroid on centroid; each candidate is refined by ICP (:func:`phrit.mano.fit_to_points`)
+   with strong pose and shape priors (nearly rigid), and the lowest Chamfer wins. The same
+   search on the mirrored scan tells whether the scan looks like the other side (a
+   :class:`ScanFitWarning`, not a silent swap). Then :func:`~phrit.mano.fit_to_points` with its
+   default (weak) priors, on the inliers. Given keypoints, the placement is
+   :func:`~phrit.mano.fit_to_keypoints` instead; given a parametric registration, its
+   parameters.
+4. **Refinement, every model** (:func:`refine_lbs`, :func:`fit_phrit`): Adam on the model's
+   parameters, :attr:`ScanFitConfig.steps` steps, learning rates decayed to 10 %, minimising
+   in millimetres
+
+   * ``E_s→m``: scan inlier -> nearest model vertex, point-to-plane (the vertex's normal),
+     Huber (1 mm);
+   * ``E_m→s``: model vertex -> nearest scan inlier, only for vertices with one within
+     :attr:`ScanFitConfig.visible_mm` (a partial scan says nothing about its unseen side);
+   * ``E_n``: ``1 − n_scan · n_model`` (unsigned ``1 − |·|`` for estimated normals), weight
+     :attr:`ScanFitConfig.w_normal`;
+   * PHRIT only: ``E_SDF`` = mean ``|f(C_i g_i⁻¹(D_i⁻¹ x))|`` at the scan inliers through the
+     InvDeformNets (each point's part = the argmax skinning weight of its nearest posed vertex,
+     re-assigned every 10 steps; at most :attr:`ScanFitConfig.sdf_cap` points per part), and
+     ``E_n`` with the SDF's gradient as the model normal;
+   * priors: LBS ``|θ_hand − mean|²`` and ``|β|²``; PHRIT ``mean (log L_b / L_b⁰)²`` over the 20
+     bone lengths (from the starting keypoints), ``|Δkeypoints|²`` (mm²) and ``‖γ‖`` (the
+     training regulariser, as :mod:`phrit.fitting`).
+
+   PHRIT starts from keypoints (the registration's -- *registration-given* track --, the
+   user's, or the fitted LBS model's -- *scan-only* track) and the mean trained γ; it runs on a
+   canonical mesh of :attr:`ScanFitConfig.fit_resolution` and is meshed at the output layer's
+   resolution at the end.
+5. **Quality** (:class:`FitQuality`, in every result): V2S both ways against the scan, the
+   fraction of scan points within :attr:`ScanFitConfig.explained_mm` of the fitted surface
+   (*explained*) and of fitted vertices within it of the scan (*coverage*). A fit explaining
+   less than :attr:`ScanFitConfig.min_explained` of the scan raises :class:`ScanFitError`
+   (wrong units, the other side, not a hand, heavy outliers); explained < 90 % or coverage
+   < 60 % (a partial scan) is a :class:`ScanFitWarning`. Never a silent garbage mesh.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+from torch import Tensor
+
+from phrit.conventions import MANO21_TO_OPENPOSE, MM_PER_M, NUM_PARTS
+from phrit.mano import (
+    ManoLayer,
+    fit_to_keypoints,
+    fit_to_points,
+    matrix_to_axis_angle,
+    mirror_axis_angle,
+)
+from phrit.metrics import closest_points_on_mesh, pointcloud_metrics
+from phrit.skeleton import bone_lengths, sanity_check_hands, validate_keypoints
+
+__all__ = [
+    "HAND_EXTENT_M",
+    "MIN_SCAN_POINTS",
+    "FitQuality",
+    "LbsFit",
+    "PhritFit",
+    "Scan",
+    "ScanFitConfig",
+    "ScanFitError",
+    "ScanFitWarning",
+    "estimate_normals",
+    "fit_lbs",
+    "fit_phrit",
+    "fit_quality",
+    "load_scan",
+    "place_lbs",
+    "prepare_scan",
+    "refine_lbs",
+    "registration_keypoints",
+    "scan_metrics",
+    "vertex_normals",
+]
+
+#: Fewer scan points than this is an error: a hand cannot be placed from them.
+MIN_SCAN_POINTS = 200
+#: A hand scan's longest extent (metres): wrist crop to fingertip, fist to spread hand.
+HAND_EXTENT_M = (0.06, 0.45)
+_UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+
+
+class ScanFitError(ValueError):
+    """A scan that cannot be fitted, or a fit that does not explain the scan."""
+
+
+class ScanFitWarning(UserWarning):
+    """A fit that explains the scan only in part (outliers, a partial scan, the other side)."""
+
+
+@dataclass
+class ScanFitConfig:
+    """The fitting protocol's settings (see the module docstring)."""
+
+    num_points: int = 3000
+    outlier_mm: float = 10.0
+    visible_mm: float = 5.0
+    explained_mm: float = 5.0
+    min_explained: float = 0.5
+    steps: int = 100
+    sdf_cap: int = 128
+    fit_resolution: int = 64
+    w_normal: float = 0.5
+    w_sdf: float = 1.0
+    w_model_to_scan: float = 1.0
+    w_bone: float = 10.0
+    w_keypoint: float = 1e-3
+    w_gamma: float = 1.0
+    w_pose: float = 1e-2
+    w_betas: float = 1e-2
+    lr_keypoints_mm: float = 0.3
+    lr_gamma: float = 1e-2
+    lr_pose: float = 5e-3
+    lr_trans_mm: float = 0.2
+    lr_betas: float = 2e-2
+    search_iters: int = 15
+    icp_rounds: int = 30
+    seed: int = 0
+
+
+# --------------------------------------------------------------------------------------------
+# The scan
+# --------------------------------------------------------------------------------------------
+@dataclass
+class Scan:
+    """A scan in the fitting frame: metres, right-handed (a left scan mirrored).
+
+    Attributes:
+        points: (N, 3) float64. normals: (N, 3) unit. faces: (F, 3) int64 or None.
+        name: how messages call it. scale: file unit -> metres (1, 0.01, 0.001).
+        is_left: mirrored x -> -x from the file. normals_estimated: PCA normals (sign unknown).
+        inlier: (N,) bool, points kept by the fits.
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+    faces: np.ndarray | None
+    name: str
+    scale: float = 1.0
+    is_left: bool = False
+    normals_estimated: bool = False
+    inlier: np.ndarray | None = None
+
+    def to_file_frame(self, vertices: np.ndarray) -> np.ndarray:
+        """(V, 3) fitting-frame metres -> the file's frame and units."""
+        v = np.array(vertices, dtype=np.float64, copy=True)
+        if self.is_left:
+            v[:, 0] = -v[:, 0]
+        return v / self.scale
+
+    def from_file_frame(self, points: np.ndarray) -> np.ndarray:
+        """(N, 3) in the file's frame and units -> fitting-frame metres."""
+        p = np.asarray(points, dtype=np.float64) * self.scale
+        if self.is_left:
+            p = p * np.array([-1.0, 1.0, 1.0])
+        return p
+
+    def file_faces(self, faces: np.ndarray) -> np.ndarray:
+        """Faces with outward winding in the file's frame (reversed for a mirrored scan)."""
+        faces = np.asarray(faces, dtype=np.int64)
+        return faces[:, [0, 2, 1]] if self.is_left else faces
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(V, 3) area-weighted unit vertex normals of a mesh (0 for unused vertices)."""
+    tri = vertices[faces]
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    vn = np.zeros_like(vertices)
+    for k in range(3):
+        np.add.at(vn, faces[:, k], fn)
+    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-30)
+
+
+def estimate_normals(points: np.ndarray, k: int = 16) -> np.ndarray:
+    """(N, 3) unit normals by PCA of each point's ``k`` nearest neighbours, pointing away from
+    the cloud's centroid (their sign is a guess: the fit treats them as unsigned)."""
+    k = min(k, len(points))
+    _, idx = cKDTree(points).query(points, k=k)
+    nb = points[idx] - points[idx].mean(1, keepdims=True)  # (N, k, 3)
+    _, vecs = np.linalg.eigh(np.einsum("nki,nkj->nij", nb, nb))
+    n = vecs[:, :, 0]
+    flip = np.einsum("ni,ni->n", n, points - points.mean(0)) < 0
+    n[flip] = -n[flip]
+    return n
+
+
+def _obj_arrays(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
+    """Vertices and (fan-triangulated) faces of a Wavefront OBJ (``v`` and ``f`` lines)."""
+    verts, faces = [], []
+    with open(path, encoding="utf-8", errors="replace") as fh:
+        for lineno, line in enumerate(fh, 1):
+            parts = line.split()
+            if not parts:
+                continue
+            try:
+                if parts[0] == "v":
+                    verts.append([float(x) for x in parts[1:4]])
+                    if len(verts[-1]) != 3:
+                        raise ValueError("a vertex needs 3 coordinates")
+                elif parts[0] == "f":
+                    ids = [int(c.split("/")[0]) for c in parts[1:]]
+                    if len(ids) < 3:
+                        raise ValueError("a face needs at least 3 corners")
+                    ids = [i - 1 if i > 0 else len(verts) + i for i in ids]
+                    faces += [[ids[0], ids[j], ids[j + 1]] for j in range(1, len(ids) - 1)]
+            except ValueError as err:
+                raise ValueError(f"{path}: line {lineno}: {err} ({line.strip()[:60]!r})") from None
+    v = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3) if faces else None
+    if f is not None and (f.min() < 0 or f.max() >= len(v)):
+        raise ValueError(f"{path}: face index out of range for {len(v)} vertices")
+    return v, f
+
+
+def load_scan(path: str | Path, units: str = "auto", is_left: bool = False) -> Scan:
+    """Read a scan file and :func:`prepare_scan` it.
+
+    ``.ply`` (mesh or point cloud, optional ``nx ny nz``), ``.obj`` (``v`` / ``f`` lines; its
+    normals are recomputed from the faces) or ``.npz`` (``points`` or ``vertices`` (N, 3), and
+    optionally ``normals`` (N, 3), ``faces`` (F, 3)).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: scan not found")
+    suffix = path.suffix.lower()
+    normals = faces = None
+    if suffix == ".ply":
+        from phrit.formats.ply import read_ply
+
+        mesh = read_ply(path)
+        points, normals, faces = mesh.vertices, mesh.normals, mesh.faces
+    elif suffix == ".obj":
+        points, faces = _obj_arrays(path)
+    elif suffix == ".npz":
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                data = {k: z[k] for k in z.files}
+        except Exception as err:  # BadZipFile, EOFError, pickled arrays, ...
+            raise ValueError(f"{path}: not a readable .npz ({type(err).__name__}: {err})") from None
+        key = "points" if "points" in data else "vertices" if "vertices" in data else None
+        if key is None:
+            raise ValueError(f"{path}: no 'points' (or 'vertices') array; it has {sorted(data)}")
+        points, normals, faces = data[key], data.get("normals"), data.get("faces")
+    else:
+        raise ValueError(f"{path}: unsupported scan type {suffix!r} (use .ply, .obj or .npz)")
+    return prepare_scan(points, normals, faces, name=str(path), units=units, is_left=is_left)
+
+
+def _principal_extent(points: np.ndarray) -> float:
+    c = points - np.median(points, 0)
+    _, vecs = np.linalg.eigh(c.T @ c)
+    t = c @ vecs[:, -1]
+    lo, hi = np.percentile(t, [1, 99])
+    return float(hi - lo)
+
+
+def _isolated(points: np.ndarray, k: int = 8, factor: float = 8.0) -> np.ndarray:
+    """(N,) True for points whose k-th neighbour is > ``factor`` × the median such distance."""
+    d, _ = cKDTree(points).query(points, k=min(k + 1, len(points)))
+    dk = d[:, -1]
+    return dk > factor * max(float(np.median(dk)), 1e-12)
+
+
+def prepare_scan(
+    points: Any,
+    normals: Any = None,
+    faces: Any = None,
+    name: str = "scan",
+    units: str = "auto",
+    is_left: bool = False,
+) -> Scan:
+    """Check a scan and bring it to the fitting frame (metres, right hand); see the protocol.
+
+    Raises:
+        ScanFitError: wrong shapes, non-finite values, too few points, a degenerate cloud,
+            units not detectable (``units="auto"``) or not a hand's size in the given unit.
+    """
+    try:
+        pts = np.asarray(points, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ScanFitError(f"{name}: points are not an array of numbers") from None
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ScanFitError(f"{name}: points must have shape (N, 3), got {pts.shape}")
+    bad = ~np.isfinite(pts).all(1)
+    if bad.any():
+        first = np.flatnonzero(bad)[:5].tolist()
+        raise ScanFitError(f"{name}: {int(bad.sum())} of {len(pts)} points are NaN or inf "
+                           f"(first at rows {first}); remove them first")  # fmt: skip
+    if len(pts) < MIN_SCAN_POINTS:
+        raise ScanFitError(f"{name}: only {len(pts)} points; a hand scan needs at least "
+                           f"{MIN_SCAN_POINTS}")  # fmt: skip
+    f = None
+    if faces is not None:
+        f = np.asarray(faces)
+        if f.ndim != 2 or f.shape[1] != 3 or not np.issubdtype(f.dtype, np.integer):
+            raise ScanFitError(f"{name}: faces must be (F, 3) integers, got {f.shape} {f.dtype}")
+        f = f.astype(np.int64)
+        if len(f) == 0:
+            f = None
+        elif f.min() < 0 or f.max() >= len(pts):
+            raise ScanFitError(f"{name}: face index out of range for {len(pts)} points")
+    nrm = None
+    if normals is not None:
+        nrm = np.asarray(normals, dtype=np.float64)
+        if nrm.shape != pts.shape:
+            raise ScanFitError(f"{name}: normals must have shape {pts.shape}, got {nrm.shape}")
+        length = np.linalg.norm(nrm, axis=1)
+        if not np.isfinite(nrm).all() or (length < 1e-8).mean() > 0.01:
+            nrm = None  # unusable normals: recomputed below
+        else:
+            nrm = nrm / np.maximum(length[:, None], 1e-12)
+    if units not in ("auto", *_UNITS):
+        raise ScanFitError(f"units: expected 'auto', 'm', 'cm' or 'mm', got {units!r}")
+    keep = ~_isolated(pts)
+    extent = _principal_extent(pts[keep])
+    if extent <= 0:
+        raise ScanFitError(f"{name}: the points are degenerate (all at one place)")
+    cov = np.cov((pts[keep] - pts[keep].mean(0)).T)
+    ev = np.sort(np.linalg.eigvalsh(cov))
+    if ev[1] < 1e-6 * ev[2]:
+        raise ScanFitError(f"{name}: the points lie on a line; not a hand scan")
+    lo, hi = HAND_EXTENT_M
+    if units == "auto":
+        fits = [u for u, s in _UNITS.items() if lo <= extent * s <= hi]
+        if not fits:
+            raise ScanFitError(
+                f"{name}: cannot tell the units: the scan is {extent:.4g} (file units) long, "
+                f"not a hand's {lo}-{hi} m in metres, centimetres or millimetres; pass units "
+                "(--units m|cm|mm) or check that it is a hand"
+            )
+        scale = _UNITS[fits[0]]
+    else:
+        scale = _UNITS[units]
+        if not lo <= extent * scale <= hi:
+            raise ScanFitError(f"{name}: {extent * scale:.4g} m long in {units}: not a hand's "
+                               f"size ({lo}-{hi} m); wrong units?")  # fmt: skip
+    pts = pts * scale
+    mirrored = bool(is_left)
+    if mirrored:
+        pts = pts * np.array([-1.0, 1.0, 1.0])
+        if nrm is not None:
+            nrm = nrm * np.array([-1.0, 1.0, 1.0])
+        if f is not None:
+            f = f[:, [0, 2, 1]]
+    estimated = False
+    if nrm is None:
+        if f is not None:
+            nrm = vertex_normals(pts, f)
+            unused = np.linalg.norm(nrm, axis=1) < 0.5
+            if unused.any():
+                nrm[unused] = estimate_normals(pts)[unused]
+        else:
+            nrm, estimated = estimate_normals(pts), True
+    return Scan(pts, nrm, f, name, scale, mirrored, estimated, keep)
+
+
+def _sample(scan: Scan, n: int, rng: np.random.Generator, mask: np.ndarray | None = None):
+    """``n`` fitting points and normals: area-uniform on a mesh scan (faces whose corners are
+    all kept by ``mask``), a random subset of a cloud's kept points."""
+    keep = scan.inlier if mask is None else mask
+    if scan.faces is not None:
+        f = scan.faces[keep[scan.faces].all(1)]
+        if len(f):
+            tri = scan.points[f]
+            area = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+            if area.sum() > 0:
+                fid = rng.choice(len(f), size=n, p=area / area.sum())
+                r1, r2 = rng.random((2, n))
+                s = np.sqrt(r1)
+                bary = np.stack([1 - s, s * (1 - r2), s * r2], 1)
+                p = np.einsum("nk,nkc->nc", bary, tri[fid])
+                nn = np.einsum("nk,nkc->nc", bary, scan.normals[f[fid]])
+                return p, nn / np.maximum(np.linalg.norm(nn, axis=1, keepdims=True), 1e-12)
+    ids = np.flatnonzero(keep)
+    sel = rng.choice(ids, size=min(n, len(ids)), replace=False)
+    return scan.points[sel], scan.normals[sel]
+
+
+# --------------------------------------------------------------------------------------------
+# Quality of a fit
+# --------------------------------------------------------------------------------------------
+@dataclass
+class FitQuality:
+    """How well a fitted mesh explains a scan (the whole scan, outliers included), in mm.
+
+    ``v2s_scan_to_fit_mm`` / ``v2s_fit_to_scan_mm`` (the latter only for a mesh scan, else
+    the vertex -> nearest point distance), ``explained`` (fraction of scan points within
+    ``tolerance_mm`` of the fitted surface), ``coverage`` (fraction of fitted vertices within it
+    of a scan point), ``outliers`` (scan points the fit set aside).
+    """
+
+    v2s_scan_to_fit_mm: float
+    v2s_fit_to_scan_mm: float
+    explained: float
+    coverage: float
+    outliers: int
+    tolerance_mm: float
+
+    def line(self) -> str:
+        return (
+            f"V2S scan->fit {self.v2s_scan_to_fit_mm:.3f} mm, fit->scan "
+            f"{self.v2s_fit_to_scan_mm:.3f} mm; explains {100 * self.explained:.1f} % of "
+            f"the scan within {self.tolerance_mm:g} mm, covers "
+            f"{100 * self.coverage:.1f} % of the fit; {self.outliers} outlier points"
+        )
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+def fit_quality(
+    vertices: np.ndarray, faces: np.ndarray, scan: Scan, tolerance_mm: float
+) -> FitQuality:
+    """:class:`FitQuality` of a mesh (fitting frame, metres) against ``scan``."""
+    d_scan, _, _ = closest_points_on_mesh(scan.points, vertices, faces)
+    if scan.faces is not None:
+        d_fit, _, _ = closest_points_on_mesh(vertices, scan.points, scan.faces)
+    else:
+        d_fit, _ = cKDTree(scan.points).query(vertices)
+    tol = tolerance_mm / MM_PER_M
+    outliers = int((~scan.inlier).sum()) if scan.inlier is not None else 0
+    return FitQuality(float(d_scan.mean() * MM_PER_M), float(d_fit.mean() * MM_PER_M),
+                      float((d_scan < tol).mean()), float((d_fit < tol).mean()), outliers,
+                      float(tolerance_mm))  # fmt: skip
+
+
+def _judge(quality: FitQuality, scan: Scan, what: str, config: ScanFitConfig) -> None:
+    if quality.explained < config.min_explained:
+        raise ScanFitError(
+            f"{scan.name}: the {what} explains only {100 * quality.explained:.0f} % of the scan "
+            f"within {quality.tolerance_mm:g} mm (needs {100 * config.min_explained:.0f} %): "
+            "wrong units, the other hand (--left), heavy outliers, or not a hand"
+        )
+    if quality.explained < 0.9:
+        warnings.warn(f"{scan.name}: the {what} explains {100 * quality.explained:.0f} % of the "
+                      f"scan within {quality.tolerance_mm:g} mm (outliers or detail the model "
+                      "cannot carry)", ScanFitWarning, stacklevel=3)  # fmt: skip
+    if quality.coverage < 0.6:
+        warnings.warn(f"{scan.name}: the scan covers only {100 * quality.coverage:.0f} % of the "
+                      f"fitted {what} (a partial scan): its unseen side is the model's guess",
+                      ScanFitWarning, stacklevel=3)  # fmt: skip
+
+
+# --------------------------------------------------------------------------------------------
+# Shared data terms (millimetres)
+# --------------------------------------------------------------------------------------------
+def _torch_vertex_normals(verts: Tensor, faces: Tensor) -> Tensor:
+    tri = verts[faces]
+    fn = torch.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0], dim=-1)
+    vn = torch.zeros_like(verts).index_add(0, faces.reshape(-1), fn.repeat_interleave(3, 0))
+    return vn / vn.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+
+
+def _huber(x: Tensor, delta: float = 1.0) -> Tensor:
+    a = x.abs()
+    return torch.where(a < delta, 0.5 * a**2 / delta, a - 0.5 * delta)
+
+
+class _Pairs:
+    """Nearest-neighbour pairs between a model mesh and the fitting points (no gradient)."""
+
+    def __init__(self, verts: Tensor, points: np.ndarray, visible_mm: float) -> None:
+        v = verts.detach().double().cpu().numpy()
+        _, self.s2m = cKDTree(v).query(points)
+        d, self.m2s = cKDTree(points).query(v)
+        self.visible = torch.as_tensor(d * MM_PER_M < visible_mm)
+        self.s2m = torch.as_tensor(self.s2m)
+        self.m2s = torch.as_tensor(self.m2s)
+
+
+def _surface_terms(verts, faces, pts, nrm, pairs: _Pairs, unsigned: bool) -> dict[str, Tensor]:
+    """E_s→m (point-to-plane Huber), E_m→s (visible vertices), E_n (mesh normals); mm."""
+    vn = _torch_vertex_normals(verts, faces)
+    v, n = verts[pairs.s2m], vn[pairs.s2m]
+    plane = ((pts - v) * n).sum(-1) * MM_PER_M
+    cos = (n * nrm).sum(-1)
+    m2s = (verts - pts[pairs.m2s]).norm(dim=-1) * MM_PER_M
+    vis = pairs.visible.to(verts.device)
+    return {
+        "scan_to_model": _huber(plane).mean(),
+        "model_to_scan": (m2s * vis).sum() / vis.sum().clamp_min(1),
+        "normal": (1 - (cos.abs() if unsigned else cos)).mean(),
+    }
+
+
+def _decayed(optim: torch.optim.Optimizer, steps: int) -> torch.optim.lr_scheduler.LRScheduler:
+    return torch.optim.lr_scheduler.LambdaLR(optim, lambda i: 0.1 ** (i / max(steps, 1)))
+
+
+# --------------------------------------------------------------------------------------------
+# The MANO-format LBS model
+# --------------------------------------------------------------------------------------------
+@dataclass
+class LbsFit:
+    """A fitted MANO-format model in the fitting frame (metres, right hand).
+
+    pose (48,) full axis-angle; betas (S,); trans (3,); vertices (V, 3); keypoints (21, 3);
+    quality; other_side_better: the mirrored scan fitted better in the placement search.
+    """
+
+    pose: np.ndarray
+    betas: np.ndarray
+    trans: np.ndarray
+    vertices: np.ndarray
+    keypoints: np.ndarray
+    faces: np.ndarray
+    quality: FitQuality | None = None
+    other_side_better: bool = False
+    history: list[float] = field(default_factory=list)
+
+    def registration(self, scan: Scan) -> dict[str, np.ndarray]:
+        """MANO registration fields (``pose, betas, trans, v, J_transformed``-less) in the scan
+        file's frame in metres: left hands in the left convention of :class:`ManoLayer`."""
+        pose, trans = self.pose.copy(), self.trans.copy()
+        if scan.is_left:
+            pose = mirror_axis_angle(torch.as_tensor(pose)).numpy()
+            trans[0] = -trans[0]
+        v = scan.to_file_frame(self.vertices) * scan.scale
+        return {"pose": pose, "betas": self.betas.copy(), "trans": trans, "v": v}
+
+
+def _lbs_eval(layer: ManoLayer, pose, betas, trans):
+    out = layer(pose=pose, betas=betas, transl=trans)
+    return out.vertices, out.keypoints
+
+
+def _rotation_candidates() -> np.ndarray:
+    """(24, 3, 3) the proper signed permutation matrices (the cube's rotation group)."""
+    import itertools
+
+    out = []
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product((1.0, -1.0), repeat=3):
+            m = np.zeros((3, 3))
+            m[np.arange(3), perm] = signs
+            if np.linalg.det(m) > 0:
+                out.append(m)
+    return np.stack(out)
+
+
+def _proper_frame(points: np.ndarray) -> np.ndarray:
+    c = points - points.mean(0)
+    _, vecs = np.linalg.eigh(c.T @ c)
+    frame = vecs[:, ::-1].copy()  # columns: largest variance first
+    if np.linalg.det(frame) < 0:
+        frame[:, 2] = -frame[:, 2]
+    return frame
+
+
+def _kabsch_np(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares rotation and translation of (M, 3) ``a`` onto ``b``: ``b ≈ a Rᵀ + t``."""
+    ma, mb = a.mean(0), b.mean(0)
+    u, _, vt = np.linalg.svd((a - ma).T @ (b - mb))
+    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+    rot = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    return rot, mb - rot @ ma
+
+
+def _rigid_icp(src: np.ndarray, dst: np.ndarray, rot: np.ndarray, iters: int):
+    """Two-way point-to-point rigid ICP of ``src`` (V, 3) onto ``dst`` (N, 3) from ``rot``
+    (centroid on centroid); returns (R, t, Chamfer-L1 in metres)."""
+    tree = cKDTree(dst)
+    t = dst.mean(0) - rot @ src.mean(0)
+    for _ in range(iters):
+        cur = src @ rot.T + t
+        _, i1 = tree.query(cur)
+        _, i2 = cKDTree(cur).query(dst)
+        rot, t = _kabsch_np(np.concatenate([src, src[i2]]), np.concatenate([dst[i1], dst]))
+    cur = src @ rot.T + t
+    d1, _ = tree.query(cur)
+    d2, _ = cKDTree(cur).query(dst)
+    return rot, t, 0.5 * (d1.mean() + d2.mean())
+
+
+def _search_orientation(layer: ManoLayer, pts: np.ndarray, iters: int) -> tuple[dict, float]:
+    """Best of the 24 principal-axis placements of the mean-pose hand on ``pts`` (N, 3) after
+    a rigid two-way ICP; returns (LBS params, its Chamfer-L1 in metres)."""
+    dt = layer.dtype
+    mean_pose = torch.cat([layer.v_template.new_zeros(3), layer.hands_mean]).to(dt)[None]
+    with torch.no_grad():
+        out = layer(pose=mean_pose)
+    rest, root = out.vertices[0].double().numpy(), out.joints[0, 0].double().numpy()
+    f_t, f_s = _proper_frame(rest), _proper_frame(pts)
+    best = None
+    for q in _rotation_candidates():
+        rot, t, err = _rigid_icp(rest, pts, f_s @ q @ f_t.T, iters)
+        if best is None or err < best[2]:
+            best = (rot, t, err)
+    rot, t, err = best
+    pose = mean_pose.clone()
+    pose[:, :3] = matrix_to_axis_angle(torch.as_tensor(rot, dtype=dt))
+    # R v + t = R (v - J0) + J0 + trans  =>  trans = t + R J0 - J0
+    trans = torch.as_tensor(t + rot @ root - root, dtype=dt)[None]
+    return {
+        "pose": pose,
+        "betas": layer.v_template.new_zeros(1, layer.num_betas),
+        "trans": trans,
+    }, err
+
+
+def place_lbs(
+    layer: ManoLayer,
+    scan: Scan,
+    keypoints: np.ndarray | None = None,
+    registration: dict | None = None,
+    config: ScanFitConfig | None = None,
+) -> tuple[dict, bool]:
+    """Step 3 of the protocol: the LBS model's starting parameters ``{pose (1, 48), betas,
+    trans}`` (fitting frame), and whether the mirrored scan fitted better (scan-only only)."""
+    config = config or ScanFitConfig()
+    rng = np.random.default_rng(config.seed)
+    pts, _ = _sample(scan, min(config.num_points, 1500), rng)
+    dt = layer.dtype
+    other_side = False
+    if registration is not None and registration.get("pose") is not None:
+        params = {k: torch.as_tensor(np.asarray(registration[k]), dtype=dt)[None]
+                  for k in ("pose", "betas", "trans")}  # fmt: skip
+    elif keypoints is not None:
+        fit = fit_to_keypoints(layer, torch.as_tensor(keypoints, dtype=dt)[None])
+        params = fit.params()
+    else:
+        params, err = _search_orientation(layer, pts, config.search_iters)
+        mirrored = pts * np.array([-1.0, 1.0, 1.0])
+        _, err_mirror = _search_orientation(layer, mirrored, config.search_iters)
+        other_side = err_mirror < 0.75 * err
+    target = torch.as_tensor(pts, dtype=dt)[None]
+    for weight in (10.0, 1.0, 0.1):  # articulation freed step by step (ICP's local minima)
+        params = fit_to_points(layer, target, init=params, rounds=4, pose_prior_weight=weight,
+                               betas_weight=weight).params()  # fmt: skip
+    params = fit_to_points(layer, target, init=params, rounds=config.icp_rounds).params()
+    return params, other_side
+
+
+def refine_lbs(
+    layer: ManoLayer, scan: Scan, init: dict, config: ScanFitConfig | None = None
+) -> tuple[dict, list[float]]:
+    """Step 4 for the LBS model: Adam on pose, betas and trans (the shared data terms + the
+    pose / shape priors), from ``init`` ``{pose (1, 48), betas (1, S), trans (1, 3)}``."""
+    config = config or ScanFitConfig()
+    rng = np.random.default_rng(config.seed + 1)
+    pts_np, nrm_np = _sample(scan, config.num_points, rng)
+    dt = layer.dtype
+    pts, nrm = torch.as_tensor(pts_np, dtype=dt), torch.as_tensor(nrm_np, dtype=dt)
+    faces = layer.faces()
+    pose = init["pose"].detach().clone().to(dt).requires_grad_(True)
+    betas = init["betas"].detach().clone().to(dt).requires_grad_(True)
+    dtrans = torch.zeros(1, 3, dtype=dt, requires_grad=True)  # mm
+    trans0 = init["trans"].detach().to(dt)
+    mean = layer.hands_mean.to(dt)
+    optim = torch.optim.Adam([{"params": [pose], "lr": config.lr_pose},
+                              {"params": [betas], "lr": config.lr_betas},
+                              {"params": [dtrans], "lr": config.lr_trans_mm}])  # fmt: skip
+    sched = _decayed(optim, config.steps)
+    history, pairs = [], None
+    for step in range(config.steps):
+        verts, _ = _lbs_eval(layer, pose, betas, trans0 + dtrans / MM_PER_M)
+        if step % 5 == 0:
+            pairs = _Pairs(verts[0], pts_np, config.visible_mm)
+        t = _surface_terms(verts[0], faces, pts, nrm, pairs, scan.normals_estimated)
+        loss = (t["scan_to_model"] + config.w_model_to_scan * t["model_to_scan"]
+                + config.w_normal * t["normal"]
+                + config.w_pose * ((pose[:, 3:] - mean) ** 2).sum()
+                + config.w_betas * (betas**2).sum())  # fmt: skip
+        optim.zero_grad()
+        loss.backward()
+        optim.step()
+        sched.step()
+        history.append(float(loss.detach()))
+    return {"pose": pose.detach(), "betas": betas.detach(),
+            "trans": trans0 + dtrans.detach() / MM_PER_M}, history  # fmt: skip
+
+
+def _trim_outliers(scan: Scan, vertices: np.ndarray, faces: np.ndarray, outlier_mm: float) -> None:
+    d, _, _ = closest_points_on_mesh(scan.points, vertices, faces)
+    scan.inlier = d * MM_PER_M < outlier_mm
+
+
+def _orient_estimated_normals(scan: Scan, vertices: np.ndarray, faces: np.ndarray) -> None:
+    if not scan.normals_estimated:
+        return
+    vn = vertex_normals(vertices, faces)
+    _, nn = cKDTree(vertices).query(scan.points)
+    flip = np.einsum("ni,ni->n", scan.normals, vn[nn]) < 0
+    scan.normals[flip] = -scan.normals[flip]
+
+
+def fit_lbs(
+    layer: ManoLayer,
+    scan: Scan,
+    keypoints: np.ndarray | None = None,
+    registration: dict | None = None,
+    config: ScanFitConfig | None = None,
+    check: bool = True,
+) -> LbsFit:
+    """Fit the MANO-format model to ``scan`` (steps 3-5): placement, outlier trimming,
+    refinement, quality. ``keypoints`` (21, 3) / ``registration`` (``pose, betas, trans``) are in
+    the fitting frame. Changes ``scan.inlier`` (and orients estimated normals).
+
+    Raises:
+        ScanFitError: the fit explains less than ``config.min_explained`` of the scan
+            (``check``).
+    """
+    config = config or ScanFitConfig()
+    params, other_side = place_lbs(layer, scan, keypoints, registration, config)
+    faces = layer.faces().cpu().numpy()
+    with torch.no_grad():
+        verts, _ = _lbs_eval(layer, params["pose"], params["betas"], params["trans"])
+    _trim_outliers(scan, verts[0].double().numpy(), faces, config.outlier_mm)
+    if scan.inlier.sum() < MIN_SCAN_POINTS:
+        raise ScanFitError(f"{scan.name}: only {int(scan.inlier.sum())} scan points lie within "
+                           f"{config.outlier_mm:g} mm of the placed hand model; not a hand scan, "
+                           "or the wrong units / side")  # fmt: skip
+    _orient_estimated_normals(scan, verts[0].double().numpy(), faces)
+    params, history = refine_lbs(layer, scan, params, config)
+    with torch.no_grad():
+        verts, kp = _lbs_eval(layer, params["pose"], params["betas"], params["trans"])
+    v = verts[0].double().numpy()
+    _trim_outliers(scan, v, faces, config.outlier_mm)
+    result = LbsFit(
+        params["pose"][0].double().numpy(),
+        params["betas"][0].double().numpy(),
+        params["trans"][0].double().numpy(),
+        v,
+        kp[0].double().numpy(),
+        faces,
+        fit_quality(v, faces, scan, config.explained_mm),
+        other_side,
+        history,
+    )
+    if other_side:
+        side = "right" if scan.is_left else "left"
+        warnings.warn(f"{scan.name}: the scan fits better mirrored: it looks like a {side} hand "
+                      f"({'drop' if scan.is_left else 'pass'} --left / is_left)",
+                      ScanFitWarning, stacklevel=2)  # fmt: skip
+    if check:
+        _judge(result.quality, scan, "LBS fit", config)
+    return result
+
+
+def registration_keypoints(
+    layer: ManoLayer, vertices: np.ndarray, joints: np.ndarray | None = None
+) -> np.ndarray:
+    """(21, 3) OpenPose keypoints of a registration: its posed joints ``joints (16, 3)``
+    (``J_transformed``; default ``J_regressor @ vertices``) + its tip vertices (V, 3)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    if v.shape != (layer.num_vertices, 3):
+        raise ScanFitError(f"registration: {v.shape[0]} vertices, the MANO-format model has "
+                           f"{layer.num_vertices}")  # fmt: skip
+    if joints is None:
+        joints = layer.J_regressor.double().cpu().numpy() @ v
+    tips = v[layer.tip_vertex_ids.cpu().numpy()]
+    return np.concatenate([np.asarray(joints, dtype=np.float64), tips])[MANO21_TO_OPENPOSE]
+
+
+# --------------------------------------------------------------------------------------------
+# PHRIT
+# --------------------------------------------------------------------------------------------
+@dataclass
+class PhritFit:
+    """A fitted PHRIT hand in the fitting frame (metres, right hand).
+
+    keypoints (21, 3), gamma (S,), vertices (V, 3), faces (F, 3) of the output layer; quality;
+    history (the objective per step); start_keypoints (21, 3) where the fit began.
+    """
+
+    keypoints: np.ndarray
+    gamma: np.ndarray
+    vertices: np.ndarray
+    faces: np.ndarray
+    start_keypoints: np.ndarray
+    quality: FitQuality | None = None
+    history: list[float] = field(default_factory=list)
+
+
+def _check_start_keypoints(keypoints: Any, name: str) -> Tensor:
+    kp = torch.as_tensor(np.asarray(keypoints, dtype=np.float64))
+    if kp.shape != (21, 3):
+        raise ScanFitError(f"{name}: expected (21, 3) keypoints, got {tuple(kp.shape)}")
+    validate_keypoints(kp, name=name, level0_frames="propagate")
+    sanity_check_hands(kp, False, name=name)
+    return kp
+
+
+def fit_phrit(
+    layer,
+    scan: Scan,
+    keypoints: Any,
+    config: ScanFitConfig | None = None,
+    output_layer=None,
+    check: bool = True,
+) -> PhritFit:
+    """Fit PHRIT's keypoints and γ jointly to ``scan`` from ``keypoints (21, 3)`` (fitting
+    frame, metres) and the mean trained γ (step 4 of the protocol), then mesh it.
+
+    Args:
+        layer: the :class:`~phrit.model.HandModel` the fit runs on (its canonical mesh at
+            ``config.fit_resolution`` is enough).
+        scan: the prepared scan; its ``inlier`` mask (from :func:`fit_lbs`) is used.
+        output_layer: the layer of the output mesh (default ``layer``); same network.
+        check: raise :class:`ScanFitError` for a fit that explains too little of the scan.
+    """
+    config = config or ScanFitConfig()
+    output_layer = output_layer or layer
+    net = layer.network
+    dt = layer.dtype
+    kp0 = _check_start_keypoints(keypoints, f"{scan.name}: start keypoints").to(dt)
+    if scan.inlier is None or scan.inlier.sum() < MIN_SCAN_POINTS:
+        raise ScanFitError(f"{scan.name}: fewer than {MIN_SCAN_POINTS} inlier points to fit")
+    rng = np.random.default_rng(config.seed + 2)
+    pts_np, nrm_np = _sample(scan, config.num_points, rng)
+    pts, nrm = torch.as_tensor(pts_np, dtype=dt), torch.as_tensor(nrm_np, dtype=dt)
+    faces = layer.faces()
+    part_of_vertex = layer.skinning_weights.argmax(1)
+    length0 = bone_lengths(kp0[None]).detach()
+    delta = torch.zeros(21, 3, dtype=dt, requires_grad=True)  # mm
+    gamma = net.mean_code().detach().clone()[None].requires_grad_(True)
+    optim = torch.optim.Adam([{"params": [delta], "lr": config.lr_keypoints_mm},
+                              {"params": [gamma], "lr": config.lr_gamma}])  # fmt: skip
+    sched = _decayed(optim, config.steps)
+    from phrit.objectives import gather_grouped, group_by_part
+
+    history, pairs = [], None
+    flags = [p.requires_grad for p in net.parameters()]
+    for p in net.parameters():
+        p.requires_grad_(False)
+    gen = torch.Generator().manual_seed(config.seed)
+    try:
+        for step in range(config.steps):
+            kp = (kp0 + delta / MM_PER_M)[None]
+            verts = layer(kp, gamma, sanity_checks=False).vertices[0]
+            if step % 10 == 0:
+                pairs = _Pairs(verts, pts_np, config.visible_mm)
+                parts = part_of_vertex[pairs.s2m][None]
+                index, mask = group_by_part(parts, NUM_PARTS, cap=config.sdf_cap, generator=gen)
+                grouped_pts = gather_grouped(pts[None], index)
+                grouped_nrm = gather_grouped(nrm[None], index)
+            t = _surface_terms(verts, faces, pts, nrm, pairs, scan.normals_estimated)
+            feats = net.skeleton(kp)
+            cond = net.conditioning(feats, gamma)
+            sdf, grad, _ = net.deformed_sdf(grouped_pts, feats.part_frames, cond)
+            m = mask.to(dt)
+            e_sdf = (sdf.abs() * m).sum() / m.sum() * MM_PER_M
+            cos = (grad * grouped_nrm).sum(-1) / grad.norm(dim=-1).clamp_min(1e-12)
+            e_sdf_n = ((1 - (cos.abs() if scan.normals_estimated else cos)) * m).sum() / m.sum()
+            bones = ((torch.log(bone_lengths(kp) / length0)) ** 2).mean()
+            loss = (config.w_sdf * e_sdf + t["scan_to_model"]
+                    + config.w_model_to_scan * t["model_to_scan"]
+                    + config.w_normal * 0.5 * (t["normal"] + e_sdf_n)
+                    + config.w_bone * bones + config.w_keypoint * (delta**2).sum(-1).mean()
+                    + config.w_gamma * gamma.norm(dim=-1).mean())  # fmt: skip
+            optim.zero_grad()
+            loss.backward()
+            optim.step()
+            sched.step()
+            history.append(float(loss.detach()))
+    finally:
+        for p, flag in zip(net.parameters(), flags, strict=True):
+            p.requires_grad_(flag)
+    kp = (kp0 + delta.detach() / MM_PER_M)[None]
+    with torch.no_grad():
+        v = output_layer(kp.to(output_layer.dtype), gamma.detach().to(output_layer.dtype),
+                         sanity_checks=False).vertices[0]  # fmt: skip
+    v = v.double().cpu().numpy()
+    f = output_layer.faces().cpu().numpy()
+    result = PhritFit(kp[0].double().numpy(), gamma.detach()[0].double().numpy(), v, f,
+                      kp0.double().numpy(), fit_quality(v, f, scan, config.explained_mm),
+                      history)  # fmt: skip
+    if check:
+        _judge(result.quality, scan, "PHRIT fit", config)
+    return result
+
+
+def _finite_or_nan(x: float) -> float:
+    return x if math.isfinite(x) else float("nan")
+
+
+def scan_metrics(vertices: np.ndarray, faces: np.ndarray, scan: Scan) -> dict:
+    """The paper's four numbers (mm) of a fitted mesh against the whole scan (fitting frame):
+    :func:`phrit.metrics.pointcloud_metrics`, V2S fit -> scan only for a mesh scan."""
+    m = pointcloud_metrics(vertices, faces, scan.points, scan.faces)
+    return {k: _finite_or_nan(float(v)) for k, v in m.items()}

@@ -1,0 +1,291 @@
+"""Tests of the scan fitter (phrit.scan_fit): known answers on scans made by the models
+themselves, in arbitrary placement, millimetres and mirrored, and every bad input's error."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from phrit.formats.ply import write_ply
+from phrit.mano import ManoLayer
+from phrit.scan_fit import (
+    MIN_SCAN_POINTS,
+    ScanFitConfig,
+    ScanFitError,
+    ScanFitWarning,
+    fit_lbs,
+    fit_phrit,
+    load_scan,
+    prepare_scan,
+    registration_keypoints,
+    vertex_normals,
+)
+
+#: A quick protocol for tests (fewer points and steps; the same code).
+FAST = ScanFitConfig(num_points=800, steps=40, icp_rounds=12, search_iters=8)
+
+
+@pytest.fixture(scope="module")
+def lbs(tiny_world) -> ManoLayer:
+    return ManoLayer(tiny_world / "mano" / "MANO_RIGHT.pkl", dtype=torch.float64)
+
+
+def _lbs_hand(layer: ManoLayer, seed: int = 0):
+    """A posed, shaped MANO-format hand (vertices (V, 3) m) and its keypoints, parameters."""
+    rng = np.random.default_rng(seed)
+    pose = torch.cat([torch.zeros(3, dtype=torch.float64), layer.hands_mean])[None].clone()
+    pose[0, 3:] += torch.as_tensor(rng.normal(0, 0.15, 45))
+    betas = torch.as_tensor(rng.normal(0, 0.5, (1, layer.num_betas)))
+    with torch.no_grad():
+        out = layer(pose=pose, betas=betas)
+    return out.vertices[0].numpy(), out.keypoints[0].numpy()
+
+
+def _placed(vertices: np.ndarray, seed: int = 1, scale: float = 1.0, left: bool = False):
+    """The vertices under a random rotation and translation, scaled (file units), mirrored."""
+    rot = Rotation.random(random_state=seed).as_matrix()
+    v = vertices @ rot.T + np.array([0.3, -0.2, 0.5])
+    if left:
+        v = v * np.array([-1.0, 1.0, 1.0])
+    return v * scale
+
+
+def _vertex_error_mm(fit_vertices: np.ndarray, true_vertices: np.ndarray) -> float:
+    return float(np.linalg.norm(fit_vertices - true_vertices, axis=1).mean() * 1000)
+
+
+# --- the LBS model, scan-only -----------------------------------------------------------------
+def test_lbs_scan_only_recovers_a_placed_millimetre_hand(lbs):
+    verts, _ = _lbs_hand(lbs)
+    faces = lbs.faces().numpy()
+    scan = prepare_scan(_placed(verts, scale=1000.0), faces=faces, name="mm-scan")
+    assert scan.scale == pytest.approx(1e-3)  # millimetres detected
+    fit = fit_lbs(lbs, scan, config=FAST)
+    back = scan.from_file_frame(_placed(verts, scale=1000.0))  # truth in the fitting frame
+    assert fit.quality.v2s_scan_to_fit_mm < 1.0  # from ~5 mm after the rigid placement
+    assert fit.quality.explained > 0.99
+    assert _vertex_error_mm(fit.vertices, back) < 3.0
+    assert not fit.other_side_better
+
+
+def test_lbs_left_hand_is_the_mirror_of_the_right(lbs):
+    verts, _ = _lbs_hand(lbs, seed=3)
+    faces = lbs.faces().numpy()
+    left_file = _placed(verts, seed=4, left=True)
+    scan = prepare_scan(left_file, faces=faces[:, [0, 2, 1]], name="left", is_left=True)
+    fit = fit_lbs(lbs, scan, config=FAST)
+    in_file = scan.to_file_frame(fit.vertices)
+    assert _vertex_error_mm(in_file, left_file) < 3.0
+    # the registration is in the left convention: the layer reproduces it with is_left
+    reg = fit.registration(scan)
+    with torch.no_grad():
+        out = lbs(pose=reg["pose"][None], betas=reg["betas"][None], transl=reg["trans"][None],
+                  is_left=True)  # fmt: skip
+    assert np.abs(out.vertices[0].numpy() - in_file).max() < 1e-6
+
+
+def test_a_left_hand_fitted_as_right_warns(lbs):
+    verts, _ = _lbs_hand(lbs, seed=5)
+    faces = lbs.faces().numpy()
+    scan = prepare_scan(_placed(verts, seed=6, left=True), faces=faces[:, [0, 2, 1]], name="l")
+    with pytest.warns(ScanFitWarning, match="looks like a left hand"):
+        try:
+            fit_lbs(lbs, scan, config=FAST)
+        except ScanFitError:
+            pass  # a mirrored hand may also explain too little: an error is fine too
+
+
+# --- bad input ----------------------------------------------------------------------------------
+def test_empty_and_tiny_clouds_are_errors():
+    with pytest.raises(ScanFitError, match=r"only 0 points"):
+        prepare_scan(np.zeros((0, 3)), name="empty")
+    with pytest.raises(ScanFitError, match=rf"tiny: only 50 points.*at least {MIN_SCAN_POINTS}"):
+        prepare_scan(np.random.default_rng(0).normal(size=(50, 3)) * 0.03, name="tiny")
+
+
+def test_nan_points_are_an_error_naming_them():
+    pts = np.random.default_rng(0).normal(size=(500, 3)) * 0.03
+    pts[[7, 9]] = np.nan
+    with pytest.raises(ScanFitError, match=r"nan-scan: 2 of 500 points are NaN or inf.*\[7, 9\]"):
+        prepare_scan(pts, name="nan-scan")
+
+
+def test_degenerate_and_wrongly_sized_clouds_are_errors():
+    line = np.linspace(0, 0.15, 400)[:, None] * np.array([[1.0, 0.5, 0.2]])
+    with pytest.raises(ScanFitError, match="lie on a line"):
+        prepare_scan(line, name="line")
+    cloud = np.random.default_rng(0).normal(size=(500, 3)) * np.array([0.05, 0.02, 0.01])
+    with pytest.raises(ScanFitError, match="cannot tell the units"):
+        prepare_scan(cloud * 30.0, name="huge")  # ~6 file units long: no unit makes it a hand
+    with pytest.raises(ScanFitError, match="wrong units"):
+        prepare_scan(cloud, name="mm?", units="mm")
+
+
+def test_scan_without_normals_gets_estimated_normals_and_fits(lbs):
+    verts, _ = _lbs_hand(lbs, seed=7)
+    faces = lbs.faces().numpy()
+    from phrit.metrics import sample_surface
+
+    pts, _ = sample_surface(verts, faces, 3000, rng=0)
+    scan = prepare_scan(_placed(pts), name="bare")
+    assert scan.normals_estimated and scan.faces is None
+    fit = fit_lbs(lbs, scan, config=FAST)
+    assert fit.quality.v2s_scan_to_fit_mm < 0.6
+    # after the fit the estimated normals point outward, as the true ones
+    true_n = vertex_normals(scan.from_file_frame(_placed(verts)), faces)
+    from scipy.spatial import cKDTree
+
+    _, nn = cKDTree(scan.from_file_frame(_placed(verts))).query(scan.points)
+    agree = np.einsum("ni,ni->n", scan.normals, true_n[nn]) > 0
+    assert agree.mean() > 0.9
+
+
+def test_outliers_are_set_aside_and_reported(lbs):
+    verts, _ = _lbs_hand(lbs, seed=8)
+    faces = lbs.faces().numpy()
+    from phrit.metrics import sample_surface
+
+    rng = np.random.default_rng(0)
+    pts, nrm = sample_surface(verts, faces, 3000, rng=0)
+    far = verts.mean(0) + rng.uniform(-0.15, 0.15, (90, 3))  # 3 % far points
+    far = far[np.linalg.norm(far - verts.mean(0), axis=1) > 0.12]
+    scan = prepare_scan(
+        np.concatenate([pts, far]),
+        np.concatenate([nrm, rng.normal(size=far.shape)]),
+        name="outliers",
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ScanFitWarning)
+        fit = fit_lbs(lbs, scan, config=FAST)
+    assert fit.quality.outliers >= len(far)
+    assert not scan.inlier[len(pts) :].any()
+    assert fit.quality.explained == pytest.approx(len(pts) / (len(pts) + len(far)), abs=0.01)
+    assert _vertex_error_mm(fit.vertices, verts) < 3.0
+
+
+def test_partial_scan_fits_and_warns_about_coverage(lbs):
+    verts, _ = _lbs_hand(lbs, seed=9)
+    faces = lbs.faces().numpy()
+    from phrit.metrics import sample_surface
+
+    pts, nrm = sample_surface(verts, faces, 4000, rng=0)
+    palm = np.cross(
+        verts[faces[0, 1]] - verts[faces[0, 0]], verts[faces[0, 2]] - verts[faces[0, 0]]
+    )
+    view = np.linalg.svd(verts - verts.mean(0))[2][2]  # the hand's thin axis: one side only
+    del palm
+    keep = nrm @ view > 0.2
+    scan = prepare_scan(pts[keep], nrm[keep], name="one-side")
+    with pytest.warns(ScanFitWarning, match="one-side: the scan covers only"):
+        fit = fit_lbs(lbs, scan, config=FAST)
+    assert fit.quality.coverage < 0.6
+    assert fit.quality.v2s_scan_to_fit_mm < 1.0
+
+
+def test_not_a_hand_is_an_error_not_a_mesh(lbs):
+    rng = np.random.default_rng(0)
+    ball = rng.normal(size=(3000, 3))
+    ball = 0.04 * ball / np.linalg.norm(ball, axis=1, keepdims=True) * np.array([1.5, 1.0, 1.0])
+    noise = rng.uniform(-0.06, 0.06, (3000, 3))  # half the scan is a box of noise
+    scan = prepare_scan(np.concatenate([ball, noise]), name="blob")
+    with pytest.raises(ScanFitError, match="blob: .*explains only|blob: only"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ScanFitWarning)
+            fit_lbs(lbs, scan, config=FAST)
+
+
+def test_readers_ply_obj_npz_and_their_errors(tmp_path: Path, lbs):
+    verts, _ = _lbs_hand(lbs)
+    faces = lbs.faces().numpy()
+    write_ply(tmp_path / "hand.ply", verts * 1000, faces)
+    np.savez(tmp_path / "hand.npz", points=verts, faces=faces)
+    with open(tmp_path / "hand.obj", "w") as fh:
+        fh.writelines(f"v {x} {y} {z}\n" for x, y, z in verts * 100)
+        fh.writelines(f"f {a + 1}/1 {b + 1}/1 {c + 1}/1\n" for a, b, c in faces)
+    for name, scale in (("hand.ply", 1e-3), ("hand.npz", 1.0), ("hand.obj", 1e-2)):
+        scan = load_scan(tmp_path / name)
+        assert scan.scale == pytest.approx(scale)
+        assert np.allclose(scan.points, verts, atol=1e-6)
+        assert np.allclose(scan.normals, vertex_normals(verts, faces), atol=1e-4)
+    (tmp_path / "bad.obj").write_text("v 1 2\n")
+    with pytest.raises(ValueError, match=r"bad.obj: line 1"):
+        load_scan(tmp_path / "bad.obj")
+    np.savez(tmp_path / "bad.npz", xyz=verts)
+    with pytest.raises(ValueError, match=r"bad.npz: no 'points'"):
+        load_scan(tmp_path / "bad.npz")
+    with pytest.raises(ValueError, match="unsupported scan type '.stl'"):
+        (tmp_path / "x.stl").write_text("solid")
+        load_scan(tmp_path / "x.stl")
+    with pytest.raises(FileNotFoundError, match="missing.ply: scan not found"):
+        load_scan(tmp_path / "missing.ply")
+
+
+# --- PHRIT ---------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def phrit_layer(trained_run):
+    from phrit.model import HandModel
+
+    ckpt = Path(trained_run["log_dir"]) / "checkpoints" / "last.ckpt"
+    return HandModel.from_checkpoint(ckpt, resolution=32, cache=False)
+
+
+def test_phrit_recovers_keypoints_and_gamma_of_its_own_scan(phrit_layer, lbs):
+    """A scan generated by the model itself at known keypoints and γ: starting 3 mm off and
+    from the mean γ, the fit comes back to the answer (small residual, keypoints and γ closer)."""
+    layer = phrit_layer
+    net = layer.network
+    rng = np.random.default_rng(0)
+    _, kp_true = _lbs_hand(lbs, seed=11)
+    kp_true = torch.as_tensor(kp_true, dtype=torch.float32)
+    gamma_true = net.mean_code().detach() + 0.3 * torch.as_tensor(rng.normal(size=128),
+                                                                  dtype=torch.float32)  # fmt: skip
+    with torch.no_grad():
+        verts = layer(kp_true[None], gamma_true[None]).vertices[0].double().numpy()
+    faces = layer.faces().numpy()
+    from phrit.metrics import sample_surface
+
+    pts, nrm = sample_surface(verts, faces, 4000, rng=0)
+    scan = prepare_scan(pts, nrm, name="self")
+    kp_start = kp_true.double().numpy() + rng.normal(0, 0.003, (21, 3))
+    config = ScanFitConfig(num_points=1500, steps=120, w_gamma=0.0, w_keypoint=0.0, w_bone=0.0)
+    fit = fit_phrit(layer, scan, kp_start, config=config)
+    err0 = np.linalg.norm(kp_start - kp_true.numpy(), axis=1).mean()
+    err1 = np.linalg.norm(fit.keypoints - kp_true.numpy(), axis=1).mean()
+    g0 = float((net.mean_code() - gamma_true).norm())
+    g1 = float((torch.as_tensor(fit.gamma, dtype=torch.float32) - gamma_true).norm())
+    assert fit.quality.v2s_scan_to_fit_mm < 0.5 * _start_v2s(layer, kp_start, net, scan)
+    assert err1 < 0.6 * err0
+    assert g1 < g0
+    assert fit.history[-1] < fit.history[0]
+
+
+def _start_v2s(layer, kp, net, scan) -> float:
+    from phrit.scan_fit import fit_quality
+
+    with torch.no_grad():
+        v = layer(torch.as_tensor(kp, dtype=torch.float32)[None]).vertices[0].double().numpy()
+    return fit_quality(v, layer.faces().numpy(), scan, 5.0).v2s_scan_to_fit_mm
+
+
+def test_phrit_start_keypoints_are_checked(phrit_layer):
+    scan = prepare_scan(np.random.default_rng(0).normal(size=(500, 3)) * 0.03, name="s")
+    with pytest.raises(ValueError, match="start keypoints: expected .21, 3."):
+        fit_phrit(phrit_layer, scan, np.zeros((20, 3)))
+    with pytest.raises(ValueError, match="non-finite"):
+        fit_phrit(phrit_layer, scan, np.full((21, 3), np.nan))
+
+
+def test_registration_keypoints_are_the_layers_keypoints(lbs):
+    pose = torch.cat([torch.zeros(3, dtype=torch.float64), lbs.hands_mean])[None]
+    with torch.no_grad():
+        out = lbs(pose=pose + 0.1)
+    verts, joints, kp = (t[0].numpy() for t in (out.vertices, out.joints, out.keypoints))
+    assert np.abs(registration_keypoints(lbs, verts, joints) - kp).max() < 1e-12
+    assert np.abs(registration_keypoints(lbs, verts) - kp).max() < 0.005  # regressed joints
+    with pytest.raises(ScanFitError, match="registration: 10 vertices"):
+        registration_keypoints(lbs, verts[:10])
