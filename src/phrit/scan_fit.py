@@ -31,11 +31,14 @@ every method of the benchmark)
    rest of the fit (not for the metrics).
 3. **Placement of the LBS model (scan-only track).** The mean-pose hand is aligned to the
    scan's principal axes in all 24 proper axis assignments (the rotation group of the cube),
-   centroid on centroid; each candidate is refined by ICP (:func:`phrit.mano.fit_to_points`)
-   with strong pose and shape priors (nearly rigid), and the lowest Chamfer wins. The same
-   search on the mirrored scan tells whether the scan looks like the other side (a
-   :class:`ScanFitWarning`, not a silent swap). Then :func:`~phrit.mano.fit_to_points` with its
-   default (weak) priors, on the inliers. Given keypoints, the placement is
+   centroid on centroid; each candidate is refined by a rigid two-way ICP and the lowest
+   Chamfer wins. The articulation is then freed step by step, ICP
+   (:func:`phrit.mano.fit_to_points`) with pose and shape priors 10, 1, 0.1 (4 rounds each),
+   then :attr:`ScanFitConfig.icp_rounds` rounds with its default (weak) priors: one ICP from
+   the mean pose falls into local minima (measured on the world's test scans: 1.5 mm V2S
+   against 0.8 mm annealed). The side is not detected: a left hand needs ``is_left`` (a
+   mirrored hand fitted as the wrong side explains less of the scan, which the quality
+   check reports). Given keypoints, the placement is
    :func:`~phrit.mano.fit_to_keypoints` instead; given a parametric registration, its
    parameters.
 4. **Refinement, every model** (:func:`refine_lbs`, :func:`fit_phrit`): Adam on the model's
@@ -44,11 +47,15 @@ every method of the benchmark)
 
    * ``E_s→m``: scan inlier -> nearest model vertex, point-to-plane (the vertex's normal),
      Huber (1 mm);
-   * ``E_m→s``: model vertex -> nearest scan inlier, only for vertices with one within
-     :attr:`ScanFitConfig.visible_mm` (a partial scan says nothing about its unseen side);
+   * ``E_m→s``: model vertex -> nearest scan inlier, point-to-plane (the point's normal),
+     Huber, only for vertices with one within :attr:`ScanFitConfig.visible_mm` (a partial
+     scan says nothing about its unseen side). Point-to-plane both ways: point-to-point
+     distances have a floor of about the sample spacing, whose gradients are noise;
    * ``E_n``: ``1 − n_scan · n_model`` (unsigned ``1 − |·|`` for estimated normals), weight
      :attr:`ScanFitConfig.w_normal`;
-   * PHRIT only: ``E_SDF`` = mean ``|f(C_i g_i⁻¹(D_i⁻¹ x))|`` at the scan inliers through the
+   * PHRIT only: ``E_SDF`` = mean Huber(``f / |∇f|``) of ``f(C_i g_i⁻¹(D_i⁻¹ x))`` at the
+     scan inliers (a first-order distance: a RefNet whose gradient is not unit does not
+     reweigh it), through the
      InvDeformNets (each point's part = the argmax skinning weight of its nearest posed vertex,
      re-assigned every 10 steps; at most :attr:`ScanFitConfig.sdf_cap` points per part), and
      ``E_n`` with the SDF's gradient as the model normal;
@@ -511,16 +518,17 @@ class _Pairs:
 
 
 def _surface_terms(verts, faces, pts, nrm, pairs: _Pairs, unsigned: bool) -> dict[str, Tensor]:
-    """E_s→m (point-to-plane Huber), E_m→s (visible vertices), E_n (mesh normals); mm."""
+    """E_s→m (scan point -> nearest vertex along the vertex normal), E_m→s (visible vertex ->
+    nearest scan point along the point's normal), both Huber (1 mm); E_n (mesh normals)."""
     vn = _torch_vertex_normals(verts, faces)
     v, n = verts[pairs.s2m], vn[pairs.s2m]
     plane = ((pts - v) * n).sum(-1) * MM_PER_M
     cos = (n * nrm).sum(-1)
-    m2s = (verts - pts[pairs.m2s]).norm(dim=-1) * MM_PER_M
+    back = ((verts - pts[pairs.m2s]) * nrm[pairs.m2s]).sum(-1) * MM_PER_M
     vis = pairs.visible.to(verts.device)
     return {
         "scan_to_model": _huber(plane).mean(),
-        "model_to_scan": (m2s * vis).sum() / vis.sum().clamp_min(1),
+        "model_to_scan": (_huber(back) * vis).sum() / vis.sum().clamp_min(1),
         "normal": (1 - (cos.abs() if unsigned else cos)).mean(),
     }
 
@@ -537,7 +545,7 @@ class LbsFit:
     """A fitted MANO-format model in the fitting frame (metres, right hand).
 
     pose (48,) full axis-angle; betas (S,); trans (3,); vertices (V, 3); keypoints (21, 3);
-    quality; other_side_better: the mirrored scan fitted better in the placement search.
+    quality; history (the refinement's objective per step).
     """
 
     pose: np.ndarray
@@ -547,7 +555,6 @@ class LbsFit:
     keypoints: np.ndarray
     faces: np.ndarray
     quality: FitQuality | None = None
-    other_side_better: bool = False
     history: list[float] = field(default_factory=list)
 
     def registration(self, scan: Scan) -> dict[str, np.ndarray]:
@@ -646,14 +653,13 @@ def place_lbs(
     keypoints: np.ndarray | None = None,
     registration: dict | None = None,
     config: ScanFitConfig | None = None,
-) -> tuple[dict, bool]:
+) -> dict:
     """Step 3 of the protocol: the LBS model's starting parameters ``{pose (1, 48), betas,
-    trans}`` (fitting frame), and whether the mirrored scan fitted better (scan-only only)."""
+    trans}`` (fitting frame)."""
     config = config or ScanFitConfig()
     rng = np.random.default_rng(config.seed)
     pts, _ = _sample(scan, min(config.num_points, 1500), rng)
     dt = layer.dtype
-    other_side = False
     if registration is not None and registration.get("pose") is not None:
         params = {k: torch.as_tensor(np.asarray(registration[k]), dtype=dt)[None]
                   for k in ("pose", "betas", "trans")}  # fmt: skip
@@ -661,16 +667,13 @@ def place_lbs(
         fit = fit_to_keypoints(layer, torch.as_tensor(keypoints, dtype=dt)[None])
         params = fit.params()
     else:
-        params, err = _search_orientation(layer, pts, config.search_iters)
-        mirrored = pts * np.array([-1.0, 1.0, 1.0])
-        _, err_mirror = _search_orientation(layer, mirrored, config.search_iters)
-        other_side = err_mirror < 0.75 * err
+        params, _ = _search_orientation(layer, pts, config.search_iters)
     target = torch.as_tensor(pts, dtype=dt)[None]
     for weight in (10.0, 1.0, 0.1):  # articulation freed step by step (ICP's local minima)
         params = fit_to_points(layer, target, init=params, rounds=4, pose_prior_weight=weight,
                                betas_weight=weight).params()  # fmt: skip
     params = fit_to_points(layer, target, init=params, rounds=config.icp_rounds).params()
-    return params, other_side
+    return params
 
 
 def refine_lbs(
@@ -743,7 +746,7 @@ def fit_lbs(
             (``check``).
     """
     config = config or ScanFitConfig()
-    params, other_side = place_lbs(layer, scan, keypoints, registration, config)
+    params = place_lbs(layer, scan, keypoints, registration, config)
     faces = layer.faces().cpu().numpy()
     with torch.no_grad():
         verts, _ = _lbs_eval(layer, params["pose"], params["betas"], params["trans"])
@@ -766,14 +769,8 @@ def fit_lbs(
         kp[0].double().numpy(),
         faces,
         fit_quality(v, faces, scan, config.explained_mm),
-        other_side,
         history,
     )
-    if other_side:
-        side = "right" if scan.is_left else "left"
-        warnings.warn(f"{scan.name}: the scan fits better mirrored: it looks like a {side} hand "
-                      f"({'drop' if scan.is_left else 'pass'} --left / is_left)",
-                      ScanFitWarning, stacklevel=2)  # fmt: skip
     if check:
         _judge(result.quality, scan, "LBS fit", config)
     return result
@@ -877,17 +874,20 @@ def fit_phrit(
                 grouped_pts = gather_grouped(pts[None], index)
                 grouped_nrm = gather_grouped(nrm[None], index)
             t = _surface_terms(verts, faces, pts, nrm, pairs, scan.normals_estimated)
-            feats = net.skeleton(kp)
-            cond = net.conditioning(feats, gamma)
-            sdf, grad, _ = net.deformed_sdf(grouped_pts, feats.part_frames, cond)
-            m = mask.to(dt)
-            e_sdf = (sdf.abs() * m).sum() / m.sum() * MM_PER_M
-            cos = (grad * grouped_nrm).sum(-1) / grad.norm(dim=-1).clamp_min(1e-12)
-            e_sdf_n = ((1 - (cos.abs() if scan.normals_estimated else cos)) * m).sum() / m.sum()
+            e_sdf = e_sdf_n = verts.new_zeros(())
+            if config.w_sdf > 0:
+                feats = net.skeleton(kp)
+                cond = net.conditioning(feats, gamma)
+                sdf, grad, _ = net.deformed_sdf(grouped_pts, feats.part_frames, cond)
+                m = mask.to(dt)
+                gnorm = grad.norm(dim=-1).clamp_min(1e-3)
+                e_sdf = (_huber(sdf * MM_PER_M / gnorm) * m).sum() / m.sum()
+                cos = (grad * grouped_nrm).sum(-1) / gnorm
+                e_sdf_n = ((1 - (cos.abs() if scan.normals_estimated else cos)) * m).sum() / m.sum()
             bones = ((torch.log(bone_lengths(kp) / length0)) ** 2).mean()
             loss = (config.w_sdf * e_sdf + t["scan_to_model"]
                     + config.w_model_to_scan * t["model_to_scan"]
-                    + config.w_normal * 0.5 * (t["normal"] + e_sdf_n)
+                    + config.w_normal * (t["normal"] + e_sdf_n) / (2 if config.w_sdf > 0 else 1)
                     + config.w_bone * bones + config.w_keypoint * (delta**2).sum(-1).mean()
                     + config.w_gamma * gamma.norm(dim=-1).mean())  # fmt: skip
             optim.zero_grad()

@@ -1,0 +1,417 @@
+"""The point-cloud benchmark (paper §4.3, the MANO-test-set table) on MANO-layout test scans.
+
+``python -m phrit.pointcloud_bench --world data/world --bench-dir outputs/bench-yt3d
+--out outputs/bench-pointcloud`` (``make bench-pointcloud`` trains what is missing first).
+
+Every method is fitted to every test scan by the protocol of :mod:`phrit.scan_fit` (the same
+points, trimming, data terms and steps for all) and scored by the same code:
+
+* ``lbs`` -- the MANO-format LBS model fitted to the scan alone (pose, betas, translation);
+* ``lbs_registration`` -- the scan's own registration (a reference: fitted by the layout's
+  maker, on the world with vertex correspondence to the true hand);
+* ``phrit_registration`` -- PHRIT, keypoints from the registration, then keypoints and γ fitted
+  (*registration-given* track, closest to the paper);
+* ``phrit_scan`` -- PHRIT from the scan alone, keypoints from the fitted LBS model, then refined
+  (*scan-only* track);
+* ``nasa``, ``halo``, ``halo_kp`` -- the skeleton-driven benchmark's occupancy networks
+  (``<bench-dir>/{nasa,halo,halo_kp}``, where trained), driven by the fitted LBS model's bone
+  transformations / keypoints. They have no shape code: nothing else is fitted;
+* ``igr`` -- a model-free reference: an SDF MLP fitted to this one scan alone (IGR-style:
+  ``|f|`` and ``‖∇f − n‖`` on the scan, eikonal term around it; geometric initialisation),
+  meshed by marching cubes. It knows nothing of hands and is not a hand model.
+
+The paper's VolSDF, NARF and LISA rows (and its MANO, NASA and PHRIT rows on the real MANO test
+set) are printed under the table as *reported, not reproduced*.
+
+Metrics (mm; :func:`phrit.metrics.pointcloud_metrics`): V2V and V2S, reconstruction -> scan and
+scan -> reconstruction (the paper's protocol), and where the layout has the true surfaces
+(``<world>/truth/test/<scan>.ply``, the open world) V2S both ways against them; each method's
+vertex count (nearest-vertex V2V rewards dense meshes) and seconds per scan (wall clock of the
+method's own work: the LBS fit that places the skeleton for the scan-only PHRIT track and for
+NASA / HALO is counted in the ``lbs`` row only). Written to ``--out``:
+``pointcloud_rows.jsonl`` (one JSON row per method and scan, appended as they finish),
+``pointcloud_metrics.json`` (summary + rows),
+``pointcloud_table.md`` and ``pointcloud_figure.png`` (scan | LBS fit | PHRIT fit, the fits
+coloured by each vertex's distance to the scan surface).
+
+A method that fails on a scan (a fit that explains too little of it, an occupancy field without
+surface) gets a row with ``failed`` and no metrics; the table counts them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from phrit.atomic import write_json, write_text
+from phrit.conventions import MM_PER_M
+from phrit.metrics import closest_points_on_mesh, pointcloud_metrics
+from phrit.scan_fit import (
+    Scan,
+    ScanFitConfig,
+    ScanFitWarning,
+    fit_lbs,
+    fit_phrit,
+    fit_quality,
+    load_scan,
+    registration_keypoints,
+)
+
+log = logging.getLogger("phrit.pointcloud_bench")
+
+METRICS = ("v2v_recon_to_scan_mm", "v2s_recon_to_scan_mm", "v2v_scan_to_recon_mm",
+           "v2s_scan_to_recon_mm")  # fmt: skip
+TRUTH_METRICS = ("v2s_recon_to_true_mm", "v2s_true_to_recon_mm")
+LABELS = {
+    "lbs": ("MANO-format LBS fit", "scan alone: pose, betas, translation"),
+    "lbs_registration": ("LBS registration (given, reference)", "the scan's registration"),
+    "phrit_registration": ("PHRIT, registration-given", "registration keypoints; kp + γ fitted"),
+    "phrit_scan": ("PHRIT, scan-only", "LBS-fit keypoints; kp + γ fitted"),
+    "nasa": ("NASA", "LBS-fit bone transformations (no shape code)"),
+    "halo": ("HALO", "LBS-fit bone transformations (no shape code)"),
+    "halo_kp": ("HALO (keypoints)", "LBS-fit keypoints (no shape code)"),
+    "igr": ("per-scan SDF fit (IGR-style; reference, not a hand model)", "this scan only"),
+}
+#: The paper's table (real MANO test set): V2V r→s, V2S r→s, V2V s→r, V2S s→r (mm).
+PAPER = {
+    "MANO": (3.14, 2.92, 3.90, 1.57),
+    "VolSDF": (3.69, 2.22, 2.37, 2.23),
+    "NASA": (5.31, 3.80, 2.57, 2.33),
+    "NARF": (4.02, 2.69, 2.11, 2.06),
+    "LISA-im": (3.09, 1.96, 1.19, 1.13),
+    "LISA-geom": (0.36, 0.16, 0.81, 0.26),
+    "LISA-full": (1.45, 0.64, 0.64, 0.58),
+    "PHRIT": (0.37, 0.27, 0.37, 0.31),
+}
+SCALES = {
+    # CPU default: the default world's 8 test scans; about 30 min on 2 cores with the runs trained.
+    "cpu": dict(scans=None, resolution=128, fit_resolution=64, steps=100, igr_steps=300,
+                igr_resolution=96, occupancy_resolution=129, device="cpu"),
+    # the paper's scale: 50 test scans of the full world on a GPU.
+    "paper": dict(scans=50, resolution=256, fit_resolution=128, steps=300, igr_steps=2000,
+                  igr_resolution=256, occupancy_resolution=257, device="cuda"),
+}  # fmt: skip
+
+
+# --------------------------------------------------------------------------------------------
+# The model-free reference: an SDF fitted to one scan (IGR-style)
+# --------------------------------------------------------------------------------------------
+class _SdfMlp(torch.nn.Module):
+    """A softplus MLP with the geometric (sphere) initialisation of SAL / IGR."""
+
+    def __init__(self, hidden: int = 128, layers: int = 4, radius: float = 0.5) -> None:
+        super().__init__()
+        dims = [3] + [hidden] * layers + [1]
+        self.lins = torch.nn.ModuleList(
+            torch.nn.Linear(a, b) for a, b in zip(dims, dims[1:], strict=False)
+        )
+        for i, lin in enumerate(self.lins):
+            if i == len(self.lins) - 1:
+                torch.nn.init.normal_(lin.weight, mean=np.sqrt(np.pi) / np.sqrt(dims[i]), std=1e-4)
+                torch.nn.init.constant_(lin.bias, -radius)
+            else:
+                torch.nn.init.normal_(lin.weight, 0.0, np.sqrt(2) / np.sqrt(dims[i + 1]))
+                torch.nn.init.zeros_(lin.bias)
+        self.act = torch.nn.Softplus(beta=100)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        for lin in self.lins[:-1]:
+            x = self.act(lin(x))
+        return self.lins[-1](x)[..., 0]
+
+
+def fit_igr(scan: Scan, steps: int, resolution: int, seed: int = 0, device: str = "cpu",
+            batch: int = 2048) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Mesh (V, 3), (F, 3) of an SDF MLP fitted to the scan's inliers alone (normalised to
+    the unit ball around their centroid): ``|f| + ‖∇f − n‖`` on the scan, ``0.1 (‖∇f‖ − 1)²``
+    at jittered (local σ) and uniform points; Adam 5e-3 decayed to 10 %."""
+    from phrit.mesh import extract_mesh
+
+    gen = torch.Generator().manual_seed(seed)
+    torch.manual_seed(seed)
+    pts = scan.points[scan.inlier] if scan.inlier is not None else scan.points
+    nrm = scan.normals[scan.inlier] if scan.inlier is not None else scan.normals
+    centre, radius = pts.mean(0), float(np.linalg.norm(pts - pts.mean(0), axis=1).max())
+    p = torch.as_tensor((pts - centre) / radius, dtype=torch.float32, device=device)
+    n = torch.as_tensor(nrm, dtype=torch.float32, device=device)
+    net = _SdfMlp().to(device)
+    optim = torch.optim.Adam(net.parameters(), lr=5e-3)
+    sched = torch.optim.lr_scheduler.LambdaLR(optim, lambda i: 0.1 ** (i / max(steps, 1)))
+    for _ in range(steps):
+        idx = torch.randint(0, len(p), (batch,), generator=gen).to(device)
+        x = p[idx]
+        near = x + 0.02 * torch.randn(x.shape, generator=gen).to(device)
+        box = torch.rand((batch // 4, 3), generator=gen).to(device) * 2.4 - 1.2
+        q = torch.cat([x, near, box]).requires_grad_(True)
+        f = net(q)
+        (grad,) = torch.autograd.grad(f.sum(), q, create_graph=True)
+        b = len(x)
+        loss = (f[:b].abs().mean() + (grad[:b] - n[idx]).norm(dim=-1).mean()
+                + 0.1 * ((grad[b:].norm(dim=-1) - 1) ** 2).mean())  # fmt: skip
+        optim.zero_grad()
+        loss.backward()
+        optim.step()
+        sched.step()
+    net.eval()
+    lo, hi = (pts.min(0) - centre) / radius - 0.05, (pts.max(0) - centre) / radius + 0.05
+    v, f = extract_mesh(net, lo, hi, resolution, device=device)
+    return v * radius + centre, f
+
+
+# --------------------------------------------------------------------------------------------
+# The benchmark
+# --------------------------------------------------------------------------------------------
+def _row_metrics(v: np.ndarray, f: np.ndarray, scan: Scan, truth) -> dict:
+    m = pointcloud_metrics(v, f, scan.points, scan.faces)
+    row = {k: float(m[k]) for k in METRICS if k in m}
+    if truth is not None:
+        tv, tf = truth
+        row["v2s_recon_to_true_mm"] = float(closest_points_on_mesh(v, tv, tf)[0].mean() * MM_PER_M)
+        row["v2s_true_to_recon_mm"] = float(closest_points_on_mesh(tv, v, f)[0].mean() * MM_PER_M)
+    return row
+
+
+def _occupancy_methods(bench_dir: Path | None, resolution: int) -> dict:
+    from phrit.baselines.reconstruct import OccupancyReconstructor
+
+    out = {}
+    for name in ("nasa", "halo", "halo_kp"):
+        ckpt = None if bench_dir is None else bench_dir / name / "checkpoints" / "last.ckpt"
+        if ckpt is not None and ckpt.is_file():
+            out[name] = OccupancyReconstructor(str(ckpt), resolution=resolution)
+        else:
+            log.warning("%s: no checkpoint under %s; its row is skipped", name, bench_dir)
+    return out
+
+
+def run(world: Path, out: Path, checkpoint: Path, bench_dir: Path | None, scale: str = "cpu",
+        scans: int | None = None, methods: list[str] | None = None, steps: int | None = None,
+        igr_steps: int | None = None, figure_scans: int = 3) -> dict:  # fmt: skip
+    """Fit and score every method on the test scans under ``world/scans``; write the outputs."""
+    from phrit.formats.mano_scans import list_mano_scans, read_registration
+    from phrit.formats.ply import read_ply
+    from phrit.mano import ManoLayer
+    from phrit.model import HandModel
+
+    s = dict(SCALES[scale])
+    s["scans"] = scans if scans is not None else s["scans"]
+    s["steps"] = steps if steps is not None else s["steps"]
+    s["igr_steps"] = igr_steps if igr_steps is not None else s["igr_steps"]
+    if s["device"] == "cuda" and not torch.cuda.is_available():
+        s["device"] = "cpu"
+    wanted = methods or list(LABELS)
+    unknown = sorted(set(wanted) - set(LABELS))
+    if unknown:
+        raise ValueError(f"methods: unknown {unknown} (known: {list(LABELS)})")
+    records = list_mano_scans(world / "scans", "test")
+    if not records:
+        raise ValueError(f"{world / 'scans'}: no test scans")
+    records = records[: s["scans"]] if s["scans"] else records
+    if not checkpoint.is_file():
+        raise FileNotFoundError(f"{checkpoint}: PHRIT checkpoint not found")
+    out.mkdir(parents=True, exist_ok=True)
+    config = ScanFitConfig(steps=s["steps"], fit_resolution=s["fit_resolution"])
+    layer = ManoLayer(world / "mano" / "MANO_RIGHT.pkl", dtype=torch.float64)
+    lbs_faces = layer.faces().numpy()
+    fit_layer = HandModel.from_checkpoint(checkpoint, resolution=config.fit_resolution)
+    out_layer = HandModel.from_checkpoint(checkpoint, resolution=s["resolution"])
+    occupancy = _occupancy_methods(bench_dir, s["occupancy_resolution"])
+    wanted = [m for m in wanted if m in occupancy or m not in ("nasa", "halo", "halo_kp")]
+    rows_path = out / "pointcloud_rows.jsonl"
+    rows, figure = [], []
+    lines = []
+
+    def record(method: str, name: str, fn, scan: Scan, truth):
+        if method not in wanted:
+            return None
+        t0 = time.perf_counter()
+        try:
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always", ScanFitWarning)
+                v, f = fn()
+            seconds = time.perf_counter() - t0
+            row = {"method": method, "scan": name, "seconds": seconds, "vertices": int(len(v)),
+                   **_row_metrics(v, f, scan, truth),
+                   **fit_quality(v, f, scan, config.explained_mm).to_dict(),
+                   "warnings": [str(w.message) for w in caught]}  # fmt: skip
+            mesh = (v, f)
+        except ValueError as err:
+            row = {"method": method, "scan": name, "seconds": time.perf_counter() - t0,
+                   "failed": " ".join(str(err).split())}  # fmt: skip
+            mesh = None
+        rows.append(row)
+        lines.append(json.dumps(row))
+        write_text(rows_path, "\n".join(lines) + "\n")
+        log.info("%s %s: %s", name, method, row.get("failed") or
+                 f"V2S {row['v2s_recon_to_scan_mm']:.3f} / {row['v2s_scan_to_recon_mm']:.3f} mm, "
+                 f"{row['seconds']:.1f} s")  # fmt: skip
+        return mesh
+
+    for rec in records:
+        name = rec.name
+        scan = load_scan(rec.scan_path)
+        reg = read_registration(rec.registration_path)
+        truth_path = world / "truth" / "test" / f"{name}.ply"
+        truth = None
+        if truth_path.is_file():
+            t = read_ply(truth_path)
+            truth = (t.vertices, t.faces)
+        fits: dict = {}
+
+        def lbs_fit(scan=scan, fits=fits):
+            fits["lbs"] = fit_lbs(layer, scan, config=config)
+            return fits["lbs"].vertices, lbs_faces
+
+        lbs_mesh = record("lbs", name, lbs_fit, scan, truth)
+        if "lbs" not in fits:  # the other rows need the LBS fit's trimming and skeleton
+            continue
+        record("lbs_registration", name, lambda reg=reg: (reg.v, lbs_faces), scan, truth)
+        kp_reg = registration_keypoints(layer, reg.v, reg.J_transformed)
+        phrit_mesh = None
+        for method, kp in (("phrit_registration", kp_reg), ("phrit_scan", fits["lbs"].keypoints)):
+
+            def phrit_fit(kp=kp, scan=scan):
+                p = fit_phrit(fit_layer, scan, kp, config=config, output_layer=out_layer)
+                return p.vertices, p.faces
+
+            mesh = record(method, name, phrit_fit, scan, truth)
+            phrit_mesh = mesh if method == "phrit_scan" else phrit_mesh
+        lf = fits["lbs"]
+        with torch.no_grad():
+            frames = layer.joint_frames(torch.as_tensor(lf.pose)[None],
+                                        torch.as_tensor(lf.betas)[None],
+                                        torch.as_tensor(lf.trans)[None])[0]  # fmt: skip
+        sample = {"keypoints": torch.as_tensor(lf.keypoints), "joint_frames": frames}
+        for method, recon in occupancy.items():
+            record(method, name, lambda recon=recon, sample=sample: recon(sample), scan, truth)
+
+        def igr(scan=scan):
+            return fit_igr(scan, s["igr_steps"], s["igr_resolution"], device=s["device"])
+
+        record("igr", name, igr, scan, truth)
+        if len(figure) < figure_scans:
+            figure.append((name, scan, lbs_mesh, phrit_mesh))
+
+    summary = summarise(rows, wanted)
+    write_json(out / "pointcloud_metrics.json", {"scale": s, "summary": summary, "rows": rows},
+               indent=2)  # fmt: skip
+    table = table_markdown(summary, f"Point-cloud reconstruction, {len(records)} test scans "
+                           f"of {world} ({scale} scale)")  # fmt: skip
+    write_text(out / "pointcloud_table.md", table)
+    if figure:
+        write_figure(out / "pointcloud_figure.png", figure)
+    return {"summary": summary, "table": table}
+
+
+def summarise(rows: list[dict], order: list[str]) -> list[dict]:
+    """Per method: means over the scans it fitted, the count of failures, mean seconds."""
+    out = []
+    for method in order:
+        mine = [r for r in rows if r["method"] == method]
+        if not mine:
+            continue
+        ok = [r for r in mine if "failed" not in r]
+        e = {"method": method, "label": LABELS[method][0], "inputs": LABELS[method][1],
+             "scans": len(mine), "failed": len(mine) - len(ok),
+             "seconds": float(np.mean([r["seconds"] for r in mine]))}  # fmt: skip
+        for k in (*METRICS, *TRUTH_METRICS, "vertices", "explained", "coverage"):
+            vals = [r[k] for r in ok if k in r]
+            e[k] = float(np.mean(vals)) if vals else float("nan")
+        out.append(e)
+    return out
+
+
+def table_markdown(summary: list[dict], title: str) -> str:
+    """The paper-style table (mm), truth columns, sizes and times; the paper's rows below."""
+    lines = [f"### {title}", "",
+             "| method | input | V2V r→s | V2S r→s | V2V s→r | V2S s→r | V2S r→true | "
+             "V2S true→r | vertices | s / scan | fitted |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for e in summary:
+        cells = " | ".join(
+            "–" if np.isnan(e[k]) else f"{e[k]:.3f}" for k in (*METRICS, *TRUTH_METRICS)
+        )
+        size = "–" if np.isnan(e["vertices"]) else f"{e['vertices']:.0f}"
+        lines.append(f"| {e['label']} | {e['inputs']} | {cells} | {size} | {e['seconds']:.1f} | "
+                     f"{e['scans'] - e['failed']}/{e['scans']} |")  # fmt: skip
+    paper = "; ".join(f"{k} {' / '.join(f'{x:.2f}' for x in v)}" for k, v in PAPER.items())
+    lines += [
+        "",
+        "r→s: reconstruction to scan, s→r: scan to reconstruction (the paper's protocol); "
+        "r→true / true→r: against the true hand surface (the open world only). mm.",
+        "",
+        "Reported, not reproduced (the paper, real MANO test set; V2V r→s / V2S r→s / "
+        f"V2V s→r / V2S s→r): {paper}.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def write_figure(path: Path, figure: list) -> None:
+    """Rows of scan | LBS fit | PHRIT fit (scan-only), fits coloured by distance to the scan."""
+    from phrit.render import contact_sheet
+
+    panels = []
+    for name, scan, lbs_mesh, phrit_mesh in figure:
+        view = np.linalg.svd(scan.points - scan.points.mean(0), full_matrices=False)[2][2]
+        row = []
+        if scan.faces is not None:
+            row.append({"vertices": scan.points, "faces": scan.faces, "view_dir": view,
+                        "title": f"scan {name}"})  # fmt: skip
+        else:
+            row.append({"title": f"scan {name} (point cloud)"})
+        for label, mesh in (("LBS fit", lbs_mesh), ("PHRIT fit", phrit_mesh)):
+            if mesh is None:
+                row.append({"title": f"{label}: failed"})
+                continue
+            v, f = mesh
+            if scan.faces is not None:
+                d = closest_points_on_mesh(v, scan.points, scan.faces)[0] * MM_PER_M
+            else:
+                from scipy.spatial import cKDTree
+
+                d = cKDTree(scan.points).query(v)[0] * MM_PER_M
+            row.append({"vertices": v, "faces": f, "view_dir": view, "vertex_values": d,
+                        "vmax": 3.0, "title": f"{label}: {d.mean():.2f} mm (0-3 mm)"})  # fmt: skip
+        panels.append(row)
+    contact_sheet(panels, path)
+
+
+def main(argv: list[str] | None = None) -> None:
+    from phrit.cli import reported_errors
+
+    parser = argparse.ArgumentParser(
+        prog="phrit-bench-pointcloud", description=__doc__.split("\n")[0]
+    )
+    parser.add_argument("--world", default="data/world", help="a MANO-layout world root")
+    parser.add_argument("--bench-dir", default="outputs/bench-yt3d",
+                        help="trained runs: <dir>/phrit (PHRIT), nasa, halo, halo_kp")  # fmt: skip
+    parser.add_argument("--checkpoint", help="PHRIT checkpoint (default <bench-dir>/phrit/...)")
+    parser.add_argument("--out", default="outputs/bench-pointcloud")
+    parser.add_argument("--scale", default="cpu", choices=sorted(SCALES))
+    parser.add_argument("--scans", type=int, help="only the first N test scans")
+    parser.add_argument("--methods", help="comma-separated subset of " + ",".join(LABELS))
+    parser.add_argument("--steps", type=int, help="refinement steps (default: the scale's)")
+    parser.add_argument("--igr-steps", type=int, help="per-scan SDF steps (default: the scale's)")
+    parser.add_argument("--debug", action="store_true")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+    bench = Path(args.bench_dir)
+    ckpt = (
+        Path(args.checkpoint) if args.checkpoint else bench / "phrit" / "checkpoints" / "last.ckpt"
+    )
+    with reported_errors("phrit-bench-pointcloud", debug=args.debug):
+        result = run(Path(args.world), Path(args.out), ckpt, bench, args.scale, args.scans,
+                     args.methods.split(",") if args.methods else None, args.steps,
+                     args.igr_steps)  # fmt: skip
+    print(result["table"])
+
+
+if __name__ == "__main__":
+    main()
