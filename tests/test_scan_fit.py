@@ -3,6 +3,7 @@ themselves, in arbitrary placement, millimetres and mirrored, and every bad inpu
 
 from __future__ import annotations
 
+import json
 import warnings
 from pathlib import Path
 
@@ -310,3 +311,72 @@ def test_registration_keypoints_are_the_layers_keypoints(lbs):
     assert np.abs(registration_keypoints(lbs, verts) - kp).max() < 0.005  # regressed joints
     with pytest.raises(ScanFitError, match="registration: 10 vertices"):
         registration_keypoints(lbs, verts[:10])
+
+
+# --- phrit-fit ----------------------------------------------------------------------------------
+def test_phrit_fit_cli_on_a_moved_millimetre_left_hand(trained_run, tiny_world, tmp_path, capsys):
+    """A world scan as someone else's file: rotated, moved, in millimetres, mirrored to a left
+    hand, an .obj with no normals and no registration; phrit-fit finds all of that."""
+    from phrit.fit_cli import main
+    from phrit.formats.mano_scans import list_mano_scans, read_scan
+    from phrit.infer import read_keypoints
+
+    rec = list_mano_scans(tiny_world / "scans", "test")[0]
+    scan = read_scan(rec.scan_path)
+    moved = _placed(scan.vertices, seed=2, scale=1000.0, left=True)
+    obj = tmp_path / "someone's hand.obj"
+    with open(obj, "w") as fh:
+        fh.writelines(f"v {x:.4f} {y:.4f} {z:.4f}\n" for x, y, z in moved)
+        fh.writelines(f"f {a + 1} {c + 1} {b + 1}\n" for a, b, c in scan.faces)  # mirrored
+    ckpt = Path(trained_run["log_dir"]) / "checkpoints" / "last.ckpt"
+    out = tmp_path / "fit"
+    main(
+        [
+            "--checkpoint",
+            str(ckpt),
+            "--scan",
+            str(obj),
+            "--left",
+            "--out",
+            str(out),
+            "--resolution",
+            "32",
+            "--fit-resolution",
+            "24",
+            "--steps",
+            "10",
+            "--min-explained",
+            "0.2",
+        ]
+    )  # fmt: skip  (a 4-step PHRIT explains ~50 %)
+    printed = capsys.readouterr().out
+    assert "MANO-format LBS" in printed and "PHRIT" in printed and "(mm, left hand)" in printed
+    report = json.loads((out / "fit.json").read_text())
+    assert report["units"] == "mm" and report["is_left"] and report["track"] == "scan-only"
+    # placed right (a wrong placement is > 5 mm); 10 refinement steps on a tiny world
+    assert report["lbs"]["v2s_scan_to_fit_mm"] < 2.5 and report["lbs"]["explained"] > 0.9
+    from phrit.formats.ply import read_ply
+
+    lbs_mesh = read_ply(out / "lbs.ply")  # in the file's frame: millimetres, left
+    from phrit.metrics import closest_points_on_mesh
+
+    d = closest_points_on_mesh(moved, lbs_mesh.vertices, lbs_mesh.faces)[0]
+    assert d.mean() < 2.5  # mm
+    kp = read_keypoints(out / "keypoints.json")  # phrit-infer reads it back
+    assert kp["is_left"].all() and kp["gamma"].shape == (1, 128)
+    assert np.abs(kp["keypoints"][0] * 1000 - moved.mean(0)).max() < 150  # metres, same place
+    assert read_ply(out / "phrit.ply").faces is not None
+    assert (out / "mano_fit.pkl").is_file()
+
+
+def test_phrit_fit_cli_bad_scan_is_one_line(trained_run, tmp_path, capsys):
+    from phrit.fit_cli import main
+
+    ckpt = Path(trained_run["log_dir"]) / "checkpoints" / "last.ckpt"
+    bad = tmp_path / "few.npz"
+    np.savez(bad, points=np.zeros((10, 3)))
+    with pytest.raises(SystemExit) as exc:
+        main(["--checkpoint", str(ckpt), "--scan", str(bad), "--out", str(tmp_path / "o")])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"phrit-fit: error: {bad}: only 10 points; a hand scan needs at least 200"]

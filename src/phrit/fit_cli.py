@@ -5,7 +5,7 @@
     phrit-fit --checkpoint outputs/train/mano/full/<time>/checkpoints/last.ckpt \\
         --scan my_hand.ply [--keypoints kp.json | --registration reg.pkl] [--left] \\
         [--units auto|m|cm|mm] [--mano-model MANO_RIGHT.pkl] [--resolution 128] \\
-        [--steps 150] [--min-explained 0.5] --out DIR [--debug]
+        [--fit-resolution 64] [--steps 100] [--min-explained 0.5] --out DIR [--debug]
 
 The scan is a ``.ply`` / ``.obj`` / ``.npz`` mesh or point cloud (normals optional), of any
 vertex count, anywhere in space, in metres, centimetres or millimetres (detected, or
@@ -96,7 +96,7 @@ def _write_mesh(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
 
 def run(checkpoint, scan_path, out, keypoints=None, registration=None, left=False,
         units="auto", mano_model=None, resolution=128, steps=None, min_explained=0.5,
-        echo=print) -> dict:  # fmt: skip
+        fit_resolution=None, echo=print) -> dict:  # fmt: skip
     """Fit and write everything (see the module docstring); returns ``fit.json``'s content."""
     if keypoints and registration:
         raise ValueError("give --keypoints or --registration, not both")
@@ -109,6 +109,8 @@ def run(checkpoint, scan_path, out, keypoints=None, registration=None, left=Fals
     config = ScanFitConfig(min_explained=float(min_explained))
     if steps is not None:
         config = replace(config, steps=int(steps))
+    if fit_resolution is not None:
+        config = replace(config, fit_resolution=int(fit_resolution))
     start_kp, reg = None, None
     from phrit.mano import ManoLayer
 
@@ -198,6 +200,7 @@ def main(argv: list[str] | None = None) -> None:
         "--mano-model", help="MANO-format model .pkl (see the docs for the default)"
     )
     parser.add_argument("--resolution", type=int, default=128, help="PHRIT mesh grid (128)")
+    parser.add_argument("--fit-resolution", type=int, help="grid of the mesh fitted (64)")
     parser.add_argument("--steps", type=int, help="refinement steps (default: the protocol's)")
     parser.add_argument(
         "--min-explained",
@@ -220,7 +223,7 @@ def main(argv: list[str] | None = None) -> None:
         warnings.showwarning = show
         report = run(args.checkpoint, args.scan, args.out, args.keypoints, args.registration,
                      args.left, args.units, args.mano_model, args.resolution, args.steps,
-                     args.min_explained)  # fmt: skip
+                     args.min_explained, args.fit_resolution)  # fmt: skip
     print(
         f"wrote phrit.ply, lbs.ply, keypoints.json, mano_fit.pkl, fit.json to {args.out} "
         f"({report['units']}, {'left' if report['is_left'] else 'right'} hand)"
