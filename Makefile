@@ -12,7 +12,7 @@ ARGS   ?=
 # Experiment of `make train` (conf/exp/<EXP>.yaml), e.g. make train EXP=mano ARGS="trainer=gpu"
 EXP    ?= mano
 
-.PHONY: install data contact-sheet train ablate fidelity tensorboard test test-slow lint bench bench-yt3d clean-data
+.PHONY: install data contact-sheet train ablate fidelity tensorboard test test-slow lint bench bench-yt3d bench-pointcloud clean-data
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -118,6 +118,19 @@ bench-yt3d: $(YT3D_RUNS)
 	$(PY) -m phrit.evaluate exp=yt3d bench_dir=$(abspath $(YT3D_DIR)) $(YT3D_EVAL_ARGS) \
 	  hydra.run.dir=$(YT3D_DIR)/eval $(ARGS)
 	cat $(YT3D_DIR)/eval/yt3d_table.md
+
+# The point-cloud benchmark (paper §4.3, the MANO-test-set table): trains what is missing under
+# $(YT3D_DIR) (the same runs as bench-yt3d), then fits the MANO-format LBS model, PHRIT (both
+# tracks), NASA / HALO (driven by the fitted skeleton) and a per-scan SDF reference to every
+# test scan of the world (phrit.pointcloud_bench): $(PC_DIR)/pointcloud_table.md,
+# pointcloud_metrics.json, pointcloud_rows.jsonl, pointcloud_figure.png. CPU default about
+# 30 min on 2 cores once the runs exist; YT3D_SCALE=paper: the full world's 50 test scans on
+# a GPU. PC_ARGS: e.g. "--scans 2 --methods lbs,phrit_scan".
+PC_DIR  ?= outputs/bench-pointcloud$(if $(filter paper,$(YT3D_SCALE)),-paper,)
+PC_ARGS ?=
+bench-pointcloud: $(YT3D_RUNS)
+	$(PY) -m phrit.pointcloud_bench --scale $(YT3D_SCALE) --world $(dir $(YT3D_WORLD)) \
+	  --bench-dir $(YT3D_DIR) --out $(PC_DIR) $(PC_ARGS)
 
 lint:
 	$(PY) -m ruff check src tests scripts

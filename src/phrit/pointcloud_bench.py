@@ -220,8 +220,9 @@ def run(world: Path, out: Path, checkpoint: Path, bench_dir: Path | None, scale:
     config = ScanFitConfig(steps=s["steps"], fit_resolution=s["fit_resolution"])
     layer = ManoLayer(world / "mano" / "MANO_RIGHT.pkl", dtype=torch.float64)
     lbs_faces = layer.faces().numpy()
-    fit_layer = HandModel.from_checkpoint(checkpoint, resolution=config.fit_resolution)
-    out_layer = HandModel.from_checkpoint(checkpoint, resolution=s["resolution"])
+    dev = s["device"]  # PHRIT and the per-scan SDF run there; the LBS fits on the CPU
+    fit_layer = HandModel.from_checkpoint(checkpoint, config.fit_resolution, map_location=dev)
+    out_layer = HandModel.from_checkpoint(checkpoint, s["resolution"], map_location=dev)
     occupancy = _occupancy_methods(bench_dir, s["occupancy_resolution"])
     wanted = [m for m in wanted if m in occupancy or m not in ("nasa", "halo", "halo_kp")]
     rows_path = out / "pointcloud_rows.jsonl"

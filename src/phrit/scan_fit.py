@@ -512,9 +512,9 @@ class _Pairs:
         v = verts.detach().double().cpu().numpy()
         _, self.s2m = cKDTree(v).query(points)
         d, self.m2s = cKDTree(points).query(v)
-        self.visible = torch.as_tensor(d * MM_PER_M < visible_mm)
-        self.s2m = torch.as_tensor(self.s2m)
-        self.m2s = torch.as_tensor(self.m2s)
+        self.visible = torch.as_tensor(d * MM_PER_M < visible_mm, device=verts.device)
+        self.s2m = torch.as_tensor(self.s2m, device=verts.device)
+        self.m2s = torch.as_tensor(self.m2s, device=verts.device)
 
 
 def _surface_terms(verts, faces, pts, nrm, pairs: _Pairs, unsigned: bool) -> dict[str, Tensor]:
@@ -841,17 +841,18 @@ def fit_phrit(
     config = config or ScanFitConfig()
     output_layer = output_layer or layer
     net = layer.network
-    dt = layer.dtype
-    kp0 = _check_start_keypoints(keypoints, f"{scan.name}: start keypoints").to(dt)
+    dt, dev = layer.dtype, layer.canonical_vertices.device
+    kp0 = _check_start_keypoints(keypoints, f"{scan.name}: start keypoints").to(dev, dt)
     if scan.inlier is None or scan.inlier.sum() < MIN_SCAN_POINTS:
         raise ScanFitError(f"{scan.name}: fewer than {MIN_SCAN_POINTS} inlier points to fit")
     rng = np.random.default_rng(config.seed + 2)
     pts_np, nrm_np = _sample(scan, config.num_points, rng)
-    pts, nrm = torch.as_tensor(pts_np, dtype=dt), torch.as_tensor(nrm_np, dtype=dt)
+    pts = torch.as_tensor(pts_np, dtype=dt, device=dev)
+    nrm = torch.as_tensor(nrm_np, dtype=dt, device=dev)
     faces = layer.faces()
     part_of_vertex = layer.skinning_weights.argmax(1)
     length0 = bone_lengths(kp0[None]).detach()
-    delta = torch.zeros(21, 3, dtype=dt, requires_grad=True)  # mm
+    delta = torch.zeros(21, 3, dtype=dt, device=dev, requires_grad=True)  # mm
     gamma = net.mean_code().detach().clone()[None].requires_grad_(True)
     optim = torch.optim.Adam([{"params": [delta], "lr": config.lr_keypoints_mm},
                               {"params": [gamma], "lr": config.lr_gamma}])  # fmt: skip
@@ -862,7 +863,7 @@ def fit_phrit(
     flags = [p.requires_grad for p in net.parameters()]
     for p in net.parameters():
         p.requires_grad_(False)
-    gen = torch.Generator().manual_seed(config.seed)
+    gen = torch.Generator(device=dev).manual_seed(config.seed)
     try:
         for step in range(config.steps):
             kp = (kp0 + delta / MM_PER_M)[None]
@@ -904,9 +905,9 @@ def fit_phrit(
                          sanity_checks=False).vertices[0]  # fmt: skip
     v = v.double().cpu().numpy()
     f = output_layer.faces().cpu().numpy()
-    result = PhritFit(kp[0].double().numpy(), gamma.detach()[0].double().numpy(), v, f,
-                      kp0.double().numpy(), fit_quality(v, f, scan, config.explained_mm),
-                      history)  # fmt: skip
+    result = PhritFit(kp[0].double().cpu().numpy(), gamma.detach()[0].double().cpu().numpy(),
+                      v, f, kp0.double().cpu().numpy(),
+                      fit_quality(v, f, scan, config.explained_mm), history)  # fmt: skip
     if check:
         _judge(result.quality, scan, "PHRIT fit", config)
     return result
