@@ -369,6 +369,31 @@ def test_phrit_fit_cli_on_a_moved_millimetre_left_hand(trained_run, tiny_world, 
     assert (out / "mano_fit.pkl").is_file()
 
 
+def test_phrit_fit_with_registration_or_keypoints(trained_run, tiny_world, tmp_path):
+    """The registration-given track: the registration's parameters place the LBS model and
+    its keypoints start PHRIT; keypoints alone (scan units) start both."""
+    from phrit.fit_cli import run
+    from phrit.formats.mano_scans import list_mano_scans, read_registration
+
+    rec = list_mano_scans(tiny_world / "scans", "test")[0]
+    ckpt = Path(trained_run["log_dir"]) / "checkpoints" / "last.ckpt"
+    common = dict(resolution=24, fit_resolution=24, steps=3, min_explained=0.2, echo=lambda s: s)
+    report = run(ckpt, rec.scan_path, tmp_path / "r", registration=rec.registration_path,
+                 **common)  # fmt: skip
+    assert report["track"] == "registration"
+    assert report["lbs"]["v2s_scan_to_fit_mm"] < 2.0
+    reg = read_registration(rec.registration_path)
+    layer = ManoLayer(tiny_world / "mano" / "MANO_RIGHT.pkl", dtype=torch.float64)
+    kp = registration_keypoints(layer, reg.v, reg.J_transformed)
+    (tmp_path / "kp.json").write_text(json.dumps({"keypoints": kp.tolist()}))
+    both = dict(keypoints=tmp_path / "kp.json", registration=rec.registration_path)
+    with pytest.raises(ValueError, match="not both"):
+        run(ckpt, rec.scan_path, tmp_path / "x", **both, **common)
+    report = run(ckpt, rec.scan_path, tmp_path / "k", keypoints=tmp_path / "kp.json", **common)
+    assert report["track"] == "keypoints"
+    assert report["lbs"]["explained"] > 0.9
+
+
 def test_phrit_fit_cli_bad_scan_is_one_line(trained_run, tmp_path, capsys):
     from phrit.fit_cli import main
 
@@ -380,3 +405,27 @@ def test_phrit_fit_cli_bad_scan_is_one_line(trained_run, tmp_path, capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"phrit-fit: error: {bad}: only 10 points; a hand scan needs at least 200"]
+
+
+# --- the benchmark ------------------------------------------------------------------------------
+def test_pointcloud_benchmark_writes_every_row_table_and_figure(tiny_world, bench_dir, tmp_path):
+    """``make bench-pointcloud``'s module on the tiny world and the tiny trained runs: one row
+    per (method, scan), the table with every method and the paper's rows, the figure."""
+    from phrit.pointcloud_bench import LABELS, PAPER, run
+
+    out = tmp_path / "pc"
+    ckpt = bench_dir / "phrit" / "checkpoints" / "last.ckpt"
+    result = run(tiny_world, out, ckpt, bench_dir, scans=1, steps=3, igr_steps=5)
+    rows = [json.loads(x) for x in (out / "pointcloud_rows.jsonl").read_text().splitlines()]
+    assert sorted(r["method"] for r in rows) == sorted(LABELS)  # NASA, HALO, HALO (kp) too
+    for r in rows:
+        if "failed" not in r:
+            assert r["vertices"] > 0 and r["v2s_scan_to_recon_mm"] >= 0
+            assert "v2s_recon_to_true_mm" in r  # the world has the true surfaces
+    assert json.loads((out / "pointcloud_metrics.json").read_text())["rows"] == rows
+    table = (out / "pointcloud_table.md").read_text()
+    assert table == result["table"]
+    for label, _ in LABELS.values():
+        assert f"| {label} |" in table
+    assert all(name in table for name in PAPER) and "reported, not reproduced" in table.lower()
+    assert (out / "pointcloud_figure.png").stat().st_size > 0
