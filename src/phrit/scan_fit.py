@@ -403,10 +403,10 @@ def prepare_scan(
     return Scan(pts, nrm, f, name, scale, mirrored, estimated, keep)
 
 
-def _sample(scan: Scan, n: int, rng: np.random.Generator, mask: np.ndarray | None = None):
+def _sample(scan: Scan, n: int, rng: np.random.Generator):
     """``n`` fitting points and normals: area-uniform on a mesh scan (faces whose corners are
-    all kept by ``mask``), a random subset of a cloud's kept points."""
-    keep = scan.inlier if mask is None else mask
+    all inliers), a random subset of a cloud's inliers."""
+    keep = scan.inlier if scan.inlier is not None else np.ones(len(scan.points), dtype=bool)
     if scan.faces is not None:
         f = scan.faces[keep[scan.faces].all(1)]
         if len(f):
@@ -558,8 +558,8 @@ class LbsFit:
     history: list[float] = field(default_factory=list)
 
     def registration(self, scan: Scan) -> dict[str, np.ndarray]:
-        """MANO registration fields (``pose, betas, trans, v, J_transformed``-less) in the scan
-        file's frame in metres: left hands in the left convention of :class:`ManoLayer`."""
+        """MANO registration fields ``pose, betas, trans, v`` in the scan file's frame, in
+        metres; a left hand's in the left convention of :class:`ManoLayer` (``is_left``)."""
         pose, trans = self.pose.copy(), self.trans.copy()
         if scan.is_left:
             pose = mirror_axis_angle(torch.as_tensor(pose)).numpy()
