@@ -16,7 +16,7 @@ EXP    ?= mano
 SIZE   ?= cpu
 WORLD_DIR := $(if $(filter paper,$(SIZE)),data/world-full,data/world)
 
-.PHONY: install data contact-sheet contact-sheet-images train ablate fidelity tensorboard test test-slow lint bench bench-yt3d clean-data
+.PHONY: install data contact-sheet contact-sheet-images train ablate fidelity tensorboard test test-slow lint bench bench-yt3d bench-pointcloud clean-data
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -114,6 +114,19 @@ bench-yt3d: $(YT3D_RUNS)
 	$(PY) -m phrit.evaluate exp=yt3d size=$(SIZE) bench_dir=$(abspath $(YT3D_DIR)) \
 	  hydra.run.dir=$(YT3D_DIR)/eval $(ARGS)
 	cat $(YT3D_DIR)/eval/yt3d_table.md
+
+# The point-cloud benchmark (paper §4.3, the MANO-test-set table): trains what is missing under
+# $(YT3D_DIR) (the same runs as bench-yt3d), then fits the MANO-format LBS model, PHRIT (both
+# tracks), NASA / HALO (driven by the fitted skeleton) and a per-scan SDF reference to every
+# test scan of the world (phrit.pointcloud_bench): $(PC_DIR)/pointcloud_table.md,
+# pointcloud_metrics.json, pointcloud_rows.jsonl, pointcloud_figure.png. CPU default about
+# 30 min on 2 cores once the runs exist; SIZE=paper: the full world's 50 test scans on
+# a GPU. PC_ARGS: e.g. "--scans 2 --methods lbs,phrit_scan".
+PC_DIR  ?= outputs/bench-pointcloud$(if $(filter paper,$(SIZE)),-paper,)
+PC_ARGS ?=
+bench-pointcloud: $(YT3D_RUNS)
+	$(PY) -m phrit.pointcloud_bench --scale $(SIZE) --world $(WORLD_DIR) \
+	  --bench-dir $(YT3D_DIR) --out $(PC_DIR) $(PC_ARGS)
 
 lint:
 	$(PY) -m ruff check src tests scripts

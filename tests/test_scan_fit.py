@@ -1,0 +1,431 @@
+"""Tests of the scan fitter (phrit.scan_fit): known answers on scans made by the models
+themselves, in arbitrary placement, millimetres and mirrored, and every bad input's error."""
+
+from __future__ import annotations
+
+import json
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from phrit.formats.ply import write_ply
+from phrit.mano import ManoLayer
+from phrit.scan_fit import (
+    MIN_SCAN_POINTS,
+    ScanFitConfig,
+    ScanFitError,
+    ScanFitWarning,
+    fit_lbs,
+    fit_phrit,
+    load_scan,
+    prepare_scan,
+    registration_keypoints,
+    vertex_normals,
+)
+
+#: A quick protocol for tests (fewer points and steps; the same code).
+FAST = ScanFitConfig(num_points=800, steps=40, icp_rounds=12, search_iters=8)
+
+
+@pytest.fixture(scope="module")
+def lbs(tiny_world) -> ManoLayer:
+    return ManoLayer(tiny_world / "mano" / "MANO_RIGHT.pkl", dtype=torch.float64)
+
+
+def _lbs_hand(layer: ManoLayer, seed: int = 0):
+    """A posed, shaped MANO-format hand (vertices (V, 3) m) and its keypoints, parameters."""
+    rng = np.random.default_rng(seed)
+    pose = torch.cat([torch.zeros(3, dtype=torch.float64), layer.hands_mean])[None].clone()
+    pose[0, 3:] += torch.as_tensor(rng.normal(0, 0.15, 45))
+    betas = torch.as_tensor(rng.normal(0, 0.5, (1, layer.num_betas)))
+    with torch.no_grad():
+        out = layer(pose=pose, betas=betas)
+    return out.vertices[0].numpy(), out.keypoints[0].numpy()
+
+
+def _placed(vertices: np.ndarray, seed: int = 1, scale: float = 1.0, left: bool = False):
+    """The vertices under a random rotation and translation, scaled (file units), mirrored."""
+    rot = Rotation.random(random_state=seed).as_matrix()
+    v = vertices @ rot.T + np.array([0.3, -0.2, 0.5])
+    if left:
+        v = v * np.array([-1.0, 1.0, 1.0])
+    return v * scale
+
+
+def _vertex_error_mm(fit_vertices: np.ndarray, true_vertices: np.ndarray) -> float:
+    return float(np.linalg.norm(fit_vertices - true_vertices, axis=1).mean() * 1000)
+
+
+# --- the LBS model, scan-only -----------------------------------------------------------------
+def test_lbs_scan_only_recovers_a_placed_millimetre_hand(lbs):
+    verts, _ = _lbs_hand(lbs)
+    faces = lbs.faces().numpy()
+    scan = prepare_scan(_placed(verts, scale=1000.0), faces=faces, name="mm-scan")
+    assert scan.scale == pytest.approx(1e-3)  # millimetres detected
+    fit = fit_lbs(lbs, scan, config=FAST)
+    back = scan.from_file_frame(_placed(verts, scale=1000.0))  # truth in the fitting frame
+    assert fit.quality.v2s_scan_to_fit_mm < 1.0  # from ~5 mm after the rigid placement
+    assert fit.quality.explained > 0.99
+    assert _vertex_error_mm(fit.vertices, back) < 5.0  # ICP slides a little
+
+
+def test_lbs_left_hand_is_the_mirror_of_the_right(lbs):
+    verts, _ = _lbs_hand(lbs, seed=3)
+    faces = lbs.faces().numpy()
+    left_file = _placed(verts, seed=4, left=True)
+    scan = prepare_scan(left_file, faces=faces[:, [0, 2, 1]], name="left", is_left=True)
+    fit = fit_lbs(lbs, scan, config=FAST)
+    in_file = scan.to_file_frame(fit.vertices)
+    assert _vertex_error_mm(in_file, left_file) < 5.0
+    # the registration is in the left convention: the layer reproduces it with is_left
+    reg = fit.registration(scan)
+    with torch.no_grad():
+        out = lbs(pose=reg["pose"][None], betas=reg["betas"][None], transl=reg["trans"][None],
+                  is_left=True)  # fmt: skip
+    assert np.abs(out.vertices[0].numpy() - in_file).max() < 1e-6
+
+
+# --- bad input ----------------------------------------------------------------------------------
+def test_empty_and_tiny_clouds_are_errors():
+    with pytest.raises(ScanFitError, match=r"only 0 points"):
+        prepare_scan(np.zeros((0, 3)), name="empty")
+    with pytest.raises(ScanFitError, match=rf"tiny: only 50 points.*at least {MIN_SCAN_POINTS}"):
+        prepare_scan(np.random.default_rng(0).normal(size=(50, 3)) * 0.03, name="tiny")
+
+
+def test_nan_points_are_an_error_naming_them():
+    pts = np.random.default_rng(0).normal(size=(500, 3)) * 0.03
+    pts[[7, 9]] = np.nan
+    with pytest.raises(ScanFitError, match=r"nan-scan: 2 of 500 points are NaN or inf.*\[7, 9\]"):
+        prepare_scan(pts, name="nan-scan")
+
+
+def test_degenerate_and_wrongly_sized_clouds_are_errors():
+    line = np.linspace(0, 0.15, 400)[:, None] * np.array([[1.0, 0.5, 0.2]])
+    with pytest.raises(ScanFitError, match="lie on a line"):
+        prepare_scan(line, name="line")
+    cloud = np.random.default_rng(0).normal(size=(500, 3)) * np.array([0.05, 0.02, 0.01])
+    with pytest.raises(ScanFitError, match="cannot tell the units"):
+        prepare_scan(cloud * 5000.0, name="huge")  # ~1,100 units long: no unit makes it a hand
+    with pytest.raises(ScanFitError, match="wrong units"):
+        prepare_scan(cloud, name="mm?", units="mm")
+
+
+def test_scan_without_normals_gets_estimated_normals_and_fits(lbs):
+    verts, _ = _lbs_hand(lbs, seed=7)
+    faces = lbs.faces().numpy()
+    from phrit.metrics import sample_surface
+
+    pts, _ = sample_surface(verts, faces, 3000, rng=0)
+    scan = prepare_scan(_placed(pts), name="bare")
+    assert scan.normals_estimated and scan.faces is None
+    fit = fit_lbs(lbs, scan, config=FAST)
+    assert fit.quality.v2s_scan_to_fit_mm < 0.6
+    # after the fit the estimated normals point outward, as the true ones
+    true_n = vertex_normals(scan.from_file_frame(_placed(verts)), faces)
+    from scipy.spatial import cKDTree
+
+    _, nn = cKDTree(scan.from_file_frame(_placed(verts))).query(scan.points)
+    agree = np.einsum("ni,ni->n", scan.normals, true_n[nn]) > 0
+    assert agree.mean() > 0.9
+
+
+def test_outliers_are_set_aside_and_reported(lbs):
+    verts, _ = _lbs_hand(lbs, seed=8)
+    faces = lbs.faces().numpy()
+    from phrit.metrics import sample_surface
+
+    rng = np.random.default_rng(0)
+    pts, nrm = sample_surface(verts, faces, 3000, rng=0)
+    far = verts.mean(0) + rng.uniform(-0.15, 0.15, (90, 3))  # 3 % far points
+    far = far[np.linalg.norm(far - verts.mean(0), axis=1) > 0.12]
+    scan = prepare_scan(
+        np.concatenate([pts, far]),
+        np.concatenate([nrm, rng.normal(size=far.shape)]),
+        name="outliers",
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ScanFitWarning)
+        fit = fit_lbs(lbs, scan, config=FAST)
+    assert fit.quality.outliers >= len(far)
+    assert not scan.inlier[len(pts) :].any()
+    assert fit.quality.explained == pytest.approx(len(pts) / (len(pts) + len(far)), abs=0.01)
+    assert _vertex_error_mm(fit.vertices, verts) < 5.0
+
+
+def test_partial_scan_fits_and_warns_about_coverage(lbs):
+    verts, _ = _lbs_hand(lbs, seed=9)
+    faces = lbs.faces().numpy()
+    from phrit.metrics import sample_surface
+
+    pts, nrm = sample_surface(verts, faces, 4000, rng=0)
+    view = np.linalg.svd(verts - verts.mean(0))[2][2]  # the hand's thin axis: one side only
+    keep = nrm @ view > 0.2
+    scan = prepare_scan(pts[keep], nrm[keep], name="one-side")
+    with pytest.warns(ScanFitWarning, match="one-side: the") as caught:
+        fit = fit_lbs(lbs, scan, config=FAST)
+    # the report says what the fit is: most of the hand unseen, or the scan not explained
+    q = fit.quality
+    assert q.coverage < 0.6 or q.explained < 0.9
+    assert any("covers only" in str(w.message) or "explains" in str(w.message) for w in caught)
+
+
+def test_not_a_hand_is_an_error_not_a_mesh(lbs):
+    box = np.random.default_rng(0).uniform(-0.1, 0.1, (4000, 3))  # a hand-sized box of noise
+    scan = prepare_scan(box, name="blob")
+    with pytest.raises(ScanFitError, match="blob: .*explains only|blob: only"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ScanFitWarning)
+            fit_lbs(lbs, scan, config=FAST)
+
+
+def test_readers_ply_obj_npz_and_their_errors(tmp_path: Path, lbs):
+    verts, _ = _lbs_hand(lbs)
+    faces = lbs.faces().numpy()
+    write_ply(tmp_path / "hand.ply", verts * 1000, faces)
+    np.savez(tmp_path / "hand.npz", points=verts, faces=faces)
+    with open(tmp_path / "hand.obj", "w") as fh:
+        fh.writelines(f"v {x} {y} {z}\n" for x, y, z in verts * 100)
+        fh.writelines(f"f {a + 1}/1 {b + 1}/1 {c + 1}/1\n" for a, b, c in faces)
+    for name, scale in (("hand.ply", 1e-3), ("hand.npz", 1.0), ("hand.obj", 1e-2)):
+        scan = load_scan(tmp_path / name)
+        assert scan.scale == pytest.approx(scale)
+        assert np.allclose(scan.points, verts, atol=1e-6)
+        assert np.allclose(scan.normals, vertex_normals(verts, faces), atol=1e-4)
+    (tmp_path / "bad.obj").write_text("v 1 2\n")
+    with pytest.raises(ValueError, match=r"bad.obj: line 1"):
+        load_scan(tmp_path / "bad.obj")
+    np.savez(tmp_path / "bad.npz", xyz=verts)
+    with pytest.raises(ValueError, match=r"bad.npz: no 'points'"):
+        load_scan(tmp_path / "bad.npz")
+    with pytest.raises(ValueError, match="unsupported scan type '.stl'"):
+        (tmp_path / "x.stl").write_text("solid")
+        load_scan(tmp_path / "x.stl")
+    with pytest.raises(FileNotFoundError, match="missing.ply: scan not found"):
+        load_scan(tmp_path / "missing.ply")
+
+
+# --- PHRIT ---------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def phrit_layer(trained_run):
+    from phrit.model import HandModel
+
+    ckpt = Path(trained_run["log_dir"]) / "checkpoints" / "last.ckpt"
+    return HandModel.from_checkpoint(ckpt, resolution=32, cache=False)
+
+
+def _own_scan(layer, kp, gamma):
+    """A scan made by the PHRIT layer itself: 8,000 surface samples with normals."""
+    from phrit.metrics import sample_surface
+
+    with torch.no_grad():
+        verts = layer(kp[None], gamma[None]).vertices[0].double().numpy()
+    pts, nrm = sample_surface(verts, layer.faces().numpy(), 8000, rng=0)
+    return prepare_scan(pts, nrm, name="self")
+
+
+#: The explicit mesh's data terms only (no priors): the scan is the layer's own mesh, so the
+#: answer is exact. (E_SDF goes through the InvDeformNets, which a few-step network has not
+#: yet made the inverse of the DeformNets (E_cycle): its zero set is not the layer's mesh.)
+MESH_TERMS = dict(num_points=3000, w_sdf=0.0, w_gamma=0.0, w_keypoint=0.0, w_bone=0.0)
+
+
+def test_phrit_recovers_keypoints_of_its_own_scan(phrit_layer, lbs):
+    """Keypoints moved rigidly off the truth (3 mm, 4°, what a placement gets wrong) come back
+    (γ held at the true, mean code); the residual falls to a fraction of the start's."""
+    layer = phrit_layer
+    _, kp = _lbs_hand(lbs, seed=11)
+    gamma = layer.network.mean_code().detach()
+    scan = _own_scan(layer, torch.as_tensor(kp, dtype=torch.float32), gamma)
+    rot = Rotation.from_rotvec(np.radians(4.0) * np.array([0.6, 0.0, 0.8])).as_matrix()
+    start = (kp - kp.mean(0)) @ rot.T + kp.mean(0) + np.array([0.003, -0.001, 0.0])
+    config = ScanFitConfig(steps=150, lr_gamma=0.0, **MESH_TERMS)
+    fit = fit_phrit(layer, scan, start, config=config)
+    err0 = np.linalg.norm(start - kp, axis=1).mean()
+    err1 = np.linalg.norm(fit.keypoints - kp, axis=1).mean()
+    v2s0 = _start_v2s(layer, start, scan)
+    with torch.no_grad():
+        vt = layer(torch.as_tensor(kp, dtype=torch.float32)[None], gamma[None]).vertices[0]
+        vs = layer(torch.as_tensor(start, dtype=torch.float32)[None], gamma[None]).vertices[0]
+    ve0 = _vertex_error_mm(vs.double().numpy(), vt.double().numpy())
+    ve1 = _vertex_error_mm(fit.vertices, vt.double().numpy())
+    assert err1 < 0.5 * err0
+    assert ve1 < 0.3 * ve0  # the mesh itself comes back (vertex correspondence: same layer)
+    assert fit.quality.v2s_scan_to_fit_mm < 0.5 * v2s0
+    assert np.allclose(fit.gamma, gamma.numpy(), atol=1e-6)  # lr 0: γ untouched
+
+
+def test_phrit_recovers_gamma_of_its_own_scan(phrit_layer, lbs):
+    """A shape code off the mean: fitted from the mean with the keypoints known (their lr 0),
+    γ moves towards the truth and the residual falls."""
+    import copy
+
+    layer = copy.deepcopy(phrit_layer)
+    net = layer.network
+    gen = torch.Generator().manual_seed(0)
+    with torch.no_grad():  # a randomly initialised deformation, so that γ shapes the hand
+        for stage in net.deform.stages:
+            stage.weights[-1].normal_(0.0, 0.1, generator=gen)
+    _, kp = _lbs_hand(lbs, seed=13)
+    rng = np.random.default_rng(0)
+    gamma_true = net.mean_code().detach() + torch.as_tensor(
+        rng.normal(0, 0.3, 128), dtype=torch.float32
+    )
+    scan = _own_scan(layer, torch.as_tensor(kp, dtype=torch.float32), gamma_true)
+    config = ScanFitConfig(steps=120, lr_keypoints_mm=0.0, **MESH_TERMS)
+    fit = fit_phrit(layer, scan, kp, config=config)
+    g0 = float((net.mean_code().detach() - gamma_true).norm())
+    g1 = float((torch.as_tensor(fit.gamma, dtype=torch.float32) - gamma_true).norm())
+    v2s0 = _start_v2s(layer, kp, scan)
+    assert g1 < 0.95 * g0  # towards the truth (much of a 128-d code is not seen in a mesh)
+    assert fit.quality.v2s_scan_to_fit_mm < 0.4 * v2s0
+    assert np.allclose(fit.keypoints, kp, atol=1e-9)
+
+
+def _start_v2s(layer, kp, scan) -> float:
+    from phrit.scan_fit import fit_quality
+
+    with torch.no_grad():
+        v = layer(torch.as_tensor(kp, dtype=torch.float32)[None]).vertices[0].double().numpy()
+    return fit_quality(v, layer.faces().numpy(), scan, 5.0).v2s_scan_to_fit_mm
+
+
+def test_phrit_start_keypoints_are_checked(phrit_layer):
+    scan = prepare_scan(np.random.default_rng(0).normal(size=(500, 3)) * 0.03, name="s")
+    with pytest.raises(ValueError, match="start keypoints: expected .21, 3."):
+        fit_phrit(phrit_layer, scan, np.zeros((20, 3)))
+    with pytest.raises(ValueError, match="non-finite"):
+        fit_phrit(phrit_layer, scan, np.full((21, 3), np.nan))
+
+
+def test_registration_keypoints_are_the_layers_keypoints(lbs):
+    pose = torch.cat([torch.zeros(3, dtype=torch.float64), lbs.hands_mean])[None]
+    with torch.no_grad():
+        out = lbs(pose=pose + 0.1)
+    verts, joints, kp = (t[0].numpy() for t in (out.vertices, out.joints, out.keypoints))
+    assert np.abs(registration_keypoints(lbs, verts, joints) - kp).max() < 1e-12
+    assert np.abs(registration_keypoints(lbs, verts) - kp).max() < 0.005  # regressed joints
+    with pytest.raises(ScanFitError, match="registration: 10 vertices"):
+        registration_keypoints(lbs, verts[:10])
+
+
+# --- phrit-fit ----------------------------------------------------------------------------------
+def test_phrit_fit_cli_on_a_moved_millimetre_left_hand(trained_run, tiny_world, tmp_path, capsys):
+    """A world scan as someone else's file: rotated, moved, in millimetres, mirrored to a left
+    hand, an .obj with no normals and no registration; phrit-fit finds all of that."""
+    from phrit.fit_cli import main
+    from phrit.formats.mano_scans import list_mano_scans, read_scan
+    from phrit.infer import read_keypoints
+
+    rec = list_mano_scans(tiny_world / "scans", "test")[0]
+    scan = read_scan(rec.scan_path)
+    moved = _placed(scan.vertices, seed=2, scale=1000.0, left=True)
+    obj = tmp_path / "someone's hand.obj"
+    with open(obj, "w") as fh:
+        fh.writelines(f"v {x:.4f} {y:.4f} {z:.4f}\n" for x, y, z in moved)
+        fh.writelines(f"f {a + 1} {c + 1} {b + 1}\n" for a, b, c in scan.faces)  # mirrored
+    ckpt = Path(trained_run["log_dir"]) / "checkpoints" / "last.ckpt"
+    out = tmp_path / "fit"
+    main(
+        [
+            "--checkpoint",
+            str(ckpt),
+            "--scan",
+            str(obj),
+            "--left",
+            "--out",
+            str(out),
+            "--resolution",
+            "32",
+            "--fit-resolution",
+            "24",
+            "--steps",
+            "10",
+            "--min-explained",
+            "0.2",
+        ]
+    )  # fmt: skip  (a 4-step PHRIT explains ~50 %)
+    printed = capsys.readouterr().out
+    assert "MANO-format LBS" in printed and "PHRIT" in printed and "(mm, left hand)" in printed
+    report = json.loads((out / "fit.json").read_text())
+    assert report["units"] == "mm" and report["is_left"] and report["track"] == "scan-only"
+    # placed right (a wrong placement is > 5 mm); 10 refinement steps on a tiny world
+    assert report["lbs"]["v2s_scan_to_fit_mm"] < 2.5 and report["lbs"]["explained"] > 0.9
+    from phrit.formats.ply import read_ply
+
+    lbs_mesh = read_ply(out / "lbs.ply")  # in the file's frame: millimetres, left
+    from phrit.metrics import closest_points_on_mesh
+
+    d = closest_points_on_mesh(moved, lbs_mesh.vertices, lbs_mesh.faces)[0]
+    assert d.mean() < 2.5  # mm
+    kp = read_keypoints(out / "keypoints.json")  # phrit-infer reads it back
+    assert kp["is_left"].all() and kp["gamma"].shape == (1, 128)
+    assert np.abs(kp["keypoints"][0] * 1000 - moved.mean(0)).max() < 150  # metres, same place
+    assert read_ply(out / "phrit.ply").faces is not None
+    assert (out / "mano_fit.pkl").is_file()
+
+
+def test_phrit_fit_with_registration_or_keypoints(trained_run, tiny_world, tmp_path):
+    """The registration-given track: the registration's parameters place the LBS model and
+    its keypoints start PHRIT; keypoints alone (scan units) start both."""
+    from phrit.fit_cli import run
+    from phrit.formats.mano_scans import list_mano_scans, read_registration
+
+    rec = list_mano_scans(tiny_world / "scans", "test")[0]
+    ckpt = Path(trained_run["log_dir"]) / "checkpoints" / "last.ckpt"
+    common = dict(resolution=24, fit_resolution=24, steps=3, min_explained=0.2, echo=lambda s: s)
+    report = run(ckpt, rec.scan_path, tmp_path / "r", registration=rec.registration_path,
+                 **common)  # fmt: skip
+    assert report["track"] == "registration"
+    assert report["lbs"]["v2s_scan_to_fit_mm"] < 2.0
+    reg = read_registration(rec.registration_path)
+    layer = ManoLayer(tiny_world / "mano" / "MANO_RIGHT.pkl", dtype=torch.float64)
+    kp = registration_keypoints(layer, reg.v, reg.J_transformed)
+    (tmp_path / "kp.json").write_text(json.dumps({"keypoints": kp.tolist()}))
+    both = dict(keypoints=tmp_path / "kp.json", registration=rec.registration_path)
+    with pytest.raises(ValueError, match="not both"):
+        run(ckpt, rec.scan_path, tmp_path / "x", **both, **common)
+    report = run(ckpt, rec.scan_path, tmp_path / "k", keypoints=tmp_path / "kp.json", **common)
+    assert report["track"] == "keypoints"
+    assert report["lbs"]["explained"] > 0.9
+
+
+def test_phrit_fit_cli_bad_scan_is_one_line(trained_run, tmp_path, capsys):
+    from phrit.fit_cli import main
+
+    ckpt = Path(trained_run["log_dir"]) / "checkpoints" / "last.ckpt"
+    bad = tmp_path / "few.npz"
+    np.savez(bad, points=np.zeros((10, 3)))
+    with pytest.raises(SystemExit) as exc:
+        main(["--checkpoint", str(ckpt), "--scan", str(bad), "--out", str(tmp_path / "o")])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"phrit-fit: error: {bad}: only 10 points; a hand scan needs at least 200"]
+
+
+# --- the benchmark ------------------------------------------------------------------------------
+def test_pointcloud_benchmark_writes_every_row_table_and_figure(tiny_world, bench_dir, tmp_path):
+    """``make bench-pointcloud``'s module on the tiny world and the tiny trained runs: one row
+    per (method, scan), the table with every method and the paper's rows, the figure."""
+    from phrit.pointcloud_bench import LABELS, PAPER, run
+
+    out = tmp_path / "pc"
+    ckpt = bench_dir / "phrit" / "checkpoints" / "last.ckpt"
+    result = run(tiny_world, out, ckpt, bench_dir, scans=1, steps=3, igr_steps=5)
+    rows = [json.loads(x) for x in (out / "pointcloud_rows.jsonl").read_text().splitlines()]
+    assert sorted(r["method"] for r in rows) == sorted(LABELS)  # NASA, HALO, HALO (kp) too
+    for r in rows:
+        if "failed" not in r:
+            assert r["vertices"] > 0 and r["v2s_scan_to_recon_mm"] >= 0
+            assert "v2s_recon_to_true_mm" in r  # the world has the true surfaces
+    assert json.loads((out / "pointcloud_metrics.json").read_text())["rows"] == rows
+    table = (out / "pointcloud_table.md").read_text()
+    assert table == result["table"]
+    for label, _ in LABELS.values():
+        assert f"| {label} |" in table
+    assert all(name in table for name in PAPER) and "reported, not reproduced" in table.lower()
+    assert (out / "pointcloud_figure.png").stat().st_size > 0
