@@ -26,7 +26,7 @@ install: $(PY)
 	$(PY) -m pip install $(TORCH)
 	$(PY) -m pip install -e ".[dev]"
 
-# The open hand world (SPEC §4) under data/world (default) or data/world-<name>.
+# The open hand world (docs/design.md §4) under data/world (default) or data/world-<name>.
 data:
 	$(PY) -m phrit.world.build world=$(WORLD) $(ARGS)
 

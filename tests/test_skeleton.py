@@ -1,4 +1,4 @@
-"""Tests for phrit.skeleton (paper §3.1, SPEC §2) with known answers.
+"""Tests for phrit.skeleton (paper §3.1, docs/design.md §2) with known answers.
 
 The hand generator builds an analytic flat right hand (wrist at the origin, fingers along -y,
 thumb towards +x, palm in the z = 0 plane facing -z), poses it by rotating the distal keypoints

@@ -31,7 +31,7 @@ methods:
     _target_: phrit.baselines.reconstruct.PhritReconstructor
     checkpoint: ${bench_dir}/phrit/checkpoints/last.ckpt
     resolution: 128            # canonical mesh, extracted once (cached beside the checkpoint)
-metrics:                       # SPEC §5
+metrics:                       # docs/design.md §5
   n_points: 100000
   n_samples: 100000
   padding: 0.1

@@ -1,4 +1,4 @@
-"""The one table of hand conventions that every module shares (SPEC §1).
+"""The one table of hand conventions that every module shares (docs/design.md §1).
 
 Units are metres everywhere inside the code; metrics are reported in millimetres
 (:data:`MM_PER_M`). Models are right hands; left hands are mirrored by x -> -x.

@@ -1,4 +1,4 @@
-"""Inference-time mesh utilities (paper §3.3, SPEC §3 "Inference").
+"""Inference-time mesh utilities (paper §3.3, docs/design.md §3 "Inference").
 
 PHRIT extracts its canonical mesh from the SDF network once by marching cubes, then gives the new
 vertices skinning weights upsampled from a MANO-format template ("barycentric on the nearest
@@ -12,14 +12,14 @@ Shape letters::
     T  template vertices               P  parts (skinning weights per vertex)
     K  parts kept per vertex by :func:`sparse_weights`
 
-Conventions and the choices made where SPEC and the paper leave one:
+Conventions and the choices made where docs/design.md and the paper leave one:
 
 * **Grid** (:func:`extract_mesh`): ``resolution`` is the number of samples per axis (R >= 2),
   placed at ``linspace(bounds_min[a], bounds_max[a], R)`` on axis a, *including* both bounds, so
   the spacing is ``(bounds_max - bounds_min) / (R - 1)`` (it may differ per axis). The SDF is
   evaluated in chunks of ``chunk`` points under ``torch.no_grad()``; the grid coordinates of a
   chunk are made from its flat indices, so the full (R³, 3) coordinate array never exists.
-* **Sign**: SDF < 0 inside, > 0 outside (SPEC). The surface is the ``level`` set.
+* **Sign**: SDF < 0 inside, > 0 outside (docs/design.md). The surface is the ``level`` set.
   The SDF must be > ``level`` on the box's boundary for the mesh to be closed: a surface cut by
   the box is returned open, unless ``close_at_bounds=True``, which surrounds the sampled grid
   with one layer of "outside" samples (value ``max(SDF max, level) + 1``, one spacing beyond the

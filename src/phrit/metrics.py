@@ -1,4 +1,4 @@
-"""Evaluation metrics (SPEC §5): Occupancy Networks, FreiHAND and DeepHandMesh definitions.
+"""Evaluation metrics (design §5): Occupancy Networks, FreiHAND and DeepHandMesh definitions.
 
 Pure numpy / scipy. Torch tensors are accepted everywhere and converted (detached, on the CPU,
 float64). Inputs are in metres. The low-level functions return metres; the dict-level
@@ -17,7 +17,7 @@ Shape letters::
 
 A *mesh* argument is a ``(vertices (V,3), faces (F,3))`` pair or a ``trimesh.Trimesh``.
 
-Definitions and the choices made where SPEC and the paper leave one:
+Definitions and the choices made where docs/design.md and the paper leave one:
 
 * **Surface samples**: area-weighted uniform points on the triangles, each with the unit normal
   of its face (as Occupancy Networks' ``mesh.sample`` + ``face_normals``), by

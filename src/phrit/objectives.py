@@ -9,7 +9,7 @@ Shape letters: ``B`` scans, ``N`` surface points per scan, ``P`` = 16 parts, ``Q
 part after grouping (``cap``), ``T`` template vertices, ``M`` correspondence points, ``U``
 off-surface points.
 
-Choices made here (the paper and SPEC leave them open)
+Choices made here (the paper and docs/design.md leave them open)
 ------------------------------------------------------
 * **Part grouping** (:func:`group_by_part`): each scan's surface points go to their part's row
   of a ``(B, P, cap)`` layout; a part with more than ``cap`` points keeps a random ``cap`` of

@@ -1,6 +1,6 @@
 """Skeleton geometry: bone frames, local coordinate systems, local pose and bone lengths.
 
-Paper §3.1 (HALO's construction, made robust); SPEC §2. Pure torch, batched, differentiable
+Paper §3.1 (HALO's construction, made robust); design §2. Pure torch, batched, differentiable
 (nothing is detached), no Python loop over the batch.
 
 Shape letters
@@ -21,13 +21,13 @@ Conventions (keypoint order, bones, parts: :mod:`phrit.conventions`)
 * Bone frame ``B_j`` (4×4, maps bone-local to world): translation = bone midpoint, rotation
   columns (x, y, z), right-handed, orthonormal, ``z = b̂_j``.
 
-  - palmar and level-0 finger bones (SPEC's rule, ``level0_frames="reference"``): ``x`` = the
+  - palmar and level-0 finger bones (the design rule, ``level0_frames="reference"``): ``x`` = the
     finger's reference normal made orthogonal to ``z`` (Gram–Schmidt), ``y = z × x``;
   - level-1 and level-2 finger bones: the parent's frame carried by the *minimal rotation*
     taking the parent's ``z`` onto the child's ``z`` (no added twist).
 
   ``level0_frames="propagate"`` carries level-0 frames from the palmar frame by the minimal
-  rotation too. That is *not* SPEC's default, but note why it exists: under the reference rule
+  rotation too. That is *not* the design default, but note why it exists: under the reference rule
   a level-0 bone flexed by 90° at its first joint (a fist) is parallel to ``r`` and its frame
   is undefined (it flips by 180° about ``z`` as the flexion passes 90°); the propagated frame
   is smooth there. HALO's code (``PoseConverter.compute_local_coordinate_system``) also
@@ -50,7 +50,7 @@ Conventions (keypoint order, bones, parts: :mod:`phrit.conventions`)
 * Local pose ``θ`` ``(B, 16, 17)`` with a mask (True = real entry, padding = 0):
 
   - palm (part 0): 4 spreads ``∠(b̂_i, b̂_{i+1})`` of adjacent palmar bones, 3 arches
-    ``∠(n_i, n_{i+1})`` (unsigned, in [0, π], as SPEC writes it), then (abduction, flexion) at
+    ``∠(n_i, n_{i+1})`` (unsigned, in [0, π], as design §2 writes it), then (abduction, flexion) at
     the first joints of thumb, index, middle, ring, pinky = 17;
   - level-0 / level-1 finger part: (abduction, flexion) at its base joint (its bone relative
     to its parent), then at its end joint (its child bone relative to it) = 4;
@@ -785,7 +785,7 @@ def skeleton_features(
             :func:`parse_is_left`); left hands are mirrored x -> -x first and every output is in
             that mirrored right-hand space.
         validate: run :func:`validate_keypoints` (on detached values) first.
-        level0_frames: ``"reference"`` (SPEC: Gram–Schmidt of the reference normal) or
+        level0_frames: ``"reference"`` (docs/design.md: Gram–Schmidt of the reference normal) or
             ``"propagate"`` (minimal rotation from the palmar frame) for level-0 finger bones.
 
     Returns:

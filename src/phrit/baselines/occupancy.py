@@ -1,7 +1,7 @@
 """Part-based occupancy baselines: NASA (Deng et al. ECCV 2020) and HALO (Karunratanakul et al.
 3DV 2021), one network with two switches (paper §4, the YT3D table's rows).
 
-Shape letters: ``B`` hands, ``N`` query points, ``P = 16`` parts (MANO joint order, SPEC §3),
+Shape letters: ``B`` hands, ``N`` query points, ``P = 16`` parts (MANO joint order, design §3),
 ``K = 21`` keypoints, ``J = 20`` bones, ``D`` pose-code width per part, ``E`` shape-code width
 per part.
 

@@ -6,7 +6,7 @@ vertices, K = 21 keypoints)::
     surface_points   (N, 3)  float32  points on the scan surface, metres
     surface_normals  (N, 3)  float32  their unit normals
     surface_parts    (N,)    int64    part 0..15: argmax skinning weight of the nearest
-                                      registration vertex (SPEC §3)
+                                      registration vertex (docs/design.md §3)
     off_points       (M, 3)  float32  a ``near_surface_fraction`` of them near the surface
                                       (surface + N(0, near_surface_std)), the rest uniform in
                                       the scan's bounding box padded by ``box_padding`` (relative)

@@ -1,7 +1,7 @@
 """A batched, differentiable MANO-format linear blend skinning layer.
 
 The layer evaluates any model in the MANO file format (the real MANO pickle or the open hand
-world's fitted linear model, SPEC §4) the way MANO does (manopth ``manolayer.py``, smplx
+world's fitted linear model, docs/design.md §4) the way MANO does (manopth ``manolayer.py``, smplx
 ``lbs.py``)::
 
     v_shaped  = v_template + shapedirs · betas                           (B, V, 3)
@@ -20,7 +20,7 @@ Shape letters used in the docstrings:
     B batch   V vertices   F faces   S shape coefficients (betas)   C PCA pose components
     J = 16 MANO joints     K = 21 keypoints (OpenPose order)        N target points
 
-Conventions (where SPEC and the paper leave a choice):
+Conventions (where docs/design.md and the paper leave a choice):
 
 * **Pose forms.** ``hand_pose`` is *relative to the mean pose*: ``(B, 45)`` axis-angle, or
   ``(B, C)`` PCA coefficients with ``use_pca`` (``coeffs @ hands_components[:C]``); in both
@@ -35,7 +35,7 @@ Conventions (where SPEC and the paper leave a choice):
 * **Joints** are the posed MANO joints (``G_k`` translations, + ``transl``) in MANO order;
   **keypoints** are those 16 + the 5 tip vertices (thumb, index, middle, ring, pinky) reordered
   by ``conventions.MANO21_TO_OPENPOSE``.
-* **Left hands** (SPEC §1: the model is a right hand; a left hand is its mirror x -> -x).
+* **Left hands** (docs/design.md §1: the model is a right hand; a left hand is its mirror x -> -x).
   With ``is_left`` the parameters are those of the *left* hand in its own (mirrored) world:
   the layer maps them to the right hand -- axis-angle vectors (global orient, axis-angle
   ``hand_pose``, ``pose``) ``(rx, ry, rz) -> (rx, -ry, -rz)``, ``transl`` x -> -x -- runs

@@ -5,7 +5,7 @@ Shape letters
 ``...`` any leading dimensions (e.g. ``B, N``), ``H`` hidden width, ``E`` encoded input width
 (``3 + 6 * pos_enc_freqs``).
 
-Conventions and choices (where SPEC §3 and the paper leave them open)
+Conventions and choices (where docs/design.md §3 and the paper leave them open)
 ---------------------------------------------------------------------
 * Input ``x`` is in metres, in the canonical (template rest pose) global frame; the output is a
   signed distance in metres, negative inside.

@@ -4,7 +4,7 @@
 missing). Every method of ``methods`` -- a reconstructor config from
 :mod:`phrit.baselines.reconstruct` plus a ``label`` and a note on its ``inputs`` -- is called on
 every test annotation of :class:`phrit.data.yt3d.YT3DDataModule` and scored against the ground
-truth by the same code, :func:`phrit.metrics.skeleton_recon_metrics` (SPEC §5: IoU over
+truth by the same code, :func:`phrit.metrics.skeleton_recon_metrics` (docs/design.md §5: IoU over
 ``n_points`` uniform points in the padded box of both meshes, Chamfer-L1 and normal consistency
 over ``n_samples`` surface samples; the same random stream per annotation for every method).
 Each call is timed (wall clock, after one untimed warm-up call per method, which also loads
