@@ -12,7 +12,7 @@ ARGS   ?=
 # Experiment of `make train` (conf/exp/<EXP>.yaml), e.g. make train EXP=mano ARGS="trainer=gpu"
 EXP    ?= mano
 
-.PHONY: install data contact-sheet train ablate fidelity tensorboard test test-slow lint bench bench-yt3d clean-data
+.PHONY: install data audit-world contact-sheet train ablate fidelity tensorboard test test-slow lint bench bench-yt3d clean-data
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -25,6 +25,12 @@ install: $(PY)
 # The open hand world (SPEC §4) under data/world (default) or data/world-<name>.
 data:
 	$(PY) -m phrit.world.build world=$(WORLD) $(ARGS)
+
+# The world's audit: the LBS misfit on its scans against the calibration targets, its
+# decomposition, per region, and what each element adds (each switched off in turn); builds
+# the world first if needed, writes AUDIT.md and world.json's audit/ablation blocks.
+audit-world:
+	$(PY) -m phrit.world.audit world=$(WORLD) $(ARGS)
 
 # A PNG of sample true hands beside their fitted MANO-format (LBS) counterparts.
 contact-sheet:

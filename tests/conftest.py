@@ -19,13 +19,17 @@ TINY_WORLD = [
     "world.scans.train_poses=2",
     "world.scans.test_subjects=1",
     "world.scans.test_poses_per_subject=1",
-    "world.scans.holes=1",
+    "world.scans.cameras=4",
     "world.scans.noise_std=0.0001",
+    "world.registration.rounds=2",
+    "world.registration.iters=3",
+    "world.registration.num_points=500",
     "world.yt3d.train_sequences=1",
     "world.yt3d.test_sequences=2",
     "world.yt3d.frames=2",
     "world.freihand.training=2",
     "world.freihand.evaluation=1",
+    "world.audit.train_samples=2",
 ]
 
 

@@ -14,6 +14,7 @@ identity:                     # uniform ranges of the identity factors (see phri
   relief: [0.6, 1.4]
 tissue: {}                    # pose-dependent soft tissue: SoftTissue defaults
 model_fit:                    # the MANO-format model (as MANO was fitted to scans)
+  template_vertices: 778      # its own quadric-decimated template (null: the 1,159-vertex one)
   identities: 24              # subjects of the shape space; the first train_subjects are scanned
   poses_per_identity: 10
   num_betas: 10
@@ -26,9 +27,29 @@ scans:                        # MANO-scan layout: train = subjects x poses, test
   test_poses_per_subject: 2
   global_rotation: true
   transl_std: 0.02
-  noise_std: 0.0              # metres, Gaussian along the normal (sensor noise)
-  holes: 0                    # holes cut per scan (as a scanner's occlusions)
-  hole_radius: 0.006
+  # the scanner (phrit.world.scanner): cameras around the hand, occlusion holes, noise along
+  # the viewing ray, a wrist cut varying per scan, PCA normals; cameras 0 = the whole surface
+  cameras: 6
+  camera_distance: 0.5        # metres from the hand's centre
+  max_incidence_deg: 80.0     # surfaces seen more obliquely are lost
+  visibility_tol: 0.0003
+  noise_std: 0.0002           # metres, Gaussian along the viewing ray (3dMD-class: 0.1-0.3 mm)
+  crop_mm: [-15.0, -5.0]      # wrist cut from the wrist joint along the hand (null: no cut)
+  normal_neighbours: 10
+registration:                 # scan registrations (phrit.world.registration)
+  source: scan                # scan: point-to-surface from perturbed landmarks; truth: ideal
+  landmark_std: 0.003         # metres, noise of the starting landmarks
+  rounds: 6
+  iters: 4
+  num_points: 2000
+  trim: 0.005
+  model_weight: 0.5
+  tangential: 0.1             # point-to-point share beside point-to-plane
+  landmark_weight: 0.01
+  landmark_iters: 20
+  pose_prior: 0.003           # x the Mahalanobis distance to the fitted poses' Gaussian
+  betas_prior: 0.03
+  batch: 8
 yt3d:                         # skeleton sequences in the YT3D json layout
   train_sequences: 2
   test_sequences: 2
@@ -38,3 +59,13 @@ freihand:                     # FreiHAND-layout annotations (no images yet)
   evaluation: 8
   image_size: 224
   focal: 480.0
+audit:                        # phrit.world.audit (make audit-world)
+  train_samples: 12           # training scans audited (evenly spaced); all test scans are
+  elements:                   # each element of the world -> the overrides that switch it off
+    model_template: [model_fit.template_vertices=null]
+    scan_registration: [registration.source=truth]
+    occlusion: [scans.cameras=0]
+    ray_noise: [scans.noise_std=0.0]
+    wrist_cut: [scans.crop_mm=null]
+    soft_tissue: [tissue.bulge=0.0, tissue.crease=0.0, tissue.knuckle=0.0]
+    skin_relief: [tissue.relief_depth=0.0]

@@ -12,8 +12,6 @@ scans:
   train_poses: 51
   test_subjects: 25
   test_poses_per_subject: 2
-  noise_std: 0.0002
-  holes: 2
 yt3d:
   train_sequences: 40
   test_sequences: 10

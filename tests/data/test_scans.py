@@ -20,7 +20,7 @@ def test_sample_layout(dataset):
     assert s["off_points"].shape == (200, 3)
     assert s["surface_parts"].dtype == torch.int64
     assert 0 <= int(s["surface_parts"].min()) and int(s["surface_parts"].max()) <= 15
-    assert s["registration"].shape == (1159, 3) and s["keypoints"].shape == (21, 3)
+    assert s["registration"].shape == (778, 3) and s["keypoints"].shape == (21, 3)
     np.testing.assert_allclose(s["surface_normals"].norm(dim=1).numpy(), 1.0, atol=1e-5)
 
 

@@ -21,7 +21,7 @@ def test_layout_and_sizes(tiny_world):
     assert len(list_mano_scans(tiny_world / "scans", "test")) == 1
     assert (tiny_world / "contact_sheet.png").stat().st_size > 10_000
     model = load_mano_model(tiny_world / "mano" / "MANO_RIGHT.pkl")
-    assert model.v_template.shape == (1159, 3) and model.posedirs.shape == (1159, 3, 135)
+    assert model.v_template.shape == (778, 3) and model.posedirs.shape == (778, 3, 135)
     assert model.tip_vertex_ids.shape == (5,)
 
 

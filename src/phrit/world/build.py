@@ -13,7 +13,8 @@ Layout of ``world.out_dir`` (``data/world`` by default)::
     yt3d/{train,test}.json                      skeleton sequences in the YT3D json layout
     yt3d/truth/{train,test}/<id>.ply, ..._keypoints.json   true meshes and skeletons per annotation
     freihand/{training,evaluation}_*.json       FreiHAND-layout annotations (no images yet)
-    contact_sheet.png                           true hands beside their fitted-LBS registrations
+    AUDIT.md                                    the LBS misfit audit (phrit.world.audit)
+    contact_sheet.png                           true hands, scans, fitted-LBS registrations
 
 The world is written into a temporary sibling folder of its own (``.<name>.build-XXXXXXXX``,
 one per build, so concurrent builds never share one) and renamed into place at the end, under
@@ -55,32 +56,10 @@ from phrit.formats.mano_scans import (
 from phrit.formats.ply import write_ply
 from phrit.formats.yt3d import YT3DSet, write_yt3d
 from phrit.metrics import closest_points_on_mesh
+from phrit.world.audit import audit_world, report
 from phrit.world.generate import HandSample, World, generate_world
 
 log = logging.getLogger(__name__)
-
-
-def scan_from_truth(
-    vertices: np.ndarray, faces: np.ndarray, rng: np.random.Generator, noise_std: float,
-    holes: int, hole_radius: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
-    """A scanner's view of a true surface: normal noise and holes -> (points, normals, faces)."""
-    import trimesh
-
-    mesh = trimesh.Trimesh(vertices, faces, process=False)
-    v = vertices + rng.normal(0.0, noise_std, size=(len(vertices), 1)) * mesh.vertex_normals
-    keep = np.ones(len(faces), dtype=bool)
-    if holes:
-        centres = v[rng.choice(len(v), size=holes, replace=False)]
-        centroid = v[faces].mean(1)
-        for c in centres:
-            keep &= np.linalg.norm(centroid - c, axis=1) > hole_radius
-    f = faces[keep]
-    used = np.unique(f)
-    remap = np.full(len(v), -1)
-    remap[used] = np.arange(len(used))
-    scan = trimesh.Trimesh(v[used], remap[f], process=False)
-    return scan.vertices, scan.vertex_normals, scan.faces
 
 
 def fit_errors_mm(
@@ -107,17 +86,14 @@ def _stem(s: HandSample) -> str:
 
 def export_world(world: World, cfg: DictConfig, out: Path) -> dict:
     """Write ``world`` under ``out`` (see the module docstring). Returns the stats written."""
-    rng = np.random.default_rng(int(cfg.seed) + 1)
     faces = world.true_model.faces
-    sc = cfg.scans
     save_mano_model(out / "mano" / "MANO_RIGHT.pkl", world.model)
     scans_root = out / "scans"
     for split, samples in (("train", world.train), ("test", world.test)):
         keypoints = {}
         for s in samples:
-            pts, nrm, fcs = scan_from_truth(s.vertices, faces, rng, float(sc.noise_std),
-                                            int(sc.holes), float(sc.hole_radius))  # fmt: skip
-            write_scan(scan_path(scans_root, split, s.subject + 1, s.pose_id + 1), pts, nrm, fcs)
+            write_scan(scan_path(scans_root, split, s.subject + 1, s.pose_id + 1), s.scan.points,
+                       s.scan.normals, s.scan.faces)  # fmt: skip
             write_registration(
                 registration_path(scans_root, split, s.subject + 1, s.pose_id + 1), s.registration
             )
@@ -170,6 +146,7 @@ def export_world(world: World, cfg: DictConfig, out: Path) -> dict:
 
     stats = {
         "template": {"vertices": len(world.template.vertices), "faces": len(world.template.faces)},
+        "model_template": {"vertices": len(world.model.v_template), "faces": len(world.model.f)},
         "true_hand": {"vertices": len(world.true_model.rest_vertices), "faces": len(faces)},
         "scans": {"train": len(world.train), "test": len(world.test)},
         "yt3d_frames": {k: sum(len(f) for f in v) for k, v in world.sequences.items()},
@@ -178,10 +155,16 @@ def export_world(world: World, cfg: DictConfig, out: Path) -> dict:
             split: fit_errors_mm(samples, world.model.f, faces)
             for split, samples in (("train", world.train), ("test", world.test))
         },
+        "scan_points": {
+            split: float(np.mean([len(s.scan.points) for s in samples])) if samples else 0.0
+            for split, samples in (("train", world.train), ("test", world.test))
+        },
+        "audit": audit_world(world, int(cfg.audit.train_samples)),
     }
     meta = {"config": OmegaConf.to_container(cfg, resolve=True), "stats": stats}
     write_json(out / "world.json", meta, indent=2)
     write_text(out / "README.md", README.format(name=cfg.name, seed=cfg.seed))
+    write_text(out / "AUDIT.md", report(cfg.name, stats["audit"], None))
     from phrit.world.contact_sheet import write_contact_sheet
 
     write_contact_sheet(world, out / "contact_sheet.png")

@@ -6,6 +6,15 @@ Everything is drawn from one seed through independent named streams, so changing
 Splits mirror MANO's: the model is fitted on ``model_fit.identities`` subjects (the first
 ``scans.train_subjects`` of them are the training-scan subjects, who all perform the same
 ``scans.train_poses`` poses); the test scans are *unseen* subjects in *unseen* poses.
+
+The model lives on its own template (:mod:`.model_template`, 778 vertices by default) and
+learns its shape space, correctives and joint regressor from the fitting subjects sampled at
+that template's surface correspondence. Scans are simulated by :mod:`.scanner`; with
+``registration.source = scan`` (default) their registrations are fitted to the scans from
+perturbed landmarks (:mod:`.registration`), with ``truth`` to the true hand sampled at the
+correspondence from the true parameters (the old, ideal registration). YT3D and FreiHAND
+annotations are model meshes (as the real ones are MANO fits): fitted to the true hand at the
+correspondence.
 """
 
 from __future__ import annotations
@@ -16,11 +25,14 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from phrit.conventions import MANO_JOINT_TO_KEYPOINT
+from phrit.conventions import MANO21_TO_OPENPOSE, MANO_JOINT_TO_KEYPOINT
 from phrit.formats.mano_model import ManoModelData
 from phrit.mano import ManoLayer, fit_to_vertices
 from phrit.world import fit
+from phrit.world.model_template import ModelTemplate, decimated_template
 from phrit.world.poses import random_global_rotations, sample_local_poses
+from phrit.world.registration import RegistrationConfig, register_to_scans
+from phrit.world.scanner import Scan, ScannerConfig, scan_surface
 from phrit.world.template import HandTemplate, load_webxr_hand
 from phrit.world.true_hand import (
     Identity,
@@ -47,18 +59,22 @@ class HandSample:
     mano_pose: np.ndarray  # (48,) the true pose as MANO-format axis-angles
     transl: np.ndarray  # (3,)
     registration: dict = field(default_factory=dict)  # pose, betas, trans, v, J_transformed
+    scan: Scan | None = None  # what the scanner saw (train / test scans only)
+    local_pose: np.ndarray | None = None  # (16, 2) flexion / abduction, radians
 
 
 @dataclass
 class World:
     template: HandTemplate
     true_model: TrueHandModel
+    model_template: ModelTemplate
     model: ManoModelData
     train: list[HandSample]
     test: list[HandSample]
     sequences: dict[str, list[list[HandSample]]]  # split -> sequences -> frames
     freihand: dict[str, list[HandSample]]
-    fit_error_mm: dict[str, float]
+    test_rest: list[tuple[np.ndarray, np.ndarray]]  # unseen subjects' rest (Vf, 3), (K, 3)
+    train_rest: list[tuple[np.ndarray, np.ndarray]]  # training-scan subjects' rest shapes
 
 
 def _streams(seed: int, *names: str) -> dict[str, np.random.Generator]:
@@ -68,21 +84,23 @@ def _streams(seed: int, *names: str) -> dict[str, np.random.Generator]:
 
 def fit_mano_model(
     true_model: TrueHandModel,
+    mt: ModelTemplate,
     rest: list[tuple[np.ndarray, np.ndarray]],
     rng: np.random.Generator,
     poses_per_identity: int,
     num_betas: int,
     ridge: float,
 ) -> tuple[ManoModelData, np.ndarray]:
-    """Fit the MANO-format model to rest shapes ``rest`` [(Vf,3), (K,3)] and posed samples of them.
+    """Fit the MANO-format model on template ``mt`` to rest shapes ``rest`` [(Vf,3), (K,3)]
+    and posed samples of them, sampled at ``mt.correspondence``.
 
-    Returns the model and the subjects' betas (N, S).
+    Returns the model, the subjects' betas (N, S) and the fitted hand poses (M, 45).
     """
     t = true_model.template
-    vc = true_model.num_coarse
-    rest_v = np.stack([v[:vc] for v, _ in rest])
+    C = mt.correspondence
+    rest_v = np.stack([C @ v for v, _ in rest])
     rest_j = np.stack([k[MANO_JOINT_TO_KEYPOINT] for _, k in rest])
-    j_regressor = fit.fit_joint_regressor(t.vertices, rest_v, rest_j)
+    j_regressor = fit.fit_joint_regressor(mt.vertices, rest_v, rest_j)
     v_template, shapedirs = fit.fit_shape_space(rest_v, num_betas)
     betas = fit.project_betas(rest_v, v_template, shapedirs)
 
@@ -92,20 +110,20 @@ def fit_mano_model(
         J = j_regressor @ v_shaped
         for lp in sample_local_poses(poses_per_identity, rng):
             pv, _, mp = true_model.pose(v_rest, k_rest, lp, np.zeros(3), np.zeros(3))
-            posed.append(pv[:vc])
+            posed.append(C @ pv)
             poses.append(mp)
             shaped.append(v_shaped)
             joints.append(J)
     posed, poses = np.stack(posed), np.stack(poses)
     posedirs = fit.fit_pose_correctives(
         posed, np.stack(shaped), np.stack(joints), poses, np.zeros((len(poses), 3)),
-        t.weights, ridge=ridge,
+        mt.weights, ridge=ridge,
     )  # fmt: skip
     comps, mean = fit.fit_pose_space(poses[:, 3:])
     model = ManoModelData(
         v_template=v_template,
-        f=t.faces.copy(),
-        weights=t.weights.copy(),
+        f=mt.faces.copy(),
+        weights=mt.weights.copy(),
         J_regressor=j_regressor,
         kintree_table=fit.kintree_table(),
         shapedirs=shapedirs,
@@ -115,18 +133,32 @@ def fit_mano_model(
         J=j_regressor @ v_template,
         bs_style="lbs",
         bs_type="lrotmin",
-        tip_vertex_ids=fit.tip_vertex_ids(t.vertices, t.weights, t.keypoints),
+        tip_vertex_ids=fit.tip_vertex_ids(mt.vertices, mt.weights, t.keypoints),
     )
-    return model, betas
+    return model, betas, poses[:, 3:]
+
+
+def pose_prior(hand_poses: np.ndarray, floor: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+    """Gaussian prior of (M, 45) hand poses: (mean (45,), precision (45, 45)); ``floor`` rad²
+    is added to the covariance's diagonal (the directions the poses never use, e.g. twist)."""
+    mu = hand_poses.mean(0)
+    cov = np.cov(hand_poses.T) + floor * np.eye(hand_poses.shape[1])
+    return mu, np.linalg.inv(cov)
 
 
 def register(
-    layer: ManoLayer, samples: list[HandSample], betas_init: np.ndarray, num_coarse: int, iters: int
+    layer: ManoLayer,
+    samples: list[HandSample],
+    betas_init: np.ndarray,
+    mt: ModelTemplate,
+    iters: int,
 ) -> None:
-    """Fit a registration (pose, betas, trans, v, J_transformed) to each sample, in place."""
+    """Fit a registration (pose, betas, trans, v, J_transformed) to each sample's true hand at
+    the correspondence, from the true pose (known correspondence: the ideal registration), in
+    place."""
     if not samples:
         return
-    target = torch.as_tensor(np.stack([s.vertices[:num_coarse] for s in samples]))
+    target = torch.as_tensor(np.stack([mt.correspondence @ s.vertices for s in samples]))
     init = {
         "pose": torch.as_tensor(np.stack([s.mano_pose for s in samples])),
         "betas": torch.as_tensor(betas_init),
@@ -137,10 +169,31 @@ def register(
         sample.registration = reg
 
 
-def generate_world(cfg) -> World:
-    """Build the world described by ``cfg`` (the ``world`` Hydra config group)."""
+def scanner_config(sc) -> ScannerConfig:
+    """The ``world.scans`` block's scanner settings."""
+    crop = sc.get("crop_mm")
+    return ScannerConfig(
+        cameras=int(sc.cameras), distance=float(sc.camera_distance),
+        max_incidence_deg=float(sc.max_incidence_deg), visibility_tol=float(sc.visibility_tol),
+        noise_std=float(sc.noise_std), crop_mm=None if crop is None else tuple(map(float, crop)),
+        normal_neighbours=int(sc.normal_neighbours),
+    )  # fmt: skip
+
+
+def registration_config(rc) -> RegistrationConfig:
+    """The ``world.registration`` block (less ``source``)."""
+    return RegistrationConfig(**{k: v for k, v in rc.items() if k != "source"})
+
+
+def generate_world(cfg, scans_only: bool = False) -> World:
+    """Build the world described by ``cfg`` (the ``world`` Hydra config group).
+
+    ``scans_only``: skip the YT3D sequences and the FreiHAND annotations (the audit's
+    ablations need the scans alone).
+    """
     rngs = _streams(int(cfg.seed), "fit_ids", "fit_poses", "test_ids", "train_poses",
-                    "test_poses", "globals", "sequences", "freihand")  # fmt: skip
+                    "test_poses", "globals", "sequences", "freihand", "scans",
+                    "registration")  # fmt: skip
     template = load_webxr_hand()
     tissue = SoftTissue(**cfg.get("tissue", {}))
     true_model = TrueHandModel(
@@ -154,12 +207,19 @@ def generate_world(cfg) -> World:
             f"world.scans.train_subjects ({sc.train_subjects}) must not exceed "
             f"world.model_fit.identities ({mf.identities}): training subjects are model-fit ones"
         )
+    source = str(cfg.registration.source)
+    if source not in ("scan", "truth"):
+        raise ValueError(f"world.registration.source: expected 'scan' or 'truth', got {source!r}")
+    tv = mf.get("template_vertices")
+    mt = decimated_template(template.vertices, template.faces, true_model.rest_vertices,
+                            true_model.faces, true_model.weights,
+                            None if tv is None else int(tv))  # fmt: skip
     fit_ids: list[Identity] = sample_identities(int(mf.identities), rngs["fit_ids"], ranges)
     rest = [true_model.shape(i) for i in fit_ids]
-    log.info("fitting the MANO-format model on %d identities x %d poses", len(rest),
-             mf.poses_per_identity)  # fmt: skip
-    model, fit_betas = fit_mano_model(
-        true_model, rest, rngs["fit_poses"], int(mf.poses_per_identity), int(mf.num_betas),
+    log.info("fitting the MANO-format model (%d vertices) on %d identities x %d poses",
+             len(mt.vertices), len(rest), mf.poses_per_identity)  # fmt: skip
+    model, fit_betas, fit_poses = fit_mano_model(
+        true_model, mt, rest, rngs["fit_poses"], int(mf.poses_per_identity), int(mf.num_betas),
         float(mf.ridge),
     )  # fmt: skip
     layer = ManoLayer(model, flat_hand_mean=True, dtype=torch.float64)
@@ -167,8 +227,9 @@ def generate_world(cfg) -> World:
     test_ids = sample_identities(int(sc.test_subjects), rngs["test_ids"], ranges)
     test_rest = [true_model.shape(i) for i in test_ids]
     test_betas = fit.project_betas(
-        np.stack([v[: true_model.num_coarse] for v, _ in test_rest]), model.v_template,
-        model.shapedirs,
+        np.stack([mt.correspondence @ v for v, _ in test_rest]).reshape(len(test_rest), -1, 3)
+        if test_rest else np.zeros((0, len(mt.vertices), 3)),
+        model.v_template, model.shapedirs,
     )  # fmt: skip
 
     def posed_samples(subjects, rests, betas, local_poses, rng_glob, global_rotation, pose_ids):
@@ -178,7 +239,7 @@ def generate_world(cfg) -> World:
                 go = random_global_rotations(1, rng_glob, global_rotation)[0]
                 tr = rng_glob.normal(0, float(sc.transl_std), size=3)
                 v, k, mp = true_model.pose(v_rest, k_rest, lp, go, tr)
-                out.append(HandSample(s, p, v, k, mp, tr))
+                out.append(HandSample(s, p, v, k, mp, tr, local_pose=lp))
                 binit.append(b)
         return out, np.stack(binit) if binit else np.zeros((0, model.shapedirs.shape[-1]))
 
@@ -200,6 +261,40 @@ def generate_world(cfg) -> World:
         test_b.append(b)
     test_b = np.concatenate(test_b) if test_b else np.zeros((0, fit_betas.shape[1]))
 
+    sequences, freihand = {}, {}
+    if not scans_only:
+        sequences = _sequences(cfg, true_model, layer, mt, rngs["sequences"], n_train, rest,
+                               fit_betas, test_ids, test_rest, test_betas)  # fmt: skip
+        freihand = _freihand(cfg, true_model, layer, mt, rngs["freihand"], rest[:n_train],
+                             fit_betas[:n_train], test_rest, test_betas)  # fmt: skip
+
+    scanner = scanner_config(sc)
+    log.info("scanning and registering %d train and %d test scans", len(train), len(test))
+    for smp in train + test:
+        smp.scan = scan_surface(smp.vertices, true_model.faces, smp.keypoints, rngs["scans"],
+                                scanner)  # fmt: skip
+    for samples, betas in ((train, train_b), (test, test_b)):
+        if source == "truth" or not samples:
+            register(layer, samples, betas, mt, int(mf.registration_iters))
+            continue
+        tips = model.tip_vertex_ids
+        landmarks = np.stack([np.concatenate([smp.keypoints[MANO_JOINT_TO_KEYPOINT],
+                                              (mt.correspondence @ smp.vertices)[tips]])
+                              [MANO21_TO_OPENPOSE] for smp in samples])  # fmt: skip
+        regs = register_to_scans(
+            layer, [(smp.scan.points, smp.scan.faces, smp.scan.normals) for smp in samples],
+            landmarks, pose_prior(fit_poses), rngs["registration"],
+            registration_config(cfg.registration),
+        )  # fmt: skip
+        for smp, reg in zip(samples, regs, strict=True):
+            smp.registration = reg
+    return World(template, true_model, mt, model, train, test, sequences, freihand, test_rest,
+                 rest[:n_train])  # fmt: skip
+
+
+def _sequences(cfg, true_model, layer, mt, rng, n_train, rest, fit_betas, test_ids, test_rest,
+               test_betas) -> dict[str, list[list[HandSample]]]:  # fmt: skip
+    """YT3D-layout skeleton sequences: per split, sequences of frames between two key poses."""
     sequences = {}
     yc = cfg.yt3d
     for split, subjects, rests, betas in (
@@ -209,42 +304,43 @@ def generate_world(cfg) -> World:
         seqs = []
         for q in range(int(yc[f"{split}_sequences"])):
             s = q % len(rests)
-            key = sample_local_poses(2, rngs["sequences"])
+            key = sample_local_poses(2, rng)
             alphas = np.linspace(0, 1, int(yc.frames))
             lps = [(1 - a) * key[0] + a * key[1] for a in alphas]
-            go0 = random_global_rotations(1, rngs["sequences"], True)[0]
+            go0 = random_global_rotations(1, rng, True)[0]
             frames = []
             for f, (a, lp) in enumerate(zip(alphas, lps, strict=True)):
                 go = go0 * (1 - 0.3 * a)
                 v, k, mp = true_model.pose(rests[s][0], rests[s][1], lp, go, np.zeros(3))
-                frames.append(HandSample(subjects[s], f, v, k, mp, np.zeros(3)))
-            register(layer, frames, np.repeat(betas[s : s + 1], len(frames), 0),
-                     true_model.num_coarse, int(mf.registration_iters))  # fmt: skip
+                frames.append(HandSample(subjects[s], f, v, k, mp, np.zeros(3), local_pose=lp))
+            register(layer, frames, np.repeat(betas[s : s + 1], len(frames), 0), mt,
+                     int(cfg.model_fit.registration_iters))  # fmt: skip
             seqs.append(frames)
         sequences[split] = seqs
+    return sequences
 
+
+def _freihand(cfg, true_model, layer, mt, rng, train_rest, train_betas, test_rest, test_betas):
+    """FreiHAND-layout samples: split -> posed hands of random subjects, registered."""
     freihand = {}
     fc = cfg.freihand
     for split, count in (("training", int(fc.training)), ("evaluation", int(fc.evaluation))):
-        rests, betas = (rest[:n_train], fit_betas[:n_train]) if split == "training" else (
+        rests, betas = (train_rest, train_betas) if split == "training" else (
             test_rest, test_betas)  # fmt: skip
         samples = []
-        lps = sample_local_poses(count, rngs["freihand"])
+        lps = sample_local_poses(count, rng)
         for i in range(count):
-            s = int(rngs["freihand"].integers(len(rests)))
-            go = random_global_rotations(1, rngs["freihand"], True)[0]
-            tr = np.array([0.0, 0.0, rngs["freihand"].uniform(0.45, 0.8)])
+            s = int(rng.integers(len(rests)))
+            go = random_global_rotations(1, rng, True)[0]
+            tr = np.array([0.0, 0.0, rng.uniform(0.45, 0.8)])
             v, k, mp = true_model.pose(rests[s][0], rests[s][1], lps[i], go, tr)
-            samples.append(HandSample(s, i, v, k, mp, tr))
+            samples.append(HandSample(s, i, v, k, mp, tr, local_pose=lps[i]))
             samples[-1].registration = {"betas": betas[s]}
-        register(layer, samples, np.stack([s.registration["betas"] for s in samples]),
-                 true_model.num_coarse, int(mf.registration_iters))  # fmt: skip
+        register(layer, samples, np.stack([s.registration["betas"] for s in samples]) if samples
+                 else np.zeros((0, betas.shape[1])), mt,
+                 int(cfg.model_fit.registration_iters))  # fmt: skip
         freihand[split] = samples
-
-    log.info("registering %d train and %d test scans", len(train), len(test))
-    register(layer, train, train_b, true_model.num_coarse, int(mf.registration_iters))
-    register(layer, test, test_b, true_model.num_coarse, int(mf.registration_iters))
-    return World(template, true_model, model, train, test, sequences, freihand, {})
+    return freihand
 
 
 __all__ = ["HandSample", "World", "fit_mano_model", "generate_world", "register"]

@@ -176,8 +176,18 @@ class TrueHandModel:
 
     def skin_relief(self, vertices: np.ndarray, keypoints: np.ndarray) -> np.ndarray:
         """(Vf, 3) static crease displacement (inwards along the normals) of a rest hand."""
-        tis = self.tissue
         normals = trimesh.Trimesh(vertices, self.faces, process=False).vertex_normals
+        depth = self.crease_mask(vertices, keypoints, normals)
+        return -(self.tissue.relief_depth * depth)[:, None] * normals
+
+    def crease_mask(
+        self, vertices: np.ndarray, keypoints: np.ndarray, normals: np.ndarray | None = None
+    ) -> np.ndarray:
+        """(Vf,) in [0, 1]: the static creases' groove profile on a rest hand (1 = groove
+        floor): flexion creases at every finger joint and three palm creases."""
+        tis = self.tissue
+        if normals is None:
+            normals = trimesh.Trimesh(vertices, self.faces, process=False).vertex_normals
         palmar = -self.template.part_rotations[0][:, 1]
         on_palm_side = np.clip((normals @ palmar - 0.2) / 0.5, 0.0, 1.0)
         depth = np.zeros(len(vertices))
@@ -205,7 +215,7 @@ class TrueHandModel:
         )
         thumb_base = keypoints[1]
         depth = np.maximum(depth, groove(0.5 * (thumb_base + idx_mcp), idx_mcp - pinky_mcp, palm))
-        return -(tis.relief_depth * depth * on_palm_side)[:, None] * normals
+        return depth * on_palm_side
 
     # -- posing -----------------------------------------------------------------------------
     def part_transforms(

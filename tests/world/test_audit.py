@@ -1,0 +1,76 @@
+"""The audit's known answer: hands made by the LBS model itself are fitted almost exactly; the
+built world records the audit and the scans a scanner would give."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from phrit.formats.mano_model import load_mano_model
+from phrit.mano import ManoLayer
+from phrit.world.audit import REGIONS, TARGETS, _four, report
+from phrit.world.generate import pose_prior
+from phrit.world.poses import mano_axis_angles, sample_local_poses
+from phrit.world.registration import RegistrationConfig, register_to_scans
+from phrit.world.scanner import ScannerConfig, scan_surface
+from phrit.world.template import load_webxr_hand
+
+
+@pytest.fixture(scope="module")
+def lbs_hands(tiny_world):
+    """Three hands posed and shaped by the world's own MANO-format model, and its pose prior."""
+    layer = ManoLayer(load_mano_model(tiny_world / "mano" / "MANO_RIGHT.pkl"),
+                      flat_hand_mean=True, dtype=torch.float64)  # fmt: skip
+    rot = load_webxr_hand().part_rotations
+    rng = np.random.default_rng(0)
+    prior = pose_prior(mano_axis_angles(sample_local_poses(300, rng), rot).reshape(300, -1)[:, 3:])
+    pose = mano_axis_angles(sample_local_poses(3, rng), rot).reshape(3, -1)
+    pose[:, :3] = Rotation.random(3, random_state=1).as_rotvec()
+    out = layer(pose=torch.as_tensor(pose), betas=torch.as_tensor(rng.normal(0, 0.5, (3, 10))),
+                transl=torch.as_tensor(rng.normal(0, 0.02, (3, 3))))  # fmt: skip
+    return layer, prior, out.vertices.numpy(), out.keypoints.numpy()
+
+
+def test_a_world_made_by_the_lbs_model_itself_has_a_misfit_near_zero(lbs_hands):
+    layer, prior, verts, keypoints = lbs_hands
+    faces = layer.faces().numpy()
+    rng = np.random.default_rng(2)
+    scanner = ScannerConfig(cameras=6, noise_std=0.0, crop_mm=None)
+    scans = [scan_surface(v, faces, k, rng, scanner) for v, k in zip(verts, keypoints, strict=True)]
+    regs = register_to_scans(layer, [(s.points, s.faces, s.normals) for s in scans], keypoints,
+                             prior, rng, RegistrationConfig(landmark_std=0.003))  # fmt: skip
+    for reg, scan, v in zip(regs, scans, verts, strict=True):
+        s2r, r2s, _, _ = _four(reg["v"], faces, scan.points, scan.faces)
+        t2r, r2t, _, _ = _four(reg["v"], faces, v, faces)
+        # near zero: what is left is the priors' pull and the 3 mm landmark noise (the real
+        # world's misfit is several times larger: > 0.5 mm, see test_the_world_records_its_audit)
+        assert s2r.mean() < 3e-4 and t2r.mean() < 3e-4 and r2t.mean() < 3e-4, (
+            s2r.mean(), t2r.mean(), r2t.mean())  # fmt: skip
+        # recon -> scan also counts the model vertices over the scan's occlusion holes
+        assert np.median(r2s) < 3e-4 and r2s.mean() < 3e-3
+        # the same scans from a hand 3 mm out of place are missed by far more
+        s2r_off = _four(reg["v"] + [0.003, 0, 0], faces, scan.points, scan.faces)[0]
+        assert s2r_off.mean() > 10 * s2r.mean()
+
+
+def test_the_world_records_its_audit(tiny_world):
+    meta = json.loads((tiny_world / "world.json").read_text())
+    audit = meta["stats"]["audit"]
+    for split in ("train", "test"):
+        a = audit[split]
+        for against in ("vs_scan", "vs_truth"):
+            for key in TARGETS:
+                assert 0.0 < a[against][key] < 20.0, (split, against, key)
+        d = a["decomposition"]
+        assert d["resolution_floor_model_to_truth_mm"] < 1e-6  # model vertices lie on the truth
+        assert 0.0 < d["resolution_floor_truth_to_model_mm"] < 3.0
+        assert d["pose_residual_mm"] < d["pose_residual_without_correctives_mm"]
+        assert set(a["regions"]) == set(REGIONS)
+    assert set(audit["targets"]) == set(TARGETS)
+    # the world's true hands are missed by far more than the LBS model's own (< 0.3 mm)
+    assert audit["test"]["vs_truth"]["v2s_scan_to_recon_mm"] > 0.5
+    text = (tiny_world / "AUDIT.md").read_text()
+    assert "## Decomposition" in text and "## Per region (test)" in text
+    assert report("x", audit, None) == text.replace(f"`{meta['config']['name']}`", "`x`")
