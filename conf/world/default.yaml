@@ -12,6 +12,10 @@ identity:                     # uniform ranges of the identity factors (see phri
   girth: [0.85, 1.18]
   taper: [-0.15, 0.15]
   relief: [0.6, 1.4]
+  ellipticity: [0.92, 1.08]   # finger cross-section, lateral vs palmar-dorsal (area kept)
+  knuckle: [0.0, 0.1]         # extra girth at the joints
+  fat_rms: 0.0008             # metres, the subject's soft-tissue thickness field (palmar)
+  fat_length: 0.01
 tissue: {}                    # pose-dependent soft tissue: SoftTissue defaults
 model_fit:                    # the MANO-format model (as MANO was fitted to scans)
   template_vertices: 778      # its own quadric-decimated template (null: the 1,159-vertex one)
@@ -34,7 +38,7 @@ scans:                        # MANO-scan layout: train = subjects x poses, test
   max_incidence_deg: 80.0     # surfaces seen more obliquely are lost
   visibility_tol: 0.0003
   noise_std: 0.0002           # metres, Gaussian along the viewing ray (3dMD-class: 0.1-0.3 mm)
-  crop_mm: [-15.0, -5.0]      # wrist cut from the wrist joint along the hand (null: no cut)
+  crop_mm: [-10.0, 0.0]       # wrist cut from the wrist joint along the hand (null: no cut)
   normal_neighbours: 10
 registration:                 # scan registrations (phrit.world.registration)
   source: scan                # scan: point-to-surface from perturbed landmarks; truth: ideal
@@ -61,6 +65,7 @@ freihand:                     # FreiHAND-layout annotations (no images yet)
   focal: 480.0
 audit:                        # phrit.world.audit (make audit-world)
   train_samples: 12           # training scans audited (evenly spaced); all test scans are
+  ablation_overrides: [scans.train_subjects=1, scans.train_poses=1]  # ablation worlds' size
   elements:                   # each element of the world -> the overrides that switch it off
     model_template: [model_fit.template_vertices=null]
     scan_registration: [registration.source=truth]
@@ -69,3 +74,7 @@ audit:                        # phrit.world.audit (make audit-world)
     wrist_cut: [scans.crop_mm=null]
     soft_tissue: [tissue.bulge=0.0, tissue.crease=0.0, tissue.knuckle=0.0]
     skin_relief: [tissue.relief_depth=0.0]
+    palm_arch: [tissue.arch_ring_deg=0.0, tissue.arch_pinky_deg=0.0]
+    thenar_bulge: [tissue.thenar=0.0]
+    rich_identity: ["identity.ellipticity=[1.0, 1.0]", "identity.knuckle=[0.0, 0.0]",
+                    identity.fat_rms=0.0]

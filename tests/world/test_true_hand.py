@@ -96,3 +96,27 @@ def test_sampled_poses_are_in_anatomical_ranges():
     assert np.abs(lp[:, 1:, 1]).max() < 45 * DEG
     # synergy: index and middle closures are strongly correlated
     assert np.corrcoef(lp[:, 2, 0], lp[:, 5, 0])[0, 1] > 0.6
+
+
+def test_the_palm_arch_flexes_the_little_ray_with_its_mcp(model):
+    import dataclasses
+
+    v, kp = model.shape(sample_identities(1, np.random.default_rng(5), IdentityRanges())[0])
+    lp = np.zeros((16, 2))
+    lp[7, 0] = 90 * DEG  # pinky1: the little finger's MCP, fully flexed
+    _, pk, mano = model.pose(v, kp, lp, np.zeros(3), np.zeros(3))
+    palmar = -model.template.part_rotations[0][:, 1]
+    cmc = kp[0] + 0.15 * (kp[17] - kp[0])
+    moved = pk[17] - kp[17]
+    # the MCP turns 20 degrees about an axis through the metacarpal base, palmar
+    assert moved @ palmar > 0
+    axis = model.template.part_rotations[7][:, 0]
+    arm = (kp[17] - cmc) - ((kp[17] - cmc) @ axis) * axis  # off the rotation axis
+    assert np.linalg.norm(moved) == pytest.approx(2 * np.sin(10 * DEG) * np.linalg.norm(arm))
+    # the MANO-format pose folds the arch into the MCP joint: 90 + 20 degrees about one axis
+    assert np.linalg.norm(mano[21:24]) == pytest.approx(110 * DEG, abs=1e-9)
+    flat = dataclasses.replace(model, tissue=dataclasses.replace(
+        model.tissue, arch_ring_deg=0.0, arch_pinky_deg=0.0))  # fmt: skip
+    _, pk0, mano0 = flat.pose(v, kp, lp, np.zeros(3), np.zeros(3))
+    np.testing.assert_allclose(pk0[17], kp[17], atol=1e-12)
+    assert np.linalg.norm(mano0[21:24]) == pytest.approx(90 * DEG, abs=1e-9)

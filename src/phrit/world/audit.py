@@ -28,8 +28,9 @@ Per split (``test``: unseen subjects in unseen poses, the calibration split; ``t
   flexion and palm creases' grooves); earlier names in that list lose to later ones.
 
 **Ablation**: ``world.audit.elements`` maps each element of the world to the overrides that
-switch it off; the audit regenerates the (scans-only) world with each and reports the test
-numbers and what the element adds (default minus off).
+switch it off; the audit regenerates the (scans-only) world with each, at the size
+``world.audit.ablation_overrides`` gives (fewer training scans; the same test scans), and
+reports the test numbers and what the element adds (the default at that size minus off).
 
 **Targets** (the paper's MANO row on MANO's test scans; the only calibration targets):
 V2S scan->recon 1.57 +/- 0.3 mm, recon->scan 2.9 +/- 0.5 mm, V2V scan->recon 3.9 +/- 0.5 mm.
@@ -217,20 +218,39 @@ def _apply(cfg: DictConfig, overrides: list[str]) -> DictConfig:
     return new
 
 
-def ablation(cfg: DictConfig, base: dict) -> dict:
-    """Per element of ``cfg.audit.elements``: the test audit with it off and what it adds."""
-    out = {}
-    base_scan = base["test"]["vs_scan"]
+def ablation(cfg: DictConfig) -> dict:
+    """Per element of ``cfg.audit.elements``: the test audit with it off and what it adds.
+
+    Every world here (the default one included, as ``default``) is generated with
+    ``cfg.audit.ablation_overrides`` too (fewer training scans: the test scans and the model
+    are what the audit needs), so that the rows differ by the element alone.
+    """
+    small = list(cfg.audit.get("ablation_overrides", []))
+
+    def test_audit(overrides):
+        world = generate_world(_apply(cfg, small + overrides), scans_only=True)
+        return audit_world(world, splits=("test",))["test"]
+
+    log.info("audit: the default world at the ablation's size (%s)", small)
+    base = test_audit([])
+    keys = [*TARGETS, "v2v_recon_to_scan_mm"]
+    out = {
+        "default": {
+            "overrides": [],
+            "vs_scan": {k: base["vs_scan"][k] for k in keys},
+            "adds": {k: 0.0 for k in TARGETS},
+            "vs_truth_v2s_truth_to_recon_mm": base["vs_truth"]["v2s_scan_to_recon_mm"],
+        }
+    }
     for name, overrides in cfg.audit.elements.items():
         log.info("audit: world without %s (%s)", name, list(overrides))
-        world = generate_world(_apply(cfg, list(overrides)), scans_only=True)
-        got = audit_world(world, splits=("test",))["test"]
+        got = test_audit(list(overrides))
         out[name] = {
             "overrides": list(overrides),
-            "vs_scan": {k: got["vs_scan"][k] for k in TARGETS | {"v2v_recon_to_scan_mm": 0}},
-            "adds": {k: base_scan[k] - got["vs_scan"][k] for k in TARGETS},
+            "vs_scan": {k: got["vs_scan"][k] for k in keys},
+            "adds": {k: base["vs_scan"][k] - got["vs_scan"][k] for k in TARGETS},
             "vs_truth_v2s_truth_to_recon_mm": got["vs_truth"]["v2s_scan_to_recon_mm"],
-        }
+        }  # fmt: skip
     return out
 
 
@@ -280,6 +300,8 @@ def report(name: str, audit: dict, ablation_rows: dict | None) -> str:
         lines.append(f"| {r} | " + " | ".join(cells) + " |")
     if ablation_rows:
         lines += ["", "## What each element adds (test, vs scan; default minus element off)", "",
+                  "Each world regenerated with the element off and `audit.ablation_overrides` "
+                  "(the `default` row: the same size with every element on).", "",
                   "| element off | overrides | V2S s→r | V2S r→s | V2V s→r | adds V2S s→r | "
                   "adds V2S r→s | adds V2V s→r |", "|---" * 8 + "|"]  # fmt: skip
         for name, row in ablation_rows.items():
@@ -303,7 +325,7 @@ def main(cfg: DictConfig) -> None:
     with hydra_errors("phrit-audit-world"):
         stats = build(cfg.world)
         root = Path(cfg.world.out_dir)
-        rows = ablation(cfg.world, stats["audit"])
+        rows = ablation(cfg.world)
         meta = json.loads((root / "world.json").read_text())
         meta["ablation"] = rows
         write_json(root / "world.json", meta, indent=2)

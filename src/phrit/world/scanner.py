@@ -17,9 +17,11 @@ simulates that on a closed true surface (Vf vertices, F faces):
   systems' RMS depth error at hand-scanning distance (3dMD's published accuracy is ~0.2 mm
   RMS; Zhang 2018, "High-speed 3D shape measurement with structured light methods").
 * **Wrist cut**: a plane normal to the wrist -> middle-MCP axis, ``crop_mm`` (a per-scan
-  uniform draw in the given range) from the wrist joint (negative: towards the forearm); the
-  hand scans of MANO's archive ("handsOnly") are cut there, while a template carries part of
-  the forearm.
+  uniform draw in the given range, default -10..0 mm) from the wrist joint (negative: towards
+  the forearm). MANO's "handsOnly" scans are cut at the wrist while a template carries part
+  of the forearm (the WebXR hand: 22 mm past its wrist joint); the range is this module's
+  estimate of where such a cut falls (between the wrist joint and 1 cm proximal of it), not
+  a measured statistic.
 * **Normals** estimated as a reconstruction pipeline does: the least-variance direction of
   each point's ``normal_neighbours`` nearest scan points (PCA), turned towards the camera.
 
@@ -49,7 +51,7 @@ class ScannerConfig:
     max_incidence_deg: float = 80.0
     visibility_tol: float = 3e-4
     noise_std: float = 2e-4
-    crop_mm: tuple[float, float] | None = (-15.0, -5.0)
+    crop_mm: tuple[float, float] | None = (-10.0, 0.0)
     normal_neighbours: int = 10
 
 

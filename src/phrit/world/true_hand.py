@@ -11,6 +11,17 @@ blend skinning model cannot fit them exactly, as real scans are for MANO:
   that tapers linearly along the finger by a per-finger factor.
   Each finger part maps its vertices through its own bone's change and the results are blended
   by the skinning weights, which makes the identity space curved rather than linear.
+  Per finger also: an elliptic cross-section (lateral vs palmar-dorsal radius ratio scaled by
+  U(0.92, 1.08), area kept; finger breadth exceeds depth by ~10-20 % in hand anthropometry,
+  Garrett 1971, and the ratio varies between people by several per cent) and knuckles wider
+  than the shafts (girth + U(0, 10) % at each phalanx's proximal joint, 5 mm half-width: joint
+  breadths exceed phalanx breadths by ~5-15 %, Greiner 1991, US Army hand anthropometry).
+  And the subject's own soft-tissue thickness: a smooth random field along the normals
+  (squared-exponential, 10 mm correlation length, RMS 0.8 mm on the palmar side and half that
+  on the dorsal side: palmar pulp / subcutaneous tissue is a few mm thick and, on ultrasound,
+  varies between adults by roughly 0.5-1 mm SD, the dorsal skin and fat being thinner; these
+  figures are this module's reading of that literature's range, not one study's value) --
+  local shape that 10 PCA betas cannot span.
 * **Skin relief** (static, finer than the template can carry): palmar flexion creases at every
   finger joint and three palm creases (distal, proximal, thenar), grooves ~0.5 mm deep and
   ~1.2 mm wide, scaled per subject. A 1,159-vertex linear model cannot represent them; a
@@ -18,7 +29,18 @@ blend skinning model cannot fit them exactly, as real scans are for MANO:
 * **Posing**: dual-quaternion skinning (not LBS) of the 16 part transforms, plus pose-dependent
   soft tissue computed in the rest pose before skinning: a palmar bulge growing with the square
   of each joint's flexion, a narrow palmar crease at the joint line and a dorsal knuckle
-  protrusion, both linear in flexion.
+  protrusion, both linear in flexion; and a thenar bulge coupled across the thumb's joints
+  (∝ CMC flexion × MCP flexion, 2.5 mm per rad², 14 mm wide: the thenar muscles, ~10 mm thick
+  at rest, thicken in contraction; skeletal muscles thicken by ~10-25 % on ultrasound,
+  Hodges et al. 2003, Muscle Nerve) -- a product of two joints' angles, outside the span
+  of per-joint correctives.
+* **Palm arch**: the 4th and 5th metacarpals flex at their carpometacarpal joints as the hand
+  closes (up to ~10-15° and ~20-30°, El-Shennawy et al. 2001, J Hand Surg; here 10° and 20°
+  times the MCP flexion / 90°). The ring and little rays rotate about a point near their
+  metacarpal bases, the palm blending in over 15 mm around each metacarpal; the MCP joints
+  move with them. MANO's palm is one rigid part, so its best is to fold the rotation into
+  the MCP joints (as the MANO-format pose returned here does) and miss the moved joint and
+  the bent palm.
 
 Shapes: Vf refined vertices, K = 21 keypoints, P = 16 parts.
 """
@@ -29,6 +51,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import trimesh
+from scipy.spatial.transform import Rotation
 
 from phrit.conventions import (
     BONE_END,
@@ -42,6 +65,7 @@ from phrit.conventions import (
     NUM_PARTS,
     PART_BONE,
     PART_FINGER,
+    PART_LEVEL,
 )
 from phrit.world.fit import lbs_transforms
 from phrit.world.poses import local_rotations
@@ -49,6 +73,8 @@ from phrit.world.subdivision import loop_subdivision_operator
 from phrit.world.template import HandTemplate
 
 MM = 1e-3
+DEG = np.pi / 180.0
+KNUCKLE_W = 5.0 * MM  # half-width of the knuckle bump along the bone
 
 
 @dataclass
@@ -63,6 +89,10 @@ class IdentityRanges:
     girth: tuple[float, float] = (0.85, 1.18)
     taper: tuple[float, float] = (-0.15, 0.15)
     relief: tuple[float, float] = (0.6, 1.4)
+    ellipticity: tuple[float, float] = (0.92, 1.08)
+    knuckle: tuple[float, float] = (0.0, 0.1)
+    fat_rms: float = 0.8e-3  # palmar side; the dorsal side gets half
+    fat_length: float = 10e-3
 
 
 @dataclass
@@ -76,6 +106,11 @@ class Identity:
     girth: np.ndarray
     taper: np.ndarray
     relief: float = 1.0
+    ellipticity: np.ndarray = field(default_factory=lambda: np.ones(5))
+    knuckle: np.ndarray = field(default_factory=lambda: np.zeros(5))
+    fat_seed: int = 0
+    fat_rms: float = 0.0
+    fat_length: float = 10e-3
 
 
 def sample_identities(n: int, rng: np.random.Generator, ranges: IdentityRanges) -> list[Identity]:
@@ -95,6 +130,11 @@ def sample_identities(n: int, rng: np.random.Generator, ranges: IdentityRanges) 
                 girth=rng.uniform(*ranges.girth, size=5),
                 taper=rng.uniform(*ranges.taper, size=5),
                 relief=float(rng.uniform(*ranges.relief)),
+                ellipticity=rng.uniform(*ranges.ellipticity, size=5),
+                knuckle=rng.uniform(*ranges.knuckle, size=5),
+                fat_seed=int(rng.integers(2**31)),
+                fat_rms=float(ranges.fat_rms),
+                fat_length=float(ranges.fat_length),
             )
         )
     return out
@@ -112,6 +152,11 @@ class SoftTissue:
     knuckle_width: float = 4.0 * MM
     relief_depth: float = 0.8 * MM  # static skin creases
     relief_width: float = 1.2 * MM
+    arch_ring_deg: float = 10.0  # palm arch: 4th / 5th metacarpal flexion at full closure
+    arch_pinky_deg: float = 20.0
+    arch_width: float = 15.0 * MM
+    thenar: float = 2.5 * MM  # per rad² of thumb CMC x MCP flexion, palmar thenar region
+    thenar_width: float = 14.0 * MM
 
 
 @dataclass
@@ -165,14 +210,37 @@ class TrueHandModel:
             base = kp1[FINGER_KEYPOINTS[finger, 0]]
             along = np.clip((v1 - base) @ d / finger_length[finger], 0.0, 1.0)
             girth = identity.girth[finger] * (1.0 + identity.taper[finger] * along)
+            # knuckles wider than the shafts: a bump at the phalanx's proximal joint
+            girth = girth * (1.0 + identity.knuckle[finger] * np.exp(-((axial / KNUCKLE_W) ** 2)))
+            # elliptic cross-section: palmar-dorsal vs lateral, area kept
+            dorsal = self.template.part_rotations[part][:, 1]
+            dp = (radial @ dorsal)[:, None] * dorsal
+            e = np.sqrt(identity.ellipticity[finger])
             candidates[part] = (
                 kp[s]
                 + (identity.bone_scale[bone - 1] * axial)[:, None] * d
-                + girth[:, None] * radial
+                + girth[:, None] * ((radial - dp) * e + dp / e)
             )
         v = np.einsum("vp,pvc->vc", self.weights, candidates)
+        v = v + self.fat_field(v, identity)
         v = v + identity.relief * self.skin_relief(v, kp)
         return (v - wrist) * identity.scale + wrist, (kp - wrist) * identity.scale + wrist
+
+    def fat_field(self, vertices: np.ndarray, identity: Identity, features: int = 96) -> np.ndarray:
+        """(Vf, 3) the subject's soft-tissue thickness variation along the normals: a smooth
+        Gaussian random field on the rest template (random Fourier features of a squared-
+        exponential covariance, length ``fat_length``), RMS ``fat_rms`` palmar, half dorsal."""
+        if identity.fat_rms == 0:
+            return np.zeros_like(vertices)
+        rng = np.random.default_rng(identity.fat_seed)
+        omega = rng.normal(0.0, 1.0 / identity.fat_length, size=(features, 3))
+        phase = rng.uniform(0.0, 2 * np.pi, size=features)
+        amp = rng.normal(size=features)
+        field_ = np.cos(self.rest_vertices @ omega.T + phase) @ amp * np.sqrt(2.0 / features)
+        normals = trimesh.Trimesh(vertices, self.faces, process=False).vertex_normals
+        palmar = -self.template.part_rotations[0][:, 1]
+        side = 0.75 + 0.25 * np.clip(normals @ palmar, -1.0, 1.0)  # 1 palmar .. 0.5 dorsal
+        return (identity.fat_rms * side * field_)[:, None] * normals
 
     def skin_relief(self, vertices: np.ndarray, keypoints: np.ndarray) -> np.ndarray:
         """(Vf, 3) static crease displacement (inwards along the normals) of a rest hand."""
@@ -259,7 +327,50 @@ class TrueHandModel:
                 - tis.crease * flex * pal * np.exp(-((axial / tis.crease_width) ** 2))
                 + tis.knuckle * flex * dor**2 * np.exp(-((axial / tis.knuckle_width) ** 2))
             )
+        if tis.thenar:  # thenar eminence: bulges as the thumb opposes (CMC x MCP flexion)
+            coupling = max(float(local_pose[13, 0]), 0.0) * max(float(local_pose[14, 0]), 0.0)
+            centre = 0.5 * (rest_keypoints[1] + rest_keypoints[2])
+            palmar = -self.template.part_rotations[0][:, 1]
+            side = np.clip(normals @ palmar, 0.0, None)
+            near = np.exp(
+                -((np.linalg.norm(rest_vertices - centre, axis=1) / tis.thenar_width) ** 2)
+            )
+            region = (self.weights[:, 0] + self.weights[:, 13]) * near * side
+            disp += tis.thenar * coupling * region
         return disp[:, None] * normals
+
+    def palm_arch(
+        self, rest_vertices: np.ndarray, rest_keypoints: np.ndarray, local_pose: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, dict[int, np.ndarray]]:
+        """The palm's arch (module docstring): ring and little rays rotated about their CMC
+        joints -> (rest vertices (Vf, 3), rest keypoints (K, 3), {MCP part: (3, 3) rotation})."""
+        tis = self.tissue
+        v, kp = rest_vertices.copy(), rest_keypoints.copy()
+        rotations = {}
+        for finger, deg in ((3, tis.arch_ring_deg), (4, tis.arch_pinky_deg)):
+            parts = np.flatnonzero(PART_FINGER == finger)
+            mcp_part = int(parts[PART_LEVEL[parts] == 0][0])
+            closure = float(np.clip(local_pose[mcp_part, 0] / (90.0 * DEG), 0.0, 1.0))
+            if deg == 0 or closure == 0:
+                continue
+            ray = FINGER_KEYPOINTS[finger]
+            mcp = kp[ray[0]]
+            cmc = kp[0] + 0.15 * (mcp - kp[0])  # near the metacarpal's base
+            axis = -self.template.part_rotations[mcp_part][:, 0]  # flexes like the MCP joint
+            R = Rotation.from_rotvec(deg * DEG * closure * axis).as_matrix()
+            u = mcp - cmc
+            length = np.linalg.norm(u)
+            u /= length
+            rel = v - cmc
+            along = np.clip(rel @ u / length, 0.0, 1.0)
+            radial = np.linalg.norm(rel - (rel @ u)[:, None] * u, axis=1)
+            a = self.weights[:, parts].sum(1) + self.weights[:, 0] * along * np.exp(
+                -((radial / tis.arch_width) ** 2)
+            )
+            v = v + a[:, None] * ((v - cmc) @ R.T + cmc - v)
+            kp[ray] = (kp[ray] - cmc) @ R.T + cmc
+            rotations[mcp_part] = R
+        return v, kp, rotations
 
     def pose(
         self,
@@ -279,13 +390,20 @@ class TrueHandModel:
         Returns:
             (posed vertices (Vf, 3), posed keypoints (K, 3), MANO-format pose (48,)).
         """
-        from scipy.spatial.transform import Rotation
-
         R = self.template.part_rotations
         Q = R @ local_rotations(local_pose) @ np.swapaxes(R, -1, -2)
         Q[0] = Rotation.from_rotvec(global_orient).as_matrix()
+        rest_vertices, rest_keypoints, arch = self.palm_arch(
+            rest_vertices, rest_keypoints, local_pose
+        )
+        A = self.part_transforms(
+            rest_keypoints, Rotation.from_matrix(Q).as_rotvec().reshape(-1),
+            np.asarray(transl, dtype=np.float64),
+        )  # fmt: skip
+        # the MANO-format pose: the arch folded into the MCP joints (a rigid palm's best)
+        for part, rot in arch.items():
+            Q[part] = Q[part] @ rot
         mano_pose = Rotation.from_matrix(Q).as_rotvec().reshape(-1)
-        A = self.part_transforms(rest_keypoints, mano_pose, np.asarray(transl, dtype=np.float64))
         v = rest_vertices + self.soft_tissue(rest_vertices, rest_keypoints, local_pose)
         posed = dual_quaternion_skinning(v, self.weights, A)
         kp_part = np.concatenate([[0], np.where(BONE_PART >= 0, BONE_PART, 0)])
