@@ -16,6 +16,7 @@ identity:                     # uniform ranges of the identity factors (see phri
   knuckle: [0.0, 0.1]         # extra girth at the joints
   fat_rms: 0.0008             # metres, the subject's soft-tissue thickness field (palmar)
   fat_length: 0.01
+  compliance: [0.75, 1.25]    # the subject's factor on all pose-dependent soft tissue
 tissue: {}                    # pose-dependent soft tissue: SoftTissue defaults
 model_fit:                    # the MANO-format model (as MANO was fitted to scans)
   template_vertices: 778      # its own quadric-decimated template (null: the 1,159-vertex one)
@@ -78,3 +79,4 @@ audit:                        # phrit.world.audit (make audit-world)
     thenar_bulge: [tissue.thenar=0.0]
     rich_identity: ["identity.ellipticity=[1.0, 1.0]", "identity.knuckle=[0.0, 0.0]",
                     identity.fat_rms=0.0]
+    compliance: ["identity.compliance=[1.0, 1.0]"]

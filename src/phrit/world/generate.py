@@ -86,6 +86,7 @@ def fit_mano_model(
     true_model: TrueHandModel,
     mt: ModelTemplate,
     rest: list[tuple[np.ndarray, np.ndarray]],
+    compliances: list[float],
     rng: np.random.Generator,
     poses_per_identity: int,
     num_betas: int,
@@ -109,7 +110,8 @@ def fit_mano_model(
         v_shaped = v_template + shapedirs @ betas[s]
         J = j_regressor @ v_shaped
         for lp in sample_local_poses(poses_per_identity, rng):
-            pv, _, mp = true_model.pose(v_rest, k_rest, lp, np.zeros(3), np.zeros(3))
+            pv, _, mp = true_model.pose(v_rest, k_rest, lp, np.zeros(3), np.zeros(3),
+                                        compliances[s])  # fmt: skip
             posed.append(C @ pv)
             poses.append(mp)
             shaped.append(v_shaped)
@@ -219,8 +221,8 @@ def generate_world(cfg, scans_only: bool = False) -> World:
     log.info("fitting the MANO-format model (%d vertices) on %d identities x %d poses",
              len(mt.vertices), len(rest), mf.poses_per_identity)  # fmt: skip
     model, fit_betas, fit_poses = fit_mano_model(
-        true_model, mt, rest, rngs["fit_poses"], int(mf.poses_per_identity), int(mf.num_betas),
-        float(mf.ridge),
+        true_model, mt, rest, [i.compliance for i in fit_ids], rngs["fit_poses"],
+        int(mf.poses_per_identity), int(mf.num_betas), float(mf.ridge),
     )  # fmt: skip
     layer = ManoLayer(model, flat_hand_mean=True, dtype=torch.float64)
 
@@ -232,13 +234,14 @@ def generate_world(cfg, scans_only: bool = False) -> World:
         model.v_template, model.shapedirs,
     )  # fmt: skip
 
-    def posed_samples(subjects, rests, betas, local_poses, rng_glob, global_rotation, pose_ids):
+    def posed_samples(subjects, ids, rests, betas, local_poses, rng_glob, global_rotation,
+                      pose_ids):  # fmt: skip
         out, binit = [], []
-        for s, (v_rest, k_rest), b in zip(subjects, rests, betas, strict=True):
+        for s, ident, (v_rest, k_rest), b in zip(subjects, ids, rests, betas, strict=True):
             for p, lp in zip(pose_ids, local_poses, strict=True):
                 go = random_global_rotations(1, rng_glob, global_rotation)[0]
                 tr = rng_glob.normal(0, float(sc.transl_std), size=3)
-                v, k, mp = true_model.pose(v_rest, k_rest, lp, go, tr)
+                v, k, mp = true_model.pose(v_rest, k_rest, lp, go, tr, ident.compliance)
                 out.append(HandSample(s, p, v, k, mp, tr, local_pose=lp))
                 binit.append(b)
         return out, np.stack(binit) if binit else np.zeros((0, model.shapedirs.shape[-1]))
@@ -246,7 +249,8 @@ def generate_world(cfg, scans_only: bool = False) -> World:
     n_train = int(sc.train_subjects)
     train_poses = sample_local_poses(int(sc.train_poses), rngs["train_poses"])
     train, train_b = posed_samples(
-        range(n_train), rest[:n_train], fit_betas[:n_train], train_poses, rngs["globals"],
+        range(n_train), fit_ids[:n_train], rest[:n_train], fit_betas[:n_train], train_poses,
+        rngs["globals"],
         bool(sc.global_rotation), range(int(sc.train_poses)),
     )  # fmt: skip
     # unseen poses: each test subject performs its own poses, drawn from a separate stream
@@ -254,7 +258,8 @@ def generate_world(cfg, scans_only: bool = False) -> World:
     for s in range(len(test_ids)):
         lps = sample_local_poses(int(sc.test_poses_per_subject), rngs["test_poses"])
         got, b = posed_samples(
-            [n_train + s], [test_rest[s]], test_betas[s : s + 1], lps, rngs["globals"],
+            [n_train + s], [test_ids[s]], [test_rest[s]], test_betas[s : s + 1], lps,
+            rngs["globals"],
             bool(sc.global_rotation), range(s * len(lps), (s + 1) * len(lps)),
         )  # fmt: skip
         test += got
@@ -263,10 +268,11 @@ def generate_world(cfg, scans_only: bool = False) -> World:
 
     sequences, freihand = {}, {}
     if not scans_only:
-        sequences = _sequences(cfg, true_model, layer, mt, rngs["sequences"], n_train, rest,
-                               fit_betas, test_ids, test_rest, test_betas)  # fmt: skip
-        freihand = _freihand(cfg, true_model, layer, mt, rngs["freihand"], rest[:n_train],
-                             fit_betas[:n_train], test_rest, test_betas)  # fmt: skip
+        sequences = _sequences(cfg, true_model, layer, mt, rngs["sequences"], n_train, fit_ids,
+                               rest, fit_betas, test_ids, test_rest, test_betas)  # fmt: skip
+        freihand = _freihand(cfg, true_model, layer, mt, rngs["freihand"], fit_ids[:n_train],
+                             rest[:n_train], fit_betas[:n_train], test_ids, test_rest,
+                             test_betas)  # fmt: skip
 
     scanner = scanner_config(sc)
     log.info("scanning and registering %d train and %d test scans", len(train), len(test))
@@ -292,14 +298,14 @@ def generate_world(cfg, scans_only: bool = False) -> World:
                  rest[:n_train])  # fmt: skip
 
 
-def _sequences(cfg, true_model, layer, mt, rng, n_train, rest, fit_betas, test_ids, test_rest,
-               test_betas) -> dict[str, list[list[HandSample]]]:  # fmt: skip
+def _sequences(cfg, true_model, layer, mt, rng, n_train, fit_ids, rest, fit_betas, test_ids,
+               test_rest, test_betas) -> dict[str, list[list[HandSample]]]:  # fmt: skip
     """YT3D-layout skeleton sequences: per split, sequences of frames between two key poses."""
     sequences = {}
     yc = cfg.yt3d
-    for split, subjects, rests, betas in (
-        ("train", range(n_train), rest[:n_train], fit_betas[:n_train]),
-        ("test", range(n_train, n_train + len(test_ids)), test_rest, test_betas),
+    for split, subjects, ids, rests, betas in (
+        ("train", range(n_train), fit_ids[:n_train], rest[:n_train], fit_betas[:n_train]),
+        ("test", range(n_train, n_train + len(test_ids)), test_ids, test_rest, test_betas),
     ):
         seqs = []
         for q in range(int(yc[f"{split}_sequences"])):
@@ -311,7 +317,8 @@ def _sequences(cfg, true_model, layer, mt, rng, n_train, rest, fit_betas, test_i
             frames = []
             for f, (a, lp) in enumerate(zip(alphas, lps, strict=True)):
                 go = go0 * (1 - 0.3 * a)
-                v, k, mp = true_model.pose(rests[s][0], rests[s][1], lp, go, np.zeros(3))
+                v, k, mp = true_model.pose(rests[s][0], rests[s][1], lp, go, np.zeros(3),
+                                           ids[s].compliance)  # fmt: skip
                 frames.append(HandSample(subjects[s], f, v, k, mp, np.zeros(3), local_pose=lp))
             register(layer, frames, np.repeat(betas[s : s + 1], len(frames), 0), mt,
                      int(cfg.model_fit.registration_iters))  # fmt: skip
@@ -320,20 +327,22 @@ def _sequences(cfg, true_model, layer, mt, rng, n_train, rest, fit_betas, test_i
     return sequences
 
 
-def _freihand(cfg, true_model, layer, mt, rng, train_rest, train_betas, test_rest, test_betas):
+def _freihand(cfg, true_model, layer, mt, rng, train_ids, train_rest, train_betas, test_ids,
+              test_rest, test_betas):  # fmt: skip
     """FreiHAND-layout samples: split -> posed hands of random subjects, registered."""
     freihand = {}
     fc = cfg.freihand
     for split, count in (("training", int(fc.training)), ("evaluation", int(fc.evaluation))):
-        rests, betas = (train_rest, train_betas) if split == "training" else (
-            test_rest, test_betas)  # fmt: skip
+        ids, rests, betas = (train_ids, train_rest, train_betas) if split == "training" else (
+            test_ids, test_rest, test_betas)  # fmt: skip
         samples = []
         lps = sample_local_poses(count, rng)
         for i in range(count):
             s = int(rng.integers(len(rests)))
             go = random_global_rotations(1, rng, True)[0]
             tr = np.array([0.0, 0.0, rng.uniform(0.45, 0.8)])
-            v, k, mp = true_model.pose(rests[s][0], rests[s][1], lps[i], go, tr)
+            v, k, mp = true_model.pose(rests[s][0], rests[s][1], lps[i], go, tr,
+                                       ids[s].compliance)  # fmt: skip
             samples.append(HandSample(s, i, v, k, mp, tr, local_pose=lps[i]))
             samples[-1].registration = {"betas": betas[s]}
         register(layer, samples, np.stack([s.registration["betas"] for s in samples]) if samples

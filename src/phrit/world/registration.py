@@ -7,13 +7,17 @@ world does the same for its scans:
    true surface at the model's tip vertices: an annotator clicks the fingertip on the scan),
    plus isotropic Gaussian noise of ``landmark_std`` metres (a few mm: the spread of manually
    clicked or detected hand landmarks, e.g. ~3-5 mm for 3D hand keypoint annotation,
-   Zimmermann et al. 2019, FreiHAND); :func:`phrit.mano.fit_to_keypoints` fits pose, shape
-   and translation to them, and they stay in the objective with ``landmark_weight``.
+   Zimmermann et al. 2019, FreiHAND). The model in the prior's mean pose is aligned rigidly
+   to the palm landmarks (Kabsch), then ``landmark_iters`` Levenberg-Marquardt iterations fit
+   pose, shape and translation to all 21 under the priors below (the objective without its
+   surface terms); the landmarks stay in the objective with ``landmark_weight``.
+   (:func:`phrit.mano.fit_to_keypoints` from the flat mean pose left the fingers twisted by
+   ~10 mm on the world's hands: 21 points do not fix a finger's twist, the prior does.)
 2. **Point-to-surface ICP**: ``rounds`` times, each of ``num_points`` scan points is paired
    with its closest point on the model's surface (a face and barycentric coordinates, exact,
-   :func:`phrit.metrics.closest_points_on_mesh`), and each model vertex with its closest point
-   on the scan's surface, kept only within ``trim`` metres (a model vertex over a hole or past
-   the wrist cut has no partner); then at most ``iters`` Levenberg-Marquardt iterations on
+   :func:`phrit.metrics.closest_points_on_mesh`), and each model vertex with its nearest scan
+   point, kept only within ``trim`` metres (a model vertex over a hole or past the wrist cut
+   has no partner); then at most ``iters`` Levenberg-Marquardt iterations on
 
    ``mean_n d(s_n, p_n)² + model_weight · mean_kept d(v_i, q_i)²`` (mm²), where
    ``d(a, b)² = (n · (a - b))² + tangential |a - b|²`` (point-to-plane, which converges

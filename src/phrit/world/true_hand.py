@@ -21,7 +21,10 @@ blend skinning model cannot fit them exactly, as real scans are for MANO:
   on the dorsal side: palmar pulp / subcutaneous tissue is a few mm thick and, on ultrasound,
   varies between adults by roughly 0.5-1 mm SD, the dorsal skin and fat being thinner; these
   figures are this module's reading of that literature's range, not one study's value) --
-  local shape that 10 PCA betas cannot span.
+  local shape that 10 PCA betas cannot span. Each subject's soft tissue also has its own
+  compliance, a factor U(0.75, 1.25) on every pose-dependent displacement below (a pose x
+  shape interaction; in-vivo indentation finds skin moduli differing between subjects by a
+  factor of ~2, Pailler-Mattei et al. 2008, Med Eng Phys).
 * **Skin relief** (static, finer than the template can carry): palmar flexion creases at every
   finger joint and three palm creases (distal, proximal, thenar), grooves ~0.5 mm deep and
   ~1.2 mm wide, scaled per subject. A 1,159-vertex linear model cannot represent them; a
@@ -93,6 +96,7 @@ class IdentityRanges:
     knuckle: tuple[float, float] = (0.0, 0.1)
     fat_rms: float = 0.8e-3  # palmar side; the dorsal side gets half
     fat_length: float = 10e-3
+    compliance: tuple[float, float] = (0.75, 1.25)
 
 
 @dataclass
@@ -109,6 +113,7 @@ class Identity:
     ellipticity: np.ndarray = field(default_factory=lambda: np.ones(5))
     knuckle: np.ndarray = field(default_factory=lambda: np.zeros(5))
     fat_seed: int = 0
+    compliance: float = 1.0
     fat_rms: float = 0.0
     fat_length: float = 10e-3
 
@@ -135,6 +140,7 @@ def sample_identities(n: int, rng: np.random.Generator, ranges: IdentityRanges) 
                 fat_seed=int(rng.integers(2**31)),
                 fat_rms=float(ranges.fat_rms),
                 fat_length=float(ranges.fat_length),
+                compliance=float(rng.uniform(*ranges.compliance)),
             )
         )
     return out
@@ -379,8 +385,9 @@ class TrueHandModel:
         local_pose: np.ndarray,
         global_orient: np.ndarray,
         transl: np.ndarray,
+        compliance: float = 1.0,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Pose one subject.
+        """Pose one subject (``compliance``: the subject's soft-tissue factor, Identity).
 
         Args:
             rest_vertices: (Vf, 3) from :meth:`shape`; rest_keypoints: (K, 3).
@@ -404,7 +411,7 @@ class TrueHandModel:
         for part, rot in arch.items():
             Q[part] = Q[part] @ rot
         mano_pose = Rotation.from_matrix(Q).as_rotvec().reshape(-1)
-        v = rest_vertices + self.soft_tissue(rest_vertices, rest_keypoints, local_pose)
+        v = rest_vertices + compliance * self.soft_tissue(rest_vertices, rest_keypoints, local_pose)
         posed = dual_quaternion_skinning(v, self.weights, A)
         kp_part = np.concatenate([[0], np.where(BONE_PART >= 0, BONE_PART, 0)])
         kp_h = np.concatenate([rest_keypoints, np.ones((len(rest_keypoints), 1))], 1)
