@@ -12,9 +12,9 @@ identity:                     # uniform ranges of the identity factors (see phri
   girth: [0.85, 1.18]
   taper: [-0.15, 0.15]
   relief: [0.6, 1.4]
-  ellipticity: [0.92, 1.08]   # finger cross-section, lateral vs palmar-dorsal (area kept)
-  knuckle: [0.0, 0.1]         # extra girth at the joints
-  fat_rms: 0.0008             # metres, the subject's soft-tissue thickness field (palmar)
+  ellipticity: [0.9, 1.1]       # finger cross-section, lateral vs palmar-dorsal (area kept)
+  knuckle: [0.0, 0.15]        # extra girth at the joints
+  fat_rms: 0.001              # metres, the subject's soft-tissue thickness field (palmar)
   fat_length: 0.01
   compliance: [0.75, 1.25]    # the subject's factor on all pose-dependent soft tissue
 tissue: {}                    # pose-dependent soft tissue: SoftTissue defaults
@@ -34,16 +34,16 @@ scans:                        # MANO-scan layout: train = subjects x poses, test
   transl_std: 0.02
   # the scanner (phrit.world.scanner): cameras around the hand, occlusion holes, noise along
   # the viewing ray, a wrist cut varying per scan, PCA normals; cameras 0 = the whole surface
-  cameras: 6
+  cameras: 5
   camera_distance: 0.5        # metres from the hand's centre
   max_incidence_deg: 80.0     # surfaces seen more obliquely are lost
   visibility_tol: 0.0003
-  noise_std: 0.0002           # metres, Gaussian along the viewing ray (3dMD-class: 0.1-0.3 mm)
+  noise_std: 0.0003           # metres, Gaussian along the viewing ray (3dMD-class: 0.1-0.3 mm)
   crop_mm: [-10.0, 0.0]       # wrist cut from the wrist joint along the hand (null: no cut)
   normal_neighbours: 10
 registration:                 # scan registrations (phrit.world.registration)
   source: scan                # scan: point-to-surface from perturbed landmarks; truth: ideal
-  landmark_std: 0.003         # metres, noise of the starting landmarks
+  landmark_std: 0.005         # metres, noise of the starting landmarks (3-5 mm)
   rounds: 6
   iters: 4
   num_points: 2000

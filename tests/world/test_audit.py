@@ -74,3 +74,16 @@ def test_the_world_records_its_audit(tiny_world):
     text = (tiny_world / "AUDIT.md").read_text()
     assert "## Decomposition" in text and "## Per region (test)" in text
     assert report("x", audit, None) == text.replace(f"`{meta['config']['name']}`", "`x`")
+
+
+def test_elements_switch_off_by_config_overrides():
+    from phrit.world.audit import _apply
+    from tests.conftest import compose_world
+
+    cfg = compose_world("/tmp/unused")
+    for name, overrides in cfg.audit.elements.items():
+        off = _apply(cfg, list(overrides))
+        assert off != cfg, name  # each element's overrides change the world
+    off = _apply(cfg, ["scans.crop_mm=null", "identity.knuckle=[0.0, 0.0]", "tissue.thenar=0.0"])
+    assert off.scans.crop_mm is None and list(off.identity.knuckle) == [0.0, 0.0]
+    assert off.tissue.thenar == 0.0 and cfg.scans.crop_mm is not None  # the original is kept

@@ -108,13 +108,13 @@ def test_the_palm_arch_flexes_the_little_ray_with_its_mcp(model):
     palmar = -model.template.part_rotations[0][:, 1]
     cmc = kp[0] + 0.15 * (kp[17] - kp[0])
     moved = pk[17] - kp[17]
-    # the MCP turns 20 degrees about an axis through the metacarpal base, palmar
+    # the MCP turns 30 degrees about an axis through the metacarpal base, palmar
     assert moved @ palmar > 0
     axis = model.template.part_rotations[7][:, 0]
     arm = (kp[17] - cmc) - ((kp[17] - cmc) @ axis) * axis  # off the rotation axis
-    assert np.linalg.norm(moved) == pytest.approx(2 * np.sin(10 * DEG) * np.linalg.norm(arm))
-    # the MANO-format pose folds the arch into the MCP joint: 90 + 20 degrees about one axis
-    assert np.linalg.norm(mano[21:24]) == pytest.approx(110 * DEG, abs=1e-9)
+    assert np.linalg.norm(moved) == pytest.approx(2 * np.sin(15 * DEG) * np.linalg.norm(arm))
+    # the MANO-format pose folds the arch into the MCP joint: 90 + 30 degrees about one axis
+    assert np.linalg.norm(mano[21:24]) == pytest.approx(120 * DEG, abs=1e-9)
     flat = dataclasses.replace(model, tissue=dataclasses.replace(
         model.tissue, arch_ring_deg=0.0, arch_pinky_deg=0.0))  # fmt: skip
     _, pk0, mano0 = flat.pose(v, kp, lp, np.zeros(3), np.zeros(3))

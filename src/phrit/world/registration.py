@@ -55,7 +55,7 @@ from phrit.world.model_template import barycentric
 class RegistrationConfig:
     """See the module docstring."""
 
-    landmark_std: float = 0.003
+    landmark_std: float = 0.005
     rounds: int = 6
     iters: int = 4
     num_points: int = 2000

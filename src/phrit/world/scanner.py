@@ -46,11 +46,11 @@ from scipy.spatial.transform import Rotation
 class ScannerConfig:
     """See the module docstring. ``cameras = 0`` gives the complete surface (no occlusion)."""
 
-    cameras: int = 6
+    cameras: int = 5
     distance: float = 0.5
     max_incidence_deg: float = 80.0
     visibility_tol: float = 3e-4
-    noise_std: float = 2e-4
+    noise_std: float = 3e-4
     crop_mm: tuple[float, float] | None = (-10.0, 0.0)
     normal_neighbours: int = 10
 

@@ -12,12 +12,12 @@ blend skinning model cannot fit them exactly, as real scans are for MANO:
   Each finger part maps its vertices through its own bone's change and the results are blended
   by the skinning weights, which makes the identity space curved rather than linear.
   Per finger also: an elliptic cross-section (lateral vs palmar-dorsal radius ratio scaled by
-  U(0.92, 1.08), area kept; finger breadth exceeds depth by ~10-20 % in hand anthropometry,
+  U(0.9, 1.1), area kept; finger breadth exceeds depth by ~10-20 % in hand anthropometry,
   Garrett 1971, and the ratio varies between people by several per cent) and knuckles wider
-  than the shafts (girth + U(0, 10) % at each phalanx's proximal joint, 5 mm half-width: joint
+  than the shafts (girth + U(0, 15) % at each phalanx's proximal joint, 5 mm half-width: joint
   breadths exceed phalanx breadths by ~5-15 %, Greiner 1991, US Army hand anthropometry).
   And the subject's own soft-tissue thickness: a smooth random field along the normals
-  (squared-exponential, 10 mm correlation length, RMS 0.8 mm on the palmar side and half that
+  (squared-exponential, 10 mm correlation length, RMS 1 mm on the palmar side and half that
   on the dorsal side: palmar pulp / subcutaneous tissue is a few mm thick and, on ultrasound,
   varies between adults by roughly 0.5-1 mm SD, the dorsal skin and fat being thinner; these
   figures are this module's reading of that literature's range, not one study's value) --
@@ -38,9 +38,9 @@ blend skinning model cannot fit them exactly, as real scans are for MANO:
   Hodges et al. 2003, Muscle Nerve) -- a product of two joints' angles, outside the span
   of per-joint correctives.
 * **Palm arch**: the 4th and 5th metacarpals flex at their carpometacarpal joints as the hand
-  closes (up to ~10-15° and ~20-30°, El-Shennawy et al. 2001, J Hand Surg; here 10° and 20°
-  times the MCP flexion / 90°). The ring and little rays rotate about a point near their
-  metacarpal bases, the palm blending in over 15 mm around each metacarpal; the MCP joints
+  closes (up to ~10-15° and ~20-30°, El-Shennawy et al. 2001, J Hand Surg; here the upper
+  ends, 15° and 30°, times the MCP flexion / 90°). The ring and little rays rotate about a
+  point near their metacarpal bases, the palm blending in over 15 mm around each metacarpal; the MCP joints
   move with them. MANO's palm is one rigid part, so its best is to fold the rotation into
   the MCP joints (as the MANO-format pose returned here does) and miss the moved joint and
   the bent palm.
@@ -92,9 +92,9 @@ class IdentityRanges:
     girth: tuple[float, float] = (0.85, 1.18)
     taper: tuple[float, float] = (-0.15, 0.15)
     relief: tuple[float, float] = (0.6, 1.4)
-    ellipticity: tuple[float, float] = (0.92, 1.08)
-    knuckle: tuple[float, float] = (0.0, 0.1)
-    fat_rms: float = 0.8e-3  # palmar side; the dorsal side gets half
+    ellipticity: tuple[float, float] = (0.9, 1.1)
+    knuckle: tuple[float, float] = (0.0, 0.15)
+    fat_rms: float = 1.0e-3  # palmar side; the dorsal side gets half
     fat_length: float = 10e-3
     compliance: tuple[float, float] = (0.75, 1.25)
 
@@ -158,8 +158,8 @@ class SoftTissue:
     knuckle_width: float = 4.0 * MM
     relief_depth: float = 0.8 * MM  # static skin creases
     relief_width: float = 1.2 * MM
-    arch_ring_deg: float = 10.0  # palm arch: 4th / 5th metacarpal flexion at full closure
-    arch_pinky_deg: float = 20.0
+    arch_ring_deg: float = 15.0  # palm arch: 4th / 5th metacarpal flexion at full closure
+    arch_pinky_deg: float = 30.0
     arch_width: float = 15.0 * MM
     thenar: float = 2.5 * MM  # per rad² of thumb CMC x MCP flexion, palmar thenar region
     thenar_width: float = 14.0 * MM
