@@ -38,12 +38,11 @@ blend skinning model cannot fit them exactly, as real scans are for MANO:
   Hodges et al. 2003, Muscle Nerve) -- a product of two joints' angles, outside the span
   of per-joint correctives.
 * **Palm arch**: the 4th and 5th metacarpals flex at their carpometacarpal joints as the hand
-  closes (up to ~10-15° and ~20-30°, El-Shennawy et al. 2001, J Hand Surg; here the upper
-  ends, 15° and 30°, times the MCP flexion / 90°). The ring and little rays rotate about a
-  point near their metacarpal bases, the palm blending in over 15 mm around each
-  metacarpal; the MCP joints move with them. MANO's palm is one rigid part, so its best is to fold the rotation into
-  the MCP joints (as the MANO-format pose returned here does) and miss the moved joint and
-  the bent palm.
+  closes (up to ~10-15° and ~20-30°, El-Shennawy et al. 2001, J Hand Surg; here the upper ends,
+  15° and 30°, times the MCP flexion / 90°). The ring and little rays rotate about a point near
+  their metacarpal bases, the palm blending in over 15 mm around each metacarpal; the MCP joints
+  move with them. MANO's palm is one rigid part, so its best is to fold the rotation into the MCP
+  joints (as the MANO-format pose returned here does) and miss the moved joint and the bent palm.
 
 Shapes: Vf refined vertices, K = 21 keypoints, P = 16 parts.
 """
