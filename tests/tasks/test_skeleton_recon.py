@@ -69,9 +69,10 @@ def test_every_method_is_scored_with_times_and_a_figure(benchmark):
     hands = {r["annotation_id"] for r in doc["rows"]}
     assert len(doc["rows"]) == len(METHODS) * len(hands) == len(METHODS) * 4
     for r in doc["rows"]:
-        if r["failed"]:  # an 80-step occupancy net may have no surface in the box yet
+        if r["failed"]:  # an 80-step occupancy net may have no surface in the box yet, or one
+            # cut open by the box (on the calibrated world's hands)
             assert r["method"] in ("nasa", "halo", "halo_kp")
-            assert "level set" in r["failed"], r["failed"]
+            assert "level set" in r["failed"] or "not closed" in r["failed"], r["failed"]
             assert np.isnan(r["iou"])
         else:
             assert 0.0 <= r["iou"] <= 1.0 and r["chamfer_l1_mm"] > 0, r["method"]
