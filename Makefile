@@ -16,7 +16,7 @@ EXP    ?= mano
 SIZE   ?= cpu
 WORLD_DIR := $(if $(filter paper,$(SIZE)),data/world-full,data/world)
 
-.PHONY: install data contact-sheet contact-sheet-images train ablate fidelity tensorboard test test-slow lint bench bench-yt3d bench-pointcloud clean-data
+.PHONY: install data audit-world contact-sheet contact-sheet-images train ablate fidelity tensorboard test test-slow lint bench bench-yt3d bench-pointcloud clean-data
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -29,6 +29,12 @@ install: $(PY)
 # The open hand world (docs/design.md §4) under data/world (default) or data/world-<name>.
 data:
 	$(PY) -m phrit.world.build world=$(WORLD) $(ARGS)
+
+# The world's audit: the LBS misfit on its scans against the calibration targets, its
+# decomposition, per region, and what each element adds (each switched off in turn); builds
+# the world first if needed, writes AUDIT.md and world.json's audit/ablation blocks.
+audit-world:
+	$(PY) -m phrit.world.audit world=$(WORLD) $(ARGS)
 
 # A PNG of sample true hands beside their fitted MANO-format (LBS) counterparts.
 contact-sheet:

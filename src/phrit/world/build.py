@@ -15,7 +15,8 @@ Layout of ``world.out_dir`` (``data/world`` by default)::
     freihand/{training,evaluation}_*.json       FreiHAND-layout annotations, and with
     freihand/{training,evaluation}/rgb/, mask/  world.images its images (phrit.world.images)
     dhm/annotations/, images/, depthmaps/       DeepHandMesh-layout image set (idem)
-    contact_sheet.png                           true hands beside their fitted-LBS registrations
+    AUDIT.md                                    the LBS misfit audit (phrit.world.audit)
+    contact_sheet.png                           true hands, scans, fitted-LBS registrations
 
 The world is written into a temporary sibling folder of its own (``.<name>.build-XXXXXXXX``,
 one per build, so concurrent builds never share one) and renamed into place at the end, under
@@ -44,6 +45,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from phrit.atomic import write_json, write_text
+from phrit.config_dir import config_dir
 from phrit.conventions import MM_PER_M
 from phrit.formats.freihand import write_freihand
 from phrit.formats.mano_model import save_mano_model
@@ -57,32 +59,10 @@ from phrit.formats.mano_scans import (
 from phrit.formats.ply import write_ply
 from phrit.formats.yt3d import YT3DSet, write_yt3d
 from phrit.geometry.closest import closest_points_on_mesh
+from phrit.world.audit import audit_world, report
 from phrit.world.generate import HandSample, World, generate_world
 
 log = logging.getLogger(__name__)
-
-
-def scan_from_truth(
-    vertices: np.ndarray, faces: np.ndarray, rng: np.random.Generator, noise_std: float,
-    holes: int, hole_radius: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
-    """A scanner's view of a true surface: normal noise and holes -> (points, normals, faces)."""
-    import trimesh
-
-    mesh = trimesh.Trimesh(vertices, faces, process=False)
-    v = vertices + rng.normal(0.0, noise_std, size=(len(vertices), 1)) * mesh.vertex_normals
-    keep = np.ones(len(faces), dtype=bool)
-    if holes:
-        centres = v[rng.choice(len(v), size=holes, replace=False)]
-        centroid = v[faces].mean(1)
-        for c in centres:
-            keep &= np.linalg.norm(centroid - c, axis=1) > hole_radius
-    f = faces[keep]
-    used = np.unique(f)
-    remap = np.full(len(v), -1)
-    remap[used] = np.arange(len(used))
-    scan = trimesh.Trimesh(v[used], remap[f], process=False)
-    return scan.vertices, scan.vertex_normals, scan.faces
 
 
 def fit_errors_mm(
@@ -109,17 +89,14 @@ def _stem(s: HandSample) -> str:
 
 def export_world(world: World, cfg: DictConfig, out: Path) -> dict:
     """Write ``world`` under ``out`` (see the module docstring). Returns the stats written."""
-    rng = np.random.default_rng(int(cfg.seed) + 1)
     faces = world.true_model.faces
-    sc = cfg.scans
     save_mano_model(out / "mano" / "MANO_RIGHT.pkl", world.model)
     scans_root = out / "scans"
     for split, samples in (("train", world.train), ("test", world.test)):
         keypoints = {}
         for s in samples:
-            pts, nrm, fcs = scan_from_truth(s.vertices, faces, rng, float(sc.noise_std),
-                                            int(sc.holes), float(sc.hole_radius))  # fmt: skip
-            write_scan(scan_path(scans_root, split, s.subject + 1, s.pose_id + 1), pts, nrm, fcs)
+            write_scan(scan_path(scans_root, split, s.subject + 1, s.pose_id + 1), s.scan.points,
+                       s.scan.normals, s.scan.faces)  # fmt: skip
             write_registration(
                 registration_path(scans_root, split, s.subject + 1, s.pose_id + 1), s.registration
             )
@@ -178,6 +155,7 @@ def export_world(world: World, cfg: DictConfig, out: Path) -> dict:
 
     stats = {
         "template": {"vertices": len(world.template.vertices), "faces": len(world.template.faces)},
+        "model_template": {"vertices": len(world.model.v_template), "faces": len(world.model.f)},
         "true_hand": {"vertices": len(world.true_model.rest_vertices), "faces": len(faces)},
         "scans": {"train": len(world.train), "test": len(world.test)},
         "yt3d_frames": {k: sum(len(f) for f in v) for k, v in world.sequences.items()},
@@ -187,10 +165,16 @@ def export_world(world: World, cfg: DictConfig, out: Path) -> dict:
             split: fit_errors_mm(samples, world.model.f, faces)
             for split, samples in (("train", world.train), ("test", world.test))
         },
+        "scan_points": {
+            split: float(np.mean([len(s.scan.points) for s in samples])) if samples else 0.0
+            for split, samples in (("train", world.train), ("test", world.test))
+        },
+        "audit": audit_world(world, int(cfg.audit.train_samples)),
     }
     meta = {"config": OmegaConf.to_container(cfg, resolve=True), "stats": stats}
     write_json(out / "world.json", meta, indent=2)
     write_text(out / "README.md", README.format(name=cfg.name, seed=cfg.seed))
+    write_text(out / "AUDIT.md", report(cfg.name, stats["audit"], None))
     from phrit.world.contact_sheet import write_contact_sheet
 
     write_contact_sheet(world, out / "contact_sheet.png")
@@ -202,7 +186,8 @@ README = """# The open hand world ({name}, seed {seed})
 Generated by `make data` (phrit.world.build) from the MIT-licensed WebXR generic hand
 (`data/webxr-generic-hand`). Everything here is rebuilt from the seed; do not edit by hand.
 The layout and the formats are described in `phrit/world/build.py`; `world.json` holds the
-config, the sizes and the fitted MANO-format model's error against the true hands.
+config, the sizes, the fitted MANO-format model's error against the true hands and the audit
+of that misfit (`AUDIT.md`; `make audit-world` adds what each element of the world adds).
 """
 
 
@@ -308,7 +293,7 @@ def build(cfg: DictConfig) -> dict:
     return stats
 
 
-@hydra.main(version_base="1.3", config_path="../../../conf", config_name="make_world")
+@hydra.main(version_base="1.3", config_path=config_dir(), config_name="make_world")
 def main(cfg: DictConfig) -> None:
     from phrit.cli import hydra_errors
 

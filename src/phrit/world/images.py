@@ -45,6 +45,7 @@ from pathlib import Path
 import numpy as np
 from omegaconf import DictConfig
 
+from phrit.config_dir import config_dir
 from phrit.conventions import NUM_KEYPOINTS
 from phrit.formats.dhm import (
     DHM_PTS_TO_OPENPOSE,
@@ -453,7 +454,7 @@ def main() -> None:
     """``make contact-sheet-images``: redraw ``images_contact_sheet.png`` of a built world."""
     import hydra
 
-    @hydra.main(version_base="1.3", config_path="../../../conf", config_name="make_world")
+    @hydra.main(version_base="1.3", config_path=config_dir(), config_name="make_world")
     def run(cfg: DictConfig) -> None:
         from phrit.cli import hydra_errors
 
