@@ -1,30 +1,41 @@
 """Benchmark PHRIT's hand layer against the MANO-format LBS layer at the same vertex count.
 
-Usage: ``python scripts/bench_layer.py [--checkpoint PATH] [--resolution 128]
-[--batches 1 64] [--repeats 10] [--threads N]``. Prints one line per batch size: median forward
-wall time (no grad) of PHRIT (``HandModel``) and of the LBS layer (``ManoLayer``) with the
-world's MANO-format model carried over to PHRIT's canonical mesh (so both produce exactly the
-same vertices), and their ratio, measured in the same run. Without ``--checkpoint`` the newest
-``outputs/train/**/last.ckpt`` is used, or, when there is none, a fresh network warm-started on
-the template (speed does not depend on training, only on the network sizes and vertex count).
+Usage: ``python scripts/bench_layer.py [--checkpoint PATH] [--resolutions 128 76]
+[--batches 1 64] [--repeats 10] [--threads N] [--device cpu|cuda] [--markdown PATH]``.
+
+For every canonical-mesh resolution (default: 128³, and the resolution that gives about 10k
+vertices) and batch size it prints, measured in the same run: the median forward wall time (no
+grad, ``torch.inference_mode``) of PHRIT's fast path (``HandModel``, DeformNets evaluated on the
+node mesh and interpolated), of its exact path (``exact=True``, every (vertex, part) pair), and
+of the LBS layer (``ManoLayer``) with the world's MANO-format model carried over to PHRIT's
+canonical mesh (so both produce the same vertex count); the ratios; and the accuracy of the fast
+path: the largest distance (mm) of any vertex of any of the batch's hands from the exact path.
+Without ``--checkpoint`` the newest ``outputs/train/**/last.ckpt`` is used, or, when there is
+none, a fresh network warm-started on the template (speed does not depend on training; the
+accuracy figure of a fresh network means little). ``--device cuda`` runs on the GPU with the
+queue drained around every timing; a CPU run never touches CUDA.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import warnings
 from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
 import torch
-from benchtools import median_time
+from benchtools import markdown_table, median_time, write_section
 
 from phrit.formats.mano_model import ManoModelData, load_mano_model
 from phrit.mano import ManoLayer
-from phrit.model import HandModel, PhritNetwork, template_keypoints
+from phrit.model import FAST_PATH_TOLERANCE_M, HandModel, PhritNetwork, template_keypoints
 from phrit.objectives import fit_refnet_to_template
 
 WORLD = Path("data/world")
+#: vertex count of the second mesh (the issue's "~10k vertices")
+SMALL_MESH_VERTICES = 10_000
 
 
 def lbs_on_mesh(model: ManoModelData, vertices, faces, weights) -> ManoModelData:
@@ -45,13 +56,14 @@ def lbs_on_mesh(model: ManoModelData, vertices, faces, weights) -> ManoModelData
                          J=model.J, tip_vertex_ids=nearest[model.tip_vertex_ids])  # fmt: skip
 
 
-def phrit_layer(checkpoint: str | None, resolution: int, model: ManoModelData) -> tuple:
+def phrit_network(checkpoint: str | None, model: ManoModelData) -> tuple:
+    """``(PhritNetwork or checkpoint path, description)``."""
     if checkpoint is None:
         found = sorted(Path("outputs/train").glob("**/checkpoints/last.ckpt"),
                        key=lambda p: p.stat().st_mtime)  # fmt: skip
         checkpoint = str(found[-1]) if found else None
     if checkpoint is not None:
-        return HandModel.from_checkpoint(checkpoint, resolution=resolution), checkpoint
+        return checkpoint, checkpoint
     from hydra import compose, initialize_config_dir
 
     with initialize_config_dir(version_base="1.3", config_dir=str(Path("conf").resolve())):
@@ -60,43 +72,100 @@ def phrit_layer(checkpoint: str | None, resolution: int, model: ManoModelData) -
     net = PhritNetwork(model.v_template, model.f, model.weights, kp, num_identities=1,
                        **dict(net_cfg))  # fmt: skip
     fit_refnet_to_template(net, steps=150)
-    return HandModel.from_network(net, resolution=resolution), "fresh network (template warm start)"
+    return net, "fresh network (template warm start; accuracy not meaningful)"
+
+
+def build_layer(source, resolution: int, device: str) -> HandModel:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # torch's "sparse CSR is beta" notice
+        if isinstance(source, str):
+            layer = HandModel.from_checkpoint(source, resolution=resolution, map_location=device)
+        else:
+            layer = HandModel.from_network(source.to(device), resolution=resolution)
+    return layer
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", default=None)
-    parser.add_argument("--resolution", type=int, default=128)
+    parser.add_argument("--resolutions", type=int, nargs="+", default=None,
+                        help="mesh resolutions (default: 128 and ~10k vertices)")  # fmt: skip
     parser.add_argument("--batches", type=int, nargs="+", default=[1, 64])
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument("--device", default="cpu", help="cpu or cuda[:i]")
+    parser.add_argument("--markdown", default=None, help="write the table as a report section")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
+    device = args.device
+    if torch.device(device).type == "cuda" and not torch.cuda.is_available():
+        raise SystemExit(f"--device {device}: this torch build has no usable CUDA device")
     model = load_mano_model(WORLD / "mano" / "MANO_RIGHT.pkl")
-    layer, source = phrit_layer(args.checkpoint, args.resolution, model)
-    mesh_model = lbs_on_mesh(
-        model,
-        layer.canonical_vertices.numpy(),
-        layer.canonical_faces.numpy(),
-        layer.skinning_weights.numpy(),
-    )
-    lbs = ManoLayer(mesh_model)
-    print(f"PHRIT: {source}; marching cubes {args.resolution}^3 -> {layer.num_vertices} "
-          f"vertices; LBS: the MANO-format model on the same {len(mesh_model.v_template)} "
-          f"vertices; threads {torch.get_num_threads()}")  # fmt: skip
+    source, label = phrit_network(args.checkpoint, model)
+    resolutions = args.resolutions
+    first = build_layer(source, resolutions[0] if resolutions else 128, device)
+    if resolutions is None:  # 128³, and the resolution whose mesh has ~10k vertices
+        small = round(128 * math.sqrt(SMALL_MESH_VERTICES / first.num_vertices))
+        resolutions = [128, small]
+    print(f"PHRIT: {label}; device {device}, threads {torch.get_num_threads()}; LBS: the "
+          "MANO-format model carried over to the same vertices")  # fmt: skip
+    rows = []
     g = torch.Generator().manual_seed(0)
-    for b in args.batches:
-        pose = 0.3 * torch.randn(b, 45, generator=g)
-        orient, betas = 0.3 * torch.randn(b, 3, generator=g), 0.5 * torch.randn(b, 10, generator=g)
-        with torch.no_grad():
-            kp = lbs(orient, pose, betas).keypoints
-            t_phrit = median_time(lambda kp=kp: layer(kp), args.repeats)
-            t_lbs = median_time(lambda o=orient, p=pose, s=betas: lbs(o, p, s), args.repeats)
-        print(
-            f"batch {b:3d}: PHRIT {t_phrit * 1e3:8.2f} ms  LBS {t_lbs * 1e3:8.2f} ms  "
-            f"ratio PHRIT/LBS {t_phrit / t_lbs:6.2f}  ({t_phrit / b * 1e3:.2f} ms per hand)"
-        )
+    for i, res in enumerate(resolutions):
+        layer = first if i == 0 else build_layer(source, res, device)
+        mesh_model = lbs_on_mesh(model, layer.canonical_vertices.cpu().numpy(),
+                                 layer.canonical_faces.cpu().numpy(),
+                                 layer.skinning_weights.cpu().numpy())  # fmt: skip
+        lbs = ManoLayer(mesh_model).to(device)
+        print(f"marching cubes {res}^3 -> {layer.num_vertices} vertices; fast path: "
+              f"{layer.num_nodes} (node, part) pairs ({layer.num_exact_nodes} vertices exact) vs "
+              f"{int((layer.slot_weight > 0).sum())} exact pairs")  # fmt: skip
+        for b in args.batches:
+            pose = 0.3 * torch.randn(b, 45, generator=g)
+            orient = 0.3 * torch.randn(b, 3, generator=g)
+            betas = 0.5 * torch.randn(b, 10, generator=g)
+            orient, pose, betas = orient.to(device), pose.to(device), betas.to(device)
+            with torch.inference_mode():
+                kp = lbs(orient, pose, betas).keypoints
+                exact = layer(kp, exact=True).vertices
+                err_mm = float((layer(kp).vertices - exact).norm(dim=-1).max()) * 1e3
+                t_fast = median_time(lambda m=layer, k=kp: m(k), args.repeats, device)
+                t_exact = median_time(lambda m=layer, k=kp: m(k, exact=True), args.repeats, device)
+                t_lbs = median_time(lambda m=lbs, o=orient, p=pose, s=betas: m(o, p, s),
+                                    args.repeats, device)  # fmt: skip
+            ok = "yes" if err_mm <= FAST_PATH_TOLERANCE_M * 1e3 else "NO"
+            print(f"  batch {b:3d}: PHRIT fast {t_fast * 1e3:8.2f} ms  exact {t_exact * 1e3:8.2f}"
+                  f" ms  LBS {t_lbs * 1e3:8.2f} ms  fast/LBS {t_fast / t_lbs:6.2f}  exact/LBS "
+                  f"{t_exact / t_lbs:6.2f}  ({t_fast / b * 1e3:.2f} ms per hand)  max |fast - "
+                  f"exact| {err_mm:.4f} mm")  # fmt: skip
+            rows.append([f"{res}³", layer.num_vertices, b, f"{t_fast * 1e3:.1f}",
+                         f"{t_exact * 1e3:.1f}", f"{t_lbs * 1e3:.1f}", f"{t_fast / t_lbs:.2f}",
+                         f"{t_exact / t_lbs:.2f}", f"{t_fast / b * 1e3:.2f}",
+                         f"{err_mm:.4f} ({ok})"])  # fmt: skip
+    body = (
+        f"PHRIT: {label}. Device {device}, {torch.get_num_threads()} threads, median of "
+        f"{args.repeats} forward passes after a warm-up, no grad. LBS: the MANO-format model "
+        "carried over to PHRIT's canonical mesh (same vertex count). Accuracy: the largest "
+        "distance of any vertex of the batch's hands between the fast and the exact path "
+        f"(target ≤ {FAST_PATH_TOLERANCE_M * 1e3:.2f} mm).\n\n"
+        + markdown_table(
+            [
+                "mesh",
+                "vertices",
+                "batch",
+                "PHRIT fast (ms)",
+                "PHRIT exact (ms)",
+                "LBS (ms)",
+                "fast / LBS",
+                "exact / LBS",
+                "fast ms per hand",
+                "max |fast − exact| (mm)",
+            ],
+            rows,
+        )  # fmt: skip
+    )
+    write_section(args.markdown, "PHRIT layer vs LBS layer", body)
 
 
 if __name__ == "__main__":

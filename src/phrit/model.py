@@ -65,12 +65,23 @@ from phrit.skeleton import (
     transform_points,
 )
 
-__all__ = ["HandModel", "HandOutput", "PhritNetwork", "template_keypoints"]
+__all__ = [
+    "FAST_PATH_TOLERANCE_M",
+    "HandModel",
+    "HandOutput",
+    "PhritNetwork",
+    "node_layout",
+    "template_keypoints",
+]
 
 
 #: Salt of the canonical-mesh cache key: changes whenever the extraction rule does (now: capped
 #: at the canonical box, ``extract_mesh(close_at_bounds=True)``), so stale caches are rebuilt.
 _CANONICAL_MESH_RULE = b"marching-cubes/largest-component/closed-at-bounds"
+
+#: The fast path's accuracy target (metres): the largest distance of a vertex from the exact
+#: evaluation, measured on the trained default checkpoint by ``scripts/bench_layer.py``.
+FAST_PATH_TOLERANCE_M = 5e-5
 
 
 def template_keypoints(v_template, j_regressor, tip_vertex_ids) -> np.ndarray:
@@ -247,6 +258,114 @@ def _slot_layout(idx: np.ndarray, val: np.ndarray, slot_size: int):
     return np.array(slot_part), np.stack(slot_vertex), np.stack(slot_weight)
 
 
+@dataclass
+class NodeLayout:
+    """The fast path's precomputed interpolation (see :class:`HandModel`), all numpy.
+
+    ``slot_part (L,)``; ``slot_points (L, Q, 3)`` part-local node points (padding: the part
+    frame's origin, referenced by no row); ``matrix`` a scipy CSR ``(V, 4·(16 + L·Q))`` whose
+    row ``v`` gives vertex ``v`` as ``Σ_j coef_j Φ_j``, ``Φ`` the per-hand ``(16 + L·Q, 4, 3)``
+    stack of the 16 parts' ``[t_i; R_iᵀ]`` (``D_i = [R_i, t_i]``) and of every node slot's
+    ``[δ R_iᵀ; J R_iᵀ]``; ``num_nodes`` the evaluated (node, part) pairs; ``num_exact`` the
+    dense vertices evaluated as their own node (too far from the node mesh).
+    """
+
+    slot_part: np.ndarray
+    slot_points: np.ndarray
+    matrix: object
+    num_nodes: int
+    num_exact: int
+
+
+def node_layout(
+    vertices: np.ndarray,
+    idx: np.ndarray,
+    val: np.ndarray,
+    node_vertices: np.ndarray,
+    node_faces: np.ndarray,
+    inv_canonical: np.ndarray,
+    max_node_distance: float,
+    slot_size: int,
+) -> NodeLayout:
+    """The fast path's interpolation of the per-part deformation from a coarse node mesh.
+
+    For dense vertex ``v`` (``(V, 3)`` canonical, sparse weights ``idx, val (V, K)``) with
+    nearest node-mesh point ``p̄ = Σ_k λ_k c_k`` on face ``(c_0, c_1, c_2)`` (``node_vertices
+    (M, 3)``, ``node_faces (G, 3)``) and part ``i`` (part-local coordinates ``y = C_i⁻¹ ·``,
+    ``inv_canonical (16, 4, 4)``), the displacement ``δ_i = g_i(y) - y`` is
+
+        ``δ_i(y_v) ≈ Σ_k λ_k [δ_i(y_k) + (½ (y_p̄ - y_k) + (y_v - y_p̄)) J_i(y_k)]``
+
+    with ``J_i = ∂δ_i/∂y`` (rows = input axes): the mean of the barycentric interpolation and of
+    the corners' first-order Taylor expansions, whose second-order errors are equal and opposite
+    (third-order accurate in the node spacing along the surface), plus a first-order step off
+    the node mesh. Vertices farther than ``max_node_distance`` (metres) from the node mesh (a
+    gap between fingers the coarse mesh closes) are nodes themselves (exact). Node-part pairs
+    are those some dense (vertex, part) pair needs, grouped by part into slots of
+    ``slot_size``.
+    """
+    import scipy.sparse as sp
+
+    from phrit.mesh import barycentric_coordinates
+    from phrit.metrics import closest_points_on_mesh
+
+    v = np.asarray(vertices, dtype=np.float64)
+    nv = np.asarray(node_vertices, dtype=np.float64)
+    nf = np.asarray(node_faces, dtype=np.int64)
+    dist, foot, face = closest_points_on_mesh(v, nv, nf)
+    corners = nf[face]  # (V, 3)
+    lam = np.clip(barycentric_coordinates(foot, nv[corners]), 0.0, None)
+    lam /= lam.sum(axis=1, keepdims=True)
+    far = np.flatnonzero(dist > max_node_distance)
+    points = np.concatenate([nv, v[far]])  # node points, canonical
+    corners[far] = (len(nv) + np.arange(len(far)))[:, None]
+    lam[far] = [1.0, 0.0, 0.0]
+    foot = (lam[:, :, None] * points[corners]).sum(1)
+    foot[far] = v[far]
+    # live (vertex, part, weight) triples, then their (corner node, part) pairs
+    live = val > 0
+    pv, pk = np.nonzero(live)
+    pi, pw = idx[pv, pk], val[pv, pk]
+    node_part = corners[pv] * 16 + pi[:, None]  # (n, 3) keys
+    keys, inverse = np.unique(node_part.reshape(-1), return_inverse=True)
+    k_node, k_part = keys // 16, keys % 16
+    slot_part, slot_of_key = [], np.empty(len(keys), np.int64)
+    for p in np.unique(k_part):
+        sel = np.flatnonzero(k_part == p)
+        for start in range(0, len(sel), slot_size):
+            chunk = sel[start : start + slot_size]
+            slot_of_key[chunk] = len(slot_part) * slot_size + np.arange(len(chunk))
+            slot_part.append(p)
+    slot_part = np.array(slot_part, dtype=np.int64)
+    rot, trans = inv_canonical[:, :3, :3], inv_canonical[:, :3, 3]
+
+    def local(x, parts):
+        return np.einsum("nab,nb->na", rot[parts], x) + trans[parts]
+
+    local_nodes = np.zeros((len(slot_part) * slot_size, 3))  # padding: the part frame's origin
+    local_nodes[slot_of_key] = local(points[k_node], k_part)
+    y_v = local(v[pv], pi)  # (n, 3)
+    y_foot = local(foot[pv], pi)
+    y_k = local_nodes[slot_of_key[inverse.reshape(-1, 3)]]  # (n, 3 corners, 3)
+    lam_p = lam[pv]  # (n, 3)
+    u = lam_p[:, :, None] * (0.5 * (y_foot[:, None] - y_k) + (y_v - y_foot)[:, None])
+    # rows: rigid [w, w y_v] on part columns, corners [w λ, w u] on node columns
+    n_pairs = len(pv)
+    col_rigid = (4 * pi)[:, None] + np.arange(4)  # (n, 4)
+    val_rigid = pw[:, None] * np.concatenate([np.ones((n_pairs, 1)), y_v], axis=1)
+    node_col = 16 + slot_of_key[inverse.reshape(-1, 3)]  # (n, 3)
+    col_node = (4 * node_col)[:, :, None] + np.arange(4)  # (n, 3, 4)
+    val_node = pw[:, None, None] * np.concatenate([lam_p[:, :, None], u], axis=2)
+    rows = np.concatenate([np.repeat(pv, 4), np.repeat(pv, 12)])
+    cols = np.concatenate([col_rigid.reshape(-1), col_node.reshape(-1)])
+    vals = np.concatenate([val_rigid.reshape(-1), val_node.reshape(-1)])
+    width = 4 * (16 + len(slot_part) * slot_size)
+    matrix = sp.csr_matrix((vals, (rows, cols)), shape=(len(v), width))
+    matrix.sum_duplicates()
+    return NodeLayout(slot_part, local_nodes.reshape(len(slot_part), slot_size, 3), matrix,
+                      num_nodes=len(keys), num_exact=len(far))  # fmt: skip
+
+
 def _first_line(err: BaseException, limit: int = 160) -> str:
     text = (str(err).strip().splitlines() or [""])[0]
     text = text if len(text) <= limit else text[: limit - 3] + "..."
@@ -361,6 +480,9 @@ class HandModel(nn.Module):
         weight_threshold: float = 1e-3,
         max_parts: int = 4,
         slot_size: int = 1024,
+        node_resolution: int | None = 48,
+        max_node_distance: float = 1e-3,
+        node_slot_size: int = 128,
     ) -> None:
         super().__init__()
         self.network = network.eval()
@@ -386,6 +508,45 @@ class HandModel(nn.Module):
         inv_c = invert_frames(network.canonical_frames)[self.slot_part]
         local = transform_points(inv_c, self.canonical_vertices[self.slot_vertex])
         self.register_buffer("slot_points", local)
+        self.num_nodes = self.num_exact_nodes = 0
+        self._node_matrix = None
+        if node_resolution is not None:
+            self._build_fast_path(idx, val, int(node_resolution), max_node_distance,
+                                  node_slot_size)  # fmt: skip
+
+    def _build_fast_path(self, idx, val, resolution, max_node_distance, node_slot_size) -> None:
+        """The node mesh (marching cubes at ``resolution``) and its interpolation; none when
+        it would not have fewer evaluations than the exact path (a coarse dense mesh)."""
+        net = self.network
+        try:
+            with torch.no_grad():
+                nv, nf = net.canonical_mesh(resolution)
+        except ValueError:  # no zero level set at that resolution: the exact path only
+            return
+        if len(nv) >= 0.5 * self.num_vertices:  # not coarser than the mesh: nothing to gain
+            return
+        inv_c = invert_frames(net.canonical_frames).detach().cpu().double().numpy()
+        layout = node_layout(self.canonical_vertices.cpu().double().numpy(), np.asarray(idx),
+                             np.asarray(val), nv, nf, inv_c, max_node_distance,
+                             node_slot_size)  # fmt: skip
+        if layout.num_nodes >= 0.5 * int((np.asarray(val) > 0).sum()):
+            return
+        dev = net.canonical_frames.device
+        coo = layout.matrix.tocoo()
+        indices = torch.as_tensor(np.stack([coo.row, coo.col]), dtype=torch.int64, device=dev)
+        matrix = torch.sparse_coo_tensor(indices, torch.as_tensor(coo.data, dtype=torch.float32),
+                                         size=coo.shape, device=dev).coalesce()  # fmt: skip
+        self.register_buffer("node_part", torch.as_tensor(layout.slot_part, device=dev))
+        points = torch.as_tensor(layout.slot_points, dtype=torch.float32, device=dev)
+        self.register_buffer("node_points", points)
+        self._node_matrix = matrix.to_sparse_csr()
+        self._node_matrix_coo = matrix
+        self.num_nodes, self.num_exact_nodes = layout.num_nodes, layout.num_exact
+
+    @property
+    def has_fast_path(self) -> bool:
+        """Whether :meth:`forward` interpolates from a node mesh (else it is always exact)."""
+        return self._node_matrix is not None
 
     @property
     def num_vertices(self) -> int:
@@ -478,6 +639,7 @@ class HandModel(nn.Module):
         gamma: Tensor | None = None,
         is_left: bool | Tensor = False,
         sanity_checks: bool = True,
+        exact: bool = False,
     ) -> HandOutput:
         """Deform the canonical mesh to ``keypoints (B, 21, 3)`` (metres, OpenPose order).
 
@@ -495,6 +657,9 @@ class HandModel(nn.Module):
                 keypoints whose scale is not a hand's in metres (naming the likely unit), a
                 :class:`~phrit.skeleton.HandInputWarning` for a hand that looks like the other
                 side than ``is_left`` says, or not in OpenPose order.
+            exact: evaluate the DeformNets at every (vertex, part) pair (the paper's layer)
+                instead of interpolating them from the node mesh (:attr:`has_fast_path`; the
+                two agree within :data:`FAST_PATH_TOLERANCE_M` on the trained default).
 
         Returns:
             :class:`HandOutput` with ``vertices (B, V, 3)`` (unbatched input: ``(V, 3)``) in
@@ -515,13 +680,10 @@ class HandModel(nn.Module):
             sanity_check_hands(kp, left)
         gamma = self._shape_codes(gamma, bsz, unbatched)
         cond = self.network.conditioning(feats, gamma)  # (B, 16, C)
-        parts = self.slot_part
-        x = self.slot_points.to(kp.dtype).expand(bsz, -1, -1, -1)  # (B, L, Q, 3)
-        y = self.network.deform(x, cond[:, parts], parts=parts)
-        world = transform_points(feats.part_frames[:, parts], y)  # (B, L, Q, 3)
-        contrib = (world * self.slot_weight.to(kp.dtype)[None, :, :, None]).flatten(1, 2)
-        verts = kp.new_zeros(bsz, self.num_vertices, 3)
-        verts = verts.index_add(1, self.slot_vertex.flatten(), contrib)
+        if exact or not self.has_fast_path:
+            verts = self._deform_exact(feats.part_frames, cond)
+        else:
+            verts = self._deform_fast(feats.part_frames, cond)
         if isinstance(left, bool):
             if left:
                 verts = mirror_keypoints(verts)
@@ -535,6 +697,33 @@ class HandModel(nn.Module):
         if unbatched:
             verts = verts[0]
         return HandOutput(vertices=verts, faces=faces, keypoints=keypoints)
+
+    def _deform_exact(self, frames: Tensor, cond: Tensor) -> Tensor:
+        """``v' = Σ_i w_i D_i g_i(C_i⁻¹ v)`` at every live (vertex, part): ``(B, V, 3)``."""
+        bsz, parts = cond.shape[0], self.slot_part
+        x = self.slot_points.to(cond.dtype).expand(bsz, -1, -1, -1)  # (B, L, Q, 3)
+        y = self.network.deform(x, cond[:, parts], parts=parts)
+        world = transform_points(frames[:, parts], y)  # (B, L, Q, 3)
+        contrib = (world * self.slot_weight.to(cond.dtype)[None, :, :, None]).flatten(1, 2)
+        verts = cond.new_zeros(bsz, self.num_vertices, 3)
+        return verts.index_add(1, self.slot_vertex.flatten(), contrib)
+
+    def _deform_fast(self, frames: Tensor, cond: Tensor) -> Tensor:
+        """The same, with ``g_i`` evaluated (with its Jacobian) at the node mesh only and
+        interpolated to the vertices by one sparse product (:func:`node_layout`): ``(B, V, 3)``."""
+        bsz, parts = cond.shape[0], self.node_part
+        x = self.node_points.to(cond.dtype).expand(bsz, -1, -1, -1)  # (B, L, Q, 3)
+        y, jac = self.network.deform.forward_with_jacobian(x, cond[:, parts], parts=parts)
+        eye = torch.eye(3, dtype=cond.dtype, device=cond.device)
+        feat = torch.cat([(y - x).unsqueeze(-2), jac - eye], dim=-2)  # (B, L, Q, 4, 3)
+        rot_t = frames[..., :3, :3].transpose(-1, -2)  # (B, 16, 3, 3): R_iᵀ
+        feat = (feat.flatten(2, 3) @ rot_t[:, parts]).view(bsz, -1, 4, 3)  # (B, L·Q, 4, 3)
+        rigid = torch.cat([frames[..., None, :3, 3], rot_t], dim=-2)  # (B, 16, 4, 3)
+        phi = torch.cat([rigid, feat], dim=1).flatten(1, 2)  # (B, 4·(16 + L·Q), 3)
+        phi = phi.permute(1, 0, 2).reshape(phi.shape[1], bsz * 3)
+        matrix = self._node_matrix if not torch.is_grad_enabled() else self._node_matrix_coo
+        out = torch.sparse.mm(matrix.to(cond.dtype), phi)  # (V, B·3)
+        return out.view(self.num_vertices, bsz, 3).transpose(0, 1)
 
     def export(self, path: str | Path, vertices: Tensor, is_left: bool = False) -> Path:
         """Write one hand ``vertices (V, 3)`` as .ply / .obj / any format trimesh knows."""

@@ -39,6 +39,7 @@ from __future__ import annotations
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from phrit.conventions import NUM_BONES, NUM_PARTS
@@ -131,6 +132,18 @@ class PartMLP(nn.Module):
     def num_linear_layers(self) -> int:
         return len(self.weights)
 
+    def _first_bias(self, i: int, cond, parts, sel, n_parts: int, bsz: int) -> Tensor:
+        """Bias of layer ``i``: ``(P, 1, O)``, or for the first layer with conditioning the
+        per-(hand, part) ``b + c W_c`` ``(B, P, 1, O)`` (computed once, broadcast over N)."""
+        b = sel(self.biases[i])[:, None, :]
+        if i != 0 or self.cond_dim == 0:
+            return b
+        if cond is None:
+            raise ValueError(f"cond: expected a (B, {n_parts}, {self.cond_dim}) tensor")
+        _check_shape("cond", cond, (bsz, n_parts, self.cond_dim))
+        # once per (hand, part): (B, P, 1, C) @ (P, C, O) -> (B, P, 1, O), broadcast over N
+        return b + cond[:, :, None, :] @ sel(self.cond_weight)
+
     def forward(self, x: Tensor, cond: Tensor | None = None, parts: Tensor | None = None) -> Tensor:
         """``x (B, P, N, I)``, ``cond (B, P, C)`` -> ``(B, P, N, O)``.
 
@@ -142,17 +155,83 @@ class PartMLP(nn.Module):
         _check_shape("x", x, (None, n_parts, None, self.in_dim))
         h = x
         last = len(self.weights) - 1
-        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
-            h = h @ sel(w) + sel(b)[:, None, :]  # (B, P, N, I) @ (P, I, O) -> (B, P, N, O)
-            if i == 0 and self.cond_dim > 0:
-                if cond is None:
-                    raise ValueError(f"cond: expected a (B, {n_parts}, {self.cond_dim}) tensor")
-                _check_shape("cond", cond, (x.shape[0], n_parts, self.cond_dim))
-                # once per (hand, part): (B, P, 1, C) @ (P, C, O) -> (B, P, 1, O), broadcast over N
-                h = h + cond[:, :, None, :] @ sel(self.cond_weight)
+        for i, w in enumerate(self.weights):
+            # (B, P, N, I) @ (P, I, O) -> (B, P, N, O), plus the (hand, part) bias
+            h = h @ sel(w) + self._first_bias(i, cond, parts, sel, n_parts, x.shape[0])
             if i < last:
-                h = self.activation(h)
+                h = softplus(h, self.activation.beta)
         return h
+
+    def forward_with_jacobian(
+        self, x: Tensor, cond: Tensor | None = None, parts: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """:meth:`forward` and its exact Jacobian with respect to ``x``.
+
+        Returns ``h (B, P, N, O)`` and ``∂h/∂x (B, P, N, I, O)`` (row ``a`` = the derivative
+        along input axis ``a``). For the hidden layers ``l`` with activation slopes ``σ_l`` it is
+        ``W_0 diag(σ_0) W_1 ... W_last``; with one hidden layer (two linear layers, the default)
+        it is ``σ_0 @ M``, ``M[j, (a, o)] = W_0[a, j] W_1[j, o]`` precomputed per part, so no
+        ``(N, I, H)`` tensor is formed. Differentiable itself (autograd records it).
+        """
+        sel = (lambda w: w) if parts is None else (lambda w: w[parts])
+        n_parts = self.num_parts if parts is None else parts.shape[0]
+        _check_shape("x", x, (None, n_parts, None, self.in_dim))
+        bsz, _, n, _ = x.shape
+        beta = self.activation.beta
+        if len(self.weights) == 2:
+            w0, w1 = sel(self.weights[0]), sel(self.weights[1])
+            z = x @ w0 + self._first_bias(0, cond, parts, sel, n_parts, bsz)
+            h, slope = softplus_and_slope(z, beta)
+            mix = (w0[:, :, :, None] * w1[:, None, :, :]).transpose(1, 2)  # (P, H, I, O)
+            jac = slope @ mix.flatten(2, 3)  # (B, P, N, I·O)
+            out = h @ w1 + sel(self.biases[1])[:, None, :]
+            return out, jac.view(bsz, n_parts, n, self.in_dim, self.out_dim)
+        h = x
+        dh = torch.eye(self.in_dim, dtype=x.dtype, device=x.device).expand(
+            bsz, n_parts, n, self.in_dim, self.in_dim
+        )
+        dh = dh.reshape(bsz, n_parts, n * self.in_dim, self.in_dim)
+        last = len(self.weights) - 1
+        for i, w in enumerate(self.weights):
+            w = sel(w)
+            h = h @ w + self._first_bias(i, cond, parts, sel, n_parts, bsz)
+            dh = dh @ w  # (B, P, N·I, ·) @ (P, ·, O)
+            if i < last:
+                h, slope = softplus_and_slope(h, beta)
+                dh = (dh.view(bsz, n_parts, n, self.in_dim, -1) * slope[:, :, :, None, :]).view(
+                    bsz, n_parts, n * self.in_dim, -1
+                )
+        return h, dh.view(bsz, n_parts, n, self.in_dim, -1)
+
+
+def softplus(z: Tensor, beta: float) -> Tensor:
+    """``softplus_β(z)``: ``F.softplus`` under autograd, else the in-place form of
+    :func:`softplus_and_slope` (2-3x faster on CPU)."""
+    if torch.is_grad_enabled() and z.requires_grad:
+        return F.softplus(z, beta=beta)
+    bz = z * beta
+    e = bz.abs().neg_().exp_().add_(1.0).log_()
+    return bz.clamp_(min=0.0).add_(e).mul_(1.0 / beta)
+
+
+def softplus_and_slope(z: Tensor, beta: float) -> tuple[Tensor, Tensor]:
+    """``softplus_β(z)`` and its derivative ``σ(β z)``, elementwise (any shape).
+
+    Without autograd (no grad mode, or inference mode, and ``z`` needing none) both come from
+    one ``e = exp(-β|z|)``: ``softplus = max(z, 0) + log(1 + e) / β`` and ``σ = [z ≥ 0 ? 1 : e]
+    / (1 + e)``, in place (``log(1 + e)`` rather than ``log1p``: the latter is not vectorised
+    on CPU, and for ``e < 2⁻²⁴`` the difference, ≤ e/β, is below float32's resolution of the
+    result). With autograd, ``F.softplus`` (threshold 20, as ``nn.Softplus``) and
+    ``torch.sigmoid``.
+    """
+    if torch.is_grad_enabled() and z.requires_grad:
+        return F.softplus(z, beta=beta), torch.sigmoid(beta * z)
+    bz = z * beta
+    e = bz.abs().neg_().exp_()
+    one_plus = e + 1.0
+    slope = torch.where(bz >= 0, one_plus.new_ones(()), e).div_(one_plus)
+    out = bz.clamp_(min=0.0).add_(one_plus.log_()).mul_(1.0 / beta)
+    return out, slope
 
 
 class DeformNet(nn.Module):
@@ -206,23 +285,49 @@ class DeformNet(nn.Module):
     def num_linear_layers(self) -> int:
         return sum(m.num_linear_layers for m in self.stages)
 
+    def _check_parts(self, parts, device) -> Tensor | None:
+        if parts is None:
+            return None
+        parts = torch.as_tensor(parts, dtype=torch.long, device=device)
+        if parts.ndim != 1 or ((parts < 0) | (parts >= self.num_parts)).any():
+            raise ValueError(
+                f"parts: expected a 1-D tensor of indices in 0..{self.num_parts - 1}, "
+                f"got {parts.tolist()}"
+            )
+        return parts
+
     def forward(self, x: Tensor, cond: Tensor, parts: Tensor | None = None) -> Tensor:
         """Deform ``x (B, P, N, 3)`` (metres, each part's local frame) given ``cond (B, P, C)``.
 
         ``parts`` (optional ``(P,)`` long) selects which parts' networks the ``P`` slots use.
         Returns ``y (B, P, N, 3)``, metres, same frames.
         """
-        if parts is not None:
-            parts = torch.as_tensor(parts, dtype=torch.long, device=x.device)
-            if parts.ndim != 1 or ((parts < 0) | (parts >= self.num_parts)).any():
-                raise ValueError(
-                    f"parts: expected a 1-D tensor of indices in 0..{self.num_parts - 1}, "
-                    f"got {parts.tolist()}"
-                )
+        parts = self._check_parts(parts, x.device)
         y = x / self.point_scale
         for mlp in self.stages:
             y = y + mlp(y, cond, parts)
         return y * self.point_scale
+
+    def forward_with_jacobian(
+        self, x: Tensor, cond: Tensor, parts: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """:meth:`forward` and its exact Jacobian (forward-mode chain rule through the stages).
+
+        Returns ``y (B, P, N, 3)`` and ``jac (B, P, N, 3, 3)`` with ``jac[..., a, c] =
+        ∂y_c / ∂x_a`` (row ``a`` = derivative along input axis ``a``; dimensionless, as both are
+        metres). About twice the work of :meth:`forward`; used by the inference layer's fast
+        path (:class:`phrit.model.HandModel`), which interpolates ``y`` between evaluated points.
+        """
+        parts = self._check_parts(parts, x.device)
+        y = x / self.point_scale
+        jac = None  # the identity
+        for mlp in self.stages:
+            step, dstep = mlp.forward_with_jacobian(y, cond, parts)  # ∂step/∂y (…, 3, 3)
+            # ∂y'/∂x = ∂y/∂x (I + ∂step/∂y)
+            eye = torch.eye(3, dtype=x.dtype, device=x.device)
+            jac = eye + dstep if jac is None else jac + jac @ dstep
+            y = y + step
+        return y * self.point_scale, jac
 
 
 class GlobalBoneEncoder(nn.Module):
