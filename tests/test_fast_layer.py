@@ -1,0 +1,102 @@
+"""The inference layer's fast path (phrit.model.HandModel, node-mesh interpolation)."""
+
+from __future__ import annotations
+
+import copy
+import warnings
+
+import pytest
+import torch
+
+from phrit.model import FAST_PATH_TOLERANCE_M, HandModel
+from tests.test_model import _network, _randomise_deformations, _rotation
+
+
+def _layer(net, resolution=64, node_resolution=32) -> HandModel:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # torch's "sparse CSR is beta" notice
+        return HandModel.from_network(net, resolution=resolution, node_resolution=node_resolution)
+
+
+@pytest.fixture(scope="module")
+def deformed(tiny_world):
+    torch.manual_seed(0)
+    net = _network(tiny_world)
+    _randomise_deformations(net, scale=0.3)
+    return net, _layer(net)
+
+
+def _hands(net, n: int = 3, seed: int = 0) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    out = []
+    for i in range(n):
+        rot = _rotation(torch.randn(3, generator=g).tolist(), 0.7 * (i + 1))
+        kp = net.canonical_keypoints + 0.004 * torch.randn(21, 3, generator=g)
+        out.append(kp @ rot.T + 0.05 * torch.randn(3, generator=g))
+    return torch.stack(out)
+
+
+def test_fast_path_matches_the_exact_path(deformed):
+    net, layer = deformed
+    assert layer.has_fast_path
+    assert 0 < layer.num_nodes < 0.5 * int((layer.slot_weight > 0).sum())
+    kp = _hands(net)
+    with torch.inference_mode():
+        exact = layer(kp, exact=True).vertices
+        fast = layer(kp).vertices
+    moved = (exact - layer.canonical_vertices).norm(dim=-1).max()
+    assert moved > 0.01  # the hands really are posed
+    assert (fast - exact).norm(dim=-1).max() < FAST_PATH_TOLERANCE_M
+
+
+def test_fast_path_is_exact_for_constant_displacements(tiny_world):
+    """Zero last-layer weights, random biases: each g_i is a translation, which the
+    interpolation (and its Jacobian term, here zero) reproduces to round-off."""
+    torch.manual_seed(1)
+    net = _network(tiny_world)
+    with torch.no_grad():
+        for stage in net.deform.stages:
+            stage.biases[-1].copy_(0.1 * torch.randn(stage.biases[-1].shape))
+    layer = _layer(net, resolution=48, node_resolution=24)
+    kp = _hands(net, n=2, seed=1)
+    with torch.no_grad():
+        exact = layer(kp, exact=True).vertices
+        fast = layer(kp).vertices
+        offsets = (layer(kp, exact=True).vertices - _layer(net, 48, None)(kp).vertices).abs()
+    assert offsets.max() == 0  # exact=True is the layer without a fast path
+    assert (fast - exact).abs().max() < 1e-6
+
+
+def test_fast_path_gradients_match_finite_differences(deformed):
+    net, _ = deformed
+    layer = _layer(copy.deepcopy(net)).double()
+    kp = _hands(net, n=1, seed=2).double().requires_grad_(True)
+    gamma = (net.mean_code().detach().double() + 0.1 * torch.randn(128))[None]
+    gamma.requires_grad_(True)
+    probe = torch.randn(1, layer.num_vertices, 3, dtype=torch.float64)
+
+    def objective(k, g):
+        return (layer(k, g).vertices * probe).sum()
+
+    objective(kp, gamma).backward()
+    eps = 1e-6
+    checks = [(kp, (0, j, a)) for j in (0, 5, 8, 20) for a in range(3)]
+    checks += [(gamma, (0, c)) for c in (0, 17, 100)]
+    with torch.no_grad():
+        for tensor, index in checks:
+            grad = (kp.grad if tensor is kp else gamma.grad)[index]
+            step = torch.zeros_like(tensor)
+            step[index] = eps
+            up = objective(kp + step, gamma) if tensor is kp else objective(kp, gamma + step)
+            down = objective(kp - step, gamma) if tensor is kp else objective(kp, gamma - step)
+            fd = (up - down) / (2 * eps)
+            assert abs(float(grad - fd)) <= 1e-5 * max(1.0, abs(float(fd))), index
+
+
+def test_no_fast_path_when_the_node_mesh_is_not_coarser(deformed):
+    net, _ = deformed
+    layer = _layer(net, resolution=24, node_resolution=48)
+    assert not layer.has_fast_path
+    kp = _hands(net, n=1)
+    with torch.no_grad():
+        assert torch.equal(layer(kp).vertices, layer(kp, exact=True).vertices)
