@@ -76,11 +76,19 @@ test:
 test-slow:
 	$(PY) -m pytest -q -m slow
 
-# Speed figures from benchmark scripts (never from timed tests); each prints its own lines.
-bench:
-	$(PY) scripts/bench_skeleton.py --batch 1024
-	$(PY) scripts/bench_metrics.py
-	$(PY) scripts/bench_layer.py --resolution 128 --batches 1 64
+# Speed figures from benchmark scripts (never from timed tests); each prints its own lines and
+# writes a section; bench_report.py joins them into outputs/bench/report.md (machine in its
+# header). BENCH_ARGS go to the layer benchmark, e.g. BENCH_ARGS="--device cuda".
+BENCH_DIR  ?= outputs/bench
+BENCH_ARGS ?=
+bench: $(WORLD_IF_NEEDED)
+	$(PY) scripts/bench_skeleton.py --batch 1024 --markdown $(BENCH_DIR)/sections/1_skeleton.md
+	$(PY) scripts/bench_metrics.py --markdown $(BENCH_DIR)/sections/2_metrics.md
+	$(PY) scripts/bench_layer.py --batches 1 64 --markdown $(BENCH_DIR)/sections/3_layer.md \
+	  $(BENCH_ARGS)
+	$(PY) scripts/bench_report.py --out $(BENCH_DIR)/report.md $(BENCH_DIR)/sections/1_skeleton.md \
+	  $(BENCH_DIR)/sections/2_metrics.md $(BENCH_DIR)/sections/3_layer.md
+	cat $(BENCH_DIR)/report.md
 
 # The skeleton-driven benchmark (paper §4, YT3D table) on the world's test sequences: trains
 # whatever is missing under $(YT3D_DIR) (PHRIT = exp=mano, NASA, HALO, HALO from keypoints; each

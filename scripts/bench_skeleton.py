@@ -1,7 +1,8 @@
 """Benchmark phrit.skeleton.skeleton_features: median wall time of forward and forward+backward.
 
 Usage: ``python scripts/bench_skeleton.py [--batch 1024] [--repeats 20] [--dtype float32]
-[--no-validate] [--level0-frames reference|propagate] [--threads N]``. Prints one line.
+[--no-validate] [--level0-frames reference|propagate] [--threads N] [--markdown PATH]``.
+Prints one line (and, with ``--markdown``, writes it as a report section).
 """
 
 from __future__ import annotations
@@ -9,7 +10,7 @@ from __future__ import annotations
 import argparse
 
 import torch
-from benchtools import median_time
+from benchtools import markdown_table, median_time, write_section
 
 from phrit.conventions import BONE_START, FINGER_KEYPOINTS
 from phrit.skeleton import LEVEL0_FRAME_RULES, skeleton_features
@@ -76,6 +77,7 @@ def main() -> None:
     ap.add_argument("--no-validate", action="store_true")
     ap.add_argument("--level0-frames", choices=LEVEL0_FRAME_RULES, default="reference")
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    ap.add_argument("--markdown", default=None, help="write the figures as a report section")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -99,6 +101,11 @@ def main() -> None:
         f"forward {t_f * 1e3:.2f} ms, forward+backward {t_fb * 1e3:.2f} ms "
         f"(median of {args.repeats})"
     )
+    row = [args.batch, f"{t_f * 1e3:.2f}", f"{t_fb * 1e3:.2f}"]
+    table = markdown_table(["hands", "forward (ms)", "forward+backward (ms)"], [row])
+    write_section(args.markdown, "Skeleton features",
+                  f"`skeleton_features`, {args.dtype}, validate={validate}, "
+                  f"level0={args.level0_frames}, median of {args.repeats}.\n\n{table}")  # fmt: skip
 
 
 if __name__ == "__main__":
