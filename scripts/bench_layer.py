@@ -1,7 +1,8 @@
 """Benchmark PHRIT's hand layer against the MANO-format LBS layer at the same vertex count.
 
 Usage: ``python scripts/bench_layer.py [--checkpoint PATH] [--resolutions 128 76]
-[--batches 1 64] [--repeats 10] [--threads N] [--device cpu|cuda] [--markdown PATH]``.
+[--batches 1 64] [--repeats 10] [--exact-repeats 3] [--threads N] [--device cpu|cuda]
+[--markdown PATH]``.
 
 For every canonical-mesh resolution (default: 128³, and the resolution that gives about 10k
 vertices) and batch size it prints, measured in the same run: the median forward wall time (no
@@ -92,6 +93,8 @@ def main() -> None:
                         help="mesh resolutions (default: 128 and ~10k vertices)")  # fmt: skip
     parser.add_argument("--batches", type=int, nargs="+", default=[1, 64])
     parser.add_argument("--repeats", type=int, default=10)
+    parser.add_argument("--exact-repeats", type=int, default=3,
+                        help="repeats of the (slow) exact path")  # fmt: skip
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--device", default="cpu", help="cpu or cuda[:i]")
     parser.add_argument("--markdown", default=None, help="write the table as a report section")
@@ -131,7 +134,8 @@ def main() -> None:
                 exact = layer(kp, exact=True).vertices
                 err_mm = float((layer(kp).vertices - exact).norm(dim=-1).max()) * 1e3
                 t_fast = median_time(lambda m=layer, k=kp: m(k), args.repeats, device)
-                t_exact = median_time(lambda m=layer, k=kp: m(k, exact=True), args.repeats, device)
+                t_exact = median_time(lambda m=layer, k=kp: m(k, exact=True), args.exact_repeats,
+                                      device)  # fmt: skip
                 t_lbs = median_time(lambda m=lbs, o=orient, p=pose, s=betas: m(o, p, s),
                                     args.repeats, device)  # fmt: skip
             ok = "yes" if err_mm <= FAST_PATH_TOLERANCE_M * 1e3 else "NO"
@@ -145,7 +149,8 @@ def main() -> None:
                          f"{err_mm:.4f} ({ok})"])  # fmt: skip
     body = (
         f"PHRIT: {label}. Device {device}, {torch.get_num_threads()} threads, median of "
-        f"{args.repeats} forward passes after a warm-up, no grad. LBS: the MANO-format model "
+        f"{args.repeats} forward passes ({args.exact_repeats} of the exact path) after a "
+        "warm-up, no grad. LBS: the MANO-format model "
         "carried over to PHRIT's canonical mesh (same vertex count). Accuracy: the largest "
         "distance of any vertex of the batch's hands between the fast and the exact path "
         f"(target ≤ {FAST_PATH_TOLERANCE_M * 1e3:.2f} mm).\n\n"

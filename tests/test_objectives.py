@@ -156,3 +156,39 @@ def test_fit_shape_codes_recovers_a_code(tiny_world):
     for a, b in zip(before, net.parameters(), strict=True):
         assert torch.equal(a, b) and b.grad is None
     assert np.isfinite(history).all()
+
+
+@pytest.mark.parametrize("with_normals", [True, False])
+def test_fused_loss_terms_equal_the_term_by_term_ones(tiny_world, with_normals):
+    """Shared network calls (and RefNet on the real surface points only) change nothing but
+    float round-off: same values, same parameter gradients, same random draws."""
+    import copy
+
+    from phrit.data.scans import ScanDataModule
+    from tests.test_model import _randomise_deformations
+
+    dm = ScanDataModule(str(tiny_world / "scans"), str(tiny_world / "mano" / "MANO_RIGHT.pkl"),
+                        batch_size=2, num_surface=256, num_off_surface=8)  # fmt: skip
+    dm.setup("fit")
+    batch = next(iter(dm.train_dataloader()))
+    net = _network(tiny_world)
+    _randomise_deformations(net, scale=0.3)  # a non-trivial g and g⁻¹ (E_cycle > 0)
+    corr = vertex_correspondences(net.template_vertices, net.template_faces, net.template_weights)
+    pool = OffSurfacePool(net, size=2000)
+    results = []
+    for fused in (False, True):
+        model = copy.deepcopy(net)
+        torch.manual_seed(3)
+        terms = loss_terms(model, batch, corr, pool, cap=32, mano_cap=8, num_off=64,
+                           with_normals=with_normals, fused=fused)  # fmt: skip
+        sum(terms.values()).backward()
+        grads = {k: p.grad.clone() for k, p in model.named_parameters() if p.grad is not None}
+        results.append((terms, grads))
+    (ref, ref_grads), (out, out_grads) = results
+    assert set(out) == set(ref)
+    assert float(ref["cycle"].detach()) > 1e-4
+    for k in ref:
+        assert torch.allclose(out[k], ref[k], rtol=1e-5, atol=1e-7), k
+    assert set(out_grads) == set(ref_grads)
+    for k, g in ref_grads.items():
+        assert torch.allclose(out_grads[k], g, rtol=1e-4, atol=1e-6), k

@@ -217,6 +217,7 @@ def loss_terms(
     with_normals: bool = True,
     length_unit: float = 0.1,
     part_weighting: str = "area",
+    fused: bool = True,
 ) -> dict[str, Tensor]:
     """The seven terms (scalars, unweighted) for a batch of the scan datamodule.
 
@@ -226,7 +227,16 @@ def loss_terms(
     :func:`part_area_weights` in E_SDF, E_norm and E_cycle (every surface point counts by its
     share of the scan's area), ``"uniform"`` counts every kept point once.
     Keys: ``sdf, normal, cycle, mano, regu, off_surface, igr`` (``normal`` absent when skipped).
+
+    ``fused=True`` (training) computes the same terms with fewer, larger network calls: one
+    InvDeformNet call for the surface and correspondence points, and one RefNet call (and one
+    gradient) for the *real* surface points (padding skipped) and the E_O / E_IGR points
+    together. ``fused=False`` evaluates term by term (the reference; equal up to float
+    round-off, ``scripts/bench_train_step.py``).
     """
+    if fused:
+        args = (cap, mano_cap, num_off, near_std, alpha, with_normals, length_unit)
+        return _loss_terms_fused(network, batch, correspondences, pool, *args, part_weighting)
     kp = batch["keypoints"]
     feats = network.skeleton(kp)
     gamma = network.shape_codes(batch["identity"])
@@ -279,6 +289,84 @@ def loss_terms(
     f_off = f_eik[: len(off)]
     terms["off_surface"] = off_surface_loss(f_off, alpha=alpha, mask=outside)
     terms["igr"] = eikonal_loss(g_eik)
+    return terms
+
+
+def _surface_weight(batch, mask, part_weighting: str) -> Tensor:
+    if part_weighting == "area":
+        return part_area_weights(batch["surface_parts"], mask)
+    if part_weighting == "uniform":
+        return mask
+    raise ValueError(f"part_weighting: expected 'area' or 'uniform', got {part_weighting!r}")
+
+
+def _loss_terms_fused(
+    network,
+    batch,
+    correspondences,
+    pool,
+    cap,
+    mano_cap,
+    num_off,
+    near_std,
+    alpha,
+    with_normals,
+    length_unit,
+    part_weighting,
+) -> dict[str, Tensor]:
+    """:func:`loss_terms` with shared network calls (same random draws, same order)."""
+    kp = batch["keypoints"]
+    bsz = kp.shape[0]
+    feats = network.skeleton(kp)
+    gamma = network.shape_codes(batch["identity"])
+    cond = network.conditioning(feats, gamma)  # (B, 16, C)
+    frames = feats.part_frames  # (B, 16, 4, 4)
+    num_parts = frames.shape[1]
+    inv_frames = invert_frames(frames)
+
+    index, mask = group_by_part(batch["surface_parts"], num_parts, cap)
+    pts = gather_grouped(batch["surface_points"], index)  # (B, P, Q, 3)
+    nrm = gather_grouped(batch["surface_normals"], index)
+    weight = _surface_weight(batch, mask, part_weighting)
+    corr = correspondences
+    c_index, c_mask = group_by_part(corr.parts[None].expand(bsz, -1), num_parts, mano_cap)
+    reg_pts = gather_grouped(corr.points(batch["registration"]), c_index)  # (B, P, Qm, 3)
+    tmpl = corr.points(network.template_vertices)[None].expand(bsz, -1, -1)
+    target = transform_points(invert_frames(network.canonical_frames),
+                              gather_grouped(tmpl, c_index))  # fmt: skip
+
+    with torch.enable_grad():
+        x = pts.detach().requires_grad_(True) if with_normals else pts
+        local = transform_points(inv_frames, x)
+        reg_local = transform_points(inv_frames, reg_pts)
+        q = local.shape[2]
+        # one InvDeformNet call: the surface points, then the correspondences, per part
+        y_all = network.inv_deform(torch.cat([local, reg_local], dim=2), cond)
+        y, y_reg = y_all[:, :, :q], y_all[:, :, q:]
+        xc = transform_points(network.canonical_frames, y)  # (B, P, Q, 3)
+        off, outside = pool.sample(num_off, kp.device)
+        near = y.new_zeros(0, 3)
+        if near_std > 0:
+            xn = xc.detach()[mask]
+            xn = xn[torch.randperm(len(xn), device=xn.device)[:num_off]]
+            near = xn + near_std * torch.randn_like(xn)
+        eik_pts = torch.cat([off, near], 0).requires_grad_(True)
+        surf = xc[mask]  # (n, 3): the real surface points only
+        f_all = network.refnet(torch.cat([surf, eik_pts], 0))
+        inputs = [x, eik_pts] if with_normals else [eik_pts]
+        grads = torch.autograd.grad(f_all, inputs, grad_outputs=torch.ones_like(f_all),
+                                    create_graph=True)  # fmt: skip
+    n = surf.shape[0]
+    sdf = f_all.new_zeros(mask.shape).masked_scatter(mask, f_all[:n])
+    terms = {"sdf": sdf_loss(sdf, weight) / length_unit}
+    if with_normals:
+        terms["normal"] = normal_loss(grads[0], nrm, weight)
+    terms["cycle"] = cycle_loss(local, network.deform(y, cond), weight) / length_unit
+    terms["mano"] = mano_loss(y_reg, target, c_mask) / length_unit
+    terms["regu"] = code_regularizer(gamma)
+    f_eik = f_all[n:]
+    terms["off_surface"] = off_surface_loss(f_eik[: len(off)], alpha=alpha, mask=outside)
+    terms["igr"] = eikonal_loss(grads[-1])
     return terms
 
 

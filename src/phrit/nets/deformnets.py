@@ -25,7 +25,8 @@ Conventions and choices (where SPEC §3 and the paper leave them open)
 * Points are in metres in the part's local frame. Inside, ``x`` is divided by ``point_scale``
   (default 0.05 m, a finger segment's half-size order) and each stage's residual multiplied by
   it, so the MLP sees O(1) inputs; the mapping is still metres -> metres.
-* Activation ``softplus(β=100)`` (smooth, as E_norm differentiates through ``g_i⁻¹``).
+* Activation ``softplus(β=100)`` (smooth, as E_norm differentiates through ``g_i⁻¹``), as
+  :class:`phrit.nets.activations.Softplus` (torch's under autograd, a faster form without).
 * Bone lengths enter :func:`part_conditioning` and :class:`GlobalBoneEncoder` divided by
   ``length_scale`` (default 0.1 m) so that they are O(1) like θ in radians; the code's inputs
   are still metres.
@@ -43,6 +44,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from phrit.conventions import NUM_BONES, NUM_PARTS
+from phrit.nets.activations import Softplus, softplus_value_and_slope
 from phrit.skeleton import LENGTH_DIM, POSE_DIM
 
 SHAPE_CODE_DIM = 128
@@ -126,7 +128,7 @@ class PartMLP(nn.Module):
                 self.biases[-1].zero_()
                 if layers == 1:
                     self.cond_weight.zero_()
-        self.activation = nn.Softplus(beta=softplus_beta)
+        self.activation = Softplus(beta=softplus_beta)
 
     @property
     def num_linear_layers(self) -> int:
@@ -159,7 +161,7 @@ class PartMLP(nn.Module):
             # (B, P, N, I) @ (P, I, O) -> (B, P, N, O), plus the (hand, part) bias
             h = h @ sel(w) + self._first_bias(i, cond, parts, sel, n_parts, x.shape[0])
             if i < last:
-                h = softplus(h, self.activation.beta)
+                h = self.activation(h)
         return h
 
     def forward_with_jacobian(
@@ -204,34 +206,13 @@ class PartMLP(nn.Module):
         return h, dh.view(bsz, n_parts, n, self.in_dim, -1)
 
 
-def softplus(z: Tensor, beta: float) -> Tensor:
-    """``softplus_β(z)``: ``F.softplus`` under autograd, else the in-place form of
-    :func:`softplus_and_slope` (2-3x faster on CPU)."""
-    if torch.is_grad_enabled() and z.requires_grad:
-        return F.softplus(z, beta=beta)
-    bz = z * beta
-    e = bz.abs().neg_().exp_().add_(1.0).log_()
-    return bz.clamp_(min=0.0).add_(e).mul_(1.0 / beta)
-
-
 def softplus_and_slope(z: Tensor, beta: float) -> tuple[Tensor, Tensor]:
-    """``softplus_β(z)`` and its derivative ``σ(β z)``, elementwise (any shape).
-
-    Without autograd (no grad mode, or inference mode, and ``z`` needing none) both come from
-    one ``e = exp(-β|z|)``: ``softplus = max(z, 0) + log(1 + e) / β`` and ``σ = [z ≥ 0 ? 1 : e]
-    / (1 + e)``, in place (``log(1 + e)`` rather than ``log1p``: the latter is not vectorised
-    on CPU, and for ``e < 2⁻²⁴`` the difference, ≤ e/β, is below float32's resolution of the
-    result). With autograd, ``F.softplus`` (threshold 20, as ``nn.Softplus``) and
-    ``torch.sigmoid``.
-    """
+    """``softplus_β(z)`` and its derivative ``σ(β z)``, elementwise (any shape): both from one
+    exponential without autograd (:func:`phrit.nets.activations.softplus_value_and_slope`),
+    ``F.softplus`` and ``torch.sigmoid`` (both differentiable) with it."""
     if torch.is_grad_enabled() and z.requires_grad:
         return F.softplus(z, beta=beta), torch.sigmoid(beta * z)
-    bz = z * beta
-    e = bz.abs().neg_().exp_()
-    one_plus = e + 1.0
-    slope = torch.where(bz >= 0, one_plus.new_ones(()), e).div_(one_plus)
-    out = bz.clamp_(min=0.0).add_(one_plus.log_()).mul_(1.0 / beta)
-    return out, slope
+    return softplus_value_and_slope(z, beta)
 
 
 class DeformNet(nn.Module):

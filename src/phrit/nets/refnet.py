@@ -43,6 +43,8 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
+from phrit.nets.activations import Softplus
+
 
 def positional_encoding(u: Tensor, freqs: int) -> Tensor:
     """NeRF positional encoding ``(..., 3) -> (..., 3 + 6 * freqs)``: ``[u, sin, cos]``.
@@ -122,7 +124,7 @@ class RefNet(nn.Module):
         self.linears = nn.ModuleList(
             nn.Linear(i, o) for i, o in zip(in_dims, out_dims, strict=True)
         )
-        self.activation = nn.Softplus(beta=softplus_beta)
+        self.activation = Softplus(beta=softplus_beta)
         if geometric_init:
             self._geometric_init()
 

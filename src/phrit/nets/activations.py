@@ -1,0 +1,47 @@
+"""Soft-plus for PHRIT's networks: ``torch.nn.Softplus`` under autograd, a faster form without.
+
+``softplus_β(z) = log(1 + exp(β z)) / β``, slope ``σ(β z)``. Under autograd (training, the
+differentiable layer) :class:`Softplus` is exactly ``F.softplus(z, beta)`` (threshold 20).
+Without autograd (marching cubes, the inference layer under ``no_grad`` / ``inference_mode``)
+it computes ``max(βz, 0) + log(1 + e)`` with ``e = exp(-β|z|)`` in place: ``torch``'s CPU
+``softplus`` uses a scalar ``log1p``, 2-3x slower. It differs from ``F.softplus`` by at most
+``2e-9 / β`` (no linear cut-off above the threshold; ``log(1 + e)`` for ``log1p(e)``, equal to
+float32 resolution). (A custom twice-differentiable autograd function was tried for training
+and was slower on CPU than torch's own derivatives: more elementwise passes.)
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+__all__ = ["Softplus", "softplus_value_and_slope"]
+
+
+def softplus_value_and_slope(z: Tensor, beta: float) -> tuple[Tensor, Tensor]:
+    """``(softplus_β(z), σ(β z))`` elementwise from one exponential (no autograd)."""
+    bz = z * beta
+    e = bz.abs().neg_().exp_()
+    one_plus = e + 1.0
+    slope = torch.where(bz >= 0, one_plus.new_ones(()), e).div_(one_plus)
+    value = bz.clamp_(min=0.0).add_(one_plus.log_()).mul_(1.0 / beta)
+    return value, slope
+
+
+class Softplus(nn.Module):
+    """``nn.Softplus(beta)``; without autograd the faster in-place form (module docstring)."""
+
+    def __init__(self, beta: float = 1.0) -> None:
+        super().__init__()
+        self.beta = float(beta)
+
+    def forward(self, z: Tensor) -> Tensor:
+        if torch.is_grad_enabled() and z.requires_grad:
+            return F.softplus(z, beta=self.beta)
+        bz = z * self.beta
+        e = bz.abs().neg_().exp_().add_(1.0).log_()
+        return bz.clamp_(min=0.0).add_(e).mul_(1.0 / self.beta)
+
+    def extra_repr(self) -> str:
+        return f"beta={self.beta}"
