@@ -78,7 +78,8 @@ test-slow:
 
 # Speed figures from benchmark scripts (never from timed tests); each prints its own lines and
 # writes a section; bench_report.py joins them into outputs/bench/report.md (machine in its
-# header). BENCH_ARGS go to the layer benchmark, e.g. BENCH_ARGS="--device cuda".
+# header). BENCH_ARGS go to the layer benchmark, e.g. BENCH_ARGS="--device cuda" or
+# BENCH_ARGS="--checkpoint path/to/last.ckpt" (default: the newest outputs/train/**/last.ckpt).
 BENCH_DIR  ?= outputs/bench
 BENCH_ARGS ?=
 bench: $(WORLD_IF_NEEDED)
@@ -86,8 +87,10 @@ bench: $(WORLD_IF_NEEDED)
 	$(PY) scripts/bench_metrics.py --markdown $(BENCH_DIR)/sections/2_metrics.md
 	$(PY) scripts/bench_layer.py --batches 1 64 --markdown $(BENCH_DIR)/sections/3_layer.md \
 	  $(BENCH_ARGS)
+	$(PY) scripts/bench_train_step.py --steps 5 --profile --markdown $(BENCH_DIR)/sections/4_train.md
 	$(PY) scripts/bench_report.py --out $(BENCH_DIR)/report.md $(BENCH_DIR)/sections/1_skeleton.md \
-	  $(BENCH_DIR)/sections/2_metrics.md $(BENCH_DIR)/sections/3_layer.md
+	  $(BENCH_DIR)/sections/2_metrics.md $(BENCH_DIR)/sections/3_layer.md \
+	  $(BENCH_DIR)/sections/4_train.md
 	cat $(BENCH_DIR)/report.md
 
 # The skeleton-driven benchmark (paper §4, YT3D table) on the world's test sequences: trains

@@ -39,7 +39,7 @@ def _hands(net, n: int = 3, seed: int = 0) -> torch.Tensor:
 def test_fast_path_matches_the_exact_path(deformed):
     net, layer = deformed
     assert layer.has_fast_path
-    assert 0 < layer.num_nodes < 0.5 * int((layer.slot_weight > 0).sum())
+    assert 0 < layer.num_nodes < 0.4 * int((layer.slot_weight > 0).sum())
     kp = _hands(net)
     with torch.inference_mode():
         exact = layer(kp, exact=True).vertices

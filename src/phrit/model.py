@@ -37,6 +37,10 @@ Choices made here (the paper and SPEC leave them open)
 * Inference layout: each vertex's (part, weight) pairs are grouped by part and cut into slots of
   at most ``slot_size`` points, one DeformNet call over all slots (``parts`` selects each slot's
   network), so nothing is padded to the largest part.
+* Fast inference path (:class:`HandModel`, :func:`node_layout`): the per-part displacement
+  ``g_i(y) - y`` is a smooth field, so it is evaluated (with its Jacobian) on a coarse node
+  mesh (marching cubes at 48³) and interpolated to the dense mesh; the rigid part ``D_i C_i⁻¹``
+  is applied exactly. ``exact=True`` evaluates every (vertex, part) pair as the paper does.
 * Left hands: keypoints are mirrored ``x -> -x`` (right-hand space), deformed, and the vertices
   mirrored back; :meth:`HandModel.faces` reverses the winding for left hands so that normals
   still point outward.
@@ -464,6 +468,19 @@ class HandModel(nn.Module):
     any value), its vertices get skinning weights upsampled from the template, and per vertex
     only the parts with weight above ``weight_threshold`` (at most ``max_parts``) are evaluated.
 
+    Fast path (the default of :meth:`forward`; ``exact=True`` for the per-pair evaluation): the
+    DeformNets and their exact Jacobians are evaluated at the vertices of a second, coarse
+    canonical mesh (marching cubes at ``node_resolution``, 48: ~4k vertices) only, for the
+    (node, part) pairs some (vertex, part) pair needs, and interpolated to the dense vertices
+    by one precomputed sparse product (:func:`node_layout`: the mean of barycentric
+    interpolation and of the corners' first-order Taylor expansions, third-order accurate;
+    vertices farther than ``max_node_distance`` from the node mesh, between fingers, are nodes
+    themselves). On the trained default at 128³ it stays within
+    :data:`FAST_PATH_TOLERANCE_M` of the exact path (``scripts/bench_layer.py`` measures it).
+    It is built only when it needs under 40 % of the exact path's evaluations (a dense
+    mesh much finer than the node mesh); otherwise :attr:`has_fast_path` is False and
+    :meth:`forward` is always exact.
+
     Attributes:
         network: the :class:`PhritNetwork` (put in eval mode; its parameters are not frozen,
             so the layer can be fine-tuned).
@@ -529,7 +546,9 @@ class HandModel(nn.Module):
         layout = node_layout(self.canonical_vertices.cpu().double().numpy(), np.asarray(idx),
                              np.asarray(val), nv, nf, inv_c, max_node_distance,
                              node_slot_size)  # fmt: skip
-        if layout.num_nodes >= 0.5 * int((np.asarray(val) > 0).sum()):
+        # a (node, part) evaluation with its Jacobian costs ~2-2.5 exact ones: worth it only
+        # below 40 % of the exact path's pairs
+        if layout.num_nodes >= 0.4 * int((np.asarray(val) > 0).sum()):
             return
         dev = net.canonical_frames.device
         coo = layout.matrix.tocoo()
