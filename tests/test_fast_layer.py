@@ -100,3 +100,24 @@ def test_no_fast_path_when_the_node_mesh_is_not_coarser(deformed):
     kp = _hands(net, n=1)
     with torch.no_grad():
         assert torch.equal(layer(kp).vertices, layer(kp, exact=True).vertices)
+
+
+def test_per_part_conditioning_equals_per_slot_conditioning():
+    from phrit.nets import DeformNet
+
+    torch.manual_seed(0)
+    net = DeformNet(hidden=16, stages=2)
+    with torch.no_grad():
+        for stage in net.stages:
+            stage.weights[-1].normal_(0.0, 0.3)
+    parts = torch.tensor([3, 3, 0, 15, 7])
+    x = 0.03 * torch.randn(2, 5, 6, 3)
+    cond = torch.randn(2, 16, net.cond_dim)
+    per_slot = net(x, cond[:, parts], parts=parts)
+    assert torch.allclose(net(x, cond, parts=parts, cond_per_part=True), per_slot, atol=1e-6)
+    y, jac = net.forward_with_jacobian(x, cond, parts=parts, cond_per_part=True)
+    y_ref, jac_ref = net.forward_with_jacobian(x, cond[:, parts], parts=parts)
+    assert torch.allclose(y, per_slot, atol=1e-6)
+    assert torch.allclose(jac, jac_ref, atol=1e-6)
+    with pytest.raises(ValueError, match="cond"):
+        net(x, cond[:, :4], parts=parts, cond_per_part=True)

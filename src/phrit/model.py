@@ -702,7 +702,10 @@ class HandModel(nn.Module):
         if exact or not self.has_fast_path:
             verts = self._deform_exact(feats.part_frames, cond)
         else:
-            verts = self._deform_fast(feats.part_frames, cond)
+            step = self._fast_chunk(bsz, kp.device)
+            frames = feats.part_frames
+            verts = torch.cat([self._deform_fast(frames[i : i + step], cond[i : i + step])
+                               for i in range(0, bsz, step)])  # fmt: skip
         if isinstance(left, bool):
             if left:
                 verts = mirror_keypoints(verts)
@@ -721,18 +724,29 @@ class HandModel(nn.Module):
         """``v' = Σ_i w_i D_i g_i(C_i⁻¹ v)`` at every live (vertex, part): ``(B, V, 3)``."""
         bsz, parts = cond.shape[0], self.slot_part
         x = self.slot_points.to(cond.dtype).expand(bsz, -1, -1, -1)  # (B, L, Q, 3)
-        y = self.network.deform(x, cond[:, parts], parts=parts)
+        y = self.network.deform(x, cond, parts=parts, cond_per_part=True)
         world = transform_points(frames[:, parts], y)  # (B, L, Q, 3)
         contrib = (world * self.slot_weight.to(cond.dtype)[None, :, :, None]).flatten(1, 2)
         verts = cond.new_zeros(bsz, self.num_vertices, 3)
         return verts.index_add(1, self.slot_vertex.flatten(), contrib)
+
+    #: On CPU the fast path runs over hands in chunks of about this many node points: past the
+    #: caches, batching costs more per hand than it saves (measured: 4 hands a chunk 1.6x faster
+    #: per hand than 32 at once, at 128³). On CUDA all hands go at once.
+    FAST_CHUNK_POINTS = 65536
+
+    def _fast_chunk(self, bsz: int, device: torch.device) -> int:
+        if device.type != "cpu":
+            return max(bsz, 1)
+        return max(1, self.FAST_CHUNK_POINTS // self.node_points[..., 0].numel())
 
     def _deform_fast(self, frames: Tensor, cond: Tensor) -> Tensor:
         """The same, with ``g_i`` evaluated (with its Jacobian) at the node mesh only and
         interpolated to the vertices by one sparse product (:func:`node_layout`): ``(B, V, 3)``."""
         bsz, parts = cond.shape[0], self.node_part
         x = self.node_points.to(cond.dtype).expand(bsz, -1, -1, -1)  # (B, L, Q, 3)
-        y, jac = self.network.deform.forward_with_jacobian(x, cond[:, parts], parts=parts)
+        y, jac = self.network.deform.forward_with_jacobian(x, cond, parts=parts,
+                                                           cond_per_part=True)  # fmt: skip
         eye = torch.eye(3, dtype=cond.dtype, device=cond.device)
         feat = torch.cat([(y - x).unsqueeze(-2), jac - eye], dim=-2)  # (B, L, Q, 4, 3)
         rot_t = frames[..., :3, :3].transpose(-1, -2)  # (B, 16, 3, 3): R_iᵀ

@@ -134,23 +134,38 @@ class PartMLP(nn.Module):
     def num_linear_layers(self) -> int:
         return len(self.weights)
 
-    def _first_bias(self, i: int, cond, parts, sel, n_parts: int, bsz: int) -> Tensor:
+    def _first_bias(self, i: int, cond, parts, sel, n_parts: int, bsz: int,
+                    cond_per_part: bool = False) -> Tensor:  # fmt: skip
         """Bias of layer ``i``: ``(P, 1, O)``, or for the first layer with conditioning the
-        per-(hand, part) ``b + c W_c`` ``(B, P, 1, O)`` (computed once, broadcast over N)."""
+        per-(hand, part) ``b + c W_c`` ``(B, P, 1, O)`` (computed once, broadcast over N).
+        ``cond_per_part``: ``cond`` is ``(B, num_parts, C)``, one row per part rather than per
+        slot; ``b + c W_c`` is then formed per part and gathered for the slots (no ``(P, C, O)``
+        weight gather)."""
         b = sel(self.biases[i])[:, None, :]
         if i != 0 or self.cond_dim == 0:
             return b
+        rows = self.num_parts if cond_per_part else n_parts
         if cond is None:
-            raise ValueError(f"cond: expected a (B, {n_parts}, {self.cond_dim}) tensor")
-        _check_shape("cond", cond, (bsz, n_parts, self.cond_dim))
+            raise ValueError(f"cond: expected a (B, {rows}, {self.cond_dim}) tensor")
+        _check_shape("cond", cond, (bsz, rows, self.cond_dim))
+        if cond_per_part and parts is not None:
+            per_part = self.biases[0][:, None, :] + cond[:, :, None, :] @ self.cond_weight
+            return per_part[:, parts]  # (B, P, 1, O)
         # once per (hand, part): (B, P, 1, C) @ (P, C, O) -> (B, P, 1, O), broadcast over N
         return b + cond[:, :, None, :] @ sel(self.cond_weight)
 
-    def forward(self, x: Tensor, cond: Tensor | None = None, parts: Tensor | None = None) -> Tensor:
+    def forward(
+        self,
+        x: Tensor,
+        cond: Tensor | None = None,
+        parts: Tensor | None = None,
+        cond_per_part: bool = False,
+    ) -> Tensor:
         """``x (B, P, N, I)``, ``cond (B, P, C)`` -> ``(B, P, N, O)``.
 
         ``parts`` (optional, ``(P,)`` long): which parts' weights to use for the ``P`` slots of
-        ``x`` (default all parts in order; repeats allowed).
+        ``x`` (default all parts in order; repeats allowed). ``cond_per_part``: ``cond`` is
+        ``(B, num_parts, C)``, indexed by ``parts`` inside (see :meth:`_first_bias`).
         """
         sel = (lambda w: w) if parts is None else (lambda w: w[parts])
         n_parts = self.num_parts if parts is None else parts.shape[0]
@@ -159,13 +174,18 @@ class PartMLP(nn.Module):
         last = len(self.weights) - 1
         for i, w in enumerate(self.weights):
             # (B, P, N, I) @ (P, I, O) -> (B, P, N, O), plus the (hand, part) bias
-            h = h @ sel(w) + self._first_bias(i, cond, parts, sel, n_parts, x.shape[0])
+            h = h @ sel(w) + self._first_bias(i, cond, parts, sel, n_parts, x.shape[0],
+                                              cond_per_part)  # fmt: skip
             if i < last:
                 h = self.activation(h)
         return h
 
     def forward_with_jacobian(
-        self, x: Tensor, cond: Tensor | None = None, parts: Tensor | None = None
+        self,
+        x: Tensor,
+        cond: Tensor | None = None,
+        parts: Tensor | None = None,
+        cond_per_part: bool = False,
     ) -> tuple[Tensor, Tensor]:
         """:meth:`forward` and its exact Jacobian with respect to ``x``.
 
@@ -182,7 +202,7 @@ class PartMLP(nn.Module):
         beta = self.activation.beta
         if len(self.weights) == 2:
             w0, w1 = sel(self.weights[0]), sel(self.weights[1])
-            z = x @ w0 + self._first_bias(0, cond, parts, sel, n_parts, bsz)
+            z = x @ w0 + self._first_bias(0, cond, parts, sel, n_parts, bsz, cond_per_part)
             h, slope = softplus_and_slope(z, beta)
             mix = (w0[:, :, :, None] * w1[:, None, :, :]).transpose(1, 2)  # (P, H, I, O)
             jac = slope @ mix.flatten(2, 3)  # (B, P, N, I·O)
@@ -196,7 +216,7 @@ class PartMLP(nn.Module):
         last = len(self.weights) - 1
         for i, w in enumerate(self.weights):
             w = sel(w)
-            h = h @ w + self._first_bias(i, cond, parts, sel, n_parts, bsz)
+            h = h @ w + self._first_bias(i, cond, parts, sel, n_parts, bsz, cond_per_part)
             dh = dh @ w  # (B, P, N·I, ·) @ (P, ·, O)
             if i < last:
                 h, slope = softplus_and_slope(h, beta)
@@ -277,20 +297,24 @@ class DeformNet(nn.Module):
             )
         return parts
 
-    def forward(self, x: Tensor, cond: Tensor, parts: Tensor | None = None) -> Tensor:
+    def forward(
+        self, x: Tensor, cond: Tensor, parts: Tensor | None = None, cond_per_part: bool = False
+    ) -> Tensor:
         """Deform ``x (B, P, N, 3)`` (metres, each part's local frame) given ``cond (B, P, C)``.
 
-        ``parts`` (optional ``(P,)`` long) selects which parts' networks the ``P`` slots use.
-        Returns ``y (B, P, N, 3)``, metres, same frames.
+        ``parts`` (optional ``(P,)`` long) selects which parts' networks the ``P`` slots use;
+        with ``cond_per_part`` the conditioning is ``(B, num_parts, C)`` and is indexed by
+        ``parts`` inside (cheaper than gathering it per slot). Returns ``y (B, P, N, 3)``,
+        metres, same frames.
         """
         parts = self._check_parts(parts, x.device)
         y = x / self.point_scale
         for mlp in self.stages:
-            y = y + mlp(y, cond, parts)
+            y = y + mlp(y, cond, parts, cond_per_part)
         return y * self.point_scale
 
     def forward_with_jacobian(
-        self, x: Tensor, cond: Tensor, parts: Tensor | None = None
+        self, x: Tensor, cond: Tensor, parts: Tensor | None = None, cond_per_part: bool = False
     ) -> tuple[Tensor, Tensor]:
         """:meth:`forward` and its exact Jacobian (forward-mode chain rule through the stages).
 
@@ -303,7 +327,7 @@ class DeformNet(nn.Module):
         y = x / self.point_scale
         jac = None  # the identity
         for mlp in self.stages:
-            step, dstep = mlp.forward_with_jacobian(y, cond, parts)  # ∂step/∂y (…, 3, 3)
+            step, dstep = mlp.forward_with_jacobian(y, cond, parts, cond_per_part)  # (…, 3, 3)
             # ∂y'/∂x = ∂y/∂x (I + ∂step/∂y)
             eye = torch.eye(3, dtype=x.dtype, device=x.device)
             jac = eye + dstep if jac is None else jac + jac @ dstep
