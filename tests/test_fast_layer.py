@@ -121,3 +121,15 @@ def test_per_part_conditioning_equals_per_slot_conditioning():
     assert torch.allclose(jac, jac_ref, atol=1e-6)
     with pytest.raises(ValueError, match="cond"):
         net(x, cond[:, :4], parts=parts, cond_per_part=True)
+
+
+def test_fast_path_follows_the_layers_dtype(deformed):
+    """The interpolation matrix is not a buffer: it is cast with the layer (here to float64)."""
+    net, layer = deformed
+    wide = _layer(copy.deepcopy(net)).double()
+    kp = _hands(net, n=1)
+    with torch.no_grad():
+        out = wide(kp.double()).vertices
+        ref = layer(kp).vertices
+    assert out.dtype == torch.float64
+    assert (out - ref.double()).abs().max() < 1e-5

@@ -554,13 +554,31 @@ class HandModel(nn.Module):
         coo = layout.matrix.tocoo()
         indices = torch.as_tensor(np.stack([coo.row, coo.col]), dtype=torch.int64, device=dev)
         matrix = torch.sparse_coo_tensor(indices, torch.as_tensor(coo.data, dtype=torch.float32),
-                                         size=coo.shape, device=dev).coalesce()  # fmt: skip
+                                         size=coo.shape, device=dev,
+                                         check_invariants=True).coalesce()  # fmt: skip
         self.register_buffer("node_part", torch.as_tensor(layout.slot_part, device=dev))
         points = torch.as_tensor(layout.slot_points, dtype=torch.float32, device=dev)
         self.register_buffer("node_points", points)
-        self._node_matrix = matrix.to_sparse_csr()
-        self._node_matrix_coo = matrix
+        self._node_matrix = matrix  # float32 COO on the network's device
         self.num_nodes, self.num_exact_nodes = layout.num_nodes, layout.num_exact
+
+    def _interpolation(self, like: Tensor) -> Tensor:
+        """The interpolation matrix on ``like``'s device and dtype (cached; not a buffer, as
+        sparse buffers do not follow ``.to()``): CSR without autograd, COO (whose product
+        has a backward) with it."""
+        kind = "coo" if torch.is_grad_enabled() else "csr"
+        key = (kind, like.device, like.dtype)
+        cache = self.__dict__.setdefault("_interpolation_cache", {})
+        if key not in cache:
+            coo = self._node_matrix.to(device=like.device, dtype=like.dtype)
+            if kind == "csr":
+                import warnings
+
+                with warnings.catch_warnings():  # torch: "Sparse CSR tensor support is in beta"
+                    warnings.filterwarnings("ignore", message="Sparse CSR", category=UserWarning)
+                    coo = coo.to_sparse_csr()
+            cache[key] = coo
+        return cache[key]
 
     @property
     def has_fast_path(self) -> bool:
@@ -754,8 +772,7 @@ class HandModel(nn.Module):
         rigid = torch.cat([frames[..., None, :3, 3], rot_t], dim=-2)  # (B, 16, 4, 3)
         phi = torch.cat([rigid, feat], dim=1).flatten(1, 2)  # (B, 4·(16 + L·Q), 3)
         phi = phi.permute(1, 0, 2).reshape(phi.shape[1], bsz * 3)
-        matrix = self._node_matrix if not torch.is_grad_enabled() else self._node_matrix_coo
-        out = torch.sparse.mm(matrix.to(cond.dtype), phi)  # (V, B·3)
+        out = torch.sparse.mm(self._interpolation(phi), phi)  # (V, B·3)
         return out.view(self.num_vertices, bsz, 3).transpose(0, 1)
 
     def export(self, path: str | Path, vertices: Tensor, is_left: bool = False) -> Path:
