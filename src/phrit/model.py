@@ -717,13 +717,12 @@ class HandModel(nn.Module):
             sanity_check_hands(kp, left)
         gamma = self._shape_codes(gamma, bsz, unbatched)
         cond = self.network.conditioning(feats, gamma)  # (B, 16, C)
-        if exact or not self.has_fast_path:
-            verts = self._deform_exact(feats.part_frames, cond)
-        else:
-            step = self._fast_chunk(bsz, kp.device)
-            frames = feats.part_frames
-            verts = torch.cat([self._deform_fast(frames[i : i + step], cond[i : i + step])
-                               for i in range(0, bsz, step)])  # fmt: skip
+        fast = not exact and self.has_fast_path
+        deform = self._deform_fast if fast else self._deform_exact
+        step = self._chunk(bsz, kp.device, self.node_points if fast else self.slot_points)
+        frames = feats.part_frames
+        verts = torch.cat([deform(frames[i : i + step], cond[i : i + step])
+                           for i in range(0, max(bsz, 1), step)])  # fmt: skip
         if isinstance(left, bool):
             if left:
                 verts = mirror_keypoints(verts)
@@ -748,15 +747,16 @@ class HandModel(nn.Module):
         verts = cond.new_zeros(bsz, self.num_vertices, 3)
         return verts.index_add(1, self.slot_vertex.flatten(), contrib)
 
-    #: On CPU the fast path runs over hands in chunks of about this many node points: past the
-    #: caches, batching costs more per hand than it saves (measured: 4 hands a chunk 1.6x faster
-    #: per hand than 32 at once, at 128³). On CUDA all hands go at once.
-    FAST_CHUNK_POINTS = 65536
+    #: On CPU both paths run over hands in chunks of about this many evaluated points: past
+    #: the caches, batching costs more per hand than it saves (measured: 4 hands a chunk 1.6x
+    #: faster per hand than 32 at once, fast path at 128³). On CUDA all hands go at once.
+    CHUNK_POINTS = 65536
 
-    def _fast_chunk(self, bsz: int, device: torch.device) -> int:
+    def _chunk(self, bsz: int, device: torch.device, points: Tensor) -> int:
+        """Hands per chunk for ``points (L, Q, 3)`` evaluated per hand."""
         if device.type != "cpu":
             return max(bsz, 1)
-        return max(1, self.FAST_CHUNK_POINTS // self.node_points[..., 0].numel())
+        return max(1, self.CHUNK_POINTS // points[..., 0].numel())
 
     def _deform_fast(self, frames: Tensor, cond: Tensor) -> Tensor:
         """The same, with ``g_i`` evaluated (with its Jacobian) at the node mesh only and
