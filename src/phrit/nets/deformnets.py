@@ -25,7 +25,8 @@ Conventions and choices (where SPEC §3 and the paper leave them open)
 * Points are in metres in the part's local frame. Inside, ``x`` is divided by ``point_scale``
   (default 0.05 m, a finger segment's half-size order) and each stage's residual multiplied by
   it, so the MLP sees O(1) inputs; the mapping is still metres -> metres.
-* Activation ``softplus(β=100)`` (smooth, as E_norm differentiates through ``g_i⁻¹``).
+* Activation ``softplus(β=100)`` (smooth, as E_norm differentiates through ``g_i⁻¹``), as
+  :class:`phrit.nets.activations.Softplus` (torch's under autograd, a faster form without).
 * Bone lengths enter :func:`part_conditioning` and :class:`GlobalBoneEncoder` divided by
   ``length_scale`` (default 0.1 m) so that they are O(1) like θ in radians; the code's inputs
   are still metres.
@@ -39,9 +40,11 @@ from __future__ import annotations
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from phrit.conventions import NUM_BONES, NUM_PARTS
+from phrit.nets.activations import Softplus, softplus_value_and_slope
 from phrit.skeleton import LENGTH_DIM, POSE_DIM
 
 SHAPE_CODE_DIM = 128
@@ -125,34 +128,111 @@ class PartMLP(nn.Module):
                 self.biases[-1].zero_()
                 if layers == 1:
                     self.cond_weight.zero_()
-        self.activation = nn.Softplus(beta=softplus_beta)
+        self.activation = Softplus(beta=softplus_beta)
 
     @property
     def num_linear_layers(self) -> int:
         return len(self.weights)
 
-    def forward(self, x: Tensor, cond: Tensor | None = None, parts: Tensor | None = None) -> Tensor:
+    def _first_bias(self, i: int, cond, parts, sel, n_parts: int, bsz: int,
+                    cond_per_part: bool = False) -> Tensor:  # fmt: skip
+        """Bias of layer ``i``: ``(P, 1, O)``, or for the first layer with conditioning the
+        per-(hand, part) ``b + c W_c`` ``(B, P, 1, O)`` (computed once, broadcast over N).
+        ``cond_per_part``: ``cond`` is ``(B, num_parts, C)``, one row per part rather than per
+        slot; ``b + c W_c`` is then formed per part and gathered for the slots (no ``(P, C, O)``
+        weight gather)."""
+        b = sel(self.biases[i])[:, None, :]
+        if i != 0 or self.cond_dim == 0:
+            return b
+        rows = self.num_parts if cond_per_part else n_parts
+        if cond is None:
+            raise ValueError(f"cond: expected a (B, {rows}, {self.cond_dim}) tensor")
+        _check_shape("cond", cond, (bsz, rows, self.cond_dim))
+        if cond_per_part and parts is not None:
+            per_part = self.biases[0][:, None, :] + cond[:, :, None, :] @ self.cond_weight
+            return per_part[:, parts]  # (B, P, 1, O)
+        # once per (hand, part): (B, P, 1, C) @ (P, C, O) -> (B, P, 1, O), broadcast over N
+        return b + cond[:, :, None, :] @ sel(self.cond_weight)
+
+    def forward(
+        self,
+        x: Tensor,
+        cond: Tensor | None = None,
+        parts: Tensor | None = None,
+        cond_per_part: bool = False,
+    ) -> Tensor:
         """``x (B, P, N, I)``, ``cond (B, P, C)`` -> ``(B, P, N, O)``.
 
         ``parts`` (optional, ``(P,)`` long): which parts' weights to use for the ``P`` slots of
-        ``x`` (default all parts in order; repeats allowed).
+        ``x`` (default all parts in order; repeats allowed). ``cond_per_part``: ``cond`` is
+        ``(B, num_parts, C)``, indexed by ``parts`` inside (see :meth:`_first_bias`).
         """
         sel = (lambda w: w) if parts is None else (lambda w: w[parts])
         n_parts = self.num_parts if parts is None else parts.shape[0]
         _check_shape("x", x, (None, n_parts, None, self.in_dim))
         h = x
         last = len(self.weights) - 1
-        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
-            h = h @ sel(w) + sel(b)[:, None, :]  # (B, P, N, I) @ (P, I, O) -> (B, P, N, O)
-            if i == 0 and self.cond_dim > 0:
-                if cond is None:
-                    raise ValueError(f"cond: expected a (B, {n_parts}, {self.cond_dim}) tensor")
-                _check_shape("cond", cond, (x.shape[0], n_parts, self.cond_dim))
-                # once per (hand, part): (B, P, 1, C) @ (P, C, O) -> (B, P, 1, O), broadcast over N
-                h = h + cond[:, :, None, :] @ sel(self.cond_weight)
+        for i, w in enumerate(self.weights):
+            # (B, P, N, I) @ (P, I, O) -> (B, P, N, O), plus the (hand, part) bias
+            h = h @ sel(w) + self._first_bias(i, cond, parts, sel, n_parts, x.shape[0],
+                                              cond_per_part)  # fmt: skip
             if i < last:
                 h = self.activation(h)
         return h
+
+    def forward_with_jacobian(
+        self,
+        x: Tensor,
+        cond: Tensor | None = None,
+        parts: Tensor | None = None,
+        cond_per_part: bool = False,
+    ) -> tuple[Tensor, Tensor]:
+        """:meth:`forward` and its exact Jacobian with respect to ``x``.
+
+        Returns ``h (B, P, N, O)`` and ``∂h/∂x (B, P, N, I, O)`` (row ``a`` = the derivative
+        along input axis ``a``). For the hidden layers ``l`` with activation slopes ``σ_l`` it is
+        ``W_0 diag(σ_0) W_1 ... W_last``; with one hidden layer (two linear layers, the default)
+        it is ``σ_0 @ M``, ``M[j, (a, o)] = W_0[a, j] W_1[j, o]`` precomputed per part, so no
+        ``(N, I, H)`` tensor is formed. Differentiable itself (autograd records it).
+        """
+        sel = (lambda w: w) if parts is None else (lambda w: w[parts])
+        n_parts = self.num_parts if parts is None else parts.shape[0]
+        _check_shape("x", x, (None, n_parts, None, self.in_dim))
+        bsz, _, n, _ = x.shape
+        beta = self.activation.beta
+        if len(self.weights) == 2:
+            w0, w1 = sel(self.weights[0]), sel(self.weights[1])
+            z = x @ w0 + self._first_bias(0, cond, parts, sel, n_parts, bsz, cond_per_part)
+            h, slope = softplus_and_slope(z, beta)
+            mix = (w0[:, :, :, None] * w1[:, None, :, :]).transpose(1, 2)  # (P, H, I, O)
+            jac = slope @ mix.flatten(2, 3)  # (B, P, N, I·O)
+            out = h @ w1 + sel(self.biases[1])[:, None, :]
+            return out, jac.view(bsz, n_parts, n, self.in_dim, self.out_dim)
+        h = x
+        dh = torch.eye(self.in_dim, dtype=x.dtype, device=x.device).expand(
+            bsz, n_parts, n, self.in_dim, self.in_dim
+        )
+        dh = dh.reshape(bsz, n_parts, n * self.in_dim, self.in_dim)
+        last = len(self.weights) - 1
+        for i, w in enumerate(self.weights):
+            w = sel(w)
+            h = h @ w + self._first_bias(i, cond, parts, sel, n_parts, bsz, cond_per_part)
+            dh = dh @ w  # (B, P, N·I, ·) @ (P, ·, O)
+            if i < last:
+                h, slope = softplus_and_slope(h, beta)
+                dh = (dh.view(bsz, n_parts, n, self.in_dim, -1) * slope[:, :, :, None, :]).view(
+                    bsz, n_parts, n * self.in_dim, -1
+                )
+        return h, dh.view(bsz, n_parts, n, self.in_dim, -1)
+
+
+def softplus_and_slope(z: Tensor, beta: float) -> tuple[Tensor, Tensor]:
+    """``softplus_β(z)`` and its derivative ``σ(β z)``, elementwise (any shape): both from one
+    exponential without autograd (:func:`phrit.nets.activations.softplus_value_and_slope`),
+    ``F.softplus`` and ``torch.sigmoid`` (both differentiable) with it."""
+    if torch.is_grad_enabled() and z.requires_grad:
+        return F.softplus(z, beta=beta), torch.sigmoid(beta * z)
+    return softplus_value_and_slope(z, beta)
 
 
 class DeformNet(nn.Module):
@@ -206,23 +286,53 @@ class DeformNet(nn.Module):
     def num_linear_layers(self) -> int:
         return sum(m.num_linear_layers for m in self.stages)
 
-    def forward(self, x: Tensor, cond: Tensor, parts: Tensor | None = None) -> Tensor:
+    def _check_parts(self, parts, device) -> Tensor | None:
+        if parts is None:
+            return None
+        parts = torch.as_tensor(parts, dtype=torch.long, device=device)
+        if parts.ndim != 1 or ((parts < 0) | (parts >= self.num_parts)).any():
+            raise ValueError(
+                f"parts: expected a 1-D tensor of indices in 0..{self.num_parts - 1}, "
+                f"got {parts.tolist()}"
+            )
+        return parts
+
+    def forward(
+        self, x: Tensor, cond: Tensor, parts: Tensor | None = None, cond_per_part: bool = False
+    ) -> Tensor:
         """Deform ``x (B, P, N, 3)`` (metres, each part's local frame) given ``cond (B, P, C)``.
 
-        ``parts`` (optional ``(P,)`` long) selects which parts' networks the ``P`` slots use.
-        Returns ``y (B, P, N, 3)``, metres, same frames.
+        ``parts`` (optional ``(P,)`` long) selects which parts' networks the ``P`` slots use;
+        with ``cond_per_part`` the conditioning is ``(B, num_parts, C)`` and is indexed by
+        ``parts`` inside (cheaper than gathering it per slot). Returns ``y (B, P, N, 3)``,
+        metres, same frames.
         """
-        if parts is not None:
-            parts = torch.as_tensor(parts, dtype=torch.long, device=x.device)
-            if parts.ndim != 1 or ((parts < 0) | (parts >= self.num_parts)).any():
-                raise ValueError(
-                    f"parts: expected a 1-D tensor of indices in 0..{self.num_parts - 1}, "
-                    f"got {parts.tolist()}"
-                )
+        parts = self._check_parts(parts, x.device)
         y = x / self.point_scale
         for mlp in self.stages:
-            y = y + mlp(y, cond, parts)
+            y = y + mlp(y, cond, parts, cond_per_part)
         return y * self.point_scale
+
+    def forward_with_jacobian(
+        self, x: Tensor, cond: Tensor, parts: Tensor | None = None, cond_per_part: bool = False
+    ) -> tuple[Tensor, Tensor]:
+        """:meth:`forward` and its exact Jacobian (forward-mode chain rule through the stages).
+
+        Returns ``y (B, P, N, 3)`` and ``jac (B, P, N, 3, 3)`` with ``jac[..., a, c] =
+        ∂y_c / ∂x_a`` (row ``a`` = derivative along input axis ``a``; dimensionless, as both are
+        metres). About twice the work of :meth:`forward`; used by the inference layer's fast
+        path (:class:`phrit.model.HandModel`), which interpolates ``y`` between evaluated points.
+        """
+        parts = self._check_parts(parts, x.device)
+        y = x / self.point_scale
+        jac = None  # the identity
+        for mlp in self.stages:
+            step, dstep = mlp.forward_with_jacobian(y, cond, parts, cond_per_part)  # (…, 3, 3)
+            # ∂y'/∂x = ∂y/∂x (I + ∂step/∂y)
+            eye = torch.eye(3, dtype=x.dtype, device=x.device)
+            jac = eye + dstep if jac is None else jac + jac @ dstep
+            y = y + step
+        return y * self.point_scale, jac
 
 
 class GlobalBoneEncoder(nn.Module):
