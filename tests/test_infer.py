@@ -16,7 +16,7 @@ from phrit.infer import main as infer_main
 from phrit.infer import read_keypoints
 from phrit.mesh import cluster_decimate
 from phrit.model import HandModel
-from tests.conftest import CONF_DIR
+from tests.helpers import CONF_DIR
 
 CONF = Path(CONF_DIR)
 

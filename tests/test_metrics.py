@@ -12,7 +12,7 @@ import trimesh
 
 from phrit import metrics as M
 from phrit.conventions import MM_PER_M
-from tests.geometry.shapes import box, directions, grid, random_rotation, sphere
+from tests.helpers import box, directions, grid, random_rotation, sphere
 
 
 # --------------------------------------------------------------------------------------------

@@ -8,22 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from phrit.formats.mano_model import load_mano_model
 from phrit.metrics import chamfer_l1
-from phrit.model import HandModel, PhritNetwork, template_keypoints
+from phrit.model import HandModel, PhritNetwork
 from phrit.skeleton import mirror_keypoints
-
-SMALL = dict(
-    refnet=dict(hidden=32, layers=3, skip_in=[2], sphere_radius=0.03),
-    deformnet=dict(hidden=16, stages=2),
-    bone_encoder=dict(hidden=16),
-)
-
-
-def _network(world, **kw) -> PhritNetwork:
-    m = load_mano_model(world / "mano" / "MANO_RIGHT.pkl")
-    kp = template_keypoints(m.v_template, m.J_regressor, m.tip_vertex_ids)
-    return PhritNetwork(m.v_template, m.f, m.weights, kp, num_identities=3, **{**SMALL, **kw})
+from tests.helpers import SMALL, randomise_deformations, small_network
 
 
 def _rotation(axis, angle) -> torch.Tensor:
@@ -33,19 +21,10 @@ def _rotation(axis, angle) -> torch.Tensor:
     return torch.eye(3) + math.sin(angle) * k + (1 - math.cos(angle)) * k @ k
 
 
-def _randomise_deformations(net: PhritNetwork, scale: float = 0.05) -> None:
-    """Fresh DeformNets are the identity (zero last layers); give them a small real effect."""
-    g = torch.Generator().manual_seed(0)
-    with torch.no_grad():
-        for deform in (net.deform, net.inv_deform):
-            for stage in deform.stages:
-                stage.weights[-1].copy_(scale * torch.randn(stage.weights[-1].shape, generator=g))
-
-
 @pytest.fixture(scope="module")
 def network(tiny_world):
     torch.manual_seed(0)
-    return _network(tiny_world)
+    return small_network(tiny_world)
 
 
 @pytest.fixture(scope="module")
@@ -74,7 +53,7 @@ def test_rigidly_moved_skeleton_unposes_exactly(network):
 
 def test_deformed_sdf_gradient_matches_finite_differences(network):
     net = _network_copy(network)
-    _randomise_deformations(net)
+    randomise_deformations(net)
     kp = net.canonical_keypoints[None].double()
     net = net.double()
     feats = net.skeleton(kp)
@@ -115,7 +94,7 @@ def test_layer_rigid_skeleton_moves_the_mesh_rigidly(network, layer):
 
 def test_layer_is_differentiable_in_keypoints_and_gamma(network):
     net = _network_copy(network)
-    _randomise_deformations(net)
+    randomise_deformations(net)
     layer = HandModel.from_network(net, resolution=24)
     kp = (net.canonical_keypoints + 0.002 * torch.randn(21, 3))[None].requires_grad_(True)
     gamma = (net.mean_code().detach() + 0.1 * torch.randn(128))[None].requires_grad_(True)
@@ -127,7 +106,7 @@ def test_layer_is_differentiable_in_keypoints_and_gamma(network):
 
 def test_left_hand_is_the_mirror_of_the_right(network):
     net = _network_copy(network)
-    _randomise_deformations(net)
+    randomise_deformations(net)
     layer = HandModel.from_network(net, resolution=24)
     kp = (net.canonical_keypoints + 0.003 * torch.randn(21, 3))[None]
     right = layer(kp).vertices
@@ -141,7 +120,7 @@ def test_left_hand_is_the_mirror_of_the_right(network):
 
 def test_two_resolutions_give_the_same_surface(network):
     net = _network_copy(network)
-    _randomise_deformations(net)
+    randomise_deformations(net)
     kp = (net.canonical_keypoints + 0.003 * torch.randn(21, 3))[None]
     meshes = []
     for res in (32, 56):

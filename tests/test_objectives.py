@@ -19,7 +19,7 @@ from phrit.objectives import (
     part_area_weights,
     vertex_correspondences,
 )
-from tests.test_model import _network, _randomise_deformations
+from tests.helpers import randomise_deformations, small_network
 
 
 def test_group_by_part_known_layout():
@@ -84,7 +84,7 @@ def test_barycentric_correspondences_lie_on_the_mesh(mano):
 
 
 def test_off_surface_pool_domain(tiny_world):
-    net = _network(tiny_world)
+    net = small_network(tiny_world)
     pool = OffSurfacePool(net, size=4000, domain_radius=0.01)
     lo, hi = net.canonical_bounds
     assert ((pool.points >= lo) & (pool.points <= hi)).all()
@@ -96,7 +96,7 @@ def test_off_surface_pool_domain(tiny_world):
 
 def test_template_warm_start_puts_the_template_on_the_zero_set(tiny_world):
     torch.manual_seed(0)
-    net = _network(tiny_world)
+    net = small_network(tiny_world)
     v = net.template_vertices
     before = net.refnet(v).abs().mean()
     history = fit_refnet_to_template(net, steps=60, num_points=512)
@@ -112,7 +112,7 @@ def test_loss_terms_on_a_batch(tiny_world):
                         batch_size=2, num_surface=256, num_off_surface=8)  # fmt: skip
     dm.setup("fit")
     batch = next(iter(dm.train_dataloader()))
-    net = _network(tiny_world)
+    net = small_network(tiny_world)
     corr = vertex_correspondences(net.template_vertices, net.template_faces, net.template_weights)
     pool = OffSurfacePool(net, size=2000)
     terms = loss_terms(net, batch, corr, pool, cap=32, mano_cap=8, num_off=64)
@@ -137,9 +137,9 @@ def test_fit_shape_codes_recovers_a_code(tiny_world):
     """Points on the zero set of f through g⁻¹ with a known γ*: fitting from the mean code
     brings E_SDF down and leaves the network untouched."""
     torch.manual_seed(0)
-    net = _network(tiny_world)
+    net = small_network(tiny_world)
     fit_refnet_to_template(net, steps=40, num_points=512)
-    _randomise_deformations(net, scale=0.2)
+    randomise_deformations(net, scale=0.2)
     kp = net.canonical_keypoints[None]
     gamma_true = net.mean_code().detach()[None] + 0.5 * torch.randn(1, 128)
     # scan points: the deformed template under γ*, by the inference-direction network g

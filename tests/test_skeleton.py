@@ -26,38 +26,17 @@ from phrit.conventions import (
     PART_BONE,
     PART_LEVEL,
 )
+from tests.helpers import (
+    FINGER_ANGLES,
+    FINGER_LEN,
+    PALM_NORMAL,
+    PALMAR_ANGLES,
+    PALMAR_LEN,
+    direction,
+    template,
+)
 
 RULES = sk.LEVEL0_FRAME_RULES
-
-# --- the analytic hand --------------------------------------------------------------------
-PALMAR_ANGLES = np.radians([50.0, 12.0, 0.0, -11.0, -23.0])  # from -y towards +x (thumb side)
-FINGER_ANGLES = np.radians([40.0, 12.0, 0.0, -11.0, -23.0])
-PALMAR_LEN = np.array([0.035, 0.090, 0.088, 0.082, 0.078])
-FINGER_LEN = np.array(
-    [
-        [0.040, 0.032, 0.028],
-        [0.045, 0.025, 0.022],
-        [0.050, 0.030, 0.024],
-        [0.047, 0.028, 0.023],
-        [0.037, 0.020, 0.020],
-    ]
-)
-PALM_NORMAL = np.array([0.0, 0.0, -1.0])  # out of the palm of this right hand
-
-
-def direction(angle: float) -> np.ndarray:
-    return np.array([np.sin(angle), -np.cos(angle), 0.0])
-
-
-def template() -> np.ndarray:
-    """Flat open right hand (21, 3), metres."""
-    kp = np.zeros((21, 3))
-    for f in range(5):
-        kp[FINGER_KEYPOINTS[f, 0]] = PALMAR_LEN[f] * direction(PALMAR_ANGLES[f])
-        d = direction(FINGER_ANGLES[f])
-        for lv in range(3):
-            kp[FINGER_KEYPOINTS[f, lv + 1]] = kp[FINGER_KEYPOINTS[f, lv]] + FINGER_LEN[f, lv] * d
-    return kp
 
 
 def rot(axis, angle: float) -> np.ndarray:

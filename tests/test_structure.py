@@ -54,3 +54,17 @@ def test_only_tasks_and_entry_points_import_tasks_or_datamodules():
 def test_the_scanner_sees_function_level_imports():
     tree = ast.parse("def f():\n    from phrit.tasks.x import T\nimport phrit.data.scans\n")
     assert list(_imports(tree)) == [("phrit.tasks.x", ["T"], "f"), ("phrit.data.scans", [], None)]
+
+
+TESTS = SRC.parents[1] / "tests"
+
+
+def test_no_test_module_imports_another():
+    """Shared test code lives in tests/helpers.py (and fixtures in conftest.py), not in a test
+    module that another test imports."""
+    offences = []
+    for path in sorted(TESTS.rglob("*.py")):
+        for imported, _, _ in _imports(ast.parse(path.read_text())):
+            if imported.startswith("tests") and imported != "tests.helpers":
+                offences.append(f"{path.relative_to(TESTS)} imports {imported}")
+    assert not offences, offences

@@ -9,7 +9,7 @@ import torch
 
 from phrit.baselines.occupancy import PartOccupancyNetwork, occupancy_loss
 from phrit.skeleton import make_frames
-from tests.test_skeleton import template
+from tests.helpers import template
 
 
 @pytest.fixture

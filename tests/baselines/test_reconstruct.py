@@ -10,8 +10,7 @@ from phrit.baselines.occupancy import PartOccupancyNetwork
 from phrit.baselines.reconstruct import LbsOracle, OccupancyReconstructor
 from phrit.mesh import signed_volume
 from phrit.tasks.occupancy import OccupancyTask
-from tests.conftest import save_task_checkpoint
-from tests.test_skeleton import template
+from tests.helpers import save_task_checkpoint, template
 
 RADIUS = 0.02
 

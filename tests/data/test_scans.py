@@ -139,7 +139,7 @@ def test_the_data_config_instantiates_the_datamodule(tiny_world):
     from hydra import compose, initialize_config_dir
     from hydra.utils import instantiate
 
-    from tests.conftest import CONF_DIR
+    from tests.helpers import CONF_DIR
 
     with initialize_config_dir(version_base="1.3", config_dir=CONF_DIR):
         cfg = compose(

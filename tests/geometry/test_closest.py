@@ -6,7 +6,7 @@ import numpy as np
 import trimesh
 
 from phrit import geometry as G
-from tests.geometry.shapes import box, directions, sphere
+from tests.helpers import box, directions, sphere
 
 
 def test_closest_points_off_a_box():

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from phrit import geometry as G
-from tests.geometry.shapes import box, sphere
+from tests.helpers import box, sphere
 
 
 def test_sample_surface_is_area_weighted_on_a_box():

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from phrit import geometry as G
-from tests.geometry.shapes import box, directions, sphere
+from tests.helpers import box, directions, sphere
 
 
 def test_winding_number_of_a_square_matches_the_analytic_solid_angle():

@@ -20,7 +20,7 @@ from phrit.infer import read_keypoints
 from phrit.infer import run as infer_run
 from phrit.model import HandModel
 from phrit.skeleton import mirror_keypoints
-from tests.conftest import tiny_phrit_checkpoint
+from tests.helpers import tiny_phrit_checkpoint
 
 REPO = Path(__file__).resolve().parents[2]
 

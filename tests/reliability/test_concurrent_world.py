@@ -17,7 +17,7 @@ import pytest
 from omegaconf import OmegaConf
 
 from phrit.world import build as build_mod
-from tests.conftest import compose_world
+from tests.helpers import compose_world
 
 FILES = [f"part{i:02d}.txt" for i in range(12)]
 

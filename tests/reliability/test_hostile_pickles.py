@@ -17,7 +17,7 @@ import scipy.sparse as sp
 
 from phrit.formats.mano_model import load_mano_model, load_pickle
 from phrit.formats.mano_scans import read_registration
-from tests.reliability._pickles import (
+from tests.helpers import (
     deep_list_pickle,
     model_fields,
     registration_fields,

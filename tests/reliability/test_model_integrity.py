@@ -9,7 +9,7 @@ import pytest
 import scipy.sparse as sp
 
 from phrit.formats.mano_model import ManoModelData, load_mano_model
-from tests.reliability._pickles import model_fields
+from tests.helpers import model_fields
 
 
 def _write(tmp_path, raw, name="m.pkl"):

@@ -16,7 +16,7 @@ import torch
 from phrit.callbacks import get_rng_states, set_rng_states
 from phrit.data.sampling import ResumableLoader, ResumableSampler, sample_key
 from phrit.train import build_task, train
-from tests.conftest import compose_train
+from tests.helpers import compose_train
 
 STEPS = 5
 RESUME = [

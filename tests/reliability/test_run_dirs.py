@@ -15,7 +15,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import OmegaConf
 
 from phrit.run_dir import RunDirInUse, claim_run_dir, release_run_dir, unique_dir
-from tests.conftest import CONF_DIR, compose_train
+from tests.helpers import CONF_DIR, compose_train
 
 FROZEN = "2024-01-02_03-04-05"
 

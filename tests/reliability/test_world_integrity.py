@@ -21,7 +21,7 @@ from phrit.formats.mano_scans import (
     write_registration,
     write_scan,
 )
-from tests.reliability._pickles import registration_fields
+from tests.helpers import registration_fields
 
 
 def _sample(root, split, subject, pose, with_reg=True, with_scan=True):

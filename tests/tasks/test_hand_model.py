@@ -13,7 +13,7 @@ from hydra.utils import instantiate
 
 from phrit.model import HandModel
 from phrit.tasks.hand_model import HandModelTask
-from tests.conftest import compose_train
+from tests.helpers import compose_train
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,7 @@ from phrit.data.yt3d import YT3DSkeletonDataset
 from phrit.evaluate import evaluate
 from phrit.metrics import skeleton_recon_metrics
 from phrit.tasks.skeleton_recon import summarise, table_markdown
-from tests.conftest import compose_config
+from tests.helpers import compose_config
 
 METHODS = ("nasa", "halo", "halo_kp", "lbs", "phrit")
 

@@ -13,7 +13,7 @@ from omegaconf import OmegaConf
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from phrit.train import build_task, train
-from tests.conftest import CONF_DIR, compose_train
+from tests.helpers import CONF_DIR, compose_train
 
 TERMS = ("sdf", "normal", "cycle", "mano", "regu", "off_surface", "igr")
 

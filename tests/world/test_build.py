@@ -80,7 +80,7 @@ def test_yt3d_and_freihand_read_back(tiny_world):
 
 def test_interrupted_build_leaves_nothing(tmp_path, monkeypatch):
     from phrit.world import build as build_mod
-    from tests.conftest import compose_world
+    from tests.helpers import compose_world
 
     def boom(*args, **kwargs):
         raise KeyboardInterrupt

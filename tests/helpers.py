@@ -1,0 +1,333 @@
+"""Helpers shared by the tests (not a test module; no test imports another test module).
+
+- configs: the real Hydra configs composed tiny (``compose_world``, ``compose_train``, ...);
+- an analytic flat right hand (``template``) and a small PHRIT network (``small_network``);
+- shapes with analytic answers for the geometry and metrics tests (``sphere``, ``box``, ...);
+- small valid MANO-format fields and hand-assembled hostile pickles (``model_fields``, ...).
+
+The fixtures that use them live in conftest.py.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+from collections.abc import Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+import scipy.sparse as sp
+import torch
+import trimesh
+from hydra import compose, initialize_config_dir
+
+from phrit.conventions import FINGER_KEYPOINTS, MANO_PARENTS
+
+if TYPE_CHECKING:
+    from phrit.model import PhritNetwork
+
+# --- configs ---------------------------------------------------------------------------------
+CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
+
+#: Overrides that shrink the default world to a few seconds' worth (same code path).
+TINY_WORLD = [
+    "world.refine_iterations=1",
+    "world.model_fit.identities=12",
+    "world.model_fit.poses_per_identity=4",
+    "world.model_fit.registration_iters=30",
+    "world.scans.train_subjects=2",
+    "world.scans.train_poses=2",
+    "world.scans.test_subjects=1",
+    "world.scans.test_poses_per_subject=1",
+    "world.scans.holes=1",
+    "world.scans.noise_std=0.0001",
+    "world.yt3d.train_sequences=1",
+    "world.yt3d.test_sequences=2",
+    "world.yt3d.frames=2",
+    "world.freihand.training=2",
+    "world.freihand.evaluation=1",
+    "world.images.workers=1",
+    "world.images.freihand.image_size=64",
+    "world.images.freihand.versions=[gs,sample]",
+    "world.images.dhm.train_poses=2",
+    "world.images.dhm.test_poses=1",
+    "world.images.dhm.frames_per_pose=1",
+    "world.images.dhm.cameras=2",
+    "world.images.dhm.width=96",
+    "world.images.dhm.height=72",
+]
+
+
+def compose_world(out_dir: Path, overrides: list[str] = ()):
+    """The real ``make_world`` config with the tiny overrides and ``out_dir``."""
+    with initialize_config_dir(version_base="1.3", config_dir=CONF_DIR):
+        cfg = compose(
+            config_name="make_world",
+            overrides=[*TINY_WORLD, f"world.out_dir={out_dir}", *overrides],
+        )
+    return cfg.world
+
+
+#: A few-second PHRIT training on the tiny world: tiny networks and samples, a few steps.
+def tiny_train_overrides(world: Path, out_dir: Path) -> list[str]:
+    return [
+        "exp=mano",
+        f"data.root={world / 'scans'}",
+        f"data.model_path={world / 'mano' / 'MANO_RIGHT.pkl'}",
+        "data.batch_size=2",
+        "data.num_val=1",
+        "data.num_surface=256",
+        "data.num_off_surface=16",
+        "task.network.refnet.hidden=32",
+        "task.network.refnet.layers=3",
+        "task.network.refnet.skip_in=[2]",
+        "task.network.deformnet.hidden=16",
+        "task.network.deformnet.stages=2",
+        "task.network.bone_encoder.hidden=16",
+        "task.sampling.cap=16",
+        "task.sampling.mano_cap=8",
+        "task.sampling.num_off=128",
+        "task.sampling.pool_size=2000",
+        "task.warmup.steps=20",
+        "task.warmup.num_points=256",
+        "task.validation.resolution=24",
+        "task.evaluation.resolution=24",
+        "task.evaluation.fit_steps=2",
+        "trainer.max_steps=4",
+        "trainer.check_val_every_n_epoch=2",
+        "trainer.log_every_n_steps=1",
+        "callbacks.model_checkpoint.every_n_train_steps=2",
+        "~callbacks.rich_progress_bar",
+        f"hydra.run.dir={out_dir}",
+    ]
+
+
+def compose_train(world: Path, out_dir: Path, overrides: list[str] = ()):
+    """The real ``train`` config, tiny, with ``${hydra:...}`` resolvable (as under @hydra.main)."""
+    return compose_config("train", [*tiny_train_overrides(world, out_dir), *overrides], out_dir)
+
+
+#: A few-second NASA / HALO training on the tiny world (its scans have holes, so occupancy is
+#: labelled against the registrations).
+def tiny_occupancy_overrides(world: Path, out_dir: Path, exp: str) -> list[str]:
+    return [
+        f"exp={exp}",
+        f"data.root={world / 'scans'}",
+        f"data.model_path={world / 'mano' / 'MANO_RIGHT.pkl'}",
+        "data.batch_size=2",
+        "data.num_val=1",
+        "data.num_points=128",
+        "data.pool_size=1024",
+        "data.label_mesh=registration",
+        "task.network.hidden=32",
+        "task.network.layers=3",
+        "task.optimizer.lr=1e-2",
+        "trainer.max_steps=80",
+        "trainer.check_val_every_n_epoch=10",
+        "trainer.log_every_n_steps=1",
+        "~callbacks.rich_progress_bar",
+        f"hydra.run.dir={out_dir}",
+    ]
+
+
+def compose_config(config_name: str, overrides: list[str], out_dir: Path):
+    """Any top-level config with ``${hydra:...}`` resolvable (as under @hydra.main)."""
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf import open_dict
+
+    with initialize_config_dir(version_base="1.3", config_dir=CONF_DIR):
+        cfg = compose(config_name=config_name, overrides=overrides, return_hydra_config=True)
+    cfg.hydra.runtime.output_dir = str(out_dir)
+    HydraConfig.instance().set_config(cfg)
+    with open_dict(cfg):
+        del cfg.hydra
+    return cfg
+
+
+def save_task_checkpoint(task, path: Path) -> Path:
+    """``task`` written as Lightning writes a training checkpoint (hyper-parameters, weights,
+    the version key), without training: what ``<Task>.load_from_checkpoint`` reads."""
+    import lightning
+    import torch
+
+    torch.save({"hyper_parameters": dict(task.hparams), "state_dict": task.state_dict(),
+                "pytorch-lightning_version": lightning.__version__}, path)  # fmt: skip
+    return path
+
+
+def tiny_phrit_checkpoint(world: Path, out_dir: Path, overrides: list[str] = ()) -> Path:
+    """An untrained PHRIT task of the tiny training config (2 identities) written as a
+    training checkpoint: ``out_dir/tiny.ckpt``."""
+    import torch
+
+    from phrit.train import build_task
+
+    torch.manual_seed(0)
+    cfg = compose_train(world, out_dir, ["task.num_identities=2", *overrides])
+    return save_task_checkpoint(build_task(cfg.task), out_dir / "tiny.ckpt")
+
+
+# --- the analytic hand --------------------------------------------------------------------
+PALMAR_ANGLES = np.radians([50.0, 12.0, 0.0, -11.0, -23.0])  # from -y towards +x (thumb side)
+FINGER_ANGLES = np.radians([40.0, 12.0, 0.0, -11.0, -23.0])
+PALMAR_LEN = np.array([0.035, 0.090, 0.088, 0.082, 0.078])
+FINGER_LEN = np.array(
+    [
+        [0.040, 0.032, 0.028],
+        [0.045, 0.025, 0.022],
+        [0.050, 0.030, 0.024],
+        [0.047, 0.028, 0.023],
+        [0.037, 0.020, 0.020],
+    ]
+)
+PALM_NORMAL = np.array([0.0, 0.0, -1.0])  # out of the palm of this right hand
+
+
+def direction(angle: float) -> np.ndarray:
+    return np.array([np.sin(angle), -np.cos(angle), 0.0])
+
+
+def template() -> np.ndarray:
+    """Flat open right hand (21, 3), metres."""
+    kp = np.zeros((21, 3))
+    for f in range(5):
+        kp[FINGER_KEYPOINTS[f, 0]] = PALMAR_LEN[f] * direction(PALMAR_ANGLES[f])
+        d = direction(FINGER_ANGLES[f])
+        for lv in range(3):
+            kp[FINGER_KEYPOINTS[f, lv + 1]] = kp[FINGER_KEYPOINTS[f, lv]] + FINGER_LEN[f, lv] * d
+    return kp
+
+
+# --- a small PHRIT network -------------------------------------------------------------------
+SMALL = dict(
+    refnet=dict(hidden=32, layers=3, skip_in=[2], sphere_radius=0.03),
+    deformnet=dict(hidden=16, stages=2),
+    bone_encoder=dict(hidden=16),
+)
+
+
+def small_network(world, **kw) -> PhritNetwork:
+    """A small PHRIT network on ``world``'s MANO model (3 identities, fresh weights)."""
+    from phrit.formats.mano_model import load_mano_model
+    from phrit.model import PhritNetwork, template_keypoints
+
+    m = load_mano_model(world / "mano" / "MANO_RIGHT.pkl")
+    kp = template_keypoints(m.v_template, m.J_regressor, m.tip_vertex_ids)
+    return PhritNetwork(m.v_template, m.f, m.weights, kp, num_identities=3, **{**SMALL, **kw})
+
+
+def randomise_deformations(net: PhritNetwork, scale: float = 0.05) -> None:
+    """Fresh DeformNets are the identity (zero last layers); give them a small real effect."""
+    g = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        for deform in (net.deform, net.inv_deform):
+            for stage in deform.stages:
+                stage.weights[-1].copy_(scale * torch.randn(stage.weights[-1].shape, generator=g))
+
+
+# --- shapes with analytic answers ------------------------------------------------------------
+def sphere(radius: float = 1.0, subdivisions: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    s = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
+    return np.asarray(s.vertices), np.asarray(s.faces)
+
+
+def box(extents=(1.0, 1.0, 1.0), shift=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+    b = trimesh.creation.box(extents=extents)
+    return np.asarray(b.vertices) + np.asarray(shift), np.asarray(b.faces)
+
+
+def grid(spacing: float = 0.05, n: int = 4) -> np.ndarray:
+    """(n^3, 3) points on a cubic lattice: nearest neighbours are `spacing` apart."""
+    ax = np.arange(n) * spacing
+    return np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), axis=-1).reshape(-1, 3)
+
+
+def random_rotation(rng: np.random.Generator) -> np.ndarray:
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    if np.linalg.det(q) < 0:
+        q[:, 0] = -q[:, 0]
+    return q
+
+
+def directions(n: int, rng: np.random.Generator) -> np.ndarray:
+    d = rng.normal(size=(n, 3))
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+# --- MANO-format fields and hostile pickles --------------------------------------------------
+ROOT_PARENT = 4294967295  # the real MANO_RIGHT.pkl's root parent
+
+
+def model_fields(nv: int = 12, seed: int = 0) -> dict:
+    """A valid (tiny) MANO-format model dict: rows of weights and J_regressor sum to 1."""
+    rng = np.random.default_rng(seed)
+    weights = rng.random((nv, 16))
+    weights /= weights.sum(1, keepdims=True)
+    reg = rng.random((16, nv)) * (rng.random((16, nv)) < 0.5)
+    reg[:, 0] += 1e-3  # no all-zero row
+    reg /= reg.sum(1, keepdims=True)
+    return {
+        "v_template": rng.normal(size=(nv, 3)) * 0.05,
+        "f": rng.integers(0, nv, size=(2 * nv, 3)).astype(np.uint32),
+        "weights": weights,
+        "J_regressor": sp.csc_matrix(reg),
+        "kintree_table": np.stack([np.r_[ROOT_PARENT, MANO_PARENTS[1:]], np.arange(16)]),
+        "shapedirs": rng.normal(size=(nv, 3, 10)) * 1e-3,
+        "posedirs": rng.normal(size=(nv, 3, 135)) * 1e-3,
+        "hands_components": rng.normal(size=(45, 45)),
+        "hands_mean": rng.normal(size=45) * 0.1,
+        "J": rng.normal(size=(16, 3)) * 0.05,
+        "bs_style": "lbs",
+        "bs_type": "lrotmin",
+    }
+
+
+def registration_fields(nv: int = 12, seed: int = 0) -> dict:
+    rng = np.random.default_rng(seed)
+    return {
+        "pose": rng.normal(size=48) * 0.2,
+        "betas": rng.normal(size=10),
+        "trans": rng.normal(size=3) * 0.1,
+        "v": rng.normal(size=(nv, 3)) * 0.05,
+        "J_transformed": rng.normal(size=(16, 3)) * 0.05,
+        "ncomps": 0,
+        "model_name": "MANO_RIGHT.pkl",
+    }
+
+
+@contextlib.contextmanager
+def time_limit(seconds: float) -> Iterator[None]:
+    """Fail (TimeoutError) if the block runs longer than ``seconds`` (Python code only)."""
+
+    def _alarm(signum, frame):
+        raise TimeoutError(f"took longer than {seconds} s")
+
+    old = signal.signal(signal.SIGALRM, _alarm)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+
+
+def _memo(k: int, op: str) -> bytes:
+    """BINPUT / BINGET (k < 256) or LONG_BINPUT / LONG_BINGET."""
+    if k < 256:
+        return (b"q" if op == "put" else b"h") + bytes([k])
+    return (b"r" if op == "put" else b"j") + k.to_bytes(4, "little")
+
+
+def shared_tuple_key_pickle(levels: int = 60) -> bytes:
+    """``{t: 1}`` with ``t = (t', t')`` ``levels`` deep: hashing ``t`` visits 2**levels tuples."""
+    out = b"\x80\x02}" + b")" + _memo(0, "put") + b"0"  # 0: POP
+    for k in range(levels):
+        out += _memo(k, "get") + _memo(k, "get") + b"\x86" + _memo(k + 1, "put") + b"0"
+    return out + _memo(levels, "get") + b"K\x01s."
+
+
+def deep_list_pickle(depth: int) -> bytes:
+    """``[[[...]]]`` ``depth`` lists deep (no recursion needed to write or load it)."""
+    return b"\x80\x02" + b"]" * depth + b"a" * (depth - 1) + b"."
