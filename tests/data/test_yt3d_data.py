@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -101,3 +102,21 @@ def test_bad_inputs_are_named(tiny_world, model_path, tmp_path):
         root.mkdir()
         shutil.copy(tiny_world / "yt3d" / "test.json", root / "test.json")
         YT3DSkeletonDataset(root, "test", model_path, keypoints="truth")
+
+
+def test_yt3d_truth_keypoints_refuse_booleans(tmp_path):
+    kp = np.random.default_rng(0).normal(size=(21, 3)) * 0.05
+    table = {"000010": kp.tolist(), "000011": kp.tolist()}
+    table["000011"][4][1] = True
+    (tmp_path / "truth").mkdir()
+    (tmp_path / "truth" / "test_keypoints.json").write_text(json.dumps(table))
+    view = SimpleNamespace(root=tmp_path, split="test", annotation_ids=np.array([10, 11]))
+    with pytest.raises(
+        ValueError,
+        match=r"test_keypoints\.json: annotation 000011\[4\]\[1\]: expected a number, got true",
+    ):
+        YT3DSkeletonDataset._truth_keypoints(view, np.ones(2))
+    table["000011"][4][1] = 0.01
+    (tmp_path / "truth" / "test_keypoints.json").write_text(json.dumps(table))
+    out = YT3DSkeletonDataset._truth_keypoints(view, np.array([1.0, -1.0]))
+    assert out.shape == (2, 21, 3)

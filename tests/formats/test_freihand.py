@@ -123,3 +123,54 @@ def test_writer_checks(tmp_path):
         write_freihand(tmp_path, "training", **{**a, "xyz": a["xyz"][:, :20]})
     with pytest.raises(ValueError, match="split: expected one of"):
         read_freihand(tmp_path, "validation")
+
+
+# --- numbers are read strictly (no true for 1, no "0.5" for 0.5) --------------------------
+def _freihand(root):
+    rng = np.random.default_rng(0)
+    n = 3
+    K = np.repeat(np.array([[[500.0, 0, 112], [0, 500.0, 112], [0, 0, 1]]]), n, 0)
+    write_freihand(
+        root,
+        "training",
+        K=K,
+        scale=np.full(n, 0.03),
+        xyz=rng.normal(size=(n, 21, 3)) * 0.05 + [0, 0, 0.5],
+        mano=rng.normal(size=(n, 61)) * 0.1,
+    )
+    return root
+
+
+def _edit(path, fn):
+    doc = json.loads(path.read_text())
+    fn(doc)
+    path.write_text(json.dumps(doc))
+
+
+@pytest.mark.parametrize(
+    ("key", "sample", "edit", "what"),
+    [
+        ("xyz", 2, lambda d: d[2][20].__setitem__(1, True), "true"),
+        ("xyz", 1, lambda d: d[1][0].__setitem__(0, "0.01"), "the string '0.01'"),
+        ("K", 1, lambda d: d[1][0].__setitem__(0, "500"), "the string '500'"),
+        ("mano", 2, lambda d: d[2][0].__setitem__(5, False), "false"),
+        ("scale", 1, lambda d: d.__setitem__(1, True), "true"),
+    ],
+)
+def test_freihand_refuses_booleans_and_numeric_strings(tmp_path, key, sample, edit, what):
+    root = _freihand(tmp_path)
+    _edit(root / f"training_{key}.json", edit)
+    with pytest.raises(
+        ValueError,
+        match=rf"training_{key}\.json: sample {sample}: value .*: expected a number, got {what}",
+    ):
+        read_freihand(root, "training")
+
+
+def test_freihand_clean_files_still_read(tmp_path):
+    root = _freihand(tmp_path)
+    data = read_freihand(root, "training")
+    assert data.xyz.shape == (3, 21, 3)
+    for key in ("K", "scale", "xyz", "mano"):  # the files' own numbers, read independently
+        raw = np.asarray(json.loads((root / f"training_{key}.json").read_text()), dtype=float)
+        np.testing.assert_array_equal(getattr(data, key), raw.reshape(getattr(data, key).shape))

@@ -118,3 +118,44 @@ def test_non_finite_vertices_invalid_json_and_missing_file(tmp_path):
         read_yt3d(tmp_path / "broken.json")
     with pytest.raises(FileNotFoundError, match="youtube_train.json"):
         read_yt3d(tmp_path / "youtube_train.json")
+
+
+# --- numbers and flags are read strictly (no true for 1, no "0.5" for 0.5) -----------------
+def _yt3d_doc() -> dict:
+    rng = np.random.default_rng(0)
+    return {
+        "images": [{"name": "a.png", "width": 640, "height": 480, "id": 1}],
+        "annotations": [
+            {
+                "vertices": (rng.random((5, 3)) * 300).tolist(),
+                "is_left": 0,
+                "image_id": 1,
+                "id": aid,
+            }
+            for aid in (10, 11)
+        ],
+    }
+
+
+@pytest.mark.parametrize(("value", "what"), [(True, "true"), ("12.5", "the string '12.5'")])
+def test_yt3d_vertices_refuse_booleans_and_numeric_strings(tmp_path, value, what):
+    doc = _yt3d_doc()
+    doc["annotations"][1]["vertices"][3][2] = value
+    path = tmp_path / "youtube_val.json"
+    path.write_text(json.dumps(doc))
+    with pytest.raises(
+        ValueError,
+        match=rf"youtube_val\.json: annotations\[1\] \(id 11\): 'vertices'\[3\]\[2\]: "
+        rf"expected a number, got {what}",
+    ):
+        read_yt3d(path)
+
+
+@pytest.mark.parametrize("flag", ["false", "true", "0", None, 0.5, 2])
+def test_yt3d_is_left_must_be_a_flag(tmp_path, flag):
+    doc = _yt3d_doc()
+    doc["annotations"][0]["is_left"] = flag
+    path = tmp_path / "youtube_val.json"
+    path.write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match=r"annotations\[0\].*'is_left' must be 0/1 or a boolean"):
+        read_yt3d(path)

@@ -22,7 +22,7 @@ from phrit.model import HandModel
 from phrit.skeleton import mirror_keypoints
 from tests.helpers import tiny_phrit_checkpoint
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")

@@ -124,8 +124,8 @@ def test_a_broken_cache_is_rebuilt_with_a_warning_naming_it(checkpoint, damage):
 
 
 # -- every writer of the project ---------------------------------------------------------------
-SOURCES = sorted((Path(__file__).resolve().parents[2] / "src" / "phrit").rglob("*.py")) + sorted(
-    (Path(__file__).resolve().parents[2] / "scripts").glob("*.py")
+SOURCES = sorted((Path(__file__).resolve().parents[1] / "src" / "phrit").rglob("*.py")) + sorted(
+    (Path(__file__).resolve().parents[1] / "scripts").glob("*.py")
 )
 #: Calls that write a file in place (a path argument, not a file object from atomic_open).
 IN_PLACE = re.compile(
