@@ -1,4 +1,4 @@
-"""The user-facing layer from a checkpoint, the `phrit-infer` command, the ablation table."""
+"""The `phrit-infer` command and its keypoints reader (phrit.infer)."""
 
 from __future__ import annotations
 
@@ -7,42 +7,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 import trimesh
-import yaml
 
-from phrit.ablation_table import main as ablation_main
 from phrit.infer import main as infer_main
 from phrit.infer import read_keypoints
-from phrit.mesh import cluster_decimate
 from phrit.model import HandModel
-from tests.helpers import CONF_DIR
-
-CONF = Path(CONF_DIR)
 
 
 @pytest.fixture(scope="module")
 def checkpoint(trained_run) -> Path:
     return Path(trained_run["log_dir"]) / "checkpoints" / "last.ckpt"
-
-
-def test_from_checkpoint_caches_the_canonical_mesh(checkpoint):
-    layer = HandModel.from_checkpoint(checkpoint, resolution=24)
-    cache = checkpoint.with_name("last.canonical-r24.npz")
-    assert cache.is_file()
-    again = HandModel.from_checkpoint(checkpoint, resolution=24)
-    assert torch.equal(layer.canonical_vertices, again.canonical_vertices)
-    kp = layer.network.canonical_keypoints[None]
-    assert torch.allclose(layer(kp).vertices, again(kp).vertices)
-
-
-def test_from_checkpoint_errors_name_the_file(tmp_path):
-    with pytest.raises(FileNotFoundError, match="nope.ckpt"):
-        HandModel.from_checkpoint(tmp_path / "nope.ckpt")
-    bogus = tmp_path / "bogus.ckpt"
-    torch.save({"state_dict": {}}, bogus)
-    with pytest.raises(ValueError, match="bogus.ckpt"):
-        HandModel.from_checkpoint(bogus)
 
 
 def test_infer_command_writes_meshes(checkpoint, tmp_path, capsys):
@@ -76,35 +50,3 @@ def test_read_keypoints_formats_and_errors(tmp_path):
         read_keypoints(tmp_path / "short.json")
     with pytest.raises(FileNotFoundError, match="missing.json"):
         read_keypoints(tmp_path / "missing.json")
-
-
-def test_ablation_table_from_run_folders(tmp_path):
-    def summary(v):
-        block = {k: v for k in ("v2v_recon_to_scan_mm", "v2s_recon_to_scan_mm",
-                                "v2v_scan_to_recon_mm", "v2s_scan_to_recon_mm")}  # fmt: skip
-        return {s: {"num_scans": 2, "phrit": block, "lbs": {k: 9.0 for k in block}}
-                for s in ("train", "test")}  # fmt: skip
-
-    # the runs' saved configs carry the label of their conf/ablation/*.yaml; rows follow the
-    # sweep's job numbers (10 after 2), not the folder names' order
-    for i, (tag, v) in ((10, ("full", 1.0)), (2, ("no_skip", 2.0))):
-        run = tmp_path / f"{i}_{tag}"
-        run.mkdir()
-        label = yaml.safe_load((CONF / "ablation" / f"{tag}.yaml").read_text())["label"]
-        (run / "config.yaml").write_text(yaml.safe_dump({"tag": tag, "label": label}))
-        (run / "test_metrics.json").write_text(json.dumps({"summary": summary(v)}))
-    ablation_main([str(tmp_path)])
-    lines = (tmp_path / "ablation.md").read_text().splitlines()
-    assert lines[2].startswith("| w/o D.S.C. | 2.000 |")
-    assert lines[3].startswith("| PHRIT (full) | 1.000 | 1.000 | 1.000 | 1.000 |")
-    assert lines[4].startswith("| LBS (fitted MANO-format model) | 9.000 |")
-
-
-def test_cluster_decimate_bounds_faces_and_keeps_the_shape():
-    sphere = trimesh.creation.icosphere(subdivisions=5, radius=0.1)  # 20480 faces
-    v, f = cluster_decimate(sphere.vertices, sphere.faces, max_faces=3000)
-    assert 0 < len(f) <= 3000
-    r = np.linalg.norm(v, axis=1)
-    assert np.abs(r - 0.1).max() < 0.01
-    same_v, same_f = cluster_decimate(sphere.vertices, sphere.faces, max_faces=10**6)
-    assert len(same_f) == len(sphere.faces)

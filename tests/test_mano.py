@@ -602,3 +602,13 @@ def test_joint_frames_of_one_rotated_joint_rotate_its_subtree(model):
     # joint 2 in joint 1's frame: rest offset J_2 - J_1, mapped by frame 1 onto the posed J_2
     posed_j2 = frames[1, :3, :3] @ (j[2] - j[1]) + frames[1, :3, 3]
     assert torch.allclose(posed_j2, frames[2, :3, 3], atol=1e-14)
+
+
+def test_mano_layer_flags(tiny_world):
+    mano = ManoLayer(tiny_world / "mano" / "MANO_RIGHT.pkl")
+    transl = torch.zeros(2, 3)
+    want = mano(transl=transl, is_left=torch.tensor([False, True])).vertices
+    assert torch.equal(mano(transl=transl, is_left=[0, 1]).vertices, want)
+    for bad in ("false", None, 2, [True]):
+        with pytest.raises(ValueError, match="is_left"):
+            mano(transl=transl, is_left=bad)

@@ -10,6 +10,7 @@ import trimesh
 from phrit.mesh import (
     barycentric_coordinates,
     close_holes,
+    cluster_decimate,
     extract_mesh,
     extract_mesh_mise,
     largest_component,
@@ -268,3 +269,13 @@ def test_close_at_bounds_caps_a_surface_cut_by_the_box():
     h = R - 0.03  # the cap removes a spherical cap of height h (analytic volume)
     cut_volume = 4 / 3 * np.pi * R**3 - np.pi * h**2 * (3 * R - h) / 3
     assert signed_volume(v, f) == pytest.approx(cut_volume, rel=0.08)
+
+
+def test_cluster_decimate_bounds_faces_and_keeps_the_shape():
+    sphere = trimesh.creation.icosphere(subdivisions=5, radius=0.1)  # 20480 faces
+    v, f = cluster_decimate(sphere.vertices, sphere.faces, max_faces=3000)
+    assert 0 < len(f) <= 3000
+    r = np.linalg.norm(v, axis=1)
+    assert np.abs(r - 0.1).max() < 0.01
+    same_v, same_f = cluster_decimate(sphere.vertices, sphere.faces, max_faces=10**6)
+    assert len(same_f) == len(sphere.faces)

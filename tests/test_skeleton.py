@@ -26,6 +26,9 @@ from phrit.conventions import (
     PART_BONE,
     PART_LEVEL,
 )
+from phrit.skeleton import (
+    parse_is_left,
+)
 from tests.helpers import (
     FINGER_ANGLES,
     FINGER_LEN,
@@ -531,3 +534,11 @@ def test_angle_between_known_values():
     v = torch.tensor([[0.0, 3, 0], [1.0, 1, 0], [-1.0, 0, 0], [5.0, 0, 0]], dtype=torch.float64)
     expected = torch.tensor([math.pi / 2, math.pi / 4, math.pi, 0.0], dtype=torch.float64)
     torch.testing.assert_close(sk.angle_between(u, v), expected)
+
+
+def test_parse_is_left_keeps_scalars_scalar():
+    assert parse_is_left(True, 3) is True
+    assert parse_is_left(np.bool_(False), 3) is False
+    assert parse_is_left(torch.tensor(True), 3) is True
+    flags = parse_is_left([True, False, True], 3)
+    assert flags.dtype == torch.bool and flags.tolist() == [True, False, True]

@@ -13,6 +13,7 @@ from hydra.utils import instantiate
 
 from phrit.model import HandModel
 from phrit.tasks.hand_model import HandModelTask
+from phrit.train import build_task
 from tests.helpers import compose_train
 
 
@@ -88,3 +89,26 @@ def test_bad_task_arguments_are_named(tiny_world, tmp_path):
     cfg.num_identities = 2
     with pytest.raises(FileNotFoundError, match="nope.pkl: no such MANO-format model file"):
         build_task(cfg)
+
+
+def test_task_hparams_are_plain_containers(tiny_world, tmp_path):
+    cfg = compose_train(tiny_world, tmp_path)
+    task = build_task(cfg.task, instantiate(cfg.data))
+    assert isinstance(task.hparams["correspondence"], dict)
+    assert isinstance(task.hparams["network"]["refnet"]["skip_in"], list)
+    # the datamodule fills in what the config leaves null: the tiny world's 2 training subjects
+    assert task.hparams["num_identities"] == 2
+    assert task.network.shape_codes.embedding.weight.shape[0] == 2
+
+
+def test_validation_and_test_layers_are_not_in_the_state_dict(tiny_world, tmp_path):
+    task = build_task(compose_train(tiny_world, tmp_path, ["task.num_identities=2"]).task)
+    task._val_layer = torch.nn.Linear(2, 2)
+    task._test_layer = torch.nn.Linear(2, 2)
+    assert not any(k.startswith(("_val_layer", "_test_layer")) for k in task.state_dict())
+    assert {n.split(".")[0] for n, _ in task.named_modules()} == {"", "network"}
+    # a checkpoint written before the fix still loads: the stray keys are dropped
+    ckpt = {"state_dict": {"network.x": torch.zeros(1), "_val_layer.canonical_vertices": 0,
+                           "_test_layer.network.x": 0}}  # fmt: skip
+    task.on_load_checkpoint(ckpt)
+    assert list(ckpt["state_dict"]) == ["network.x"]

@@ -1,18 +1,19 @@
-"""`make train` end to end on the tiny world, the configs (ablations, trainers), resume, DDP."""
+"""`make train` end to end on the tiny world, the configs (ablations, trainers), resume (also
+after a kill), DDP (phrit.train)."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
+import lightning as L
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
-from hydra.utils import instantiate
 from omegaconf import OmegaConf
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from phrit.train import build_task, train
+from phrit.train import train
 from tests.helpers import CONF_DIR, compose_train
 
 TERMS = ("sdf", "normal", "cycle", "mano", "regu", "off_surface", "igr")
@@ -133,16 +134,6 @@ def test_baseline_configs_compose_at_cpu_and_paper_scale(exp, frames, shape_code
     assert OmegaConf.to_container(paper.data)["root"] == "${paths.world}/scans"
 
 
-def test_task_hparams_are_plain_containers(tiny_world, tmp_path):
-    cfg = compose_train(tiny_world, tmp_path)
-    task = build_task(cfg.task, instantiate(cfg.data))
-    assert isinstance(task.hparams["correspondence"], dict)
-    assert isinstance(task.hparams["network"]["refnet"]["skip_in"], list)
-    # the datamodule fills in what the config leaves null: the tiny world's 2 training subjects
-    assert task.hparams["num_identities"] == 2
-    assert task.network.shape_codes.embedding.weight.shape[0] == 2
-
-
 @pytest.mark.slow
 def test_ddp_sim_trains_on_two_cpu_processes(tiny_world, tmp_path):
     cfg = compose_train(tiny_world, tmp_path, ["trainer=ddp_sim", "test=false"])
@@ -168,3 +159,100 @@ def test_every_ablation_trains(ablation, tiny_world, tmp_path):
     result = train(cfg)
     assert result["metrics"]["train/loss"] > 0
     assert (tmp_path / "checkpoints" / "last.ckpt").is_file()
+
+
+# --- Killed and resumed training: the same final metrics and weights as one uninterrupted run. ---
+# The tiny config has 3 training scans in batches of 2 (2 batches an epoch) and validates every
+# epoch, so a 5-step run validates after steps 2 and 4; a checkpoint is written after every step.
+STEPS = 5
+RESUME = [
+    f"trainer.max_steps={STEPS}",
+    "trainer.check_val_every_n_epoch=1",
+    "callbacks.model_checkpoint.every_n_train_steps=1",
+    "callbacks.model_checkpoint.save_top_k=-1",
+    "callbacks.validation_meshes.num_hands=0",
+    "test=false",
+]
+
+
+class Killed(Exception):
+    """Stands for the process being killed."""
+
+
+class KillAtStep(L.Callback):
+    """Dies at the start of the step after ``step`` (its checkpoint already written)."""
+
+    def __init__(self, step: int) -> None:
+        self.step = step
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx) -> None:
+        if trainer.global_step >= self.step:
+            raise Killed(f"killed after step {self.step}")
+
+
+def _weights(ckpt: Path) -> dict:
+    return torch.load(ckpt, weights_only=True)["state_dict"]
+
+
+def _assert_same_run(resumed: dict, reference: dict, resumed_dir: Path, reference_dir: Path):
+    a, b = reference["metrics"], resumed["metrics"]
+    assert a.keys() == b.keys()
+    assert {k for k in a if k.startswith("val/v2s")}, "no validation metric to compare"
+    differ = {k: (a[k], b[k]) for k in a if a[k] != b[k]}
+    assert not differ, f"{len(differ)} of {len(a)} metrics differ: {differ}"
+    wa = _weights(reference_dir / "checkpoints" / "last.ckpt")
+    wb = _weights(resumed_dir / "checkpoints" / "last.ckpt")
+    assert wa.keys() == wb.keys()
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    state = torch.load(resumed_dir / "checkpoints" / "last.ckpt", weights_only=True)
+    assert state["global_step"] == STEPS
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tiny_world, tmp_path_factory):
+    out = tmp_path_factory.mktemp("uninterrupted")
+    return out, train(compose_train(tiny_world, out, RESUME))
+
+
+def test_killed_after_a_validation_and_resumed_mid_epoch_matches(
+    uninterrupted, tiny_world, tmp_path
+):
+    ref_dir, reference = uninterrupted
+    killed = tmp_path / "killed"
+    kill = [f"+callbacks.kill._target_={__name__}.KillAtStep", "+callbacks.kill.step=3"]
+    with pytest.raises(Killed):
+        train(compose_train(tiny_world, killed, RESUME + kill))
+    ckpt = killed / "checkpoints" / "last.ckpt"
+    state = torch.load(ckpt, weights_only=True)
+    # written after the validation of step 2, in the middle of the second epoch
+    loops = state["loops"]["fit_loop"]
+    assert state["global_step"] == 3
+    assert loops["epoch_loop.val_loop.batch_progress"]["current"]["completed"] == 1
+    (loader,) = loops["state_dict"]["combined_loader"]
+    assert (loader["epoch"], loader["batches"]) == (1, 1)
+    assert "RNGState" in state["callbacks"]
+    assert not [k for k in state["state_dict"] if not k.startswith("network.")]
+    resumed = tmp_path / "resumed"
+    result = train(compose_train(tiny_world, resumed, RESUME + [f"ckpt_path={ckpt}"]))
+    _assert_same_run(result, reference, resumed, ref_dir)
+
+
+def test_resumed_from_the_end_of_an_epoch_before_its_validation_matches(
+    uninterrupted, tiny_world, tmp_path
+):
+    # step 2 ends the first epoch; its checkpoint is written before that epoch's validation,
+    # which the resumed run skips (validation leaves the RNG as it found it)
+    ref_dir, reference = uninterrupted
+    ckpt = ref_dir / "checkpoints" / "step000002.ckpt"
+    result = train(compose_train(tiny_world, tmp_path, RESUME + [f"ckpt_path={ckpt}"]))
+    _assert_same_run(result, reference, tmp_path, ref_dir)
+
+
+@pytest.mark.slow
+def test_resume_with_loader_workers_matches(tiny_world, tmp_path):
+    workers = [*RESUME, "data.num_workers=2"]
+    reference = train(compose_train(tiny_world, tmp_path / "full", workers))
+    ckpt = tmp_path / "full" / "checkpoints" / "step000003.ckpt"
+    resume = [*workers, f"ckpt_path={ckpt}"]
+    result = train(compose_train(tiny_world, tmp_path / "resumed", resume))
+    _assert_same_run(result, reference, tmp_path / "resumed", tmp_path / "full")
