@@ -3,7 +3,8 @@
 - configs: the real Hydra configs composed tiny (``compose_world``, ``compose_train``, ...);
 - an analytic flat right hand (``template``) and a small PHRIT network (``small_network``);
 - shapes with analytic answers for the geometry and metrics tests (``sphere``, ``box``, ...);
-- small valid MANO-format fields and hand-assembled hostile pickles (``model_fields``, ...).
+- small valid MANO-format fields and hand-assembled hostile pickles (``model_fields``, ...);
+- a small synthetic MANO-format model and random layer parameters (``make_model``, ...).
 
 The fixtures that use them live in conftest.py.
 """
@@ -14,6 +15,7 @@ import contextlib
 import signal
 from collections.abc import Iterator
 from pathlib import Path
+from types import SimpleNamespace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -331,3 +333,94 @@ def shared_tuple_key_pickle(levels: int = 60) -> bytes:
 def deep_list_pickle(depth: int) -> bytes:
     """``[[[...]]]`` ``depth`` lists deep (no recursion needed to write or load it)."""
     return b"\x80\x02" + b"]" * depth + b"a" * (depth - 1) + b"."
+
+
+# --- a small synthetic MANO-format model (16 joints along MANO's kinematic tree) ----------
+NUM_BETAS = 10
+
+
+def make_model(seed: int = 0, verts_per_joint: int = 20, with_tips: bool = True):
+    """A random MANO-format right hand: 16 joints on five fingers (MANO order), vertices
+    scattered around the joints and bones, weights ~ softmax of distance (rows sum to 1), a
+    sparse J_regressor whose rows are convex combinations of nearby vertices, S=10 shapedirs,
+    posedirs, orthonormal hands_components and a non-zero hands_mean."""
+    rng = np.random.default_rng(seed)
+    # Joint positions (m): wrist at 0, fingers along +y, spread in x; MANO order
+    # index, middle, pinky, ring (3 each), thumb.
+    base_x = {"index": 0.025, "middle": 0.005, "pinky": -0.035, "ring": -0.015}
+    joints = [np.zeros(3)]
+    for finger in ("index", "middle", "pinky", "ring"):
+        for level in range(3):
+            joints.append(np.array([base_x[finger], 0.08 + 0.03 * level, 0.0]))
+    for level in range(3):
+        joints.append(np.array([0.035 + 0.015 * level, 0.02 + 0.025 * level, 0.005]))
+    joints = np.asarray(joints)
+    nv = 16 * verts_per_joint + 5
+    # Vertices: along each segment (joint -> child, or a stub for the last level / palm)
+    verts = []
+    owner = []
+    for j in range(16):
+        children = np.flatnonzero(MANO_PARENTS == j)
+        end = joints[children].mean(0) if len(children) else joints[j] + (
+            joints[j] - joints[MANO_PARENTS[j]]) * 0.8  # fmt: skip
+        t = rng.uniform(0.0, 1.0, size=(verts_per_joint, 1))
+        pts = joints[j] + t * (end - joints[j]) + rng.normal(0, 0.006, (verts_per_joint, 3))
+        verts.append(pts)
+        owner += [j] * verts_per_joint
+    # Tips: one vertex beyond each last-level joint (thumb, index, middle, ring, pinky).
+    tip_joints = [15, 3, 6, 12, 9]
+    for j in tip_joints:
+        verts.append((joints[j] + 0.02 * np.array([0.0, 1.0, 0.0]))[None])
+        owner.append(j)
+    v_template = np.concatenate(verts)
+    tip_ids = np.arange(16 * verts_per_joint, nv)
+    # Skinning weights: softmax of -distance to the joints, sharpened; rows sum to 1.
+    d = np.linalg.norm(v_template[:, None] - joints[None], axis=-1)
+    logits = -d / 0.006
+    logits[np.arange(nv), owner] += 2.0
+    w = np.exp(logits - logits.max(1, keepdims=True))
+    w /= w.sum(1, keepdims=True)
+    # Sparse regressor: each joint = convex combination of 6 of the nearest vertices.
+    rows, cols, vals = [], [], []
+    for j in range(16):
+        near = np.argsort(np.linalg.norm(v_template - joints[j], axis=1))[:6]
+        c = rng.uniform(0.5, 1.5, size=6)
+        rows += [j] * 6
+        cols += near.tolist()
+        vals += (c / c.sum()).tolist()
+    j_reg = sp.csc_matrix((vals, (rows, cols)), shape=(16, nv))
+    faces = rng.integers(0, nv, size=(2 * nv, 3))
+    kintree = np.stack([MANO_PARENTS, np.arange(16)]).astype(np.int64)
+    kintree[0, 0] = 4294967295  # as in the MANO pickles
+    comps, _ = np.linalg.qr(rng.normal(size=(45, 45)))
+    return SimpleNamespace(
+        v_template=v_template,
+        f=faces,
+        weights=w,
+        J_regressor=j_reg,
+        kintree_table=kintree,
+        shapedirs=rng.normal(0, 2e-3, size=(nv, 3, NUM_BETAS)),
+        posedirs=rng.normal(0, 2e-3, size=(nv, 3, 135)),
+        hands_components=comps,
+        hands_mean=rng.normal(0, 0.15, size=45),
+        J=joints,
+        bs_style="lbs",
+        bs_type="lrotmin",
+        tip_vertex_ids=tip_ids if with_tips else None,
+    )
+
+
+def rand_params(batch: int, seed: int, scale: float = 0.3, dtype=torch.float64):
+    g = torch.Generator().manual_seed(seed)
+    return {
+        "global_orient": torch.randn(batch, 3, generator=g, dtype=dtype),
+        "hand_pose": scale * torch.randn(batch, 45, generator=g, dtype=dtype),
+        "betas": torch.randn(batch, NUM_BETAS, generator=g, dtype=dtype),
+        "transl": 0.1 * torch.randn(batch, 3, generator=g, dtype=dtype),
+    }
+
+
+def rotation_about_axis(axis, angle):
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k

@@ -1,4 +1,5 @@
-"""The kinematic chain (phrit.geometry.transforms): known answers, numpy == torch."""
+"""Rotations and the kinematic chain (phrit.geometry.transforms): known answers, numpy ==
+torch."""
 
 from __future__ import annotations
 
@@ -11,8 +12,11 @@ from phrit.geometry.transforms import (
     axis_angle_to_matrix,
     kinematic_chain,
     lbs_transforms,
+    matrix_to_axis_angle,
+    mirror_axis_angle,
     skinning_transforms,
 )
+from tests.helpers import rotation_about_axis
 
 
 def test_chain_of_a_bent_arm():
@@ -51,3 +55,40 @@ def test_numpy_and_torch_chains_agree_and_lbs_transforms_is_homogeneous():
         g[:, k] = local if p < 0 else g[:, p] @ local
     np.testing.assert_allclose(a[..., :3, 3], g[..., :3, 3] - np.einsum(
         "nkij,nkj->nki", g[..., :3, :3], joints), atol=1e-15)  # fmt: skip
+
+
+# --- rotations ----------------------------------------------------------------------------
+def test_rodrigues_matches_closed_form_and_round_trips():
+    angles = [1e-9, 1e-4, 0.3, 1.0, 2.5, 3.1]
+    axes = np.random.default_rng(1).normal(size=(len(angles), 3))
+    rotvecs = [a * ax / np.linalg.norm(ax) for a, ax in zip(angles, axes, strict=True)]
+    r = torch.tensor(np.array(rotvecs))
+    mats = axis_angle_to_matrix(r)
+    for m, a, ax in zip(mats, angles, axes, strict=True):
+        np.testing.assert_allclose(m.numpy(), rotation_about_axis(ax, a), atol=1e-14)
+    np.testing.assert_allclose(axis_angle_to_matrix(torch.zeros(3)).numpy(), np.eye(3))
+    np.testing.assert_allclose(matrix_to_axis_angle(mats).numpy(), np.array(rotvecs), atol=1e-9)
+
+
+def test_matrix_to_axis_angle_near_pi():
+    r = torch.tensor([[np.pi - 1e-7, 0.0, 0.0], [0.0, 0.0, np.pi], [2.0, -1.0, 1.5]])
+    r = r.double()
+    back = axis_angle_to_matrix(matrix_to_axis_angle(axis_angle_to_matrix(r)))
+    np.testing.assert_allclose(back.numpy(), axis_angle_to_matrix(r).numpy(), atol=1e-9)
+
+
+def test_rodrigues_gradient_at_zero_is_skew_basis():
+    r = torch.zeros(3, dtype=torch.float64, requires_grad=True)
+    jac = torch.autograd.functional.jacobian(axis_angle_to_matrix, r)  # (3, 3, 3)
+    assert torch.isfinite(jac).all()
+    # dR/dr_x at 0 = [e_x]x
+    expected = torch.tensor([[0.0, 0, 0], [0, 0, -1], [0, 1, 0]], dtype=torch.float64)
+    torch.testing.assert_close(jac[..., 0], expected)
+
+
+def test_mirror_axis_angle_conjugates_by_mirror():
+    r = torch.tensor([[0.3, -1.2, 0.7]], dtype=torch.float64)
+    m = torch.diag(torch.tensor([-1.0, 1.0, 1.0], dtype=torch.float64))
+    torch.testing.assert_close(
+        m @ axis_angle_to_matrix(r)[0] @ m, axis_angle_to_matrix(mirror_axis_angle(r))[0]
+    )

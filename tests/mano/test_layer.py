@@ -1,5 +1,5 @@
-"""Tests of the MANO-format LBS layer and its fitting tools (phrit.mano), on a small synthetic
-MANO-format model with hand-like structure (16 joints along MANO's kinematic tree)."""
+"""Tests of the MANO-format LBS layer (phrit.mano.layer), on a small synthetic MANO-format
+model with hand-like structure (16 joints along MANO's kinematic tree)."""
 
 from __future__ import annotations
 
@@ -9,160 +9,20 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-import scipy.sparse as sp
 import torch
 from scipy.spatial.transform import Rotation
 
-from phrit.conventions import MANO21_TO_OPENPOSE, MANO_PARENTS
+from phrit.conventions import MANO21_TO_OPENPOSE
 from phrit.mano import (
     ManoLayer,
     axis_angle_to_matrix,
-    fit_to_keypoints,
-    fit_to_points,
-    fit_to_vertices,
-    matrix_to_axis_angle,
     mirror_axis_angle,
 )
-
-NUM_BETAS = 10
-
-
-def make_model(seed: int = 0, verts_per_joint: int = 20, with_tips: bool = True):
-    """A random MANO-format right hand: 16 joints on five fingers (MANO order), vertices
-    scattered around the joints and bones, weights ~ softmax of distance (rows sum to 1), a
-    sparse J_regressor whose rows are convex combinations of nearby vertices, S=10 shapedirs,
-    posedirs, orthonormal hands_components and a non-zero hands_mean."""
-    rng = np.random.default_rng(seed)
-    # Joint positions (m): wrist at 0, fingers along +y, spread in x; MANO order
-    # index, middle, pinky, ring (3 each), thumb.
-    base_x = {"index": 0.025, "middle": 0.005, "pinky": -0.035, "ring": -0.015}
-    joints = [np.zeros(3)]
-    for finger in ("index", "middle", "pinky", "ring"):
-        for level in range(3):
-            joints.append(np.array([base_x[finger], 0.08 + 0.03 * level, 0.0]))
-    for level in range(3):
-        joints.append(np.array([0.035 + 0.015 * level, 0.02 + 0.025 * level, 0.005]))
-    joints = np.asarray(joints)
-    nv = 16 * verts_per_joint + 5
-    # Vertices: along each segment (joint -> child, or a stub for the last level / palm)
-    verts = []
-    owner = []
-    for j in range(16):
-        children = np.flatnonzero(MANO_PARENTS == j)
-        end = joints[children].mean(0) if len(children) else joints[j] + (
-            joints[j] - joints[MANO_PARENTS[j]]) * 0.8  # fmt: skip
-        t = rng.uniform(0.0, 1.0, size=(verts_per_joint, 1))
-        pts = joints[j] + t * (end - joints[j]) + rng.normal(0, 0.006, (verts_per_joint, 3))
-        verts.append(pts)
-        owner += [j] * verts_per_joint
-    # Tips: one vertex beyond each last-level joint (thumb, index, middle, ring, pinky).
-    tip_joints = [15, 3, 6, 12, 9]
-    for j in tip_joints:
-        verts.append((joints[j] + 0.02 * np.array([0.0, 1.0, 0.0]))[None])
-        owner.append(j)
-    v_template = np.concatenate(verts)
-    tip_ids = np.arange(16 * verts_per_joint, nv)
-    # Skinning weights: softmax of -distance to the joints, sharpened; rows sum to 1.
-    d = np.linalg.norm(v_template[:, None] - joints[None], axis=-1)
-    logits = -d / 0.006
-    logits[np.arange(nv), owner] += 2.0
-    w = np.exp(logits - logits.max(1, keepdims=True))
-    w /= w.sum(1, keepdims=True)
-    # Sparse regressor: each joint = convex combination of 6 of the nearest vertices.
-    rows, cols, vals = [], [], []
-    for j in range(16):
-        near = np.argsort(np.linalg.norm(v_template - joints[j], axis=1))[:6]
-        c = rng.uniform(0.5, 1.5, size=6)
-        rows += [j] * 6
-        cols += near.tolist()
-        vals += (c / c.sum()).tolist()
-    j_reg = sp.csc_matrix((vals, (rows, cols)), shape=(16, nv))
-    faces = rng.integers(0, nv, size=(2 * nv, 3))
-    kintree = np.stack([MANO_PARENTS, np.arange(16)]).astype(np.int64)
-    kintree[0, 0] = 4294967295  # as in the MANO pickles
-    comps, _ = np.linalg.qr(rng.normal(size=(45, 45)))
-    return SimpleNamespace(
-        v_template=v_template,
-        f=faces,
-        weights=w,
-        J_regressor=j_reg,
-        kintree_table=kintree,
-        shapedirs=rng.normal(0, 2e-3, size=(nv, 3, NUM_BETAS)),
-        posedirs=rng.normal(0, 2e-3, size=(nv, 3, 135)),
-        hands_components=comps,
-        hands_mean=rng.normal(0, 0.15, size=45),
-        J=joints,
-        bs_style="lbs",
-        bs_type="lrotmin",
-        tip_vertex_ids=tip_ids if with_tips else None,
-    )
-
-
-@pytest.fixture(scope="module")
-def model():
-    return make_model()
-
-
-@pytest.fixture(scope="module")
-def layer64(model):
-    return ManoLayer(model, flat_hand_mean=False, dtype=torch.float64)
-
-
-def rand_params(batch: int, seed: int, scale: float = 0.3, dtype=torch.float64):
-    g = torch.Generator().manual_seed(seed)
-    return {
-        "global_orient": torch.randn(batch, 3, generator=g, dtype=dtype),
-        "hand_pose": scale * torch.randn(batch, 45, generator=g, dtype=dtype),
-        "betas": torch.randn(batch, NUM_BETAS, generator=g, dtype=dtype),
-        "transl": 0.1 * torch.randn(batch, 3, generator=g, dtype=dtype),
-    }
+from tests.helpers import NUM_BETAS, make_model, rand_params, rotation_about_axis
 
 
 def mirror_x(x: torch.Tensor) -> torch.Tensor:
     return x * x.new_tensor([-1.0, 1.0, 1.0])
-
-
-def rotation_about_axis(axis, angle):
-    axis = np.asarray(axis, float) / np.linalg.norm(axis)
-    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
-
-
-# --- rotations ----------------------------------------------------------------------------
-def test_rodrigues_matches_closed_form_and_round_trips():
-    angles = [1e-9, 1e-4, 0.3, 1.0, 2.5, 3.1]
-    axes = np.random.default_rng(1).normal(size=(len(angles), 3))
-    rotvecs = [a * ax / np.linalg.norm(ax) for a, ax in zip(angles, axes, strict=True)]
-    r = torch.tensor(np.array(rotvecs))
-    mats = axis_angle_to_matrix(r)
-    for m, a, ax in zip(mats, angles, axes, strict=True):
-        np.testing.assert_allclose(m.numpy(), rotation_about_axis(ax, a), atol=1e-14)
-    np.testing.assert_allclose(axis_angle_to_matrix(torch.zeros(3)).numpy(), np.eye(3))
-    np.testing.assert_allclose(matrix_to_axis_angle(mats).numpy(), np.array(rotvecs), atol=1e-9)
-
-
-def test_matrix_to_axis_angle_near_pi():
-    r = torch.tensor([[np.pi - 1e-7, 0.0, 0.0], [0.0, 0.0, np.pi], [2.0, -1.0, 1.5]])
-    r = r.double()
-    back = axis_angle_to_matrix(matrix_to_axis_angle(axis_angle_to_matrix(r)))
-    np.testing.assert_allclose(back.numpy(), axis_angle_to_matrix(r).numpy(), atol=1e-9)
-
-
-def test_rodrigues_gradient_at_zero_is_skew_basis():
-    r = torch.zeros(3, dtype=torch.float64, requires_grad=True)
-    jac = torch.autograd.functional.jacobian(axis_angle_to_matrix, r)  # (3, 3, 3)
-    assert torch.isfinite(jac).all()
-    # dR/dr_x at 0 = [e_x]x
-    expected = torch.tensor([[0.0, 0, 0], [0, 0, -1], [0, 1, 0]], dtype=torch.float64)
-    torch.testing.assert_close(jac[..., 0], expected)
-
-
-def test_mirror_axis_angle_conjugates_by_mirror():
-    r = torch.tensor([[0.3, -1.2, 0.7]], dtype=torch.float64)
-    m = torch.diag(torch.tensor([-1.0, 1.0, 1.0], dtype=torch.float64))
-    torch.testing.assert_close(
-        m @ axis_angle_to_matrix(r)[0] @ m, axis_angle_to_matrix(mirror_axis_angle(r))[0]
-    )
 
 
 def reference_lbs(model, pose, betas, trans):
@@ -491,86 +351,6 @@ def test_path_goes_through_load_mano_model(model, tmp_path, monkeypatch):
     layer = ManoLayer(str(path), dtype=torch.float64)
     assert seen == [path]
     np.testing.assert_array_equal(layer.v_template.numpy(), model.v_template)
-
-
-# --- fitting ------------------------------------------------------------------------------
-def test_fit_to_vertices_recovers_known_parameters(model):
-    layer = ManoLayer(model, flat_hand_mean=False)
-    p = {k: v.float() for k, v in rand_params(3, 14, scale=0.4).items()}
-    p["betas"] = p["betas"].clamp(-2, 2)
-    with torch.no_grad():
-        target = layer(**p)
-    fit = fit_to_vertices(layer, target.vertices)
-    assert fit.pose.shape == (3, 48) and fit.betas.shape == (3, NUM_BETAS)
-    assert fit.trans.shape == (3, 3) and fit.mean_error.shape == (3,)
-    err = (fit.vertices - target.vertices).norm(dim=-1).mean(-1)
-    assert (err < 1e-4).all(), err
-    torch.testing.assert_close(fit.mean_error, err)
-    # the returned pose is the registration form: it reproduces the fitted vertices
-    reg = fit.registrations()[1]
-    rec = layer.forward_registration(reg).vertices[0]
-    assert (rec - fit.vertices[1]).abs().max() < 1e-6
-    assert set(reg) == {"pose", "betas", "trans", "v", "J_transformed"}
-
-
-def test_fit_to_vertices_hard_poses_float32_and_fixed_betas(model):
-    """Large articulations and arbitrary global rotations still converge from the Kabsch
-    start; a float32 layer reaches the same accuracy; fit_betas=False keeps given betas."""
-    layer = ManoLayer(model)
-    p = {k: v.float() for k, v in rand_params(6, 18, scale=0.8).items()}
-    p["global_orient"] = 2.0 * p["global_orient"]
-    with torch.no_grad():
-        target = layer(**p).vertices
-    fit = fit_to_vertices(layer, target)
-    assert (fit.mean_error < 1e-4).all(), fit.mean_error
-    fixed = fit_to_vertices(layer, target, init={"betas": p["betas"]}, fit_betas=False)
-    torch.testing.assert_close(fixed.betas, p["betas"], rtol=0, atol=0)
-    assert (fixed.mean_error < 1e-4).all(), fixed.mean_error
-
-
-def test_fit_to_vertices_left_hand(model):
-    layer = ManoLayer(model, dtype=torch.float64)
-    p = rand_params(2, 15, scale=0.3)
-    with torch.no_grad():
-        target = layer(**p, is_left=True).vertices
-    fit = fit_to_vertices(layer, target, is_left=True)
-    assert (fit.mean_error < 1e-4).all(), fit.mean_error
-
-
-def test_fit_to_keypoints_then_points(model):
-    layer = ManoLayer(model, dtype=torch.float64)
-    p = rand_params(2, 16, scale=0.25)
-    p["betas"] = 0.5 * p["betas"]
-    with torch.no_grad():
-        target = layer(**p)
-    kp = fit_to_keypoints(layer, target.keypoints)
-    assert (kp.mean_error < 1e-3).all(), kp.mean_error
-    # correspondence-free: shuffled vertices as the point cloud, initialised from keypoints
-    perm = torch.randperm(target.vertices.shape[1], generator=torch.Generator().manual_seed(0))
-    points = target.vertices[:, perm]
-    fit = fit_to_points(layer, points, init=kp)
-    v2v = (fit.vertices - target.vertices).norm(dim=-1).mean(-1)
-    v2v_init = (kp.vertices - target.vertices).norm(dim=-1).mean(-1)
-    assert (v2v_init > 1e-3).all()  # keypoints leave twist and shape open ...
-    assert (v2v < 1e-4).all(), v2v  # ... the surface pins them down
-    assert (fit.mean_error < 1e-4).all(), fit.mean_error
-    torch.testing.assert_close(fit.mean_error, 0.5 * (v2v + v2v), atol=1e-6, rtol=0)
-
-
-def test_fit_errors_name_the_input(layer64):
-    nv = layer64.num_vertices
-    with pytest.raises(ValueError, match=rf"target_vertices: expected shape \(B, {nv}, 3\)"):
-        fit_to_vertices(layer64, torch.zeros(1, nv - 1, 3))
-    bad = torch.zeros(2, nv, 3)
-    bad[1, 5, 0] = float("inf")
-    with pytest.raises(ValueError, match="target_vertices: NaN or inf at sample index 1"):
-        fit_to_vertices(layer64, bad)
-    with pytest.raises(ValueError, match="pose_prior_weight"):
-        fit_to_vertices(layer64, torch.zeros(1, nv, 3), pose_prior_weight=-1.0)
-    with pytest.raises(ValueError, match=r"init\['pose'\]: expected shape \(1, 48\)"):
-        fit_to_vertices(layer64, torch.zeros(1, nv, 3), init={"pose": torch.zeros(1, 45)})
-    with pytest.raises(ValueError, match=r"target_points: expected shape \(B, N, 3\)"):
-        fit_to_points(layer64, torch.zeros(10, 3))
 
 
 # --- joint frames (the bone transformations of NASA / HALO) --------------------------------
