@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from phrit.model import FAST_PATH_TOLERANCE_M, HandModel
-from tests.test_model import _network, _randomise_deformations, _rotation
+from tests.helpers import randomise_deformations, small_network, torch_rotation
 
 
 def _layer(net, resolution=64, node_resolution=32) -> HandModel:
@@ -21,8 +21,8 @@ def _layer(net, resolution=64, node_resolution=32) -> HandModel:
 @pytest.fixture(scope="module")
 def deformed(tiny_world):
     torch.manual_seed(0)
-    net = _network(tiny_world)
-    _randomise_deformations(net, scale=0.3)
+    net = small_network(tiny_world)
+    randomise_deformations(net, scale=0.3)
     return net, _layer(net)
 
 
@@ -30,7 +30,7 @@ def _hands(net, n: int = 3, seed: int = 0) -> torch.Tensor:
     g = torch.Generator().manual_seed(seed)
     out = []
     for i in range(n):
-        rot = _rotation(torch.randn(3, generator=g).tolist(), 0.7 * (i + 1))
+        rot = torch_rotation(torch.randn(3, generator=g).tolist(), 0.7 * (i + 1))
         kp = net.canonical_keypoints + 0.004 * torch.randn(21, 3, generator=g)
         out.append(kp @ rot.T + 0.05 * torch.randn(3, generator=g))
     return torch.stack(out)
@@ -53,7 +53,7 @@ def test_fast_path_is_exact_for_constant_displacements(tiny_world):
     """Zero last-layer weights, random biases: each g_i is a translation, which the
     interpolation (and its Jacobian term, here zero) reproduces to round-off."""
     torch.manual_seed(1)
-    net = _network(tiny_world)
+    net = small_network(tiny_world)
     with torch.no_grad():
         for stage in net.deform.stages:
             stage.biases[-1].copy_(0.1 * torch.randn(stage.biases[-1].shape))

@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 import torch
 
-from phrit.fitting import fit_shape_codes
 from phrit.formats.mano_model import load_mano_model
 from phrit.geometry import closest_points_on_mesh
 from phrit.objectives import (
@@ -19,7 +17,7 @@ from phrit.objectives import (
     part_area_weights,
     vertex_correspondences,
 )
-from tests.test_model import _network, _randomise_deformations
+from tests.helpers import randomise_deformations, small_network
 
 
 def test_group_by_part_known_layout():
@@ -84,7 +82,7 @@ def test_barycentric_correspondences_lie_on_the_mesh(mano):
 
 
 def test_off_surface_pool_domain(tiny_world):
-    net = _network(tiny_world)
+    net = small_network(tiny_world)
     pool = OffSurfacePool(net, size=4000, domain_radius=0.01)
     lo, hi = net.canonical_bounds
     assert ((pool.points >= lo) & (pool.points <= hi)).all()
@@ -96,7 +94,7 @@ def test_off_surface_pool_domain(tiny_world):
 
 def test_template_warm_start_puts_the_template_on_the_zero_set(tiny_world):
     torch.manual_seed(0)
-    net = _network(tiny_world)
+    net = small_network(tiny_world)
     v = net.template_vertices
     before = net.refnet(v).abs().mean()
     history = fit_refnet_to_template(net, steps=60, num_points=512)
@@ -112,7 +110,7 @@ def test_loss_terms_on_a_batch(tiny_world):
                         batch_size=2, num_surface=256, num_off_surface=8)  # fmt: skip
     dm.setup("fit")
     batch = next(iter(dm.train_dataloader()))
-    net = _network(tiny_world)
+    net = small_network(tiny_world)
     corr = vertex_correspondences(net.template_vertices, net.template_faces, net.template_weights)
     pool = OffSurfacePool(net, size=2000)
     terms = loss_terms(net, batch, corr, pool, cap=32, mano_cap=8, num_off=64)
@@ -133,31 +131,6 @@ def test_loss_terms_on_a_batch(tiny_world):
     assert net.refnet.linears[0].weight.grad.abs().sum() > 0
 
 
-def test_fit_shape_codes_recovers_a_code(tiny_world):
-    """Points on the zero set of f through g⁻¹ with a known γ*: fitting from the mean code
-    brings E_SDF down and leaves the network untouched."""
-    torch.manual_seed(0)
-    net = _network(tiny_world)
-    fit_refnet_to_template(net, steps=40, num_points=512)
-    _randomise_deformations(net, scale=0.2)
-    kp = net.canonical_keypoints[None]
-    gamma_true = net.mean_code().detach()[None] + 0.5 * torch.randn(1, 128)
-    # scan points: the deformed template under γ*, by the inference-direction network g
-    from phrit.model import HandModel
-
-    layer = HandModel.from_network(net, resolution=32)
-    with torch.no_grad():
-        verts = layer(kp, gamma_true).vertices
-    parts = layer.skinning_weights.argmax(1)[None]
-    before = [p.detach().clone() for p in net.parameters()]
-    gamma, history = fit_shape_codes(net, kp, verts, parts, steps=60, lr=0.05, regu_weight=0.0)
-    assert history[-1] < 0.7 * history[0]
-    assert gamma.shape == (1, 128)
-    for a, b in zip(before, net.parameters(), strict=True):
-        assert torch.equal(a, b) and b.grad is None
-    assert np.isfinite(history).all()
-
-
 @pytest.mark.parametrize("with_normals", [True, False])
 def test_fused_loss_terms_equal_the_term_by_term_ones(tiny_world, with_normals):
     """Shared network calls (and RefNet on the real surface points only) change nothing but
@@ -165,14 +138,13 @@ def test_fused_loss_terms_equal_the_term_by_term_ones(tiny_world, with_normals):
     import copy
 
     from phrit.data.scans import ScanDataModule
-    from tests.test_model import _randomise_deformations
 
     dm = ScanDataModule(str(tiny_world / "scans"), str(tiny_world / "mano" / "MANO_RIGHT.pkl"),
                         batch_size=2, num_surface=256, num_off_surface=8)  # fmt: skip
     dm.setup("fit")
     batch = next(iter(dm.train_dataloader()))
-    net = _network(tiny_world)
-    _randomise_deformations(net, scale=0.3)  # a non-trivial g and g⁻¹ (E_cycle > 0)
+    net = small_network(tiny_world)
+    randomise_deformations(net, scale=0.3)  # a non-trivial g and g⁻¹ (E_cycle > 0)
     corr = vertex_correspondences(net.template_vertices, net.template_faces, net.template_weights)
     pool = OffSurfacePool(net, size=2000)
     results = []

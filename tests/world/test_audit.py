@@ -78,7 +78,7 @@ def test_the_world_records_its_audit(tiny_world):
 
 def test_elements_switch_off_by_config_overrides():
     from phrit.world.audit import _apply
-    from tests.conftest import compose_world
+    from tests.helpers import compose_world
 
     cfg = compose_world("/tmp/unused")
     for name, overrides in cfg.audit.elements.items():
