@@ -50,18 +50,27 @@ def lbs_on_mesh(model: ManoModelData, vertices, faces, weights) -> ManoModelData
     _, source = cKDTree(model.v_template).query(vertices)  # mesh vertex -> template vertex
     reg = model.J_regressor.tocoo()
     j_reg = sp.csc_matrix((reg.data, (reg.row, nearest[reg.col])), shape=(16, len(vertices)))
-    return ManoModelData(v_template=vertices, f=np.asarray(faces), weights=np.asarray(weights),
-                         J_regressor=j_reg, kintree_table=model.kintree_table,
-                         shapedirs=model.shapedirs[source], posedirs=model.posedirs[source],
-                         hands_components=model.hands_components, hands_mean=model.hands_mean,
-                         J=model.J, tip_vertex_ids=nearest[model.tip_vertex_ids])  # fmt: skip
+    return ManoModelData(
+        v_template=vertices,
+        f=np.asarray(faces),
+        weights=np.asarray(weights),
+        J_regressor=j_reg,
+        kintree_table=model.kintree_table,
+        shapedirs=model.shapedirs[source],
+        posedirs=model.posedirs[source],
+        hands_components=model.hands_components,
+        hands_mean=model.hands_mean,
+        J=model.J,
+        tip_vertex_ids=nearest[model.tip_vertex_ids],
+    )
 
 
 def phrit_network(checkpoint: str | None, model: ManoModelData) -> tuple:
     """``(PhritNetwork or checkpoint path, description)``."""
     if checkpoint is None:
-        found = sorted(Path("outputs/train").glob("**/checkpoints/last.ckpt"),
-                       key=lambda p: p.stat().st_mtime)  # fmt: skip
+        found = sorted(
+            Path("outputs/train").glob("**/checkpoints/last.ckpt"), key=lambda p: p.stat().st_mtime
+        )
         checkpoint = str(found[-1]) if found else None
     if checkpoint is not None:
         return checkpoint, checkpoint
@@ -70,8 +79,9 @@ def phrit_network(checkpoint: str | None, model: ManoModelData) -> tuple:
     with initialize_config_dir(version_base="1.3", config_dir=str(Path("conf").resolve())):
         net_cfg = compose("train").task.network
     kp = template_keypoints(model.v_template, model.J_regressor, model.tip_vertex_ids)
-    net = PhritNetwork(model.v_template, model.f, model.weights, kp, num_identities=1,
-                       **dict(net_cfg))  # fmt: skip
+    net = PhritNetwork(
+        model.v_template, model.f, model.weights, kp, num_identities=1, **dict(net_cfg)
+    )
     fit_refnet_to_template(net, steps=150)
     return net, "fresh network (template warm start; accuracy not meaningful)"
 
@@ -89,12 +99,18 @@ def build_layer(source, resolution: int, device: str) -> HandModel:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", default=None)
-    parser.add_argument("--resolutions", type=int, nargs="+", default=None,
-                        help="mesh resolutions (default: 128 and ~10k vertices)")  # fmt: skip
+    parser.add_argument(
+        "--resolutions",
+        type=int,
+        nargs="+",
+        default=None,
+        help="mesh resolutions (default: 128 and ~10k vertices)",
+    )
     parser.add_argument("--batches", type=int, nargs="+", default=[1, 64])
     parser.add_argument("--repeats", type=int, default=10)
-    parser.add_argument("--exact-repeats", type=int, default=3,
-                        help="repeats of the (slow) exact path")  # fmt: skip
+    parser.add_argument(
+        "--exact-repeats", type=int, default=3, help="repeats of the (slow) exact path"
+    )
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--device", default="cpu", help="cpu or cuda[:i]")
     parser.add_argument("--markdown", default=None, help="write the table as a report section")
@@ -111,19 +127,26 @@ def main() -> None:
     if resolutions is None:  # 128³, and the resolution whose mesh has ~10k vertices
         small = round(128 * math.sqrt(SMALL_MESH_VERTICES / first.num_vertices))
         resolutions = [128, small]
-    print(f"PHRIT: {label}; device {device}, threads {torch.get_num_threads()}; LBS: the "
-          "MANO-format model carried over to the same vertices")  # fmt: skip
+    print(
+        f"PHRIT: {label}; device {device}, threads {torch.get_num_threads()}; LBS: the "
+        "MANO-format model carried over to the same vertices"
+    )
     rows = []
     g = torch.Generator().manual_seed(0)
     for i, res in enumerate(resolutions):
         layer = first if i == 0 else build_layer(source, res, device)
-        mesh_model = lbs_on_mesh(model, layer.canonical_vertices.cpu().numpy(),
-                                 layer.canonical_faces.cpu().numpy(),
-                                 layer.skinning_weights.cpu().numpy())  # fmt: skip
+        mesh_model = lbs_on_mesh(
+            model,
+            layer.canonical_vertices.cpu().numpy(),
+            layer.canonical_faces.cpu().numpy(),
+            layer.skinning_weights.cpu().numpy(),
+        )
         lbs = ManoLayer(mesh_model).to(device)
-        print(f"marching cubes {res}^3 -> {layer.num_vertices} vertices; fast path: "
-              f"{layer.num_nodes} (node, part) pairs ({layer.num_exact_nodes} vertices exact) vs "
-              f"{int((layer.slot_weight > 0).sum())} exact pairs")  # fmt: skip
+        print(
+            f"marching cubes {res}^3 -> {layer.num_vertices} vertices; fast path: "
+            f"{layer.num_nodes} (node, part) pairs ({layer.num_exact_nodes} vertices exact) vs "
+            f"{int((layer.slot_weight > 0).sum())} exact pairs"
+        )
         for b in args.batches:
             pose = 0.3 * torch.randn(b, 45, generator=g)
             orient = 0.3 * torch.randn(b, 3, generator=g)
@@ -134,19 +157,33 @@ def main() -> None:
                 exact = layer(kp, exact=True).vertices
                 err_mm = float((layer(kp).vertices - exact).norm(dim=-1).max()) * 1e3
                 t_fast = median_time(lambda m=layer, k=kp: m(k), args.repeats, device)
-                t_exact = median_time(lambda m=layer, k=kp: m(k, exact=True), args.exact_repeats,
-                                      device)  # fmt: skip
-                t_lbs = median_time(lambda m=lbs, o=orient, p=pose, s=betas: m(o, p, s),
-                                    args.repeats, device)  # fmt: skip
+                t_exact = median_time(
+                    lambda m=layer, k=kp: m(k, exact=True), args.exact_repeats, device
+                )
+                t_lbs = median_time(
+                    lambda m=lbs, o=orient, p=pose, s=betas: m(o, p, s), args.repeats, device
+                )
             ok = "yes" if err_mm <= FAST_PATH_TOLERANCE_M * 1e3 else "NO"
-            print(f"  batch {b:3d}: PHRIT fast {t_fast * 1e3:8.2f} ms  exact {t_exact * 1e3:8.2f}"
-                  f" ms  LBS {t_lbs * 1e3:8.2f} ms  fast/LBS {t_fast / t_lbs:6.2f}  exact/LBS "
-                  f"{t_exact / t_lbs:6.2f}  ({t_fast / b * 1e3:.2f} ms per hand)  max |fast - "
-                  f"exact| {err_mm:.4f} mm")  # fmt: skip
-            rows.append([f"{res}³", layer.num_vertices, b, f"{t_fast * 1e3:.1f}",
-                         f"{t_exact * 1e3:.1f}", f"{t_lbs * 1e3:.1f}", f"{t_fast / t_lbs:.2f}",
-                         f"{t_exact / t_lbs:.2f}", f"{t_fast / b * 1e3:.2f}",
-                         f"{err_mm:.4f} ({ok})"])  # fmt: skip
+            print(
+                f"  batch {b:3d}: PHRIT fast {t_fast * 1e3:8.2f} ms  exact {t_exact * 1e3:8.2f}"
+                f" ms  LBS {t_lbs * 1e3:8.2f} ms  fast/LBS {t_fast / t_lbs:6.2f}  exact/LBS "
+                f"{t_exact / t_lbs:6.2f}  ({t_fast / b * 1e3:.2f} ms per hand)  max |fast - "
+                f"exact| {err_mm:.4f} mm"
+            )
+            rows.append(
+                [
+                    f"{res}³",
+                    layer.num_vertices,
+                    b,
+                    f"{t_fast * 1e3:.1f}",
+                    f"{t_exact * 1e3:.1f}",
+                    f"{t_lbs * 1e3:.1f}",
+                    f"{t_fast / t_lbs:.2f}",
+                    f"{t_exact / t_lbs:.2f}",
+                    f"{t_fast / b * 1e3:.2f}",
+                    f"{err_mm:.4f} ({ok})",
+                ]
+            )
     body = (
         f"PHRIT: {label}. Device {device}, {torch.get_num_threads()} threads, median of "
         f"{args.repeats} forward passes ({args.exact_repeats} of the exact path) after a "
@@ -168,7 +205,7 @@ def main() -> None:
                 "max |fast − exact| (mm)",
             ],
             rows,
-        )  # fmt: skip
+        )
     )
     write_section(args.markdown, "PHRIT layer vs LBS layer", body)
 

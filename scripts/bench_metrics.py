@@ -99,9 +99,12 @@ def main() -> None:
     sphere = trimesh.creation.icosphere(subdivisions=5, radius=0.05)
     vs, fs = np.asarray(sphere.vertices), np.asarray(sphere.faces)
     bench("icosphere(5), r = 5 cm", vs, fs, vs * 0.95, fs, args.n, args.v2s_points)
-    write_section(args.markdown, "Mesh metrics",
-                  "Wall time of one call each (`phrit.metrics`).\n\n"
-                  + markdown_table(["mesh", "measurement", "seconds", "value"], ROWS))  # fmt: skip
+    write_section(
+        args.markdown,
+        "Mesh metrics",
+        "Wall time of one call each (`phrit.metrics`).\n\n"
+        + markdown_table(["mesh", "measurement", "seconds", "value"], ROWS),
+    )
 
 
 if __name__ == "__main__":

@@ -39,11 +39,13 @@ def main() -> None:
     bgs = Backgrounds()
     for size in args.sizes:
         f = 0.8 * size * 0.6 / 0.2
-        cam = Camera(np.array([[f, 0, (size - 1) / 2], [0, f, (size - 1) / 2], [0, 0, 1]]),
-                     size, size)  # fmt: skip
+        cam = Camera(
+            np.array([[f, 0, (size - 1) / 2], [0, f, (size - 1) / 2], [0, 0, 1]]), size, size
+        )
         for name, r in backends:
-            t = median_time(lambda r=r, cam=cam: r.render(v, tm.faces, colors, cam, Lighting()),
-                            args.repeats)  # fmt: skip
+            t = median_time(
+                lambda r=r, cam=cam: r.render(v, tm.faces, colors, cam, Lighting()), args.repeats
+            )
             print(f"render {name:9s} {size:4d} px, {len(tm.faces)} faces: {t * 1e3:7.1f} ms")
         r = backends[0][1]
         state = {"i": 0}

@@ -103,9 +103,12 @@ def main() -> None:
     )
     row = [args.batch, f"{t_f * 1e3:.2f}", f"{t_fb * 1e3:.2f}"]
     table = markdown_table(["hands", "forward (ms)", "forward+backward (ms)"], [row])
-    write_section(args.markdown, "Skeleton features",
-                  f"`skeleton_features`, {args.dtype}, validate={validate}, "
-                  f"level0={args.level0_frames}, median of {args.repeats}.\n\n{table}")  # fmt: skip
+    write_section(
+        args.markdown,
+        "Skeleton features",
+        f"`skeleton_features`, {args.dtype}, validate={validate}, "
+        f"level0={args.level0_frames}, median of {args.repeats}.\n\n{table}",
+    )
 
 
 if __name__ == "__main__":

@@ -35,8 +35,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def build(batch_size: int | None):
     """``(network, correspondences, pool, task config, a training batch)`` of exp=mano."""
-    overrides = ["exp=mano", f"data.root={ROOT / 'data/world/scans'}",
-                 f"data.model_path={ROOT / 'data/world/mano/MANO_RIGHT.pkl'}"]  # fmt: skip
+    overrides = [
+        "exp=mano",
+        f"data.root={ROOT / 'data/world/scans'}",
+        f"data.model_path={ROOT / 'data/world/mano/MANO_RIGHT.pkl'}",
+    ]
     if batch_size:
         overrides.append(f"data.batch_size={batch_size}")
     with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "conf")):
@@ -48,8 +51,14 @@ def build(batch_size: int | None):
     kp = template_keypoints(mano.v_template, mano.J_regressor, mano.tip_vertex_ids)
     task = cfg.task
     torch.manual_seed(0)
-    net = PhritNetwork(mano.v_template, mano.f, mano.weights, kp,
-                       num_identities=len(train_set.subjects), **task.network)  # fmt: skip
+    net = PhritNetwork(
+        mano.v_template,
+        mano.f,
+        mano.weights,
+        kp,
+        num_identities=len(train_set.subjects),
+        **task.network,
+    )
     corr = instantiate(task.correspondence)(mano.v_template, mano.f, mano.weights)
     s = task.sampling
     pool = OffSurfacePool(net, size=s.pool_size, domain_radius=s.domain_radius)
@@ -62,10 +71,21 @@ def step_fn(net, corr, pool, task, batch, fused: bool):
     optim = torch.optim.Adam(net.parameters(), lr=task.optimizer.lr)
 
     def step() -> dict[str, float]:
-        terms = loss_terms(net, batch, corr, pool, cap=s.cap, mano_cap=s.mano_cap,
-                           num_off=s.num_off, near_std=s.near_std, alpha=s.alpha,
-                           length_unit=s.length_unit, part_weighting=s.part_weighting,
-                           with_normals=float(weights["normal"]) != 0.0, fused=fused)  # fmt: skip
+        terms = loss_terms(
+            net,
+            batch,
+            corr,
+            pool,
+            cap=s.cap,
+            mano_cap=s.mano_cap,
+            num_off=s.num_off,
+            near_std=s.near_std,
+            alpha=s.alpha,
+            length_unit=s.length_unit,
+            part_weighting=s.part_weighting,
+            with_normals=float(weights["normal"]) != 0.0,
+            fused=fused,
+        )
         loss = total_loss(terms, weights)
         optim.zero_grad(set_to_none=True)
         loss.backward()
@@ -86,8 +106,10 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     net, corr, pool, task, batch = build(args.batch_size)
-    steps = {name: step_fn(copy.deepcopy(net), corr, pool, task, batch, fused=name == "after")
-             for name in ("before", "after")}  # fmt: skip
+    steps = {
+        name: step_fn(copy.deepcopy(net), corr, pool, task, batch, fused=name == "after")
+        for name in ("before", "after")
+    }
     times = {name: [] for name in steps}  # seconds per step
     values = {name: [] for name in steps}
     for i in range(args.steps + 1):  # step 0: warm-up, not timed
@@ -101,19 +123,26 @@ def main() -> None:
     keys = list(values["after"][0])
 
     def rel_diff(name: str) -> float:
-        return max(abs(a[k] - b[k]) / max(abs(b[k]), 1e-12)
-                   for a, b in zip(values[name], values["before"], strict=True)
-                   for k in keys)  # fmt: skip
+        return max(
+            abs(a[k] - b[k]) / max(abs(b[k]), 1e-12)
+            for a, b in zip(values[name], values["before"], strict=True)
+            for k in keys
+        )
 
     bsz = batch["keypoints"].shape[0]
-    print(f"training step, batch {bsz}, threads {torch.get_num_threads()}, median of "
-          f"{args.steps}: " + ", ".join(f"{n} {t:.3f} s" for n, t in med.items())
-          + f"; before/after {med['before'] / med['after']:.2f}; largest relative difference of "
-          f"any loss value from before {rel_diff('after'):.1e}")  # fmt: skip
+    print(
+        f"training step, batch {bsz}, threads {torch.get_num_threads()}, median of "
+        f"{args.steps}: "
+        + ", ".join(f"{n} {t:.3f} s" for n, t in med.items())
+        + f"; before/after {med['before'] / med['after']:.2f}; largest relative difference of "
+        f"any loss value from before {rel_diff('after'):.1e}"
+    )
     rows = [[k] + [f"{values[n][-1][k]:.7g}" for n in steps] for k in keys]
     for name in steps:
-        print(f"  {name:>13s} losses (last step): "
-              + ", ".join(f"{k} {values[name][-1][k]:.6g}" for k in keys))  # fmt: skip
+        print(
+            f"  {name:>13s} losses (last step): "
+            + ", ".join(f"{k} {values[name][-1][k]:.6g}" for k in keys)
+        )
     tables = ""
     if args.profile:
         from torch.profiler import ProfilerActivity, profile
@@ -126,17 +155,23 @@ def main() -> None:
             print(f"profile, {name}:\n{table}")
             tables += f"\nTop operators of one step, {name} (torch.profiler, self CPU time):\n\n"
             tables += "```\n" + table.strip() + "\n```\n"
-    body = (f"Default `exp=mano` step (loss terms, backward, Adam), batch {bsz}, "
-            f"{torch.get_num_threads()} threads, median of {args.steps} steps after a warm-up, "
-            "both from the same network state and random draws, alternating "
-            "(`before`: term by term, `loss_terms(fused=False)`; `after`: shared network calls, "
-            "padding skipped, the default).\n\n"
-            + markdown_table(["variant", "step (s)", "before / variant",
-                              "max rel. loss diff from before"],
-                             [[n, f"{t:.3f}", f"{med['before'] / t:.2f}",
-                               f"{rel_diff(n):.1e}"] for n, t in med.items()])
-            + "\nLoss values of the last step:\n\n"
-            + markdown_table(["term", *steps], rows) + tables)  # fmt: skip
+    body = (
+        f"Default `exp=mano` step (loss terms, backward, Adam), batch {bsz}, "
+        f"{torch.get_num_threads()} threads, median of {args.steps} steps after a warm-up, "
+        "both from the same network state and random draws, alternating "
+        "(`before`: term by term, `loss_terms(fused=False)`; `after`: shared network calls, "
+        "padding skipped, the default).\n\n"
+        + markdown_table(
+            ["variant", "step (s)", "before / variant", "max rel. loss diff from before"],
+            [
+                [n, f"{t:.3f}", f"{med['before'] / t:.2f}", f"{rel_diff(n):.1e}"]
+                for n, t in med.items()
+            ],
+        )
+        + "\nLoss values of the last step:\n\n"
+        + markdown_table(["term", *steps], rows)
+        + tables
+    )
     write_section(args.markdown, "Training step", body)
 
 

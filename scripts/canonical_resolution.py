@@ -38,10 +38,15 @@ def main() -> None:
         err = np.abs(sdf) * 1e3
         if res == args.resolutions[0]:
             diag = CanonicalSurfaceProbe.for_network(layer.network).measure(layer.network.refnet)
-            print(f"canonical surface vs template: mean |offset| {diag.mean_abs_offset_mm:.3f} "
-                  f"mm, signed {diag.signed_offset_mm:+.3f} mm")  # fmt: skip
-        print(f"{res}^3: {seconds:6.1f} s, {len(v):7d} vertices, |f| on the mesh mean "
-              f"{err.mean():.4f} mm, p95 {np.percentile(err, 95):.4f} mm", flush=True)  # fmt: skip
+            print(
+                f"canonical surface vs template: mean |offset| {diag.mean_abs_offset_mm:.3f} "
+                f"mm, signed {diag.signed_offset_mm:+.3f} mm"
+            )
+        print(
+            f"{res}^3: {seconds:6.1f} s, {len(v):7d} vertices, |f| on the mesh mean "
+            f"{err.mean():.4f} mm, p95 {np.percentile(err, 95):.4f} mm",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -27,18 +27,33 @@ REFNET = dict(hidden=128, layers=6, skip_in=[3], softplus_beta=100.0, sphere_rad
 DEFORMNET = dict(hidden=64, layers_per_stage=2, stages=4, form="skip", point_scale=0.05)
 DEFAULT = dict(steps=600, lr=2e-3, final_lr_fraction=0.05, alpha=1000.0, length_unit=0.1)
 VARIANTS = {
-    "before": ("previous default: 300 steps, lr 1e-3 constant, E_SDF in metres, α 100 / m",
-               dict(steps=300, lr=1e-3, final_lr_fraction=1.0, alpha=100.0, length_unit=1.0), 0),
-    "alpha_units": ("α 1000 / m, E_SDF in 0.1 m; 300 steps, lr 1e-3 constant",
-                    dict(steps=300, lr=1e-3, final_lr_fraction=1.0), 0),
-    "decay_300": ("+ lr 1e-3 decayed to 10 %, 300 steps",
-                  dict(steps=300, lr=1e-3, final_lr_fraction=0.1), 0),
-    "decay_600": ("+ 600 steps (lr 1e-3 to 10 %)",
-                  dict(steps=600, lr=1e-3, final_lr_fraction=0.1), 0),
+    "before": (
+        "previous default: 300 steps, lr 1e-3 constant, E_SDF in metres, α 100 / m",
+        dict(steps=300, lr=1e-3, final_lr_fraction=1.0, alpha=100.0, length_unit=1.0),
+        0,
+    ),
+    "alpha_units": (
+        "α 1000 / m, E_SDF in 0.1 m; 300 steps, lr 1e-3 constant",
+        dict(steps=300, lr=1e-3, final_lr_fraction=1.0),
+        0,
+    ),
+    "decay_300": (
+        "+ lr 1e-3 decayed to 10 %, 300 steps",
+        dict(steps=300, lr=1e-3, final_lr_fraction=0.1),
+        0,
+    ),
+    "decay_600": (
+        "+ 600 steps (lr 1e-3 to 10 %)",
+        dict(steps=600, lr=1e-3, final_lr_fraction=0.1),
+        0,
+    ),
     "default": ("**default**: 600 steps, lr 2e-3 decayed to 5 %", {}, 0),
-    "pos_enc": ("600 steps, lr 1e-3 to 10 %, positional encoding (6 frequencies)",
-                dict(steps=600, lr=1e-3, final_lr_fraction=0.1), 6),
-}  # fmt: skip
+    "pos_enc": (
+        "600 steps, lr 1e-3 to 10 %, positional encoding (6 frequencies)",
+        dict(steps=600, lr=1e-3, final_lr_fraction=0.1),
+        6,
+    ),
+}
 
 
 def run(model_path: Path, name: str) -> tuple[str, dict, float]:
@@ -46,8 +61,15 @@ def run(model_path: Path, name: str) -> tuple[str, dict, float]:
     m = load_mano_model(model_path)
     kp = template_keypoints(m.v_template, m.J_regressor, m.tip_vertex_ids)
     torch.manual_seed(0)
-    net = PhritNetwork(m.v_template, m.f, m.weights, kp, num_identities=1,
-                       refnet={**REFNET, "pos_enc_freqs": freqs}, deformnet=DEFORMNET)  # fmt: skip
+    net = PhritNetwork(
+        m.v_template,
+        m.f,
+        m.weights,
+        kp,
+        num_identities=1,
+        refnet={**REFNET, "pos_enc_freqs": freqs},
+        deformnet=DEFORMNET,
+    )
     probe = CanonicalSurfaceProbe.for_network(net)
     start = time.perf_counter()
     fit_refnet_to_template(net, **{**DEFAULT, **overrides})
@@ -69,12 +91,15 @@ def main() -> None:
     unknown = sorted(set(names) - set(VARIANTS))
     if unknown:
         raise SystemExit(f"--variants: unknown {unknown}; choose from {list(VARIANTS)}")
-    lines = ["| warm start | signed offset (mm) | mean abs offset (mm) | volume ratio | s |",
-             "|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        "| warm start | signed offset (mm) | mean abs offset (mm) | volume ratio | s |",
+        "|---|---|---|---|---|",
+    ]
     for name in names:
         label, r, seconds = run(args.model, name)
-        lines.append(f"| {label} | {r['offset']:+.3f} | {r['abs']:.3f} | {r['volume']:.3f} | "
-                     f"{seconds:.0f} |")  # fmt: skip
+        lines.append(
+            f"| {label} | {r['offset']:+.3f} | {r['abs']:.3f} | {r['volume']:.3f} | {seconds:.0f} |"
+        )
         print(lines[-1], flush=True)
     table = "\n".join(lines) + "\n"
     print(table)

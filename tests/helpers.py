@@ -158,8 +158,14 @@ def save_task_checkpoint(task, path: Path) -> Path:
     import lightning
     import torch
 
-    torch.save({"hyper_parameters": dict(task.hparams), "state_dict": task.state_dict(),
-                "pytorch-lightning_version": lightning.__version__}, path)  # fmt: skip
+    torch.save(
+        {
+            "hyper_parameters": dict(task.hparams),
+            "state_dict": task.state_dict(),
+            "pytorch-lightning_version": lightning.__version__,
+        },
+        path,
+    )
     return path
 
 
@@ -366,8 +372,11 @@ def make_model(seed: int = 0, verts_per_joint: int = 20, with_tips: bool = True)
     owner = []
     for j in range(16):
         children = np.flatnonzero(MANO_PARENTS == j)
-        end = joints[children].mean(0) if len(children) else joints[j] + (
-            joints[j] - joints[MANO_PARENTS[j]]) * 0.8  # fmt: skip
+        end = (
+            joints[children].mean(0)
+            if len(children)
+            else joints[j] + (joints[j] - joints[MANO_PARENTS[j]]) * 0.8
+        )
         t = rng.uniform(0.0, 1.0, size=(verts_per_joint, 1))
         pts = joints[j] + t * (end - joints[j]) + rng.normal(0, 0.006, (verts_per_joint, 3))
         verts.append(pts)

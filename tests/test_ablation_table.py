@@ -15,10 +15,19 @@ CONF = Path(CONF_DIR)
 
 def test_ablation_table_from_run_folders(tmp_path):
     def summary(v):
-        block = {k: v for k in ("v2v_recon_to_scan_mm", "v2s_recon_to_scan_mm",
-                                "v2v_scan_to_recon_mm", "v2s_scan_to_recon_mm")}  # fmt: skip
-        return {s: {"num_scans": 2, "phrit": block, "lbs": {k: 9.0 for k in block}}
-                for s in ("train", "test")}  # fmt: skip
+        block = {
+            k: v
+            for k in (
+                "v2v_recon_to_scan_mm",
+                "v2s_recon_to_scan_mm",
+                "v2v_scan_to_recon_mm",
+                "v2s_scan_to_recon_mm",
+            )
+        }
+        return {
+            s: {"num_scans": 2, "phrit": block, "lbs": {k: 9.0 for k in block}}
+            for s in ("train", "test")
+        }
 
     # the runs' saved configs carry the label of their conf/ablation/*.yaml; rows follow the
     # sweep's job numbers (10 after 2), not the folder names' order

@@ -68,8 +68,17 @@ def _fails_with_one_line(capsys, argv, *needles, code=2) -> str:
 
 
 def _argv(ckpt, kp, out, *extra) -> list[str]:
-    return ["--checkpoint", str(ckpt), "--keypoints", str(kp), "--out", str(out),
-            "--resolution", "24", *extra]  # fmt: skip
+    return [
+        "--checkpoint",
+        str(ckpt),
+        "--keypoints",
+        str(kp),
+        "--out",
+        str(out),
+        "--resolution",
+        "24",
+        *extra,
+    ]
 
 
 # --- broken checkpoints ---------------------------------------------------------------------
@@ -171,8 +180,9 @@ def test_unknown_entries_are_named(hands, tmp_path):
 
 
 def test_gamma_is_not_silently_reshaped(hands, tmp_path):
-    path = _write(tmp_path, "k.json", {"keypoints": hands[:2].tolist(),
-                                       "gamma": np.zeros(256).tolist()})  # fmt: skip
+    path = _write(
+        tmp_path, "k.json", {"keypoints": hands[:2].tolist(), "gamma": np.zeros(256).tolist()}
+    )
     with pytest.raises(
         ValueError, match=r"k\.json: gamma: expected shape \(2, 128\).*got \(256,\)"
     ):
@@ -215,8 +225,9 @@ def test_mirrored_hand_is_a_one_line_warning(hands, checkpoint, tmp_path, capsys
 
 
 # --- output checked before compute ----------------------------------------------------------
-def test_output_that_is_a_file_is_one_line_before_compute(empty_checkpoint, hands_file, tmp_path,
-                                                          capsys):  # fmt: skip
+def test_output_that_is_a_file_is_one_line_before_compute(
+    empty_checkpoint, hands_file, tmp_path, capsys
+):
     out = tmp_path / "taken"
     out.write_text("x")
     _fails_with_one_line(capsys, _argv(empty_checkpoint, hands_file, out), str(out), "not a folder")
@@ -225,8 +236,9 @@ def test_output_that_is_a_file_is_one_line_before_compute(empty_checkpoint, hand
 
 
 @pytest.mark.parametrize("fmt", ["foo", "xyz", "dict", "gltf"])
-def test_unsupported_format_is_one_line_before_compute(empty_checkpoint, hands_file, tmp_path,
-                                                       capsys, fmt):  # fmt: skip
+def test_unsupported_format_is_one_line_before_compute(
+    empty_checkpoint, hands_file, tmp_path, capsys, fmt
+):
     out = tmp_path / "out"
     _fails_with_one_line(capsys, _argv(empty_checkpoint, hands_file, out, "--format", fmt), fmt)
     assert not out.exists() or not any(out.iterdir())  # no 0-byte hand_0000.xyz
@@ -279,8 +291,9 @@ def test_a_failed_write_leaves_no_partial_file(checkpoint, hands_file, tmp_path)
         "main(sys.argv[1:])\n"
     )
     argv = _argv(checkpoint, hands_file, out)
-    proc = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True,
-                          cwd=REPO, timeout=300)  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-c", code, *argv], capture_output=True, text=True, cwd=REPO, timeout=300
+    )
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 1, proc.stderr
     assert len(lines) == 1 and lines[0].startswith("phrit-infer: error: "), proc.stderr
@@ -292,11 +305,20 @@ def test_a_failed_write_leaves_no_partial_file(checkpoint, hands_file, tmp_path)
 @pytest.mark.parametrize("module", ["phrit.train", "phrit.evaluate"])
 def test_hydra_entry_point_names_a_missing_data_path(module, tmp_path):
     proc = subprocess.run(
-        [sys.executable, "-m", module, "data.root=/nonexistent/phrit-data",
-         f"hydra.run.dir={tmp_path}", "~logger"],
-        capture_output=True, text=True, cwd=REPO, timeout=300,
+        [
+            sys.executable,
+            "-m",
+            module,
+            "data.root=/nonexistent/phrit-data",
+            f"hydra.run.dir={tmp_path}",
+            "~logger",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=300,
         env={**os.environ, "HYDRA_FULL_ERROR": "0"},
-    )  # fmt: skip
+    )
     name = "phrit-" + module.split(".")[1]
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2, proc.stderr[-3000:]

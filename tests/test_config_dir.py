@@ -40,22 +40,45 @@ def test_a_built_wheel_carries_the_configs_and_its_entry_point_reads_them(tmp_pa
     """Build the wheel (no network: --no-build-isolation), check it holds every config, unpack
     it alone and compose a config through ``python -m phrit.train`` from an unrelated folder."""
     pip = [sys.executable, "-m", "pip"]
-    subprocess.run([*pip, "wheel", "--no-deps", "--no-build-isolation", "-q", "-w",
-                    str(tmp_path / "dist"), str(REPO)], check=True, cwd=tmp_path)  # fmt: skip
+    subprocess.run(
+        [
+            *pip,
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-q",
+            "-w",
+            str(tmp_path / "dist"),
+            str(REPO),
+        ],
+        check=True,
+        cwd=tmp_path,
+    )
     wheel = next((tmp_path / "dist").glob("phrit-*.whl"))
     names = set(zipfile.ZipFile(wheel).namelist())
     want = {f"phrit/conf/{p.relative_to(REPO / 'conf')}" for p in (REPO / "conf").rglob("*.yaml")}
     assert want <= names, sorted(want - names)
     site = tmp_path / "site"
-    subprocess.run([*pip, "install", "-q", "--no-deps", "--target", str(site), str(wheel)],
-                   check=True)  # fmt: skip
+    subprocess.run(
+        [*pip, "install", "-q", "--no-deps", "--target", str(site), str(wheel)], check=True
+    )
     env = {**os.environ, "PYTHONPATH": str(site)}
-    proc = subprocess.run([sys.executable, "-m", "phrit.train", "exp=nasa", "size=paper",
-                           "--cfg", "job"], capture_output=True, text=True, cwd=tmp_path,
-                          env=env, timeout=300)  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-m", "phrit.train", "exp=nasa", "size=paper", "--cfg", "job"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        env=env,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "world: ${.root}/data/world-full" in proc.stdout and "name: nasa" in proc.stdout
-    where = subprocess.run([sys.executable, "-c", "import phrit.config_dir as c; "
-                            "print(c.config_dir())"], capture_output=True, text=True,
-                           cwd=tmp_path, env=env, check=True)  # fmt: skip
+    where = subprocess.run(
+        [sys.executable, "-c", "import phrit.config_dir as c; print(c.config_dir())"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        env=env,
+        check=True,
+    )
     assert where.stdout.strip() == str(site / "phrit" / "conf")

@@ -10,10 +10,14 @@ from phrit.fidelity_table import collect, main, table
 
 def _run(folder, tag, sdf_weight, v2s):
     folder.mkdir(parents=True)
-    cfg = {"tag": tag, "task": {"sampling": {"alpha": 1000.0, "part_weighting": "area"},
-                                "warmup": {"steps": 600, "final_lr_fraction": 0.05,
-                                           "length_unit": 0.1},
-                                "weights": {"sdf": sdf_weight, "mano": 0.1}}}  # fmt: skip
+    cfg = {
+        "tag": tag,
+        "task": {
+            "sampling": {"alpha": 1000.0, "part_weighting": "area"},
+            "warmup": {"steps": 600, "final_lr_fraction": 0.05, "length_unit": 0.1},
+            "weights": {"sdf": sdf_weight, "mano": 0.1},
+        },
+    }
     (folder / "config.yaml").write_text(yaml.safe_dump(cfg))
     metrics = {"val/v2s_recon_to_scan_mm": v2s, "val/canonical/signed_offset_mm": -0.25}
     (folder / "metrics.json").write_text(json.dumps({"metrics": metrics}))

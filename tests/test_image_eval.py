@@ -107,8 +107,9 @@ def test_freihand_file_errors_name_the_file(fh, tmp_path):
 def dhm(tiny_world):
     root = tiny_world / "dhm"
     frames = dhm_test_frames(root)
-    joints = [read_dhm_keypoints(dhm_keypoints_path(root, 1, f)).right_openpose()[0]
-              for f in frames]  # fmt: skip
+    joints = [
+        read_dhm_keypoints(dhm_keypoints_path(root, 1, f)).right_openpose()[0] for f in frames
+    ]
     scans = [read_dhm_scan(dhm_scan_path(root, 1, f)).vertices for f in frames]
     return root, frames, np.stack(joints), scans
 
@@ -119,8 +120,11 @@ def test_dhm_ground_truth_and_offsets(dhm, tmp_path):
     p = tmp_path / "pred.json"
     write_dhm_predictions(p, frames, joints, scans)
     s = evaluate_dhm(root, p)
-    assert s == {"frames": 1, "p_err_mm": pytest.approx(0.0, abs=1e-9),
-                 "m_err_mm": pytest.approx(0.0, abs=1e-9)}  # fmt: skip
+    assert s == {
+        "frames": 1,
+        "p_err_mm": pytest.approx(0.0, abs=1e-9),
+        "m_err_mm": pytest.approx(0.0, abs=1e-9),
+    }
     shift = np.array([0.0, 0.004, 0.0])
     # joints 4 mm off; vertices 0.3 mm off: each scan vertex's nearest is its own copy
     write_dhm_predictions(p, frames, joints + shift, [v + shift * 0.075 for v in scans])

@@ -23,10 +23,25 @@ def test_infer_command_writes_meshes(checkpoint, tmp_path, capsys):
     layer = HandModel.from_checkpoint(checkpoint, resolution=24)
     kp = layer.network.canonical_keypoints.numpy()
     path = tmp_path / "hands.json"
-    path.write_text(json.dumps({"keypoints": [kp.tolist(), (kp * [-1, 1, 1]).tolist()],
-                                "is_left": [False, True]}))  # fmt: skip
-    infer_main(["--checkpoint", str(checkpoint), "--keypoints", str(path), "--out",
-                str(tmp_path / "out"), "--resolution", "24", "--format", "obj"])  # fmt: skip
+    path.write_text(
+        json.dumps(
+            {"keypoints": [kp.tolist(), (kp * [-1, 1, 1]).tolist()], "is_left": [False, True]}
+        )
+    )
+    infer_main(
+        [
+            "--checkpoint",
+            str(checkpoint),
+            "--keypoints",
+            str(path),
+            "--out",
+            str(tmp_path / "out"),
+            "--resolution",
+            "24",
+            "--format",
+            "obj",
+        ]
+    )
     assert "wrote 2 mesh(es)" in capsys.readouterr().out
     right = trimesh.load(tmp_path / "out" / "hand_0000.obj", process=False)
     left = trimesh.load(tmp_path / "out" / "hand_0001.obj", process=False)

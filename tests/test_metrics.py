@@ -200,9 +200,11 @@ def test_pointcloud_metrics_on_nested_boxes():
     sv, sf = box((1.02, 1.02, 1.02))  # half side 0.51
     out = M.pointcloud_metrics(rv, rf, sv, sf)
     assert set(out) == {
-        "v2v_recon_to_scan_mm", "v2v_scan_to_recon_mm", "v2s_recon_to_scan_mm",
+        "v2v_recon_to_scan_mm",
+        "v2v_scan_to_recon_mm",
+        "v2s_recon_to_scan_mm",
         "v2s_scan_to_recon_mm",
-    }  # fmt: skip
+    }
     corner_gap = 0.01 * np.sqrt(3) * MM_PER_M  # the corners pair up
     assert out["v2v_recon_to_scan_mm"] == pytest.approx(corner_gap, abs=1e-9)
     assert out["v2v_scan_to_recon_mm"] == pytest.approx(corner_gap, abs=1e-9)

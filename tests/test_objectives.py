@@ -87,8 +87,11 @@ def test_off_surface_pool_domain(tiny_world):
     lo, hi = net.canonical_bounds
     assert ((pool.points >= lo) & (pool.points <= hi)).all()
     near = ~pool.outside_domain
-    d, _, _ = closest_points_on_mesh(pool.points.double().numpy(), net.template_vertices.double()
-                                     .numpy(), net.template_faces.numpy())  # fmt: skip
+    d, _, _ = closest_points_on_mesh(
+        pool.points.double().numpy(),
+        net.template_vertices.double().numpy(),
+        net.template_faces.numpy(),
+    )
     assert (d[near.numpy()] < 0.0105).all() and (d[~near.numpy()] > 0.0095).all()
 
 
@@ -106,8 +109,13 @@ def test_template_warm_start_puts_the_template_on_the_zero_set(tiny_world):
 def test_loss_terms_on_a_batch(tiny_world):
     from phrit.data.scans import ScanDataModule
 
-    dm = ScanDataModule(str(tiny_world / "scans"), str(tiny_world / "mano" / "MANO_RIGHT.pkl"),
-                        batch_size=2, num_surface=256, num_off_surface=8)  # fmt: skip
+    dm = ScanDataModule(
+        str(tiny_world / "scans"),
+        str(tiny_world / "mano" / "MANO_RIGHT.pkl"),
+        batch_size=2,
+        num_surface=256,
+        num_off_surface=8,
+    )
     dm.setup("fit")
     batch = next(iter(dm.train_dataloader()))
     net = small_network(tiny_world)
@@ -124,8 +132,7 @@ def test_loss_terms_on_a_batch(tiny_world):
     sum(terms.values()).backward()
     assert net.inv_deform.stages[0].weights[-1].grad.abs().sum() > 0
     net.zero_grad()
-    skipped = loss_terms(net, batch, corr, pool, cap=32, mano_cap=8, num_off=64,
-                         with_normals=False)  # fmt: skip
+    skipped = loss_terms(net, batch, corr, pool, cap=32, mano_cap=8, num_off=64, with_normals=False)
     assert "normal" not in skipped
     sum(skipped.values()).backward()  # the graph is intact without E_norm
     assert net.refnet.linears[0].weight.grad.abs().sum() > 0
@@ -139,8 +146,13 @@ def test_fused_loss_terms_equal_the_term_by_term_ones(tiny_world, with_normals):
 
     from phrit.data.scans import ScanDataModule
 
-    dm = ScanDataModule(str(tiny_world / "scans"), str(tiny_world / "mano" / "MANO_RIGHT.pkl"),
-                        batch_size=2, num_surface=256, num_off_surface=8)  # fmt: skip
+    dm = ScanDataModule(
+        str(tiny_world / "scans"),
+        str(tiny_world / "mano" / "MANO_RIGHT.pkl"),
+        batch_size=2,
+        num_surface=256,
+        num_off_surface=8,
+    )
     dm.setup("fit")
     batch = next(iter(dm.train_dataloader()))
     net = small_network(tiny_world)
@@ -151,8 +163,17 @@ def test_fused_loss_terms_equal_the_term_by_term_ones(tiny_world, with_normals):
     for fused in (False, True):
         model = copy.deepcopy(net)
         torch.manual_seed(3)
-        terms = loss_terms(model, batch, corr, pool, cap=32, mano_cap=8, num_off=64,
-                           with_normals=with_normals, fused=fused)  # fmt: skip
+        terms = loss_terms(
+            model,
+            batch,
+            corr,
+            pool,
+            cap=32,
+            mano_cap=8,
+            num_off=64,
+            with_normals=with_normals,
+            fused=fused,
+        )
         sum(terms.values()).backward()
         grads = {k: p.grad.clone() for k, p in model.named_parameters() if p.grad is not None}
         results.append((terms, grads))

@@ -38,8 +38,11 @@ def frozen_clock(monkeypatch):
 def _resolved_run_dir(config_name: str, cwd: Path, key: str = "hydra.run.dir") -> str:
     """``key`` of a fresh composition of ``config_name``, as one run's Hydra resolves it."""
     with initialize_config_dir(version_base="1.3", config_dir=CONF_DIR):
-        cfg = compose(config_name=config_name, overrides=["exp=mano"] * (config_name == "train"),
-                      return_hydra_config=True)  # fmt: skip
+        cfg = compose(
+            config_name=config_name,
+            overrides=["exp=mano"] * (config_name == "train"),
+            return_hydra_config=True,
+        )
     cfg.hydra.runtime.cwd = str(cwd)
     HydraConfig.instance().set_config(cfg)
     return str(OmegaConf.select(cfg, key))
@@ -47,9 +50,13 @@ def _resolved_run_dir(config_name: str, cwd: Path, key: str = "hydra.run.dir") -
 
 @pytest.mark.parametrize(
     ("config_name", "key"),
-    [("train", "hydra.run.dir"), ("train", "hydra.sweep.dir"), ("evaluate", "hydra.run.dir"),
-     ("make_world", "hydra.run.dir")],
-)  # fmt: skip
+    [
+        ("train", "hydra.run.dir"),
+        ("train", "hydra.sweep.dir"),
+        ("evaluate", "hydra.run.dir"),
+        ("make_world", "hydra.run.dir"),
+    ],
+)
 def test_runs_started_in_the_same_second_get_their_own_folders(
     frozen_clock, tmp_path, config_name, key
 ):
@@ -128,8 +135,11 @@ def test_cli_refuses_an_explicit_run_dir_in_use_before_writing_to_it(held_by_ano
     env = {**os.environ, "HYDRA_FULL_ERROR": "0"}
     proc = subprocess.run(
         [sys.executable, "-m", "phrit.train", f"hydra.run.dir={path}", "test=false"],
-        capture_output=True, text=True, timeout=120, env=env,
-    )  # fmt: skip
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+    )
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and f"{path}" in lines[0] and f"pid {pid}" in lines[0], proc.stderr

@@ -84,8 +84,12 @@ def test_lbs_left_hand_is_the_mirror_of_the_right(lbs):
     # the registration is in the left convention: the layer reproduces it with is_left
     reg = fit.registration(scan)
     with torch.no_grad():
-        out = lbs(pose=reg["pose"][None], betas=reg["betas"][None], transl=reg["trans"][None],
-                  is_left=True)  # fmt: skip
+        out = lbs(
+            pose=reg["pose"][None],
+            betas=reg["betas"][None],
+            transl=reg["trans"][None],
+            is_left=True,
+        )
     assert np.abs(out.vertices[0].numpy() - in_file).max() < 1e-6
 
 
@@ -348,7 +352,7 @@ def test_phrit_fit_cli_on_a_moved_millimetre_left_hand(trained_run, tiny_world, 
             "--min-explained",
             "0.2",
         ]
-    )  # fmt: skip  (a 4-step PHRIT explains ~50 %)
+    )  # a 4-step PHRIT explains ~50 %
     printed = capsys.readouterr().out
     assert "MANO-format LBS" in printed and "PHRIT" in printed and "(mm, left hand)" in printed
     report = json.loads((out / "fit.json").read_text())
@@ -378,8 +382,7 @@ def test_phrit_fit_with_registration_or_keypoints(trained_run, tiny_world, tmp_p
     rec = list_mano_scans(tiny_world / "scans", "test")[0]
     ckpt = Path(trained_run["log_dir"]) / "checkpoints" / "last.ckpt"
     common = dict(resolution=24, fit_resolution=24, steps=3, min_explained=0.2, echo=lambda s: s)
-    report = run(ckpt, rec.scan_path, tmp_path / "r", registration=rec.registration_path,
-                 **common)  # fmt: skip
+    report = run(ckpt, rec.scan_path, tmp_path / "r", registration=rec.registration_path, **common)
     assert report["track"] == "registration"
     assert report["lbs"]["v2s_scan_to_fit_mm"] < 2.0
     reg = read_registration(rec.registration_path)

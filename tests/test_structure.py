@@ -11,8 +11,10 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "phrit"
 #: Modules that may import tasks and datamodules: the tasks and the entry points.
 ENTRY_POINTS = {"phrit.train", "phrit.evaluate", "phrit.cli"}
 #: (module, function) allowed one function-level import of a task: the checkpoint loaders.
-LOADERS = {("phrit.model", "_network_from_checkpoint"),
-           ("phrit.baselines.occupancy", "from_checkpoint")}  # fmt: skip
+LOADERS = {
+    ("phrit.model", "_network_from_checkpoint"),
+    ("phrit.baselines.occupancy", "from_checkpoint"),
+}
 
 
 def _module_name(path: Path) -> str:

@@ -63,8 +63,9 @@ def test_learning_rate_halves_at_the_milestones(trained_run):
 
 def test_resume_from_last_checkpoint(trained_run, tiny_world, tmp_path):
     ckpt = Path(trained_run["log_dir"]) / "checkpoints" / "last.ckpt"
-    cfg = compose_train(tiny_world, tmp_path, [f"ckpt_path={ckpt}", "trainer.max_steps=6",
-                                                "test=false"])  # fmt: skip
+    cfg = compose_train(
+        tiny_world, tmp_path, [f"ckpt_path={ckpt}", "trainer.max_steps=6", "test=false"]
+    )
     train(cfg)
     state = torch.load(tmp_path / "checkpoints" / "last.ckpt", weights_only=True)
     assert state["global_step"] == 6
@@ -116,9 +117,12 @@ def test_trainer_configs_compose():
 
 @pytest.mark.parametrize(
     ("exp", "frames", "shape_code"),
-    [("nasa", "ground_truth", False), ("halo", "ground_truth", True),
-     ("halo_kp", "keypoints", True)],
-)  # fmt: skip
+    [
+        ("nasa", "ground_truth", False),
+        ("halo", "ground_truth", True),
+        ("halo_kp", "keypoints", True),
+    ],
+)
 def test_baseline_configs_compose_at_cpu_and_paper_scale(exp, frames, shape_code):
     cpu = _compose([f"exp={exp}"])
     assert cpu.task._target_ == "phrit.tasks.occupancy.OccupancyTask"
@@ -142,20 +146,25 @@ def test_ddp_sim_trains_on_two_cpu_processes(tiny_world, tmp_path):
     assert state["global_step"] == 4
 
 
-@pytest.mark.parametrize("launcher, key, value", [("slurm", "gpus_per_node", 1),
-                                                   ("joblib", "n_jobs", 2)])  # fmt: skip
+@pytest.mark.parametrize(
+    "launcher, key, value", [("slurm", "gpus_per_node", 1), ("joblib", "n_jobs", 2)]
+)
 def test_launcher_configs_compose(launcher, key, value):
     with initialize_config_dir(version_base="1.3", config_dir=CONF_DIR):
-        cfg = compose(config_name="train", overrides=["exp=mano", f"launcher={launcher}"],
-                      return_hydra_config=True)  # fmt: skip
+        cfg = compose(
+            config_name="train",
+            overrides=["exp=mano", f"launcher={launcher}"],
+            return_hydra_config=True,
+        )
     assert cfg.hydra.launcher[key] == value
     assert "Launcher" in cfg.hydra.launcher._target_
 
 
 @pytest.mark.parametrize("ablation", ["no_enorm", "no_skip", "mano_plus"])
 def test_every_ablation_trains(ablation, tiny_world, tmp_path):
-    cfg = compose_train(tiny_world, tmp_path, [f"ablation={ablation}", "trainer.max_steps=2",
-                                               "test=false"])  # fmt: skip
+    cfg = compose_train(
+        tiny_world, tmp_path, [f"ablation={ablation}", "trainer.max_steps=2", "test=false"]
+    )
     result = train(cfg)
     assert result["metrics"]["train/loss"] > 0
     assert (tmp_path / "checkpoints" / "last.ckpt").is_file()

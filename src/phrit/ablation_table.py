@@ -49,8 +49,10 @@ def collect(folder: Path) -> dict[str, dict]:
         tag = cfg.get("tag", path.parent.name)
         if tag in runs:
             raise ValueError(f"{folder}: two runs with tag {tag!r} ({path})")
-        runs[tag] = {"label": str(cfg.get("label", tag)),
-                     "summary": json.loads(path.read_text())["summary"]}  # fmt: skip
+        runs[tag] = {
+            "label": str(cfg.get("label", tag)),
+            "summary": json.loads(path.read_text())["summary"],
+        }
     return runs
 
 
@@ -63,16 +65,26 @@ def table(runs: dict[str, dict]) -> str:
     rows = [[run["label"], *cells(run["summary"], "phrit")] for run in runs.values()]
     first = next(iter(runs.values()))["summary"]
     rows.append(["LBS (fitted MANO-format model)", *cells(first, "lbs")])
-    head = ["model", "test V2V r→s", "test V2S r→s", "test V2V s→r", "test V2S s→r",
-            "train V2S r→s", "train V2S s→r"]  # fmt: skip
-    return (markdown_table(head, rows) + "\nmm; r→s = reconstruction to scan, s→r = scan to "
-            "reconstruction; test = unseen subjects and poses (γ fitted, network frozen), "
-            "train = the training scans with their own γ.\n")  # fmt: skip
+    head = [
+        "model",
+        "test V2V r→s",
+        "test V2S r→s",
+        "test V2V s→r",
+        "test V2S s→r",
+        "train V2S r→s",
+        "train V2S s→r",
+    ]
+    return (
+        markdown_table(head, rows) + "\nmm; r→s = reconstruction to scan, s→r = scan to "
+        "reconstruction; test = unseen subjects and poses (γ fitted, network frozen), "
+        "train = the training scans with their own γ.\n"
+    )
 
 
 def main(argv: list[str] | None = None) -> Path:
-    return table_command(argv, __doc__.splitlines()[0], collect, table, "ablation.md",
-                         "test_metrics.json")  # fmt: skip
+    return table_command(
+        argv, __doc__.splitlines()[0], collect, table, "ablation.md", "test_metrics.json"
+    )
 
 
 if __name__ == "__main__":

@@ -51,10 +51,15 @@ def get_rng_states() -> dict:
     version, state, gauss_next = random.getstate()
     out = {
         "torch": torch.get_rng_state(),
-        "numpy": {"kind": str(kind), "keys": torch.from_numpy(keys.astype(np.int64)),
-                  "pos": int(pos), "has_gauss": int(has_gauss), "gauss": float(gauss)},
+        "numpy": {
+            "kind": str(kind),
+            "keys": torch.from_numpy(keys.astype(np.int64)),
+            "pos": int(pos),
+            "has_gauss": int(has_gauss),
+            "gauss": float(gauss),
+        },
         "python": {"version": int(version), "state": list(state), "gauss_next": gauss_next},
-    }  # fmt: skip
+    }
     if torch.cuda.is_available() and torch.cuda.is_initialized():
         out["cuda"] = torch.cuda.get_rng_state_all()
     return out
@@ -126,8 +131,9 @@ class ValidationMeshes(L.Callback):
         render_faces: faces of a rendered mesh.
     """
 
-    def __init__(self, num_hands: int = 2, max_faces: int = 20_000,
-                 render_faces: int = 40_000) -> None:  # fmt: skip
+    def __init__(
+        self, num_hands: int = 2, max_faces: int = 20_000, render_faces: int = 40_000
+    ) -> None:
         self.num_hands, self.max_faces, self.render_faces = num_hands, max_faces, render_faces
         self._drawn = 0
 
@@ -144,9 +150,12 @@ class ValidationMeshes(L.Callback):
         if tb is None:
             return
         dv, df = cluster_decimate(v, f, self.max_faces)
-        tb.add_mesh(tag, vertices=torch.as_tensor(dv[None], dtype=torch.float32),
-                    faces=torch.as_tensor(df[None].astype(np.int32)),
-                    global_step=trainer.global_step)  # fmt: skip
+        tb.add_mesh(
+            tag,
+            vertices=torch.as_tensor(dv[None], dtype=torch.float32),
+            faces=torch.as_tensor(df[None].astype(np.int32)),
+            global_step=trainer.global_step,
+        )
 
     def _render(self, trainer, tag: str, meshes: list[tuple]) -> None:
         from phrit.render import draw_mesh, plt
@@ -173,8 +182,9 @@ class ValidationMeshes(L.Callback):
     def on_validation_epoch_start(self, trainer, pl_module) -> None:
         self._drawn = 0
 
-    def on_validation_batch_end(self, trainer, pl_module, outputs, batch, batch_idx,
-                                dataloader_idx: int = 0) -> None:  # fmt: skip
+    def on_validation_batch_end(
+        self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx: int = 0
+    ) -> None:
         if trainer.sanity_checking or not isinstance(outputs, dict) or "vertices" not in outputs:
             return
         faces = outputs["faces"]

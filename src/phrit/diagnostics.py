@@ -170,13 +170,27 @@ def diagnostic_table(diag: SurfaceDiagnostic, part_names=None) -> str:
     from phrit.conventions import PART_NAMES
 
     names = part_names or PART_NAMES
-    head = ["part", "signed offset (mm, + = inside the template)", "mean abs offset (mm)",
-            "volume ratio"]  # fmt: skip
-    rows = [["all", f"{diag.signed_offset_mm:+.3f}", f"{diag.mean_abs_offset_mm:.3f}",
-             f"{diag.volume_ratio:.3f}"]]  # fmt: skip
+    head = [
+        "part",
+        "signed offset (mm, + = inside the template)",
+        "mean abs offset (mm)",
+        "volume ratio",
+    ]
+    rows = [
+        [
+            "all",
+            f"{diag.signed_offset_mm:+.3f}",
+            f"{diag.mean_abs_offset_mm:.3f}",
+            f"{diag.volume_ratio:.3f}",
+        ]
+    ]
     for k in range(len(diag.per_part_signed_offset_mm)):
-        rows.append([str(names[k] if k < len(names) else k),
-                     f"{diag.per_part_signed_offset_mm[k]:+.3f}",
-                     f"{diag.per_part_mean_abs_offset_mm[k]:.3f}",
-                     f"{diag.per_part_volume_ratio[k]:.3f}"])  # fmt: skip
+        rows.append(
+            [
+                str(names[k] if k < len(names) else k),
+                f"{diag.per_part_signed_offset_mm[k]:+.3f}",
+                f"{diag.per_part_mean_abs_offset_mm[k]:.3f}",
+                f"{diag.per_part_volume_ratio[k]:.3f}",
+            ]
+        )
     return markdown_table(head, rows)

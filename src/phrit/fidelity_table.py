@@ -53,8 +53,10 @@ def collect(folder: Path) -> dict[str, dict]:
 
 def table(runs: dict[str, dict]) -> str:
     """``fidelity.md`` from :func:`collect`'s runs (rows in their order)."""
-    rows = [[tag, run["settings"], *(cell(run["metrics"].get(key), fmt) for _, key, fmt in COLUMNS)]
-            for tag, run in runs.items()]  # fmt: skip
+    rows = [
+        [tag, run["settings"], *(cell(run["metrics"].get(key), fmt) for _, key, fmt in COLUMNS)]
+        for tag, run in runs.items()
+    ]
     return markdown_table(["run", "settings", *(c[0] for c in COLUMNS)], rows) + (
         "\nval = the validation scans (training subjects) reconstructed from their own "
         "keypoints and γ at the last validation; canonical offset = mean RefNet SDF on the "
@@ -64,8 +66,9 @@ def table(runs: dict[str, dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> Path:
-    return table_command(argv, __doc__.splitlines()[0], collect, table, "fidelity.md",
-                         "metrics.json")  # fmt: skip
+    return table_command(
+        argv, __doc__.splitlines()[0], collect, table, "fidelity.md", "metrics.json"
+    )
 
 
 if __name__ == "__main__":

@@ -94,9 +94,21 @@ def _write_mesh(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
     write_ply(path, vertices, faces, double=True)
 
 
-def run(checkpoint, scan_path, out, keypoints=None, registration=None, left=False,
-        units="auto", mano_model=None, resolution=128, steps=None, min_explained=0.5,
-        fit_resolution=None, echo=print) -> dict:  # fmt: skip
+def run(
+    checkpoint,
+    scan_path,
+    out,
+    keypoints=None,
+    registration=None,
+    left=False,
+    units="auto",
+    mano_model=None,
+    resolution=128,
+    steps=None,
+    min_explained=0.5,
+    fit_resolution=None,
+    echo=print,
+) -> dict:
     """Fit and write everything (see the module docstring); returns ``fit.json``'s content."""
     if keypoints and registration:
         raise ValueError("give --keypoints or --registration, not both")
@@ -145,14 +157,20 @@ def run(checkpoint, scan_path, out, keypoints=None, registration=None, left=Fals
     _write_mesh(out / "phrit.ply", scan.to_file_frame(phrit.vertices), scan.file_faces(phrit.faces))
     _write_mesh(out / "lbs.ply", scan.to_file_frame(lbs.vertices), scan.file_faces(lbs.faces))
     kp_m = scan.to_file_frame(phrit.keypoints) * scan.scale
-    write_json(out / "keypoints.json", {"keypoints": kp_m.tolist(), "is_left": bool(scan.is_left),
-                                        "gamma": phrit.gamma.tolist()})  # fmt: skip
+    write_json(
+        out / "keypoints.json",
+        {"keypoints": kp_m.tolist(), "is_left": bool(scan.is_left), "gamma": phrit.gamma.tolist()},
+    )
     from phrit.formats.mano_scans import write_registration
 
     fields = lbs.registration(scan)
     with torch.no_grad():
-        joints = layer(pose=fields["pose"][None], betas=fields["betas"][None],
-                       transl=fields["trans"][None], is_left=scan.is_left).joints[0]  # fmt: skip
+        joints = layer(
+            pose=fields["pose"][None],
+            betas=fields["betas"][None],
+            transl=fields["trans"][None],
+            is_left=scan.is_left,
+        ).joints[0]
     write_registration(out / "mano_fit.pkl", {**fields, "J_transformed": joints.numpy()})
     report = {
         "scan": str(scan_path),
@@ -179,16 +197,19 @@ def run(checkpoint, scan_path, out, keypoints=None, registration=None, left=Fals
     write_json(out / "fit.json", report, indent=2)
     for name, key in (("MANO-format LBS", "lbs"), ("PHRIT", "phrit")):
         q = report[key]
-        echo(f"{name:16s} V2S scan->fit {q['v2s_scan_to_fit_mm']:.3f} mm, fit->scan "
-             f"{q['v2s_fit_to_scan_mm']:.3f} mm; explains {100 * q['explained']:.1f} % of the "
-             f"scan, covers {100 * q['coverage']:.1f} % of the fit "
-             f"({q['vertices']} vertices, {q['seconds']:.1f} s)")  # fmt: skip
+        echo(
+            f"{name:16s} V2S scan->fit {q['v2s_scan_to_fit_mm']:.3f} mm, fit->scan "
+            f"{q['v2s_fit_to_scan_mm']:.3f} mm; explains {100 * q['explained']:.1f} % of the "
+            f"scan, covers {100 * q['coverage']:.1f} % of the fit "
+            f"({q['vertices']} vertices, {q['seconds']:.1f} s)"
+        )
     return report
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog=PROG, description="Fit PHRIT and the MANO-format "
-                                     "LBS model to a hand scan.")  # fmt: skip
+    parser = argparse.ArgumentParser(
+        prog=PROG, description="Fit PHRIT and the MANO-format LBS model to a hand scan."
+    )
     parser.add_argument("--checkpoint", required=True, help="a PHRIT training checkpoint")
     parser.add_argument("--scan", required=True, help=".ply / .obj / .npz mesh or point cloud")
     parser.add_argument("--out", required=True, help="output folder")
@@ -221,9 +242,20 @@ def main(argv: list[str] | None = None) -> None:
                 previous(message, category, filename, lineno, file, line)
 
         warnings.showwarning = show
-        report = run(args.checkpoint, args.scan, args.out, args.keypoints, args.registration,
-                     args.left, args.units, args.mano_model, args.resolution, args.steps,
-                     args.min_explained, args.fit_resolution)  # fmt: skip
+        report = run(
+            args.checkpoint,
+            args.scan,
+            args.out,
+            args.keypoints,
+            args.registration,
+            args.left,
+            args.units,
+            args.mano_model,
+            args.resolution,
+            args.steps,
+            args.min_explained,
+            args.fit_resolution,
+        )
     print(
         f"wrote phrit.ply, lbs.ply, keypoints.json, mano_fit.pkl, fit.json to {args.out} "
         f"({report['units']}, {'left' if report['is_left'] else 'right'} hand)"

@@ -69,8 +69,9 @@ AUC_MAX_MM = 50.0
 AUC_STEPS = 100
 
 
-def auc_pck(errors: np.ndarray, max_error: float = AUC_MAX_MM / MM_PER_M,
-            steps: int = AUC_STEPS) -> float:  # fmt: skip
+def auc_pck(
+    errors: np.ndarray, max_error: float = AUC_MAX_MM / MM_PER_M, steps: int = AUC_STEPS
+) -> float:
     """Area under the PCK curve of (any shape) errors over ``steps`` thresholds in
     [0, max_error], normalised to 1 (FreiHAND's ``EvalUtil.get_measures``)."""
     th = np.linspace(0.0, max_error, steps)
@@ -146,9 +147,7 @@ def dhm_test_frames(root: str | os.PathLike, subject: int = 1, split: str = "tes
     return sorted(frames)
 
 
-def write_dhm_predictions(
-    path: str | os.PathLike, frames, joints, vertices, faces=None
-) -> Path:  # fmt: skip
+def write_dhm_predictions(path: str | os.PathLike, frames, joints, vertices, faces=None) -> Path:
     """Write a DHM predictions file: frames (N,), joints N x (21, 3), vertices N x (V_n, 3)."""
     obj = {
         "frames": [int(f) for f in frames],
@@ -161,9 +160,12 @@ def write_dhm_predictions(
 
 
 def evaluate_dhm(
-    root: str | os.PathLike, pred_path: str | os.PathLike, subject: int = 1, split: str = "test",
+    root: str | os.PathLike,
+    pred_path: str | os.PathLike,
+    subject: int = 1,
+    split: str = "test",
     mesh_error_to: str = "vertex",
-) -> dict:  # fmt: skip
+) -> dict:
     """Score ``pred_path`` against a DHM-layout split (module docstring)."""
     path = Path(pred_path)
     pred = load_json(path, "DHM predictions file")
@@ -174,15 +176,18 @@ def evaluate_dhm(
     joints = json_array(pred["joints"], f"{path}: joints", (n, NUM_KEYPOINTS, 3))
     if not isinstance(pred["vertices"], list) or len(pred["vertices"]) != n:
         raise ValueError(f"{path}: vertices: expected {n} entries, one per frame")
-    verts = [json_array(v, f"{path}: vertices[{i}]", (None, 3))
-             for i, v in enumerate(pred["vertices"])]  # fmt: skip
+    verts = [
+        json_array(v, f"{path}: vertices[{i}]", (None, 3)) for i, v in enumerate(pred["vertices"])
+    ]
     if len(set(frames)) != n:
         raise ValueError(f"{path}: frames listed twice")
     want = dhm_test_frames(root, subject, split)
     missing = sorted(set(want) - set(frames))
     if missing:
-        raise ValueError(f"{path}: no prediction for {split} frames {missing[:10]}"
-                         f"{' ...' if len(missing) > 10 else ''}")  # fmt: skip
+        raise ValueError(
+            f"{path}: no prediction for {split} frames {missing[:10]}"
+            f"{' ...' if len(missing) > 10 else ''}"
+        )
     order = [frames.index(f) for f in want]
     gt_joints, valid, scans = [], [], []
     for f in want:
@@ -195,11 +200,20 @@ def evaluate_dhm(
         if "faces" not in pred:
             raise ValueError(f"{path}: mesh_error_to='surface' needs the predictions' faces")
         faces = json_array(pred["faces"], f"{path}: faces", (None, 3), kind="int")
-    err = dhm_errors(joints[order], np.stack(gt_joints), [verts[i] for i in order], scans,
-                     joint_valid=np.stack(valid), mesh_error_to=mesh_error_to,
-                     pred_faces=faces)  # fmt: skip
-    return {"frames": len(want), "p_err_mm": err["p_err"] * MM_PER_M,
-            "m_err_mm": err["m_err"] * MM_PER_M}  # fmt: skip
+    err = dhm_errors(
+        joints[order],
+        np.stack(gt_joints),
+        [verts[i] for i in order],
+        scans,
+        joint_valid=np.stack(valid),
+        mesh_error_to=mesh_error_to,
+        pred_faces=faces,
+    )
+    return {
+        "frames": len(want),
+        "p_err_mm": err["p_err"] * MM_PER_M,
+        "m_err_mm": err["m_err"] * MM_PER_M,
+    }
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -219,8 +233,9 @@ def main(argv: list[str] | None = None) -> None:
         if args.benchmark == "freihand":
             scores = evaluate_freihand(args.root, args.pred, args.split or "evaluation")
         else:
-            scores = evaluate_dhm(args.root, args.pred, args.subject, args.split or "test",
-                                  args.mesh_error_to)  # fmt: skip
+            scores = evaluate_dhm(
+                args.root, args.pred, args.subject, args.split or "test", args.mesh_error_to
+            )
         print(json.dumps(scores, indent=2))
         if args.out:
             write_json(args.out, scores, indent=2)

@@ -71,8 +71,10 @@ def _load(path: Path) -> tuple[dict[str, Any], bool]:
             if isinstance(data, list):
                 return {"keypoints": data}, True
             if not isinstance(data, dict):
-                raise ValueError(f"{path}: expected a list of keypoints or an object with "
-                                 f"'keypoints', got a JSON {type(data).__name__}")  # fmt: skip
+                raise ValueError(
+                    f"{path}: expected a list of keypoints or an object with "
+                    f"'keypoints', got a JSON {type(data).__name__}"
+                )
             return data, True
         if suffix == ".npy":
             return {"keypoints": np.load(path, allow_pickle=False)}, False
@@ -85,8 +87,9 @@ def _load(path: Path) -> tuple[dict[str, Any], bool]:
         if str(err).startswith(str(path)):
             raise
         raise ValueError(f"{path}: cannot read keypoints ({err})") from None
-    raise ValueError(f"{path}: unsupported keypoints file type {suffix!r} "
-                     f"(use .json, .npy or .npz)")  # fmt: skip
+    raise ValueError(
+        f"{path}: unsupported keypoints file type {suffix!r} (use .json, .npy or .npz)"
+    )
 
 
 def read_keypoints(path: str | Path) -> dict[str, np.ndarray | None]:
@@ -103,16 +106,19 @@ def read_keypoints(path: str | Path) -> dict[str, np.ndarray | None]:
     unknown = sorted(set(data) - set(_ENTRIES))
     if unknown:
         names = ", ".join(map(repr, unknown))
-        raise ValueError(f"{path}: unknown entr{'y' if len(unknown) == 1 else 'ies'} {names} "
-                         f"(expected {', '.join(_ENTRIES)})")  # fmt: skip
+        raise ValueError(
+            f"{path}: unknown entr{'y' if len(unknown) == 1 else 'ies'} {names} "
+            f"(expected {', '.join(_ENTRIES)})"
+        )
     if "keypoints" not in data:
         raise ValueError(f"{path}: no 'keypoints' entry")
     kp = _numbers(data["keypoints"], f"{path}: keypoints", from_json)
     shape = kp.shape
     kp = kp[None] if kp.ndim == 2 else kp
     if kp.ndim != 3 or kp.shape[1:] != (21, 3) or kp.shape[0] == 0:
-        raise ValueError(f"{path}: keypoints must have shape (21, 3) or (B, 21, 3) with B >= 1, "
-                         f"got {shape}")  # fmt: skip
+        raise ValueError(
+            f"{path}: keypoints must have shape (21, 3) or (B, 21, 3) with B >= 1, got {shape}"
+        )
     bsz = kp.shape[0]
     is_left = data.get("is_left")
     if is_left is not None:
@@ -126,12 +132,16 @@ def read_keypoints(path: str | Path) -> dict[str, np.ndarray | None]:
         if bsz == 1 and gamma.shape == (SHAPE_CODE_DIM,):
             gamma = gamma[None]
         if gamma.shape != (bsz, SHAPE_CODE_DIM):
-            raise ValueError(f"{path}: gamma: expected shape ({bsz}, {SHAPE_CODE_DIM}) (one "
-                             f"shape code per hand), got {gamma.shape}")  # fmt: skip
+            raise ValueError(
+                f"{path}: gamma: expected shape ({bsz}, {SHAPE_CODE_DIM}) (one "
+                f"shape code per hand), got {gamma.shape}"
+            )
         bad = ~np.isfinite(gamma).all(axis=1)
         if bad.any():
-            raise ValueError(f"{path}: gamma: non-finite (NaN/inf) values for hand(s) "
-                             f"{np.flatnonzero(bad)[:10].tolist()}")  # fmt: skip
+            raise ValueError(
+                f"{path}: gamma: non-finite (NaN/inf) values for hand(s) "
+                f"{np.flatnonzero(bad)[:10].tolist()}"
+            )
     return {"keypoints": kp, "is_left": is_left, "gamma": gamma}
 
 
@@ -167,8 +177,9 @@ def check_mesh_format(fmt: str) -> str:
             f"({type(err).__name__}: {err}); use ply, obj, off, stl or glb"
         ) from None
     if not isinstance(data, bytes | str):
-        raise ValueError(f"--format {fmt!r}: not a single-file mesh format; use ply, obj, off, "
-                         "stl or glb")  # fmt: skip
+        raise ValueError(
+            f"--format {fmt!r}: not a single-file mesh format; use ply, obj, off, stl or glb"
+        )
     return fmt
 
 
@@ -187,8 +198,15 @@ def _write_mesh(path: Path, vertices: np.ndarray, faces: np.ndarray, fmt: str) -
     return path
 
 
-def run(checkpoint, keypoints, out, resolution: int = 128, fmt: str = "ply",
-        left: bool = False, batch_size: int = 64) -> list[Path]:  # fmt: skip
+def run(
+    checkpoint,
+    keypoints,
+    out,
+    resolution: int = 128,
+    fmt: str = "ply",
+    left: bool = False,
+    batch_size: int = 64,
+) -> list[Path]:
     """Reconstruct every hand of ``keypoints`` (a file) and write one mesh per hand.
 
     All inputs and the output folder are checked first; the hands then go through the layer
@@ -197,8 +215,7 @@ def run(checkpoint, keypoints, out, resolution: int = 128, fmt: str = "ply",
     if int(batch_size) != batch_size or batch_size < 1:
         raise ValueError(f"batch_size: expected an integer >= 1, got {batch_size!r}")
     if int(resolution) != resolution or resolution < MIN_RESOLUTION:
-        raise ValueError(f"resolution: expected an integer >= {MIN_RESOLUTION}, got "
-                         f"{resolution!r}")  # fmt: skip
+        raise ValueError(f"resolution: expected an integer >= {MIN_RESOLUTION}, got {resolution!r}")
     data = read_keypoints(keypoints)
     kp = data["keypoints"]
     is_left = data["is_left"] if data["is_left"] is not None else np.full(len(kp), bool(left))
@@ -220,8 +237,12 @@ def run(checkpoint, keypoints, out, resolution: int = 128, fmt: str = "ply",
         chunk = slice(start, start + int(batch_size))
         g = None if gamma is None else torch.as_tensor(gamma[chunk], dtype=layer.dtype)
         with torch.no_grad():
-            verts = layer(torch.as_tensor(kp[chunk]), g, is_left=torch.as_tensor(is_left[chunk]),
-                          sanity_checks=False).vertices  # fmt: skip
+            verts = layer(
+                torch.as_tensor(kp[chunk]),
+                g,
+                is_left=torch.as_tensor(is_left[chunk]),
+                sanity_checks=False,
+            ).vertices
         for i, v in enumerate(verts.cpu().numpy(), start=start):
             target = out / f"hand_{i:04d}.{fmt}"
             paths.append(_write_mesh(target, v, faces[bool(is_left[i])], fmt))
@@ -246,17 +267,32 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--checkpoint", required=True, help="a PHRIT training checkpoint")
     parser.add_argument("--keypoints", required=True, help=".json / .npy / .npz keypoints")
     parser.add_argument("--out", required=True, help="output folder")
-    parser.add_argument("--resolution", type=_at_least(MIN_RESOLUTION), default=128,
-                        help="marching-cubes grid (default 128)")  # fmt: skip
+    parser.add_argument(
+        "--resolution",
+        type=_at_least(MIN_RESOLUTION),
+        default=128,
+        help="marching-cubes grid (default 128)",
+    )
     parser.add_argument("--format", default="ply", help="mesh file type (ply, obj, off, stl, glb)")
     parser.add_argument("--left", action="store_true", help="treat hands as left hands")
-    parser.add_argument("--batch-size", type=_at_least(1), default=64,
-                        help="hands per forward pass (bounds memory; default 64)")  # fmt: skip
+    parser.add_argument(
+        "--batch-size",
+        type=_at_least(1),
+        default=64,
+        help="hands per forward pass (bounds memory; default 64)",
+    )
     parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
     args = parser.parse_args(argv)
     with reported_errors(PROG, debug=args.debug):
-        paths = run(args.checkpoint, args.keypoints, args.out, args.resolution, args.format,
-                    args.left, args.batch_size)  # fmt: skip
+        paths = run(
+            args.checkpoint,
+            args.keypoints,
+            args.out,
+            args.resolution,
+            args.format,
+            args.left,
+            args.batch_size,
+        )
     print(f"wrote {len(paths)} mesh(es) to {args.out}")
 
 

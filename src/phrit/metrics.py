@@ -388,9 +388,15 @@ def _point_sets(x, name: str) -> list[np.ndarray]:
 
 
 def dhm_errors(
-    pred_joints, gt_joints, pred_vertices, gt_scan_points, *, joint_valid=None,
-    mesh_error_to: str = "vertex", pred_faces=None,
-) -> dict:  # fmt: skip
+    pred_joints,
+    gt_joints,
+    pred_vertices,
+    gt_scan_points,
+    *,
+    joint_valid=None,
+    mesh_error_to: str = "vertex",
+    pred_faces=None,
+) -> dict:
     """DeepHandMesh's P_err and M_err (metres), see the module docstring.
 
     Args:
@@ -423,9 +429,14 @@ def dhm_errors(
 # Dict-level evaluators (millimetres)
 # --------------------------------------------------------------------------------------------
 def skeleton_recon_metrics(
-    pred_mesh, gt_mesh, *, n_points: int = 100_000, n_samples: int = 100_000,
-    padding: float = 0.1, rng=None,
-) -> dict:  # fmt: skip
+    pred_mesh,
+    gt_mesh,
+    *,
+    n_points: int = 100_000,
+    n_samples: int = 100_000,
+    padding: float = 0.1,
+    rng=None,
+) -> dict:
     """YT3D / skeleton-driven reconstruction metrics (paper Tab. 1).
 
     Returns {"iou", "chamfer_l1_mm", "normal_consistency"}; both meshes closed. IoU points are
@@ -462,9 +473,14 @@ def pointcloud_metrics(recon_vertices, recon_faces, scan_points, scan_faces=None
 
 
 def image_recon_metrics(
-    pred_keypoints, gt_keypoints, pred_vertices, gt_vertices, *, keypoint_valid=None,
+    pred_keypoints,
+    gt_keypoints,
+    pred_vertices,
+    gt_vertices,
+    *,
+    keypoint_valid=None,
     f_thresholds_mm: Sequence[float] = (5.0, 15.0),
-) -> dict:  # fmt: skip
+) -> dict:
     """Single-view reconstruction metrics (paper Tab. 3 FreiHAND, Tab. 4 DHM), millimetres.
 
     Args:

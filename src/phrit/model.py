@@ -223,8 +223,9 @@ class PhritNetwork(nn.Module):
         watertight (a surface the box cuts is capped at the box, ``close_at_bounds``)."""
         lo, hi = self.canonical_bounds.detach().cpu().numpy().astype(np.float64)
         device = self.canonical_bounds.device
-        return extract_mesh(self.refnet, lo, hi, resolution, chunk=chunk, device=device,
-                            close_at_bounds=True)  # fmt: skip
+        return extract_mesh(
+            self.refnet, lo, hi, resolution, chunk=chunk, device=device, close_at_bounds=True
+        )
 
 
 @dataclass
@@ -366,8 +367,13 @@ def node_layout(
     width = 4 * (16 + len(slot_part) * slot_size)
     matrix = sp.csr_matrix((vals, (rows, cols)), shape=(len(v), width))
     matrix.sum_duplicates()
-    return NodeLayout(slot_part, local_nodes.reshape(len(slot_part), slot_size, 3), matrix,
-                      num_nodes=len(keys), num_exact=len(far))  # fmt: skip
+    return NodeLayout(
+        slot_part,
+        local_nodes.reshape(len(slot_part), slot_size, 3),
+        matrix,
+        num_nodes=len(keys),
+        num_exact=len(far),
+    )
 
 
 def _first_line(err: BaseException, limit: int = 160) -> str:
@@ -400,8 +406,10 @@ def _check_checkpoint(path: Path) -> dict:
         )
     hparams, state_dict = ckpt.get("hyper_parameters"), ckpt.get("state_dict")
     if not isinstance(hparams, dict) or "network" not in hparams:
-        raise ValueError(f"{path}: not a PHRIT training checkpoint (missing 'hyper_parameters."
-                         "network', the network config)")  # fmt: skip
+        raise ValueError(
+            f"{path}: not a PHRIT training checkpoint (missing 'hyper_parameters."
+            "network', the network config)"
+        )
     if not isinstance(hparams["network"], dict):
         raise ValueError(
             f"{path}: not a PHRIT training checkpoint ('hyper_parameters.network' is a "
@@ -430,8 +438,9 @@ def _network_from_checkpoint(path: Path, map_location, template: str | None) -> 
             "num_identities=<the shape-code rows>)"
         )
     try:
-        task = HandModelTask.load_from_checkpoint(path, map_location=map_location,
-                                                  weights_only=True, **overrides)  # fmt: skip
+        task = HandModelTask.load_from_checkpoint(
+            path, map_location=map_location, weights_only=True, **overrides
+        )
     except FileNotFoundError as err:
         raise FileNotFoundError(f"{path}: {err}") from None
     except KeyError as err:
@@ -454,19 +463,37 @@ def _read_mesh_cache(path: Path, digest: str) -> tuple[np.ndarray, np.ndarray] |
         with np.load(path, allow_pickle=False) as data:
             stored, v, f = str(data["digest"]), data["vertices"], data["faces"]
     except Exception as err:  # BadZipFile, EOFError, KeyError, ValueError, OSError, ...
-        warnings.warn(f"{path}: unreadable canonical-mesh cache ({type(err).__name__}: {err}); "
-                      "rebuilding it", stacklevel=3)  # fmt: skip
+        warnings.warn(
+            f"{path}: unreadable canonical-mesh cache ({type(err).__name__}: {err}); rebuilding it",
+            stacklevel=3,
+        )
         return None
     if stored != digest:
-        warnings.warn(f"{path}: canonical-mesh cache of other RefNet weights or another "
-                      "extraction rule; rebuilding it", stacklevel=3)  # fmt: skip
+        warnings.warn(
+            f"{path}: canonical-mesh cache of other RefNet weights or another "
+            "extraction rule; rebuilding it",
+            stacklevel=3,
+        )
         return None
-    ok = (v.ndim == 2 and v.shape[1] == 3 and len(v) > 0 and np.issubdtype(v.dtype, np.floating)
-          and np.isfinite(v).all() and f.ndim == 2 and f.shape[1] == 3 and len(f) > 0
-          and np.issubdtype(f.dtype, np.integer) and f.min() >= 0 and f.max() < len(v))  # fmt: skip
+    ok = (
+        v.ndim == 2
+        and v.shape[1] == 3
+        and len(v) > 0
+        and np.issubdtype(v.dtype, np.floating)
+        and np.isfinite(v).all()
+        and f.ndim == 2
+        and f.shape[1] == 3
+        and len(f) > 0
+        and np.issubdtype(f.dtype, np.integer)
+        and f.min() >= 0
+        and f.max() < len(v)
+    )
     if not ok:
-        warnings.warn(f"{path}: malformed canonical-mesh cache (vertices {v.shape} {v.dtype}, "
-                      f"faces {f.shape} {f.dtype}); rebuilding it", stacklevel=3)  # fmt: skip
+        warnings.warn(
+            f"{path}: malformed canonical-mesh cache (vertices {v.shape} {v.dtype}, "
+            f"faces {f.shape} {f.dtype}); rebuilding it",
+            stacklevel=3,
+        )
         return None
     return v, f
 
@@ -539,8 +566,7 @@ class HandModel(nn.Module):
         self.num_nodes = self.num_exact_nodes = 0
         self._node_matrix = None
         if node_resolution is not None:
-            self._build_fast_path(idx, val, int(node_resolution), max_node_distance,
-                                  node_slot_size)  # fmt: skip
+            self._build_fast_path(idx, val, int(node_resolution), max_node_distance, node_slot_size)
 
     def _build_fast_path(self, idx, val, resolution, max_node_distance, node_slot_size) -> None:
         """The node mesh (marching cubes at ``resolution``) and its interpolation; none when
@@ -554,9 +580,16 @@ class HandModel(nn.Module):
         if len(nv) >= 0.5 * self.num_vertices:  # not coarser than the mesh: nothing to gain
             return
         inv_c = invert_frames(net.canonical_frames).detach().cpu().double().numpy()
-        layout = node_layout(self.canonical_vertices.cpu().double().numpy(), np.asarray(idx),
-                             np.asarray(val), nv, nf, inv_c, max_node_distance,
-                             node_slot_size)  # fmt: skip
+        layout = node_layout(
+            self.canonical_vertices.cpu().double().numpy(),
+            np.asarray(idx),
+            np.asarray(val),
+            nv,
+            nf,
+            inv_c,
+            max_node_distance,
+            node_slot_size,
+        )
         # a (node, part) evaluation with its Jacobian costs ~2-2.5 exact ones: worth it only
         # below 40 % of the exact path's pairs
         if layout.num_nodes >= 0.4 * int((np.asarray(val) > 0).sum()):
@@ -564,9 +597,13 @@ class HandModel(nn.Module):
         dev = net.canonical_frames.device
         coo = layout.matrix.tocoo()
         indices = torch.as_tensor(np.stack([coo.row, coo.col]), dtype=torch.int64, device=dev)
-        matrix = torch.sparse_coo_tensor(indices, torch.as_tensor(coo.data, dtype=torch.float32),
-                                         size=coo.shape, device=dev,
-                                         check_invariants=True).coalesce()  # fmt: skip
+        matrix = torch.sparse_coo_tensor(
+            indices,
+            torch.as_tensor(coo.data, dtype=torch.float32),
+            size=coo.shape,
+            device=dev,
+            check_invariants=True,
+        ).coalesce()
         self.register_buffer("node_part", torch.as_tensor(layout.slot_part, device=dev))
         points = torch.as_tensor(layout.slot_points, dtype=torch.float32, device=dev)
         self.register_buffer("node_points", points)
@@ -735,8 +772,9 @@ class HandModel(nn.Module):
         deform = self._deform_fast if fast else self._deform_exact
         step = self._chunk(bsz, kp.device, self.node_points if fast else self.slot_points)
         frames = feats.part_frames
-        verts = torch.cat([deform(frames[i : i + step], cond[i : i + step])
-                           for i in range(0, max(bsz, 1), step)])  # fmt: skip
+        verts = torch.cat(
+            [deform(frames[i : i + step], cond[i : i + step]) for i in range(0, max(bsz, 1), step)]
+        )
         if isinstance(left, bool):
             if left:
                 verts = mirror_keypoints(verts)
@@ -777,8 +815,7 @@ class HandModel(nn.Module):
         interpolated to the vertices by one sparse product (:func:`node_layout`): ``(B, V, 3)``."""
         bsz, parts = cond.shape[0], self.node_part
         x = self.node_points.to(cond.dtype).expand(bsz, -1, -1, -1)  # (B, L, Q, 3)
-        y, jac = self.network.deform.forward_with_jacobian(x, cond, parts=parts,
-                                                           cond_per_part=True)  # fmt: skip
+        y, jac = self.network.deform.forward_with_jacobian(x, cond, parts=parts, cond_per_part=True)
         eye = torch.eye(3, dtype=cond.dtype, device=cond.device)
         feat = torch.cat([(y - x).unsqueeze(-2), jac - eye], dim=-2)  # (B, L, Q, 4, 3)
         rot_t = frames[..., :3, :3].transpose(-1, -2)  # (B, 16, 3, 3): R_iᵀ

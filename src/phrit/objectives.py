@@ -83,8 +83,11 @@ def group_by_part(
         raise ValueError(f"parts: labels must lie in 0..{num_parts - 1}")
     bsz, n = parts.shape
     dev = parts.device
-    noise = torch.rand(bsz, n, generator=generator, device=dev) if generator is not None else (
-        torch.rand(bsz, n, device=dev))  # fmt: skip
+    noise = (
+        torch.rand(bsz, n, generator=generator, device=dev)
+        if generator is not None
+        else (torch.rand(bsz, n, device=dev))
+    )
     order = torch.argsort(parts.to(torch.float64) * 2.0 + noise.to(torch.float64), dim=1)
     sorted_parts = torch.gather(parts, 1, order)
     counts = torch.zeros(bsz, num_parts, dtype=torch.long, device=dev)
@@ -134,8 +137,7 @@ class Correspondences:
     parts: Tensor
 
     def to(self, device) -> Correspondences:
-        return Correspondences(self.corners.to(device), self.bary.to(device),
-                               self.parts.to(device))  # fmt: skip
+        return Correspondences(self.corners.to(device), self.bary.to(device), self.parts.to(device))
 
     def points(self, vertices: Tensor) -> Tensor:
         """``vertices (..., T, 3)`` -> ``(..., M, 3)``."""
@@ -177,8 +179,9 @@ class OffSurfacePool:
         seed: of the pool.
     """
 
-    def __init__(self, network: PhritNetwork, size: int = 100_000, domain_radius: float = 0.01,
-                 seed: int = 0) -> None:  # fmt: skip
+    def __init__(
+        self, network: PhritNetwork, size: int = 100_000, domain_radius: float = 0.01, seed: int = 0
+    ) -> None:
         from scipy.spatial import cKDTree
 
         lo, hi = network.canonical_bounds.detach().cpu().double().numpy()
@@ -326,8 +329,9 @@ def _loss_terms_fused(
     c_index, c_mask = group_by_part(corr.parts[None].expand(bsz, -1), num_parts, mano_cap)
     reg_pts = gather_grouped(corr.points(batch["registration"]), c_index)  # (B, P, Qm, 3)
     tmpl = corr.points(network.template_vertices)[None].expand(bsz, -1, -1)
-    target = transform_points(invert_frames(network.canonical_frames),
-                              gather_grouped(tmpl, c_index))  # fmt: skip
+    target = transform_points(
+        invert_frames(network.canonical_frames), gather_grouped(tmpl, c_index)
+    )
 
     with torch.enable_grad():
         x = pts.detach().requires_grad_(True) if with_normals else pts
@@ -348,8 +352,9 @@ def _loss_terms_fused(
         surf = xc[mask]  # (n, 3): the real surface points only
         f_all = network.refnet(torch.cat([surf, eik_pts], 0))
         inputs = [x, eik_pts] if with_normals else [eik_pts]
-        grads = torch.autograd.grad(f_all, inputs, grad_outputs=torch.ones_like(f_all),
-                                    create_graph=True)  # fmt: skip
+        grads = torch.autograd.grad(
+            f_all, inputs, grad_outputs=torch.ones_like(f_all), create_graph=True
+        )
     n = surf.shape[0]
     sdf = f_all.new_zeros(mask.shape).masked_scatter(mask, f_all[:n])
     terms = {"sdf": sdf_loss(sdf, weight) / length_unit}

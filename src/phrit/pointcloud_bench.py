@@ -66,8 +66,12 @@ from phrit.scan_fit import (
 
 log = logging.getLogger("phrit.pointcloud_bench")
 
-METRICS = ("v2v_recon_to_scan_mm", "v2s_recon_to_scan_mm", "v2v_scan_to_recon_mm",
-           "v2s_scan_to_recon_mm")  # fmt: skip
+METRICS = (
+    "v2v_recon_to_scan_mm",
+    "v2s_recon_to_scan_mm",
+    "v2v_scan_to_recon_mm",
+    "v2s_scan_to_recon_mm",
+)
 TRUTH_METRICS = ("v2s_recon_to_true_mm", "v2s_true_to_recon_mm")
 LABELS = {
     "lbs": ("MANO-format LBS fit", "scan alone: pose, betas, translation"),
@@ -92,12 +96,28 @@ PAPER = {
 }
 SCALES = {
     # CPU default: the default world's 8 test scans; about 30 min on 2 cores with the runs trained.
-    "cpu": dict(scans=None, resolution=128, fit_resolution=64, steps=100, igr_steps=300,
-                igr_resolution=96, occupancy_resolution=129, device="cpu"),
+    "cpu": dict(
+        scans=None,
+        resolution=128,
+        fit_resolution=64,
+        steps=100,
+        igr_steps=300,
+        igr_resolution=96,
+        occupancy_resolution=129,
+        device="cpu",
+    ),
     # the paper's scale: 50 test scans of the full world on a GPU.
-    "paper": dict(scans=50, resolution=256, fit_resolution=128, steps=300, igr_steps=2000,
-                  igr_resolution=256, occupancy_resolution=257, device="cuda"),
-}  # fmt: skip
+    "paper": dict(
+        scans=50,
+        resolution=256,
+        fit_resolution=128,
+        steps=300,
+        igr_steps=2000,
+        igr_resolution=256,
+        occupancy_resolution=257,
+        device="cuda",
+    ),
+}
 
 
 # --------------------------------------------------------------------------------------------
@@ -127,8 +147,9 @@ class _SdfMlp(torch.nn.Module):
         return self.lins[-1](x)[..., 0]
 
 
-def fit_igr(scan: Scan, steps: int, resolution: int, seed: int = 0, device: str = "cpu",
-            batch: int = 2048) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def fit_igr(
+    scan: Scan, steps: int, resolution: int, seed: int = 0, device: str = "cpu", batch: int = 2048
+) -> tuple[np.ndarray, np.ndarray]:
     """Mesh (V, 3), (F, 3) of an SDF MLP fitted to the scan's inliers alone (normalised to
     the unit ball around their centroid): ``|f| + ‖∇f − n‖`` on the scan, ``0.1 (‖∇f‖ − 1)²``
     at jittered (local σ) and uniform points; Adam 5e-3 decayed to 10 %."""
@@ -153,8 +174,11 @@ def fit_igr(scan: Scan, steps: int, resolution: int, seed: int = 0, device: str 
         f = net(q)
         (grad,) = torch.autograd.grad(f.sum(), q, create_graph=True)
         b = len(x)
-        loss = (f[:b].abs().mean() + (grad[:b] - n[idx]).norm(dim=-1).mean()
-                + 0.1 * ((grad[b:].norm(dim=-1) - 1) ** 2).mean())  # fmt: skip
+        loss = (
+            f[:b].abs().mean()
+            + (grad[:b] - n[idx]).norm(dim=-1).mean()
+            + 0.1 * ((grad[b:].norm(dim=-1) - 1) ** 2).mean()
+        )
         optim.zero_grad()
         loss.backward()
         optim.step()
@@ -191,9 +215,18 @@ def _occupancy_methods(bench_dir: Path | None, resolution: int) -> dict:
     return out
 
 
-def run(world: Path, out: Path, checkpoint: Path, bench_dir: Path | None, scale: str = "cpu",
-        scans: int | None = None, methods: list[str] | None = None, steps: int | None = None,
-        igr_steps: int | None = None, figure_scans: int = 3) -> dict:  # fmt: skip
+def run(
+    world: Path,
+    out: Path,
+    checkpoint: Path,
+    bench_dir: Path | None,
+    scale: str = "cpu",
+    scans: int | None = None,
+    methods: list[str] | None = None,
+    steps: int | None = None,
+    igr_steps: int | None = None,
+    figure_scans: int = 3,
+) -> dict:
     """Fit and score every method on the test scans under ``world/scans``; write the outputs."""
     from phrit.formats.mano_scans import list_mano_scans, read_registration
     from phrit.formats.ply import read_ply
@@ -238,21 +271,35 @@ def run(world: Path, out: Path, checkpoint: Path, bench_dir: Path | None, scale:
                 warnings.simplefilter("always", ScanFitWarning)
                 v, f = fn()
             seconds = time.perf_counter() - t0
-            row = {"method": method, "scan": name, "seconds": seconds, "vertices": int(len(v)),
-                   **_row_metrics(v, f, scan, truth),
-                   **fit_quality(v, f, scan, config.explained_mm).to_dict(),
-                   "warnings": [str(w.message) for w in caught]}  # fmt: skip
+            row = {
+                "method": method,
+                "scan": name,
+                "seconds": seconds,
+                "vertices": int(len(v)),
+                **_row_metrics(v, f, scan, truth),
+                **fit_quality(v, f, scan, config.explained_mm).to_dict(),
+                "warnings": [str(w.message) for w in caught],
+            }
             mesh = (v, f)
         except ValueError as err:
-            row = {"method": method, "scan": name, "seconds": time.perf_counter() - t0,
-                   "failed": " ".join(str(err).split())}  # fmt: skip
+            row = {
+                "method": method,
+                "scan": name,
+                "seconds": time.perf_counter() - t0,
+                "failed": " ".join(str(err).split()),
+            }
             mesh = None
         rows.append(row)
         lines.append(json.dumps(row))
         write_text(rows_path, "\n".join(lines) + "\n")
-        log.info("%s %s: %s", name, method, row.get("failed") or
-                 f"V2S {row['v2s_recon_to_scan_mm']:.3f} / {row['v2s_scan_to_recon_mm']:.3f} mm, "
-                 f"{row['seconds']:.1f} s")  # fmt: skip
+        log.info(
+            "%s %s: %s",
+            name,
+            method,
+            row.get("failed")
+            or f"V2S {row['v2s_recon_to_scan_mm']:.3f} / {row['v2s_scan_to_recon_mm']:.3f} mm, "
+            f"{row['seconds']:.1f} s",
+        )
         return mesh
 
     for rec in records:
@@ -286,9 +333,11 @@ def run(world: Path, out: Path, checkpoint: Path, bench_dir: Path | None, scale:
             phrit_mesh = mesh if method == "phrit_scan" else phrit_mesh
         lf = fits["lbs"]
         with torch.no_grad():
-            frames = layer.joint_frames(torch.as_tensor(lf.pose)[None],
-                                        torch.as_tensor(lf.betas)[None],
-                                        torch.as_tensor(lf.trans)[None])[0]  # fmt: skip
+            frames = layer.joint_frames(
+                torch.as_tensor(lf.pose)[None],
+                torch.as_tensor(lf.betas)[None],
+                torch.as_tensor(lf.trans)[None],
+            )[0]
         sample = {"keypoints": torch.as_tensor(lf.keypoints), "joint_frames": frames}
         for method, recon in occupancy.items():
             record(method, name, lambda recon=recon, sample=sample: recon(sample), scan, truth)
@@ -301,10 +350,12 @@ def run(world: Path, out: Path, checkpoint: Path, bench_dir: Path | None, scale:
             figure.append((name, scan, lbs_mesh, phrit_mesh))
 
     summary = summarise(rows, wanted)
-    write_json(out / "pointcloud_metrics.json", {"scale": s, "summary": summary, "rows": rows},
-               indent=2)  # fmt: skip
-    table = table_markdown(summary, f"Point-cloud reconstruction, {len(records)} test scans "
-                           f"of {world} ({scale} scale)")  # fmt: skip
+    write_json(
+        out / "pointcloud_metrics.json", {"scale": s, "summary": summary, "rows": rows}, indent=2
+    )
+    table = table_markdown(
+        summary, f"Point-cloud reconstruction, {len(records)} test scans of {world} ({scale} scale)"
+    )
     write_text(out / "pointcloud_table.md", table)
     if figure:
         write_figure(out / "pointcloud_figure.png", figure)
@@ -319,9 +370,14 @@ def summarise(rows: list[dict], order: list[str]) -> list[dict]:
         if not mine:
             continue
         ok = [r for r in mine if "failed" not in r]
-        e = {"method": method, "label": LABELS[method][0], "inputs": LABELS[method][1],
-             "scans": len(mine), "failed": len(mine) - len(ok),
-             "seconds": float(np.mean([r["seconds"] for r in mine]))}  # fmt: skip
+        e = {
+            "method": method,
+            "label": LABELS[method][0],
+            "inputs": LABELS[method][1],
+            "scans": len(mine),
+            "failed": len(mine) - len(ok),
+            "seconds": float(np.mean([r["seconds"] for r in mine])),
+        }
         for k in (*METRICS, *TRUTH_METRICS, "vertices", "explained", "coverage"):
             vals = [r[k] for r in ok if k in r]
             e[k] = float(np.mean(vals)) if vals else float("nan")
@@ -331,17 +387,22 @@ def summarise(rows: list[dict], order: list[str]) -> list[dict]:
 
 def table_markdown(summary: list[dict], title: str) -> str:
     """The paper-style table (mm), truth columns, sizes and times; the paper's rows below."""
-    lines = [f"### {title}", "",
-             "| method | input | V2V r→s | V2S r→s | V2V s→r | V2S s→r | V2S r→true | "
-             "V2S true→r | vertices | s / scan | fitted |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        f"### {title}",
+        "",
+        "| method | input | V2V r→s | V2S r→s | V2V s→r | V2S s→r | V2S r→true | "
+        "V2S true→r | vertices | s / scan | fitted |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for e in summary:
         cells = " | ".join(
             "–" if np.isnan(e[k]) else f"{e[k]:.3f}" for k in (*METRICS, *TRUTH_METRICS)
         )
         size = "–" if np.isnan(e["vertices"]) else f"{e['vertices']:.0f}"
-        lines.append(f"| {e['label']} | {e['inputs']} | {cells} | {size} | {e['seconds']:.1f} | "
-                     f"{e['scans'] - e['failed']}/{e['scans']} |")  # fmt: skip
+        lines.append(
+            f"| {e['label']} | {e['inputs']} | {cells} | {size} | {e['seconds']:.1f} | "
+            f"{e['scans'] - e['failed']}/{e['scans']} |"
+        )
     paper = "; ".join(f"{k} {' / '.join(f'{x:.2f}' for x in v)}" for k, v in PAPER.items())
     lines += [
         "",
@@ -363,8 +424,14 @@ def write_figure(path: Path, figure: list) -> None:
         view = np.linalg.svd(scan.points - scan.points.mean(0), full_matrices=False)[2][2]
         row = []
         if scan.faces is not None:
-            row.append({"vertices": scan.points, "faces": scan.faces, "view_dir": view,
-                        "title": f"scan {name}"})  # fmt: skip
+            row.append(
+                {
+                    "vertices": scan.points,
+                    "faces": scan.faces,
+                    "view_dir": view,
+                    "title": f"scan {name}",
+                }
+            )
         else:
             row.append({"title": f"scan {name} (point cloud)"})
         for label, mesh in (("LBS fit", lbs_mesh), ("PHRIT fit", phrit_mesh)):
@@ -378,8 +445,16 @@ def write_figure(path: Path, figure: list) -> None:
                 from scipy.spatial import cKDTree
 
                 d = cKDTree(scan.points).query(v)[0] * MM_PER_M
-            row.append({"vertices": v, "faces": f, "view_dir": view, "vertex_values": d,
-                        "vmax": 3.0, "title": f"{label}: {d.mean():.2f} mm (0-3 mm)"})  # fmt: skip
+            row.append(
+                {
+                    "vertices": v,
+                    "faces": f,
+                    "view_dir": view,
+                    "vertex_values": d,
+                    "vmax": 3.0,
+                    "title": f"{label}: {d.mean():.2f} mm (0-3 mm)",
+                }
+            )
         panels.append(row)
     contact_sheet(panels, path)
 
@@ -391,8 +466,11 @@ def main(argv: list[str] | None = None) -> None:
         prog="phrit-bench-pointcloud", description=__doc__.split("\n")[0]
     )
     parser.add_argument("--world", default="data/world", help="a MANO-layout world root")
-    parser.add_argument("--bench-dir", default="outputs/bench-yt3d",
-                        help="trained runs: <dir>/phrit (PHRIT), nasa, halo, halo_kp")  # fmt: skip
+    parser.add_argument(
+        "--bench-dir",
+        default="outputs/bench-yt3d",
+        help="trained runs: <dir>/phrit (PHRIT), nasa, halo, halo_kp",
+    )
     parser.add_argument("--checkpoint", help="PHRIT checkpoint (default <bench-dir>/phrit/...)")
     parser.add_argument("--out", default="outputs/bench-pointcloud")
     parser.add_argument("--scale", default="cpu", choices=sorted(SCALES))
@@ -408,9 +486,17 @@ def main(argv: list[str] | None = None) -> None:
         Path(args.checkpoint) if args.checkpoint else bench / "phrit" / "checkpoints" / "last.ckpt"
     )
     with reported_errors("phrit-bench-pointcloud", debug=args.debug):
-        result = run(Path(args.world), Path(args.out), ckpt, bench, args.scale, args.scans,
-                     args.methods.split(",") if args.methods else None, args.steps,
-                     args.igr_steps)  # fmt: skip
+        result = run(
+            Path(args.world),
+            Path(args.out),
+            ckpt,
+            bench,
+            args.scale,
+            args.scans,
+            args.methods.split(",") if args.methods else None,
+            args.steps,
+            args.igr_steps,
+        )
     print(result["table"])
 
 

@@ -33,8 +33,14 @@ try:  # a Hydra callback when Hydra is there (it always is for the entry points)
 except ImportError:  # pragma: no cover
     _HydraCallback = object
 
-__all__ = ["ClaimRunDir", "RunDirInUse", "claim_run_dir", "release_run_dir", "run_dir_lock",
-           "unique_dir"]  # fmt: skip
+__all__ = [
+    "ClaimRunDir",
+    "RunDirInUse",
+    "claim_run_dir",
+    "release_run_dir",
+    "run_dir_lock",
+    "unique_dir",
+]
 
 LOCK_NAME = ".run.lock"
 _HELD: dict[str, int] = {}  # real path of a claimed folder -> its lock file's descriptor

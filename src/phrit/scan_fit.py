@@ -333,11 +333,14 @@ def prepare_scan(
     bad = ~np.isfinite(pts).all(1)
     if bad.any():
         first = np.flatnonzero(bad)[:5].tolist()
-        raise ScanFitError(f"{name}: {int(bad.sum())} of {len(pts)} points are NaN or inf "
-                           f"(first at rows {first}); remove them first")  # fmt: skip
+        raise ScanFitError(
+            f"{name}: {int(bad.sum())} of {len(pts)} points are NaN or inf "
+            f"(first at rows {first}); remove them first"
+        )
     if len(pts) < MIN_SCAN_POINTS:
-        raise ScanFitError(f"{name}: only {len(pts)} points; a hand scan needs at least "
-                           f"{MIN_SCAN_POINTS}")  # fmt: skip
+        raise ScanFitError(
+            f"{name}: only {len(pts)} points; a hand scan needs at least {MIN_SCAN_POINTS}"
+        )
     f = None
     if faces is not None:
         f = np.asarray(faces)
@@ -381,8 +384,10 @@ def prepare_scan(
     else:
         scale = _UNITS[units]
         if not lo <= extent * scale <= hi:
-            raise ScanFitError(f"{name}: {extent * scale:.4g} m long in {units}: not a hand's "
-                               f"size ({lo}-{hi} m); wrong units?")  # fmt: skip
+            raise ScanFitError(
+                f"{name}: {extent * scale:.4g} m long in {units}: not a hand's "
+                f"size ({lo}-{hi} m); wrong units?"
+            )
     pts = pts * scale
     mirrored = bool(is_left)
     if mirrored:
@@ -468,9 +473,14 @@ def fit_quality(
         d_fit, _ = cKDTree(scan.points).query(vertices)
     tol = tolerance_mm / MM_PER_M
     outliers = int((~scan.inlier).sum()) if scan.inlier is not None else 0
-    return FitQuality(float(d_scan.mean() * MM_PER_M), float(d_fit.mean() * MM_PER_M),
-                      float((d_scan < tol).mean()), float((d_fit < tol).mean()), outliers,
-                      float(tolerance_mm))  # fmt: skip
+    return FitQuality(
+        float(d_scan.mean() * MM_PER_M),
+        float(d_fit.mean() * MM_PER_M),
+        float((d_scan < tol).mean()),
+        float((d_fit < tol).mean()),
+        outliers,
+        float(tolerance_mm),
+    )
 
 
 def _judge(quality: FitQuality, scan: Scan, what: str, config: ScanFitConfig) -> None:
@@ -481,13 +491,20 @@ def _judge(quality: FitQuality, scan: Scan, what: str, config: ScanFitConfig) ->
             "wrong units, the other hand (--left), heavy outliers, or not a hand"
         )
     if quality.explained < 0.9:
-        warnings.warn(f"{scan.name}: the {what} explains {100 * quality.explained:.0f} % of the "
-                      f"scan within {quality.tolerance_mm:g} mm (outliers or detail the model "
-                      "cannot carry)", ScanFitWarning, stacklevel=3)  # fmt: skip
+        warnings.warn(
+            f"{scan.name}: the {what} explains {100 * quality.explained:.0f} % of the "
+            f"scan within {quality.tolerance_mm:g} mm (outliers or detail the model "
+            "cannot carry)",
+            ScanFitWarning,
+            stacklevel=3,
+        )
     if quality.coverage < 0.6:
-        warnings.warn(f"{scan.name}: the scan covers only {100 * quality.coverage:.0f} % of the "
-                      f"fitted {what} (a partial scan): its unseen side is the model's guess",
-                      ScanFitWarning, stacklevel=3)  # fmt: skip
+        warnings.warn(
+            f"{scan.name}: the scan covers only {100 * quality.coverage:.0f} % of the "
+            f"fitted {what} (a partial scan): its unseen side is the model's guess",
+            ScanFitWarning,
+            stacklevel=3,
+        )
 
 
 # --------------------------------------------------------------------------------------------
@@ -661,8 +678,10 @@ def place_lbs(
     pts, _ = _sample(scan, min(config.num_points, 1500), rng)
     dt = layer.dtype
     if registration is not None and registration.get("pose") is not None:
-        params = {k: torch.as_tensor(np.asarray(registration[k]), dtype=dt)[None]
-                  for k in ("pose", "betas", "trans")}  # fmt: skip
+        params = {
+            k: torch.as_tensor(np.asarray(registration[k]), dtype=dt)[None]
+            for k in ("pose", "betas", "trans")
+        }
     elif keypoints is not None:
         fit = fit_to_keypoints(layer, torch.as_tensor(keypoints, dtype=dt)[None])
         params = fit.params()
@@ -670,8 +689,9 @@ def place_lbs(
         params, _ = _search_orientation(layer, pts, config.search_iters)
     target = torch.as_tensor(pts, dtype=dt)[None]
     for weight in (10.0, 1.0, 0.1):  # articulation freed step by step (ICP's local minima)
-        params = fit_to_points(layer, target, init=params, rounds=4, pose_prior_weight=weight,
-                               betas_weight=weight).params()  # fmt: skip
+        params = fit_to_points(
+            layer, target, init=params, rounds=4, pose_prior_weight=weight, betas_weight=weight
+        ).params()
     params = fit_to_points(layer, target, init=params, rounds=config.icp_rounds).params()
     return params
 
@@ -692,9 +712,13 @@ def refine_lbs(
     dtrans = torch.zeros(1, 3, dtype=dt, requires_grad=True)  # mm
     trans0 = init["trans"].detach().to(dt)
     mean = layer.hands_mean.to(dt)
-    optim = torch.optim.Adam([{"params": [pose], "lr": config.lr_pose},
-                              {"params": [betas], "lr": config.lr_betas},
-                              {"params": [dtrans], "lr": config.lr_trans_mm}])  # fmt: skip
+    optim = torch.optim.Adam(
+        [
+            {"params": [pose], "lr": config.lr_pose},
+            {"params": [betas], "lr": config.lr_betas},
+            {"params": [dtrans], "lr": config.lr_trans_mm},
+        ]
+    )
     sched = _decayed(optim, config.steps)
     history, pairs = [], None
     for step in range(config.steps):
@@ -702,17 +726,23 @@ def refine_lbs(
         if step % 5 == 0:
             pairs = _Pairs(verts[0], pts_np, config.visible_mm)
         t = _surface_terms(verts[0], faces, pts, nrm, pairs, scan.normals_estimated)
-        loss = (t["scan_to_model"] + config.w_model_to_scan * t["model_to_scan"]
-                + config.w_normal * t["normal"]
-                + config.w_pose * ((pose[:, 3:] - mean) ** 2).sum()
-                + config.w_betas * (betas**2).sum())  # fmt: skip
+        loss = (
+            t["scan_to_model"]
+            + config.w_model_to_scan * t["model_to_scan"]
+            + config.w_normal * t["normal"]
+            + config.w_pose * ((pose[:, 3:] - mean) ** 2).sum()
+            + config.w_betas * (betas**2).sum()
+        )
         optim.zero_grad()
         loss.backward()
         optim.step()
         sched.step()
         history.append(float(loss.detach()))
-    return {"pose": pose.detach(), "betas": betas.detach(),
-            "trans": trans0 + dtrans.detach() / MM_PER_M}, history  # fmt: skip
+    return {
+        "pose": pose.detach(),
+        "betas": betas.detach(),
+        "trans": trans0 + dtrans.detach() / MM_PER_M,
+    }, history
 
 
 def _trim_outliers(scan: Scan, vertices: np.ndarray, faces: np.ndarray, outlier_mm: float) -> None:
@@ -752,9 +782,11 @@ def fit_lbs(
         verts, _ = _lbs_eval(layer, params["pose"], params["betas"], params["trans"])
     _trim_outliers(scan, verts[0].double().numpy(), faces, config.outlier_mm)
     if scan.inlier.sum() < MIN_SCAN_POINTS:
-        raise ScanFitError(f"{scan.name}: only {int(scan.inlier.sum())} scan points lie within "
-                           f"{config.outlier_mm:g} mm of the placed hand model; not a hand scan, "
-                           "or the wrong units / side")  # fmt: skip
+        raise ScanFitError(
+            f"{scan.name}: only {int(scan.inlier.sum())} scan points lie within "
+            f"{config.outlier_mm:g} mm of the placed hand model; not a hand scan, "
+            "or the wrong units / side"
+        )
     _orient_estimated_normals(scan, verts[0].double().numpy(), faces)
     params, history = refine_lbs(layer, scan, params, config)
     with torch.no_grad():
@@ -783,8 +815,9 @@ def registration_keypoints(
     (``J_transformed``; default ``J_regressor @ vertices``) + its tip vertices (V, 3)."""
     v = np.asarray(vertices, dtype=np.float64)
     if v.shape != (layer.num_vertices, 3):
-        raise ScanFitError(f"registration: {v.shape[0]} vertices, the MANO-format model has "
-                           f"{layer.num_vertices}")  # fmt: skip
+        raise ScanFitError(
+            f"registration: {v.shape[0]} vertices, the MANO-format model has {layer.num_vertices}"
+        )
     if joints is None:
         joints = layer.J_regressor.double().cpu().numpy() @ v
     tips = v[layer.tip_vertex_ids.cpu().numpy()]
@@ -854,8 +887,12 @@ def fit_phrit(
     length0 = bone_lengths(kp0[None]).detach()
     delta = torch.zeros(21, 3, dtype=dt, device=dev, requires_grad=True)  # mm
     gamma = net.mean_code().detach().clone()[None].requires_grad_(True)
-    optim = torch.optim.Adam([{"params": [delta], "lr": config.lr_keypoints_mm},
-                              {"params": [gamma], "lr": config.lr_gamma}])  # fmt: skip
+    optim = torch.optim.Adam(
+        [
+            {"params": [delta], "lr": config.lr_keypoints_mm},
+            {"params": [gamma], "lr": config.lr_gamma},
+        ]
+    )
     sched = _decayed(optim, config.steps)
     from phrit.objectives import gather_grouped, group_by_part
 
@@ -886,11 +923,15 @@ def fit_phrit(
                 cos = (grad * grouped_nrm).sum(-1) / gnorm
                 e_sdf_n = ((1 - (cos.abs() if scan.normals_estimated else cos)) * m).sum() / m.sum()
             bones = ((torch.log(bone_lengths(kp) / length0)) ** 2).mean()
-            loss = (config.w_sdf * e_sdf + t["scan_to_model"]
-                    + config.w_model_to_scan * t["model_to_scan"]
-                    + config.w_normal * (t["normal"] + e_sdf_n) / (2 if config.w_sdf > 0 else 1)
-                    + config.w_bone * bones + config.w_keypoint * (delta**2).sum(-1).mean()
-                    + config.w_gamma * gamma.norm(dim=-1).mean())  # fmt: skip
+            loss = (
+                config.w_sdf * e_sdf
+                + t["scan_to_model"]
+                + config.w_model_to_scan * t["model_to_scan"]
+                + config.w_normal * (t["normal"] + e_sdf_n) / (2 if config.w_sdf > 0 else 1)
+                + config.w_bone * bones
+                + config.w_keypoint * (delta**2).sum(-1).mean()
+                + config.w_gamma * gamma.norm(dim=-1).mean()
+            )
             optim.zero_grad()
             loss.backward()
             optim.step()
@@ -901,13 +942,20 @@ def fit_phrit(
             p.requires_grad_(flag)
     kp = (kp0 + delta.detach() / MM_PER_M)[None]
     with torch.no_grad():
-        v = output_layer(kp.to(output_layer.dtype), gamma.detach().to(output_layer.dtype),
-                         sanity_checks=False).vertices[0]  # fmt: skip
+        v = output_layer(
+            kp.to(output_layer.dtype), gamma.detach().to(output_layer.dtype), sanity_checks=False
+        ).vertices[0]
     v = v.double().cpu().numpy()
     f = output_layer.faces().cpu().numpy()
-    result = PhritFit(kp[0].double().cpu().numpy(), gamma.detach()[0].double().cpu().numpy(),
-                      v, f, kp0.double().cpu().numpy(),
-                      fit_quality(v, f, scan, config.explained_mm), history)  # fmt: skip
+    result = PhritFit(
+        kp[0].double().cpu().numpy(),
+        gamma.detach()[0].double().cpu().numpy(),
+        v,
+        f,
+        kp0.double().cpu().numpy(),
+        fit_quality(v, f, scan, config.explained_mm),
+        history,
+    )
     if check:
         _judge(result.quality, scan, "PHRIT fit", config)
     return result

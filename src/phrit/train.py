@@ -57,8 +57,9 @@ def train(cfg: DictConfig) -> dict:
     callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
     from phrit.callbacks import AtomicCheckpointIO
 
-    trainer: L.Trainer = instantiate(cfg.trainer, logger=loggers or False, callbacks=callbacks,
-                                     plugins=[AtomicCheckpointIO()])  # fmt: skip
+    trainer: L.Trainer = instantiate(
+        cfg.trainer, logger=loggers or False, callbacks=callbacks, plugins=[AtomicCheckpointIO()]
+    )
     writes = trainer.is_global_zero and trainer.log_dir is not None
     with run_dir_lock(trainer.log_dir) if writes else contextlib.nullcontext():
         if writes:

@@ -54,8 +54,9 @@ def test_halo_depends_on_bone_lengths_and_nasa_does_not(rest_hand):
     longer = rest_hand.clone()
     longer[4] = rest_hand[3] + 1.5 * (rest_hand[4] - rest_hand[3])  # a longer thumb tip bone
     for shape_code, changes in ((False, False), (True, True)):
-        net = PartOccupancyNetwork(frames="ground_truth", shape_code=shape_code, hidden=8,
-                                   layers=2).double()  # fmt: skip
+        net = PartOccupancyNetwork(
+            frames="ground_truth", shape_code=shape_code, hidden=8, layers=2
+        ).double()
         a = net(pts, **net.drive(rest_hand[None], gt))
         b = net(pts, **net.drive(longer[None], gt))
         assert (not torch.allclose(a, b)) == changes

@@ -19,8 +19,11 @@ RADIUS = 0.02
 def checkpoint(tmp_path):
     """An OccupancyTask checkpoint of a small HALO (keypoints) network."""
     config = {"frames": "keypoints", "shape_code": True, "hidden": 8, "layers": 2}
-    task = OccupancyTask(network=config, loss={"part_weight": 0.5},
-                         optimizer={"lr": 1e-3, "milestones": [0.5], "gamma": 0.5})  # fmt: skip
+    task = OccupancyTask(
+        network=config,
+        loss={"part_weight": 0.5},
+        optimizer={"lr": 1e-3, "milestones": [0.5], "gamma": 0.5},
+    )
     return save_task_checkpoint(task, tmp_path / "halo.ckpt"), task.network
 
 
@@ -34,8 +37,9 @@ def test_checkpoint_round_trip(checkpoint):
 def test_occupancy_mesh_of_a_known_field_is_that_surface(checkpoint):
     """A field that is inside within RADIUS of the wrist (for every part) meshes to that sphere,
     through the skeleton-driven inputs and the MISE grid over the keypoints' box."""
-    rec = OccupancyReconstructor(str(checkpoint[0]), resolution=65, initial_resolution=17,
-                                 padding=0.03)  # fmt: skip
+    rec = OccupancyReconstructor(
+        str(checkpoint[0]), resolution=65, initial_resolution=17, padding=0.03
+    )
 
     def sphere(points, frames, root, lengths):
         d = torch.linalg.vector_norm(points - root[:, None], dim=-1)  # (B, N)

@@ -52,8 +52,7 @@ def freihand_root(tiny_world):
 
 
 def test_freihand_splits_and_items(freihand_root):
-    dm = ImageDataModule("freihand", str(freihand_root), crop_size=48, batch_size=2,
-                         val_samples=1)  # fmt: skip
+    dm = ImageDataModule("freihand", str(freihand_root), crop_size=48, batch_size=2, val_samples=1)
     dm.setup()
     assert len(dm.sets["train"]) == 2  # 1 sample x the 2 versions the tiny world has
     assert dm.sets["train"].versions == ["gs", "sample"]
@@ -73,8 +72,13 @@ def test_freihand_splits_and_items(freihand_root):
 
 def test_keypoints_land_on_the_mask_under_augmentation(freihand_root):
     plain = FreiHANDImages(freihand_root, "training", size=64)
-    aug = FreiHANDImages(freihand_root, "training", size=64, seed=3,
-                         augment=Augmentation((0.8, 1.2), 40.0, 0.1, 0.3, 0.5))  # fmt: skip
+    aug = FreiHANDImages(
+        freihand_root,
+        "training",
+        size=64,
+        seed=3,
+        augment=Augmentation((0.8, 1.2), 40.0, 0.1, 0.3, 0.5),
+    )
     hits = [on_mask(ds[i]) for ds in (plain, aug) for i in range(len(ds))]
     assert np.mean(hits) >= 0.85
 
@@ -92,8 +96,7 @@ def test_flip_mirrors_image_and_targets_and_makes_a_left_hand(freihand_root):
 
 def test_rotation_turns_the_targets_about_the_optical_axis(freihand_root):
     plain = FreiHANDImages(freihand_root, "training", size=40)
-    turned = FreiHANDImages(freihand_root, "training", size=40,
-                            augment=Augmentation(rotation=45.0))  # fmt: skip
+    turned = FreiHANDImages(freihand_root, "training", size=40, augment=Augmentation(rotation=45.0))
     a, b = plain[0], turned[0]
     R = b["R"].double()
     assert abs(torch.acos((torch.trace(R) - 1) / 2)) > 1e-3

@@ -13,8 +13,13 @@ from phrit.geometry import contains
 
 @pytest.fixture(scope="module")
 def scans(tiny_world):
-    return ScanDataset(tiny_world / "scans", "train", tiny_world / "mano" / "MANO_RIGHT.pkl",
-                       num_surface=1, num_off_surface=0)  # fmt: skip
+    return ScanDataset(
+        tiny_world / "scans",
+        "train",
+        tiny_world / "mano" / "MANO_RIGHT.pkl",
+        num_surface=1,
+        num_off_surface=0,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -36,8 +41,9 @@ def test_joint_frames_put_the_root_on_the_wrist_keypoint(scans, occupancy):
     assert sample["points"].shape == (256, 3) and sample["occupancy"].shape == (256,)
     assert sample["joint_frames"].shape == (16, 4, 4)
     # keypoint 0 (wrist) is MANO joint 0, the translation of the root frame
-    torch.testing.assert_close(sample["joint_frames"][0, :3, 3], sample["keypoints"][0],
-                               atol=1e-5, rtol=0)  # fmt: skip
+    torch.testing.assert_close(
+        sample["joint_frames"][0, :3, 3], sample["keypoints"][0], atol=1e-5, rtol=0
+    )
     assert sample["point_parts"].min() >= 0 and sample["point_parts"].max() < 16
 
 
@@ -56,10 +62,15 @@ def test_open_scans_cannot_label_occupancy(scans):
 
 
 def test_datamodule_splits(tiny_world):
-    dm = OccupancyDataModule(str(tiny_world / "scans"),
-                             str(tiny_world / "mano" / "MANO_RIGHT.pkl"), batch_size=2,
-                             num_val=1, num_points=32, pool_size=128,
-                             label_mesh="registration")  # fmt: skip
+    dm = OccupancyDataModule(
+        str(tiny_world / "scans"),
+        str(tiny_world / "mano" / "MANO_RIGHT.pkl"),
+        batch_size=2,
+        num_val=1,
+        num_points=32,
+        pool_size=128,
+        label_mesh="registration",
+    )
     dm.setup("fit")
     batch = next(iter(dm.train_dataloader()))
     assert batch["points"].shape == (2, 32, 3)

@@ -19,16 +19,18 @@ class _Keys(torch.utils.data.Dataset):
 
 def test_loader_resumes_mid_epoch_with_the_same_keys():
     data = _Keys()
-    first = ResumableLoader(data, sampler=ResumableSampler(data, seed=11), batch_size=2,
-                            collate_fn=list)  # fmt: skip
+    first = ResumableLoader(
+        data, sampler=ResumableSampler(data, seed=11), batch_size=2, collate_fn=list
+    )
     first.sampler.set_epoch(3)
     batches = list(first)
     it = iter(first)
     next(it), next(it)
     state = first.state_dict()
     assert state == {"seed": 11, "epoch": 3, "batches": 2}
-    again = ResumableLoader(data, sampler=ResumableSampler(data, seed=0), batch_size=2,
-                            collate_fn=list)  # fmt: skip
+    again = ResumableLoader(
+        data, sampler=ResumableSampler(data, seed=0), batch_size=2, collate_fn=list
+    )
     again.load_state_dict(state)
     # no set_epoch before iterating: with workers, Lightning's first iterator after a resume
     # takes its indices before it sets the epoch
@@ -40,8 +42,9 @@ def test_loader_resumes_mid_epoch_with_the_same_keys():
     again.sampler.set_epoch(4)
     assert list(again) != batches
     # a checkpoint at the end of an epoch resumes at the start of the next one
-    done = ResumableLoader(data, sampler=ResumableSampler(data, seed=0), batch_size=2,
-                           collate_fn=list)  # fmt: skip
+    done = ResumableLoader(
+        data, sampler=ResumableSampler(data, seed=0), batch_size=2, collate_fn=list
+    )
     done.load_state_dict({"seed": 11, "epoch": 3, "batches": 4})
     first.sampler.set_epoch(4)
     assert list(done) == list(first)

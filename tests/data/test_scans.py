@@ -97,9 +97,15 @@ def test_datamodule_batches(tiny_world):
 def test_evaluation_batches_carry_the_ground_truth(tiny_world):
     """Validation / test batches hold each scan (as read), its split and name; training batches
     do not; the datamodule tells the task its number of training subjects."""
-    dm = ScanDataModule(str(tiny_world / "scans"), str(tiny_world / "mano" / "MANO_RIGHT.pkl"),
-                        batch_size=2, num_val=2, num_surface=64, num_off_surface=32,
-                        test_splits=["train", "test"])  # fmt: skip
+    dm = ScanDataModule(
+        str(tiny_world / "scans"),
+        str(tiny_world / "mano" / "MANO_RIGHT.pkl"),
+        batch_size=2,
+        num_val=2,
+        num_surface=64,
+        num_off_surface=32,
+        test_splits=["train", "test"],
+    )
     assert dm.task_arguments() == {"num_identities": 2}
     dm.setup("test")
     assert "scan_vertices" not in next(iter(dm.train_dataloader()))

@@ -46,11 +46,13 @@ def test_left_hands_come_back_as_right_hands(tiny_world, dataset):
 def test_bone_transformations_reproduce_the_annotation(dataset):
     assert dataset.fit_error_m.max() < 1e-4  # the json holds MANO-format fits: near exact
     s = dataset[0]
-    np.testing.assert_allclose(s["joint_frames"][0, :3, 3].numpy(), s["keypoints"][0].numpy(),
-                               atol=1e-4)  # fmt: skip
+    np.testing.assert_allclose(
+        s["joint_frames"][0, :3, 3].numpy(), s["keypoints"][0].numpy(), atol=1e-4
+    )
     rot = s["joint_frames"][:, :3, :3].double()
-    assert torch.allclose(rot @ rot.transpose(-1, -2), torch.eye(3).double().expand_as(rot),
-                          atol=1e-5)  # fmt: skip
+    assert torch.allclose(
+        rot @ rot.transpose(-1, -2), torch.eye(3).double().expand_as(rot), atol=1e-5
+    )
 
 
 def test_ground_truth_is_the_true_mesh_when_the_root_has_it(

@@ -64,9 +64,13 @@ def test_hand_model_round_trip_in_metres(tmp_path):
     model = _model()
     folder = write_dhm_hand_model(tmp_path / "hand_model", model)
     assert sorted(p.name for p in folder.iterdir()) == [
-        "global_pose.txt", "global_pose_inv.txt", "hand.obj", "local_pose.txt", "skeleton.txt",
+        "global_pose.txt",
+        "global_pose_inv.txt",
+        "hand.obj",
+        "local_pose.txt",
+        "skeleton.txt",
         "skinning_weight.txt",
-    ]  # fmt: skip
+    ]
     back = read_dhm_hand_model(folder)
     np.testing.assert_allclose(back.vertices, model.vertices, rtol=1e-14, atol=1e-16)
     np.testing.assert_array_equal(back.faces, model.faces)
@@ -231,8 +235,9 @@ def test_corrupt_keypoints_and_krt(tmp_path):
     (tmp_path / "c.pts").write_text("50 1 2 3 0.5 2\n")
     with pytest.raises(ValueError, match=r"c\.pts: line 1: joint index 50 outside \[0, 42\)"):
         read_dhm_keypoints(tmp_path / "c.pts")
-    cams = DHMCameras(["400002"], np.array([np.eye(3)]), np.zeros((1, 5)), np.array([np.eye(3)]),
-                      np.zeros((1, 3)))  # fmt: skip
+    cams = DHMCameras(
+        ["400002"], np.array([np.eye(3)]), np.zeros((1, 5)), np.array([np.eye(3)]), np.zeros((1, 3))
+    )
     path = write_krt(tmp_path / "KRT_512", cams)
     path.write_text("\n".join(path.read_text().splitlines()[:6]) + "\n")
     with pytest.raises(ValueError, match=r"KRT_512: truncated: camera '400002'"):

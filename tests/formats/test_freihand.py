@@ -88,20 +88,30 @@ def test_missing_required_file(tmp_path):
 
 
 _CORRUPT = [
-    ("xyz", lambda x: x[1].pop(),
-     r"training_xyz\.json: sample 1: expected shape \(21, 3\), got \(20, 3\)"),
-    ("verts", lambda x: x[2].pop(),
-     r"training_verts\.json: sample 2: expected shape \(6, 3\), got \(5, 3\)"),
-    ("mano", lambda x: x[0][0].pop(),
-     r"training_mano\.json: sample 0: expected shape \(1, 61\)"),
-    ("scale", lambda x: x.pop(),
-     r"training_scale\.json: 2 samples, but training_K\.json has 3"),
-    ("K", lambda x: x[1][2].__setitem__(2, 2.0),
-     r"training_K\.json: sample 1: K last row must be \(0, 0, 1\)"),
-    ("scale", lambda x: x.__setitem__(0, -1.0),
-     r"training_scale\.json: sample 0: scale must be positive"),
+    (
+        "xyz",
+        lambda x: x[1].pop(),
+        r"training_xyz\.json: sample 1: expected shape \(21, 3\), got \(20, 3\)",
+    ),
+    (
+        "verts",
+        lambda x: x[2].pop(),
+        r"training_verts\.json: sample 2: expected shape \(6, 3\), got \(5, 3\)",
+    ),
+    ("mano", lambda x: x[0][0].pop(), r"training_mano\.json: sample 0: expected shape \(1, 61\)"),
+    ("scale", lambda x: x.pop(), r"training_scale\.json: 2 samples, but training_K\.json has 3"),
+    (
+        "K",
+        lambda x: x[1][2].__setitem__(2, 2.0),
+        r"training_K\.json: sample 1: K last row must be \(0, 0, 1\)",
+    ),
+    (
+        "scale",
+        lambda x: x.__setitem__(0, -1.0),
+        r"training_scale\.json: sample 0: scale must be positive",
+    ),
     ("xyz", lambda x: x[0][0].__setitem__(0, None), r"training_xyz\.json: sample 0"),
-]  # fmt: skip
+]
 
 
 @pytest.mark.parametrize(("key", "mutate", "pattern"), _CORRUPT)

@@ -156,8 +156,19 @@ def test_save_load_round_trip_exact_and_plain_pickle_loadable(tmp_path):
     data = ManoModelData(**arrays)
     path = save_mano_model(tmp_path / "sub" / "model.pkl", data)
     back = load_mano_model(path)
-    for key in ("v_template", "weights", "shapedirs", "posedirs", "hands_components", "J",
-                "hands_mean", "hands_coeffs", "kintree_table", "f", "tip_vertex_ids"):  # fmt: skip
+    for key in (
+        "v_template",
+        "weights",
+        "shapedirs",
+        "posedirs",
+        "hands_components",
+        "J",
+        "hands_mean",
+        "hands_coeffs",
+        "kintree_table",
+        "f",
+        "tip_vertex_ids",
+    ):
         np.testing.assert_array_equal(getattr(back, key), getattr(data, key), err_msg=key)
     assert (back.J_regressor != data.J_regressor).nnz == 0
     with open(path, "rb") as fh:

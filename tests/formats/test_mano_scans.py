@@ -163,8 +163,14 @@ def test_corrupt_registrations(tmp_path):
 
 def test_pca_pose_form_and_bad_arguments(tmp_path):
     reg = _reg(0)
-    pca = Registration(v=reg.v, pose=reg.pose[:15], betas=reg.betas, trans=reg.trans,
-                       J_transformed=reg.J_transformed, ncomps=12)  # fmt: skip
+    pca = Registration(
+        v=reg.v,
+        pose=reg.pose[:15],
+        betas=reg.betas,
+        trans=reg.trans,
+        J_transformed=reg.J_transformed,
+        ncomps=12,
+    )
     back = read_registration(write_registration(tmp_path / "pca.pkl", pca))
     assert back.ncomps == 12 and back.pose.shape == (15,)
     with pytest.raises(ValueError, match="split: expected one of"):

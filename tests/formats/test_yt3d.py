@@ -20,11 +20,15 @@ def _doc() -> dict:
             {"name": "youtube/abc/video/frames/11.png", "width": 640, "height": 480, "id": 3},
         ],
         "annotations": [
-            {"vertices": (rng.random((V, 3)) * 300).tolist(), "is_left": left, "image_id": im,
-             "id": aid}
+            {
+                "vertices": (rng.random((V, 3)) * 300).tolist(),
+                "is_left": left,
+                "image_id": im,
+                "id": aid,
+            }
             for left, im, aid in ((0, 7, 100), (1, 7, 101), (0, 3, 5))
         ],
-    }  # fmt: skip
+    }
 
 
 def _write(tmp_path, doc, name="youtube_val.json"):
@@ -48,8 +52,15 @@ def test_reads_the_real_layout(tmp_path):
 def test_write_read_round_trip_exact(tmp_path):
     data = read_yt3d(_write(tmp_path, _doc()))
     back = read_yt3d(write_yt3d(tmp_path / "out" / "youtube_test.json", data))
-    for key in ("vertices", "is_left", "image_ids", "annotation_ids", "image_table_ids",
-                "image_widths", "image_heights"):  # fmt: skip
+    for key in (
+        "vertices",
+        "is_left",
+        "image_ids",
+        "annotation_ids",
+        "image_table_ids",
+        "image_widths",
+        "image_heights",
+    ):
         np.testing.assert_array_equal(getattr(back, key), getattr(data, key), err_msg=key)
     assert back.image_names == data.image_names
     raw = json.loads((tmp_path / "out" / "youtube_test.json").read_text())
@@ -81,23 +92,35 @@ def test_constructed_set_is_checked():
 @pytest.mark.parametrize(
     ("mutate", "pattern"),
     [
-        (lambda d: d["annotations"][1].pop("is_left"),
-         r"youtube_val\.json: annotations\[1\] \(id 101\): missing key 'is_left'"),
-        (lambda d: d["annotations"][2]["vertices"].pop(),
-         r"annotations\[2\] \(id 5\): 'vertices': expected shape \(5, 3\), got \(4, 3\)"),
-        (lambda d: d["annotations"][0].update(image_id=42),
-         r"annotations\[0\] \(id 100\): image_id 42 is not in 'images'"),
-        (lambda d: d["annotations"][2].update(id=100),
-         r"annotations\[2\] \(id 100\): duplicate id \(also annotations\[0\]\)"),
+        (
+            lambda d: d["annotations"][1].pop("is_left"),
+            r"youtube_val\.json: annotations\[1\] \(id 101\): missing key 'is_left'",
+        ),
+        (
+            lambda d: d["annotations"][2]["vertices"].pop(),
+            r"annotations\[2\] \(id 5\): 'vertices': expected shape \(5, 3\), got \(4, 3\)",
+        ),
+        (
+            lambda d: d["annotations"][0].update(image_id=42),
+            r"annotations\[0\] \(id 100\): image_id 42 is not in 'images'",
+        ),
+        (
+            lambda d: d["annotations"][2].update(id=100),
+            r"annotations\[2\] \(id 100\): duplicate id \(also annotations\[0\]\)",
+        ),
         (lambda d: d["images"][1].update(id=7), r"images\[1\]: duplicate id 7"),
         (lambda d: d["images"][0].pop("height"), r"images\[0\]: missing key 'height'"),
-        (lambda d: d["images"][0].update(width=-3),
-         r"images\[0\]: width / height must be positive"),
-        (lambda d: d["annotations"][1].update(is_left=2),
-         r"annotations\[1\].*'is_left' must be 0/1"),
+        (
+            lambda d: d["images"][0].update(width=-3),
+            r"images\[0\]: width / height must be positive",
+        ),
+        (
+            lambda d: d["annotations"][1].update(is_left=2),
+            r"annotations\[1\].*'is_left' must be 0/1",
+        ),
         (lambda d: d.pop("images"), r"youtube_val\.json: missing key 'images'"),
     ],
-)  # fmt: skip
+)
 def test_corrupt_files_are_named(tmp_path, mutate, pattern):
     doc = _doc()
     mutate(doc)

@@ -67,8 +67,9 @@ def test_sample_surface_blends_vertex_normals():
     pts, nrm = G.sample_surface(v, f, 500, 1, vertex_normals=vn)
     # barycentric coordinates of p in this triangle are (1 - x - y, x, y)
     blend = np.stack([pts[:, 0], pts[:, 1], 1 - pts[:, 0] - pts[:, 1]], 1)
-    np.testing.assert_allclose(nrm, blend / np.linalg.norm(blend, axis=1, keepdims=True),
-                               atol=1e-12)  # fmt: skip
+    np.testing.assert_allclose(
+        nrm, blend / np.linalg.norm(blend, axis=1, keepdims=True), atol=1e-12
+    )
     with pytest.raises(ValueError, match=r"vertex_normals: expected shape \(3, 3\)"):
         G.sample_surface(v, f, 5, vertex_normals=vn[:2])
 

@@ -53,8 +53,11 @@ def test_numpy_and_torch_chains_agree_and_lbs_transforms_is_homogeneous():
         p = MANO_PARENTS[k]
         local[:, :3, 3] = joints[:, k] - (joints[:, p] if p >= 0 else 0)
         g[:, k] = local if p < 0 else g[:, p] @ local
-    np.testing.assert_allclose(a[..., :3, 3], g[..., :3, 3] - np.einsum(
-        "nkij,nkj->nki", g[..., :3, :3], joints), atol=1e-15)  # fmt: skip
+    np.testing.assert_allclose(
+        a[..., :3, 3],
+        g[..., :3, 3] - np.einsum("nkij,nkj->nki", g[..., :3, :3], joints),
+        atol=1e-15,
+    )
 
 
 # --- rotations ----------------------------------------------------------------------------

@@ -87,10 +87,16 @@ def test_rendered_silhouette_contains_the_projected_keypoints(tiny_world):
             v = mesh.vertices + [0, 0, 0.5]
             K = crop_intrinsics(np.concatenate([v, kp]), 96, 0.8, np.zeros(2))
             img = render_hand_image(
-                renderer, Backgrounds([]), v, mesh.faces, np.full((len(v), 3), 0.6), kp,
-                Camera(K, 96, 96), ImageStyle("plain", 0.0, 0.0, forearm=False),
+                renderer,
+                Backgrounds([]),
+                v,
+                mesh.faces,
+                np.full((len(v), 3), 0.6),
+                kp,
+                Camera(K, 96, 96),
+                ImageStyle("plain", 0.0, 0.0, forearm=False),
                 np.random.default_rng(0),
-            )  # fmt: skip
+            )
             uv = kp @ K.T
             hits.append(keypoints_on(img.silhouette, uv[:, :2] / uv[:, 2:]))
     assert len(hits) == 5 and np.mean(hits) >= 0.98
@@ -106,8 +112,10 @@ def test_dhm_layout_cameras_keypoints_scans_images_depth(tiny_world):
     assert len(images) == 6
     splits = {p.relative_to(root / "images" / "subject_1").parts[0] for p in images}
     assert splits == {"train", "test"}
-    poses = {split: {p.parts[-3] for p in images if f"/{split}/" in str(p)}
-             for split in ("train", "test")}  # fmt: skip
+    poses = {
+        split: {p.parts[-3] for p in images if f"/{split}/" in str(p)}
+        for split in ("train", "test")
+    }
     assert not poses["train"] & poses["test"]  # split by pose
     fractions = []
     for path in images:
@@ -118,8 +126,9 @@ def test_dhm_layout_cameras_keypoints_scans_images_depth(tiny_world):
             root / "depthmaps" / path.relative_to(root / "images").parent / f"depth{frame:04d}.png"
         )
         assert img.shape == (72, 96, 3) and depth.shape == (72, 96)
-        kp = read_dhm_keypoints(root / "annotations" / "keypoints" / "subject_1"
-                                / f"keypoints{frame:04d}.pts")  # fmt: skip
+        kp = read_dhm_keypoints(
+            root / "annotations" / "keypoints" / "subject_1" / f"keypoints{frame:04d}.pts"
+        )
         xyz, valid = kp.right_openpose()
         assert valid.all()
         uv, z = cams.project(xyz, cam)
@@ -163,8 +172,12 @@ def small_world():
     for i in range(3):
         v = tm.rest_vertices + [0.0, 0.0, 0.5 + 0.05 * i]
         kp = tm.template.keypoints + [0.0, 0.0, 0.5 + 0.05 * i]
-        reg = {"pose": rng.normal(size=48), "betas": np.zeros(10), "trans": np.zeros(3),
-               "v": v[:100]}  # fmt: skip
+        reg = {
+            "pose": rng.normal(size=48),
+            "betas": np.zeros(10),
+            "trans": np.zeros(3),
+            "v": v[:100],
+        }
         samples.append(HandSample(i % 2, i, v, kp, np.zeros(48), np.zeros(3), reg))
 
     class World:
@@ -174,9 +187,17 @@ def small_world():
     return World
 
 
-SMALL_CFG = {"images": {"freihand": {"image_size": 48, "versions": ["gs", "auto"],
-                                     "fill": [0.6, 0.8], "shift": 0.05,
-                                     "jpeg_quality": [70, 90]}}}  # fmt: skip
+SMALL_CFG = {
+    "images": {
+        "freihand": {
+            "image_size": 48,
+            "versions": ["gs", "auto"],
+            "fill": [0.6, 0.8],
+            "shift": 0.05,
+            "jpeg_quality": [70, 90],
+        }
+    }
+}
 
 
 def test_worker_processes_write_the_same_files(small_world, tmp_path, monkeypatch):
@@ -188,21 +209,23 @@ def test_worker_processes_write_the_same_files(small_world, tmp_path, monkeypatc
 
     World = small_world
     cfg = DictConfig(SMALL_CFG)
-    small = _Painter(World, DictConfig({"renderer": "auto", "samples": 4, "seed": 0,
-                                        "workers": 2}))  # fmt: skip
+    small = _Painter(World, DictConfig({"renderer": "auto", "samples": 4, "seed": 0, "workers": 2}))
     write_freihand_images(World, cfg, small, tmp_path / "small")
     assert small._pool is None  # too few images to start workers
     monkeypatch.setattr(images, "MIN_PARALLEL_IMAGES", 0)
     out = {}
     for workers in (1, 2):
-        painter = _Painter(World, DictConfig({"renderer": "auto", "samples": 4, "seed": 0,
-                                              "workers": workers}))  # fmt: skip
+        painter = _Painter(
+            World, DictConfig({"renderer": "auto", "samples": 4, "seed": 0, "workers": workers})
+        )
         counts = write_freihand_images(World, cfg, painter, tmp_path / str(workers))
         assert (painter._pool is not None) == (workers == 2)
         painter.close()
         assert counts["training"] == {"samples": 3, "images": 6}
-        out[workers] = {p.relative_to(tmp_path / str(workers)): p.read_bytes()
-                        for p in sorted((tmp_path / str(workers)).rglob("*.jpg"))}  # fmt: skip
+        out[workers] = {
+            p.relative_to(tmp_path / str(workers)): p.read_bytes()
+            for p in sorted((tmp_path / str(workers)).rglob("*.jpg"))
+        }
     assert len(out[1]) == 6 + 3 + 1  # images, masks, evaluation
     assert out[1] == out[2]
 
@@ -215,8 +238,9 @@ def test_the_ray_casting_fallback_renders_the_same_hands(small_world, tmp_path):
 
     masks = {}
     for backend in ("gl", "ray"):
-        painter = _Painter(small_world, DictConfig({"renderer": backend, "samples": 1,
-                                                    "seed": 0, "workers": 1}))  # fmt: skip
+        painter = _Painter(
+            small_world, DictConfig({"renderer": backend, "samples": 1, "seed": 0, "workers": 1})
+        )
         assert painter.renderer.name == backend
         write_freihand_images(small_world, DictConfig(SMALL_CFG), painter, tmp_path / backend)
         files = sorted((tmp_path / backend / "training" / "mask").glob("*.jpg"))

@@ -12,8 +12,9 @@ from phrit.imaging.renderer import Camera, GLRenderer, Light, Lighting, RayRende
 needs_gl = pytest.mark.skipif(not rmod.egl_available(), reason="no EGL context here")
 
 K = np.array([[100.0, 0.0, 31.5], [0.0, 100.0, 31.5], [0.0, 0.0, 1.0]])
-FLAT = Lighting(ambient=(0.2, 0.2, 0.2), lights=(Light((0, 0, -1), (0.5, 0.5, 0.5)),),
-                specular=0.0, wrap=0.3)  # fmt: skip
+FLAT = Lighting(
+    ambient=(0.2, 0.2, 0.2), lights=(Light((0, 0, -1), (0.5, 0.5, 0.5)),), specular=0.0, wrap=0.3
+)
 
 
 def square(half: float, z: float, x0: float = 0.0, y0: float = 0.0):

@@ -57,11 +57,13 @@ def test_zero_params_give_template_and_regressed_joints(model):
     assert out.joints.shape == (2, 16, 3) and out.keypoints.shape == (2, 21, 3)
     # exact up to round-off (the skinning weights sum to 1 only to machine precision)
     np.testing.assert_allclose(out.vertices[0].numpy(), model.v_template, rtol=0, atol=1e-16)
-    np.testing.assert_allclose(out.joints[1].numpy(), model.J_regressor @ model.v_template,
-                               atol=1e-15)  # fmt: skip
+    np.testing.assert_allclose(
+        out.joints[1].numpy(), model.J_regressor @ model.v_template, atol=1e-15
+    )
     # keypoints: joints + tip vertices in OpenPose order
-    mano21 = np.concatenate([model.J_regressor @ model.v_template,
-                             model.v_template[model.tip_vertex_ids]])  # fmt: skip
+    mano21 = np.concatenate(
+        [model.J_regressor @ model.v_template, model.v_template[model.tip_vertex_ids]]
+    )
     np.testing.assert_allclose(out.keypoints[0].numpy(), mano21[MANO21_TO_OPENPOSE], atol=1e-15)
     np.testing.assert_allclose(out.full_pose.numpy(), 0.0)
 
@@ -70,8 +72,9 @@ def test_matches_independent_reference_lbs(model, layer64):
     p = rand_params(2, 19, scale=0.6)
     out = layer64(**p)
     for i in range(2):
-        verts, joints = reference_lbs(model, out.full_pose[i].numpy(), p["betas"][i].numpy(),
-                                      p["transl"][i].numpy())  # fmt: skip
+        verts, joints = reference_lbs(
+            model, out.full_pose[i].numpy(), p["betas"][i].numpy(), p["transl"][i].numpy()
+        )
         np.testing.assert_allclose(out.vertices[i].numpy(), verts, atol=1e-14, rtol=0)
         np.testing.assert_allclose(out.joints[i].numpy(), joints, atol=1e-14, rtol=0)
 
@@ -96,8 +99,9 @@ def test_global_rotation_turns_about_root(model):
     expected = (v - j0) @ rot.T + j0 + transl
     np.testing.assert_allclose(out.vertices[0].numpy(), expected, atol=1e-14)
     joints = model.J_regressor @ v
-    np.testing.assert_allclose(out.joints[0].numpy(), (joints - j0) @ rot.T + j0 + transl,
-                               atol=1e-14)  # fmt: skip
+    np.testing.assert_allclose(
+        out.joints[0].numpy(), (joints - j0) @ rot.T + j0 + transl, atol=1e-14
+    )
 
 
 def test_single_joint_rotation_moves_its_subtree_rigidly(model):
@@ -137,8 +141,9 @@ def test_pca_path_equals_axis_angle_path(model):
     coeffs = torch.randn(3, 6, generator=torch.Generator().manual_seed(4), dtype=torch.float64)
     p = rand_params(3, 5)
     for flat in (False, True):
-        pca = ManoLayer(model, use_pca=True, num_pca_comps=6, flat_hand_mean=flat,
-                        dtype=torch.float64)  # fmt: skip
+        pca = ManoLayer(
+            model, use_pca=True, num_pca_comps=6, flat_hand_mean=flat, dtype=torch.float64
+        )
         aa = ManoLayer(model, use_pca=False, flat_hand_mean=flat, dtype=torch.float64)
         out_pca = pca(p["global_orient"], coeffs, p["betas"], p["transl"])
         out_aa = aa(p["global_orient"], coeffs @ comps[:6], p["betas"], p["transl"])
@@ -165,18 +170,24 @@ def test_left_is_exact_mirror_of_right(model, layer64):
         transl=mirror_x(p["transl"]),
         is_left=True,
     )
-    for a, b in ((left.vertices, right.vertices), (left.joints, right.joints),
-                 (left.keypoints, right.keypoints)):  # fmt: skip
+    for a, b in (
+        (left.vertices, right.vertices),
+        (left.joints, right.joints),
+        (left.keypoints, right.keypoints),
+    ):
         torch.testing.assert_close(a, mirror_x(b), rtol=0, atol=1e-15)
     torch.testing.assert_close(left.full_pose, mirror_axis_angle(right.full_pose))
     # the full-pose form and a per-sample mask agree with it
-    left48 = layer64(pose=left.full_pose, betas=p["betas"], transl=mirror_x(p["transl"]),
-                     is_left=True)  # fmt: skip
+    left48 = layer64(
+        pose=left.full_pose, betas=p["betas"], transl=mirror_x(p["transl"]), is_left=True
+    )
     torch.testing.assert_close(left48.vertices, left.vertices, rtol=0, atol=1e-15)
-    mixed = layer64(pose=torch.cat([right.full_pose[:1], left.full_pose[1:]]),
-                    betas=p["betas"],
-                    transl=torch.cat([p["transl"][:1], mirror_x(p["transl"][1:])]),
-                    is_left=torch.tensor([False, True, True]))  # fmt: skip
+    mixed = layer64(
+        pose=torch.cat([right.full_pose[:1], left.full_pose[1:]]),
+        betas=p["betas"],
+        transl=torch.cat([p["transl"][:1], mirror_x(p["transl"][1:])]),
+        is_left=torch.tensor([False, True, True]),
+    )
     torch.testing.assert_close(mixed.vertices[0], right.vertices[0], rtol=0, atol=1e-15)
     torch.testing.assert_close(mixed.vertices[1:], left.vertices[1:], rtol=0, atol=1e-15)
     # PCA coefficients are shared between the hands
@@ -237,9 +248,16 @@ def test_registration_pose_reproduces_v_float64(model, layer64):
     flat_hand_mean / use_pca), also from numpy 1-D arrays."""
     p = rand_params(3, 12, scale=0.5)
     out = layer64(**p)
-    regs = [{"pose": out.full_pose[i].numpy(), "betas": p["betas"][i].numpy(),
-             "trans": p["transl"][i].numpy(), "v": out.vertices[i].numpy(),
-             "J_transformed": out.joints[i].numpy()} for i in range(3)]  # fmt: skip
+    regs = [
+        {
+            "pose": out.full_pose[i].numpy(),
+            "betas": p["betas"][i].numpy(),
+            "trans": p["transl"][i].numpy(),
+            "v": out.vertices[i].numpy(),
+            "J_transformed": out.joints[i].numpy(),
+        }
+        for i in range(3)
+    ]
     flat = ManoLayer(model, flat_hand_mean=True, dtype=torch.float64)
     pca = ManoLayer(model, use_pca=True, dtype=torch.float64)
     for lay in (layer64, flat, pca):
@@ -248,8 +266,9 @@ def test_registration_pose_reproduces_v_float64(model, layer64):
             assert np.abs(rec.vertices[0].numpy() - reg["v"]).max() < 1e-6
             assert np.abs(rec.joints[0].numpy() - reg["J_transformed"]).max() < 1e-6
     batched = {k: np.stack([r[k] for r in regs]) for k in ("pose", "betas", "trans")}
-    np.testing.assert_allclose(flat.forward_registration(batched).vertices.numpy(),
-                               out.vertices.numpy(), atol=1e-12)  # fmt: skip
+    np.testing.assert_allclose(
+        flat.forward_registration(batched).vertices.numpy(), out.vertices.numpy(), atol=1e-12
+    )
 
 
 def test_full_pose_helper(model, layer64):
@@ -257,8 +276,9 @@ def test_full_pose_helper(model, layer64):
     full = layer64.full_pose(p["global_orient"], p["hand_pose"])
     torch.testing.assert_close(full[:, 3:], p["hand_pose"] + torch.as_tensor(model.hands_mean))
     torch.testing.assert_close(full[:, :3], p["global_orient"])
-    left = layer64.full_pose(mirror_axis_angle(p["global_orient"]),
-                             mirror_axis_angle(p["hand_pose"]), is_left=True)  # fmt: skip
+    left = layer64.full_pose(
+        mirror_axis_angle(p["global_orient"]), mirror_axis_angle(p["hand_pose"]), is_left=True
+    )
     torch.testing.assert_close(left, mirror_axis_angle(full))
 
 

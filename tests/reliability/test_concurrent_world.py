@@ -50,8 +50,10 @@ def _concurrent_builds(monkeypatch, out: Path, overrides=((), ())) -> list[tuple
     barrier, results = ctx.Barrier(2), ctx.Queue()
     monkeypatch.setattr(build_mod, "generate_world", lambda cfg: None)
     monkeypatch.setattr(build_mod, "export_world", _stand_in_export(barrier))
-    procs = [ctx.Process(target=_build_in_child, args=(out, list(o), barrier, results))
-             for o in overrides]  # fmt: skip
+    procs = [
+        ctx.Process(target=_build_in_child, args=(out, list(o), barrier, results))
+        for o in overrides
+    ]
     for p in procs:
         p.start()
     got = [results.get(timeout=60) for _ in procs]

@@ -98,10 +98,15 @@ def test_orphan_registration_without_a_manifest_warns(tmp_path):
         json.dumps([1, 2]),
         json.dumps({"format": "something else", "splits": {}}),
         json.dumps({"format": "phrit-mano-scans", "version": 1, "splits": {"train": "x"}}),
-        json.dumps({"format": "phrit-mano-scans", "version": 1,
-                    "splits": {"train": [{"scan": "../../etc/passwd", "registration": "a"}]}}),
+        json.dumps(
+            {
+                "format": "phrit-mano-scans",
+                "version": 1,
+                "splits": {"train": [{"scan": "../../etc/passwd", "registration": "a"}]},
+            }
+        ),
     ],
-)  # fmt: skip
+)
 def test_malformed_manifest_is_named(tmp_path, doc):
     root = _layout(tmp_path)
     (root / MANIFEST_NAME).write_text(doc)

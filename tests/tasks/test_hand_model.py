@@ -22,8 +22,9 @@ def last_ckpt(trained_run) -> Path:
     return Path(trained_run["log_dir"]) / "checkpoints" / "last.ckpt"
 
 
-def test_load_from_checkpoint_restores_the_trained_task(last_ckpt, trained_run, tiny_world,
-                                                       tmp_path):  # fmt: skip
+def test_load_from_checkpoint_restores_the_trained_task(
+    last_ckpt, trained_run, tiny_world, tmp_path
+):
     task = HandModelTask.load_from_checkpoint(last_ckpt, map_location="cpu", weights_only=True)
     saved = torch.load(last_ckpt, weights_only=True)["state_dict"]
     state = task.state_dict()
@@ -32,8 +33,13 @@ def test_load_from_checkpoint_restores_the_trained_task(last_ckpt, trained_run, 
     assert task.hparams["num_identities"] == 2
     # the loaded task scores the training scans as the run's own test did (same weights, own γ)
     cfg = compose_train(tiny_world, tmp_path, ["data.test_splits=[train]"])
-    trainer = L.Trainer(accelerator="cpu", logger=False, enable_progress_bar=False,
-                        default_root_dir=str(tmp_path), inference_mode=False)  # fmt: skip
+    trainer = L.Trainer(
+        accelerator="cpu",
+        logger=False,
+        enable_progress_bar=False,
+        default_root_dir=str(tmp_path),
+        inference_mode=False,
+    )
     trainer.test(task, datamodule=instantiate(cfg.data))
     run = json.loads((Path(trained_run["log_dir"]) / "test_metrics.json").read_text())
     got, want = task.test_summary["train"], run["summary"]["train"]
@@ -57,8 +63,9 @@ def test_a_moved_template_is_named_and_can_be_given(last_ckpt, tiny_world, tmp_p
     torch.save(ckpt, moved)
     with pytest.raises(FileNotFoundError, match=r"moved.ckpt: .*gone/MANO_RIGHT.pkl"):
         HandModel.from_checkpoint(moved, resolution=24, cache=False)
-    layer = HandModel.from_checkpoint(moved, resolution=24, cache=False,
-                                      template=tiny_world / "mano" / "MANO_RIGHT.pkl")  # fmt: skip
+    layer = HandModel.from_checkpoint(
+        moved, resolution=24, cache=False, template=tiny_world / "mano" / "MANO_RIGHT.pkl"
+    )
     got = layer.network.state_dict()
     assert all(torch.equal(v, ckpt["state_dict"][f"network.{k}"]) for k, v in got.items())
 
@@ -73,10 +80,15 @@ def test_a_checkpoint_from_before_is_refused_with_the_remedy(last_ckpt, tiny_wor
         HandModel.from_checkpoint(old, resolution=24, cache=False)
     # ... and loads with what it lacks given (normal_term has a default)
     task = HandModelTask.load_from_checkpoint(
-        old, weights_only=True, template=str(tiny_world / "mano" / "MANO_RIGHT.pkl"),
-        num_identities=2)  # fmt: skip
-    assert torch.equal(task.network.shape_codes.embedding.weight,
-                       ckpt["state_dict"]["network.shape_codes.embedding.weight"])  # fmt: skip
+        old,
+        weights_only=True,
+        template=str(tiny_world / "mano" / "MANO_RIGHT.pkl"),
+        num_identities=2,
+    )
+    assert torch.equal(
+        task.network.shape_codes.embedding.weight,
+        ckpt["state_dict"]["network.shape_codes.embedding.weight"],
+    )
 
 
 def test_bad_task_arguments_are_named(tiny_world, tmp_path):
@@ -108,7 +120,12 @@ def test_validation_and_test_layers_are_not_in_the_state_dict(tiny_world, tmp_pa
     assert not any(k.startswith(("_val_layer", "_test_layer")) for k in task.state_dict())
     assert {n.split(".")[0] for n, _ in task.named_modules()} == {"", "network"}
     # a checkpoint written before the fix still loads: the stray keys are dropped
-    ckpt = {"state_dict": {"network.x": torch.zeros(1), "_val_layer.canonical_vertices": 0,
-                           "_test_layer.network.x": 0}}  # fmt: skip
+    ckpt = {
+        "state_dict": {
+            "network.x": torch.zeros(1),
+            "_val_layer.canonical_vertices": 0,
+            "_test_layer.network.x": 0,
+        }
+    }
     task.on_load_checkpoint(ckpt)
     assert list(ckpt["state_dict"]) == ["network.x"]

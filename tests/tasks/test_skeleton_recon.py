@@ -47,8 +47,11 @@ def benchmark(tiny_world, bench_dir, tmp_path_factory):
 
 
 def test_occupancy_baselines_train_log_and_reload(bench_dir):
-    for exp, frames, code in (("nasa", "ground_truth", False), ("halo", "ground_truth", True),
-                              ("halo_kp", "keypoints", True)):  # fmt: skip
+    for exp, frames, code in (
+        ("nasa", "ground_truth", False),
+        ("halo", "ground_truth", True),
+        ("halo_kp", "keypoints", True),
+    ):
         run = bench_dir / exp
         assert (run / "metrics.json").is_file()
         net = PartOccupancyNetwork.from_checkpoint(run / "checkpoints" / "last.ckpt")
@@ -97,9 +100,13 @@ def test_the_oracle_row_is_the_metric_of_the_fitted_mesh(tiny_world, benchmark):
     doc = json.loads((benchmark["out"] / "yt3d_metrics.json").read_text())
     row = next(r for r in doc["rows"] if r["method"] == "lbs" and r["annotation_id"] == 1)
     s = ds[1]
-    want = skeleton_recon_metrics((s["lbs_vertices"], s["lbs_faces"]),
-                                  (s["gt_vertices"], s["gt_faces"]), n_points=3000,
-                                  n_samples=3000, rng=np.random.default_rng([0, 1]))  # fmt: skip
+    want = skeleton_recon_metrics(
+        (s["lbs_vertices"], s["lbs_faces"]),
+        (s["gt_vertices"], s["gt_faces"]),
+        n_points=3000,
+        n_samples=3000,
+        rng=np.random.default_rng([0, 1]),
+    )
     for k, v in want.items():
         assert row[k] == pytest.approx(v, rel=1e-12), k
     # the LBS fit of a MANO-format annotation is close to the true hand
@@ -108,20 +115,39 @@ def test_the_oracle_row_is_the_metric_of_the_fitted_mesh(tiny_world, benchmark):
 
 def test_summary_means_and_ratios():
     rows = [
-        {"method": m, "label": m.upper(), "inputs": "kp", "mesh": "grid", "iou": iou,
-         "chamfer_l1_mm": cd, "normal_consistency": 0.9, "seconds": sec, "vertices": 10}
-        for m, iou, cd, sec in (("halo", 0.8, 2.0, 4.0), ("halo", 0.6, 4.0, 6.0),
-                                ("phrit", 0.9, 1.0, 0.1), ("phrit", 0.7, 3.0, 0.3))
-    ]  # fmt: skip
-    failed = {**rows[0], "iou": float("nan"), "chamfer_l1_mm": float("nan"), "seconds": 2.0,
-              "failed": "empty level set"}  # fmt: skip
+        {
+            "method": m,
+            "label": m.upper(),
+            "inputs": "kp",
+            "mesh": "grid",
+            "iou": iou,
+            "chamfer_l1_mm": cd,
+            "normal_consistency": 0.9,
+            "seconds": sec,
+            "vertices": 10,
+        }
+        for m, iou, cd, sec in (
+            ("halo", 0.8, 2.0, 4.0),
+            ("halo", 0.6, 4.0, 6.0),
+            ("phrit", 0.9, 1.0, 0.1),
+            ("phrit", 0.7, 3.0, 0.3),
+        )
+    ]
+    failed = {
+        **rows[0],
+        "iou": float("nan"),
+        "chamfer_l1_mm": float("nan"),
+        "seconds": 2.0,
+        "failed": "empty level set",
+    }
     summary = summarise(rows, ["phrit", "halo"])
     assert [e["method"] for e in summary] == ["phrit", "halo"]
     halo = summary[1]
     assert halo["iou"] == pytest.approx(0.7) and halo["chamfer_l1_mm"] == pytest.approx(3.0)
     assert halo["ratio_to_phrit"] == pytest.approx(5.0 / 0.2)
     assert "| HALO | kp | 0.700 | 3.000 | 0.900 | 5.000 | 25.0 | 2/2 |" in table_markdown(
-        summary, "t")  # fmt: skip
+        summary, "t"
+    )
     assert summarise(rows[:2], ["halo"])[0]["ratio_to_phrit"] is None
     # a failed hand: metrics over the meshed hands, time over all, counted in "meshed"
     halo = summarise([*rows, failed], ["phrit", "halo"])[1]
@@ -130,16 +156,21 @@ def test_summary_means_and_ratios():
     assert "| 2/3 |" in table_markdown([halo], "t")
 
 
-def test_methods_can_be_switched_off_and_bad_figure_columns_are_named(tiny_world, bench_dir,
-                                                                    tmp_path):  # fmt: skip
+def test_methods_can_be_switched_off_and_bad_figure_columns_are_named(
+    tiny_world, bench_dir, tmp_path
+):
     from phrit.train import build_task
 
     nulls = [f"task.methods.{m}=null" for m in METHODS]
-    cfg = compose_config("evaluate", _eval_overrides(tiny_world, bench_dir, tmp_path, nulls),
-                         tmp_path)  # fmt: skip
+    cfg = compose_config(
+        "evaluate", _eval_overrides(tiny_world, bench_dir, tmp_path, nulls), tmp_path
+    )
     with pytest.raises(ValueError, match="methods: nothing to evaluate"):
         build_task(cfg.task)
-    cfg = compose_config("evaluate", _eval_overrides(
-        tiny_world, bench_dir, tmp_path, ["task.methods.halo_kp=null"]), tmp_path)  # fmt: skip
+    cfg = compose_config(
+        "evaluate",
+        _eval_overrides(tiny_world, bench_dir, tmp_path, ["task.methods.halo_kp=null"]),
+        tmp_path,
+    )
     with pytest.raises(ValueError, match=r"figure.columns: \['halo_kp'\]"):
         build_task(cfg.task)

@@ -21,15 +21,21 @@ from phrit.world.template import load_webxr_hand
 @pytest.fixture(scope="module")
 def lbs_hands(tiny_world):
     """Three hands posed and shaped by the world's own MANO-format model, and its pose prior."""
-    layer = ManoLayer(load_mano_model(tiny_world / "mano" / "MANO_RIGHT.pkl"),
-                      flat_hand_mean=True, dtype=torch.float64)  # fmt: skip
+    layer = ManoLayer(
+        load_mano_model(tiny_world / "mano" / "MANO_RIGHT.pkl"),
+        flat_hand_mean=True,
+        dtype=torch.float64,
+    )
     rot = load_webxr_hand().part_rotations
     rng = np.random.default_rng(0)
     prior = pose_prior(mano_axis_angles(sample_local_poses(300, rng), rot).reshape(300, -1)[:, 3:])
     pose = mano_axis_angles(sample_local_poses(3, rng), rot).reshape(3, -1)
     pose[:, :3] = Rotation.random(3, random_state=1).as_rotvec()
-    out = layer(pose=torch.as_tensor(pose), betas=torch.as_tensor(rng.normal(0, 0.5, (3, 10))),
-                transl=torch.as_tensor(rng.normal(0, 0.02, (3, 3))))  # fmt: skip
+    out = layer(
+        pose=torch.as_tensor(pose),
+        betas=torch.as_tensor(rng.normal(0, 0.5, (3, 10))),
+        transl=torch.as_tensor(rng.normal(0, 0.02, (3, 3))),
+    )
     return layer, prior, out.vertices.numpy(), out.keypoints.numpy()
 
 
@@ -39,15 +45,24 @@ def test_a_world_made_by_the_lbs_model_itself_has_a_misfit_near_zero(lbs_hands):
     rng = np.random.default_rng(2)
     scanner = ScannerConfig(cameras=6, noise_std=0.0, crop_mm=None)
     scans = [scan_surface(v, faces, k, rng, scanner) for v, k in zip(verts, keypoints, strict=True)]
-    regs = register_to_scans(layer, [(s.points, s.faces, s.normals) for s in scans], keypoints,
-                             prior, rng, RegistrationConfig(landmark_std=0.003))  # fmt: skip
+    regs = register_to_scans(
+        layer,
+        [(s.points, s.faces, s.normals) for s in scans],
+        keypoints,
+        prior,
+        rng,
+        RegistrationConfig(landmark_std=0.003),
+    )
     for reg, scan, v in zip(regs, scans, verts, strict=True):
         s2r, r2s, _, _ = _four(reg["v"], faces, scan.points, scan.faces)
         t2r, r2t, _, _ = _four(reg["v"], faces, v, faces)
         # near zero: what is left is the priors' pull and the 3 mm landmark noise (the real
         # world's misfit is several times larger: > 0.5 mm, see test_the_world_records_its_audit)
         assert s2r.mean() < 3e-4 and t2r.mean() < 3e-4 and r2t.mean() < 3e-4, (
-            s2r.mean(), t2r.mean(), r2t.mean())  # fmt: skip
+            s2r.mean(),
+            t2r.mean(),
+            r2t.mean(),
+        )
         # recon -> scan also counts the model vertices over the scan's occlusion holes
         assert np.median(r2s) < 3e-4 and r2s.mean() < 3e-3
         # the same scans from a hand 3 mm out of place are missed by far more

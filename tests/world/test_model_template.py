@@ -17,8 +17,9 @@ def true_model():
 
 def test_decimated_template_is_a_closed_778_vertex_hand_on_the_refined_surface(true_model):
     t = true_model.template
-    mt = decimated_template(t.vertices, t.faces, true_model.rest_vertices, true_model.faces,
-                            true_model.weights, 778)  # fmt: skip
+    mt = decimated_template(
+        t.vertices, t.faces, true_model.rest_vertices, true_model.faces, true_model.weights, 778
+    )
     assert mt.vertices.shape == (778, 3) and mt.faces.shape == (2 * 778 - 4, 3)
     mesh = trimesh.Trimesh(mt.vertices, mt.faces, process=False)
     assert mesh.is_watertight and mesh.volume > 0
@@ -35,14 +36,22 @@ def test_decimated_template_is_a_closed_778_vertex_hand_on_the_refined_surface(t
 
 def test_null_keeps_the_template_with_its_shared_vertices(true_model):
     t = true_model.template
-    mt = decimated_template(t.vertices, t.faces, true_model.rest_vertices, true_model.faces,
-                            true_model.weights, None)  # fmt: skip
+    mt = decimated_template(
+        t.vertices, t.faces, true_model.rest_vertices, true_model.faces, true_model.weights, None
+    )
     np.testing.assert_array_equal(mt.faces, t.faces)
-    np.testing.assert_allclose(mt.correspondence @ true_model.rest_vertices,
-                               true_model.rest_vertices[: len(t.vertices)])  # fmt: skip
+    np.testing.assert_allclose(
+        mt.correspondence @ true_model.rest_vertices, true_model.rest_vertices[: len(t.vertices)]
+    )
     with pytest.raises(ValueError, match="template_vertices"):
-        decimated_template(t.vertices, t.faces, true_model.rest_vertices, true_model.faces,
-                           true_model.weights, 5000)  # fmt: skip
+        decimated_template(
+            t.vertices,
+            t.faces,
+            true_model.rest_vertices,
+            true_model.faces,
+            true_model.weights,
+            5000,
+        )
 
 
 def test_barycentric_recovers_known_coordinates():

@@ -39,8 +39,9 @@ def test_a_hidden_inner_sphere_is_not_scanned():
     inner = trimesh.creation.icosphere(subdivisions=2, radius=0.02)
     both = trimesh.util.concatenate([outer, inner])
     cfg = ScannerConfig(cameras=6, noise_std=0.0, crop_mm=None)
-    scan = scan_surface(both.vertices, both.faces, _sphere_keypoints(0.05),
-                        np.random.default_rng(2), cfg)  # fmt: skip
+    scan = scan_surface(
+        both.vertices, both.faces, _sphere_keypoints(0.05), np.random.default_rng(2), cfg
+    )
     assert scan.source.max() < len(outer.vertices)  # no inner vertex seen
     assert len(scan.points) == len(outer.vertices)
 

@@ -115,8 +115,9 @@ def test_the_palm_arch_flexes_the_little_ray_with_its_mcp(model):
     assert np.linalg.norm(moved) == pytest.approx(2 * np.sin(15 * DEG) * np.linalg.norm(arm))
     # the MANO-format pose folds the arch into the MCP joint: 90 + 30 degrees about one axis
     assert np.linalg.norm(mano[21:24]) == pytest.approx(120 * DEG, abs=1e-9)
-    flat = dataclasses.replace(model, tissue=dataclasses.replace(
-        model.tissue, arch_ring_deg=0.0, arch_pinky_deg=0.0))  # fmt: skip
+    flat = dataclasses.replace(
+        model, tissue=dataclasses.replace(model.tissue, arch_ring_deg=0.0, arch_pinky_deg=0.0)
+    )
     _, pk0, mano0 = flat.pose(v, kp, lp, np.zeros(3), np.zeros(3))
     np.testing.assert_allclose(pk0[17], kp[17], atol=1e-12)
     assert np.linalg.norm(mano0[21:24]) == pytest.approx(90 * DEG, abs=1e-9)

@@ -87,8 +87,11 @@ class PartOccupancyNetwork(nn.Module):
         super().__init__()
         if frames not in FRAME_SOURCES:
             raise ValueError(f"frames must be one of {FRAME_SOURCES}, got {frames!r}")
-        for name, val in (("point_scale", point_scale), ("length_scale", length_scale),
-                          ("smooth_max_beta", smooth_max_beta)):  # fmt: skip
+        for name, val in (
+            ("point_scale", point_scale),
+            ("length_scale", length_scale),
+            ("smooth_max_beta", smooth_max_beta),
+        ):
             if not val > 0:
                 raise ValueError(f"{name} must be > 0, got {val}")
         self.frames, self.shape_code, self.level0_frames = frames, bool(shape_code), level0_frames
@@ -105,8 +108,16 @@ class PartOccupancyNetwork(nn.Module):
                 torch.empty(NUM_PARTS, NUM_BONES, shape_code_dim).uniform_(-b, b)
             )
             cond += shape_code_dim
-        self.mlp = PartMLP(NUM_PARTS, in_dim=3, out_dim=1, hidden=hidden, layers=layers,
-                           cond_dim=cond, softplus_beta=softplus_beta, zero_last=False)  # fmt: skip
+        self.mlp = PartMLP(
+            NUM_PARTS,
+            in_dim=3,
+            out_dim=1,
+            hidden=hidden,
+            layers=layers,
+            cond_dim=cond,
+            softplus_beta=softplus_beta,
+            zero_last=False,
+        )
 
     def drive(self, keypoints: Tensor, joint_frames: Tensor | None = None) -> dict[str, Tensor]:
         """The per-hand inputs of :meth:`forward` from the skeleton.
@@ -176,8 +187,9 @@ class PartOccupancyNetwork(nn.Module):
         if not path.is_file():
             raise FileNotFoundError(f"occupancy checkpoint {path}: no such file")
         try:
-            task = OccupancyTask.load_from_checkpoint(path, map_location=map_location,
-                                                      weights_only=True)  # fmt: skip
+            task = OccupancyTask.load_from_checkpoint(
+                path, map_location=map_location, weights_only=True
+            )
         except (KeyError, TypeError, RuntimeError) as err:
             raise ValueError(f"{path}: not an occupancy-task checkpoint ({err})") from None
         return task.network.eval()

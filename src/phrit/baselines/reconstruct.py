@@ -61,16 +61,23 @@ class OccupancyReconstructor:
         chunk: points per network call.
     """
 
-    def __init__(self, checkpoint: str, resolution: int = 129, initial_resolution: int = 33,
-                 padding: float = 0.03, chunk: int = 32768) -> None:  # fmt: skip
+    def __init__(
+        self,
+        checkpoint: str,
+        resolution: int = 129,
+        initial_resolution: int = 33,
+        padding: float = 0.03,
+        chunk: int = 32768,
+    ) -> None:
         self.network = PartOccupancyNetwork.from_checkpoint(checkpoint)
         self.resolution, self.initial_resolution = int(resolution), int(initial_resolution)
         self.padding, self.chunk = float(padding), int(chunk)
         self.last_stats: dict = {}
 
     def describe(self) -> str:
-        return (f"MISE marching cubes {self.initial_resolution}³ -> {self.resolution}³ samples "
-                f"per hand")  # fmt: skip
+        return (
+            f"MISE marching cubes {self.initial_resolution}³ -> {self.resolution}³ samples per hand"
+        )
 
     def __call__(self, sample: dict) -> tuple[np.ndarray, np.ndarray]:
         kp = sample["keypoints"].float()
@@ -83,8 +90,15 @@ class OccupancyReconstructor:
             lo = kp.min(0).values.numpy() - self.padding
             hi = kp.max(0).values.numpy() + self.padding
             self.last_stats = {}
-            return extract_mesh_mise(field, lo, hi, self.resolution, self.initial_resolution,
-                                     chunk=self.chunk, stats=self.last_stats)  # fmt: skip
+            return extract_mesh_mise(
+                field,
+                lo,
+                hi,
+                self.resolution,
+                self.initial_resolution,
+                chunk=self.chunk,
+                stats=self.last_stats,
+            )
 
 
 class LbsOracle:

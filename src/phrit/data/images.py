@@ -100,9 +100,14 @@ def _rot_z(degrees: float) -> np.ndarray:
 
 
 def crop_camera(
-    K: np.ndarray, points_2d: np.ndarray, size: int, bbox_scale: float, rotation: float = 0.0,
-    scale: float = 1.0, shift: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    K: np.ndarray,
+    points_2d: np.ndarray,
+    size: int,
+    bbox_scale: float,
+    rotation: float = 0.0,
+    scale: float = 1.0,
+    shift: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """(K_crop (3, 3), R (3, 3)) of the virtual crop camera (module docstring).
 
     ``points_2d`` (N, 2) pixels of the source image to frame (the 2D keypoints); ``rotation``
@@ -178,8 +183,13 @@ class _CropDataset(Dataset):
     def _draw(self, index: int) -> dict:
         a = self.augment
         if a is None:
-            return {"rotation": 0.0, "scale": 1.0, "shift": np.zeros(2), "flip": False,
-                    "color": np.ones(3)}  # fmt: skip
+            return {
+                "rotation": 0.0,
+                "scale": 1.0,
+                "shift": np.zeros(2),
+                "flip": False,
+                "color": np.ones(3),
+            }
         rng = np.random.default_rng([self.seed, self.epoch, index])
         return {
             "rotation": float(rng.uniform(-a.rotation, a.rotation)),
@@ -190,9 +200,15 @@ class _CropDataset(Dataset):
         }
 
     def _crop(
-        self, index: int, rgb: np.ndarray, K: np.ndarray, xyz: np.ndarray | None,
-        extra_3d: dict, planes: dict, valid: np.ndarray | None = None,
-    ) -> dict:  # fmt: skip
+        self,
+        index: int,
+        rgb: np.ndarray,
+        K: np.ndarray,
+        xyz: np.ndarray | None,
+        extra_3d: dict,
+        planes: dict,
+        valid: np.ndarray | None = None,
+    ) -> dict:
         """The item of the module docstring from a source image, its K, keypoints (K, 3) in the
         source camera (or None) and their validity (K,) (None = all), further 3D arrays and
         per-pixel planes (name -> (h, w))."""
@@ -206,8 +222,7 @@ class _CropDataset(Dataset):
             h, w = rgb.shape[:2]
             side = 0.5 * min(h, w)
             uv = np.array([[w / 2 - side, h / 2 - side], [w / 2 + side, h / 2 + side]]) - 0.5
-        Kc, R = crop_camera(K, uv, S, self.bbox_scale, aug["rotation"], aug["scale"],
-                            aug["shift"])  # fmt: skip
+        Kc, R = crop_camera(K, uv, S, self.bbox_scale, aug["rotation"], aug["scale"], aug["shift"])
         H = Kc @ R @ np.linalg.inv(K)
         img = warp(rgb, H, S).astype(np.float32) / 255.0
         out_planes = {k: warp(v.astype(np.float32), H, S, nearest=True) for k, v in planes.items()}
@@ -252,10 +267,16 @@ class FreiHANDImages(_CropDataset):
     """
 
     def __init__(
-        self, root: str | Path, split: str, samples: np.ndarray | None = None,
-        versions: tuple[str, ...] = ("gs",), size: int = 128, bbox_scale: float = 1.3,
-        augment: Augmentation | None = None, seed: int = 0,
-    ) -> None:  # fmt: skip
+        self,
+        root: str | Path,
+        split: str,
+        samples: np.ndarray | None = None,
+        versions: tuple[str, ...] = ("gs",),
+        size: int = 128,
+        bbox_scale: float = 1.3,
+        augment: Augmentation | None = None,
+        seed: int = 0,
+    ) -> None:
         super().__init__(size, bbox_scale, augment, seed)
         self.data = read_freihand(root, split)
         n = len(self.data)
@@ -266,9 +287,10 @@ class FreiHANDImages(_CropDataset):
             if v not in VERSIONS:
                 raise ValueError(f"versions: {v!r} is not one of {VERSIONS}")
         self.versions = [
-            v for v in versions if len(self.samples) and self.data.image_path(
-                int(self.samples[0]), v).is_file()
-        ]  # fmt: skip
+            v
+            for v in versions
+            if len(self.samples) and self.data.image_path(int(self.samples[0]), v).is_file()
+        ]
         if len(self.samples) and not self.versions:
             raise FileNotFoundError(
                 f"FreiHAND {split}: no images of versions {list(versions)} under {root}/{split}"
@@ -303,10 +325,16 @@ class DHMImages(_CropDataset):
     """
 
     def __init__(
-        self, root: str | Path, subject: int = 1, split: str = "train",
-        sequences: list[str] | None = None, size: int = 128, bbox_scale: float = 1.3,
-        augment: Augmentation | None = None, seed: int = 0,
-    ) -> None:  # fmt: skip
+        self,
+        root: str | Path,
+        subject: int = 1,
+        split: str = "train",
+        sequences: list[str] | None = None,
+        size: int = 128,
+        bbox_scale: float = 1.3,
+        augment: Augmentation | None = None,
+        seed: int = 0,
+    ) -> None:
         super().__init__(size, bbox_scale, augment, seed)
         self.root, self.subject, self.split = Path(root), int(subject), split
         self.cameras = read_krt(dhm_krt_path(self.root))
@@ -354,11 +382,20 @@ class ImageDataModule(L.LightningDataModule):
     :class:`FreiHANDImages` or :class:`DHMImages` (module docstring)."""
 
     def __init__(
-        self, dataset: str, root: str, crop_size: int = 128, bbox_scale: float = 1.3,
-        batch_size: int = 16, num_workers: int = 0, seed: int = 0,
-        versions: tuple[str, ...] = VERSIONS, val_samples: int = 16, subject: int = 1,
-        val_sequences: int = 1, augment: dict | None = None,
-    ) -> None:  # fmt: skip
+        self,
+        dataset: str,
+        root: str,
+        crop_size: int = 128,
+        bbox_scale: float = 1.3,
+        batch_size: int = 16,
+        num_workers: int = 0,
+        seed: int = 0,
+        versions: tuple[str, ...] = VERSIONS,
+        val_samples: int = 16,
+        subject: int = 1,
+        val_sequences: int = 1,
+        augment: dict | None = None,
+    ) -> None:
         super().__init__()
         if dataset not in DATASETS:
             raise ValueError(f"data.dataset: expected one of {DATASETS}, got {dataset!r}")
@@ -366,8 +403,9 @@ class ImageDataModule(L.LightningDataModule):
         if not self.root.is_dir():
             raise FileNotFoundError(f"data.root: {dataset} folder not found: {self.root}")
         self.common = {"size": int(crop_size), "bbox_scale": float(bbox_scale), "seed": seed}
-        self.augment = Augmentation(**{k: tuple(v) if k == "scale" else v
-                                       for k, v in (augment or {}).items()})  # fmt: skip
+        self.augment = Augmentation(
+            **{k: tuple(v) if k == "scale" else v for k, v in (augment or {}).items()}
+        )
         self.batch_size, self.num_workers = int(batch_size), int(num_workers)
         self.versions, self.val_samples = tuple(versions), int(val_samples)
         self.subject, self.val_sequences = int(subject), int(val_sequences)
@@ -380,27 +418,38 @@ class ImageDataModule(L.LightningDataModule):
             n = len(read_freihand(self.root, "training"))
             n_val = min(self.val_samples, max(n - 1, 0))
             self.sets["train"] = FreiHANDImages(
-                self.root, "training", np.arange(n - n_val), self.versions,
-                augment=self.augment, **self.common,
-            )  # fmt: skip
-            self.sets["val"] = FreiHANDImages(self.root, "training", np.arange(n - n_val, n),
-                                              ("gs",), **self.common)  # fmt: skip
+                self.root,
+                "training",
+                np.arange(n - n_val),
+                self.versions,
+                augment=self.augment,
+                **self.common,
+            )
+            self.sets["val"] = FreiHANDImages(
+                self.root, "training", np.arange(n - n_val, n), ("gs",), **self.common
+            )
             self.sets["test"] = FreiHANDImages(self.root, "evaluation", **self.common)
         else:
             full = DHMImages(self.root, self.subject, "train", **self.common)
             k = min(self.val_sequences, len(full.sequences) - 1)
             train_seq = full.sequences[: len(full.sequences) - k]
             val_seq = full.sequences[len(full.sequences) - k :]
-            self.sets["train"] = DHMImages(self.root, self.subject, "train", train_seq,
-                                           augment=self.augment, **self.common)  # fmt: skip
+            self.sets["train"] = DHMImages(
+                self.root, self.subject, "train", train_seq, augment=self.augment, **self.common
+            )
             if val_seq:
-                self.sets["val"] = DHMImages(self.root, self.subject, "train", val_seq,
-                                             **self.common)  # fmt: skip
+                self.sets["val"] = DHMImages(
+                    self.root, self.subject, "train", val_seq, **self.common
+                )
             self.sets["test"] = DHMImages(self.root, self.subject, "test", **self.common)
 
     def _loader(self, name: str, shuffle: bool) -> DataLoader:
-        return DataLoader(self.sets[name], batch_size=self.batch_size, shuffle=shuffle,
-                          num_workers=self.num_workers)  # fmt: skip
+        return DataLoader(
+            self.sets[name],
+            batch_size=self.batch_size,
+            shuffle=shuffle,
+            num_workers=self.num_workers,
+        )
 
     def train_dataloader(self) -> DataLoader:
         trainer = getattr(self, "trainer", None)

@@ -56,8 +56,9 @@ def registration_joint_frames(layer: ManoLayer, registrations: list) -> np.ndarr
     else:
         fit = fit_to_vertices(layer, np.stack([r.v for r in registrations]))
         pose, betas, trans = fit.pose, fit.betas, fit.trans
-    frames = layer.joint_frames(torch.as_tensor(pose), torch.as_tensor(betas),
-                                torch.as_tensor(trans))  # fmt: skip
+    frames = layer.joint_frames(
+        torch.as_tensor(pose), torch.as_tensor(betas), torch.as_tensor(trans)
+    )
     return frames.detach().cpu().numpy()
 
 
@@ -165,23 +166,38 @@ class OccupancyDataModule(L.LightningDataModule):
         super().__init__()
         self.root, self.model_path = root, model_path
         self.batch_size, self.num_workers, self.num_val, self.seed = (
-            batch_size, num_workers, num_val, seed)  # fmt: skip
+            batch_size,
+            num_workers,
+            num_val,
+            seed,
+        )
         self.occupancy = occupancy
         self.train_set = self.val_set = None
 
     def setup(self, stage: str | None = None) -> None:
         if self.train_set is None:
-            scans = ScanDataset(self.root, "train", self.model_path, num_surface=1,
-                                num_off_surface=0, seed=self.seed)  # fmt: skip
+            scans = ScanDataset(
+                self.root,
+                "train",
+                self.model_path,
+                num_surface=1,
+                num_off_surface=0,
+                seed=self.seed,
+            )
             self.train_set = OccupancyDataset(scans, seed=self.seed, **self.occupancy)
             view = self.train_set.evaluation_view(seed=self.seed + 1)
             step = max(1, len(view) // max(self.num_val, 1))
             self.val_set = Subset(view, list(range(0, len(view), step))[: self.num_val])
 
     def _loader(self, ds, shuffle: bool) -> DataLoader:
-        return make_loader(self, ds, shuffle, batch_size=self.batch_size,
-                           num_workers=self.num_workers,
-                           persistent_workers=self.num_workers > 0)  # fmt: skip
+        return make_loader(
+            self,
+            ds,
+            shuffle,
+            batch_size=self.batch_size,
+            num_workers=self.num_workers,
+            persistent_workers=self.num_workers > 0,
+        )
 
     def train_dataloader(self) -> DataLoader:
         return self._loader(self.train_set, shuffle=True)

@@ -46,8 +46,14 @@ class ResumableSampler(DistributedSampler):
     """
 
     def __init__(self, dataset, seed: int, num_replicas: int = 1, rank: int = 0) -> None:
-        super().__init__(dataset, num_replicas=num_replicas, rank=rank, shuffle=True,
-                         seed=int(seed), drop_last=False)  # fmt: skip
+        super().__init__(
+            dataset,
+            num_replicas=num_replicas,
+            rank=rank,
+            shuffle=True,
+            seed=int(seed),
+            drop_last=False,
+        )
         self._skip: tuple[int, int] | None = None
 
     def skip_on_resume(self, epoch: int, items: int) -> None:
@@ -72,8 +78,9 @@ class ResumableLoader(DataLoader):
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         if not isinstance(self.sampler, ResumableSampler):
-            raise TypeError(f"ResumableLoader: expected a ResumableSampler, got "
-                            f"{type(self.sampler).__name__}")  # fmt: skip
+            raise TypeError(
+                f"ResumableLoader: expected a ResumableSampler, got {type(self.sampler).__name__}"
+            )
         self._batches = 0
 
     def __iter__(self):
@@ -88,8 +95,11 @@ class ResumableLoader(DataLoader):
     def state_dict(self) -> dict:
         """Seed, epoch and the batches handed out in it (by the main process: the workers'
         prefetched batches are not counted)."""
-        return {"seed": int(self.sampler.seed), "epoch": int(self.sampler.epoch),
-                "batches": int(self._batches)}  # fmt: skip
+        return {
+            "seed": int(self.sampler.seed),
+            "epoch": int(self.sampler.epoch),
+            "batches": int(self._batches),
+        }
 
     def load_state_dict(self, state: dict) -> None:
         epoch, items = int(state["epoch"]), int(state["batches"]) * self.batch_size

@@ -117,8 +117,10 @@ class ScanDataset(Dataset):
         seed: int = 0,
     ) -> None:
         if num_surface < 1 or num_off_surface < 0:
-            raise ValueError(f"num_surface must be >= 1 and num_off_surface >= 0, got "
-                             f"{num_surface}, {num_off_surface}")  # fmt: skip
+            raise ValueError(
+                f"num_surface must be >= 1 and num_off_surface >= 0, got "
+                f"{num_surface}, {num_off_surface}"
+            )
         if not 0.0 <= near_surface_fraction <= 1.0:
             raise ValueError(
                 f"near_surface_fraction must be in [0, 1], got {near_surface_fraction}"
@@ -156,7 +158,7 @@ class ScanDataset(Dataset):
             self.keypoints.append(
                 registration_keypoints(
                     reg.v, reg.J_transformed, self.model.J_regressor, self.model.tip_vertex_ids
-                ).astype(np.float32)  # fmt: skip
+                ).astype(np.float32)
             )
             self._trees.append(cKDTree(reg.v))
         self._part_of_vertex = part_of_vertex
@@ -205,8 +207,12 @@ class ScanDataset(Dataset):
             "index": torch.tensor(index, dtype=torch.int64),
         }
         if self.deterministic:  # evaluation: the ground truth too (module docstring)
-            sample.update(scan_vertices=scan.vertices, scan_faces=scan.faces, split=self.split,
-                          scan_name=self.records[index].scan_path.name)  # fmt: skip
+            sample.update(
+                scan_vertices=scan.vertices,
+                scan_faces=scan.faces,
+                split=self.split,
+                scan_name=self.records[index].scan_path.name,
+            )
         return sample
 
 
@@ -235,12 +241,17 @@ class ScanDataModule(L.LightningDataModule):
         super().__init__()
         bad = [s for s in test_splits if s not in ("train", "test")]
         if not test_splits or bad:
-            raise ValueError(f"test_splits: expected a non-empty list of 'train'/'test', got "
-                             f"{list(test_splits)}")  # fmt: skip
+            raise ValueError(
+                f"test_splits: expected a non-empty list of 'train'/'test', got {list(test_splits)}"
+            )
         self.test_splits = tuple(test_splits)
         self.root, self.model_path = root, model_path
         self.batch_size, self.num_workers, self.num_val, self.seed = (
-            batch_size, num_workers, num_val, seed)  # fmt: skip
+            batch_size,
+            num_workers,
+            num_val,
+            seed,
+        )
         self.sampling = sampling
         self.train_set = self.val_set = self.test_set = None
         self.test_sets: dict[str, Dataset] = {}
@@ -255,8 +266,9 @@ class ScanDataModule(L.LightningDataModule):
 
     def setup(self, stage: str | None = None) -> None:
         if self.train_set is None:
-            self.train_set = ScanDataset(self.root, "train", self.model_path, seed=self.seed,
-                                         **self.sampling)  # fmt: skip
+            self.train_set = ScanDataset(
+                self.root, "train", self.model_path, seed=self.seed, **self.sampling
+            )
             val_full = self.train_set.evaluation_view(seed=self.seed + 1)
             step = max(1, len(val_full) // max(self.num_val, 1))
             self.val_set = Subset(val_full, list(range(0, len(val_full), step))[: self.num_val])
@@ -265,15 +277,26 @@ class ScanDataModule(L.LightningDataModule):
                 if split == "train":
                     self.test_sets[split] = self.train_set.evaluation_view(seed=self.seed + 3)
                 else:
-                    self.test_sets[split] = ScanDataset(self.root, "test", self.model_path,
-                                                        deterministic=True, seed=self.seed + 2,
-                                                        **self.sampling)  # fmt: skip
+                    self.test_sets[split] = ScanDataset(
+                        self.root,
+                        "test",
+                        self.model_path,
+                        deterministic=True,
+                        seed=self.seed + 2,
+                        **self.sampling,
+                    )
             self.test_set = self.test_sets.get("test")
 
     def _loader(self, ds, shuffle: bool) -> DataLoader:
-        return make_loader(self, ds, shuffle, batch_size=self.batch_size,
-                           num_workers=self.num_workers, collate_fn=collate_samples,
-                           persistent_workers=self.num_workers > 0)  # fmt: skip
+        return make_loader(
+            self,
+            ds,
+            shuffle,
+            batch_size=self.batch_size,
+            num_workers=self.num_workers,
+            collate_fn=collate_samples,
+            persistent_workers=self.num_workers > 0,
+        )
 
     def train_dataloader(self) -> DataLoader:
         return self._loader(self.train_set, shuffle=True)

@@ -191,8 +191,9 @@ class YT3DDataModule(L.LightningDataModule):
 
     def setup(self, stage: str | None = None) -> None:
         if self.test_set is None:
-            self.test_set = YT3DSkeletonDataset(self.root, self.split, self.model_path,
-                                                **self.options)  # fmt: skip
+            self.test_set = YT3DSkeletonDataset(
+                self.root, self.split, self.model_path, **self.options
+            )
 
     def test_dataloader(self) -> DataLoader:
         return DataLoader(self.test_set, batch_size=1, shuffle=False, collate_fn=_first)

@@ -126,9 +126,14 @@ def dhm_image_path(
     if split not in ("train", "test"):
         raise ValueError(f"split: expected 'train' or 'test', got {split!r}")
     return (
-        Path(root) / "images" / f"subject_{subject}" / split / sequence / f"cam{camera}"
+        Path(root)
+        / "images"
+        / f"subject_{subject}"
+        / split
+        / sequence
+        / f"cam{camera}"
         / f"image{frame:04d}.jpg"
-    )  # fmt: skip
+    )
 
 
 def dhm_depth_path(
@@ -626,9 +631,10 @@ def write_dhm_keypoints(
     valid = np.ones(n, bool) if valid is None else as_array(valid, f"{where}: valid", (n,), "bool")
     score = np.ones(n) if score is None else as_array(score, f"{where}: score", (n,))
     views = (
-        np.ones(n, np.int64) if num_views is None
+        np.ones(n, np.int64)
+        if num_views is None
         else as_array(num_views, f"{where}: num_views", (n,), "int")
-    )  # fmt: skip
+    )
     if (views < 0).any():
         raise ValueError(f"{where}: num_views must be >= 0")
     mm = c * MM_PER_M
@@ -728,8 +734,9 @@ def read_krt(path: str | os.PathLike) -> DHMCameras:
         i += 8
     if not names:
         raise ValueError(f"{p}: no cameras")
-    return DHMCameras(names, np.array(Ks), np.array(dists).reshape(len(names), -1),
-                      np.array(Rs), np.array(ts))  # fmt: skip
+    return DHMCameras(
+        names, np.array(Ks), np.array(dists).reshape(len(names), -1), np.array(Rs), np.array(ts)
+    )
 
 
 def write_krt(path: str | os.PathLike, cameras: DHMCameras) -> Path:

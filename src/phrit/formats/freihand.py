@@ -212,9 +212,12 @@ def read_freihand(
     root = Path(root)
     required = {"K", "scale"} | ({"xyz", "mano"} if split == "training" else set())
     shapes = {
-        "K": (3, 3), "xyz": (NUM_KEYPOINTS, 3), "verts": (None, 3), "mano": (MANO_DIM,),
+        "K": (3, 3),
+        "xyz": (NUM_KEYPOINTS, 3),
+        "verts": (None, 3),
+        "mano": (MANO_DIM,),
         "scale": (),
-    }  # fmt: skip
+    }
     out: dict[str, np.ndarray | None] = {}
     for key, shape in shapes.items():
         path = root / f"{split}_{key}.json"
@@ -255,8 +258,9 @@ def write_jpeg(path: str | os.PathLike, image: np.ndarray, quality: int = 95) ->
 
     img = np.asarray(image)
     if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
-        raise ValueError(f"write_jpeg({path}): expected an (H, W, 3) uint8 image, got "
-                         f"{img.shape} {img.dtype}")  # fmt: skip
+        raise ValueError(
+            f"write_jpeg({path}): expected an (H, W, 3) uint8 image, got {img.shape} {img.dtype}"
+        )
     with atomic_open(path, "wb") as fh:
         Image.fromarray(img, "RGB").save(fh, format="JPEG", quality=quality)
     return Path(path)

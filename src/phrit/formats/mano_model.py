@@ -629,9 +629,19 @@ class ManoModelData:
 
 
 _REQUIRED = (
-    "v_template", "f", "weights", "J_regressor", "kintree_table", "shapedirs", "posedirs",
-    "hands_components", "hands_mean", "J", "bs_style", "bs_type",
-)  # fmt: skip
+    "v_template",
+    "f",
+    "weights",
+    "J_regressor",
+    "kintree_table",
+    "shapedirs",
+    "posedirs",
+    "hands_components",
+    "hands_mean",
+    "J",
+    "bs_style",
+    "bs_type",
+)
 
 
 def load_mano_model(path: str | os.PathLike) -> ManoModelData:

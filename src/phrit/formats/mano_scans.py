@@ -168,11 +168,7 @@ class Registration(Mapping):
         params = (self.pose, self.betas, self.trans, self.J_transformed, self.ncomps)
         if all(x is None for x in params):
             return
-        missing = [
-            f.name
-            for f, x in zip(fields(self)[1:6], params, strict=True)
-            if x is None
-        ]  # fmt: skip
+        missing = [f.name for f, x in zip(fields(self)[1:6], params, strict=True) if x is None]
         if missing:
             raise ValueError(f"{where}: a parametric registration needs {missing} too")
         ncomps = int(as_vector(self.ncomps, f"{where}: ncomps", 1, kind="int")[0])
@@ -261,10 +257,14 @@ def write_registration(path: str | os.PathLike, reg: Registration | Mapping) -> 
         if missing:
             raise ValueError(f"write_registration({path}): missing key(s) {missing}")
         reg = Registration(
-            v=reg["v"], pose=reg["pose"], betas=reg["betas"], trans=reg["trans"],
-            J_transformed=reg["J_transformed"], ncomps=reg.get("ncomps", 0),
+            v=reg["v"],
+            pose=reg["pose"],
+            betas=reg["betas"],
+            trans=reg["trans"],
+            J_transformed=reg["J_transformed"],
+            ncomps=reg.get("ncomps", 0),
             model_name=reg.get("model_name", "MANO_RIGHT.pkl"),
-        )  # fmt: skip
+        )
     reg.validate(f"write_registration({path})")
     if not reg.is_parametric:
         raise ValueError(f"write_registration({path}): a mesh-only registration is a .ply mesh")

@@ -388,16 +388,20 @@ def read_ply(path: str | os.PathLike) -> PlyMesh:
         for elem in elements:
             data[elem.name], pos = _read_ascii_element(p, tokens, pos, elem)
         if pos != len(tokens):
-            raise ValueError(f"{p}: {len(tokens) - pos} values {beyond}: the header undercounts "
-                             "an element or the file has trailing data")  # fmt: skip
+            raise ValueError(
+                f"{p}: {len(tokens) - pos} values {beyond}: the header undercounts "
+                "an element or the file has trailing data"
+            )
     else:
         bo = _FORMATS[fmt]
         pos = body
         for elem in elements:
             data[elem.name], pos = _read_binary_element(p, raw, pos, elem, bo)
         if pos != len(raw):
-            raise ValueError(f"{p}: {len(raw) - pos} bytes {beyond}: the header undercounts "
-                             "an element or the file has trailing data")  # fmt: skip
+            raise ValueError(
+                f"{p}: {len(raw) - pos} bytes {beyond}: the header undercounts "
+                "an element or the file has trailing data"
+            )
 
     vert = data["vertex"]
     vprops = next(e for e in elements if e.name == "vertex").props

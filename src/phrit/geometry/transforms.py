@@ -119,8 +119,9 @@ def matrix_to_axis_angle(rot: Tensor) -> Tensor:
         ],
         dim=-2,
     )  # fmt: skip
-    diag = torch.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22,
-                        1 - m00 - m11 + m22], -1)  # fmt: skip
+    diag = torch.stack(
+        [1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1
+    )
     best = diag.argmax(-1)
     q = torch.take_along_dim(cands, best[..., None, None].expand(*best.shape, 1, 4), dim=-2)
     q = q[..., 0, :]

@@ -155,8 +155,14 @@ def sample_skin_tone(rng: np.random.Generator) -> SkinTone:
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     k = 2 * np.pi / rng.uniform(0.025, 0.10, size=6)
     amps = np.stack([rng.uniform(0, 0.06, 6), rng.uniform(0, 0.04, 6)], 1) / np.sqrt(3)
-    return SkinTone(m, np.clip(base, 0, 1), dirs * k[:, None], rng.uniform(0, 2 * np.pi, 6),
-                    amps, float(rng.uniform(0.3, 0.8)))  # fmt: skip
+    return SkinTone(
+        m,
+        np.clip(base, 0, 1),
+        dirs * k[:, None],
+        rng.uniform(0, 2 * np.pi, 6),
+        amps,
+        float(rng.uniform(0.3, 0.8)),
+    )
 
 
 def skin_colors(maps: SkinMaps, tone: SkinTone, rng: np.random.Generator) -> np.ndarray:
@@ -184,8 +190,11 @@ def kelvin_to_rgb(kelvin: float) -> np.ndarray:
     (Tanner Helland's fit)."""
     t = float(np.clip(kelvin, 1000.0, 40000.0)) / 100.0
     r = 255.0 if t <= 66 else 329.698727446 * (t - 60) ** -0.1332047592
-    g = 99.4708025861 * np.log(t) - 161.1195681661 if t <= 66 else (
-        288.1221695283 * (t - 60) ** -0.0755148492)  # fmt: skip
+    g = (
+        99.4708025861 * np.log(t) - 161.1195681661
+        if t <= 66
+        else (288.1221695283 * (t - 60) ** -0.0755148492)
+    )
     b = 255.0 if t >= 66 else (0.0 if t <= 19 else 138.5177312231 * np.log(t - 10) - 305.0447927307)
     rgb = np.clip(np.array([r, g, b]), 0, 255) / 255.0
     return rgb / rgb.max()
@@ -209,15 +218,21 @@ def sample_lighting(rng: np.random.Generator) -> Lighting:
         lights.append(Light(tuple(d / np.linalg.norm(d)), tuple(col)))
     ambient = _linear(kelvin_to_rgb(rng.uniform(3000, 9000))) * rng.uniform(0.08, 0.4)
     return Lighting(
-        ambient=tuple(ambient), lights=tuple(lights), specular=float(rng.uniform(0.02, 0.3)),
-        shininess=float(rng.uniform(6.0, 40.0)), wrap=float(rng.uniform(0.1, 0.5)),
-    )  # fmt: skip
+        ambient=tuple(ambient),
+        lights=tuple(lights),
+        specular=float(rng.uniform(0.02, 0.3)),
+        shininess=float(rng.uniform(6.0, 40.0)),
+        wrap=float(rng.uniform(0.1, 0.5)),
+    )
 
 
 def forearm_mesh(
-    hand_vertices: np.ndarray, keypoints: np.ndarray, length: float = 0.3, segments: int = 24,
+    hand_vertices: np.ndarray,
+    keypoints: np.ndarray,
+    length: float = 0.3,
+    segments: int = 24,
     rings: int = 12,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A forearm continuing the wrist of a posed hand.
 
     Args:

@@ -38,10 +38,24 @@ __all__ = [
 BACKGROUND_KINDS = ("plain", "green_screen", "photo", "clutter")
 #: Photographs shipped inside scikit-image's package folder (no download).
 SKIMAGE_PHOTOS = (
-    "astronaut.png", "brick.png", "camera.png", "chelsea.png", "coffee.png", "coins.png",
-    "grass.png", "gravel.png", "hubble_deep_field.jpg", "ihc.png", "moon.png",
-    "motorcycle_left.png", "page.png", "rocket.jpg", "text.png", "color.png", "retina.jpg",
-)  # fmt: skip
+    "astronaut.png",
+    "brick.png",
+    "camera.png",
+    "chelsea.png",
+    "coffee.png",
+    "coins.png",
+    "grass.png",
+    "gravel.png",
+    "hubble_deep_field.jpg",
+    "ihc.png",
+    "moon.png",
+    "motorcycle_left.png",
+    "page.png",
+    "rocket.jpg",
+    "text.png",
+    "color.png",
+    "retina.jpg",
+)
 
 
 def skimage_photos() -> list[Path]:
@@ -74,8 +88,9 @@ def _resize(img: np.ndarray, height: int, width: int) -> np.ndarray:
 def _low_frequency(rng: np.random.Generator, h: int, w: int, scale: float) -> np.ndarray:
     """(h, w) smooth noise in about [-1, 1], features ~``scale`` of the image."""
     g = rng.normal(size=(max(2, int(h / (scale * h) + 2)), max(2, int(w / (scale * w) + 2))))
-    return np.clip(_resize(np.repeat((g[..., None] * 0.25 + 0.5), 3, 2), h, w)[..., 0] * 4 - 2,
-                   -1, 1)  # fmt: skip
+    return np.clip(
+        _resize(np.repeat((g[..., None] * 0.25 + 0.5), 3, 2), h, w)[..., 0] * 4 - 2, -1, 1
+    )
 
 
 class Backgrounds:
@@ -164,8 +179,9 @@ class Backgrounds:
             else:
                 ang = rng.uniform(0, np.pi)
                 dx, dy = np.cos(ang) * w, np.sin(ang) * h
-                draw.line((cx - dx, cy - dy, cx + dx, cy + dy), fill=col,
-                          width=int(rng.integers(1, 5)))  # fmt: skip
+                draw.line(
+                    (cx - dx, cy - dy, cx + dx, cy + dy), fill=col, width=int(rng.integers(1, 5))
+                )
         im = im.filter(ImageFilter.GaussianBlur(rng.uniform(0.5, 3.0)))
         img = np.asarray(im, dtype=np.float32) / 255.0
         return img + rng.normal(0, 0.01, (h, w, 3)).astype(np.float32)

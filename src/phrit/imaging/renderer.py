@@ -166,9 +166,14 @@ class Renderer(Protocol):
     name: str
 
     def render(
-        self, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray, camera: Camera,
-        lighting: Lighting, subject: np.ndarray | None = None,
-    ) -> Rendering:  # fmt: skip
+        self,
+        vertices: np.ndarray,
+        faces: np.ndarray,
+        colors: np.ndarray,
+        camera: Camera,
+        lighting: Lighting,
+        subject: np.ndarray | None = None,
+    ) -> Rendering:
         """Render (V, 3) world vertices, (F, 3) faces, (V, 3) sRGB albedo. ``subject`` (V,)
         bool marks the vertices whose faces make the mask (default: all; e.g. the hand and
         not the forearm rendered with it)."""
@@ -406,9 +411,14 @@ class GLRenderer:
         return st["fbos"][key]
 
     def render(
-        self, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray, camera: Camera,
-        lighting: Lighting, subject: np.ndarray | None = None,
-    ) -> Rendering:  # fmt: skip
+        self,
+        vertices: np.ndarray,
+        faces: np.ndarray,
+        colors: np.ndarray,
+        camera: Camera,
+        lighting: Lighting,
+        subject: np.ndarray | None = None,
+    ) -> Rendering:
         import moderngl
 
         v, f, c = _check_mesh(vertices, faces, colors)
@@ -478,9 +488,14 @@ class RayRenderer:
         self.supersample = int(supersample)
 
     def render(
-        self, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray, camera: Camera,
-        lighting: Lighting, subject: np.ndarray | None = None,
-    ) -> Rendering:  # fmt: skip
+        self,
+        vertices: np.ndarray,
+        faces: np.ndarray,
+        colors: np.ndarray,
+        camera: Camera,
+        lighting: Lighting,
+        subject: np.ndarray | None = None,
+    ) -> Rendering:
         import trimesh
 
         v, f, c = _check_mesh(vertices, faces, colors)

@@ -42,11 +42,18 @@ class HandImage:
 
 
 def render_hand_image(
-    renderer: Renderer, backgrounds: Backgrounds, vertices: np.ndarray, faces: np.ndarray,
-    colors: np.ndarray, keypoints: np.ndarray, camera: Camera, style: ImageStyle,
-    rng: np.random.Generator, lighting: Lighting | None = None,
+    renderer: Renderer,
+    backgrounds: Backgrounds,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    colors: np.ndarray,
+    keypoints: np.ndarray,
+    camera: Camera,
+    style: ImageStyle,
+    rng: np.random.Generator,
+    lighting: Lighting | None = None,
     background: np.ndarray | None = None,
-) -> HandImage:  # fmt: skip
+) -> HandImage:
     """Render one image of a posed hand.
 
     Args:

@@ -60,10 +60,15 @@ class ManoFit:
             arr, (self.pose, self.betas, self.trans, self.vertices, self.joints)
         )
         return [
-            {"pose": pose[i], "betas": betas[i], "trans": trans[i], "v": v[i],
-             "J_transformed": j[i]}
+            {
+                "pose": pose[i],
+                "betas": betas[i],
+                "trans": trans[i],
+                "v": v[i],
+                "J_transformed": j[i],
+            }
             for i in range(pose.shape[0])
-        ]  # fmt: skip
+        ]
 
 
 def _check_target(name: str, target: Any, layer: ManoLayer, count: int | None) -> Tensor:
@@ -98,8 +103,11 @@ def _mean_pose(layer: ManoLayer, batch: int, sign: Tensor | None) -> Tensor:
 def _init_params(layer: ManoLayer, init: Any, batch: int, sign: Tensor | None) -> dict:
     """Initial pose (B, 48), betas (B, S), trans (B, 3) from ``init`` or the mean pose."""
     zeros = layer.v_template.new_zeros
-    out = {"pose": _mean_pose(layer, batch, sign), "betas": zeros(batch, layer.num_betas),
-           "trans": zeros(batch, 3)}  # fmt: skip
+    out = {
+        "pose": _mean_pose(layer, batch, sign),
+        "betas": zeros(batch, layer.num_betas),
+        "trans": zeros(batch, 3),
+    }
     if init is None:
         return out
     if isinstance(init, ManoFit):
@@ -322,9 +330,16 @@ def fit_to_vertices(
     _check_fit_args(iters, pose_prior_weight=pose_prior_weight, betas_weight=betas_weight)
     target = _check_target("target_vertices", target_vertices, layer, layer.num_vertices)
     return _fit_correspondences(
-        layer, target, "vertices", init, iters, pose_prior_weight, betas_weight, is_left,
+        layer,
+        target,
+        "vertices",
+        init,
+        iters,
+        pose_prior_weight,
+        betas_weight,
+        is_left,
         fit_betas,
-    )  # fmt: skip
+    )
 
 
 def fit_to_keypoints(
@@ -344,9 +359,16 @@ def fit_to_keypoints(
     _check_fit_args(iters, pose_prior_weight=pose_prior_weight, betas_weight=betas_weight)
     target = _check_target("target_keypoints", target_keypoints, layer, 21)
     return _fit_correspondences(
-        layer, target, "keypoints", init, iters, pose_prior_weight, betas_weight, is_left,
+        layer,
+        target,
+        "keypoints",
+        init,
+        iters,
+        pose_prior_weight,
+        betas_weight,
+        is_left,
         fit_betas,
-    )  # fmt: skip
+    )
 
 
 def _nearest(src: Tensor, dst: Tensor, chunk: int = 4096) -> Tensor:

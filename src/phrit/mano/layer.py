@@ -488,9 +488,14 @@ class ManoLayer(nn.Module):
         t_t = torch.einsum("vj,bjc->bvc", self.weights, a_t)
         verts = (t_rot @ v_posed[..., None])[..., 0] + t_t
         return {
-            "verts": verts, "g_t": g_t_t, "g_rot": g_rot_t, "a_t": a_t, "t_rot": t_rot,
-            "rot": rot, "v_posed": v_posed,
-        }  # fmt: skip
+            "verts": verts,
+            "g_t": g_t_t,
+            "g_rot": g_rot_t,
+            "a_t": a_t,
+            "t_rot": t_rot,
+            "rot": rot,
+            "v_posed": v_posed,
+        }
 
     # -- analytic Jacobian ----------------------------------------------------------------
     def jacobian(
@@ -589,9 +594,13 @@ class ManoLayer(nn.Module):
             ones = torch.ones_like(sign)
             rows = torch.cat([sign, ones, ones], dim=1)[:, None, :, None]  # output x flips
             cols = torch.cat(
-                [torch.cat([ones, sign, sign], 1).repeat(1, nj), torch.cat([sign, ones, ones], 1),
-                 ones.expand(batch, ns)], dim=1,
-            )[:, :, None, None]  # fmt: skip
+                [
+                    torch.cat([ones, sign, sign], 1).repeat(1, nj),
+                    torch.cat([sign, ones, ones], 1),
+                    ones.expand(batch, ns),
+                ],
+                dim=1,
+            )[:, :, None, None]
             jv, jj = jv * rows * cols, jj * rows * cols
         return out, jv, jj
 
@@ -609,6 +618,8 @@ class ManoLayer(nn.Module):
             return value[None] if value.ndim == 1 else value
 
         return self(
-            pose=batched("pose"), betas=batched("betas"), transl=batched("trans"),
+            pose=batched("pose"),
+            betas=batched("betas"),
+            transl=batched("trans"),
             is_left=is_left,
-        )  # fmt: skip
+        )

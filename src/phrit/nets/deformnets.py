@@ -134,8 +134,9 @@ class PartMLP(nn.Module):
     def num_linear_layers(self) -> int:
         return len(self.weights)
 
-    def _first_bias(self, i: int, cond, parts, sel, n_parts: int, bsz: int,
-                    cond_per_part: bool = False) -> Tensor:  # fmt: skip
+    def _first_bias(
+        self, i: int, cond, parts, sel, n_parts: int, bsz: int, cond_per_part: bool = False
+    ) -> Tensor:
         """Bias of layer ``i``: ``(P, 1, O)``, or for the first layer with conditioning the
         per-(hand, part) ``b + c W_c`` ``(B, P, 1, O)`` (computed once, broadcast over N).
         ``cond_per_part``: ``cond`` is ``(B, num_parts, C)``, one row per part rather than per
@@ -174,8 +175,9 @@ class PartMLP(nn.Module):
         last = len(self.weights) - 1
         for i, w in enumerate(self.weights):
             # (B, P, N, I) @ (P, I, O) -> (B, P, N, O), plus the (hand, part) bias
-            h = h @ sel(w) + self._first_bias(i, cond, parts, sel, n_parts, x.shape[0],
-                                              cond_per_part)  # fmt: skip
+            h = h @ sel(w) + self._first_bias(
+                i, cond, parts, sel, n_parts, x.shape[0], cond_per_part
+            )
             if i < last:
                 h = self.activation(h)
         return h

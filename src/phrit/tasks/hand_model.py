@@ -106,8 +106,10 @@ class HandModelTask(L.LightningModule):
         super().__init__()
         self.save_hyperparameters()
         if not isinstance(num_identities, int) or num_identities < 1:
-            raise ValueError(f"num_identities: expected a positive int (the training subjects), "
-                             f"got {num_identities!r}")  # fmt: skip
+            raise ValueError(
+                f"num_identities: expected a positive int (the training subjects), "
+                f"got {num_identities!r}"
+            )
         if not Path(template).is_file():
             raise FileNotFoundError(
                 f"template {template}: no such MANO-format model file (the canonical template; "
@@ -117,8 +119,9 @@ class HandModelTask(L.LightningModule):
         if mano.tip_vertex_ids is None:
             raise ValueError(f"{template}: the model has no tip vertex ids (needed for keypoints)")
         kp = template_keypoints(mano.v_template, mano.J_regressor, mano.tip_vertex_ids)
-        self.network = PhritNetwork(mano.v_template, mano.f, mano.weights, kp,
-                                    num_identities=num_identities, **network)  # fmt: skip
+        self.network = PhritNetwork(
+            mano.v_template, mano.f, mano.weights, kp, num_identities=num_identities, **network
+        )
         build = instantiate(self.hparams.correspondence)  # seeded: no global RNG drawn
         self.correspondences = build(mano.v_template, mano.f, mano.weights)
         self.pool: OffSurfacePool | None = None
@@ -149,36 +152,57 @@ class HandModelTask(L.LightningModule):
         a fresh fit RefNet's warm start on the template."""
         if self.pool is None:
             s = self.hparams.sampling
-            self.pool = OffSurfacePool(self.network, size=s["pool_size"],
-                                       domain_radius=s["domain_radius"])  # fmt: skip
+            self.pool = OffSurfacePool(
+                self.network, size=s["pool_size"], domain_radius=s["domain_radius"]
+            )
             resuming = getattr(self.trainer, "ckpt_path", None) is not None
             if stage == "fit" and not resuming and self.hparams.warmup:
                 history = fit_refnet_to_template(self.network, **self.hparams.warmup)
                 if history:
-                    self.print(f"RefNet warm start on the template: objective "
-                               f"{history[0]:.4f} -> {history[-1]:.4f} in {len(history)} "
-                               "steps")  # fmt: skip
+                    self.print(
+                        f"RefNet warm start on the template: objective "
+                        f"{history[0]:.4f} -> {history[-1]:.4f} in {len(history)} "
+                        "steps"
+                    )
 
     def configure_optimizers(self):
-        return adam_with_milestones(self.network.parameters(), self.hparams.optimizer,
-                                    self.trainer.estimated_stepping_batches)  # fmt: skip
+        return adam_with_milestones(
+            self.network.parameters(),
+            self.hparams.optimizer,
+            self.trainer.estimated_stepping_batches,
+        )
 
     # -- losses ------------------------------------------------------------------------------
     def _terms(self, batch) -> dict[str, torch.Tensor]:
         s = self.hparams.sampling
         corr = self.correspondences.to(self.device)
-        return loss_terms(self.network, batch, corr, self.pool, cap=s["cap"],
-                          mano_cap=s["mano_cap"], num_off=s["num_off"], near_std=s["near_std"],
-                          alpha=s["alpha"], length_unit=s["length_unit"],
-                          part_weighting=s.get("part_weighting", "area"),
-                          with_normals=bool(self.hparams.normal_term))  # fmt: skip
+        return loss_terms(
+            self.network,
+            batch,
+            corr,
+            self.pool,
+            cap=s["cap"],
+            mano_cap=s["mano_cap"],
+            num_off=s["num_off"],
+            near_std=s["near_std"],
+            alpha=s["alpha"],
+            length_unit=s["length_unit"],
+            part_weighting=s.get("part_weighting", "area"),
+            with_normals=bool(self.hparams.normal_term),
+        )
 
     def _log_terms(self, prefix: str, terms: dict, loss: torch.Tensor, bsz: int) -> None:
         on_step = prefix == "train"
         for k, v in terms.items():
             self.log(f"{prefix}/{k}", v, on_step=on_step, on_epoch=not on_step, batch_size=bsz)
-        self.log(f"{prefix}/loss", loss, on_step=on_step, on_epoch=not on_step,
-                 prog_bar=True, batch_size=bsz)  # fmt: skip
+        self.log(
+            f"{prefix}/loss",
+            loss,
+            on_step=on_step,
+            on_epoch=not on_step,
+            prog_bar=True,
+            batch_size=bsz,
+        )
 
     def training_step(self, batch, batch_idx):
         terms = self._terms(batch)
@@ -211,12 +235,17 @@ class HandModelTask(L.LightningModule):
             verts = self._val_layer(batch["keypoints"], gamma).vertices.cpu().numpy()
         faces = self._val_layer.faces().cpu().numpy()
         for b in range(bsz):
-            m = pointcloud_metrics(verts[b], faces, batch["scan_vertices"][b],
-                                   batch["scan_faces"][b])  # fmt: skip
+            m = pointcloud_metrics(
+                verts[b], faces, batch["scan_vertices"][b], batch["scan_faces"][b]
+            )
             for k, v in m.items():
                 self.log(f"val/{k}", v, on_epoch=True, batch_size=1)
-        return {"vertices": verts, "faces": faces, "scan_vertices": batch["scan_vertices"],
-                "scan_faces": batch["scan_faces"]}  # fmt: skip
+        return {
+            "vertices": verts,
+            "faces": faces,
+            "scan_vertices": batch["scan_vertices"],
+            "scan_faces": batch["scan_faces"],
+        }
 
     def canonical_mesh(self) -> tuple[np.ndarray, np.ndarray] | None:
         """``(vertices (V, 3), faces (F, 3))`` of this validation's canonical mesh, or None."""
@@ -228,8 +257,9 @@ class HandModelTask(L.LightningModule):
     def _canonical_diagnostic(self):
         """:class:`phrit.diagnostics.SurfaceDiagnostic` of RefNet against the template."""
         if getattr(self, "_surface_probe", None) is None:
-            object.__setattr__(self, "_surface_probe",
-                               CanonicalSurfaceProbe.for_network(self.network))  # fmt: skip
+            object.__setattr__(
+                self, "_surface_probe", CanonicalSurfaceProbe.for_network(self.network)
+            )
         return self._surface_probe.measure(self.network.refnet)
 
     def on_validation_epoch_end(self) -> None:
@@ -254,10 +284,16 @@ class HandModelTask(L.LightningModule):
         if split == "train":
             gamma = self.network.shape_codes(batch["identity"]).detach()
         else:
-            gamma, _ = fit_shape_codes(self.network, batch["keypoints"], batch["surface_points"],
-                                       batch["surface_parts"], steps=e["fit_steps"],
-                                       lr=e["fit_lr"], regu_weight=e["fit_regu"],
-                                       cap=self.hparams.sampling["cap"])  # fmt: skip
+            gamma, _ = fit_shape_codes(
+                self.network,
+                batch["keypoints"],
+                batch["surface_points"],
+                batch["surface_parts"],
+                steps=e["fit_steps"],
+                lr=e["fit_lr"],
+                regu_weight=e["fit_regu"],
+                cap=self.hparams.sampling["cap"],
+            )
         with torch.no_grad():
             verts = self._test_layer(batch["keypoints"], gamma).vertices.cpu().numpy()
         faces = self._test_layer.faces().cpu().numpy()
@@ -273,8 +309,9 @@ class HandModelTask(L.LightningModule):
                 m = pointcloud_metrics(v, f, scan_v, scan_f)
                 row.update({f"{method}/{k}": float(m[k]) for k in METRIC_KEYS})
                 for k in METRIC_KEYS:
-                    self.log(f"test/{split}/{method}/{k}", m[k], batch_size=1,
-                             add_dataloader_idx=False)  # fmt: skip
+                    self.log(
+                        f"test/{split}/{method}/{k}", m[k], batch_size=1, add_dataloader_idx=False
+                    )
             self._test_rows.append(row)
 
     def on_test_epoch_end(self) -> None:
@@ -295,7 +332,7 @@ class HandModelTask(L.LightningModule):
                     "scans": self._test_rows,
                 },
                 indent=2,
-            ),  # fmt: skip
+            ),
         )
         write_text(
             out / "test_metrics.md",
@@ -325,10 +362,27 @@ def metrics_table(summary: dict) -> str:
     for split, block in summary.items():
         for method in ("phrit", "lbs"):
             m = block[method]
-            rows.append([f"{split} ({block['num_scans']} scans)", names[method],
-                         *(f"{m[k]:.3f}" for k in ("v2v_recon_to_scan_mm", "v2s_recon_to_scan_mm",
-                                                   "v2v_scan_to_recon_mm",
-                                                   "v2s_scan_to_recon_mm"))])  # fmt: skip
-    head = ["split", "method", "V2V recon→scan", "V2S recon→scan", "V2V scan→recon",
-            "V2S scan→recon"]  # fmt: skip
+            rows.append(
+                [
+                    f"{split} ({block['num_scans']} scans)",
+                    names[method],
+                    *(
+                        f"{m[k]:.3f}"
+                        for k in (
+                            "v2v_recon_to_scan_mm",
+                            "v2s_recon_to_scan_mm",
+                            "v2v_scan_to_recon_mm",
+                            "v2s_scan_to_recon_mm",
+                        )
+                    ),
+                ]
+            )
+    head = [
+        "split",
+        "method",
+        "V2V recon→scan",
+        "V2S recon→scan",
+        "V2V scan→recon",
+        "V2S scan→recon",
+    ]
     return markdown_table(head, rows)

@@ -32,14 +32,22 @@ class OccupancyTask(L.LightningModule):
         self._val_counts = torch.zeros(2)
 
     def configure_optimizers(self):
-        return adam_with_milestones(self.network.parameters(), self.hparams.optimizer,
-                                    self.trainer.estimated_stepping_batches)  # fmt: skip
+        return adam_with_milestones(
+            self.network.parameters(),
+            self.hparams.optimizer,
+            self.trainer.estimated_stepping_batches,
+        )
 
     def _step(self, batch) -> tuple[dict, torch.Tensor]:
         drive = self.network.drive(batch["keypoints"], batch["joint_frames"])
         logits = self.network(batch["points"], **drive)
-        terms = occupancy_loss(self.network, logits, batch["occupancy"], batch["point_parts"],
-                               part_weight=self.hparams.loss["part_weight"])  # fmt: skip
+        terms = occupancy_loss(
+            self.network,
+            logits,
+            batch["occupancy"],
+            batch["point_parts"],
+            part_weight=self.hparams.loss["part_weight"],
+        )
         return terms, logits
 
     def training_step(self, batch, batch_idx):

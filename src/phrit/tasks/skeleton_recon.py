@@ -66,9 +66,14 @@ def summarise(rows: list[dict], order: list[str]) -> list[dict]:
         if not mine:
             continue
         scored = [r for r in mine if not r.get("failed")]
-        entry = {"method": name, "label": mine[0]["label"], "inputs": mine[0]["inputs"],
-                 "mesh": mine[0]["mesh"], "hands": len(mine),
-                 "failed": len(mine) - len(scored)}  # fmt: skip
+        entry = {
+            "method": name,
+            "label": mine[0]["label"],
+            "inputs": mine[0]["inputs"],
+            "mesh": mine[0]["mesh"],
+            "hands": len(mine),
+            "failed": len(mine) - len(scored),
+        }
         for k in (*METRICS, "vertices"):
             entry[k] = float(np.mean([r[k] for r in scored])) if scored else float("nan")
         entry["seconds"] = float(np.mean([r["seconds"] for r in mine]))
@@ -81,16 +86,34 @@ def summarise(rows: list[dict], order: list[str]) -> list[dict]:
 
 def table_markdown(summary: list[dict], title: str) -> str:
     """The Markdown table of :func:`summarise`'s output, and the paper's for reference."""
-    head = ["method", "driven by", "IoU ↑", "Chamfer-L1 (mm) ↓", "normal consistency ↑",
-            "time / hand (s)", "× PHRIT", "meshed", "mesh"]  # fmt: skip
+    head = [
+        "method",
+        "driven by",
+        "IoU ↑",
+        "Chamfer-L1 (mm) ↓",
+        "normal consistency ↑",
+        "time / hand (s)",
+        "× PHRIT",
+        "meshed",
+        "mesh",
+    ]
     rows = []
     for e in summary:
         ratio = f"{e['ratio_to_phrit']:.1f}" if e["ratio_to_phrit"] is not None else "–"
         size = "–" if np.isnan(e["vertices"]) else f"{e['vertices']:.0f}"
-        rows.append([e["label"], e["inputs"], f"{e['iou']:.3f}", f"{e['chamfer_l1_mm']:.3f}",
-                     f"{e['normal_consistency']:.3f}", f"{e['seconds']:.3f}", ratio,
-                     f"{e['hands'] - e['failed']}/{e['hands']}",
-                     f"{e['mesh']}; {size} vertices"])  # fmt: skip
+        rows.append(
+            [
+                e["label"],
+                e["inputs"],
+                f"{e['iou']:.3f}",
+                f"{e['chamfer_l1_mm']:.3f}",
+                f"{e['normal_consistency']:.3f}",
+                f"{e['seconds']:.3f}",
+                ratio,
+                f"{e['hands'] - e['failed']}/{e['hands']}",
+                f"{e['mesh']}; {size} vertices",
+            ]
+        )
     paper = "; ".join(f"{k} {a:.3f} / {b:.3f} / {c:.3f}" for k, (a, b, c) in PAPER_YT3D.items())
     return (
         f"### {title}\n\n"
@@ -115,8 +138,14 @@ class SkeletonReconTask(L.LightningModule):
     title: the table's heading.
     """
 
-    def __init__(self, methods: dict, metrics: dict, figure: dict, output_dir: str,
-                 title: str = "Skeleton-driven reconstruction") -> None:  # fmt: skip
+    def __init__(
+        self,
+        methods: dict,
+        metrics: dict,
+        figure: dict,
+        output_dir: str,
+        title: str = "Skeleton-driven reconstruction",
+    ) -> None:
         super().__init__()
         self.save_hyperparameters()
         self.method_configs = {k: dict(v) for k, v in methods.items() if v is not None}
@@ -128,8 +157,9 @@ class SkeletonReconTask(L.LightningModule):
                 raise ValueError(f"methods.{name}: missing {sorted(missing)}")
         bad = [c for c in figure.get("columns", []) if c not in self.method_configs]
         if bad:
-            raise ValueError(f"figure.columns: {bad} are not among the methods "
-                             f"{list(self.method_configs)}")  # fmt: skip
+            raise ValueError(
+                f"figure.columns: {bad} are not among the methods {list(self.method_configs)}"
+            )
         self.methods: dict = {}
         self.rows: list[dict] = []
         self._figure_hands: dict[int, dict] = {}
@@ -174,19 +204,37 @@ class SkeletonReconTask(L.LightningModule):
             if mesh is not None:
                 rng = np.random.default_rng([m["seed"], sample["index"]])
                 try:
-                    scores = skeleton_recon_metrics(mesh, gt, n_points=m["n_points"],
-                                                    n_samples=m["n_samples"],
-                                                    padding=m["padding"], rng=rng)  # fmt: skip
+                    scores = skeleton_recon_metrics(
+                        mesh,
+                        gt,
+                        n_points=m["n_points"],
+                        n_samples=m["n_samples"],
+                        padding=m["padding"],
+                        rng=rng,
+                    )
                 except ValueError as err:  # e.g. an open mesh: no inside test, no IoU
                     failure = f"not scored: {err}"
-                    log.warning("%s: mesh of annotation %s not scored: %s", name,
-                                sample["annotation_id"], err)  # fmt: skip
+                    log.warning(
+                        "%s: mesh of annotation %s not scored: %s",
+                        name,
+                        sample["annotation_id"],
+                        err,
+                    )
             cfg = self.method_configs[name]
-            self.rows.append({"method": name, "label": cfg["label"], "inputs": cfg["inputs"],
-                              "mesh": method.describe(), "annotation_id": sample["annotation_id"],
-                              "is_left": sample["is_left"], "seconds": seconds,
-                              "vertices": 0 if mesh is None else int(mesh[0].shape[0]),
-                              "failed": failure, **scores})  # fmt: skip
+            self.rows.append(
+                {
+                    "method": name,
+                    "label": cfg["label"],
+                    "inputs": cfg["inputs"],
+                    "mesh": method.describe(),
+                    "annotation_id": sample["annotation_id"],
+                    "is_left": sample["is_left"],
+                    "seconds": seconds,
+                    "vertices": 0 if mesh is None else int(mesh[0].shape[0]),
+                    "failed": failure,
+                    **scores,
+                }
+            )
             if keep and name in self.hparams.figure.get("columns", []):
                 self._figure_hands[sample["index"]]["pred"][name] = (mesh, scores)
 

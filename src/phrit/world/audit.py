@@ -100,8 +100,9 @@ def _summary(per_sample: list[dict]) -> dict:
 
 def _rest_of(world: World, s: HandSample) -> tuple[np.ndarray, np.ndarray]:
     n_train = len(world.train_rest)
-    return world.train_rest[s.subject] if s.subject < n_train else world.test_rest[
-        s.subject - n_train]  # fmt: skip
+    return (
+        world.train_rest[s.subject] if s.subject < n_train else world.test_rest[s.subject - n_train]
+    )
 
 
 def pose_residual(world: World, s: HandSample, correctives: bool = True) -> float:
@@ -125,10 +126,15 @@ def audit_split(world: World, samples: list[HandSample], labels: np.ndarray) -> 
     mt, faces_t, faces_m = world.model_template, world.true_model.faces, world.model.f
     C = mt.correspondence
     layer = ManoLayer(world.model, flat_hand_mean=True, dtype=torch.float64)
-    oracle = [HandSample(s.subject, s.pose_id, s.vertices, s.keypoints, s.mano_pose, s.transl)
-              for s in samples]  # fmt: skip
-    betas0 = fit.project_betas(np.stack([C @ _rest_of(world, s)[0] for s in samples]),
-                               world.model.v_template, world.model.shapedirs)  # fmt: skip
+    oracle = [
+        HandSample(s.subject, s.pose_id, s.vertices, s.keypoints, s.mano_pose, s.transl)
+        for s in samples
+    ]
+    betas0 = fit.project_betas(
+        np.stack([C @ _rest_of(world, s)[0] for s in samples]),
+        world.model.v_template,
+        world.model.shapedirs,
+    )
     register(layer, oracle, betas0, mt, 30)
     vs_scan, vs_truth, decomp = [], [], []
     region_sums = {r: {"scan": [0.0, 0], "truth": [0.0, 0]} for r in REGIONS}
@@ -150,25 +156,37 @@ def audit_split(world: World, samples: list[HandSample], labels: np.ndarray) -> 
             closest_points_on_mesh(o.registration["v"], s.vertices, faces_t)[0],
         )
         v_rest = C @ _rest_of(world, s)[0]
-        decomp.append({
-            "resolution_floor_truth_to_model_mm":
-                closest_points_on_mesh(s.vertices, coarse, faces_m)[0].mean() * MM_PER_M,
-            "resolution_floor_model_to_truth_mm":
-                closest_points_on_mesh(coarse, s.vertices, faces_t)[0].mean() * MM_PER_M,
-            "shape_residual_mm": float(np.linalg.norm(
-                v_rest - _projected(world, v_rest), axis=1).mean()) * MM_PER_M,
-            "pose_residual_mm": pose_residual(world, s) * MM_PER_M,
-            "pose_residual_without_correctives_mm": pose_residual(world, s, False) * MM_PER_M,
-            "oracle_truth_to_recon_v2s_mm": float(o_t2r.mean()) * MM_PER_M,
-            "oracle_recon_to_truth_v2s_mm": float(o_r2t.mean()) * MM_PER_M,
-            "registration_error_mm": float(np.linalg.norm(
-                rv - o.registration["v"], axis=1).mean()) * MM_PER_M,
-        })  # fmt: skip
+        decomp.append(
+            {
+                "resolution_floor_truth_to_model_mm": closest_points_on_mesh(
+                    s.vertices, coarse, faces_m
+                )[0].mean()
+                * MM_PER_M,
+                "resolution_floor_model_to_truth_mm": closest_points_on_mesh(
+                    coarse, s.vertices, faces_t
+                )[0].mean()
+                * MM_PER_M,
+                "shape_residual_mm": float(
+                    np.linalg.norm(v_rest - _projected(world, v_rest), axis=1).mean()
+                )
+                * MM_PER_M,
+                "pose_residual_mm": pose_residual(world, s) * MM_PER_M,
+                "pose_residual_without_correctives_mm": pose_residual(world, s, False) * MM_PER_M,
+                "oracle_truth_to_recon_v2s_mm": float(o_t2r.mean()) * MM_PER_M,
+                "oracle_recon_to_truth_v2s_mm": float(o_r2t.mean()) * MM_PER_M,
+                "registration_error_mm": float(
+                    np.linalg.norm(rv - o.registration["v"], axis=1).mean()
+                )
+                * MM_PER_M,
+            }
+        )
     regions = {
-        name: {f"{k}_to_recon_v2s_mm": (v[0] / v[1] * MM_PER_M if v[1] else None)
-               for k, v in sums.items()}
+        name: {
+            f"{k}_to_recon_v2s_mm": (v[0] / v[1] * MM_PER_M if v[1] else None)
+            for k, v in sums.items()
+        }
         for name, sums in region_sums.items()
-    }  # fmt: skip
+    }
     return {
         "samples": len(samples),
         "vs_scan": _summary(vs_scan),
@@ -186,8 +204,12 @@ def _projected(world: World, v: np.ndarray) -> np.ndarray:
 
 def _mm(d) -> dict:
     t2r, r2t, vt2r, vr2t = (float(x.mean()) * MM_PER_M for x in d)
-    return {"v2s_scan_to_recon_mm": t2r, "v2s_recon_to_scan_mm": r2t,
-            "v2v_scan_to_recon_mm": vt2r, "v2v_recon_to_scan_mm": vr2t}  # fmt: skip
+    return {
+        "v2s_scan_to_recon_mm": t2r,
+        "v2s_recon_to_scan_mm": r2t,
+        "v2v_scan_to_recon_mm": vt2r,
+        "v2v_recon_to_scan_mm": vr2t,
+    }
 
 
 def audit_world(world: World, train_samples: int | None = 12, splits=("test", "train")) -> dict:
@@ -197,8 +219,10 @@ def audit_world(world: World, train_samples: int | None = 12, splits=("test", "t
     for split in splits:
         samples = world.test if split == "test" else world.train
         if split == "train" and train_samples is not None and len(samples) > train_samples:
-            samples = [samples[i] for i in np.linspace(0, len(samples) - 1, train_samples)
-                       .round().astype(int)]  # fmt: skip
+            samples = [
+                samples[i]
+                for i in np.linspace(0, len(samples) - 1, train_samples).round().astype(int)
+            ]
         out[split] = audit_split(world, samples, labels)
     test = out.get("test", {}).get("vs_scan")
     if test:
@@ -251,27 +275,45 @@ def ablation(cfg: DictConfig) -> dict:
             "vs_scan": {k: got["vs_scan"][k] for k in keys},
             "adds": {k: base["vs_scan"][k] - got["vs_scan"][k] for k in TARGETS},
             "vs_truth_v2s_truth_to_recon_mm": got["vs_truth"]["v2s_scan_to_recon_mm"],
-        }  # fmt: skip
+        }
     return out
 
 
 def report(name: str, audit: dict, ablation_rows: dict | None) -> str:
     """AUDIT.md: the audit's tables (Markdown)."""
-    lines = [f"# Audit of the open hand world `{name}`", "",
-             "Generated by `make audit-world` (phrit.world.audit); definitions in its docstring.",
-             "Distances in mm, mean (std) over scans. `scan`/`truth` = the target of the "
-             "registration; `recon` = the MANO-format model fitted to the scan.", ""]  # fmt: skip
-    keys = ["v2s_scan_to_recon_mm", "v2s_recon_to_scan_mm", "v2v_scan_to_recon_mm",
-            "v2v_recon_to_scan_mm"]  # fmt: skip
+    lines = [
+        f"# Audit of the open hand world `{name}`",
+        "",
+        "Generated by `make audit-world` (phrit.world.audit); definitions in its docstring.",
+        "Distances in mm, mean (std) over scans. `scan`/`truth` = the target of the "
+        "registration; `recon` = the MANO-format model fitted to the scan.",
+        "",
+    ]
+    keys = [
+        "v2s_scan_to_recon_mm",
+        "v2s_recon_to_scan_mm",
+        "v2v_scan_to_recon_mm",
+        "v2v_recon_to_scan_mm",
+    ]
     if "targets" in audit:
-        lines += ["## Targets (test scans vs the paper's MANO row)", "",
-                  "| metric | target | world | within |", "|---|---|---|---|"]  # fmt: skip
+        lines += [
+            "## Targets (test scans vs the paper's MANO row)",
+            "",
+            "| metric | target | world | within |",
+            "|---|---|---|---|",
+        ]
         for k, t in audit["targets"].items():
-            lines.append(f"| {k} | {t['target']:.2f} ± {t['tolerance']:.1f} | {t['got']:.2f} | "
-                         f"{'yes' if t['within'] else 'no'} |")  # fmt: skip
+            lines.append(
+                f"| {k} | {t['target']:.2f} ± {t['tolerance']:.1f} | {t['got']:.2f} | "
+                f"{'yes' if t['within'] else 'no'} |"
+            )
         lines.append("")
-    lines += ["## LBS misfit", "", "| split | against | " + " | ".join(keys) + " |",
-              "|---" * (len(keys) + 2) + "|"]  # fmt: skip
+    lines += [
+        "## LBS misfit",
+        "",
+        "| split | against | " + " | ".join(keys) + " |",
+        "|---" * (len(keys) + 2) + "|",
+    ]
     for split in ("train", "test"):
         if split not in audit:
             continue
@@ -291,20 +333,32 @@ def report(name: str, audit: dict, ablation_rows: dict | None) -> str:
     for k in audit["test"]["decomposition"]:
         if k.endswith("_std"):
             continue
-        cells = [f"{audit[s]['decomposition'][k]:.2f}" if s in audit else "-"
-                 for s in ("train", "test")]  # fmt: skip
+        cells = [
+            f"{audit[s]['decomposition'][k]:.2f}" if s in audit else "-" for s in ("train", "test")
+        ]
         lines.append(f"| {k} | " + " | ".join(cells) + " |")
-    lines += ["", "## Per region (test)", "", "| region | scan→recon V2S | truth→recon V2S |",
-              "|---|---|---|"]  # fmt: skip
+    lines += [
+        "",
+        "## Per region (test)",
+        "",
+        "| region | scan→recon V2S | truth→recon V2S |",
+        "|---|---|---|",
+    ]
     for r, v in audit["test"]["regions"].items():
         cells = [("-" if x is None else f"{x:.2f}") for x in v.values()]
         lines.append(f"| {r} | " + " | ".join(cells) + " |")
     if ablation_rows:
-        lines += ["", "## What each element adds (test, vs scan; default minus element off)", "",
-                  "Each world regenerated with the element off and `audit.ablation_overrides` "
-                  "(the `default` row: the same size with every element on).", "",
-                  "| element off | overrides | V2S s→r | V2S r→s | V2V s→r | adds V2S s→r | "
-                  "adds V2S r→s | adds V2V s→r |", "|---" * 8 + "|"]  # fmt: skip
+        lines += [
+            "",
+            "## What each element adds (test, vs scan; default minus element off)",
+            "",
+            "Each world regenerated with the element off and `audit.ablation_overrides` "
+            "(the `default` row: the same size with every element on).",
+            "",
+            "| element off | overrides | V2S s→r | V2S r→s | V2V s→r | adds V2S s→r | "
+            "adds V2S r→s | adds V2V s→r |",
+            "|---" * 8 + "|",
+        ]
         for name, row in ablation_rows.items():
             g, a = row["vs_scan"], row["adds"]
             lines.append(

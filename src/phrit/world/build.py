@@ -95,8 +95,12 @@ def export_world(world: World, cfg: DictConfig, out: Path) -> dict:
     for split, samples in (("train", world.train), ("test", world.test)):
         keypoints = {}
         for s in samples:
-            write_scan(scan_path(scans_root, split, s.subject + 1, s.pose_id + 1), s.scan.points,
-                       s.scan.normals, s.scan.faces)  # fmt: skip
+            write_scan(
+                scan_path(scans_root, split, s.subject + 1, s.pose_id + 1),
+                s.scan.points,
+                s.scan.normals,
+                s.scan.faces,
+            )
             write_registration(
                 registration_path(scans_root, split, s.subject + 1, s.pose_id + 1), s.registration
             )
@@ -124,11 +128,18 @@ def export_world(world: World, cfg: DictConfig, out: Path) -> dict:
         ids = np.arange(len(verts))
         write_yt3d(
             out / "yt3d" / f"{split}.json",
-            YT3DSet(vertices=np.stack(verts), is_left=np.array(lefts), image_ids=ids,
-                    annotation_ids=ids, image_table_ids=ids, image_names=names,
-                    image_widths=np.full(len(ids), 640), image_heights=np.full(len(ids), 480),
-                    unit="m"),
-        )  # fmt: skip
+            YT3DSet(
+                vertices=np.stack(verts),
+                is_left=np.array(lefts),
+                image_ids=ids,
+                annotation_ids=ids,
+                image_table_ids=ids,
+                image_names=names,
+                image_widths=np.full(len(ids), 640),
+                image_heights=np.full(len(ids), 480),
+                unit="m",
+            ),
+        )
         write_json(out / "yt3d" / "truth" / f"{split}_keypoints.json", truth_kp)
 
     fc = cfg.freihand

@@ -22,8 +22,10 @@ from phrit.render import contact_sheet
 
 def draw(true_meshes, scan_meshes, reg_meshes, names, path: Path) -> None:
     """true_meshes / scan_meshes / reg_meshes: lists of (vertices, faces); names: titles."""
-    errs = [closest_points_on_mesh(rv, tv, tf)[0] * MM_PER_M
-            for (tv, tf), (rv, _) in zip(true_meshes, reg_meshes, strict=True)]  # fmt: skip
+    errs = [
+        closest_points_on_mesh(rv, tv, tf)[0] * MM_PER_M
+        for (tv, tf), (rv, _) in zip(true_meshes, reg_meshes, strict=True)
+    ]
     vmax = float(np.percentile(np.concatenate(errs), 99))
     top = [
         dict(vertices=v, faces=f, title=f"true {n}")

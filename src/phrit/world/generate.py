@@ -110,17 +110,23 @@ def fit_mano_model(
         v_shaped = v_template + shapedirs @ betas[s]
         J = j_regressor @ v_shaped
         for lp in sample_local_poses(poses_per_identity, rng):
-            pv, _, mp = true_model.pose(v_rest, k_rest, lp, np.zeros(3), np.zeros(3),
-                                        compliances[s])  # fmt: skip
+            pv, _, mp = true_model.pose(
+                v_rest, k_rest, lp, np.zeros(3), np.zeros(3), compliances[s]
+            )
             posed.append(C @ pv)
             poses.append(mp)
             shaped.append(v_shaped)
             joints.append(J)
     posed, poses = np.stack(posed), np.stack(poses)
     posedirs = fit.fit_pose_correctives(
-        posed, np.stack(shaped), np.stack(joints), poses, np.zeros((len(poses), 3)),
-        mt.weights, ridge=ridge,
-    )  # fmt: skip
+        posed,
+        np.stack(shaped),
+        np.stack(joints),
+        poses,
+        np.zeros((len(poses), 3)),
+        mt.weights,
+        ridge=ridge,
+    )
     comps, mean = fit.fit_pose_space(poses[:, 3:])
     model = ManoModelData(
         v_template=v_template,
@@ -175,11 +181,14 @@ def scanner_config(sc) -> ScannerConfig:
     """The ``world.scans`` block's scanner settings."""
     crop = sc.get("crop_mm")
     return ScannerConfig(
-        cameras=int(sc.cameras), distance=float(sc.camera_distance),
-        max_incidence_deg=float(sc.max_incidence_deg), visibility_tol=float(sc.visibility_tol),
-        noise_std=float(sc.noise_std), crop_mm=None if crop is None else tuple(map(float, crop)),
+        cameras=int(sc.cameras),
+        distance=float(sc.camera_distance),
+        max_incidence_deg=float(sc.max_incidence_deg),
+        visibility_tol=float(sc.visibility_tol),
+        noise_std=float(sc.noise_std),
+        crop_mm=None if crop is None else tuple(map(float, crop)),
         normal_neighbours=int(sc.normal_neighbours),
-    )  # fmt: skip
+    )
 
 
 def registration_config(rc) -> RegistrationConfig:
@@ -193,16 +202,27 @@ def generate_world(cfg, scans_only: bool = False) -> World:
     ``scans_only``: skip the YT3D sequences and the FreiHAND annotations (the audit's
     ablations need the scans alone).
     """
-    rngs = _streams(int(cfg.seed), "fit_ids", "fit_poses", "test_ids", "train_poses",
-                    "test_poses", "globals", "sequences", "freihand", "scans",
-                    "registration")  # fmt: skip
+    rngs = _streams(
+        int(cfg.seed),
+        "fit_ids",
+        "fit_poses",
+        "test_ids",
+        "train_poses",
+        "test_poses",
+        "globals",
+        "sequences",
+        "freihand",
+        "scans",
+        "registration",
+    )
     template = load_webxr_hand()
     tissue = SoftTissue(**cfg.get("tissue", {}))
     true_model = TrueHandModel(
         template, refine_iterations=int(cfg.refine_iterations), tissue=tissue
     )
-    ranges = IdentityRanges(**{k: tuple(v) if not isinstance(v, float) else v
-                               for k, v in cfg.identity.items()})  # fmt: skip
+    ranges = IdentityRanges(
+        **{k: tuple(v) if not isinstance(v, float) else v for k, v in cfg.identity.items()}
+    )
     mf, sc = cfg.model_fit, cfg.scans
     if sc.train_subjects > mf.identities:
         raise ValueError(
@@ -213,29 +233,47 @@ def generate_world(cfg, scans_only: bool = False) -> World:
     if source not in ("scan", "truth"):
         raise ValueError(f"world.registration.source: expected 'scan' or 'truth', got {source!r}")
     tv = mf.get("template_vertices")
-    mt = decimated_template(template.vertices, template.faces, true_model.rest_vertices,
-                            true_model.faces, true_model.weights,
-                            None if tv is None else int(tv))  # fmt: skip
+    mt = decimated_template(
+        template.vertices,
+        template.faces,
+        true_model.rest_vertices,
+        true_model.faces,
+        true_model.weights,
+        None if tv is None else int(tv),
+    )
     fit_ids: list[Identity] = sample_identities(int(mf.identities), rngs["fit_ids"], ranges)
     rest = [true_model.shape(i) for i in fit_ids]
-    log.info("fitting the MANO-format model (%d vertices) on %d identities x %d poses",
-             len(mt.vertices), len(rest), mf.poses_per_identity)  # fmt: skip
+    log.info(
+        "fitting the MANO-format model (%d vertices) on %d identities x %d poses",
+        len(mt.vertices),
+        len(rest),
+        mf.poses_per_identity,
+    )
     model, fit_betas, fit_poses = fit_mano_model(
-        true_model, mt, rest, [i.compliance for i in fit_ids], rngs["fit_poses"],
-        int(mf.poses_per_identity), int(mf.num_betas), float(mf.ridge),
-    )  # fmt: skip
+        true_model,
+        mt,
+        rest,
+        [i.compliance for i in fit_ids],
+        rngs["fit_poses"],
+        int(mf.poses_per_identity),
+        int(mf.num_betas),
+        float(mf.ridge),
+    )
     layer = ManoLayer(model, flat_hand_mean=True, dtype=torch.float64)
 
     test_ids = sample_identities(int(sc.test_subjects), rngs["test_ids"], ranges)
     test_rest = [true_model.shape(i) for i in test_ids]
     test_betas = fit.project_betas(
         np.stack([mt.correspondence @ v for v, _ in test_rest]).reshape(len(test_rest), -1, 3)
-        if test_rest else np.zeros((0, len(mt.vertices), 3)),
-        model.v_template, model.shapedirs,
-    )  # fmt: skip
+        if test_rest
+        else np.zeros((0, len(mt.vertices), 3)),
+        model.v_template,
+        model.shapedirs,
+    )
 
-    def posed_samples(subjects, ids, rests, betas, local_poses, rng_glob, global_rotation,
-                      pose_ids):  # fmt: skip
+    def posed_samples(
+        subjects, ids, rests, betas, local_poses, rng_glob, global_rotation, pose_ids
+    ):
         out, binit = [], []
         for s, ident, (v_rest, k_rest), b in zip(subjects, ids, rests, betas, strict=True):
             for p, lp in zip(pose_ids, local_poses, strict=True):
@@ -249,57 +287,114 @@ def generate_world(cfg, scans_only: bool = False) -> World:
     n_train = int(sc.train_subjects)
     train_poses = sample_local_poses(int(sc.train_poses), rngs["train_poses"])
     train, train_b = posed_samples(
-        range(n_train), fit_ids[:n_train], rest[:n_train], fit_betas[:n_train], train_poses,
+        range(n_train),
+        fit_ids[:n_train],
+        rest[:n_train],
+        fit_betas[:n_train],
+        train_poses,
         rngs["globals"],
-        bool(sc.global_rotation), range(int(sc.train_poses)),
-    )  # fmt: skip
+        bool(sc.global_rotation),
+        range(int(sc.train_poses)),
+    )
     # unseen poses: each test subject performs its own poses, drawn from a separate stream
     test, test_b = [], []
     for s in range(len(test_ids)):
         lps = sample_local_poses(int(sc.test_poses_per_subject), rngs["test_poses"])
         got, b = posed_samples(
-            [n_train + s], [test_ids[s]], [test_rest[s]], test_betas[s : s + 1], lps,
+            [n_train + s],
+            [test_ids[s]],
+            [test_rest[s]],
+            test_betas[s : s + 1],
+            lps,
             rngs["globals"],
-            bool(sc.global_rotation), range(s * len(lps), (s + 1) * len(lps)),
-        )  # fmt: skip
+            bool(sc.global_rotation),
+            range(s * len(lps), (s + 1) * len(lps)),
+        )
         test += got
         test_b.append(b)
     test_b = np.concatenate(test_b) if test_b else np.zeros((0, fit_betas.shape[1]))
 
     sequences, freihand = {}, {}
     if not scans_only:
-        sequences = _sequences(cfg, true_model, layer, mt, rngs["sequences"], n_train, fit_ids,
-                               rest, fit_betas, test_ids, test_rest, test_betas)  # fmt: skip
-        freihand = _freihand(cfg, true_model, layer, mt, rngs["freihand"], fit_ids[:n_train],
-                             rest[:n_train], fit_betas[:n_train], test_ids, test_rest,
-                             test_betas)  # fmt: skip
+        sequences = _sequences(
+            cfg,
+            true_model,
+            layer,
+            mt,
+            rngs["sequences"],
+            n_train,
+            fit_ids,
+            rest,
+            fit_betas,
+            test_ids,
+            test_rest,
+            test_betas,
+        )
+        freihand = _freihand(
+            cfg,
+            true_model,
+            layer,
+            mt,
+            rngs["freihand"],
+            fit_ids[:n_train],
+            rest[:n_train],
+            fit_betas[:n_train],
+            test_ids,
+            test_rest,
+            test_betas,
+        )
 
     scanner = scanner_config(sc)
     log.info("scanning and registering %d train and %d test scans", len(train), len(test))
     for smp in train + test:
-        smp.scan = scan_surface(smp.vertices, true_model.faces, smp.keypoints, rngs["scans"],
-                                scanner)  # fmt: skip
+        smp.scan = scan_surface(
+            smp.vertices, true_model.faces, smp.keypoints, rngs["scans"], scanner
+        )
     for samples, betas in ((train, train_b), (test, test_b)):
         if source == "truth" or not samples:
             register(layer, samples, betas, mt, int(mf.registration_iters))
             continue
         tips = model.tip_vertex_ids
-        landmarks = np.stack([np.concatenate([smp.keypoints[MANO_JOINT_TO_KEYPOINT],
-                                              (mt.correspondence @ smp.vertices)[tips]])
-                              [MANO21_TO_OPENPOSE] for smp in samples])  # fmt: skip
+        landmarks = np.stack(
+            [
+                np.concatenate(
+                    [
+                        smp.keypoints[MANO_JOINT_TO_KEYPOINT],
+                        (mt.correspondence @ smp.vertices)[tips],
+                    ]
+                )[MANO21_TO_OPENPOSE]
+                for smp in samples
+            ]
+        )
         regs = register_to_scans(
-            layer, [(smp.scan.points, smp.scan.faces, smp.scan.normals) for smp in samples],
-            landmarks, pose_prior(fit_poses), rngs["registration"],
+            layer,
+            [(smp.scan.points, smp.scan.faces, smp.scan.normals) for smp in samples],
+            landmarks,
+            pose_prior(fit_poses),
+            rngs["registration"],
             registration_config(cfg.registration),
-        )  # fmt: skip
+        )
         for smp, reg in zip(samples, regs, strict=True):
             smp.registration = reg
-    return World(template, true_model, mt, model, train, test, sequences, freihand, test_rest,
-                 rest[:n_train])  # fmt: skip
+    return World(
+        template, true_model, mt, model, train, test, sequences, freihand, test_rest, rest[:n_train]
+    )
 
 
-def _sequences(cfg, true_model, layer, mt, rng, n_train, fit_ids, rest, fit_betas, test_ids,
-               test_rest, test_betas) -> dict[str, list[list[HandSample]]]:  # fmt: skip
+def _sequences(
+    cfg,
+    true_model,
+    layer,
+    mt,
+    rng,
+    n_train,
+    fit_ids,
+    rest,
+    fit_betas,
+    test_ids,
+    test_rest,
+    test_betas,
+) -> dict[str, list[list[HandSample]]]:
     """YT3D-layout skeleton sequences: per split, sequences of frames between two key poses."""
     sequences = {}
     yc = cfg.yt3d
@@ -317,37 +412,62 @@ def _sequences(cfg, true_model, layer, mt, rng, n_train, fit_ids, rest, fit_beta
             frames = []
             for f, (a, lp) in enumerate(zip(alphas, lps, strict=True)):
                 go = go0 * (1 - 0.3 * a)
-                v, k, mp = true_model.pose(rests[s][0], rests[s][1], lp, go, np.zeros(3),
-                                           ids[s].compliance)  # fmt: skip
+                v, k, mp = true_model.pose(
+                    rests[s][0], rests[s][1], lp, go, np.zeros(3), ids[s].compliance
+                )
                 frames.append(HandSample(subjects[s], f, v, k, mp, np.zeros(3), local_pose=lp))
-            register(layer, frames, np.repeat(betas[s : s + 1], len(frames), 0), mt,
-                     int(cfg.model_fit.registration_iters))  # fmt: skip
+            register(
+                layer,
+                frames,
+                np.repeat(betas[s : s + 1], len(frames), 0),
+                mt,
+                int(cfg.model_fit.registration_iters),
+            )
             seqs.append(frames)
         sequences[split] = seqs
     return sequences
 
 
-def _freihand(cfg, true_model, layer, mt, rng, train_ids, train_rest, train_betas, test_ids,
-              test_rest, test_betas):  # fmt: skip
+def _freihand(
+    cfg,
+    true_model,
+    layer,
+    mt,
+    rng,
+    train_ids,
+    train_rest,
+    train_betas,
+    test_ids,
+    test_rest,
+    test_betas,
+):
     """FreiHAND-layout samples: split -> posed hands of random subjects, registered."""
     freihand = {}
     fc = cfg.freihand
     for split, count in (("training", int(fc.training)), ("evaluation", int(fc.evaluation))):
-        ids, rests, betas = (train_ids, train_rest, train_betas) if split == "training" else (
-            test_ids, test_rest, test_betas)  # fmt: skip
+        ids, rests, betas = (
+            (train_ids, train_rest, train_betas)
+            if split == "training"
+            else (test_ids, test_rest, test_betas)
+        )
         samples = []
         lps = sample_local_poses(count, rng)
         for i in range(count):
             s = int(rng.integers(len(rests)))
             go = random_global_rotations(1, rng, True)[0]
             tr = np.array([0.0, 0.0, rng.uniform(0.45, 0.8)])
-            v, k, mp = true_model.pose(rests[s][0], rests[s][1], lps[i], go, tr,
-                                       ids[s].compliance)  # fmt: skip
+            v, k, mp = true_model.pose(rests[s][0], rests[s][1], lps[i], go, tr, ids[s].compliance)
             samples.append(HandSample(s, i, v, k, mp, tr, local_pose=lps[i]))
             samples[-1].registration = {"betas": betas[s]}
-        register(layer, samples, np.stack([s.registration["betas"] for s in samples]) if samples
-                 else np.zeros((0, betas.shape[1])), mt,
-                 int(cfg.model_fit.registration_iters))  # fmt: skip
+        register(
+            layer,
+            samples,
+            np.stack([s.registration["betas"] for s in samples])
+            if samples
+            else np.zeros((0, betas.shape[1])),
+            mt,
+            int(cfg.model_fit.registration_iters),
+        )
         freihand[split] = samples
     return freihand
 

@@ -166,9 +166,11 @@ class _Painter:
             from concurrent.futures import ProcessPoolExecutor
 
             self._pool = ProcessPoolExecutor(
-                self.workers, mp_context=multiprocessing.get_context("spawn"),
-                initializer=_init_worker, initargs=(self.renderer.name, self.samples, self.faces),
-            )  # fmt: skip
+                self.workers,
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=_init_worker,
+                initargs=(self.renderer.name, self.samples, self.faces),
+            )
         return self._pool
 
     def close(self) -> None:
@@ -184,8 +186,9 @@ _WORKER: dict = {}
 
 
 def _init_worker(renderer: str, samples: int, faces: np.ndarray) -> None:
-    _WORKER.update(renderer=make_renderer(renderer, samples), backgrounds=Backgrounds(),
-                   faces=faces)  # fmt: skip
+    _WORKER.update(
+        renderer=make_renderer(renderer, samples), backgrounds=Backgrounds(), faces=faces
+    )
 
 
 def _render_job(job: dict) -> None:
@@ -199,17 +202,30 @@ def _render_job(job: dict) -> None:
     w = _WORKER
     rng = np.random.default_rng(list(job["seed"]))
     kinds = job["kinds"]
-    style = ImageStyle(str(kinds[int(rng.integers(len(kinds)))]), job["occluders"],
-                       job["effects"], jpeg_quality=tuple(job["jpeg_quality"]))  # fmt: skip
+    style = ImageStyle(
+        str(kinds[int(rng.integers(len(kinds)))]),
+        job["occluders"],
+        job["effects"],
+        jpeg_quality=tuple(job["jpeg_quality"]),
+    )
     cam = job["camera"]
     bg = None
     if job.get("backdrop") is not None:
         bg = np.full((cam.height, cam.width, 3), job["backdrop"])
         bg = bg + rng.normal(0, 0.01, bg.shape)
     img = render_hand_image(
-        w["renderer"], w["backgrounds"], job["vertices"], w["faces"], job["colors"],
-        job["keypoints"], cam, style, rng, lighting=job.get("lighting"), background=bg,
-    )  # fmt: skip
+        w["renderer"],
+        w["backgrounds"],
+        job["vertices"],
+        w["faces"],
+        job["colors"],
+        job["keypoints"],
+        cam,
+        style,
+        rng,
+        lighting=job.get("lighting"),
+        background=bg,
+    )
     write_jpeg(job["image"], img.rgb, img.jpeg_quality)
     if job.get("mask") is not None:
         write_jpeg(job["mask"], np.repeat((img.mask * 255).astype(np.uint8)[..., None], 3, 2), 95)
@@ -232,35 +248,46 @@ def write_freihand_images(world, cfg: DictConfig, painter: _Painter, root: Path)
         Ks = []
         for i, s in enumerate(samples):
             rng = _rng(painter.seed, _SET_IDS["freihand"], sid, i, 99)
-            Ks.append(crop_intrinsics(
-                np.concatenate([s.vertices, s.keypoints]), size,
-                float(rng.uniform(*ic.fill)), rng.uniform(-1, 1, 2) * float(ic.shift),
-            ))  # fmt: skip
+            Ks.append(
+                crop_intrinsics(
+                    np.concatenate([s.vertices, s.keypoints]),
+                    size,
+                    float(rng.uniform(*ic.fill)),
+                    rng.uniform(-1, 1, 2) * float(ic.shift),
+                )
+            )
 
         def jobs(split=split, samples=samples, sid=sid, n=n, names=names, Ks=Ks):
             for i, s in enumerate(samples):
                 for k, version in enumerate(names):
                     kinds, occ, fx = FREIHAND_STYLES[version if split == "training" else split]
                     yield {
-                        "vertices": s.vertices, "keypoints": s.keypoints,
+                        "vertices": s.vertices,
+                        "keypoints": s.keypoints,
                         "colors": painter.colors((sid, s.subject)),
                         "camera": Camera(Ks[i], size, size),
                         "seed": (painter.seed, _SET_IDS["freihand"], sid, i, k),
-                        "kinds": kinds, "occluders": occ, "effects": fx,
+                        "kinds": kinds,
+                        "occluders": occ,
+                        "effects": fx,
                         "jpeg_quality": tuple(ic.jpeg_quality),
                         "image": freihand_image_path(root, split, i, n, version),
                         "mask": root / "training" / "mask" / f"{i:08d}.jpg"
-                        if split == "training" and k == 0 else None,
-                    }  # fmt: skip
+                        if split == "training" and k == 0
+                        else None,
+                    }
 
         painter.run(jobs(), n * len(names))
         reg = [s.registration for s in samples]
         write_freihand(
-            root, split, K=np.stack(Ks), xyz=np.stack([s.keypoints for s in samples]),
+            root,
+            split,
+            K=np.stack(Ks),
+            xyz=np.stack([s.keypoints for s in samples]),
             verts=np.stack([r["v"] for r in reg]),
             mano=np.stack([np.concatenate([r["pose"], r["betas"], r["trans"]]) for r in reg]),
             scale=np.array([np.linalg.norm(s.keypoints[10] - s.keypoints[9]) for s in samples]),
-        )  # fmt: skip
+        )
         counts[split] = {"samples": n, "images": n * len(names)}
     return counts
 
@@ -287,15 +314,17 @@ def dome_cameras(
         Rs.append(R)
         ts.append(-R @ c)
     K = np.array([[focal, 0, (width - 1) / 2], [0, focal, (height - 1) / 2], [0, 0, 1.0]])
-    return DHMCameras(list(names), np.repeat(K[None], count, 0), np.zeros((count, 5)),
-                      np.stack(Rs), np.stack(ts))  # fmt: skip
+    return DHMCameras(
+        list(names), np.repeat(K[None], count, 0), np.zeros((count, 5)), np.stack(Rs), np.stack(ts)
+    )
 
 
 def _identity_ranges(cfg):
     from phrit.world.true_hand import IdentityRanges
 
-    return IdentityRanges(**{k: tuple(v) if not isinstance(v, float) else v
-                             for k, v in cfg.identity.items()})  # fmt: skip
+    return IdentityRanges(
+        **{k: tuple(v) if not isinstance(v, float) else v for k, v in cfg.identity.items()}
+    )
 
 
 def write_dhm_images(world, cfg: DictConfig, painter: _Painter, root: Path) -> dict:
@@ -316,17 +345,26 @@ def write_dhm_images(world, cfg: DictConfig, painter: _Painter, root: Path) -> d
     cams = dome_cameras(int(dc.cameras), float(dc.distance), w, h, focal, names)
     write_krt(dhm_krt_path(root), cams)
     # the studio: three lights fixed in the world, 5,500 K, a dark backdrop
-    studio = [(np.array([0.3, -1.0, 0.2]), 0.55), (np.array([-0.8, -0.2, 0.6]), 0.35),
-              (np.array([0.6, 0.3, -0.8]), 0.3)]  # fmt: skip
+    studio = [
+        (np.array([0.3, -1.0, 0.2]), 0.55),
+        (np.array([-0.8, -0.2, 0.6]), 0.35),
+        (np.array([0.6, 0.3, -0.8]), 0.3),
+    ]
     white = kelvin_to_rgb(5500.0) ** 2.2
     colors = painter.colors((_SET_IDS["dhm"], 1_000_000))
     lightings = [
-        Lighting((0.12, 0.12, 0.12),
-                 tuple(Light(tuple(cams.R[c] @ (d / np.linalg.norm(d))), tuple(white * s))
-                       for d, s in studio),
-                 specular=0.12, shininess=25.0, wrap=0.35)
+        Lighting(
+            (0.12, 0.12, 0.12),
+            tuple(
+                Light(tuple(cams.R[c] @ (d / np.linalg.norm(d))), tuple(white * s))
+                for d, s in studio
+            ),
+            specular=0.12,
+            shininess=25.0,
+            wrap=0.35,
+        )
         for c in range(len(names))
-    ]  # fmt: skip
+    ]
     counts = {"train": 0, "test": 0}
     written = []  # frames
 
@@ -338,8 +376,9 @@ def write_dhm_images(world, cfg: DictConfig, painter: _Painter, root: Path) -> d
             go = random_global_rotations(1, rng, True)[0]
             for j in range(int(dc.frames_per_pose)):
                 lp = key if j == 0 else key + rng.normal(0, 0.05, key.shape) * (key != 0)
-                v, k, _ = tm.pose(rest_v, rest_k, lp, go + rng.normal(0, 0.05, 3) * (j > 0),
-                                  np.zeros(3))  # fmt: skip
+                v, k, _ = tm.pose(
+                    rest_v, rest_k, lp, go + rng.normal(0, 0.05, 3) * (j > 0), np.zeros(3)
+                )
                 centre = v.mean(0)
                 v, k = v - centre, k - centre
                 pts = np.zeros((NUM_KEYPOINTS, 3))
@@ -349,15 +388,20 @@ def write_dhm_images(world, cfg: DictConfig, painter: _Painter, root: Path) -> d
                 for c, name in enumerate(names):
                     counts[split] += 1
                     yield {
-                        "vertices": v, "keypoints": k, "colors": colors,
+                        "vertices": v,
+                        "keypoints": k,
+                        "colors": colors,
                         "camera": Camera(cams.K[c], w, h, cams.R[c], cams.t[c]),
                         "seed": (painter.seed, _SET_IDS["dhm"], 2, frame, c),
-                        "kinds": ("plain",), "occluders": 0.0, "effects": float(dc.effects),
-                        "jpeg_quality": tuple(dc.jpeg_quality), "lighting": lightings[c],
+                        "kinds": ("plain",),
+                        "occluders": 0.0,
+                        "effects": float(dc.effects),
+                        "jpeg_quality": tuple(dc.jpeg_quality),
+                        "lighting": lightings[c],
                         "backdrop": 0.04,
                         "image": dhm_image_path(root, DHM_SUBJECT, split, seq, name, frame),
                         "depth": dhm_depth_path(root, DHM_SUBJECT, split, seq, name, frame),
-                    }  # fmt: skip
+                    }
                 written.append(frame)
                 frame += 1
 
@@ -372,8 +416,12 @@ def write_image_sets(world, cfg: DictConfig, out: Path) -> dict:
     """
     ic = cfg.images
     t0 = time.time()
-    options = {"renderer": ic.renderer, "samples": ic.samples, "seed": cfg.seed,
-               "workers": ic.get("workers", 1)}  # fmt: skip
+    options = {
+        "renderer": ic.renderer,
+        "samples": ic.samples,
+        "seed": cfg.seed,
+        "workers": ic.get("workers", 1),
+    }
     painter = _Painter(world, DictConfig(options))
     stats: dict = {"renderer": painter.renderer.name}
     t1 = time.time()
@@ -391,8 +439,13 @@ def write_image_sets(world, cfg: DictConfig, out: Path) -> dict:
         "freihand": 1000 * (t2 - t1) / max(n_fh, 1),
         "dhm": 1000 * (t3 - t2) / max(n_dhm, 1),
     }
-    log.info("image sets: %d FreiHAND and %d DHM images in %.0f s (%s renderer)", n_fh, n_dhm,
-             t3 - t0, painter.renderer.name)  # fmt: skip
+    log.info(
+        "image sets: %d FreiHAND and %d DHM images in %.0f s (%s renderer)",
+        n_fh,
+        n_dhm,
+        t3 - t0,
+        painter.renderer.name,
+    )
     write_image_contact_sheet(out, out / "images_contact_sheet.png")
     return stats
 

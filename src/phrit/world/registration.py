@@ -98,14 +98,26 @@ def _surface_residuals(v, pts, pair, cfg, J=None):
     ws = 1.0 / len(pts)
     wm = cfg.model_weight * k / max(k.sum(), 1.0)
     r = np.concatenate([(ds * fn).sum(1), ds.ravel(), (dm * qn).sum(1), dm.ravel()])
-    w = np.concatenate([np.full(len(pts), ws), np.full(ds.size, cfg.tangential * ws),
-                        wm, cfg.tangential * np.repeat(wm, 3)])  # fmt: skip
+    w = np.concatenate(
+        [
+            np.full(len(pts), ws),
+            np.full(ds.size, cfg.tangential * ws),
+            wm,
+            cfg.tangential * np.repeat(wm, 3),
+        ]
+    )
     if J is None:
         return r, w, None
     Js = np.stack([W @ J[:, c, :] for c in range(3)], 1) * mm  # (N, 3, P)
     Jm = J * mm
-    Jr = np.concatenate([np.einsum("nc,ncp->np", fn, Js), Js.reshape(-1, J.shape[-1]),
-                         np.einsum("vc,vcp->vp", qn, Jm), Jm.reshape(-1, J.shape[-1])])  # fmt: skip
+    Jr = np.concatenate(
+        [
+            np.einsum("nc,ncp->np", fn, Js),
+            Js.reshape(-1, J.shape[-1]),
+            np.einsum("vc,vcp->vp", qn, Jm),
+            Jm.reshape(-1, J.shape[-1]),
+        ]
+    )
     return r, w, Jr
 
 
@@ -213,12 +225,21 @@ def register_to_scans(
         landmarks = kp + rng.normal(0.0, cfg.landmark_std, size=kp.shape)
         x = rigid_init(layer, landmarks, pose_prior[0])
         with torch.no_grad():
-            x = _lm(layer, x, None, np.zeros((len(chunk), 1, 3)), landmarks,
-                    replace(cfg, iters=cfg.landmark_iters), pose_prior)  # fmt: skip
-        pts = np.stack([
-            p[rng.choice(len(p), size=cfg.num_points, replace=len(p) < cfg.num_points)]
-            for p, _, _ in chunk
-        ])  # fmt: skip
+            x = _lm(
+                layer,
+                x,
+                None,
+                np.zeros((len(chunk), 1, 3)),
+                landmarks,
+                replace(cfg, iters=cfg.landmark_iters),
+                pose_prior,
+            )
+        pts = np.stack(
+            [
+                p[rng.choice(len(p), size=cfg.num_points, replace=len(p) < cfg.num_points)]
+                for p, _, _ in chunk
+            ]
+        )
         trees = [cKDTree(p) for p, _, _ in chunk]
         for _ in range(cfg.rounds):
             with torch.no_grad():
@@ -234,10 +255,15 @@ def register_to_scans(
         with torch.no_grad():
             res = layer(pose=t[:, :48], betas=t[:, 51:], transl=t[:, 48:51])
         for i in range(len(chunk)):
-            out.append({
-                "pose": x[i, :48].copy(), "betas": x[i, 51:].copy(), "trans": x[i, 48:51].copy(),
-                "v": res.vertices[i].numpy().copy(), "J_transformed": res.joints[i].numpy().copy(),
-            })  # fmt: skip
+            out.append(
+                {
+                    "pose": x[i, :48].copy(),
+                    "betas": x[i, 51:].copy(),
+                    "trans": x[i, 48:51].copy(),
+                    "v": res.vertices[i].numpy().copy(),
+                    "J_transformed": res.joints[i].numpy().copy(),
+                }
+            )
     return out
 
 

@@ -33,11 +33,36 @@ from phrit.conventions import FINGERS, MANO_JOINT_TO_KEYPOINT, NUM_KEYPOINTS, NU
 ASSET_DIR = Path(__file__).resolve().parents[3] / "data" / "webxr-generic-hand"
 RIGHT_GLB = ASSET_DIR / "right.glb"
 
-_WEBXR_FINGER = {"thumb": "thumb", "index": "index-finger", "middle": "middle-finger",
-                 "ring": "ring-finger", "pinky": "pinky-finger"}  # fmt: skip
-_PART_INDEX = {name: i for i, name in enumerate(
-    ["wrist", "index1", "index2", "index3", "middle1", "middle2", "middle3", "pinky1", "pinky2",
-     "pinky3", "ring1", "ring2", "ring3", "thumb1", "thumb2", "thumb3"])}  # fmt: skip
+_WEBXR_FINGER = {
+    "thumb": "thumb",
+    "index": "index-finger",
+    "middle": "middle-finger",
+    "ring": "ring-finger",
+    "pinky": "pinky-finger",
+}
+_PART_INDEX = {
+    name: i
+    for i, name in enumerate(
+        [
+            "wrist",
+            "index1",
+            "index2",
+            "index3",
+            "middle1",
+            "middle2",
+            "middle3",
+            "pinky1",
+            "pinky2",
+            "pinky3",
+            "ring1",
+            "ring2",
+            "ring3",
+            "thumb1",
+            "thumb2",
+            "thumb3",
+        ]
+    )
+}
 
 
 def webxr_keypoint_joints() -> list[str]:
@@ -48,8 +73,12 @@ def webxr_keypoint_joints() -> list[str]:
         if finger == "thumb":
             names += [f"{w}-metacarpal", f"{w}-phalanx-proximal", f"{w}-phalanx-distal", f"{w}-tip"]
         else:
-            names += [f"{w}-phalanx-proximal", f"{w}-phalanx-intermediate",
-                      f"{w}-phalanx-distal", f"{w}-tip"]  # fmt: skip
+            names += [
+                f"{w}-phalanx-proximal",
+                f"{w}-phalanx-intermediate",
+                f"{w}-phalanx-distal",
+                f"{w}-tip",
+            ]
     return names
 
 
@@ -65,8 +94,13 @@ def webxr_joint_part(name: str) -> int:
         if finger == "thumb":
             levels = {"metacarpal": 1, "phalanx-proximal": 2, "phalanx-distal": 3, "tip": 3}
         else:
-            levels = {"metacarpal": 0, "phalanx-proximal": 1, "phalanx-intermediate": 2,
-                      "phalanx-distal": 3, "tip": 3}  # fmt: skip
+            levels = {
+                "metacarpal": 0,
+                "phalanx-proximal": 1,
+                "phalanx-intermediate": 2,
+                "phalanx-distal": 3,
+                "tip": 3,
+            }
         if segment not in levels:
             break
         level = levels[segment]
@@ -103,8 +137,14 @@ def _read_accessor(gltf: pygltflib.GLTF2, index: int) -> np.ndarray:
     view = gltf.bufferViews[acc.bufferView]
     data = gltf.binary_blob()
     ncomp = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT4": 16}[acc.type]
-    dtype = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32,
-             5126: np.float32}[acc.componentType]  # fmt: skip
+    dtype = {
+        5120: np.int8,
+        5121: np.uint8,
+        5122: np.int16,
+        5123: np.uint16,
+        5125: np.uint32,
+        5126: np.float32,
+    }[acc.componentType]
     itemsize = np.dtype(dtype).itemsize * ncomp
     stride = view.byteStride or itemsize
     start = (view.byteOffset or 0) + (acc.byteOffset or 0)

@@ -196,10 +196,12 @@ class TrueHandModel:
             s, e = BONE_START[j - 1], BONE_END[j - 1]
             kp[e] = kp[s] + identity.bone_scale[j - 1] * (kp1[e] - kp1[s])
 
-        finger_length = np.array([
-            sum(np.linalg.norm(kp1[BONE_END[b - 1]] - kp1[BONE_START[b - 1]]) for b in bones)
-            for bones in FINGER_BONES
-        ])  # fmt: skip
+        finger_length = np.array(
+            [
+                sum(np.linalg.norm(kp1[BONE_END[b - 1]] - kp1[BONE_START[b - 1]]) for b in bones)
+                for bones in FINGER_BONES
+            ]
+        )
         candidates = np.empty((NUM_PARTS, *v1.shape))
         candidates[0] = v1
         for part in range(1, NUM_PARTS):
@@ -403,9 +405,10 @@ class TrueHandModel:
             rest_vertices, rest_keypoints, local_pose
         )
         A = self.part_transforms(
-            rest_keypoints, Rotation.from_matrix(Q).as_rotvec().reshape(-1),
+            rest_keypoints,
+            Rotation.from_matrix(Q).as_rotvec().reshape(-1),
             np.asarray(transl, dtype=np.float64),
-        )  # fmt: skip
+        )
         # the MANO-format pose: the arch folded into the MCP joints (a rigid palm's best)
         for part, rot in arch.items():
             Q[part] = Q[part] @ rot
