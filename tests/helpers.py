@@ -62,6 +62,7 @@ TINY_WORLD = [
     "world.images.dhm.cameras=2",
     "world.images.dhm.width=96",
     "world.images.dhm.height=72",
+    "world.images.dhm.scan_stride=1",  # every vertex: a dense enough scan to check the depth maps
     "world.audit.train_samples=2",
 ]
 

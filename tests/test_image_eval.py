@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from phrit.formats.dhm import dhm_keypoints_path, dhm_scan_path, read_dhm_keypoints, read_dhm_scan
@@ -126,11 +127,15 @@ def test_dhm_ground_truth_and_offsets(dhm, tmp_path):
         "m_err_mm": pytest.approx(0.0, abs=1e-9),
     }
     shift = np.array([0.0, 0.004, 0.0])
-    # joints 4 mm off; vertices 0.3 mm off: each scan vertex's nearest is its own copy
-    write_dhm_predictions(p, frames, joints + shift, [v + shift * 0.075 for v in scans])
+    # joints 4 mm off; vertices moved by under half the scan's closest vertex spacing, so each
+    # scan vertex's nearest predicted vertex is its own copy and M_err is that offset
+    spacing = min(cKDTree(v).query(v, k=2)[0][:, 1].min() for v in scans)
+    offset = 0.4 * spacing
+    moved = [v + np.array([0.0, offset, 0.0]) for v in scans]
+    write_dhm_predictions(p, frames, joints + shift, moved)
     s = evaluate_dhm(root, p)
     assert s["p_err_mm"] == pytest.approx(4.0)
-    assert s["m_err_mm"] == pytest.approx(0.3, abs=1e-6)
+    assert s["m_err_mm"] == pytest.approx(offset * 1000.0, rel=1e-6)
 
 
 def test_dhm_missing_frames_are_named(dhm, tmp_path):

@@ -4,6 +4,7 @@ after a kill), DDP (phrit.train)."""
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import lightning as L
@@ -13,6 +14,7 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
+from phrit.tasks.hand_model import HandModelTask
 from phrit.train import train
 from tests.helpers import CONF_DIR, compose_train
 
@@ -161,13 +163,25 @@ def test_launcher_configs_compose(launcher, key, value):
 
 
 @pytest.mark.parametrize("ablation", ["no_enorm", "no_skip", "mano_plus"])
-def test_every_ablation_trains(ablation, tiny_world, tmp_path):
+def test_every_ablation_trains_the_model_it_names(ablation, tiny_world, tmp_path):
+    """Each ablation trains and its checkpoint holds what the ablation changes: the terms of
+    the loss (E_norm), the DeformNets' form (skip connections), the E_mano correspondences."""
     cfg = compose_train(
         tiny_world, tmp_path, [f"ablation={ablation}", "trainer.max_steps=2", "test=false"]
     )
-    result = train(cfg)
-    assert result["metrics"]["train/loss"] > 0
-    assert (tmp_path / "checkpoints" / "last.ckpt").is_file()
+    metrics = train(cfg)["metrics"]
+    assert math.isfinite(float(metrics["train/loss"]))
+    assert ("train/normal" in metrics) == (ablation != "no_enorm")
+    assert "train/sdf" in metrics and "train/mano" in metrics
+    task = HandModelTask.load_from_checkpoint(tmp_path / "checkpoints" / "last.ckpt")
+    net, stages = task.network, cfg.task.network.deformnet.stages
+    want = ("holistic", 1) if ablation == "no_skip" else ("skip", stages)
+    assert (net.deform.form, len(net.deform.stages)) == want
+    assert (net.inv_deform.form, len(net.inv_deform.stages)) == want
+    n_template = len(net.template_vertices)
+    n_corr = len(task.correspondences.parts)
+    # E_mano: one correspondence per template vertex; E_mano+: 10 barycentric points per vertex
+    assert n_corr == (10 * n_template if ablation == "mano_plus" else n_template)
 
 
 # --- Killed and resumed training: the same final metrics and weights as one uninterrupted run. ---

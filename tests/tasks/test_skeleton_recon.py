@@ -81,6 +81,12 @@ def test_every_method_is_scored_with_times_and_a_figure(benchmark):
             assert 0.0 <= r["iou"] <= 1.0 and r["chamfer_l1_mm"] > 0, r["method"]
             assert 0.0 <= r["normal_consistency"] <= 1.0
         assert r["seconds"] > 0
+    # failures are allowed per hand, not for a whole method family: an 80-step NASA / HALO
+    # still meshes some hands, and those are scored
+    occupancy = [r for r in doc["rows"] if r["method"] in ("nasa", "halo", "halo_kp")]
+    meshed = [r for r in occupancy if not r["failed"]]
+    assert meshed, "no occupancy baseline meshed a single hand: nothing of theirs was scored"
+    assert all(0.0 < r["iou"] <= 1.0 for r in meshed)
     for e in doc["summary"]:
         if e["method"] in ("lbs", "phrit"):  # PHRIT's canonical mesh is watertight by design
             assert e["failed"] == 0 and 0.0 <= e["iou"] <= 1.0
