@@ -39,7 +39,7 @@ Choices made here (the paper and SPEC leave them open)
   network), so nothing is padded to the largest part.
 * Fast inference path (:class:`HandModel`, :func:`node_layout`): the per-part displacement
   ``g_i(y) - y`` is a smooth field, so it is evaluated (with its Jacobian) on a coarse node
-  mesh (marching cubes at 48³) and interpolated to the dense mesh; the rigid part ``D_i C_i⁻¹``
+  mesh (marching cubes at 56³) and interpolated to the dense mesh; the rigid part ``D_i C_i⁻¹``
   is applied exactly. ``exact=True`` evaluates every (vertex, part) pair as the paper does.
 * Left hands: keypoints are mirrored ``x -> -x`` (right-hand space), deformed, and the vertices
   mirrored back; :meth:`HandModel.faces` reverses the winding for left hands so that normals
@@ -508,8 +508,9 @@ class HandModel(nn.Module):
 
     Fast path (the default of :meth:`forward`; ``exact=True`` for the per-pair evaluation): the
     DeformNets and their exact Jacobians are evaluated at the vertices of a second, coarse
-    canonical mesh (marching cubes at ``node_resolution``, 48: ~4k vertices) only, for the
-    (node, part) pairs some (vertex, part) pair needs, and interpolated to the dense vertices
+    canonical mesh (marching cubes at ``node_resolution``, 56: ~5.5k vertices; 48 was 0.069 mm
+    off over a batch of 64 hands on the calibrated world's default) only, for the (node, part)
+    pairs some (vertex, part) pair needs, and interpolated to the dense vertices
     by one precomputed sparse product (:func:`node_layout`: the mean of barycentric
     interpolation and of the corners' first-order Taylor expansions, third-order accurate;
     vertices farther than ``max_node_distance`` from the node mesh, between fingers, are nodes
@@ -535,7 +536,7 @@ class HandModel(nn.Module):
         weight_threshold: float = 1e-3,
         max_parts: int = 4,
         slot_size: int = 1024,
-        node_resolution: int | None = 48,
+        node_resolution: int | None = 56,
         max_node_distance: float = 1e-3,
         node_slot_size: int = 128,
     ) -> None:
