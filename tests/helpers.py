@@ -447,3 +447,19 @@ def torch_rotation(axis, angle) -> torch.Tensor:
     a = a / a.norm()
     k = torch.tensor([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
     return torch.eye(3) + math.sin(angle) * k + (1 - math.cos(angle)) * k @ k
+
+
+def tiny_scan_batch(world: Path) -> dict:
+    """The first training batch of the tiny world's scans: 2 scans, 256 surface and 8
+    off-surface points each (:class:`phrit.data.scans.ScanDataModule`)."""
+    from phrit.data.scans import ScanDataModule
+
+    dm = ScanDataModule(
+        str(world / "scans"),
+        str(world / "mano" / "MANO_RIGHT.pkl"),
+        batch_size=2,
+        num_surface=256,
+        num_off_surface=8,
+    )
+    dm.setup("fit")
+    return next(iter(dm.train_dataloader()))

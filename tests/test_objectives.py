@@ -17,7 +17,7 @@ from phrit.objectives import (
     part_area_weights,
     vertex_correspondences,
 )
-from tests.helpers import randomise_deformations, small_network
+from tests.helpers import randomise_deformations, small_network, tiny_scan_batch
 
 
 def test_group_by_part_known_layout():
@@ -107,17 +107,7 @@ def test_template_warm_start_puts_the_template_on_the_zero_set(tiny_world):
 
 
 def test_loss_terms_on_a_batch(tiny_world):
-    from phrit.data.scans import ScanDataModule
-
-    dm = ScanDataModule(
-        str(tiny_world / "scans"),
-        str(tiny_world / "mano" / "MANO_RIGHT.pkl"),
-        batch_size=2,
-        num_surface=256,
-        num_off_surface=8,
-    )
-    dm.setup("fit")
-    batch = next(iter(dm.train_dataloader()))
+    batch = tiny_scan_batch(tiny_world)
     net = small_network(tiny_world)
     corr = vertex_correspondences(net.template_vertices, net.template_faces, net.template_weights)
     pool = OffSurfacePool(net, size=2000)
@@ -144,17 +134,7 @@ def test_fused_loss_terms_equal_the_term_by_term_ones(tiny_world, with_normals):
     float round-off: same values, same parameter gradients, same random draws."""
     import copy
 
-    from phrit.data.scans import ScanDataModule
-
-    dm = ScanDataModule(
-        str(tiny_world / "scans"),
-        str(tiny_world / "mano" / "MANO_RIGHT.pkl"),
-        batch_size=2,
-        num_surface=256,
-        num_off_surface=8,
-    )
-    dm.setup("fit")
-    batch = next(iter(dm.train_dataloader()))
+    batch = tiny_scan_batch(tiny_world)
     net = small_network(tiny_world)
     randomise_deformations(net, scale=0.3)  # a non-trivial g and g⁻¹ (E_cycle > 0)
     corr = vertex_correspondences(net.template_vertices, net.template_faces, net.template_weights)
