@@ -117,7 +117,7 @@ bench: $(WORLD_IF_NEEDED)
 # and the full-size world (conf/size/paper.yaml; the world is built first if missing), under
 # outputs/bench-yt3d-paper.
 # YT3D_ARGS: Hydra overrides for every training; YT3D_BASELINE_ARGS: for NASA / HALO only (e.g.
-# data.label_mesh=registration for open real scans); ARGS: for the evaluation.
+# data.num_points=2048); ARGS: for the evaluation.
 YT3D_ARGS  ?=
 YT3D_BASELINE_ARGS ?=
 YT3D_DIR   ?= outputs/bench-yt3d$(if $(filter paper,$(SIZE)),-paper)

@@ -127,7 +127,6 @@ def tiny_occupancy_overrides(world: Path, out_dir: Path, exp: str) -> list[str]:
         "data.num_val=1",
         "data.num_points=128",
         "data.pool_size=1024",
-        "data.label_mesh=registration",
         "task.network.hidden=32",
         "task.network.layers=3",
         "task.optimizer.lr=1e-2",

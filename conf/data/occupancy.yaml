@@ -1,6 +1,7 @@
 # Occupancy samples of the same scans PHRIT trains on (phrit.data.occupancy), for the NASA /
-# HALO baselines. Point `data.root` / `data.model_path` at the real MANO scans as for data=scans
-# (open real scans: label_mesh=registration).
+# HALO baselines. Point `data.root` / `data.model_path` at the real MANO scans as for data=scans.
+# Scans with holes (the world's scanner, real scans) cannot be labelled inside/outside, so the
+# labels come from the registrations (closed MANO-topology meshes), as HALO trains on MANO meshes.
 _target_: phrit.data.occupancy.OccupancyDataModule
 root: ${paths.world}/scans
 model_path: ${paths.world}/mano/MANO_RIGHT.pkl
@@ -14,4 +15,4 @@ near_fraction: 0.75          # of the pool near the surface (half N(0, near_std)
 near_std: 0.005              # metres
 far_std: 0.02                # metres
 box_padding: 0.1             # the rest uniform in the bounding box, padded per side
-label_mesh: scan             # scan (closed scans) | registration
+label_mesh: registration     # registration | scan (closed, watertight scans only)

@@ -5,11 +5,11 @@ Each scan gets, once at set-up, a pool of ``pool_size`` labelled points: a
 ``near_fraction`` of them on the surface plus N(0, ``near_std``) noise, half of that with the
 wider ``far_std``, the rest uniform in the scan's bounding box padded by ``box_padding``
 (relative) -- Occupancy Networks' / NASA's mix. Labels are the inside test
-(:func:`phrit.geometry.contains`, generalised winding number) against the scan mesh, which must
-therefore be closed (the world's scans are; for open real scans, set
-``label_mesh: registration`` to label against the registration mesh, as HALO trains on MANO
-meshes). Each point also carries its part (argmax skinning weight of the nearest registration
-vertex, as for PHRIT).
+(:func:`phrit.geometry.contains`, generalised winding number) against the registration mesh
+(``label_mesh: registration``, the default: scans with holes -- the world's scanner, real
+scans -- have no inside, and HALO trains on MANO meshes), or against the scan mesh itself
+(``label_mesh: scan``, for closed, watertight scans only). Each point also carries its part
+(argmax skinning weight of the nearest registration vertex, as for PHRIT).
 
 One sample per scan (shape letters: N points, K = 21 keypoints)::
 
@@ -74,7 +74,7 @@ class OccupancyDataset(Dataset):
         near_std: float = 0.005,
         far_std: float = 0.02,
         box_padding: float = 0.1,
-        label_mesh: str = "scan",
+        label_mesh: str = "registration",
         seed: int = 0,
         deterministic: bool = False,
     ) -> None:
