@@ -139,6 +139,32 @@ def tiny_occupancy_overrides(world: Path, out_dir: Path, exp: str) -> list[str]:
     ]
 
 
+#: A few-second image-head training on the tiny world: 64² crops, an eighth-width ResNet-18,
+#: small heatmaps, a few steps; ``checkpoint`` the PHRIT layer's.
+def tiny_image_overrides(world: Path, out_dir: Path, exp: str, checkpoint: Path) -> list[str]:
+    dataset = exp.split("_", 1)[0]
+    return [
+        f"exp={exp}",
+        f"data.root={world / dataset}",
+        "data.crop_size=64",
+        "data.batch_size=2",
+        "data.val_samples=1",
+        f"task.mano_model={world / 'mano' / 'MANO_RIGHT.pkl'}",
+        f"task.phrit_checkpoint={checkpoint}",
+        "task.phrit_resolution=24",
+        "task.backbone.width=0.125",
+        "task.pose.deconv=[16,16,16]",
+        "task.pose.depth_bins=16",
+        "task.losses.chamfer_points=256",
+        "task.losses.depth_points=128",
+        "trainer.max_steps=2",
+        "trainer.val_check_interval=2",
+        "trainer.log_every_n_steps=1",
+        "~callbacks.rich_progress_bar",
+        f"hydra.run.dir={out_dir}",
+    ]
+
+
 def compose_config(config_name: str, overrides: list[str], out_dir: Path):
     """Any top-level config with ``${hydra:...}`` resolvable (as under @hydra.main)."""
     from hydra.core.hydra_config import HydraConfig

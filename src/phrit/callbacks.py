@@ -19,6 +19,12 @@ check) the task's canonical mesh and its first deformed validation hands, as Ten
 (decimated) and rendered PNGs (also written to ``<log dir>/renders/``). It reads only what the
 task hands out -- ``validation_step``'s return value and ``canonical_mesh()`` -- so a task
 without meshes (the occupancy baselines) is left alone.
+
+:class:`ImageValidation` is the image tasks' (:mod:`phrit.tasks.image_recon`): at every
+validation, the first validation crops with the predicted (red) and true (green) keypoints
+and the predicted mesh projected onto the crop, beside the mesh rendered from the camera
+(:mod:`phrit.image_figure`), as the TensorBoard image ``val/predictions`` (and
+``<log dir>/renders/``).
 """
 
 from __future__ import annotations
@@ -37,6 +43,7 @@ from phrit.mesh import cluster_decimate
 
 __all__ = [
     "AtomicCheckpointIO",
+    "ImageValidation",
     "RNGState",
     "ValidationMeshes",
     "get_rng_states",
@@ -208,3 +215,54 @@ class ValidationMeshes(L.Callback):
         v, f = canonical
         self._mesh(trainer, "val/canonical_mesh", v, f)
         self._render(trainer, "val/canonical_render", [(v, f, "canonical")])
+
+
+class ImageValidation(L.Callback):
+    """Keypoint overlays and rendered predictions of the first ``num_images`` validation crops
+    (module docstring), from what the image task's ``validation_step`` returns."""
+
+    def __init__(self, num_images: int = 4) -> None:
+        self.num_images = int(num_images)
+        self._rows: list[dict] = []
+
+    def on_validation_epoch_start(self, trainer, pl_module) -> None:
+        self._rows = []
+
+    def on_validation_batch_end(
+        self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx: int = 0
+    ) -> None:
+        if trainer.sanity_checking or not isinstance(outputs, dict) or "image" not in outputs:
+            return
+        for b in range(len(outputs["image"])):
+            if len(self._rows) >= self.num_images:
+                return
+            left = bool(outputs["is_left"][b])
+            faces = outputs["faces"][:, [0, 2, 1]] if left else outputs["faces"]
+            self._rows.append(
+                {
+                    "image": outputs["image"][b].detach().cpu(),
+                    "K": outputs["K"][b].detach().cpu().double().numpy(),
+                    "vertices": outputs["pred_vertices"][b].detach().cpu().double().numpy(),
+                    "faces": faces,
+                    "keypoints": outputs["pred_keypoints"][b].detach().cpu().double().numpy(),
+                    "gt_keypoints": outputs["gt_keypoints"][b].detach().cpu().double().numpy(),
+                    "title": f"{outputs['label']}{' (left)' if left else ''}",
+                }
+            )
+
+    def on_validation_epoch_end(self, trainer, pl_module) -> None:
+        if trainer.sanity_checking or not self._rows:
+            return
+        from phrit.image_figure import figure_png
+
+        png = figure_png(self._rows)
+        if trainer.log_dir is not None and trainer.is_global_zero:
+            out = Path(trainer.log_dir) / "renders"
+            out.mkdir(parents=True, exist_ok=True)
+            write_bytes(out / f"val_predictions_step{trainer.global_step:06d}.png", png)
+        tb = ValidationMeshes._tensorboard(trainer)
+        if tb is not None:
+            from PIL import Image
+
+            img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
+            tb.add_image("val/predictions", img, global_step=trainer.global_step, dataformats="HWC")

@@ -1,0 +1,3 @@
+# @package task.backbone
+depth: 34
+width: 0.25

@@ -1,0 +1,16 @@
+# @package _global_
+# Image benchmark (dhm), head=mano: trained by make bench-dhm
+# (python -m phrit.train exp=dhm_mano).
+defaults:
+  - /backbone: resnet18
+  - /head: mano
+  - override /data: images
+  - override /task: image_recon
+  - override /callbacks: images
+name: dhm_mano
+data:
+  dataset: dhm
+trainer:
+  max_steps: 1000                # CPU default (size=paper: epochs, conf/size_task/image_recon_paper.yaml)
+  check_val_every_n_epoch: null
+  val_check_interval: 250

@@ -1,0 +1,17 @@
+# @package _global_
+# Image benchmark (freihand), head=lixel_mesh: trained by make bench-freihand
+# (python -m phrit.train exp=freihand_lixel_mesh).
+defaults:
+  - /backbone: resnet18
+  - /head: lixel_mesh
+  - override /data: images
+  - override /task: image_recon
+  - override /callbacks: images
+name: freihand_lixel_mesh
+data:
+  dataset: freihand
+  val_samples: 4              # the last training samples validate (gs only)
+trainer:
+  max_steps: 1500                # CPU default (size=paper: epochs, conf/size_task/image_recon_paper.yaml)
+  check_val_every_n_epoch: null
+  val_check_interval: 250

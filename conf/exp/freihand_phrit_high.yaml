@@ -1,0 +1,17 @@
+# @package _global_
+# Image benchmark (freihand), head=phrit_high: trained by make bench-freihand
+# (python -m phrit.train exp=freihand_phrit_high).
+defaults:
+  - /backbone: resnet18
+  - /head: phrit_high
+  - override /data: images
+  - override /task: image_recon
+  - override /callbacks: images
+name: freihand_phrit_high
+data:
+  dataset: freihand
+  val_samples: 4              # the last training samples validate (gs only)
+trainer:
+  max_steps: 1500                # CPU default (size=paper: epochs, conf/size_task/image_recon_paper.yaml)
+  check_val_every_n_epoch: null
+  val_check_interval: 250

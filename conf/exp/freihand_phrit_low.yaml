@@ -1,0 +1,17 @@
+# @package _global_
+# Image benchmark (freihand), head=phrit_low: trained by make bench-freihand
+# (python -m phrit.train exp=freihand_phrit_low).
+defaults:
+  - /backbone: resnet18
+  - /head: phrit_low
+  - override /data: images
+  - override /task: image_recon
+  - override /callbacks: images
+name: freihand_phrit_low
+data:
+  dataset: freihand
+  val_samples: 4              # the last training samples validate (gs only)
+trainer:
+  max_steps: 1500                # CPU default (size=paper: epochs, conf/size_task/image_recon_paper.yaml)
+  check_val_every_n_epoch: null
+  val_check_interval: 250
