@@ -16,7 +16,7 @@ EXP    ?= mano
 SIZE   ?= cpu
 WORLD_DIR := $(if $(filter paper,$(SIZE)),data/world-full,data/world)
 
-.PHONY: install data audit-world contact-sheet contact-sheet-images train ablate fidelity tensorboard test test-slow lint bench bench-yt3d bench-pointcloud clean-data
+.PHONY: install data audit-world contact-sheet contact-sheet-images train ablate fidelity tensorboard test test-slow lint bench bench-yt3d bench-pointcloud bench-freihand bench-dhm clean-data
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -144,6 +144,37 @@ PC_ARGS ?=
 bench-pointcloud: $(YT3D_RUNS)
 	$(PY) -m phrit.pointcloud_bench --scale $(SIZE) --world $(WORLD_DIR) \
 	  --bench-dir $(YT3D_DIR) --out $(PC_DIR) $(PC_ARGS)
+
+# The image benchmarks (paper §4.3, FreiHAND and DHM tables): train every head that is missing
+# under $(FREIHAND_DIR) / $(DHM_DIR) (conf/exp/<dataset>_<head>.yaml; each run's metrics.json
+# marks it finished; retrain one by deleting its folder), then score them all with
+# phrit.image_eval (phrit.image_bench): <dir>/eval/<dataset>_table.md (the paper's rows marked
+# "reported"), <dataset>_metrics.json, <dataset>_samples.jsonl (per test sample and head) and
+# <dataset>_figure.png (image | overlay | mesh). The PHRIT layer is PHRIT_CKPT, by default
+# bench-yt3d's PHRIT run (trained first if missing). CPU default: 1500 (FreiHAND) / 1000 (DHM)
+# steps per head, a quarter-width ResNet-18 at 128²; SIZE=paper: ResNet-50, 256², 25 epochs on
+# the full-size world, on a GPU (conf/size_task/image_recon_paper.yaml).
+# IMAGE_ARGS: Hydra overrides for every head's training (e.g. trainer.max_steps=300); ARGS:
+# options of phrit.image_bench (e.g. --heads mano,phrit_low).
+IMAGE_ARGS    ?=
+PHRIT_CKPT    ?= $(YT3D_DIR)/phrit/checkpoints/last.ckpt
+FREIHAND_DIR  ?= outputs/bench-freihand$(if $(filter paper,$(SIZE)),-paper)
+DHM_DIR       ?= outputs/bench-dhm$(if $(filter paper,$(SIZE)),-paper)
+FREIHAND_HEADS := lixel_mesh mano phrit_low phrit_high
+DHM_HEADS      := mano phrit_low phrit_high
+$(YT3D_DIR)/phrit/checkpoints/last.ckpt: | $(YT3D_DIR)/phrit/metrics.json
+$(FREIHAND_DIR)/%/metrics.json: | $(WORLD_DIR)/world.json $(PHRIT_CKPT)
+	$(PY) -m phrit.train exp=freihand_$* size=$(SIZE) hydra.run.dir=$(FREIHAND_DIR)/$* \
+	  task.phrit_checkpoint=$(abspath $(PHRIT_CKPT)) $(IMAGE_ARGS)
+$(DHM_DIR)/%/metrics.json: | $(WORLD_DIR)/world.json $(PHRIT_CKPT)
+	$(PY) -m phrit.train exp=dhm_$* size=$(SIZE) hydra.run.dir=$(DHM_DIR)/$* \
+	  task.phrit_checkpoint=$(abspath $(PHRIT_CKPT)) $(IMAGE_ARGS)
+bench-freihand: $(foreach h,$(FREIHAND_HEADS),$(FREIHAND_DIR)/$(h)/metrics.json)
+	$(PY) -m phrit.image_bench freihand --bench-dir $(FREIHAND_DIR) --root $(WORLD_DIR)/freihand \
+	  --out $(FREIHAND_DIR)/eval $(ARGS)
+bench-dhm: $(foreach h,$(DHM_HEADS),$(DHM_DIR)/$(h)/metrics.json)
+	$(PY) -m phrit.image_bench dhm --bench-dir $(DHM_DIR) --root $(WORLD_DIR)/dhm \
+	  --out $(DHM_DIR)/eval $(ARGS)
 
 lint:
 	$(PY) -m ruff check src tests scripts

@@ -14,7 +14,7 @@ import numpy as np
 from phrit.conventions import KEYPOINT_PARENTS
 from phrit.render import draw_mesh, plt
 
-__all__ = ["denormalise", "draw_overlay", "figure_png", "project", "sample_row"]
+__all__ = ["comparison_png", "denormalise", "draw_overlay", "figure_png", "project", "sample_row"]
 
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406])
 IMAGENET_STD = np.array([0.229, 0.224, 0.225])
@@ -78,6 +78,35 @@ def figure_png(rows: list[dict], dpi: int = 100) -> bytes:
     fig, axes = plt.subplots(len(rows), 3, figsize=(6.6, 2.2 * len(rows)), squeeze=False)
     for ax_row, row in zip(axes, rows, strict=True):
         sample_row(ax_row, **row)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def comparison_png(rows: list[dict], dpi: int = 100) -> bytes:
+    """One row per sample: the crop, then per head its overlay (with the true skeleton in
+    green) and its mesh. ``rows[i]``: ``image``, ``K``, ``gt_keypoints``, ``heads`` = a list of
+    ``{label, vertices, faces, keypoints}``."""
+    cols = 1 + 2 * max(len(r["heads"]) for r in rows)
+    fig, axes = plt.subplots(len(rows), cols, figsize=(2.0 * cols, 2.1 * len(rows)), squeeze=False)
+    for ax_row, row in zip(axes, rows, strict=True):
+        rgb = denormalise(row["image"])
+        ax_row[0].imshow(rgb)
+        ax_row[0].axis("off")
+        ax_row[0].set_title("image", fontsize=7)
+        for k, h in enumerate(row["heads"]):
+            ov, me = ax_row[1 + 2 * k], ax_row[2 + 2 * k]
+            draw_overlay(
+                ov, rgb, row["K"], h["vertices"], h["faces"], h["keypoints"], row["gt_keypoints"]
+            )
+            ov.set_title(h["label"], fontsize=7)
+            draw_mesh(
+                me, np.asarray(h["vertices"]), np.asarray(h["faces"]), view_dir=(0.0, 0.0, -1.0)
+            )
+        for ax in ax_row[1 + 2 * len(row["heads"]) :]:
+            ax.axis("off")
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)

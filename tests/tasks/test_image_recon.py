@@ -1,0 +1,102 @@
+"""The image task on the tiny world: training through phrit.train (each head, both datasets),
+a few-step fit that lowers the loss, the checkpoint round trip, the benchmark's scoring."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from hydra.utils import instantiate
+
+from phrit.tasks.image_recon import ImageReconTask, newest_phrit_checkpoint
+from phrit.train import build_task, train
+from tests.helpers import compose_config, tiny_image_overrides, tiny_phrit_checkpoint
+
+
+@pytest.fixture(scope="module")
+def phrit_ckpt(tiny_world, tmp_path_factory):
+    return tiny_phrit_checkpoint(tiny_world, tmp_path_factory.mktemp("image_task"))
+
+
+def _cfg(tiny_world, out, exp, ckpt, extra=()):
+    return compose_config("train", [*tiny_image_overrides(tiny_world, out, exp, ckpt), *extra], out)
+
+
+def test_a_few_steps_on_one_batch_lower_the_loss(tiny_world, phrit_ckpt, tmp_path):
+    cfg = _cfg(tiny_world, tmp_path, "freihand_phrit_low", phrit_ckpt)
+    dm = instantiate(cfg.data)
+    dm.setup()
+    batch = next(iter(dm.train_dataloader()))
+    torch.manual_seed(0)
+    task = build_task(cfg.task)
+    task.train()
+    opt = torch.optim.Adam([p for p in task.parameters() if p.requires_grad], lr=3e-3)
+    losses = []
+    for _ in range(25):
+        pose, out = task(batch["image"], batch["K"], batch["is_left"])
+        loss = task._loss(task._terms(batch, pose, out))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(loss))
+    assert losses[-1] < 0.6 * losses[0], losses
+
+
+@pytest.mark.parametrize(
+    "exp",
+    [
+        pytest.param("freihand_mano", marks=pytest.mark.slow),
+        "freihand_phrit_high",
+        pytest.param("freihand_lixel_mesh", marks=pytest.mark.slow),
+        "dhm_phrit_low",
+    ],
+)
+def test_train_writes_metrics_tensorboard_images_and_a_loadable_checkpoint(
+    tiny_world, phrit_ckpt, tmp_path, exp
+):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    result = train(_cfg(tiny_world, tmp_path, exp, phrit_ckpt))
+    m = json.loads((tmp_path / "metrics.json").read_text())["metrics"]
+    assert np.isfinite(m["test/loss"]) and "test/vertices" in m and "test/pa_mpjpe_mm" in m
+    ea = EventAccumulator(result["log_dir"], size_guidance={"images": 0, "scalars": 0})
+    ea.Reload()
+    assert "val/predictions" in ea.Tags()["images"]
+    assert {"train/loss", "train/lixel", "val/loss"} <= set(ea.Tags()["scalars"])
+    assert list((tmp_path / "renders").glob("val_predictions_step*.png"))
+    task = ImageReconTask.load_from_checkpoint(
+        tmp_path / "checkpoints" / "last.ckpt", weights_only=True
+    )
+    phrit = exp.split("_", 1)[1].startswith("phrit")
+    assert task.hparams.phrit_checkpoint == (str(phrit_ckpt) if phrit else None)
+
+
+def test_newest_phrit_checkpoint_skips_other_runs(phrit_ckpt, tmp_path):
+    (tmp_path / "train" / "a" / "checkpoints").mkdir(parents=True)
+    with pytest.raises(FileNotFoundError, match="no PHRIT training checkpoint"):
+        newest_phrit_checkpoint(tmp_path)
+    other = tmp_path / "train" / "a" / "checkpoints" / "last.ckpt"
+    torch.save({"hyper_parameters": {"backbone": {}}}, other)
+    phrit = tmp_path / "train" / "b" / "checkpoints" / "last.ckpt"
+    phrit.parent.mkdir(parents=True)
+    phrit.write_bytes(phrit_ckpt.read_bytes())
+    assert newest_phrit_checkpoint(tmp_path) == phrit
+
+
+def test_bench_scores_the_trained_heads(tiny_world, phrit_ckpt, tmp_path):
+    from phrit.image_bench import score_dataset
+
+    train(_cfg(tiny_world, tmp_path / "phrit_low", "freihand_phrit_low", phrit_ckpt))
+    out = tmp_path / "eval"
+    measured = score_dataset("freihand", tmp_path, tiny_world / "freihand", out)
+    assert set(measured) == {"Ours-low (phrit_low)"}
+    # the evaluator's score is the mean of the per-sample rows of the same predictions
+    rows = [json.loads(line) for line in (out / "freihand_samples.jsonl").read_text().splitlines()]
+    for label, s in measured.items():
+        mine = [r["pa_mpjpe_mm"] for r in rows if r["head"] == label]
+        assert s["pa_mpjpe_mm"] == pytest.approx(np.mean(mine))
+    table = (out / "freihand_table.md").read_text()
+    assert "I2L-MeshNet (reported) | 7.4" in table
+    assert "Not trained (skipped): lixel_mesh, mano, phrit_high" in table
+    assert (out / "freihand_figure.png").stat().st_size > 1000
+    assert (out / "phrit_low" / "pred.json").is_file()
