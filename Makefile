@@ -151,7 +151,7 @@ bench-pointcloud: $(YT3D_RUNS)
 # phrit.image_eval (phrit.image_bench): <dir>/eval/<dataset>_table.md (the paper's rows marked
 # "reported"), <dataset>_metrics.json, <dataset>_samples.jsonl (per test sample and head) and
 # <dataset>_figure.png (image | overlay | mesh). The PHRIT layer is PHRIT_CKPT, by default
-# bench-yt3d's PHRIT run (trained first if missing). CPU default: 1500 (FreiHAND) / 1000 (DHM)
+# bench-yt3d's PHRIT run (trained first if missing). CPU default: 400 (FreiHAND) / 300 (DHM)
 # steps per head, a quarter-width ResNet-18 at 128²; SIZE=paper: ResNet-50, 256², 25 epochs on
 # the full-size world, on a GPU (conf/size_task/image_recon_paper.yaml).
 # IMAGE_ARGS: Hydra overrides for every head's training (e.g. trainer.max_steps=300); ARGS:

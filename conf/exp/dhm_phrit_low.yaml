@@ -11,6 +11,6 @@ name: dhm_phrit_low
 data:
   dataset: dhm
 trainer:
-  max_steps: 1000                # CPU default (size=paper: epochs, conf/size_task/image_recon_paper.yaml)
+  max_steps: 300                # CPU default (size=paper: 25 epochs)
   check_val_every_n_epoch: null
-  val_check_interval: 250
+  val_check_interval: 100

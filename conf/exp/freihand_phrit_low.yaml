@@ -12,6 +12,6 @@ data:
   dataset: freihand
   val_samples: 4              # the last training samples validate (gs only)
 trainer:
-  max_steps: 1500                # CPU default (size=paper: epochs, conf/size_task/image_recon_paper.yaml)
+  max_steps: 400                # CPU default (size=paper: 25 epochs)
   check_val_every_n_epoch: null
-  val_check_interval: 250
+  val_check_interval: 100

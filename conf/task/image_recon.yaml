@@ -9,7 +9,7 @@ outputs: ${paths.outputs}
 phrit_resolution: 76          # phrit_high: marching cubes of the layer's canonical mesh
 crop_size: ${data.crop_size}
 pose:
-  deconv: [64, 64, 64]         # stride 32 -> 4: heatmaps of crop_size / 4 bins
+  deconv: [32, 32, 32]         # stride 32 -> 4: heatmaps of crop_size / 4 bins
   depth_bins: 32
   depth_range: 0.2             # metres of the depth heatmap's ±1 around the wrist
   crop_metres: 0.25            # RootNet's nominal metric side of the crop
