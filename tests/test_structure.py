@@ -9,7 +9,13 @@ from pathlib import Path
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "phrit"
 #: Modules that may import tasks and datamodules: the tasks and the entry points.
-ENTRY_POINTS = {"phrit.train", "phrit.evaluate", "phrit.cli", "phrit.image_bench"}
+ENTRY_POINTS = {
+    "phrit.train",
+    "phrit.evaluate",
+    "phrit.cli",
+    "phrit.image_bench",
+    "phrit.image_cli",
+}
 #: (module, function) allowed one function-level import of a task: the checkpoint loaders.
 LOADERS = {
     ("phrit.model", "_network_from_checkpoint"),
