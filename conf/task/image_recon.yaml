@@ -12,7 +12,8 @@ pose:
   deconv: [32, 32, 32]         # stride 32 -> 4: heatmaps of crop_size / 4 bins
   depth_bins: 32
   depth_range: 0.2             # metres of the depth heatmap's ±1 around the wrist
-  crop_metres: 0.25            # RootNet's nominal metric side of the crop
+  crop_metres: 0.15            # RootNet's prior: metres the crop spans (keypoint boxes of the
+                               # world's FreiHAND crops: 0.07-0.17 m, x bbox_scale 1.3)
 weights:
   lixel: 10.0                  # lixel units are crop fractions: 0.1 ~ 13 px at 128
   root: 0.1

@@ -20,7 +20,10 @@ evaluator's format, and the official-style evaluator of :mod:`phrit.image_eval` 
   (``<out>/<head>/pred_cam<name>.json``, DHM's world frame ``X = Rᵀ (x_cam - t)``, the
   head's own mesh: dense for ``phrit_high``), each scored by :func:`phrit.image_eval.evaluate_dhm`
   (every test frame seen by that camera; a camera missing some frames is skipped), and
-  P_err / M_err averaged over the cameras.
+  P_err / M_err averaged over the cameras. By default (``--dhm-root true``) every prediction is
+  first translated so that its wrist is the true wrist: a single view does not fix the hand's
+  distance (the crop normalises its size), and the paper's millimetre-level DHM errors are
+  those of root-relative predictions; ``--dhm-root predicted`` scores the absolute ones.
 
 Writes ``<out>/<dataset>_table.md`` (the paper's rows labelled "reported" above the measured
 ones), ``<out>/<dataset>_metrics.json`` (every score of every head),
@@ -96,6 +99,7 @@ def predict(task, data, batch_size: int = 16, device: str = "cpu") -> dict:
             "K",
             "gt_crop_keypoints",
             "index",
+            "R",
         )
     }
     with torch.no_grad():
@@ -116,6 +120,7 @@ def predict(task, data, batch_size: int = 16, device: str = "cpu") -> dict:
             out["K"].append(batch["K"].double().numpy())
             out["gt_crop_keypoints"].append(batch["keypoints"].double().numpy())
             out["index"].append(batch["index"].numpy())
+            out["R"].append(R)
     for k in (
         "keypoints",
         "template_vertices",
@@ -124,6 +129,7 @@ def predict(task, data, batch_size: int = 16, device: str = "cpu") -> dict:
         "K",
         "gt_crop_keypoints",
         "index",
+        "R",
     ):
         out[k] = np.concatenate(out[k])
     return out
@@ -148,6 +154,17 @@ def _freihand_scores(root: Path, out_dir: Path, pred: dict, label: str) -> tuple
         )
         rows.append({"head": label, "sample": i, **{k: v for k, v in s.items() if k != "samples"}})
     return scores, rows
+
+
+def _at_true_root(pred: dict) -> dict:
+    """``pred`` translated so that each prediction's wrist is the true one (source camera)."""
+    gt = np.einsum("bij,bni->bnj", pred["R"], pred["gt_crop_keypoints"])
+    shift = gt[:, :1] - pred["keypoints"][:, :1]  # (N, 1, 3)
+    out = dict(pred)
+    out["keypoints"] = pred["keypoints"] + shift
+    out["template_vertices"] = pred["template_vertices"] + shift
+    out["vertices"] = [v + d for v, d in zip(pred["vertices"], shift, strict=True)]
+    return out
 
 
 def _dhm_scores(root: Path, out_dir: Path, pred: dict, data, label: str) -> tuple[dict, list]:
@@ -267,8 +284,11 @@ def score_dataset(
     figure_samples: int = 3,
     batch_size: int = 16,
     device: str = "cpu",
+    dhm_root: str = "true",
 ) -> dict:
     """Score every trained head under ``bench_dir`` (module docstring); returns the metrics."""
+    if dhm_root not in ("true", "predicted"):
+        raise ValueError(f"dhm_root: expected 'true' or 'predicted', got {dhm_root!r}")
     from phrit.tasks.image_recon import ImageReconTask
 
     if dataset not in HEADS:
@@ -290,6 +310,8 @@ def score_dataset(
         head_out.mkdir(parents=True, exist_ok=True)
         if dataset == "freihand":
             scores, rows = _freihand_scores(root, head_out, pred, label)
+        elif dhm_root == "true":
+            scores, rows = _dhm_scores(root, head_out, _at_true_root(pred), data, label)
         else:
             scores, rows = _dhm_scores(root, head_out, pred, data, label)
         steps = int(cfg["trainer"]["max_steps"])
@@ -312,6 +334,13 @@ def score_dataset(
         f"{first['crop_size']}² crops, {first['steps']} training steps per head "
         "(the runs are in metrics.json). The reported rows are the paper's, on the real data."
     )
+    if dataset == "dhm":
+        note += (
+            " Predictions placed at the true wrist (P_err / M_err root-relative, as a single-view"
+            " method with a ground-truth root depth)."
+            if dhm_root == "true"
+            else " Predictions at their own predicted root (absolute single-view depth)."
+        )
     if missing:
         note += f" Not trained (skipped): {', '.join(missing)}."
     write_text(out / f"{dataset}_table.md", table(dataset, measured, note))
@@ -333,6 +362,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--figure-samples", type=int, default=3)
     ap.add_argument("--batch-size", type=int, default=16)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument(
+        "--dhm-root",
+        default="true",
+        choices=("true", "predicted"),
+        help="DHM: place predictions at the true wrist (default) or at their predicted root",
+    )
     ap.add_argument("--debug", action="store_true", help="full tracebacks")
     args = ap.parse_args(argv)
     with reported_errors("phrit-image-bench", debug=args.debug):
@@ -346,6 +381,7 @@ def main(argv: list[str] | None = None) -> None:
             args.figure_samples,
             args.batch_size,
             args.device,
+            args.dhm_root,
         )
         print((Path(args.out) / f"{args.dataset}_table.md").read_text())
 

@@ -59,8 +59,8 @@ def test_pose_stage_keypoints_project_to_their_lixel_positions():
     p = pose.keypoints @ K.transpose(1, 2)
     uv = p[..., :2] / p[..., 2:]
     assert torch.allclose(uv, pose.lixel.position[..., :2] * S - 0.5, atol=1e-3)
-    # RootNet's prior at delta = 0 (zero-initialised): f * 0.25 m / S
-    assert torch.allclose(pose.z_root, torch.full((2,), 180 * 0.25 / S))
+    # RootNet's prior at delta = 0 (zero-initialised): f * 0.15 m / S
+    assert torch.allclose(pose.z_root, torch.full((2,), 180 * 0.15 / S))
 
 
 def _check_grads(out, modules):

@@ -100,3 +100,19 @@ def test_bench_scores_the_trained_heads(tiny_world, phrit_ckpt, tmp_path):
     assert "Not trained (skipped): lixel_mesh, mano, phrit_high" in table
     assert (out / "freihand_figure.png").stat().st_size > 1000
     assert (out / "phrit_low" / "pred.json").is_file()
+
+
+def test_dhm_bench_scores_single_views_at_the_true_wrist(tiny_world, phrit_ckpt, tmp_path):
+    from phrit.image_bench import score_dataset
+
+    train(_cfg(tiny_world, tmp_path / "mano", "dhm_mano", phrit_ckpt))
+    out = tmp_path / "eval"
+    s = score_dataset("dhm", tmp_path, tiny_world / "dhm", out, heads=("mano",))["MANO* (mano)"]
+    assert s["cameras"] and len(list((out / "mano").glob("pred_cam*.json"))) == len(s["cameras"])
+    rows = [json.loads(line) for line in (out / "dhm_samples.jsonl").read_text().splitlines()]
+    assert s["p_err_mm"] == pytest.approx(np.mean([r["p_err_mm"] for r in rows]))
+    absolute = score_dataset(
+        "dhm", tmp_path, tiny_world / "dhm", tmp_path / "abs", ("mano",), dhm_root="predicted"
+    )["MANO* (mano)"]
+    # the untrained root depth is centimetres off: the true-wrist placement removes that part
+    assert absolute["p_err_mm"] > s["p_err_mm"]

@@ -126,7 +126,7 @@ class PoseStage(nn.Module):
         deconv: tuple[int, ...] = (256, 256, 256),
         depth_bins: int = 64,
         depth_range: float = 0.2,
-        crop_metres: float = 0.25,
+        crop_metres: float = 0.15,
     ) -> None:
         super().__init__()
         self.up = Upsampler(in_channels, tuple(deconv))
