@@ -4,19 +4,36 @@
 differentiable layer) :class:`Softplus` is exactly ``F.softplus(z, beta)`` (threshold 20).
 Without autograd (marching cubes, the inference layer under ``no_grad`` / ``inference_mode``)
 it computes ``max(βz, 0) + log(1 + e)`` with ``e = exp(-β|z|)`` in place: ``torch``'s CPU
-``softplus`` uses a scalar ``log1p``, 2-3x slower. It differs from ``F.softplus`` by at most
-``2e-9 / β`` (no linear cut-off above the threshold; ``log(1 + e)`` for ``log1p(e)``, equal to
-float32 resolution). (A custom twice-differentiable autograd function was tried for training
-and was slower on CPU than torch's own derivatives: more elementwise passes.)
+``softplus`` uses a scalar ``log1p``, 2-3x slower. It differs from ``F.softplus`` by float32
+round-off: ``log(1 + e)`` for ``log1p(e)`` (at most ``eps / β`` absolute, ~1e-9 for β = 100)
+and no linear cut-off above the threshold (a few ulp relative). (A custom twice-differentiable
+autograd function was tried for training and was slower on CPU than torch's own derivatives:
+more elementwise passes.)
+
+Denormals: with β = 100, ``exp(-β|z|)`` is subnormal for ``|z| > 0.87`` (float32), and a
+subnormal result or operand costs the CPU a micro-code assist (``exp_`` ran 5x slower on such
+inputs; it dominated NASA / HALO's marching cubes). :class:`Softplus` therefore caps the
+exponent's argument at :func:`exp_cut` (``-log(tiny) - 1``: 86.3 in float32): below it ``e``
+is still a normal number, and any ``e < eps / 2`` gives ``1 + e == 1`` exactly, so the values
+are bitwise those of the uncapped formula (``tests/nets/test_activations.py``).
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-__all__ = ["Softplus", "softplus_value_and_slope"]
+__all__ = ["Softplus", "exp_cut", "softplus_value_and_slope"]
+
+
+def exp_cut(dtype: torch.dtype) -> float:
+    """Largest ``a`` with ``exp(-a)`` still a normal number of ``dtype``, less a margin of 1:
+    ``-log(tiny) - 1`` (86.3 for float32, 707.4 for float64). Every such ``exp(-a)`` is below
+    ``eps / 2``, so ``1 + exp(-a)`` rounds to 1 (module docstring)."""
+    return -math.log(torch.finfo(dtype).tiny) - 1.0
 
 
 def softplus_value_and_slope(z: Tensor, beta: float) -> tuple[Tensor, Tensor]:
@@ -40,7 +57,7 @@ class Softplus(nn.Module):
         if torch.is_grad_enabled() and z.requires_grad:
             return F.softplus(z, beta=self.beta)
         bz = z * self.beta
-        e = bz.abs().neg_().exp_().add_(1.0).log_()
+        e = bz.abs().clamp_(max=exp_cut(z.dtype)).neg_().exp_().add_(1.0).log_()
         return bz.clamp_(min=0.0).add_(e).mul_(1.0 / self.beta)
 
     def extra_repr(self) -> str:
