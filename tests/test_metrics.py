@@ -195,6 +195,26 @@ def test_skeleton_recon_metrics_keys_and_units():
     assert grown["iou"] == pytest.approx(0.9**3, abs=0.03)
 
 
+def test_a_shared_reference_scores_every_prediction_as_skeleton_recon_metrics_does():
+    gv, gf = sphere(0.05, 3)
+    preds = [
+        (gv * 0.9, gf),
+        (gv + [0.004, -0.002, 0.001], gf),
+        box((0.08, 0.07, 0.09), (0.002, 0.0, -0.003)),
+        (gv * 1.3, gf),  # holds the whole ground truth: a different IoU box
+    ]
+    kw = {"n_points": 4000, "n_samples": 3000, "padding": 0.1}
+    ref = M.SkeletonReconReference((gv, gf), rng=np.random.default_rng([0, 7]), **kw)
+    for pred in preds:  # one reference, many predictions, any order
+        alone = M.skeleton_recon_metrics(pred, (gv, gf), rng=np.random.default_rng([0, 7]), **kw)
+        assert ref.score(pred) == alone
+    # the rng is consumed as skeleton_recon_metrics consumes it
+    a, b = np.random.default_rng(3), np.random.default_rng(3)
+    M.SkeletonReconReference((gv, gf), rng=a, **kw)
+    M.skeleton_recon_metrics(preds[0], (gv, gf), rng=b, **kw)
+    assert a.random() == b.random()
+
+
 def test_pointcloud_metrics_on_nested_boxes():
     rv, rf = box()  # half side 0.5
     sv, sf = box((1.02, 1.02, 1.02))  # half side 0.51

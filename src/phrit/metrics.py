@@ -66,6 +66,7 @@ Definitions and the choices made where docs/design.md and the paper leave one:
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 
 import numpy as np
@@ -81,7 +82,7 @@ from phrit.arrays import as_rng as _rng
 from phrit.conventions import MM_PER_M
 from phrit.geometry.closest import closest_points_on_mesh
 from phrit.geometry.sampling import sample_surface
-from phrit.geometry.winding import contains_checked
+from phrit.geometry.winding import InsideTest, contains_checked
 
 __all__ = [
     "iou",
@@ -99,6 +100,7 @@ __all__ = [
     "f_score_batch",
     "dhm_errors",
     "skeleton_recon_metrics",
+    "SkeletonReconReference",
     "pointcloud_metrics",
     "image_recon_metrics",
 ]
@@ -176,7 +178,13 @@ def surface_distance_metrics(pred_mesh, gt_mesh, n_samples: int = 100_000, rng=N
     gen = _rng(rng)
     p_pts, p_nrm = sample_surface(vp, fp, n, gen)
     g_pts, g_nrm = sample_surface(vg, fg, n, gen)
-    d_acc, i_acc = cKDTree(g_pts).query(p_pts, workers=-1)
+    return _surface_distances(p_pts, p_nrm, g_pts, g_nrm, gt_tree=cKDTree(g_pts))
+
+
+def _surface_distances(p_pts, p_nrm, g_pts, g_nrm, gt_tree: cKDTree) -> dict:
+    """:func:`surface_distance_metrics` of drawn samples (n, 3) and normals; ``gt_tree`` the
+    KD-tree of ``g_pts``."""
+    d_acc, i_acc = gt_tree.query(p_pts, workers=-1)
     d_cmp, i_cmp = cKDTree(p_pts).query(g_pts, workers=-1)
     n_acc = np.abs(np.einsum("ni,ni->n", p_nrm, g_nrm[i_acc])).mean()
     n_cmp = np.abs(np.einsum("ni,ni->n", g_nrm, p_nrm[i_cmp])).mean()
@@ -450,6 +458,73 @@ def skeleton_recon_metrics(
         "chamfer_l1_mm": surf["chamfer_l1"] * MM_PER_M,
         "normal_consistency": surf["normal_consistency"],
     }
+
+
+class SkeletonReconReference:
+    """:func:`skeleton_recon_metrics` against one ground-truth mesh, its half done once.
+
+    Every method of the skeleton-driven benchmark is scored against the same ground truth with
+    the same random stream, so what depends on the ground truth alone is shared: its closedness
+    check and winding-number hierarchy (:class:`phrit.geometry.winding.InsideTest`), the unit
+    uniforms of the IoU points (scaled to each pair's box as ``low + (high - low) u``, which is
+    exactly numpy's ``uniform``), its ``n_samples`` surface samples and their KD-tree (the
+    sampler draws a fixed count of numbers whatever the mesh, so the ground truth's samples
+    come after the same stream position for every prediction). :meth:`score` gives
+    :func:`skeleton_recon_metrics` ``(pred, gt, rng=<the same rng>)``, number for number
+    (``tests/test_metrics.py``).
+
+    Args: ``gt_mesh`` and ``n_points``, ``n_samples``, ``padding``, ``rng`` as
+    :func:`skeleton_recon_metrics` (``rng`` is consumed here, once).
+    """
+
+    def __init__(
+        self,
+        gt_mesh,
+        *,
+        n_points: int = 100_000,
+        n_samples: int = 100_000,
+        padding: float = 0.1,
+        rng=None,
+    ) -> None:
+        self.vertices, self.faces = _mesh(gt_mesh, "mesh_b")
+        self.n_points = _count(n_points, "n_points")
+        self.n_samples = _count(n_samples, "n_samples")
+        if not np.isfinite(padding) or padding < 0:
+            raise ValueError(f"padding: expected a non-negative number, got {padding!r}")
+        self.padding = float(padding)
+        gen = _rng(rng)
+        self._unit = gen.random((self.n_points, 3))  # iou()'s uniform draw, unscaled
+        self._pred_rng = copy.deepcopy(gen)  # where the prediction's surface samples start
+        gen.random(3 * self.n_samples)  # sample_surface's n + 2n numbers for the prediction
+        self._inside = InsideTest(self.vertices, self.faces, "mesh_b")
+        self._samples = sample_surface(self.vertices, self.faces, self.n_samples, gen)
+        self._tree = cKDTree(self._samples[0])
+
+    def score(self, pred_mesh) -> dict:
+        """{"iou", "chamfer_l1_mm", "normal_consistency"} of ``pred_mesh`` (closed)."""
+        vp, fp = _mesh(pred_mesh, "mesh_a")
+        vg = self.vertices
+        both = np.concatenate([vp, vg])
+        lo, hi = both.min(axis=0), both.max(axis=0)
+        grow = 0.5 * self.padding * (hi - lo).max()
+        low, high = lo - grow, hi + grow
+        q = low + (high - low) * self._unit
+        occ_a = contains_checked(vp, fp, q, "mesh_a")
+        occ_b = self._inside(q)
+        union = np.count_nonzero(occ_a | occ_b)
+        if union == 0:
+            raise ValueError(
+                f"iou: none of the n_points={self.n_points} samples fell inside either mesh; "
+                "their volumes are too small for this sample count"
+            )
+        iou_value = float(np.count_nonzero(occ_a & occ_b) / union)
+        p_pts, p_nrm = sample_surface(vp, fp, self.n_samples, copy.deepcopy(self._pred_rng))
+        surf = _surface_distances(p_pts, p_nrm, *self._samples, gt_tree=self._tree)
+        return {
+            "iou": iou_value,
+            "chamfer_l1_mm": surf["chamfer_l1"] * MM_PER_M,
+            "normal_consistency": surf["normal_consistency"],
+        }
 
 
 def pointcloud_metrics(recon_vertices, recon_faces, scan_points, scan_faces=None) -> dict:

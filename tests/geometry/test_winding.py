@@ -74,8 +74,33 @@ def test_contains_recomputes_unsure_points_exactly(monkeypatch):
     # a fast winding number that is useless (0.5 everywhere) must not change the answer
     from phrit.geometry import winding
 
-    monkeypatch.setattr(winding, "_fast_winding", lambda v, f, q: np.full(len(q), 0.5))
+    monkeypatch.setattr(winding, "_tree_winding", lambda bvh, q: np.full(len(q), 0.5))
     v, f = sphere(1.0, 2)
     d = directions(300, np.random.default_rng(4))
     radius = np.concatenate([np.full(150, 0.9), np.full(150, 1.1)])
     np.testing.assert_array_equal(G.contains(v, f, d * radius[:, None]), radius < 1.0)
+
+
+def test_inside_test_queries_only_the_bounding_box_and_matches_the_exact_winding(monkeypatch):
+    from phrit.arrays import as_mesh_arrays
+    from phrit.geometry import winding
+
+    v, f = as_mesh_arrays(*sphere(1.0, 2), "sphere")
+    q = np.random.default_rng(5).uniform(-1.6, 1.6, (3000, 3))
+    in_box = ((q >= v.min(0)) & (q <= v.max(0))).all(axis=1)
+    asked = []
+    real = winding._tree_winding
+    monkeypatch.setattr(
+        winding, "_tree_winding", lambda bvh, x: asked.append(len(x)) or real(bvh, x)
+    )
+    test = winding.InsideTest(v, f, "sphere")
+    got = np.concatenate([test(q[:1000]), test(q[1000:])])  # one hierarchy, two query sets
+    assert asked == [int(in_box[:1000].sum()), int(in_box[1000:].sum())]
+    np.testing.assert_array_equal(got, G.winding_number(v, f, q, exact=True) > 0.5)
+    assert not got[~in_box].any()
+    # the cached hierarchy gives libigl's one-shot numbers
+    import igl
+
+    np.testing.assert_array_equal(
+        real(test._bvh, np.ascontiguousarray(q)), igl.fast_winding_number(v, f, q)
+    )

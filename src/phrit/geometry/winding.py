@@ -15,7 +15,9 @@ Shape letters: ``V`` vertices, ``F`` faces, ``N`` query points.
   closed, i.e. every directed edge ``(i, j)`` is matched by a reverse ``(j, i)`` (checked;
   duplicate seam vertices must be welded first), and outward oriented (positive volume; an
   inside-out mesh is an error, not silently flipped). 100k points against the hand: ~0.2 s
-  (the hand-written tree this replaced took ~1.7 s).
+  (the hand-written tree this replaced took ~1.7 s). Points outside the mesh's bounding box
+  are outside without a query; :class:`InsideTest` keeps the checked mesh and libigl's
+  hierarchy for many query sets (the metrics' ground truth, tested by every method).
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ import numpy as np
 
 from phrit.arrays import as_mesh_arrays, as_points
 
-__all__ = ["check_closed", "contains", "winding_number"]
+__all__ = ["InsideTest", "check_closed", "contains", "winding_number"]
 
 #: Pair (point x triangle) evaluations per vectorised block.
 _PAIR_BLOCK = 1 << 19
@@ -90,6 +92,12 @@ def _fast_winding(v: np.ndarray, f: np.ndarray, q: np.ndarray) -> np.ndarray:
     )
 
 
+def _tree_winding(bvh, q: np.ndarray) -> np.ndarray:
+    """Winding numbers (N,) of contiguous points q (N, 3) from a built ``FastWindingNumberBVH``
+    (order 2, accuracy 2: ``igl.fast_winding_number``'s settings)."""
+    return bvh.winding_number(q, 2.0)
+
+
 def winding_number(vertices, faces, points, *, exact: bool = False) -> np.ndarray:
     """Generalised winding numbers (N,) of points (N,3) w.r.t. a mesh (V,3), (F,3).
 
@@ -102,14 +110,43 @@ def winding_number(vertices, faces, points, *, exact: bool = False) -> np.ndarra
     return _exact_winding(v[f], q) if exact else _fast_winding(v, f, q)
 
 
+class InsideTest:
+    """:func:`contains` of one closed mesh, prepared once for many query sets.
+
+    The mesh is checked closed and outward once, libigl's winding-number hierarchy is built once
+    (``igl.FastWindingNumberBVH``: the same numbers as ``igl.fast_winding_number``, which builds
+    it on every call), and a point outside the mesh's bounding box is answered *outside*
+    without a query (its winding number is 0). The safety net is :func:`contains`'s.
+
+    Args:
+        v: (V, 3) float64 and f: (F, 3) int64, already checked arrays. name: the mesh in errors.
+    """
+
+    def __init__(self, v: np.ndarray, f: np.ndarray, name: str) -> None:
+        check_closed(v, f, name)
+        self._v, self._f = np.ascontiguousarray(v), np.ascontiguousarray(f)
+        self._lo, self._hi = self._v.min(axis=0), self._v.max(axis=0)
+        self._bvh = igl.FastWindingNumberBVH()
+        self._bvh.init(self._v, self._f, 2)
+
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        """Inside (N,) bool of checked points q (N, 3)."""
+        out = np.zeros(q.shape[0], dtype=bool)
+        near = np.flatnonzero(((q >= self._lo) & (q <= self._hi)).all(axis=1))
+        if near.size == 0:
+            return out
+        qn = np.ascontiguousarray(q[near])
+        w = _tree_winding(self._bvh, qn)
+        unsure = np.abs(w - np.round(w)) > 0.25  # approximation safety net (module docstring)
+        if unsure.any():
+            w[unsure] = _exact_winding(self._v[self._f], qn[unsure])
+        out[near] = w > 0.5
+        return out
+
+
 def contains_checked(v: np.ndarray, f: np.ndarray, q: np.ndarray, name: str) -> np.ndarray:
     """:func:`contains` on already checked arrays; ``name`` names the mesh in errors."""
-    check_closed(v, f, name)
-    w = _fast_winding(v, f, q)
-    unsure = np.abs(w - np.round(w)) > 0.25  # approximation safety net (see module docstring)
-    if unsure.any():
-        w[unsure] = _exact_winding(v[f], q[unsure])
-    return w > 0.5
+    return InsideTest(v, f, name)(q)
 
 
 def contains(vertices, faces, points) -> np.ndarray:

@@ -53,10 +53,12 @@ class Softplus(nn.Module):
         super().__init__()
         self.beta = float(beta)
 
-    def forward(self, z: Tensor) -> Tensor:
+    def forward(self, z: Tensor, inplace: bool = False) -> Tensor:
+        """``softplus_β(z)``; ``inplace`` (no autograd only): overwrite ``z`` with it, for a
+        caller that owns ``z`` (one large allocation fewer; the same values)."""
         if torch.is_grad_enabled() and z.requires_grad:
             return F.softplus(z, beta=self.beta)
-        bz = z * self.beta
+        bz = z.mul_(self.beta) if inplace else z * self.beta
         e = bz.abs().clamp_(max=exp_cut(z.dtype)).neg_().exp_().add_(1.0).log_()
         return bz.clamp_(min=0.0).add_(e).mul_(1.0 / self.beta)
 

@@ -173,13 +173,16 @@ class PartMLP(nn.Module):
         _check_shape("x", x, (None, n_parts, None, self.in_dim))
         h = x
         last = len(self.weights) - 1
+        no_grad = not torch.is_grad_enabled()
         for i, w in enumerate(self.weights):
             # (B, P, N, I) @ (P, I, O) -> (B, P, N, O), plus the (hand, part) bias
-            h = h @ sel(w) + self._first_bias(
-                i, cond, parts, sel, n_parts, x.shape[0], cond_per_part
-            )
+            h = h @ sel(w)
+            b = self._first_bias(i, cond, parts, sel, n_parts, x.shape[0], cond_per_part)
+            # without autograd, in place on the fresh product (same values, fewer allocations)
+            owned = no_grad and torch.broadcast_shapes(h.shape, b.shape) == h.shape
+            h = h.add_(b) if owned else h + b
             if i < last:
-                h = self.activation(h)
+                h = self.activation(h, inplace=owned)
         return h
 
     def forward_with_jacobian(

@@ -6,7 +6,9 @@ missing). Every method of ``methods`` -- a reconstructor config from
 every test annotation of :class:`phrit.data.yt3d.YT3DDataModule` and scored against the ground
 truth by the same code, :func:`phrit.metrics.skeleton_recon_metrics` (docs/design.md §5: IoU over
 ``n_points`` uniform points in the padded box of both meshes, Chamfer-L1 and normal consistency
-over ``n_samples`` surface samples; the same random stream per annotation for every method).
+over ``n_samples`` surface samples; the same random stream per annotation for every method), its
+ground-truth half computed once per annotation and shared by the methods
+(:class:`phrit.metrics.SkeletonReconReference`, the same numbers).
 Each call is timed (wall clock, after one untimed warm-up call per method, which also loads
 lazily built state); the table gives the mean seconds per hand and the ratio to PHRIT's.
 
@@ -39,7 +41,7 @@ from hydra.utils import instantiate
 from phrit.atomic import write_json, write_text
 from phrit.conventions import MM_PER_M
 from phrit.geometry.closest import closest_points_on_mesh
-from phrit.metrics import skeleton_recon_metrics
+from phrit.metrics import SkeletonReconReference
 from phrit.render import contact_sheet
 from phrit.reporting import markdown_table
 
@@ -186,6 +188,7 @@ class SkeletonReconTask(L.LightningModule):
         if keep:
             kp = sample["keypoints"].numpy()
             self._figure_hands[sample["index"]] = {"gt": gt, "keypoints": kp, "pred": {}}
+        reference = None
         for name, method in self.methods.items():
             if name not in self._warm:  # untimed warm-up; a failure shows in the timed call
                 self._warm.add(name)
@@ -202,16 +205,16 @@ class SkeletonReconTask(L.LightningModule):
             seconds = time.perf_counter() - start
             scores = dict.fromkeys(METRICS, float("nan"))
             if mesh is not None:
-                rng = np.random.default_rng([m["seed"], sample["index"]])
                 try:
-                    scores = skeleton_recon_metrics(
-                        mesh,
-                        gt,
-                        n_points=m["n_points"],
-                        n_samples=m["n_samples"],
-                        padding=m["padding"],
-                        rng=rng,
-                    )
+                    if reference is None:  # the ground truth's half, once for every method
+                        reference = SkeletonReconReference(
+                            gt,
+                            n_points=m["n_points"],
+                            n_samples=m["n_samples"],
+                            padding=m["padding"],
+                            rng=np.random.default_rng([m["seed"], sample["index"]]),
+                        )
+                    scores = reference.score(mesh)
                 except ValueError as err:  # e.g. an open mesh: no inside test, no IoU
                     failure = f"not scored: {err}"
                     log.warning(
