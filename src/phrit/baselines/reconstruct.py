@@ -79,6 +79,15 @@ class OccupancyReconstructor:
             f"MISE marching cubes {self.initial_resolution}³ -> {self.resolution}³ samples per hand"
         )
 
+    def warm_up(self, sample: dict) -> None:
+        """One network call of a full chunk at the keypoints (first-call costs, untimed), not a
+        whole mesh."""
+        kp = sample["keypoints"].float()
+        with torch.no_grad():
+            drive = self.network.drive(kp[None], sample["joint_frames"][None].float())
+            points = kp[torch.arange(self.chunk) % kp.shape[0]]
+            self.network(points[None], **drive)
+
     def __call__(self, sample: dict) -> tuple[np.ndarray, np.ndarray]:
         kp = sample["keypoints"].float()
         with torch.no_grad():

@@ -10,7 +10,9 @@ over ``n_samples`` surface samples; the same random stream per annotation for ev
 ground-truth half computed once per annotation and shared by the methods
 (:class:`phrit.metrics.SkeletonReconReference`, the same numbers).
 Each call is timed (wall clock, after one untimed warm-up call per method, which also loads
-lazily built state); the table gives the mean seconds per hand and the ratio to PHRIT's.
+lazily built state: the method's ``warm_up(sample)`` where it has one, e.g. one small network
+call of an occupancy baseline, else a whole call); the table gives the mean seconds per hand
+and the ratio to PHRIT's.
 
 Written to ``output_dir``:
 
@@ -193,7 +195,7 @@ class SkeletonReconTask(L.LightningModule):
             if name not in self._warm:  # untimed warm-up; a failure shows in the timed call
                 self._warm.add(name)
                 try:
-                    method(sample)
+                    getattr(method, "warm_up", method)(sample)
                 except ValueError:
                     pass
             start = time.perf_counter()
