@@ -142,7 +142,8 @@ def main() -> None:
         tmp = Path(tmp)
         ref_src = export_revision(args.reference, tmp / "reference")
         runs = {}
-        for tag, src in (("reference", ref_src), ("current", REPO / "src")):
+        # this checkout first: a machine that gets busier later only flatters the reference
+        for tag, src in (("current", REPO / "src"), ("reference", ref_src)):
             (tmp / f"out-{tag}").mkdir()
             runs[tag] = run_evaluation(src, tmp / f"out-{tag}", args)
             r = runs[tag]
