@@ -30,14 +30,21 @@ def fit_shape_codes(
     regu_weight: float = 1e-3,
     cap: int = 128,
     init: Tensor | None = None,
+    trim: float = 0.0,
 ) -> tuple[Tensor, list[float]]:
     """γ ``(B, S)`` fitted to ``surface_points (B, N, 3)`` labelled ``surface_parts (B, N)``.
+
+    ``trim`` in [0, 1): at every step, each scan's fraction ``trim`` of points with the largest
+    ``|f|`` is left out of E_SDF (a trimmed L1: scan points the model cannot reach, e.g. past
+    the template's wrist, do not pull γ).
 
     Returns ``(gamma, history)`` with the objective's value at every step. The network's
     parameters are not changed (nor their ``.grad``).
     """
     if steps < 0:
         raise ValueError(f"steps must be >= 0, got {steps}")
+    if not 0.0 <= trim < 1.0:
+        raise ValueError(f"trim must lie in [0, 1), got {trim}")
     bsz = keypoints.shape[0]
     start = network.mean_code().detach().expand(bsz, -1) if init is None else init.detach()
     gamma = start.clone().requires_grad_(True)
@@ -57,7 +64,9 @@ def fit_shape_codes(
             for _ in range(steps):
                 cond = network.conditioning(feats, gamma)
                 xc, _ = network.to_canonical(pts, frames, cond)
-                loss = sdf_loss(network.refnet(xc), mask) + regu_weight * code_regularizer(gamma)
+                f = network.refnet(xc)
+                keep = _trimmed(f.detach().abs(), mask, trim) if trim > 0 else mask
+                loss = sdf_loss(f, keep) + regu_weight * code_regularizer(gamma)
                 optim.zero_grad()
                 loss.backward()
                 optim.step()
@@ -67,3 +76,11 @@ def fit_shape_codes(
             p.requires_grad_(flag)
         network.train(was_training)
     return gamma.detach(), history
+
+
+def _trimmed(residual: Tensor, mask: Tensor, trim: float) -> Tensor:
+    """``mask (B, P, Q)`` without each scan's fraction ``trim`` of largest ``residual``."""
+    bsz = residual.shape[0]
+    flat = torch.where(mask, residual, residual.new_tensor(float("nan"))).reshape(bsz, -1)
+    thr = torch.nanquantile(flat, 1.0 - trim, dim=1)  # (B,)
+    return mask & (residual <= thr[:, None, None])
