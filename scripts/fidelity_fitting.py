@@ -30,26 +30,14 @@ from phrit.reporting import markdown_table
 
 DEFAULT = dict(steps=200, lr=1e-2, regu_weight=1e-3, cap=128)
 VARIANTS = {
-    "default": ("the trained task's setting: 200 steps, lr 1e-2, w_r 1e-3, cap 128", {}),
-    "regu_train": (
+    "default": ("the task's setting: 200 steps, lr 1e-2, w_r 1e-3, cap 128", {}),
+    "mean_code": ("no fitting: the mean trained code", dict(steps=0)),
+    "regu_1e-5": (
         "w_r 1e-5 (training's ratio of E_regu to E_SDF: 1e-4 : 1 per 0.1 m)",
         dict(regu_weight=1e-5),
     ),
-    "regu_0": ("w_r 0", dict(regu_weight=0.0)),
-    "regu_train_500": ("w_r 1e-5, 500 steps", dict(regu_weight=1e-5, steps=500)),
-    "regu_train_cap512": ("w_r 1e-5, cap 512 (all points)", dict(regu_weight=1e-5, cap=512)),
-    "regu_train_trim": (
-        "w_r 1e-5, cap 512, the 10 % largest |f| left out",
-        dict(regu_weight=1e-5, cap=512, trim=0.1),
-    ),
-    "regu_1e-4": ("w_r 1e-4", dict(regu_weight=1e-4)),
-    "mean_code": ("no fitting: the mean trained code", dict(steps=0)),
-    "regu_3e-3": ("w_r 3e-3", dict(regu_weight=3e-3)),
     "regu_1e-2": ("w_r 1e-2", dict(regu_weight=1e-2)),
-    "regu_1e-2_trim": (
-        "w_r 1e-2, cap 512, the 10 % largest |f| left out",
-        dict(regu_weight=1e-2, cap=512, trim=0.1),
-    ),
+    "trim": ("w_r 1e-3, the 10 % largest |f| of each scan left out", dict(trim=0.1)),
 }
 KEYS = ("v2s_recon_to_scan_mm", "v2s_scan_to_recon_mm")
 
