@@ -5,7 +5,11 @@ Shape letters: ``B`` scans, ``N`` surface points per scan, ``S`` = 128 code widt
 Choice made here: γ (one per scan, from the mean trained code) minimises
 ``mean |f(C_i g_i⁻¹(D_i⁻¹ x))| + w_r ‖γ‖`` over the scan's surface points x (E_SDF + E_regu with
 the paper's training weights' ratio), by Adam; the keypoints (skeleton) are given. E_norm is
-left out: it needs a second-order graph per step and E_SDF alone pins the surface.
+left out: it needs a second-order graph per step and E_SDF alone pins the surface. The prior
+``w_r`` = 1e-3 (with E_SDF in metres) is 100× stronger, relative to E_SDF, than the default
+training's (w_S 1 per 0.1 m, w_r 1e-4); measured on training scans refitted from the mean code,
+1e-5 lets γ leave the trained codes' region and 1e-2 pins it at the mean, both ~0.2 mm worse
+(scripts/fidelity_fitting.py).
 """
 
 from __future__ import annotations
@@ -35,8 +39,9 @@ def fit_shape_codes(
     """γ ``(B, S)`` fitted to ``surface_points (B, N, 3)`` labelled ``surface_parts (B, N)``.
 
     ``trim`` in [0, 1): at every step, each scan's fraction ``trim`` of points with the largest
-    ``|f|`` is left out of E_SDF (a trimmed L1: scan points the model cannot reach, e.g. past
-    the template's wrist, do not pull γ).
+    ``|f|`` is left out of E_SDF (a trimmed L1: outlying scan points do not pull γ). Off by
+    default: on the calibrated world's training scans refitted from the mean code, trim 0.1 was
+    not better (README, "PHRIT's fidelity").
 
     Returns ``(gamma, history)`` with the objective's value at every step. The network's
     parameters are not changed (nor their ``.grad``).
