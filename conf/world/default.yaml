@@ -59,10 +59,12 @@ yt3d:                         # skeleton sequences in the YT3D json layout
   train_sequences: 2
   test_sequences: 2
   frames: 6
-freihand:                     # FreiHAND-layout annotations (no images yet)
-  training: 16
-  evaluation: 8
-  image_size: 224
+freihand:                     # FreiHAND-layout samples (phrit.world.generate; images: below)
+  training: 800
+  evaluation: 200
+  refine_iterations: 1        # their true hands: Loop x1 (4,630 vertices; images only)
+  left_share: 0.5             # mirrored into left hands (_is_left.json), evenly spread
+  image_size: 224             # K of the annotations written without images
   focal: 480.0
 images:                       # rendered image sets (phrit.world.images)
   enabled: true
@@ -77,14 +79,15 @@ images:                       # rendered image sets (phrit.world.images)
     jpeg_quality: [55, 95]
   dhm:                        # one identity, a dome of fixed cameras, split by pose
     enabled: true
-    train_poses: 10
-    test_poses: 4
-    frames_per_pose: 2
+    refine_iterations: 1      # the subject's true hand: Loop x1 (4,630 vertices)
+    train_poses: 24
+    test_poses: 8
+    frames_per_pose: 3
     cameras: 6
     width: 192
     height: 144
     distance: 0.6
-    scan_stride: 3            # every 3rd true-surface vertex as the 3D reconstruction
+    scan_stride: 1            # every true-surface vertex as the 3D reconstruction
     effects: 0.2
     jpeg_quality: [85, 95]
 audit:                        # phrit.world.audit (make audit-world)

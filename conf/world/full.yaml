@@ -19,11 +19,13 @@ yt3d:
 freihand:
   training: 2000
   evaluation: 400
+  refine_iterations: 2        # the world's true hands (18,514 vertices)
 images:                       # for a GPU machine (EGL on the GPU) with many cores
   workers: 8
   freihand:
     image_size: 224
   dhm:
+    refine_iterations: 2
     train_poses: 120
     test_poses: 30
     frames_per_pose: 4

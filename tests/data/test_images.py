@@ -83,11 +83,14 @@ def test_keypoints_land_on_the_mask_under_augmentation(freihand_root):
     assert np.mean(hits) >= 0.85
 
 
-def test_flip_mirrors_image_and_targets_and_makes_a_left_hand(freihand_root):
+def test_flip_mirrors_image_and_targets_and_toggles_the_side(freihand_root):
+    """Sample 0 of the tiny world is a right hand, sample 1 a left one (training_is_left.json):
+    a flip makes the right hand a left one and the left hand a right one."""
     plain = FreiHANDImages(freihand_root, "training", size=40)
     flipped = FreiHANDImages(freihand_root, "training", size=40, augment=Augmentation(flip=1.0))
+    assert [plain[i]["is_left"] for i in range(4)] == [False, True, False, True]  # 2 versions
+    assert [flipped[i]["is_left"] for i in range(4)] == [True, False, True, False]
     a, b = plain[1], flipped[1]
-    assert not a["is_left"] and b["is_left"]
     np.testing.assert_allclose(b["image"].numpy(), a["image"].numpy()[:, :, ::-1], atol=1e-6)
     np.testing.assert_allclose(b["keypoints"], a["keypoints"] * torch.tensor([-1.0, 1, 1]))
     np.testing.assert_allclose(b["keypoints_2d"][:, 0], 39 - a["keypoints_2d"][:, 0], atol=1e-3)

@@ -184,3 +184,40 @@ def test_freihand_clean_files_still_read(tmp_path):
     for key in ("K", "scale", "xyz", "mano"):  # the files' own numbers, read independently
         raw = np.asarray(json.loads((root / f"training_{key}.json").read_text()), dtype=float)
         np.testing.assert_array_equal(getattr(data, key), raw.reshape(getattr(data, key).shape))
+
+
+def test_handedness_file_round_trip_and_absent_means_right(tmp_path):
+    a = _arrays()
+    write_freihand(tmp_path / "right", "training", **a)
+    assert not (tmp_path / "right" / "training_is_left.json").exists()  # as real FreiHAND
+    np.testing.assert_array_equal(read_freihand(tmp_path / "right").is_left, [False] * N)
+    left = np.array([False, True, True])
+    written = write_freihand(tmp_path / "mixed", "training", **a, is_left=left)
+    np.testing.assert_array_equal(written.is_left, left)
+    raw = json.loads((tmp_path / "mixed" / "training_is_left.json").read_text())
+    assert raw == [False, True, True]
+    data = read_freihand(tmp_path / "mixed")
+    np.testing.assert_array_equal(data.is_left, left)
+    for key in a:  # the standard files are the same with or without it
+        a_file = (tmp_path / "mixed" / f"training_{key}.json").read_bytes()
+        assert a_file == (tmp_path / "right" / f"training_{key}.json").read_bytes(), key
+
+
+@pytest.mark.parametrize(
+    "content, pattern",
+    [
+        ([False, 1, True], "sample 1: expected true or false, got 1"),
+        ([False, True], "2 samples, but the split's K file has 3"),
+        ({"is_left": [True]}, "expected a list of booleans"),
+    ],
+)
+def test_corrupt_handedness_file_is_named(tmp_path, content, pattern):
+    write_freihand(tmp_path, "training", **_arrays())
+    (tmp_path / "training_is_left.json").write_text(json.dumps(content))
+    with pytest.raises(ValueError, match=f"training_is_left.json: {pattern}"):
+        read_freihand(tmp_path, "training")
+
+
+def test_writer_rejects_bad_handedness(tmp_path):
+    with pytest.raises(ValueError, match=r"is_left must be \(3,\) bool"):
+        write_freihand(tmp_path, "training", **_arrays(), is_left=np.array([0, 1, 0]))

@@ -41,7 +41,7 @@ def test_freihand_layout_reads_back_with_images(tiny_world):
     ev = read_freihand(root, "evaluation", check_images=True)
     assert len(train) == 2 and len(ev) == 1
     stats = json.loads((tiny_world / "world.json").read_text())["stats"]["images"]
-    assert stats["freihand"]["training"] == {"samples": 2, "images": 4}
+    assert stats["freihand"]["training"] == {"samples": 2, "images": 4, "left": 1}
     for i in range(len(train)):
         for version in ("gs", "sample"):
             img = load(train.image_path(i, version))
@@ -67,6 +67,37 @@ def test_keypoints_projected_with_K_land_on_the_mask(tiny_world):
     # the gs mask has no occluders; a keypoint can still hide behind the forearm or fall on
     # the mask's edge (JPEG, anti-aliasing)
     assert np.mean(hits) >= 0.85
+
+
+def chirality(xyz):
+    """(N,) sign of det[index MCP, pinky MCP, thumb CMC] about the wrist: one sign for right
+    hands, the other for their mirror images."""
+    w = xyz[:, :1]
+    return np.sign(np.linalg.det(np.stack([xyz[:, 5], xyz[:, 17], xyz[:, 2]], 1) - w))
+
+
+def test_left_hands_are_rendered_mirrored_with_their_keypoints_on_the_mask(tiny_world):
+    """Every other training sample is a left hand (world.freihand.left_share 0.5): stored in
+    training_is_left.json, its annotations mirrored (opposite chirality to the right hands),
+    and its keypoints, projected with the stored K, on its rendered mask."""
+    data = read_freihand(tiny_world / "freihand", "training")
+    np.testing.assert_array_equal(data.is_left, [False, True])
+    assert not read_freihand(tiny_world / "freihand", "evaluation").is_left.any()
+    sides = chirality(data.xyz)
+    assert sides[0] != sides[1] and sides[0] != 0
+    # the MANO-format vertices are the mirrored fit too: same chirality as the keypoints'
+    for i in (0, 1):  # (a right hand's fit would lie centimetres off a mirrored fingertip)
+        assert np.linalg.norm(data.verts[i] - data.xyz[i, 8], axis=1).min() < 0.01
+    mask = load(data.mask_path(1))[..., 0] > 127
+    uv = data.xyz[1] @ data.K[1].T
+    hit = keypoints_on(mask, uv[:, :2] / uv[:, 2:])
+    assert hit.mean() >= 0.85
+    # the rendered hand is the stored (mirrored) one: its projected MANO vertices fall on it
+    uvv = data.verts[1] @ data.K[1].T
+    ij = np.round(uvv[:, :2] / uvv[:, 2:]).astype(int)
+    ok = ((ij >= 0) & (ij < mask.shape[0])).all(1)
+    assert ok.mean() > 0.98
+    assert mask[ij[ok, 1], ij[ok, 0]].mean() > 0.85
 
 
 def test_rendered_silhouette_contains_the_projected_keypoints(tiny_world):
@@ -161,8 +192,9 @@ def test_make_data_draws_the_image_contact_sheet(tiny_world, tmp_path):
 
 @pytest.fixture(scope="module")
 def small_world():
-    """Three true hands (refined once) posed at the origin, as a world's FreiHAND samples."""
-    from phrit.world.generate import HandSample
+    """Three true hands (refined once, the second mirrored into a left hand) in front of the
+    camera, as a world's FreiHAND samples."""
+    from phrit.world.generate import HandSample, mirror_sample
     from phrit.world.template import load_webxr_hand
     from phrit.world.true_hand import TrueHandModel
 
@@ -179,9 +211,10 @@ def small_world():
             "v": v[:100],
         }
         samples.append(HandSample(i % 2, i, v, kp, np.zeros(48), np.zeros(3), reg))
+    mirror_sample(samples[1])  # a left hand: rendered with reversed faces
 
     class World:
-        true_model = tm
+        true_model = image_model = tm
         freihand = {"training": samples, "evaluation": samples[:1]}
 
     return World
@@ -209,19 +242,23 @@ def test_worker_processes_write_the_same_files(small_world, tmp_path, monkeypatc
 
     World = small_world
     cfg = DictConfig(SMALL_CFG)
-    small = _Painter(World, DictConfig({"renderer": "auto", "samples": 4, "seed": 0, "workers": 2}))
+    small = _Painter(
+        {"freihand": World.image_model},
+        DictConfig({"renderer": "auto", "samples": 4, "seed": 0, "workers": 2}),
+    )
     write_freihand_images(World, cfg, small, tmp_path / "small")
     assert small._pool is None  # too few images to start workers
     monkeypatch.setattr(images, "MIN_PARALLEL_IMAGES", 0)
     out = {}
     for workers in (1, 2):
         painter = _Painter(
-            World, DictConfig({"renderer": "auto", "samples": 4, "seed": 0, "workers": workers})
+            {"freihand": World.image_model},
+            DictConfig({"renderer": "auto", "samples": 4, "seed": 0, "workers": workers}),
         )
         counts = write_freihand_images(World, cfg, painter, tmp_path / str(workers))
         assert (painter._pool is not None) == (workers == 2)
         painter.close()
-        assert counts["training"] == {"samples": 3, "images": 6}
+        assert counts["training"] == {"samples": 3, "images": 6, "left": 1}
         out[workers] = {
             p.relative_to(tmp_path / str(workers)): p.read_bytes()
             for p in sorted((tmp_path / str(workers)).rglob("*.jpg"))
@@ -239,7 +276,8 @@ def test_the_ray_casting_fallback_renders_the_same_hands(small_world, tmp_path):
     masks = {}
     for backend in ("gl", "ray"):
         painter = _Painter(
-            small_world, DictConfig({"renderer": backend, "samples": 1, "seed": 0, "workers": 1})
+            {"freihand": small_world.image_model},
+            DictConfig({"renderer": backend, "samples": 1, "seed": 0, "workers": 1}),
         )
         assert painter.renderer.name == backend
         write_freihand_images(small_world, DictConfig(SMALL_CFG), painter, tmp_path / backend)

@@ -21,8 +21,10 @@ enlarged by ``bbox_scale`` and by the scale augmentation, fills the ``S x S`` cr
 shifted by the shift augmentation. The image is warped by the homography
 ``K_crop R K^-1`` (bilinear; depth and masks nearest), 3D targets map as ``x_crop = R x``
 (depth is unchanged: R keeps z). A horizontal flip mirrors the crop and the targets
-(``x -> -x`` in the crop's camera; ``u -> S - 1 - u``) and toggles ``is_left``: the data's
-hands are right hands, a flipped one is a left hand (mesh faces must then be reversed).
+(``x -> -x`` in the crop's camera; ``u -> S - 1 - u``) and toggles ``is_left``: a flipped
+right hand is a left one and a flipped left hand a right one (a mesh's faces are reversed for
+a left hand). The source's handedness is FreiHAND's ``{split}_is_left.json`` where it exists
+(the open hand world renders a share of left hands; real FreiHAND and DHM are right hands).
 Colour augmentation: brightness, contrast and saturation factors in ``1 +- color``. Images
 are normalised with ImageNet's mean and std.
 
@@ -38,7 +40,8 @@ Each item::
     vertices      (V, 3)    float32   FreiHAND only, when annotated: MANO vertices, same frame
     mask          (1, S, S) float32   the hand mask, when the dataset has one (1 = hand)
     depth         (1, S, S) float32   DHM only: depth in metres, 0 = none
-    is_left       bool                the crop shows a left hand (a flipped right one)
+    is_left       bool                the crop shows a left hand (a left source hand, or a
+                                      flipped right one)
     index         int                 the item's index in its split
 
 Without annotations (a FreiHAND evaluation split before release) the crop is centred on the
@@ -208,10 +211,11 @@ class _CropDataset(Dataset):
         extra_3d: dict,
         planes: dict,
         valid: np.ndarray | None = None,
+        is_left: bool = False,
     ) -> dict:
         """The item of the module docstring from a source image, its K, keypoints (K, 3) in the
-        source camera (or None) and their validity (K,) (None = all), further 3D arrays and
-        per-pixel planes (name -> (h, w))."""
+        source camera (or None) and their validity (K,) (None = all), further 3D arrays,
+        per-pixel planes (name -> (h, w)) and the source hand's side."""
         aug = self._draw(index)
         S = self.size
         if xyz is not None:
@@ -241,7 +245,7 @@ class _CropDataset(Dataset):
             "image": torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1))),
             "K": torch.from_numpy(Kc.astype(np.float32)),
             "R": torch.from_numpy(R.astype(np.float32)),
-            "is_left": flip,
+            "is_left": bool(is_left) != flip,
             "index": index,
         }
         if xyz is not None:
@@ -313,7 +317,7 @@ class FreiHANDImages(_CropDataset):
         xyz = None if d.xyz is None else d.xyz[i]
         extra = {} if d.verts is None else {"vertices": d.verts[i]}
         planes = {"mask": _load_mask(d.mask_path(i))} if self.has_masks else {}
-        return self._crop(index, rgb, d.K[i], xyz, extra, planes)
+        return self._crop(index, rgb, d.K[i], xyz, extra, planes, is_left=bool(d.is_left[i]))
 
 
 class DHMImages(_CropDataset):

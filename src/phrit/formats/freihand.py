@@ -10,6 +10,7 @@ The layout of ``FreiHAND_pub_v2`` (``utils/fh_utils.py`` of ``lmb-freiburg/freih
     root/{split}_mano.json    N x [[61 values]]: pose 48 | shape 10 | trans 3
     root/{split}_scale.json   N floats: the metric length of the reference bone
     root/{split}/rgb/%08d.jpg images;  root/training/mask/%08d.jpg masks
+    root/{split}_is_left.json N booleans (ours, optional: the open hand world's left hands)
 
 with ``split`` = ``training`` or ``evaluation``. Training samples exist in 4 *versions*
 (``gs`` green screen, ``hom``, ``sample``, ``auto``; 4 N images): the image of sample ``i`` in
@@ -27,6 +28,10 @@ Choices:
 * Required files: ``K`` and ``scale`` always, ``xyz`` and ``mano`` for ``training``. The rest
   is optional and None when absent (the evaluation annotations before their release). An
   optional file that exists is read and checked like a required one.
+* Handedness: real FreiHAND has right hands only and no such file; the open hand world renders
+  a share of its samples as left hands (xyz, verts mirrored x -> -x in the camera frame, the
+  mano pose in the left convention of :class:`phrit.mano.ManoLayer`) and says which in the
+  extra file ``{split}_is_left.json``. :attr:`FreiHANDSet.is_left` is all False without it.
 * Every file must hold the same N; ``K`` must have last row (0, 0, 1) and positive focal
   lengths, ``scale`` must be positive, all values finite. Errors name the file and sample.
 """
@@ -97,6 +102,7 @@ class FreiHANDSet:
         xyz: (N, 21, 3) keypoints, or None.
         verts: (N, V, 3) MANO vertices, or None.
         mano: (N, 61) MANO parameters, or None.
+        is_left: (N,) bool, the left hands (``{split}_is_left.json``; all False without it).
     """
 
     root: Path
@@ -106,6 +112,11 @@ class FreiHANDSet:
     xyz: np.ndarray | None = None
     verts: np.ndarray | None = None
     mano: np.ndarray | None = None
+    is_left: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.is_left is None:
+            self.is_left = np.zeros(len(self), dtype=bool)
 
     def __len__(self) -> int:
         return int(self.K.shape[0])
@@ -239,17 +250,35 @@ def read_freihand(
             raise ValueError(
                 f"{root / f'{split}_{key}.json'}: {len(arr)} samples, but {split}_K.json has {n}"
             )
+    is_left = _read_is_left(root / f"{split}_is_left.json", n)
     _check_K(root / f"{split}_K.json", out["K"])
     if (out["scale"] <= 0).any():
         i = int(np.flatnonzero(out["scale"] <= 0)[0])
         raise ValueError(f"{root / f'{split}_scale.json'}: sample {i}: scale must be positive")
-    data = FreiHANDSet(root, split, out["K"], out["scale"], out["xyz"], out["verts"], out["mano"])
+    data = FreiHANDSet(
+        root, split, out["K"], out["scale"], out["xyz"], out["verts"], out["mano"], is_left
+    )
     if check_images:
         for i in range(n):
             img = data.image_path(i)
             if not img.is_file():
                 raise FileNotFoundError(f"FreiHAND {split} image of sample {i} not found: {img}")
     return data
+
+
+def _read_is_left(path: Path, n: int) -> np.ndarray | None:
+    """The optional handedness file: a JSON list of N booleans (None when absent)."""
+    if not path.is_file():
+        return None
+    items = load_json(path, "FreiHAND is_left file")
+    if not isinstance(items, list):
+        raise ValueError(f"{path}: expected a list of booleans, one per sample")
+    for i, item in enumerate(items):
+        if not isinstance(item, bool):
+            raise ValueError(f"{path}: sample {i}: expected true or false, got {item!r}")
+    if len(items) != n:
+        raise ValueError(f"{path}: {len(items)} samples, but the split's K file has {n}")
+    return np.array(items, dtype=bool).reshape(n)
 
 
 def write_jpeg(path: str | os.PathLike, image: np.ndarray, quality: int = 95) -> Path:
@@ -275,6 +304,7 @@ def write_freihand(
     verts: np.ndarray | None = None,
     mano: np.ndarray | None = None,
     images: list[np.ndarray] | np.ndarray | None = None,
+    is_left: np.ndarray | None = None,
 ) -> FreiHANDSet:
     """Write a split in the FreiHAND layout (JSON files, optional ``gs`` images), atomically.
 
@@ -283,6 +313,8 @@ def write_freihand(
         split: ``'training'`` (needs ``xyz`` and ``mano``) or ``'evaluation'``.
         K: (N, 3, 3); scale: (N,); xyz: (N, 21, 3); verts: (N, V, 3); mano: (N, 61).
         images: N (H, W, 3) uint8 images, written as ``{split}/rgb/%08d.jpg`` (version gs).
+        is_left: (N,) bool, written as ``{split}_is_left.json`` (module docstring); None: no
+            file (right hands, as real FreiHAND).
 
     Returns:
         the written split, as :func:`read_freihand` reads it back.
@@ -305,14 +337,29 @@ def write_freihand(
         arrays["verts"] = as_array(verts, f"{where}: verts", (n, None, 3))
     if mano is not None:
         arrays["mano"] = as_array(mano, f"{where}: mano", (n, MANO_DIM))
+    if is_left is not None:
+        is_left = np.asarray(is_left)
+        if is_left.shape != (n,) or is_left.dtype != np.bool_:
+            raise ValueError(
+                f"{where}: is_left must be ({n},) bool, got {is_left.shape} {is_left.dtype}"
+            )
     if images is not None and len(images) != n:
         raise ValueError(f"{where}: {len(images)} images for {n} samples")
     for key, arr in arrays.items():
         value = arr[:, None, :] if key == "mano" else arr  # the real [[61 values]] nesting
         write_json(root / f"{split}_{key}.json", value.tolist())
+    if is_left is not None:
+        write_json(root / f"{split}_is_left.json", [bool(x) for x in is_left])
     if images is not None:
         for i, img in enumerate(images):
             write_jpeg(freihand_image_path(root, split, i, n), img)
     return FreiHANDSet(
-        root, split, K, scale, arrays.get("xyz"), arrays.get("verts"), arrays.get("mano")
+        root,
+        split,
+        K,
+        scale,
+        arrays.get("xyz"),
+        arrays.get("verts"),
+        arrays.get("mano"),
+        None if is_left is None else is_left.copy(),
     )

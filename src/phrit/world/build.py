@@ -12,8 +12,8 @@ Layout of ``world.out_dir`` (``data/world`` by default)::
     truth/{train,test}_keypoints.json           their true skeletons (21 x 3, metres)
     yt3d/{train,test}.json                      skeleton sequences in the YT3D json layout
     yt3d/truth/{train,test}/<id>.ply, ..._keypoints.json   true meshes and skeletons per annotation
-    freihand/{training,evaluation}_*.json       FreiHAND-layout annotations, and with
-    freihand/{training,evaluation}/rgb/, mask/  world.images its images (phrit.world.images)
+    freihand/{training,evaluation}_*.json       FreiHAND-layout annotations (+ _is_left.json), and
+    freihand/{training,evaluation}/rgb/, mask/  with world.images its images (phrit.world.images)
     dhm/annotations/, images/, depthmaps/       DeepHandMesh-layout image set (idem)
     AUDIT.md                                    the LBS misfit audit (phrit.world.audit)
     contact_sheet.png                           true hands, scans, fitted-LBS registrations
@@ -144,8 +144,9 @@ def export_world(world: World, cfg: DictConfig, out: Path) -> dict:
 
     fc = cfg.freihand
     K = np.array([[fc.focal, 0, fc.image_size / 2], [0, fc.focal, fc.image_size / 2], [0, 0, 1]])
+    with_images = cfg.get("images") is not None and cfg.images.enabled
     for split, samples in world.freihand.items():
-        if not samples:
+        if not samples or with_images:  # the image sets write them with each image's K
             continue
         reg = [s.registration for s in samples]
         write_freihand(
@@ -156,10 +157,11 @@ def export_world(world: World, cfg: DictConfig, out: Path) -> dict:
             verts=np.stack([r["v"] for r in reg]),
             mano=np.stack([np.concatenate([r["pose"], r["betas"], r["trans"]]) for r in reg]),
             scale=np.array([np.linalg.norm(s.keypoints[10] - s.keypoints[9]) for s in samples]),
+            is_left=np.array([s.is_left for s in samples]),
         )
 
     images = {}
-    if cfg.get("images") is not None and cfg.images.enabled:  # rewrites freihand/ with images
+    if with_images:
         from phrit.world.images import write_image_sets
 
         images = write_image_sets(world, cfg, out)

@@ -20,7 +20,7 @@ correspondence.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -33,6 +33,7 @@ from phrit.world.model_template import ModelTemplate, decimated_template
 from phrit.world.poses import random_global_rotations, sample_local_poses
 from phrit.world.registration import RegistrationConfig, register_to_scans
 from phrit.world.scanner import Scan, ScannerConfig, scan_surface
+from phrit.world.subdivision import loop_subdivision_operator
 from phrit.world.template import HandTemplate, load_webxr_hand
 from phrit.world.true_hand import (
     Identity,
@@ -61,6 +62,7 @@ class HandSample:
     registration: dict = field(default_factory=dict)  # pose, betas, trans, v, J_transformed
     scan: Scan | None = None  # what the scanner saw (train / test scans only)
     local_pose: np.ndarray | None = None  # (16, 2) flexion / abduction, radians
+    is_left: bool = False  # FreiHAND samples: mirrored x -> -x in the camera frame
 
 
 @dataclass
@@ -75,6 +77,12 @@ class World:
     freihand: dict[str, list[HandSample]]
     test_rest: list[tuple[np.ndarray, np.ndarray]]  # unseen subjects' rest (Vf, 3), (K, 3)
     train_rest: list[tuple[np.ndarray, np.ndarray]]  # training-scan subjects' rest shapes
+    freihand_model: TrueHandModel | None = None  # the FreiHAND samples' (None: true_model)
+
+    @property
+    def image_model(self) -> TrueHandModel:
+        """The true-hand model (topology) of the FreiHAND samples' vertices."""
+        return self.true_model if self.freihand_model is None else self.freihand_model
 
 
 def _streams(seed: int, *names: str) -> dict[str, np.random.Generator]:
@@ -314,7 +322,7 @@ def generate_world(cfg, scans_only: bool = False) -> World:
         test_b.append(b)
     test_b = np.concatenate(test_b) if test_b else np.zeros((0, fit_betas.shape[1]))
 
-    sequences, freihand = {}, {}
+    sequences, freihand, freihand_model = {}, {}, None
     if not scans_only:
         sequences = _sequences(
             cfg,
@@ -330,7 +338,7 @@ def generate_world(cfg, scans_only: bool = False) -> World:
             test_rest,
             test_betas,
         )
-        freihand = _freihand(
+        freihand, freihand_model = _freihand(
             cfg,
             true_model,
             layer,
@@ -377,7 +385,17 @@ def generate_world(cfg, scans_only: bool = False) -> World:
         for smp, reg in zip(samples, regs, strict=True):
             smp.registration = reg
     return World(
-        template, true_model, mt, model, train, test, sequences, freihand, test_rest, rest[:n_train]
+        template,
+        true_model,
+        mt,
+        model,
+        train,
+        test,
+        sequences,
+        freihand,
+        test_rest,
+        rest[:n_train],
+        freihand_model,
     )
 
 
@@ -428,6 +446,62 @@ def _sequences(
     return sequences
 
 
+def image_hand_model(true_model: TrueHandModel, refine_iterations: int) -> TrueHandModel:
+    """The world's true-hand model at a coarser Loop refinement, for images (the same template,
+    identities and soft tissue; ``true_model`` itself at its own refinement)."""
+    it, world_it = int(refine_iterations), int(true_model.refine_iterations)
+    if not 0 <= it <= world_it:
+        raise ValueError(
+            f"refine_iterations of an image set: expected 0..{world_it} (world.refine_iterations)"
+            f", got {it}"
+        )
+    if it == world_it:
+        return true_model
+    return TrueHandModel(true_model.template, refine_iterations=it, tissue=true_model.tissue)
+
+
+def coarse_correspondence(mt: ModelTemplate, true_model: TrueHandModel, coarse: TrueHandModel):
+    """(Vm, Vc) sparse: ``mt.correspondence`` (on ``true_model``'s vertices) applied to the
+    Loop refinement of ``coarse``'s vertices up to ``true_model``'s: the model template's
+    surface points on a coarser true hand."""
+    steps = int(true_model.refine_iterations) - int(coarse.refine_iterations)
+    up, faces = loop_subdivision_operator(coarse.faces, len(coarse.rest_vertices), steps)
+    if not np.array_equal(faces, true_model.faces):  # pragma: no cover - one template
+        raise ValueError("coarse_correspondence: the two models have different templates")
+    return (mt.correspondence @ up).tocsr()
+
+
+def mirror_sample(s: HandSample) -> None:
+    """Make ``s`` (a posed right hand and its registration, camera frame) the left hand that
+    mirrors it, x -> -x, in place: vertices, keypoints, the registration's vertices, joints and
+    trans mirrored, its axis-angle pose in the left convention of :class:`phrit.mano.ManoLayer`
+    ``(rx, -ry, -rz)`` per joint (so ``layer(..., is_left=True)`` gives the mirrored vertices).
+    Faces must be reversed to keep the left surface's normals outwards."""
+    m = np.array([-1.0, 1.0, 1.0])
+    s.vertices = s.vertices * m
+    s.keypoints = s.keypoints * m
+    s.transl = s.transl * m
+    s.mano_pose = (s.mano_pose.reshape(-1, 3) * [1.0, -1.0, -1.0]).reshape(-1)
+    reg = dict(s.registration)
+    for key in ("v", "J_transformed", "trans"):
+        if key in reg:
+            reg[key] = reg[key] * m
+    if "pose" in reg:
+        reg["pose"] = (reg["pose"].reshape(-1, 3) * [1.0, -1.0, -1.0]).reshape(-1)
+    s.registration = reg
+    s.is_left = True
+
+
+def left_sample(index: int, share: float) -> bool:
+    """Whether FreiHAND sample ``index`` is a left hand: ``share`` of the samples, evenly spread
+    (sample i is left iff floor((i + 1) share) > floor(i share); 0.5: every odd sample)."""
+    return int(np.floor((index + 1) * share)) > int(np.floor(index * share))
+
+
+#: FreiHAND samples are registered in chunks of this many (the LM Jacobian is per sample).
+REGISTER_CHUNK = 128
+
+
 def _freihand(
     cfg,
     true_model,
@@ -440,10 +514,25 @@ def _freihand(
     test_ids,
     test_rest,
     test_betas,
-):
-    """FreiHAND-layout samples: split -> posed hands of random subjects, registered."""
+) -> tuple[dict[str, list[HandSample]], TrueHandModel]:
+    """FreiHAND-layout samples: split -> posed hands of random subjects, registered, a share of
+    them mirrored into left hands (``freihand.left_share``); and their true-hand model.
+
+    The true hands are built at ``freihand.refine_iterations`` (default: the world's): the
+    same identities and poses at a coarser Loop refinement (a 128-pixel image cannot show the
+    finer detail), registered at the model template's correspondence carried down to that
+    refinement (:func:`coarse_correspondence`). Their keypoints do not depend on the
+    refinement."""
     freihand = {}
     fc = cfg.freihand
+    model = image_hand_model(true_model, fc.get("refine_iterations", cfg.refine_iterations))
+    if model is not true_model:
+        mt = replace(mt, correspondence=coarse_correspondence(mt, true_model, model))
+        train_rest = [model.shape(i) for i in train_ids]
+        test_rest = [model.shape(i) for i in test_ids]
+    share = float(fc.get("left_share", 0.0))
+    if not 0.0 <= share <= 1.0:
+        raise ValueError(f"world.freihand.left_share: expected a share in [0, 1], got {share}")
     for split, count in (("training", int(fc.training)), ("evaluation", int(fc.evaluation))):
         ids, rests, betas = (
             (train_ids, train_rest, train_betas)
@@ -456,20 +545,33 @@ def _freihand(
             s = int(rng.integers(len(rests)))
             go = random_global_rotations(1, rng, True)[0]
             tr = np.array([0.0, 0.0, rng.uniform(0.45, 0.8)])
-            v, k, mp = true_model.pose(rests[s][0], rests[s][1], lps[i], go, tr, ids[s].compliance)
+            v, k, mp = model.pose(rests[s][0], rests[s][1], lps[i], go, tr, ids[s].compliance)
             samples.append(HandSample(s, i, v, k, mp, tr, local_pose=lps[i]))
             samples[-1].registration = {"betas": betas[s]}
-        register(
-            layer,
-            samples,
-            np.stack([s.registration["betas"] for s in samples])
-            if samples
-            else np.zeros((0, betas.shape[1])),
-            mt,
-            int(cfg.model_fit.registration_iters),
-        )
+        for c in range(0, len(samples), REGISTER_CHUNK):
+            chunk = samples[c : c + REGISTER_CHUNK]
+            register(
+                layer,
+                chunk,
+                np.stack([s.registration["betas"] for s in chunk]),
+                mt,
+                int(cfg.model_fit.registration_iters),
+            )
+        for i, s in enumerate(samples):
+            if left_sample(i, share):
+                mirror_sample(s)
         freihand[split] = samples
-    return freihand
+    return freihand, model
 
 
-__all__ = ["HandSample", "World", "fit_mano_model", "generate_world", "register"]
+__all__ = [
+    "HandSample",
+    "World",
+    "coarse_correspondence",
+    "fit_mano_model",
+    "generate_world",
+    "image_hand_model",
+    "left_sample",
+    "mirror_sample",
+    "register",
+]

@@ -71,6 +71,7 @@ from phrit.imaging.appearance import (
 from phrit.imaging.backgrounds import Backgrounds
 from phrit.imaging.renderer import Camera, Light, Lighting, make_renderer
 from phrit.imaging.scene import ImageStyle, render_hand_image
+from phrit.world.generate import image_hand_model
 
 log = logging.getLogger(__name__)
 
@@ -119,25 +120,33 @@ def crop_intrinsics(points: np.ndarray, size: int, fill: float, shift: np.ndarra
 class _Painter:
     """Renderer, backgrounds and skin maps shared by the sets of one build; renders the jobs
     in this process or, with ``workers`` > 1, in as many spawned processes (each with its own
-    EGL context: a forked one would inherit llvmpipe's threads and hang)."""
+    EGL context: a forked one would inherit llvmpipe's threads and hang).
 
-    def __init__(self, world, cfg: DictConfig):
+    ``models``: the true-hand models whose topologies the jobs use, by name (a job's
+    ``topology``)."""
+
+    def __init__(self, models: dict, cfg: DictConfig):
         self.renderer = make_renderer(str(cfg.renderer), int(cfg.samples))
         self.samples = int(cfg.samples)
         self.backgrounds = Backgrounds()
-        self.maps: SkinMaps = skin_maps(world.true_model)
-        self.faces = world.true_model.faces
+        self.models = dict(models)
+        self._maps: dict[str, SkinMaps] = {}
+        self.faces = {name: m.faces for name, m in self.models.items()}
         self.seed = int(cfg.seed)
         self.workers = int(cfg.get("workers", 1))
         self._tones: dict = {}
         self._pool = None
 
-    def colors(self, key: tuple[int, ...]) -> np.ndarray:
-        """(Vf, 3) albedo of identity ``key``, drawn once from its own seed."""
-        if key not in self._tones:
+    def colors(self, key: tuple[int, ...], topology: str) -> np.ndarray:
+        """(Vf, 3) albedo of identity ``key`` on ``topology``, drawn once from its own seed
+        (the same tone and variation on every topology; the speckle is per vertex)."""
+        if (key, topology) not in self._tones:
+            if topology not in self._maps:
+                self._maps[topology] = skin_maps(self.models[topology])
             rng = _rng(self.seed, 7, *key)
-            self._tones[key] = skin_colors(self.maps, sample_skin_tone(rng), rng)
-        return self._tones[key]
+            tone = sample_skin_tone(rng)
+            self._tones[key, topology] = skin_colors(self._maps[topology], tone, rng)
+        return self._tones[key, topology]
 
     def run(self, jobs, count: int) -> None:
         """Render and write the ``count`` jobs of the iterable ``jobs`` (:func:`_render_job`):
@@ -185,7 +194,7 @@ MIN_PARALLEL_IMAGES = 256
 _WORKER: dict = {}
 
 
-def _init_worker(renderer: str, samples: int, faces: np.ndarray) -> None:
+def _init_worker(renderer: str, samples: int, faces: dict) -> None:
     _WORKER.update(
         renderer=make_renderer(renderer, samples), backgrounds=Backgrounds(), faces=faces
     )
@@ -194,10 +203,11 @@ def _init_worker(renderer: str, samples: int, faces: np.ndarray) -> None:
 def _render_job(job: dict) -> None:
     """Render one image and write it (and its mask / depth map).
 
-    ``job``: vertices (Vf, 3), keypoints (21, 3), colors (Vf, 3), camera, seed (ints),
-    kinds (background kinds to draw from), occluders, effects, jpeg_quality, image (path),
-    optional mask / depth (paths), lighting (camera frame; drawn when absent), backdrop (a
-    grey level: a dark studio backdrop instead of ``kinds``).
+    ``job``: vertices (Vf, 3), keypoints (21, 3), colors (Vf, 3), topology (the name of the
+    faces), camera, seed (ints), kinds (background kinds to draw from), occluders, effects,
+    jpeg_quality, image (path), optional left (a mirrored hand: the faces reversed), mask /
+    depth (paths), lighting (camera frame; drawn when absent), backdrop (a grey level: a dark
+    studio backdrop instead of ``kinds``).
     """
     w = _WORKER
     rng = np.random.default_rng(list(job["seed"]))
@@ -213,11 +223,12 @@ def _render_job(job: dict) -> None:
     if job.get("backdrop") is not None:
         bg = np.full((cam.height, cam.width, 3), job["backdrop"])
         bg = bg + rng.normal(0, 0.01, bg.shape)
+    faces = w["faces"][job["topology"]]
     img = render_hand_image(
         w["renderer"],
         w["backgrounds"],
         job["vertices"],
-        w["faces"],
+        faces[:, ::-1] if job.get("left") else faces,
         job["colors"],
         job["keypoints"],
         cam,
@@ -264,7 +275,9 @@ def write_freihand_images(world, cfg: DictConfig, painter: _Painter, root: Path)
                     yield {
                         "vertices": s.vertices,
                         "keypoints": s.keypoints,
-                        "colors": painter.colors((sid, s.subject)),
+                        "colors": painter.colors((sid, s.subject), "freihand"),
+                        "topology": "freihand",
+                        "left": s.is_left,
                         "camera": Camera(Ks[i], size, size),
                         "seed": (painter.seed, _SET_IDS["freihand"], sid, i, k),
                         "kinds": kinds,
@@ -287,8 +300,13 @@ def write_freihand_images(world, cfg: DictConfig, painter: _Painter, root: Path)
             verts=np.stack([r["v"] for r in reg]),
             mano=np.stack([np.concatenate([r["pose"], r["betas"], r["trans"]]) for r in reg]),
             scale=np.array([np.linalg.norm(s.keypoints[10] - s.keypoints[9]) for s in samples]),
+            is_left=np.array([s.is_left for s in samples]),
         )
-        counts[split] = {"samples": n, "images": n * len(names)}
+        counts[split] = {
+            "samples": n,
+            "images": n * len(names),
+            "left": int(sum(s.is_left for s in samples)),
+        }
     return counts
 
 
@@ -335,7 +353,7 @@ def write_dhm_images(world, cfg: DictConfig, painter: _Painter, root: Path) -> d
     dc = cfg.images.dhm
     rng = _rng(painter.seed, _SET_IDS["dhm"], 0)
     identity = sample_identities(1, rng, _identity_ranges(cfg))[0]
-    tm = world.true_model
+    tm = painter.models["dhm"]
     rest_v, rest_k = tm.shape(identity)
     n_train, n_test = int(dc.train_poses), int(dc.test_poses)
     keys = sample_local_poses(n_train + n_test, rng)
@@ -351,7 +369,7 @@ def write_dhm_images(world, cfg: DictConfig, painter: _Painter, root: Path) -> d
         (np.array([0.6, 0.3, -0.8]), 0.3),
     ]
     white = kelvin_to_rgb(5500.0) ** 2.2
-    colors = painter.colors((_SET_IDS["dhm"], 1_000_000))
+    colors = painter.colors((_SET_IDS["dhm"], 1_000_000), "dhm")
     lightings = [
         Lighting(
             (0.12, 0.12, 0.12),
@@ -391,6 +409,7 @@ def write_dhm_images(world, cfg: DictConfig, painter: _Painter, root: Path) -> d
                         "vertices": v,
                         "keypoints": k,
                         "colors": colors,
+                        "topology": "dhm",
                         "camera": Camera(cams.K[c], w, h, cams.R[c], cams.t[c]),
                         "seed": (painter.seed, _SET_IDS["dhm"], 2, frame, c),
                         "kinds": ("plain",),
@@ -422,7 +441,12 @@ def write_image_sets(world, cfg: DictConfig, out: Path) -> dict:
         "seed": cfg.seed,
         "workers": ic.get("workers", 1),
     }
-    painter = _Painter(world, DictConfig(options))
+    models = {"freihand": world.image_model}
+    if ic.dhm.enabled:
+        models["dhm"] = image_hand_model(
+            world.true_model, ic.dhm.get("refine_iterations", cfg.refine_iterations)
+        )
+    painter = _Painter(models, DictConfig(options))
     stats: dict = {"renderer": painter.renderer.name}
     t1 = time.time()
     try:
