@@ -88,8 +88,8 @@ def test_flip_mirrors_image_and_targets_and_toggles_the_side(freihand_root):
     a flip makes the right hand a left one and the left hand a right one."""
     plain = FreiHANDImages(freihand_root, "training", size=40)
     flipped = FreiHANDImages(freihand_root, "training", size=40, augment=Augmentation(flip=1.0))
-    assert [plain[i]["is_left"] for i in range(4)] == [False, True, False, True]  # 2 versions
-    assert [flipped[i]["is_left"] for i in range(4)] == [True, False, True, False]
+    assert [plain[i]["is_left"] for i in range(len(plain))] == [False, True]
+    assert [flipped[i]["is_left"] for i in range(len(plain))] == [True, False]
     a, b = plain[1], flipped[1]
     np.testing.assert_allclose(b["image"].numpy(), a["image"].numpy()[:, :, ::-1], atol=1e-6)
     np.testing.assert_allclose(b["keypoints"], a["keypoints"] * torch.tensor([-1.0, 1, 1]))

@@ -498,8 +498,10 @@ def left_sample(index: int, share: float) -> bool:
     return int(np.floor((index + 1) * share)) > int(np.floor(index * share))
 
 
-#: FreiHAND samples are registered in chunks of this many (the LM Jacobian is per sample).
-REGISTER_CHUNK = 128
+#: FreiHAND samples are registered in chunks of this many: the batched LM's cost per sample
+#: grows with the batch (778-vertex model, 60 iterations: 31 ms CPU per sample at 8-16,
+#: 33 at 32, 143 at 128; one batch of 800 took minutes).
+REGISTER_CHUNK = 32
 
 
 def _freihand(
