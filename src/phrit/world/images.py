@@ -5,9 +5,24 @@ Rendering: :mod:`phrit.imaging` (skin albedo per identity, forearm, 1-3 lights, 
 occluders, camera effects, JPEG). Every image is drawn from its own seed
 (``world.seed``, set, split, sample, version), so an image does not change when a count does.
 
+**The true hands photographed** are the world's hands at a coarser Loop refinement than its
+scans' (``world.freihand.refine_iterations``, ``images.dhm.refine_iterations``: 1 by default,
+4,630 vertices, against the world's 2, 18,514; ``world=full``: 2): the same identities, poses,
+soft tissue and keypoints (which do not depend on the refinement). Choice: at the default
+128-pixel crops a hand of ~18 cm spans ~70-110 pixels, 1.6-2.6 mm a pixel, so the finer mesh's
+sub-millimetre detail (the 1.2 mm wide skin grooves) cannot show; the coarser hand renders
+2.4x and poses 4x faster (CPU time; the grooves and crease colours are sampled more coarsely).
+The world's scans, registrations and everything else keep ``world.refine_iterations``.
+
 **FreiHAND layout** (``freihand/``, read by :func:`phrit.formats.freihand.read_freihand`
 unchanged): the world's FreiHAND samples (``world.freihand``: true hands posed in the camera
 frame, with MANO-format registrations) rendered as ``images.freihand.image_size``² crops.
+``world.freihand.left_share`` of them (every other one by default) are left hands: the
+posed right hand and its registration mirrored x -> -x in the camera frame
+(:func:`phrit.world.generate.mirror_sample`; the MANO pose in the left convention of
+:class:`phrit.mano.ManoLayer`), rendered with reversed faces; real FreiHAND has right hands
+only, so ``{split}_is_left.json`` beside the standard files says which (the reader reads the
+standard files unchanged; without the extra file every hand is right).
 Each sample gets its own intrinsics, as in FreiHAND, chosen so that the hand's projected
 bounding box fills ``images.freihand.fill`` of the crop with a random offset of up to
 ``images.freihand.shift`` of it: the annotation files are written again with these K (xyz,
@@ -447,7 +462,10 @@ def write_image_sets(world, cfg: DictConfig, out: Path) -> dict:
             world.true_model, ic.dhm.get("refine_iterations", cfg.refine_iterations)
         )
     painter = _Painter(models, DictConfig(options))
-    stats: dict = {"renderer": painter.renderer.name}
+    stats: dict = {
+        "renderer": painter.renderer.name,
+        "true_hand_vertices": {k: len(m.rest_vertices) for k, m in models.items()},
+    }
     t1 = time.time()
     try:
         stats["freihand"] = write_freihand_images(world, cfg, painter, out / "freihand")
@@ -474,7 +492,9 @@ def write_image_sets(world, cfg: DictConfig, out: Path) -> dict:
     return stats
 
 
-def _tile(path: Path, size: int, points: np.ndarray | None = None) -> np.ndarray:
+def _tile(
+    path: Path, size: int, points: np.ndarray | None = None, label: str | None = None
+) -> np.ndarray:
     from PIL import Image, ImageDraw
 
     with Image.open(path) as im:
@@ -487,12 +507,17 @@ def _tile(path: Path, size: int, points: np.ndarray | None = None) -> np.ndarray
                 draw.ellipse((u - 1.5, v - 1.5, u + 1.5, v + 1.5), fill=(255, 255, 0))
         canvas = Image.new("RGB", (size, size))
         canvas.paste(im, ((size - im.size[0]) // 2, (size - im.size[1]) // 2))
+        if label:
+            draw = ImageDraw.Draw(canvas)
+            draw.rectangle((1, 1, 12, 13), fill=(0, 0, 0))
+            draw.text((3, 2), label, fill=(255, 255, 255))
         return np.asarray(canvas)
 
 
 def write_image_contact_sheet(root: Path, path: Path, columns: int = 8, tile: int = 128) -> Path:
     """A PNG of a built world's images: one row per FreiHAND training version, the evaluation
-    split with its keypoints projected by the stored K (yellow), and one row of DHM views."""
+    split with its keypoints projected by the stored K (yellow), and one row of DHM views.
+    FreiHAND's left hands are labelled ``L``."""
     from phrit.atomic import atomic_open
     from phrit.formats.freihand import VERSIONS, read_freihand
 
@@ -501,15 +526,18 @@ def write_image_contact_sheet(root: Path, path: Path, columns: int = 8, tile: in
     if (fh / "training" / "rgb").is_dir():
         train = read_freihand(fh, "training")
         for version in VERSIONS:
-            paths = [train.image_path(i, version) for i in range(min(columns, len(train)))]
+            shown = range(min(columns, len(train)))
+            paths = [train.image_path(i, version) for i in shown]
             if paths and paths[0].is_file():
-                rows.append([_tile(p, tile) for p in paths])
+                labels = ["L" if train.is_left[i] else None for i in shown]
+                rows.append([_tile(p, tile, label=b) for p, b in zip(paths, labels, strict=True)])
     if (fh / "evaluation" / "rgb").is_dir():
         ev = read_freihand(fh, "evaluation")
         row = []
         for i in range(min(columns, len(ev))):
             uv = ev.xyz[i] @ ev.K[i].T
-            row.append(_tile(ev.image_path(i), tile, uv[:, :2] / uv[:, 2:]))
+            label = "L" if ev.is_left[i] else None
+            row.append(_tile(ev.image_path(i), tile, uv[:, :2] / uv[:, 2:], label))
         rows.append(row)
     views = sorted((root / "dhm" / "images").glob("subject_*/test/*/cam*/image*.jpg"))
     if views:
