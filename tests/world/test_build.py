@@ -71,11 +71,17 @@ def test_yt3d_and_freihand_read_back(tiny_world):
     assert len(truth_kp) == 4
     fh = read_freihand(tiny_world / "freihand", "training")
     assert fh.xyz.shape == (2, 21, 3) and fh.mano.shape == (2, 61)
-    # the mano vector holds the registration (pose 48 | betas 10 | trans 3) that gives verts
+    # the mano vector holds the registration (pose 48 | betas 10 | trans 3) that gives verts,
+    # for the left hand (sample 1) in the layer's left convention
+    assert fh.is_left.tolist() == [False, True]
     layer = ManoLayer(tiny_world / "mano" / "MANO_RIGHT.pkl", dtype=torch.float64)
     m = torch.as_tensor(fh.mano)
-    out = layer(pose=m[:, :48], betas=m[:, 48:58], transl=m[:, 58:])
+    out = layer(
+        pose=m[:, :48], betas=m[:, 48:58], transl=m[:, 58:], is_left=torch.as_tensor(fh.is_left)
+    )
     np.testing.assert_allclose(out.vertices.numpy(), fh.verts, atol=1e-6)
+    right = layer(pose=m[1:, :48], betas=m[1:, 48:58], transl=m[1:, 58:])
+    assert np.abs(right.vertices.numpy() - fh.verts[1:]).max() > 0.01  # not a right hand
 
 
 def test_interrupted_build_leaves_nothing(tmp_path, monkeypatch):
