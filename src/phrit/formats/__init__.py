@@ -10,7 +10,8 @@ fully and checks it; a missing path raises :class:`FileNotFoundError`, anything 
   running arbitrary pickle globals.
 * :mod:`~phrit.formats.mano_scans` -- the MANO scans + registrations archive layout.
 * :mod:`~phrit.formats.yt3d` -- YouTube 3D Hands JSON (pixel units, see the module).
-* :mod:`~phrit.formats.freihand` -- FreiHAND JSON annotations and image paths.
+* :mod:`~phrit.formats.freihand` -- FreiHAND JSON annotations and image paths (and our optional
+  ``{split}_is_left.json``: the open hand world's left hands).
 * :mod:`~phrit.formats.dhm` -- DeepHandMesh hand model, keypoints, cameras, scans.
 """
 
