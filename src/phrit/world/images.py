@@ -5,9 +5,24 @@ Rendering: :mod:`phrit.imaging` (skin albedo per identity, forearm, 1-3 lights, 
 occluders, camera effects, JPEG). Every image is drawn from its own seed
 (``world.seed``, set, split, sample, version), so an image does not change when a count does.
 
+**The true hands photographed** are the world's hands at a coarser Loop refinement than its
+scans' (``world.freihand.refine_iterations``, ``images.dhm.refine_iterations``: 1 by default,
+4,630 vertices, against the world's 2, 18,514; ``world=full``: 2): the same identities, poses,
+soft tissue and keypoints (which do not depend on the refinement). Choice: at the default
+128-pixel crops a hand of ~18 cm spans ~70-110 pixels, 1.6-2.6 mm a pixel, so the finer mesh's
+sub-millimetre detail (the 1.2 mm wide skin grooves) cannot show; the coarser hand renders
+2.4x and poses 4x faster (CPU time; the grooves and crease colours are sampled more coarsely).
+The world's scans, registrations and everything else keep ``world.refine_iterations``.
+
 **FreiHAND layout** (``freihand/``, read by :func:`phrit.formats.freihand.read_freihand`
 unchanged): the world's FreiHAND samples (``world.freihand``: true hands posed in the camera
 frame, with MANO-format registrations) rendered as ``images.freihand.image_size``² crops.
+``world.freihand.left_share`` of them (every other one by default) are left hands: the
+posed right hand and its registration mirrored x -> -x in the camera frame
+(:func:`phrit.world.generate.mirror_sample`; the MANO pose in the left convention of
+:class:`phrit.mano.ManoLayer`), rendered with reversed faces; real FreiHAND has right hands
+only, so ``{split}_is_left.json`` beside the standard files says which (the reader reads the
+standard files unchanged; without the extra file every hand is right).
 Each sample gets its own intrinsics, as in FreiHAND, chosen so that the hand's projected
 bounding box fills ``images.freihand.fill`` of the crop with a random offset of up to
 ``images.freihand.shift`` of it: the annotation files are written again with these K (xyz,
@@ -71,6 +86,7 @@ from phrit.imaging.appearance import (
 from phrit.imaging.backgrounds import Backgrounds
 from phrit.imaging.renderer import Camera, Light, Lighting, make_renderer
 from phrit.imaging.scene import ImageStyle, render_hand_image
+from phrit.world.generate import image_hand_model
 
 log = logging.getLogger(__name__)
 
@@ -119,25 +135,33 @@ def crop_intrinsics(points: np.ndarray, size: int, fill: float, shift: np.ndarra
 class _Painter:
     """Renderer, backgrounds and skin maps shared by the sets of one build; renders the jobs
     in this process or, with ``workers`` > 1, in as many spawned processes (each with its own
-    EGL context: a forked one would inherit llvmpipe's threads and hang)."""
+    EGL context: a forked one would inherit llvmpipe's threads and hang).
 
-    def __init__(self, world, cfg: DictConfig):
+    ``models``: the true-hand models whose topologies the jobs use, by name (a job's
+    ``topology``)."""
+
+    def __init__(self, models: dict, cfg: DictConfig):
         self.renderer = make_renderer(str(cfg.renderer), int(cfg.samples))
         self.samples = int(cfg.samples)
         self.backgrounds = Backgrounds()
-        self.maps: SkinMaps = skin_maps(world.true_model)
-        self.faces = world.true_model.faces
+        self.models = dict(models)
+        self._maps: dict[str, SkinMaps] = {}
+        self.faces = {name: m.faces for name, m in self.models.items()}
         self.seed = int(cfg.seed)
         self.workers = int(cfg.get("workers", 1))
         self._tones: dict = {}
         self._pool = None
 
-    def colors(self, key: tuple[int, ...]) -> np.ndarray:
-        """(Vf, 3) albedo of identity ``key``, drawn once from its own seed."""
-        if key not in self._tones:
+    def colors(self, key: tuple[int, ...], topology: str) -> np.ndarray:
+        """(Vf, 3) albedo of identity ``key`` on ``topology``, drawn once from its own seed
+        (the same tone and variation on every topology; the speckle is per vertex)."""
+        if (key, topology) not in self._tones:
+            if topology not in self._maps:
+                self._maps[topology] = skin_maps(self.models[topology])
             rng = _rng(self.seed, 7, *key)
-            self._tones[key] = skin_colors(self.maps, sample_skin_tone(rng), rng)
-        return self._tones[key]
+            tone = sample_skin_tone(rng)
+            self._tones[key, topology] = skin_colors(self._maps[topology], tone, rng)
+        return self._tones[key, topology]
 
     def run(self, jobs, count: int) -> None:
         """Render and write the ``count`` jobs of the iterable ``jobs`` (:func:`_render_job`):
@@ -185,7 +209,7 @@ MIN_PARALLEL_IMAGES = 256
 _WORKER: dict = {}
 
 
-def _init_worker(renderer: str, samples: int, faces: np.ndarray) -> None:
+def _init_worker(renderer: str, samples: int, faces: dict) -> None:
     _WORKER.update(
         renderer=make_renderer(renderer, samples), backgrounds=Backgrounds(), faces=faces
     )
@@ -194,10 +218,11 @@ def _init_worker(renderer: str, samples: int, faces: np.ndarray) -> None:
 def _render_job(job: dict) -> None:
     """Render one image and write it (and its mask / depth map).
 
-    ``job``: vertices (Vf, 3), keypoints (21, 3), colors (Vf, 3), camera, seed (ints),
-    kinds (background kinds to draw from), occluders, effects, jpeg_quality, image (path),
-    optional mask / depth (paths), lighting (camera frame; drawn when absent), backdrop (a
-    grey level: a dark studio backdrop instead of ``kinds``).
+    ``job``: vertices (Vf, 3), keypoints (21, 3), colors (Vf, 3), topology (the name of the
+    faces), camera, seed (ints), kinds (background kinds to draw from), occluders, effects,
+    jpeg_quality, image (path), optional left (a mirrored hand: the faces reversed), mask /
+    depth (paths), lighting (camera frame; drawn when absent), backdrop (a grey level: a dark
+    studio backdrop instead of ``kinds``).
     """
     w = _WORKER
     rng = np.random.default_rng(list(job["seed"]))
@@ -213,11 +238,12 @@ def _render_job(job: dict) -> None:
     if job.get("backdrop") is not None:
         bg = np.full((cam.height, cam.width, 3), job["backdrop"])
         bg = bg + rng.normal(0, 0.01, bg.shape)
+    faces = w["faces"][job["topology"]]
     img = render_hand_image(
         w["renderer"],
         w["backgrounds"],
         job["vertices"],
-        w["faces"],
+        faces[:, ::-1] if job.get("left") else faces,
         job["colors"],
         job["keypoints"],
         cam,
@@ -264,7 +290,9 @@ def write_freihand_images(world, cfg: DictConfig, painter: _Painter, root: Path)
                     yield {
                         "vertices": s.vertices,
                         "keypoints": s.keypoints,
-                        "colors": painter.colors((sid, s.subject)),
+                        "colors": painter.colors((sid, s.subject), "freihand"),
+                        "topology": "freihand",
+                        "left": s.is_left,
                         "camera": Camera(Ks[i], size, size),
                         "seed": (painter.seed, _SET_IDS["freihand"], sid, i, k),
                         "kinds": kinds,
@@ -287,8 +315,13 @@ def write_freihand_images(world, cfg: DictConfig, painter: _Painter, root: Path)
             verts=np.stack([r["v"] for r in reg]),
             mano=np.stack([np.concatenate([r["pose"], r["betas"], r["trans"]]) for r in reg]),
             scale=np.array([np.linalg.norm(s.keypoints[10] - s.keypoints[9]) for s in samples]),
+            is_left=np.array([s.is_left for s in samples]),
         )
-        counts[split] = {"samples": n, "images": n * len(names)}
+        counts[split] = {
+            "samples": n,
+            "images": n * len(names),
+            "left": int(sum(s.is_left for s in samples)),
+        }
     return counts
 
 
@@ -335,7 +368,7 @@ def write_dhm_images(world, cfg: DictConfig, painter: _Painter, root: Path) -> d
     dc = cfg.images.dhm
     rng = _rng(painter.seed, _SET_IDS["dhm"], 0)
     identity = sample_identities(1, rng, _identity_ranges(cfg))[0]
-    tm = world.true_model
+    tm = painter.models["dhm"]
     rest_v, rest_k = tm.shape(identity)
     n_train, n_test = int(dc.train_poses), int(dc.test_poses)
     keys = sample_local_poses(n_train + n_test, rng)
@@ -351,7 +384,7 @@ def write_dhm_images(world, cfg: DictConfig, painter: _Painter, root: Path) -> d
         (np.array([0.6, 0.3, -0.8]), 0.3),
     ]
     white = kelvin_to_rgb(5500.0) ** 2.2
-    colors = painter.colors((_SET_IDS["dhm"], 1_000_000))
+    colors = painter.colors((_SET_IDS["dhm"], 1_000_000), "dhm")
     lightings = [
         Lighting(
             (0.12, 0.12, 0.12),
@@ -391,6 +424,7 @@ def write_dhm_images(world, cfg: DictConfig, painter: _Painter, root: Path) -> d
                         "vertices": v,
                         "keypoints": k,
                         "colors": colors,
+                        "topology": "dhm",
                         "camera": Camera(cams.K[c], w, h, cams.R[c], cams.t[c]),
                         "seed": (painter.seed, _SET_IDS["dhm"], 2, frame, c),
                         "kinds": ("plain",),
@@ -422,8 +456,16 @@ def write_image_sets(world, cfg: DictConfig, out: Path) -> dict:
         "seed": cfg.seed,
         "workers": ic.get("workers", 1),
     }
-    painter = _Painter(world, DictConfig(options))
-    stats: dict = {"renderer": painter.renderer.name}
+    models = {"freihand": world.image_model}
+    if ic.dhm.enabled:
+        models["dhm"] = image_hand_model(
+            world.true_model, ic.dhm.get("refine_iterations", cfg.refine_iterations)
+        )
+    painter = _Painter(models, DictConfig(options))
+    stats: dict = {
+        "renderer": painter.renderer.name,
+        "true_hand_vertices": {k: len(m.rest_vertices) for k, m in models.items()},
+    }
     t1 = time.time()
     try:
         stats["freihand"] = write_freihand_images(world, cfg, painter, out / "freihand")
@@ -450,7 +492,9 @@ def write_image_sets(world, cfg: DictConfig, out: Path) -> dict:
     return stats
 
 
-def _tile(path: Path, size: int, points: np.ndarray | None = None) -> np.ndarray:
+def _tile(
+    path: Path, size: int, points: np.ndarray | None = None, label: str | None = None
+) -> np.ndarray:
     from PIL import Image, ImageDraw
 
     with Image.open(path) as im:
@@ -463,12 +507,17 @@ def _tile(path: Path, size: int, points: np.ndarray | None = None) -> np.ndarray
                 draw.ellipse((u - 1.5, v - 1.5, u + 1.5, v + 1.5), fill=(255, 255, 0))
         canvas = Image.new("RGB", (size, size))
         canvas.paste(im, ((size - im.size[0]) // 2, (size - im.size[1]) // 2))
+        if label:
+            draw = ImageDraw.Draw(canvas)
+            draw.rectangle((1, 1, 12, 13), fill=(0, 0, 0))
+            draw.text((3, 2), label, fill=(255, 255, 255))
         return np.asarray(canvas)
 
 
 def write_image_contact_sheet(root: Path, path: Path, columns: int = 8, tile: int = 128) -> Path:
     """A PNG of a built world's images: one row per FreiHAND training version, the evaluation
-    split with its keypoints projected by the stored K (yellow), and one row of DHM views."""
+    split with its keypoints projected by the stored K (yellow), and one row of DHM views.
+    FreiHAND's left hands are labelled ``L``."""
     from phrit.atomic import atomic_open
     from phrit.formats.freihand import VERSIONS, read_freihand
 
@@ -477,15 +526,18 @@ def write_image_contact_sheet(root: Path, path: Path, columns: int = 8, tile: in
     if (fh / "training" / "rgb").is_dir():
         train = read_freihand(fh, "training")
         for version in VERSIONS:
-            paths = [train.image_path(i, version) for i in range(min(columns, len(train)))]
+            shown = range(min(columns, len(train)))
+            paths = [train.image_path(i, version) for i in shown]
             if paths and paths[0].is_file():
-                rows.append([_tile(p, tile) for p in paths])
+                labels = ["L" if train.is_left[i] else None for i in shown]
+                rows.append([_tile(p, tile, label=b) for p, b in zip(paths, labels, strict=True)])
     if (fh / "evaluation" / "rgb").is_dir():
         ev = read_freihand(fh, "evaluation")
         row = []
         for i in range(min(columns, len(ev))):
             uv = ev.xyz[i] @ ev.K[i].T
-            row.append(_tile(ev.image_path(i), tile, uv[:, :2] / uv[:, 2:]))
+            label = "L" if ev.is_left[i] else None
+            row.append(_tile(ev.image_path(i), tile, uv[:, :2] / uv[:, 2:], label))
         rows.append(row)
     views = sorted((root / "dhm" / "images").glob("subject_*/test/*/cam*/image*.jpg"))
     if views:
