@@ -31,16 +31,26 @@ every method of the benchmark)
    rest of the fit (not for the metrics).
 3. **Placement of the LBS model (scan-only track).** The mean-pose hand is aligned to the
    scan's principal axes in all 24 proper axis assignments (the rotation group of the cube),
-   centroid on centroid; each candidate is refined by a rigid two-way ICP and the lowest
-   Chamfer wins. The articulation is then freed step by step, ICP
-   (:func:`phrit.mano.fit_to_points`) with pose and shape priors 10, 1, 0.1 (4 rounds each),
-   then :attr:`ScanFitConfig.icp_rounds` rounds with its default (weak) priors: one ICP from
+   centroid on centroid; each candidate is refined by a rigid two-way ICP. The
+   :attr:`ScanFitConfig.placement_candidates` (5) lowest-Chamfer candidates are each
+   articulated step by step, ICP (:func:`phrit.mano.fit_to_points`) with pose and shape
+   priors 10, 1, 0.1 (4 rounds each), and the one with the lowest Chamfer then wins and
+   gets :attr:`ScanFitConfig.icp_rounds` rounds with the default (weak) priors: one ICP from
    the mean pose falls into local minima (measured on the world's test scans: 1.5 mm V2S
-   against 0.8 mm annealed). The side is not detected: a left hand needs ``is_left`` (a
-   mirrored hand fitted as the wrong side explains less of the scan, which the quality
-   check reports). Given keypoints, the placement is
-   :func:`~phrit.mano.fit_to_keypoints` instead; given a parametric registration, its
-   parameters.
+   against 0.8 mm annealed), and for a strongly posed hand the best *rigid* fit of the mean
+   pose is often a wrong orientation (2 of the calibrated world's 8 test scans: 4.9 / 4.3 mm
+   V2S scan -> fit with the single best, 1.6 / 2.1 mm with 5). Every ICP here pairs points and
+   vertices only where their normals are less than 90° apart (not for estimated normals,
+   whose sign is unknown), and leaves out of the vertex -> point term the vertices farther
+   than :attr:`ScanFitConfig.trim` (4) × the median point -> vertex distance from their
+   partner: the unseen side of a partial scan. Without both, a one-sided scan pulls the hand
+   half a finger's thickness onto the seen side, the points midway between each finger's
+   two faces, a local minimum (measured: 10-16 mm mean vertex error on one-sided scans of
+   the LBS model's own hands, against 4-8 mm; whole scans 2-8 mm either way). The side is
+   not detected: a left hand needs ``is_left`` (a mirrored hand fitted as the wrong side
+   explains less of the scan, which the quality check reports). Given keypoints, the
+   placement is :func:`~phrit.mano.fit_to_keypoints` instead; given a parametric
+   registration, its parameters.
 4. **Refinement, every model** (:func:`refine_lbs`, :func:`fit_phrit`): Adam on the model's
    parameters, :attr:`ScanFitConfig.steps` steps, learning rates decayed to 10 %, minimising
    in millimetres
@@ -72,7 +82,9 @@ every method of the benchmark)
    (*explained*) and of fitted vertices within it of the scan (*coverage*). A fit explaining
    less than :attr:`ScanFitConfig.min_explained` of the scan raises :class:`ScanFitError`
    (wrong units, the other side, not a hand, heavy outliers); explained < 90 % or coverage
-   < 60 % (a partial scan) is a :class:`ScanFitWarning`. Never a silent garbage mesh.
+   < :attr:`ScanFitConfig.partial_coverage` (80 %: a partial scan) is a
+   :class:`ScanFitWarning`. Never a silent garbage mesh. (Measured: whole scans of the
+   calibrated world 87-97 % coverage, one-sided scans 57-69 %.)
 """
 
 from __future__ import annotations
@@ -146,6 +158,7 @@ class ScanFitConfig:
     visible_mm: float = 5.0
     explained_mm: float = 5.0
     min_explained: float = 0.5
+    partial_coverage: float = 0.8
     steps: int = 100
     sdf_cap: int = 128
     fit_resolution: int = 64
@@ -164,6 +177,8 @@ class ScanFitConfig:
     lr_betas: float = 2e-2
     search_iters: int = 15
     icp_rounds: int = 30
+    placement_candidates: int = 5
+    trim: float = 4.0
     seed: int = 0
 
 
@@ -498,10 +513,11 @@ def _judge(quality: FitQuality, scan: Scan, what: str, config: ScanFitConfig) ->
             ScanFitWarning,
             stacklevel=3,
         )
-    if quality.coverage < 0.6:
+    if quality.coverage < config.partial_coverage:
         warnings.warn(
             f"{scan.name}: the scan covers only {100 * quality.coverage:.0f} % of the "
-            f"fitted {what} (a partial scan): its unseen side is the model's guess",
+            f"fitted {what} within {quality.tolerance_mm:g} mm (a partial scan): its unseen "
+            "side is the model's guess",
             ScanFitWarning,
             stacklevel=3,
         )
@@ -622,46 +638,98 @@ def _kabsch_np(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return rot, mb - rot @ ma
 
 
-def _rigid_icp(src: np.ndarray, dst: np.ndarray, rot: np.ndarray, iters: int):
+def _compatible_nearest(
+    tree: cKDTree, points: np.ndarray, normals, tree_normals, k: int = 16
+) -> tuple[np.ndarray, np.ndarray]:
+    """Distances and indices of each of ``points`` (M, 3)'s nearest neighbour in ``tree``;
+    with unit normals of both, the nearest of its ``k`` nearest whose normal is less than 90°
+    from its own (the nearest of all where none is)."""
+    if normals is None or tree_normals is None:
+        return tree.query(points)
+    d, i = tree.query(points, k=min(k, tree.n))
+    ok = np.einsum("mc,mkc->mk", normals, tree_normals[i]) > 0
+    first = np.where(ok.any(1), ok.argmax(1), 0)
+    rows = np.arange(len(points))
+    return d[rows, first], i[rows, first]
+
+
+def _placement_error(
+    cur: np.ndarray,
+    cur_normals: np.ndarray | None,
+    dst: np.ndarray,
+    dst_normals: np.ndarray | None,
+    trim: float | None,
+    tree: cKDTree | None = None,
+):
+    """Normal-compatible, trimmed two-way pairs of a model (V, 3) and the points (N, 3):
+    (Chamfer-L1 in metres, model -> point indices (V,), point -> model indices (N,), kept
+    model vertices (V,) bool). Model vertices farther than ``trim`` × the median point ->
+    model distance from their partner are not kept (as :func:`phrit.mano.fit_to_points`)."""
+    tree = tree if tree is not None else cKDTree(dst)
+    d1, i1 = _compatible_nearest(tree, cur, cur_normals, dst_normals)
+    d2, i2 = _compatible_nearest(cKDTree(cur), dst, dst_normals, cur_normals)
+    kept = d1 <= trim * np.median(d2) if trim else np.ones(len(cur), dtype=bool)
+    return 0.5 * (d1[kept].mean() + d2.mean()), i1, i2, kept
+
+
+def _rigid_icp(
+    src: np.ndarray,
+    dst: np.ndarray,
+    rot: np.ndarray,
+    iters: int,
+    src_normals: np.ndarray | None = None,
+    dst_normals: np.ndarray | None = None,
+    trim: float | None = None,
+):
     """Two-way point-to-point rigid ICP of ``src`` (V, 3) onto ``dst`` (N, 3) from ``rot``
-    (centroid on centroid); returns (R, t, Chamfer-L1 in metres)."""
+    (centroid on centroid), pairs by :func:`_placement_error`; returns (R, t, its Chamfer-L1
+    in metres)."""
     tree = cKDTree(dst)
+
+    def pairs(rot, t):
+        cur_n = None if src_normals is None else src_normals @ rot.T
+        return _placement_error(src @ rot.T + t, cur_n, dst, dst_normals, trim, tree)
+
     t = dst.mean(0) - rot @ src.mean(0)
     for _ in range(iters):
-        cur = src @ rot.T + t
-        _, i1 = tree.query(cur)
-        _, i2 = cKDTree(cur).query(dst)
-        rot, t = _kabsch_np(np.concatenate([src, src[i2]]), np.concatenate([dst[i1], dst]))
-    cur = src @ rot.T + t
-    d1, _ = tree.query(cur)
-    d2, _ = cKDTree(cur).query(dst)
-    return rot, t, 0.5 * (d1.mean() + d2.mean())
+        _, i1, i2, kept = pairs(rot, t)
+        rot, t = _kabsch_np(
+            np.concatenate([src[kept], src[i2]]), np.concatenate([dst[i1[kept]], dst])
+        )
+    return rot, t, pairs(rot, t)[0]
 
 
-def _search_orientation(layer: ManoLayer, pts: np.ndarray, iters: int) -> tuple[dict, float]:
-    """Best of the 24 principal-axis placements of the mean-pose hand on ``pts`` (N, 3) after
-    a rigid two-way ICP; returns (LBS params, its Chamfer-L1 in metres)."""
+def _search_orientation(
+    layer: ManoLayer,
+    pts: np.ndarray,
+    iters: int,
+    normals: np.ndarray | None = None,
+    trim: float | None = None,
+    keep: int = 1,
+) -> list[tuple[dict, float]]:
+    """The ``keep`` best of the 24 principal-axis placements of the mean-pose hand on ``pts``
+    (N, 3) after a rigid two-way ICP (normal-compatible with the points' outward ``normals``
+    (N, 3), trimmed by ``trim``): [(LBS params, Chamfer-L1 in metres)], best first."""
     dt = layer.dtype
     mean_pose = torch.cat([layer.v_template.new_zeros(3), layer.hands_mean]).to(dt)[None]
     with torch.no_grad():
         out = layer(pose=mean_pose)
     rest, root = out.vertices[0].double().numpy(), out.joints[0, 0].double().numpy()
+    rest_n = None if normals is None else vertex_normals(rest, layer.faces().cpu().numpy())
     f_t, f_s = _proper_frame(rest), _proper_frame(pts)
-    best = None
+    found = []
     for q in _rotation_candidates():
-        rot, t, err = _rigid_icp(rest, pts, f_s @ q @ f_t.T, iters)
-        if best is None or err < best[2]:
-            best = (rot, t, err)
-    rot, t, err = best
-    pose = mean_pose.clone()
-    pose[:, :3] = matrix_to_axis_angle(torch.as_tensor(rot, dtype=dt))
-    # R v + t = R (v - J0) + J0 + trans  =>  trans = t + R J0 - J0
-    trans = torch.as_tensor(t + rot @ root - root, dtype=dt)[None]
-    return {
-        "pose": pose,
-        "betas": layer.v_template.new_zeros(1, layer.num_betas),
-        "trans": trans,
-    }, err
+        found.append(_rigid_icp(rest, pts, f_s @ q @ f_t.T, iters, rest_n, normals, trim))
+    found.sort(key=lambda c: c[2])
+    out = []
+    for rot, t, err in found[:keep]:
+        pose = mean_pose.clone()
+        pose[:, :3] = matrix_to_axis_angle(torch.as_tensor(rot, dtype=dt))
+        # R v + t = R (v - J0) + J0 + trans  =>  trans = t + R J0 - J0
+        trans = torch.as_tensor(t + rot @ root - root, dtype=dt)[None]
+        betas = layer.v_template.new_zeros(1, layer.num_betas)
+        out.append(({"pose": pose, "betas": betas, "trans": trans}, err))
+    return out
 
 
 def place_lbs(
@@ -675,24 +743,50 @@ def place_lbs(
     trans}`` (fitting frame)."""
     config = config or ScanFitConfig()
     rng = np.random.default_rng(config.seed)
-    pts, _ = _sample(scan, min(config.num_points, 1500), rng)
+    pts, nrm = _sample(scan, min(config.num_points, 1500), rng)
+    nrm = None if scan.normals_estimated else nrm  # an estimated normal's sign is a guess
+    trim = config.trim or None
     dt = layer.dtype
-    if registration is not None and registration.get("pose") is not None:
-        params = {
-            k: torch.as_tensor(np.asarray(registration[k]), dtype=dt)[None]
-            for k in ("pose", "betas", "trans")
-        }
-    elif keypoints is not None:
-        fit = fit_to_keypoints(layer, torch.as_tensor(keypoints, dtype=dt)[None])
-        params = fit.params()
-    else:
-        params, _ = _search_orientation(layer, pts, config.search_iters)
     target = torch.as_tensor(pts, dtype=dt)[None]
-    for weight in (10.0, 1.0, 0.1):  # articulation freed step by step (ICP's local minima)
-        params = fit_to_points(
-            layer, target, init=params, rounds=4, pose_prior_weight=weight, betas_weight=weight
-        ).params()
-    params = fit_to_points(layer, target, init=params, rounds=config.icp_rounds).params()
+    normals = None if nrm is None else torch.as_tensor(nrm, dtype=dt)[None]
+    icp = dict(trim=trim, target_normals=normals)
+    faces = layer.faces().cpu().numpy()
+
+    def anneal(params: dict) -> tuple[dict, float]:
+        """The articulation freed step by step (one ICP from the mean pose falls into local
+        minima); returns the parameters and their :func:`_placement_error`."""
+        for weight in (10.0, 1.0, 0.1):
+            params = fit_to_points(
+                layer,
+                target,
+                init=params,
+                rounds=4,
+                pose_prior_weight=weight,
+                betas_weight=weight,
+                **icp,
+            ).params()
+        with torch.no_grad():
+            v = layer(pose=params["pose"], betas=params["betas"], transl=params["trans"])
+        v = v.vertices[0].double().cpu().numpy()
+        vn = None if nrm is None else vertex_normals(v, faces)
+        return params, _placement_error(v, vn, pts, nrm, trim)[0]
+
+    if registration is not None and registration.get("pose") is not None:
+        starts = [
+            {
+                k: torch.as_tensor(np.asarray(registration[k]), dtype=dt)[None]
+                for k in ("pose", "betas", "trans")
+            }
+        ]
+    elif keypoints is not None:
+        starts = [fit_to_keypoints(layer, torch.as_tensor(keypoints, dtype=dt)[None]).params()]
+    else:
+        found = _search_orientation(
+            layer, pts, config.search_iters, nrm, trim, keep=config.placement_candidates
+        )
+        starts = [params for params, _ in found]
+    params = min((anneal(p) for p in starts), key=lambda c: c[1])[0]
+    params = fit_to_points(layer, target, init=params, rounds=config.icp_rounds, **icp).params()
     return params
 
 

@@ -79,6 +79,36 @@ def test_fit_to_keypoints_then_points(model):
     torch.testing.assert_close(fit.mean_error, 0.5 * (v2v + v2v), atol=1e-6, rtol=0)
 
 
+def test_fit_to_points_one_sided_scan_needs_normals_and_trimming(tiny_world):
+    """A one-sided point set (the vertices facing one way along the hand's thin axis), the
+    start 7 mm towards it: plain two-way ICP stays there (the points, midway between the two
+    faces of each finger, pull on both); with the points' normals and trimming it comes back."""
+    from phrit.mano.fit import _vertex_normals
+
+    layer = ManoLayer(tiny_world / "mano" / "MANO_RIGHT.pkl", dtype=torch.float64)
+    p = rand_params(1, 22, scale=0.15)
+    p["betas"] = 0.5 * p["betas"][:, : layer.num_betas]
+    with torch.no_grad():
+        truth = layer(**p)
+    v = truth.vertices
+    normals = _vertex_normals(v, layer.faces_right, None)
+    view = torch.linalg.svd(v[0] - v[0].mean(0), full_matrices=False)[2][2]
+    seen = normals[0] @ view > 0.2
+    init = {"pose": layer.full_pose(p["global_orient"], p["hand_pose"]), "betas": p["betas"]}
+    init["trans"] = p["transl"] + 0.007 * view
+
+    def error_mm(**kw) -> float:
+        fit = fit_to_points(layer, v[:, seen], init=init, rounds=10, **kw)
+        return float((fit.vertices - v).norm(dim=-1).mean() * 1000)
+
+    assert error_mm() > 10.0  # the start is 7 mm off: the known local minimum, and worse
+    assert error_mm(trim=4.0, target_normals=normals[:, seen]) < 2.5  # 1.5 (unseen side free)
+    with pytest.raises(ValueError, match="target_normals: expected shape"):
+        fit_to_points(layer, v[:, seen], target_normals=normals)
+    with pytest.raises(ValueError, match="trim: expected a positive factor"):
+        fit_to_points(layer, v, trim=0.0)
+
+
 def test_fit_errors_name_the_input(layer64):
     nv = layer64.num_vertices
     with pytest.raises(ValueError, match=rf"target_vertices: expected shape \(B, {nv}, 3\)"):

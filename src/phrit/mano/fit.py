@@ -371,12 +371,37 @@ def fit_to_keypoints(
     )
 
 
-def _nearest(src: Tensor, dst: Tensor, chunk: int = 4096) -> Tensor:
-    """Index (B, P) into dst (B, Q, 3) of the nearest neighbour of each src (B, P, 3) point."""
-    idx = [
-        torch.cdist(src[:, s : s + chunk], dst).argmin(-1) for s in range(0, src.shape[1], chunk)
-    ]
+def _nearest(
+    src: Tensor,
+    dst: Tensor,
+    chunk: int = 4096,
+    src_normals: Tensor | None = None,
+    dst_normals: Tensor | None = None,
+) -> Tensor:
+    """Index (B, P) into dst (B, Q, 3) of the nearest neighbour of each src (B, P, 3) point.
+
+    With unit normals of both (B, P, 3), (B, Q, 3): the nearest *normal-compatible* one
+    (normals less than 90° apart; the nearest of all where none is)."""
+    idx = []
+    for s in range(0, src.shape[1], chunk):
+        d = torch.cdist(src[:, s : s + chunk], dst)
+        if src_normals is not None and dst_normals is not None:
+            facing = src_normals[:, s : s + chunk] @ dst_normals.transpose(1, 2) > 0
+            d = d + (~facing) * (d.amax((1, 2), keepdim=True) + 1.0)
+        idx.append(d.argmin(-1))
     return torch.cat(idx, dim=1)
+
+
+def _vertex_normals(verts: Tensor, faces: Tensor, sign: Tensor | None) -> Tensor:
+    """(B, V, 3) outward unit vertex normals (area-weighted) of posed vertices (B, V, 3);
+    ``sign`` (B, 1) -1 for mirrored (left) samples, whose right-hand winding points inward."""
+    tri = verts[:, faces]  # (B, F, 3, 3)
+    fn = torch.cross(tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0], dim=-1)
+    vn = torch.zeros_like(verts)
+    for k in range(3):
+        vn = vn.index_add(1, faces[:, k], fn)
+    vn = vn / vn.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    return vn if sign is None else vn * sign[..., None]
 
 
 def _gather(points: Tensor, idx: Tensor) -> Tensor:
@@ -402,6 +427,8 @@ def fit_to_points(
     betas_weight: float = 1e-3,
     is_left: Any = False,
     fit_betas: bool = True,
+    trim: float | None = None,
+    target_normals: Any = None,
 ) -> ManoFit:
     """Correspondence-free fit to point sets (B, N, 3) metres (e.g. scans), ICP-style.
 
@@ -413,12 +440,34 @@ def fit_to_points(
     nearby: pass ``init`` from :func:`fit_to_keypoints` or :func:`fit_to_vertices` (without it
     the hand starts in the mean pose, unrotated, centred on the points). ``mean_error`` (B,)
     is :func:`chamfer_l1` between the model vertices and the points, metres.
+
+    ``trim`` (for partial scans): each round, a vertex -> point pair longer than ``trim`` ×
+    the median point -> vertex distance of that round is left out of the vertex -> point
+    term. Every scan point has its counterpart on the hand, so that median measures the
+    current misfit whatever the scan covers, while the vertices of a side the scan did not
+    see have no point to go to: paired with the seen side's nearest points they would pull
+    the hand onto it (the mean is then over the kept vertices).
+
+    ``target_normals`` (B, N, 3), outward unit normals of the points: pairs only join a point
+    and a vertex whose normals are less than 90° apart (the vertex normals of the posed
+    model). Without them, a hand offset towards a one-sided scan by half a finger's
+    thickness is a local minimum: the points, midway between the finger's two sides, pull
+    on both.
     """
     _check_fit_args(iters, pose_prior_weight=pose_prior_weight, betas_weight=betas_weight)
     if int(rounds) != rounds or rounds < 1:
         raise ValueError(f"rounds: expected a positive integer, got {rounds}")
+    if trim is not None and not trim > 0:
+        raise ValueError(f"trim: expected a positive factor or None, got {trim}")
     target = _check_target("target_points", target_points, layer, None)
     batch, npts = target.shape[:2]
+    normals = None
+    if target_normals is not None:
+        normals = _check_target("target_normals", target_normals, layer, npts)
+        if normals.shape != target.shape:
+            raise ValueError(
+                f"target_normals: expected shape {tuple(target.shape)}, got {tuple(normals.shape)}"
+            )
     sign = layer._mirror_sign(is_left, batch)
     with torch.no_grad():
         params = _init_params(layer, init, batch, sign)
@@ -426,13 +475,19 @@ def fit_to_points(
             _rigid_init(layer, params, target, "centroid", sign)
         packer = _Params(params, fit_betas)
         prior = _Prior(_mean_pose(layer, batch, sign), packer, pose_prior_weight, betas_weight)
-        w_v = 0.5 * _MM2 / layer.num_vertices  # vertex -> nearest point term
         w_n = 0.5 * _MM2 / npts  # point -> nearest vertex term
         x = packer.x0
         for _ in range(rounds):
             verts = layer._evaluate(*packer.unpack(x), sign).vertices
-            to_target = _gather(target, _nearest(verts, target))  # (B, V, 3)
-            to_model = _nearest(target, verts)  # (B, N)
+            vn = None if normals is None else _vertex_normals(verts, layer.faces_right, sign)
+            to_target = _gather(target, _nearest(verts, target, 4096, vn, normals))  # (B, V, 3)
+            to_model = _nearest(target, verts, 4096, normals, vn)  # (B, N)
+            kept = torch.ones_like(verts[..., 0])  # (B, V): vertices in the vertex -> point term
+            if trim is not None:
+                gap = (target - _gather(verts, to_model)).norm(dim=-1).median(-1).values
+                kept = ((verts - to_target).norm(dim=-1) <= trim * gap[:, None]).to(verts.dtype)
+            # vertex -> nearest point term, a mean over the kept vertices (B, V)
+            w_v = 0.5 * _MM2 * kept / kept.sum(-1, keepdim=True).clamp_min(1.0)
             # per vertex: how many points pair with it, and the sum of those points
             count = torch.zeros_like(verts[..., 0]).scatter_add_(
                 1, to_model, torch.ones_like(target[..., 0])
@@ -441,17 +496,19 @@ def fit_to_points(
                 1, to_model[..., None].expand(-1, -1, 3), target
             )
 
-            def cost_fn(x: Tensor, to_target=to_target, to_model=to_model) -> Tensor:
+            def cost_fn(x: Tensor, to_target=to_target, to_model=to_model, w_v=w_v) -> Tensor:
                 v = layer._evaluate(*packer.unpack(x), sign).vertices
-                ab = ((v - to_target) ** 2).sum((1, 2))
+                ab = (w_v * ((v - to_target) ** 2).sum(-1)).sum(-1)
                 ba = ((target - _gather(v, to_model)) ** 2).sum((1, 2))
-                return w_v * ab + w_n * ba + prior.cost(x)
+                return ab + w_n * ba + prior.cost(x)
 
-            def normal_fn(x: Tensor, to_target=to_target, count=count, point_sum=point_sum):
+            def normal_fn(
+                x: Tensor, to_target=to_target, count=count, point_sum=point_sum, w_v=w_v
+            ):
                 out, jv, _ = layer._evaluate_jacobian(*packer.unpack(x), sign)
                 v = out.vertices
                 # sum over the pairs of each vertex: residual v_i - p and Jacobian J_i
-                res = w_v * (v - to_target) + w_n * (count[..., None] * v - point_sum)
+                res = w_v[..., None] * (v - to_target) + w_n * (count[..., None] * v - point_sum)
                 weight = w_v + w_n * count  # (B, V)
                 p_cost, p_h, p_g = prior.normal(x)
                 cost = cost_fn(x)
