@@ -138,12 +138,14 @@ bench-yt3d: $(YT3D_RUNS)
 # test scan of the world (phrit.pointcloud_bench): $(PC_DIR)/pointcloud_table.md,
 # pointcloud_metrics.json, pointcloud_rows.jsonl, pointcloud_figure.png. CPU default about
 # 30 min on 2 cores once the runs exist; SIZE=paper: the full world's 50 test scans on
-# a GPU. PC_ARGS: e.g. "--scans 2 --methods lbs,phrit_scan".
+# a GPU (the sizes: conf/pointcloud.yaml and conf/size_task/pointcloud_paper.yaml). Rows
+# already in $(PC_DIR) are kept (an interrupted run resumes; PC_ARGS=resume=false starts
+# afresh). PC_ARGS: Hydra overrides, e.g. "pointcloud.scans=2 methods=[lbs,phrit_scan]".
 PC_DIR  ?= outputs/bench-pointcloud$(if $(filter paper,$(SIZE)),-paper,)
 PC_ARGS ?=
 bench-pointcloud: $(YT3D_RUNS)
-	$(PY) -m phrit.pointcloud_bench --scale $(SIZE) --world $(WORLD_DIR) \
-	  --bench-dir $(YT3D_DIR) --out $(PC_DIR) $(PC_ARGS)
+	$(PY) -m phrit.pointcloud_bench size=$(SIZE) bench_dir=$(abspath $(YT3D_DIR)) \
+	  out=$(abspath $(PC_DIR)) $(PC_ARGS)
 
 lint:
 	$(PY) -m ruff check src tests scripts

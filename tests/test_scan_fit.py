@@ -28,7 +28,9 @@ from phrit.scan_fit import (
 )
 
 #: A quick protocol for tests (fewer points and steps; the same code).
-FAST = ScanFitConfig(num_points=800, steps=40, icp_rounds=12, search_iters=8)
+FAST = ScanFitConfig(
+    num_points=800, steps=40, icp_rounds=12, search_iters=8, placement_candidates=2
+)
 
 
 @pytest.fixture(scope="module")
@@ -161,27 +163,26 @@ def test_outliers_are_set_aside_and_reported(lbs):
     assert _vertex_error_mm(fit.vertices, verts) < 5.0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known bug (issue 13): on the calibrated world's 778-vertex model the LBS fit "
-    "of a one-sided scan collapses onto it (vertex error ~10-20 mm) and still covers > 60 % "
-    "of its vertices within 5 mm, so no coverage warning is raised",
-)
-def test_partial_scan_fits_and_warns_about_coverage(lbs):
+@pytest.mark.parametrize("side", [1.0, -1.0], ids=["front", "back"])
+def test_partial_scan_fits_and_warns_about_coverage(lbs, side):
+    """A one-sided scan (either side of the hand's thin axis) is fitted as well as the whole
+    hand -- not pulled onto the seen side -- and the fit says the scan covers only part of it."""
     verts, _ = _lbs_hand(lbs, seed=9)
     faces = lbs.faces().numpy()
     from phrit.metrics import sample_surface
 
     pts, nrm = sample_surface(verts, faces, 4000, rng=0)
-    view = np.linalg.svd(verts - verts.mean(0))[2][2]  # the hand's thin axis: one side only
+    view = side * np.linalg.svd(verts - verts.mean(0))[2][2]  # the thin axis: one side only
     keep = nrm @ view > 0.2
     scan = prepare_scan(pts[keep], nrm[keep], name="one-side")
-    with pytest.warns(ScanFitWarning, match="one-side: the") as caught:
+    with pytest.warns(ScanFitWarning, match=r"one-side: the scan covers only \d+ % of the"):
         fit = fit_lbs(lbs, scan, config=FAST)
-    # the report says what the fit is: most of the hand unseen, or the scan not explained
+    # before normal-compatible, trimmed ICP: 14-16 mm, the hand ~7 mm towards the seen side
+    assert _vertex_error_mm(fit.vertices, verts) < 6.5  # the whole scan: 4.5 mm
+    offset_mm = float((fit.vertices - verts).mean(0) @ view * 1000)
+    assert abs(offset_mm) < 4.0
     q = fit.quality
-    assert q.coverage < 0.6 or q.explained < 0.9
-    assert any("covers only" in str(w.message) or "explains" in str(w.message) for w in caught)
+    assert q.explained > 0.95 and q.coverage < 0.8  # the report says what the fit is
 
 
 def test_not_a_hand_is_an_error_not_a_mesh(lbs):
@@ -386,6 +387,39 @@ def test_phrit_fit_cli_on_a_moved_millimetre_left_hand(trained_run, tiny_world, 
     assert (out / "mano_fit.pkl").is_file()
 
 
+def test_phrit_fit_on_the_webxr_left_hand_asset(trained_run, tiny_world, tmp_path, capsys):
+    """A hand mesh made by other people, as a new user has it: the WebXR left-hand glb (1,360
+    vertices with split seams, open at the wrist, not a world scan), exported by trimesh as a
+    millimetre point cloud without normals, rotated and moved; ``--left``."""
+    import trimesh
+
+    from phrit.fit_cli import main
+
+    asset = Path(__file__).resolve().parents[1] / "data" / "webxr-generic-hand" / "left.glb"
+    hand = trimesh.load(asset).to_geometry()
+    points = np.asarray(hand.sample(4000, seed=0))
+    cloud = _placed(points, seed=5, scale=1000.0)
+    trimesh.PointCloud(cloud).export(tmp_path / "left_hand.ply")
+    ckpt = Path(trained_run["log_dir"]) / "checkpoints" / "last.ckpt"
+    main(
+        [
+            *("--checkpoint", str(ckpt), "--scan", str(tmp_path / "left_hand.ply"), "--left"),
+            *("--out", str(tmp_path / "fit"), "--resolution", "24", "--fit-resolution", "24"),
+            *("--steps", "5", "--min-explained", "0.2"),
+            *("--mano-model", str(tiny_world / "mano" / "MANO_RIGHT.pkl")),
+        ]
+    )
+    printed = capsys.readouterr().out
+    for name in ("MANO-format LBS", "PHRIT"):
+        line = next(x for x in printed.splitlines() if x.startswith(name))
+        assert "V2S scan->fit" in line and "fit->scan" in line
+    report = json.loads((tmp_path / "fit" / "fit.json").read_text())
+    assert report["units"] == "mm" and report["is_left"] and report["normals_estimated"]
+    assert report["points"] == 4000
+    # placed on it: the tiny world's LBS model (made from the right asset) explains most of it
+    assert report["lbs"]["explained"] > 0.8 and report["lbs"]["v2s_scan_to_fit_mm"] < 4.0
+
+
 def test_phrit_fit_with_registration_or_keypoints(trained_run, tiny_world, tmp_path):
     """The registration-given track: the registration's parameters place the LBS model and
     its keypoints start PHRIT; keypoints alone (scan units) start both."""
@@ -424,15 +458,53 @@ def test_phrit_fit_cli_bad_scan_is_one_line(trained_run, tmp_path, capsys):
 
 
 # --- the benchmark ------------------------------------------------------------------------------
+def _pointcloud_config(tmp_path: Path, overrides: list[str]):
+    from tests.helpers import compose_config
+
+    return compose_config("pointcloud", overrides, tmp_path)
+
+
+def test_pointcloud_sizes_come_from_the_size_group(tmp_path):
+    """``size=cpu|paper`` picks the benchmark's sizes (and the world), as for training."""
+    cpu = _pointcloud_config(tmp_path, [])
+    paper = _pointcloud_config(tmp_path, ["size=paper"])
+    assert cpu.pointcloud.scans is None and cpu.pointcloud.device == "cpu"
+    assert (cpu.pointcloud.resolution, cpu.pointcloud.steps) == (128, 100)
+    assert paper.pointcloud.scans == 50 and paper.pointcloud.device == "cuda"
+    assert (paper.pointcloud.resolution, paper.pointcloud.steps) == (256, 300)
+    assert Path(cpu.paths.world).name == "world"
+    assert Path(paper.paths.world).name == "world-full"
+    assert Path(cpu.checkpoint).parts[-4:] == ("bench-yt3d", "phrit", "checkpoints", "last.ckpt")
+    from phrit.pointcloud_bench import check_sizes
+
+    with pytest.raises(ValueError, match=r"missing \['steps'\], unknown \['step'\]"):
+        sizes = dict(cpu.pointcloud)
+        sizes["step"] = sizes.pop("steps")
+        check_sizes(sizes)
+
+
 def test_pointcloud_benchmark_writes_every_row_table_and_figure(tiny_world, bench_dir, tmp_path):
-    """``make bench-pointcloud``'s module on the tiny world and the tiny trained runs: one row
-    per (method, scan), the table with every method and the paper's rows, the figure."""
-    from phrit.pointcloud_bench import LABELS, PAPER, run
+    """``make bench-pointcloud``'s entry (the composed config) on the tiny world and the tiny
+    trained runs: one row per (method, scan), the table with every method and the paper's
+    rows, the figure; run again, it fits only the missing rows; other sizes are refused."""
+    from phrit.pointcloud_bench import LABELS, PAPER, bench
 
     out = tmp_path / "pc"
-    ckpt = bench_dir / "phrit" / "checkpoints" / "last.ckpt"
-    result = run(tiny_world, out, ckpt, bench_dir, scans=1, steps=3, igr_steps=5)
-    rows = [json.loads(x) for x in (out / "pointcloud_rows.jsonl").read_text().splitlines()]
+    overrides = [
+        f"paths.world={tiny_world}",
+        f"bench_dir={bench_dir}",
+        f"out={out}",
+        "pointcloud.scans=1",
+        "pointcloud.steps=3",
+        "pointcloud.igr_steps=5",
+        "pointcloud.resolution=32",
+        "pointcloud.fit_resolution=24",
+        "pointcloud.occupancy_resolution=33",
+        "pointcloud.igr_resolution=24",
+    ]
+    result = bench(_pointcloud_config(tmp_path, overrides))
+    rows_path = out / "pointcloud_rows.jsonl"
+    rows = [json.loads(x) for x in rows_path.read_text().splitlines()]
     assert sorted(r["method"] for r in rows) == sorted(LABELS)  # NASA, HALO, HALO (kp) too
     for r in rows:
         if "failed" not in r:
@@ -445,3 +517,13 @@ def test_pointcloud_benchmark_writes_every_row_table_and_figure(tiny_world, benc
         assert f"| {label} |" in table
     assert all(name in table for name in PAPER) and "reported, not reproduced" in table.lower()
     assert (out / "pointcloud_figure.png").stat().st_size > 0
+    # resume: only the missing rows are fitted (the others are kept as they were)
+    kept = [r for r in rows if r["method"] != "halo"]
+    rows_path.write_text("".join(json.dumps(r) + "\n" for r in kept))
+    (out / "pointcloud_figure.png").unlink()
+    bench(_pointcloud_config(tmp_path, overrides))
+    again = [json.loads(x) for x in rows_path.read_text().splitlines()]
+    assert again[: len(kept)] == kept and [r["method"] for r in again[len(kept) :]] == ["halo"]
+    assert (out / "pointcloud_figure.png").stat().st_size > 0  # from the kept meshes
+    with pytest.raises(ValueError, match=r"other \['sizes'\].*resume=false"):
+        bench(_pointcloud_config(tmp_path, [*overrides, "pointcloud.steps=4"]))

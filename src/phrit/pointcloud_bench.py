@@ -1,7 +1,11 @@
 """The point-cloud benchmark (paper §4.3, the MANO-test-set table) on MANO-layout test scans.
 
-``python -m phrit.pointcloud_bench --world data/world --bench-dir outputs/bench-yt3d
---out outputs/bench-pointcloud`` (``make bench-pointcloud`` trains what is missing first).
+``python -m phrit.pointcloud_bench [size=cpu|paper] [bench_dir=...] [out=...]`` (Hydra,
+``conf/pointcloud.yaml``; ``make bench-pointcloud`` trains what is missing first). Its sizes
+(scans, mesh resolutions, steps, device) are the ``pointcloud`` block of that config for
+``size=cpu`` and ``conf/size_task/pointcloud_paper.yaml`` for ``size=paper``, which also
+points ``paths.world`` at the full-size world (``conf/size/paper.yaml``): one place for the
+sizes of every benchmark.
 
 Every method is fitted to every test scan by the protocol of :mod:`phrit.scan_fit` (the same
 points, trimming, data terms and steps for all) and scored by the same code:
@@ -36,11 +40,18 @@ coloured by each vertex's distance to the scan surface).
 
 A method that fails on a scan (a fit that explains too little of it, an occupancy field without
 surface) gets a row with ``failed`` and no metrics; the table counts them.
+
+Resuming (``resume=true``, the default): the rows already in ``pointcloud_rows.jsonl`` are
+kept and only the missing (method, scan) pairs are fitted, so an interrupted run, or one
+with ``methods=[...]`` a subset, is completed by running the same command again. The LBS fit
+of a scan is redone (seeded: the same fit) whenever another of its rows is missing, since
+every other method uses its outlier trimming and skeleton. ``pointcloud_run.json`` records
+the world, checkpoint and sizes the rows were made with; resuming with others is an error.
+The figure's meshes are kept as ``meshes/<scan>_<method>.npz``.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import time
@@ -50,7 +61,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from phrit.atomic import write_json, write_text
+from phrit.atomic import savez, write_json, write_text
 from phrit.conventions import MM_PER_M
 from phrit.metrics import closest_points_on_mesh, pointcloud_metrics
 from phrit.scan_fit import (
@@ -94,30 +105,17 @@ PAPER = {
     "LISA-full": (1.45, 0.64, 0.64, 0.58),
     "PHRIT": (0.37, 0.27, 0.37, 0.31),
 }
-SCALES = {
-    # CPU default: the default world's 8 test scans; about 30 min on 2 cores with the runs trained.
-    "cpu": dict(
-        scans=None,
-        resolution=128,
-        fit_resolution=64,
-        steps=100,
-        igr_steps=300,
-        igr_resolution=96,
-        occupancy_resolution=129,
-        device="cpu",
-    ),
-    # the paper's scale: 50 test scans of the full world on a GPU.
-    "paper": dict(
-        scans=50,
-        resolution=256,
-        fit_resolution=128,
-        steps=300,
-        igr_steps=2000,
-        igr_resolution=256,
-        occupancy_resolution=257,
-        device="cuda",
-    ),
-}
+#: The size keys of the config's ``pointcloud`` block (conf/pointcloud.yaml).
+SIZE_KEYS = (
+    "scans",
+    "resolution",
+    "fit_resolution",
+    "steps",
+    "igr_steps",
+    "igr_resolution",
+    "occupancy_resolution",
+    "device",
+)
 
 
 # --------------------------------------------------------------------------------------------
@@ -203,16 +201,68 @@ def _row_metrics(v: np.ndarray, f: np.ndarray, scan: Scan, truth) -> dict:
 
 
 def _occupancy_methods(bench_dir: Path | None, resolution: int) -> dict:
+    """NASA / HALO / HALO (keypoints) from the finished runs under ``bench_dir`` (a run is
+    finished when its ``metrics.json`` is there, as ``make bench-yt3d`` marks it: a training
+    still running has a ``last.ckpt`` too)."""
     from phrit.baselines.reconstruct import OccupancyReconstructor
 
     out = {}
     for name in ("nasa", "halo", "halo_kp"):
-        ckpt = None if bench_dir is None else bench_dir / name / "checkpoints" / "last.ckpt"
-        if ckpt is not None and ckpt.is_file():
+        run_dir = None if bench_dir is None else bench_dir / name
+        ckpt = None if run_dir is None else run_dir / "checkpoints" / "last.ckpt"
+        if ckpt is not None and ckpt.is_file() and (run_dir / "metrics.json").is_file():
             out[name] = OccupancyReconstructor(str(ckpt), resolution=resolution)
         else:
-            log.warning("%s: no checkpoint under %s; its row is skipped", name, bench_dir)
+            log.warning("%s: no finished run under %s; its rows are skipped", name, bench_dir)
     return out
+
+
+def check_sizes(sizes) -> dict:
+    """The ``pointcloud`` size block as a plain dict (every :data:`SIZE_KEYS` key, no other);
+    ``device: cuda`` falls back to ``cpu`` where there is no GPU."""
+    given = dict(sizes)
+    missing = [k for k in SIZE_KEYS if k not in given]
+    extra = sorted(set(given) - set(SIZE_KEYS))
+    if missing or extra:
+        raise ValueError(f"pointcloud sizes: missing {missing}, unknown {extra}")
+    if given["device"] == "cuda" and not torch.cuda.is_available():
+        log.warning("pointcloud.device=cuda but no GPU: running on the CPU")
+        given["device"] = "cpu"
+    return given
+
+
+def _read_rows(path: Path) -> list[dict]:
+    rows = []
+    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError as err:
+            raise ValueError(f"{path}: line {lineno}: not JSON ({err}); resume=false") from None
+        if not isinstance(row, dict) or "method" not in row or "scan" not in row:
+            raise ValueError(f"{path}: line {lineno}: not a (method, scan) row; resume=false")
+        rows.append(row)
+    return rows
+
+
+def _start_rows(out: Path, run_info: dict, resume: bool) -> list[dict]:
+    """The rows to keep (resume) after checking ``pointcloud_run.json`` against ``run_info``;
+    writes ``run_info`` there."""
+    info_path, rows_path = out / "pointcloud_run.json", out / "pointcloud_rows.jsonl"
+    rows = []
+    if resume and rows_path.is_file():
+        if info_path.is_file():
+            before = json.loads(info_path.read_text())
+            if before != run_info:
+                diff = sorted(k for k in {*before, *run_info} if before.get(k) != run_info.get(k))
+                raise ValueError(
+                    f"{rows_path}: its rows were made with other {diff} ({info_path}); "
+                    "resume=false to start afresh, or another out="
+                )
+        rows = _read_rows(rows_path)
+    write_json(info_path, run_info, indent=2)
+    return rows
 
 
 def run(
@@ -220,26 +270,22 @@ def run(
     out: Path,
     checkpoint: Path,
     bench_dir: Path | None,
-    scale: str = "cpu",
-    scans: int | None = None,
+    sizes: dict,
     methods: list[str] | None = None,
-    steps: int | None = None,
-    igr_steps: int | None = None,
     figure_scans: int = 3,
+    resume: bool = True,
 ) -> dict:
-    """Fit and score every method on the test scans under ``world/scans``; write the outputs."""
+    """Fit and score every method on the test scans under ``world/scans``; write the outputs.
+
+    ``sizes``: the config's ``pointcloud`` block (:data:`SIZE_KEYS`); ``resume``: keep the
+    rows already in ``out`` (see the module docstring)."""
     from phrit.formats.mano_scans import list_mano_scans, read_registration
     from phrit.formats.ply import read_ply
     from phrit.mano import ManoLayer
     from phrit.model import HandModel
 
-    s = dict(SCALES[scale])
-    s["scans"] = scans if scans is not None else s["scans"]
-    s["steps"] = steps if steps is not None else s["steps"]
-    s["igr_steps"] = igr_steps if igr_steps is not None else s["igr_steps"]
-    if s["device"] == "cuda" and not torch.cuda.is_available():
-        s["device"] = "cpu"
-    wanted = methods or list(LABELS)
+    s = check_sizes(sizes)
+    wanted = list(methods) if methods else list(LABELS)
     unknown = sorted(set(wanted) - set(LABELS))
     if unknown:
         raise ValueError(f"methods: unknown {unknown} (known: {list(LABELS)})")
@@ -251,6 +297,13 @@ def run(
         raise FileNotFoundError(f"{checkpoint}: PHRIT checkpoint not found")
     out.mkdir(parents=True, exist_ok=True)
     config = ScanFitConfig(steps=s["steps"], fit_resolution=s["fit_resolution"])
+    run_info = {
+        "world": str(world.resolve()),
+        "checkpoint": str(checkpoint.resolve()),
+        "sizes": {k: v for k, v in s.items() if k != "scans"},  # more scans: a resume
+    }
+    rows = _start_rows(out, run_info, resume)
+    done = {(r["method"], r["scan"]) for r in rows}
     layer = ManoLayer(world / "mano" / "MANO_RIGHT.pkl", dtype=torch.float64)
     lbs_faces = layer.faces().numpy()
     dev = s["device"]  # PHRIT and the per-scan SDF run there; the LBS fits on the CPU
@@ -259,11 +312,17 @@ def run(
     occupancy = _occupancy_methods(bench_dir, s["occupancy_resolution"])
     wanted = [m for m in wanted if m in occupancy or m not in ("nasa", "halo", "halo_kp")]
     rows_path = out / "pointcloud_rows.jsonl"
-    rows, figure = [], []
-    lines = []
+    meshes_dir = out / "meshes"
+    lines = [json.dumps(r) for r in rows]
+    figure = []
 
-    def record(method: str, name: str, fn, scan: Scan, truth):
-        if method not in wanted:
+    def record(method: str, name: str, fn, scan: Scan, truth, keep_mesh: bool):
+        """Fit ``method`` to a scan (unless its row is there), append its row; its mesh."""
+        mesh_path = meshes_dir / f"{name}_{method}.npz"
+        if method not in wanted or (method, name) in done:
+            if keep_mesh and mesh_path.is_file():
+                with np.load(mesh_path) as z:
+                    return z["vertices"], z["faces"]
             return None
         t0 = time.perf_counter()
         try:
@@ -281,6 +340,9 @@ def run(
                 "warnings": [str(w.message) for w in caught],
             }
             mesh = (v, f)
+            if keep_mesh:
+                meshes_dir.mkdir(exist_ok=True)
+                savez(mesh_path, vertices=np.asarray(v), faces=np.asarray(f))
         except ValueError as err:
             row = {
                 "method": method,
@@ -290,6 +352,7 @@ def run(
             }
             mesh = None
         rows.append(row)
+        done.add((method, name))
         lines.append(json.dumps(row))
         write_text(rows_path, "\n".join(lines) + "\n")
         log.info(
@@ -302,8 +365,36 @@ def run(
         )
         return mesh
 
-    for rec in records:
+    for index, rec in enumerate(records):
         name = rec.name
+        in_figure = index < figure_scans
+        missing = [m for m in wanted if (m, name) not in done]
+        failed = {(r["method"], r["scan"]) for r in rows if "failed" in r}
+        # a kept figure row whose mesh is not there (an older run's): refitted for the figure
+        refit = [
+            m
+            for m in ("lbs", "phrit_scan")
+            if in_figure
+            and (m, name) in done
+            and (m, name) not in failed
+            and not (meshes_dir / f"{name}_{m}.npz").is_file()
+        ]
+        if not missing and not refit:
+            if in_figure:
+                scan = load_scan(rec.scan_path)
+                figure.append(
+                    (
+                        name,
+                        scan,
+                        record("lbs", name, None, scan, None, True),
+                        record("phrit_scan", name, None, scan, None, True),
+                    )
+                )
+            continue
+        for m in refit:
+            done.discard((m, name))
+            rows[:] = [r for r in rows if (r["method"], r["scan"]) != (m, name)]
+        lines[:] = [json.dumps(r) for r in rows]
         scan = load_scan(rec.scan_path)
         reg = read_registration(rec.registration_path)
         truth_path = world / "truth" / "test" / f"{name}.ply"
@@ -317,10 +408,22 @@ def run(
             fits["lbs"] = fit_lbs(layer, scan, config=config)
             return fits["lbs"].vertices, lbs_faces
 
-        lbs_mesh = record("lbs", name, lbs_fit, scan, truth)
-        if "lbs" not in fits:  # the other rows need the LBS fit's trimming and skeleton
-            continue
-        record("lbs_registration", name, lambda reg=reg: (reg.v, lbs_faces), scan, truth)
+        lbs_mesh = record("lbs", name, lbs_fit, scan, truth, in_figure)
+        if "lbs" not in fits:  # its row was there (or failed): every other row needs the fit
+            lbs_row = (
+                next(r for r in rows if r["method"] == "lbs" and r["scan"] == name)
+                if ("lbs", name) in done
+                else None
+            )
+            if lbs_row is not None and "failed" in lbs_row:
+                continue
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", ScanFitWarning)
+                    lbs_fit()
+            except ValueError:  # failed before: so do the rows that need it
+                continue
+        record("lbs_registration", name, lambda reg=reg: (reg.v, lbs_faces), scan, truth, False)
         kp_reg = registration_keypoints(layer, reg.v, reg.J_transformed)
         phrit_mesh = None
         for method, kp in (("phrit_registration", kp_reg), ("phrit_scan", fits["lbs"].keypoints)):
@@ -329,7 +432,8 @@ def run(
                 p = fit_phrit(fit_layer, scan, kp, config=config, output_layer=out_layer)
                 return p.vertices, p.faces
 
-            mesh = record(method, name, phrit_fit, scan, truth)
+            keep = in_figure and method == "phrit_scan"
+            mesh = record(method, name, phrit_fit, scan, truth, keep)
             phrit_mesh = mesh if method == "phrit_scan" else phrit_mesh
         lf = fits["lbs"]
         with torch.no_grad():
@@ -340,21 +444,27 @@ def run(
             )[0]
         sample = {"keypoints": torch.as_tensor(lf.keypoints), "joint_frames": frames}
         for method, recon in occupancy.items():
-            record(method, name, lambda recon=recon, sample=sample: recon(sample), scan, truth)
+
+            def occupancy_mesh(recon=recon, sample=sample):
+                return recon(sample)
+
+            record(method, name, occupancy_mesh, scan, truth, False)
 
         def igr(scan=scan):
             return fit_igr(scan, s["igr_steps"], s["igr_resolution"], device=s["device"])
 
-        record("igr", name, igr, scan, truth)
-        if len(figure) < figure_scans:
+        record("igr", name, igr, scan, truth, False)
+        if in_figure:
             figure.append((name, scan, lbs_mesh, phrit_mesh))
 
+    names = {rec.name for rec in records}
+    rows = [r for r in rows if r["scan"] in names]  # a resumed run with fewer scans
     summary = summarise(rows, wanted)
     write_json(
-        out / "pointcloud_metrics.json", {"scale": s, "summary": summary, "rows": rows}, indent=2
+        out / "pointcloud_metrics.json", {"sizes": s, "summary": summary, "rows": rows}, indent=2
     )
     table = table_markdown(
-        summary, f"Point-cloud reconstruction, {len(records)} test scans of {world} ({scale} scale)"
+        summary, f"Point-cloud reconstruction, {len(records)} test scans of {world}"
     )
     write_text(out / "pointcloud_table.md", table)
     if figure:
@@ -459,45 +569,43 @@ def write_figure(path: Path, figure: list) -> None:
     contact_sheet(panels, path)
 
 
-def main(argv: list[str] | None = None) -> None:
-    from phrit.cli import reported_errors
+def bench(cfg) -> dict:
+    """Run :func:`run` from the composed ``conf/pointcloud.yaml``."""
+    from omegaconf import OmegaConf
 
-    parser = argparse.ArgumentParser(
-        prog="phrit-bench-pointcloud", description=__doc__.split("\n")[0]
+    bench_dir = Path(cfg.bench_dir) if cfg.bench_dir else None
+    methods = list(cfg.methods) if cfg.methods else None
+    return run(
+        Path(cfg.paths.world),
+        Path(cfg.out),
+        Path(cfg.checkpoint),
+        bench_dir,
+        OmegaConf.to_container(cfg.pointcloud, resolve=True),
+        methods,
+        int(cfg.figure_scans),
+        bool(cfg.resume),
     )
-    parser.add_argument("--world", default="data/world", help="a MANO-layout world root")
-    parser.add_argument(
-        "--bench-dir",
-        default="outputs/bench-yt3d",
-        help="trained runs: <dir>/phrit (PHRIT), nasa, halo, halo_kp",
-    )
-    parser.add_argument("--checkpoint", help="PHRIT checkpoint (default <bench-dir>/phrit/...)")
-    parser.add_argument("--out", default="outputs/bench-pointcloud")
-    parser.add_argument("--scale", default="cpu", choices=sorted(SCALES))
-    parser.add_argument("--scans", type=int, help="only the first N test scans")
-    parser.add_argument("--methods", help="comma-separated subset of " + ",".join(LABELS))
-    parser.add_argument("--steps", type=int, help="refinement steps (default: the scale's)")
-    parser.add_argument("--igr-steps", type=int, help="per-scan SDF steps (default: the scale's)")
-    parser.add_argument("--debug", action="store_true")
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
-    bench = Path(args.bench_dir)
-    ckpt = (
-        Path(args.checkpoint) if args.checkpoint else bench / "phrit" / "checkpoints" / "last.ckpt"
-    )
-    with reported_errors("phrit-bench-pointcloud", debug=args.debug):
-        result = run(
-            Path(args.world),
-            Path(args.out),
-            ckpt,
-            bench,
-            args.scale,
-            args.scans,
-            args.methods.split(",") if args.methods else None,
-            args.steps,
-            args.igr_steps,
-        )
-    print(result["table"])
+
+
+def _hydra_main():
+    import hydra
+
+    from phrit.config_dir import config_dir
+
+    @hydra.main(version_base="1.3", config_path=config_dir(), config_name="pointcloud")
+    def main(cfg) -> None:
+        from phrit.cli import hydra_errors
+
+        logging.getLogger("phrit.pointcloud_bench").setLevel(logging.INFO)
+        with hydra_errors("phrit-bench-pointcloud"):
+            print(bench(cfg)["table"])
+
+    return main
+
+
+def main() -> None:
+    """``python -m phrit.pointcloud_bench [overrides]`` (Hydra, ``conf/pointcloud.yaml``)."""
+    _hydra_main()()
 
 
 if __name__ == "__main__":

@@ -39,7 +39,8 @@ every method of the benchmark)
    the mean pose falls into local minima (measured on the world's test scans: 1.5 mm V2S
    against 0.8 mm annealed), and for a strongly posed hand the best *rigid* fit of the mean
    pose is often a wrong orientation (2 of the calibrated world's 8 test scans: 4.9 / 4.3 mm
-   V2S scan -> fit with the single best, 1.6 / 2.1 mm with 5). Every ICP here pairs points and
+   V2S scan -> fit with the single best, 1.7 / 2.3 mm with 5; the world's 8: 1.61 mm mean,
+   2.29 mm before these changes). Every ICP here pairs points and
    vertices only where their normals are less than 90° apart (not for estimated normals,
    whose sign is unknown), and leaves out of the vertex -> point term the vertices farther
    than :attr:`ScanFitConfig.trim` (4) × the median point -> vertex distance from their
