@@ -174,17 +174,7 @@ class ValidationMeshes(L.Callback):
         buf = io.BytesIO()
         fig.savefig(buf, format="png", dpi=100)
         plt.close(fig)
-        png = buf.getvalue()
-        if trainer.log_dir is not None and trainer.is_global_zero:
-            out = Path(trainer.log_dir) / "renders"
-            out.mkdir(parents=True, exist_ok=True)
-            write_bytes(out / f"{tag.replace('/', '_')}_step{trainer.global_step:06d}.png", png)
-        tb = self._tensorboard(trainer)
-        if tb is not None:
-            from PIL import Image
-
-            img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
-            tb.add_image(tag, img, global_step=trainer.global_step, dataformats="HWC")
+        log_png(trainer, tag, buf.getvalue())
 
     def on_validation_epoch_start(self, trainer, pl_module) -> None:
         self._drawn = 0
@@ -255,14 +245,19 @@ class ImageValidation(L.Callback):
             return
         from phrit.image_figure import figure_png
 
-        png = figure_png(self._rows)
-        if trainer.log_dir is not None and trainer.is_global_zero:
-            out = Path(trainer.log_dir) / "renders"
-            out.mkdir(parents=True, exist_ok=True)
-            write_bytes(out / f"val_predictions_step{trainer.global_step:06d}.png", png)
-        tb = ValidationMeshes._tensorboard(trainer)
-        if tb is not None:
-            from PIL import Image
+        log_png(trainer, "val/predictions", figure_png(self._rows))
 
-            img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
-            tb.add_image("val/predictions", img, global_step=trainer.global_step, dataformats="HWC")
+
+def log_png(trainer, tag: str, png: bytes) -> None:
+    """Write ``png`` to ``<log_dir>/renders/<tag>_step<N>.png`` (rank zero) and log it to
+    TensorBoard under ``tag`` when a TensorBoard logger is attached."""
+    if trainer.log_dir is not None and trainer.is_global_zero:
+        out = Path(trainer.log_dir) / "renders"
+        out.mkdir(parents=True, exist_ok=True)
+        write_bytes(out / f"{tag.replace('/', '_')}_step{trainer.global_step:06d}.png", png)
+    tb = ValidationMeshes._tensorboard(trainer)
+    if tb is not None:
+        from PIL import Image
+
+        img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
+        tb.add_image(tag, img, global_step=trainer.global_step, dataformats="HWC")
