@@ -36,7 +36,10 @@ Choices made here (the paper and SPEC leave them open)
   (:meth:`PhritNetwork.mean_code`), the paper's skeleton-driven setting.
 * Inference layout: each vertex's (part, weight) pairs are grouped by part and cut into slots of
   at most ``slot_size`` points, one DeformNet call over all slots (``parts`` selects each slot's
-  network), so nothing is padded to the largest part.
+  network), so nothing is padded to the largest part. ``slot_size`` 128 (was 1024): each part's
+  last slot is padded, and the padded points cost as much as live ones; at 76³ (9,756 vertices,
+  24,379 live pairs) 1024 evaluated 32,768 points, 128 evaluates 25,472 (~20 % less time, no
+  measurable cost from the extra slots).
 * Fast inference path (:class:`HandModel`, :func:`node_layout`): the per-part displacement
   ``g_i(y) - y`` is a smooth field, so it is evaluated (with its Jacobian) on a coarse node
   mesh (marching cubes at 56³) and interpolated to the dense mesh; the rigid part ``D_i C_i⁻¹``
@@ -535,7 +538,7 @@ class HandModel(nn.Module):
         canonical_faces,
         weight_threshold: float = 1e-3,
         max_parts: int = 4,
-        slot_size: int = 1024,
+        slot_size: int = 128,
         node_resolution: int | None = 56,
         max_node_distance: float = 1e-3,
         node_slot_size: int = 128,
@@ -791,14 +794,30 @@ class HandModel(nn.Module):
         return HandOutput(vertices=verts, faces=faces, keypoints=keypoints)
 
     def _deform_exact(self, frames: Tensor, cond: Tensor) -> Tensor:
-        """``v' = Σ_i w_i D_i g_i(C_i⁻¹ v)`` at every live (vertex, part): ``(B, V, 3)``."""
-        bsz, parts = cond.shape[0], self.slot_part
-        x = self.slot_points.to(cond.dtype).expand(bsz, -1, -1, -1)  # (B, L, Q, 3)
-        y = self.network.deform(x, cond, parts=parts, cond_per_part=True)
-        world = transform_points(frames[:, parts], y)  # (B, L, Q, 3)
-        contrib = (world * self.slot_weight.to(cond.dtype)[None, :, :, None]).flatten(1, 2)
+        """``v' = Σ_i w_i D_i g_i(C_i⁻¹ v)`` at every live (vertex, part): ``(B, V, 3)``.
+
+        On CPU the slots go through the DeformNets in groups of about :attr:`GROUP_POINTS`
+        points (over the chunk's hands), so that the ``(points, hidden)`` activations stay in
+        cache; the contributions are summed into the vertices group by group."""
+        bsz, slots = cond.shape[0], self.slot_part.shape[0]
+        group = slots
+        if cond.device.type == "cpu":
+            group = max(1, self.GROUP_POINTS // (bsz * self.slot_points.shape[1]))
         verts = cond.new_zeros(bsz, self.num_vertices, 3)
-        return verts.index_add(1, self.slot_vertex.flatten(), contrib)
+        for start in range(0, slots, group):
+            part = self.slot_part[start : start + group]
+            x = self.slot_points[start : start + group].to(cond.dtype)
+            y = self.network.deform(x.expand(bsz, -1, -1, -1), cond, parts=part, cond_per_part=True)
+            world = transform_points(frames[:, part], y)  # (B, G, Q, 3)
+            weight = self.slot_weight[start : start + group].to(cond.dtype)
+            contrib = (world * weight[None, :, :, None]).flatten(1, 2)
+            verts = verts.index_add(1, self.slot_vertex[start : start + group].flatten(), contrib)
+        return verts
+
+    #: CPU exact path: points per DeformNet call (hands x slot points); the hidden activations
+    #: of 8,192 points (4 MB) stay in cache: at 76³, 16 hands, 17 % faster than a whole hand
+    #: (25k points) per call, and no slower for one hand.
+    GROUP_POINTS = 8192
 
     #: On CPU both paths run over hands in chunks of about this many evaluated points: past
     #: the caches, batching costs more per hand than it saves (measured: 4 hands a chunk 1.6x

@@ -188,3 +188,51 @@ def test_end_to_end_with_skeleton_features():
     net = DeformNet(cond_dim=CONDITION_DIM, hidden=16)
     x = 0.02 * torch.randn(B, 16, N, 3)
     assert torch.isfinite(net(x, cond)).all()
+
+
+@pytest.mark.parametrize("layers", [2, 3])
+@pytest.mark.parametrize("cond_dim", [0, C])
+def test_no_grad_form_equals_the_autograd_form(layers, cond_dim):
+    """The inference form (β folded into the weights, the first bias inside the matmul) is the
+    same function as the differentiable one: with and without a part subset."""
+    torch.manual_seed(1)
+    mlp = PartMLP(P, 3, 3, hidden=32, layers=layers, cond_dim=cond_dim, zero_last=False)
+    x, c = _inputs(2)
+    x = 3 * x / 0.03  # O(1) inputs, as a DeformNet stage sees them: pre-activations span ±10
+    c = c if cond_dim else None
+    parts = torch.tensor([4, 4, 15, 0])
+    for kwargs in ({}, {"parts": parts, "cond_per_part": True}):
+        xs = x if not kwargs else x[:, : len(parts)]
+        with torch.enable_grad():
+            ref = mlp(xs.requires_grad_(True), c, **kwargs).detach()
+        with torch.no_grad():
+            out = mlp(xs.detach(), c, **kwargs)
+        assert out.shape == ref.shape
+        torch.testing.assert_close(out, ref, rtol=1e-5, atol=1e-6)
+        assert (ref - mlp.biases[-1][parts if kwargs else slice(None), None]).abs().max() > 1e-2
+
+
+@pytest.mark.parametrize("layers", [2, 3])
+def test_no_grad_jacobian_equals_the_autograd_jacobian(layers):
+    """``forward_with_jacobian`` without autograd (β folded into the weights) gives the values
+    and Jacobian of the differentiable form, and the Jacobian is the derivative (central
+    differences in float64)."""
+    torch.manual_seed(3)
+    mlp = PartMLP(P, 3, 3, hidden=32, layers=layers, cond_dim=C, zero_last=False).double()
+    x, c = (t.double() for t in _inputs(4))
+    x = 3 * x / 0.03
+    parts = torch.tensor([2, 9, 9, 11])
+    xs = x[:, : len(parts)]
+    with torch.enable_grad():
+        ref, ref_jac = mlp.forward_with_jacobian(xs.requires_grad_(True), c, parts, True)
+    with torch.no_grad():
+        out, jac = mlp.forward_with_jacobian(xs.detach(), c, parts, True)
+        torch.testing.assert_close(out, ref.detach(), rtol=1e-10, atol=1e-12)
+        torch.testing.assert_close(jac, ref_jac.detach(), rtol=1e-10, atol=1e-12)
+        eps = 1e-6
+        for a in range(3):
+            step = torch.zeros(3, dtype=torch.float64)
+            step[a] = eps
+            fd = (mlp(xs + step, c, parts, True) - mlp(xs - step, c, parts, True)) / (2 * eps)
+            torch.testing.assert_close(jac[..., a, :], fd, rtol=1e-6, atol=1e-8)
+        assert jac.abs().max() > 1e-2

@@ -26,7 +26,13 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-__all__ = ["Softplus", "exp_cut", "softplus_value_and_slope"]
+__all__ = [
+    "Softplus",
+    "exp_cut",
+    "softplus_unit_",
+    "softplus_unit_and_slope_",
+    "softplus_value_and_slope",
+]
 
 
 def exp_cut(dtype: torch.dtype) -> float:
@@ -34,6 +40,22 @@ def exp_cut(dtype: torch.dtype) -> float:
     ``-log(tiny) - 1`` (86.3 for float32, 707.4 for float64). Every such ``exp(-a)`` is below
     ``eps / 2``, so ``1 + exp(-a)`` rounds to 1 (module docstring)."""
     return -math.log(torch.finfo(dtype).tiny) - 1.0
+
+
+def softplus_unit_(u: Tensor) -> Tensor:
+    """``log(1 + exp(u))`` (β = 1) in place on ``u`` (no autograd), the denormal-free form of
+    :class:`Softplus`: ``max(u, 0) + log(1 + exp(-min(|u|, exp_cut)))``. Returns ``u``."""
+    e = u.abs().clamp_(max=exp_cut(u.dtype)).neg_().exp_().add_(1.0).log_()
+    return u.clamp_(min=0.0).add_(e)
+
+
+def softplus_unit_and_slope_(u: Tensor) -> tuple[Tensor, Tensor]:
+    """``(log(1 + exp(u)), σ(u))`` (β = 1), the value in place on ``u`` (no autograd), from one
+    denormal-free exponential (see :func:`softplus_unit_`)."""
+    e = u.abs().clamp_(max=exp_cut(u.dtype)).neg_().exp_()
+    one_plus = e + 1.0
+    slope = torch.where(u >= 0, one_plus.new_ones(()), e).div_(one_plus)
+    return u.clamp_(min=0.0).add_(one_plus.log_()), slope
 
 
 def softplus_value_and_slope(z: Tensor, beta: float) -> tuple[Tensor, Tensor]:
@@ -59,8 +81,7 @@ class Softplus(nn.Module):
         if torch.is_grad_enabled() and z.requires_grad:
             return F.softplus(z, beta=self.beta)
         bz = z.mul_(self.beta) if inplace else z * self.beta
-        e = bz.abs().clamp_(max=exp_cut(z.dtype)).neg_().exp_().add_(1.0).log_()
-        return bz.clamp_(min=0.0).add_(e).mul_(1.0 / self.beta)
+        return softplus_unit_(bz).mul_(1.0 / self.beta)
 
     def extra_repr(self) -> str:
         return f"beta={self.beta}"

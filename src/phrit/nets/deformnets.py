@@ -44,7 +44,12 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from phrit.conventions import NUM_BONES, NUM_PARTS
-from phrit.nets.activations import Softplus, softplus_value_and_slope
+from phrit.nets.activations import (
+    Softplus,
+    softplus_unit_,
+    softplus_unit_and_slope_,
+    softplus_value_and_slope,
+)
 from phrit.skeleton import LENGTH_DIM, POSE_DIM
 
 SHAPE_CODE_DIM = 128
@@ -171,9 +176,11 @@ class PartMLP(nn.Module):
         sel = (lambda w: w) if parts is None else (lambda w: w[parts])
         n_parts = self.num_parts if parts is None else parts.shape[0]
         _check_shape("x", x, (None, n_parts, None, self.in_dim))
+        no_grad = not torch.is_grad_enabled()
+        if no_grad and len(self.weights) >= 2:
+            return self._forward_folded(x, cond, parts, cond_per_part, sel, n_parts)
         h = x
         last = len(self.weights) - 1
-        no_grad = not torch.is_grad_enabled()
         for i, w in enumerate(self.weights):
             # (B, P, N, I) @ (P, I, O) -> (B, P, N, O), plus the (hand, part) bias
             h = h @ sel(w)
@@ -184,6 +191,36 @@ class PartMLP(nn.Module):
             if i < last:
                 h = self.activation(h, inplace=owned)
         return h
+
+    def _first_layer_folded(self, x, cond, parts, cond_per_part, sel, n_parts) -> Tensor:
+        """``β (x W_0 + b)`` ``(B, P, N, H)``, the per-(hand, part) bias ``b`` (conditioning
+        included) as a fourth row of the weight against a column of ones (no autograd)."""
+        bsz, _, n, _ = x.shape
+        beta = self.activation.beta
+        bias = self._first_bias(0, cond, parts, sel, n_parts, bsz, cond_per_part)
+        w0 = (sel(self.weights[0]) * beta).expand(bsz, n_parts, self.in_dim, -1)
+        w0 = torch.cat([w0, (bias * beta).expand(bsz, n_parts, 1, -1)], dim=-2)
+        ones = x.new_ones(()).expand(bsz, n_parts, n, 1)
+        return torch.cat([x, ones], dim=-1) @ w0
+
+    def _forward_folded(self, x, cond, parts, cond_per_part, sel, n_parts) -> Tensor:
+        """:meth:`forward` without autograd, with fewer passes over the ``(B, P, N, H)`` hidden
+        tensors (they dominate the inference layer's cost): β is folded into the weights
+        (``u_0 = x (β W_0) + β b``, ``u_l = s_{l-1} W_l + β b_l``, ``s_l = softplus_1(u_l)``,
+        output ``s (W_last / β) + b_last``: the same function, as ``softplus_β(z) =
+        softplus_1(β z) / β``), and the first layer's per-(hand, part) bias rides in the
+        matmul as a fourth input row against a column of ones. Equal to the autograd form up
+        to float round-off (``tests/nets/test_deformnets.py``)."""
+        beta = self.activation.beta
+        last = len(self.weights) - 1
+        u = self._first_layer_folded(x, cond, parts, cond_per_part, sel, n_parts)
+        for i in range(1, last + 1):
+            s = softplus_unit_(u)
+            w, b = sel(self.weights[i]), sel(self.biases[i])[:, None, :]
+            if i < last:
+                u = (s @ w).add_(b * beta)
+            else:
+                return (s @ (w / beta)).add_(b)
 
     def forward_with_jacobian(
         self,
@@ -207,11 +244,18 @@ class PartMLP(nn.Module):
         beta = self.activation.beta
         if len(self.weights) == 2:
             w0, w1 = sel(self.weights[0]), sel(self.weights[1])
+            b1 = sel(self.biases[1])[:, None, :]
+            mix = (w0[:, :, :, None] * w1[:, None, :, :]).transpose(1, 2)  # (P, H, I, O)
+            if not torch.is_grad_enabled():  # β folded into the weights (see _forward_folded)
+                u = self._first_layer_folded(x, cond, parts, cond_per_part, sel, n_parts)
+                s, slope = softplus_unit_and_slope_(u)
+                jac = slope @ mix.flatten(2, 3)  # (B, P, N, I·O)
+                out = (s @ (w1 / beta)).add_(b1)
+                return out, jac.view(bsz, n_parts, n, self.in_dim, self.out_dim)
             z = x @ w0 + self._first_bias(0, cond, parts, sel, n_parts, bsz, cond_per_part)
             h, slope = softplus_and_slope(z, beta)
-            mix = (w0[:, :, :, None] * w1[:, None, :, :]).transpose(1, 2)  # (P, H, I, O)
             jac = slope @ mix.flatten(2, 3)  # (B, P, N, I·O)
-            out = h @ w1 + sel(self.biases[1])[:, None, :]
+            out = h @ w1 + b1
             return out, jac.view(bsz, n_parts, n, self.in_dim, self.out_dim)
         h = x
         dh = torch.eye(self.in_dim, dtype=x.dtype, device=x.device).expand(
