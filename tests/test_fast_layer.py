@@ -133,3 +133,18 @@ def test_fast_path_follows_the_layers_dtype(deformed):
         ref = layer(kp).vertices
     assert out.dtype == torch.float64
     assert (out - ref.double()).abs().max() < 1e-5
+
+
+def test_state_dict_with_another_slot_size_loads_and_agrees(deformed):
+    """A state dict saved with slots of 1024 (the old default; image-head checkpoints contain
+    a layer) loads into a layer with slots of 128 and gives the same hands."""
+    net, _ = deformed
+    old = HandModel.from_network(net, resolution=48, node_resolution=None, slot_size=1024)
+    new = HandModel.from_network(net, resolution=48, node_resolution=None, slot_size=128)
+    assert new.slot_points.shape != old.slot_points.shape
+    kp = _hands(net, n=2)
+    with torch.no_grad():
+        ref = old(kp).vertices
+        new.load_state_dict(old.state_dict())
+        assert new.slot_points.shape == old.slot_points.shape
+        torch.testing.assert_close(new(kp).vertices, ref, rtol=0, atol=1e-6)

@@ -614,6 +614,19 @@ class HandModel(nn.Module):
         self._node_matrix = matrix  # float32 COO on the network's device
         self.num_nodes, self.num_exact_nodes = layout.num_nodes, layout.num_exact
 
+    #: The exact path's slot layout: a state dict carries its own (see _load_from_state_dict).
+    _SLOT_BUFFERS = ("slot_part", "slot_vertex", "slot_weight", "slot_points")
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:
+        """A state dict saved with another ``slot_size`` (e.g. 1024, the default before 128)
+        holds the same (vertex, part) pairs in other slots: its layout is adopted (the slot
+        buffers take its shapes), so checkpoints that contain a layer keep loading."""
+        for name in self._SLOT_BUFFERS:
+            saved = state_dict.get(prefix + name)
+            if saved is not None and saved.shape != getattr(self, name).shape:
+                setattr(self, name, torch.empty_like(getattr(self, name)).resize_(saved.shape))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
     def _interpolation(self, like: Tensor) -> Tensor:
         """The interpolation matrix on ``like``'s device and dtype (cached; not a buffer, as
         sparse buffers do not follow ``.to()``): CSR without autograd, COO (whose product
