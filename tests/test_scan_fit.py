@@ -510,6 +510,7 @@ def test_pointcloud_benchmark_writes_every_row_table_and_figure(tiny_world, benc
         if "failed" not in r:
             assert r["vertices"] > 0 and r["v2s_scan_to_recon_mm"] >= 0
             assert "v2s_recon_to_true_mm" in r  # the world has the true surfaces
+            assert 0 <= r["past_cut"] < 1 and r["v2s_recon_to_scan_in_cut_mm"] >= 0
     assert json.loads((out / "pointcloud_metrics.json").read_text())["rows"] == rows
     table = (out / "pointcloud_table.md").read_text()
     assert table == result["table"]
@@ -527,3 +528,37 @@ def test_pointcloud_benchmark_writes_every_row_table_and_figure(tiny_world, benc
     assert (out / "pointcloud_figure.png").stat().st_size > 0  # from the kept meshes
     with pytest.raises(ValueError, match=r"other \['sizes'\].*resume=false"):
         bench(_pointcloud_config(tmp_path, [*overrides, "pointcloud.steps=4"]))
+
+
+def test_wrist_cut_metric_drops_only_what_lies_past_the_scans_cut():
+    """A unit-square "scan" (z = 0, x in [0, 1]) and a reconstruction that is the same square
+    plus a stub past x = 0 at 2 mm height: the in-cut r→s ignores the stub, the paper's r→s
+    does not; the past-cut share is the stub's vertex share."""
+    from phrit.pointcloud_bench import _row_metrics, wrist_cut
+    from phrit.scan_fit import Scan
+
+    g = np.linspace(0.0, 1.0, 11)
+    xx, yy = np.meshgrid(g, g, indexing="ij")
+    pts = np.stack([xx.ravel(), yy.ravel(), np.zeros(xx.size)], axis=1)
+    quads = [
+        (i * 11 + j, (i + 1) * 11 + j, i * 11 + j + 1) for i in range(10) for j in range(11 - 1)
+    ]
+    quads += [
+        ((i + 1) * 11 + j, (i + 1) * 11 + j + 1, i * 11 + j + 1)
+        for i in range(10)
+        for j in range(10)
+    ]
+    faces = np.array(quads)
+    scan = Scan(pts, np.tile([0.0, 0.0, 1.0], (len(pts), 1)), faces, name="square")
+    kp = np.zeros((21, 3))
+    kp[9] = [1.0, 0.0, 0.0]  # wrist at the origin, middle MCP along +x
+    axis, offset = wrist_cut(scan.points, kp)
+    np.testing.assert_allclose(axis, [1.0, 0.0, 0.0])
+    assert offset == 0.0
+    stub = np.array([[-0.5, 0.5, 0.002], [-0.25, 0.5, 0.002]])  # 0.25-0.5 m past the cut
+    recon = np.concatenate([pts, stub])
+    tri = np.array([[0, 1, 11]])
+    row = _row_metrics(recon, tri, scan, None, (axis, offset))
+    assert row["v2s_recon_to_scan_in_cut_mm"] == pytest.approx(0.0, abs=1e-9)
+    assert row["past_cut"] == pytest.approx(2 / len(recon))
+    assert row["v2s_recon_to_scan_mm"] > 0.0  # the paper's r→s counts the stub

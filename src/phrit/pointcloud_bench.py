@@ -29,7 +29,11 @@ set) are printed under the table as *reported, not reproduced*.
 
 Metrics (mm; :func:`phrit.metrics.pointcloud_metrics`): V2V and V2S, reconstruction -> scan and
 scan -> reconstruction (the paper's protocol), and where the layout has the true surfaces
-(``<world>/truth/test/<scan>.ply``, the open world) V2S both ways against them; each method's
+(``<world>/truth/test/<scan>.ply``, the open world) V2S both ways against them; a diagnostic
+V2S r→s over only the vertices on the scanned side of the scan's wrist cut (:func:`wrist_cut`:
+the plane across the registration's wrist → middle-MCP axis through the scan's last point)
+with the share of vertices past it -- a closed model's forearm stub beyond the cut counts in
+the paper's r→s although no scan could explain it; each method's
 vertex count (nearest-vertex V2V rewards dense meshes) and seconds per scan (wall clock of the
 method's own work: the LBS fit that places the skeleton for the scan-only PHRIT track and for
 NASA / HALO is counted in the ``lbs`` row only). Written to ``--out``:
@@ -84,6 +88,9 @@ METRICS = (
     "v2s_scan_to_recon_mm",
 )
 TRUTH_METRICS = ("v2s_recon_to_true_mm", "v2s_true_to_recon_mm")
+#: V2S r→s over the vertices on the scanned side of the scan's wrist cut (:func:`wrist_cut`),
+#: and the share of vertices past it (a reconstruction's forearm stub the scan never covers).
+CUT_METRICS = ("v2s_recon_to_scan_in_cut_mm", "past_cut")
 LABELS = {
     "lbs": ("MANO-format LBS fit", "scan alone: pose, betas, translation"),
     "lbs_registration": ("LBS registration (given, reference)", "the scan's registration"),
@@ -190,9 +197,24 @@ def fit_igr(
 # --------------------------------------------------------------------------------------------
 # The benchmark
 # --------------------------------------------------------------------------------------------
-def _row_metrics(v: np.ndarray, f: np.ndarray, scan: Scan, truth) -> dict:
+def wrist_cut(scan_points: np.ndarray, keypoints: np.ndarray) -> tuple[np.ndarray, float]:
+    """The scan's wrist cut: ``(axis (3,), offset)`` with ``axis`` the unit wrist → middle-MCP
+    direction of ``keypoints (21, 3)`` (OpenPose order) and ``offset`` the lowest ``x · axis``
+    of the scan's points, so ``x · axis >= offset`` is the side of the cut the scan covers."""
+    axis = np.asarray(keypoints[9], dtype=np.float64) - np.asarray(keypoints[0], dtype=np.float64)
+    axis = axis / np.linalg.norm(axis)
+    return axis, float((np.asarray(scan_points, dtype=np.float64) @ axis).min())
+
+
+def _row_metrics(v: np.ndarray, f: np.ndarray, scan: Scan, truth, cut=None) -> dict:
     m = pointcloud_metrics(v, f, scan.points, scan.faces)
     row = {k: float(m[k]) for k in METRICS if k in m}
+    if cut is not None and scan.faces is not None:  # r→s over what the scan could have seen
+        axis, offset = cut
+        kept = np.asarray(v, dtype=np.float64) @ axis >= offset
+        d = closest_points_on_mesh(np.asarray(v)[kept], scan.points, scan.faces)[0]
+        row["v2s_recon_to_scan_in_cut_mm"] = float(d.mean() * MM_PER_M)
+        row["past_cut"] = float(1.0 - kept.mean())
     if truth is not None:
         tv, tf = truth
         row["v2s_recon_to_true_mm"] = float(closest_points_on_mesh(v, tv, tf)[0].mean() * MM_PER_M)
@@ -316,7 +338,7 @@ def run(
     lines = [json.dumps(r) for r in rows]
     figure = []
 
-    def record(method: str, name: str, fn, scan: Scan, truth, keep_mesh: bool):
+    def record(method: str, name: str, fn, scan: Scan, truth, keep_mesh: bool, cut=None):
         """Fit ``method`` to a scan (unless its row is there), append its row; its mesh."""
         mesh_path = meshes_dir / f"{name}_{method}.npz"
         if method not in wanted or (method, name) in done:
@@ -335,7 +357,7 @@ def run(
                 "scan": name,
                 "seconds": seconds,
                 "vertices": int(len(v)),
-                **_row_metrics(v, f, scan, truth),
+                **_row_metrics(v, f, scan, truth, cut),
                 **fit_quality(v, f, scan, config.explained_mm).to_dict(),
                 "warnings": [str(w.message) for w in caught],
             }
@@ -403,12 +425,14 @@ def run(
             t = read_ply(truth_path)
             truth = (t.vertices, t.faces)
         fits: dict = {}
+        kp_reg = registration_keypoints(layer, reg.v, reg.J_transformed)
+        cut = wrist_cut(scan.points, kp_reg)
 
         def lbs_fit(scan=scan, fits=fits):
             fits["lbs"] = fit_lbs(layer, scan, config=config)
             return fits["lbs"].vertices, lbs_faces
 
-        lbs_mesh = record("lbs", name, lbs_fit, scan, truth, in_figure)
+        lbs_mesh = record("lbs", name, lbs_fit, scan, truth, in_figure, cut)
         if "lbs" not in fits:  # its row was there (or failed): every other row needs the fit
             lbs_row = (
                 next(r for r in rows if r["method"] == "lbs" and r["scan"] == name)
@@ -423,8 +447,9 @@ def run(
                     lbs_fit()
             except ValueError:  # failed before: so do the rows that need it
                 continue
-        record("lbs_registration", name, lambda reg=reg: (reg.v, lbs_faces), scan, truth, False)
-        kp_reg = registration_keypoints(layer, reg.v, reg.J_transformed)
+        record(
+            "lbs_registration", name, lambda reg=reg: (reg.v, lbs_faces), scan, truth, False, cut
+        )
         phrit_mesh = None
         for method, kp in (("phrit_registration", kp_reg), ("phrit_scan", fits["lbs"].keypoints)):
 
@@ -433,7 +458,7 @@ def run(
                 return p.vertices, p.faces
 
             keep = in_figure and method == "phrit_scan"
-            mesh = record(method, name, phrit_fit, scan, truth, keep)
+            mesh = record(method, name, phrit_fit, scan, truth, keep, cut)
             phrit_mesh = mesh if method == "phrit_scan" else phrit_mesh
         lf = fits["lbs"]
         with torch.no_grad():
@@ -448,12 +473,12 @@ def run(
             def occupancy_mesh(recon=recon, sample=sample):
                 return recon(sample)
 
-            record(method, name, occupancy_mesh, scan, truth, False)
+            record(method, name, occupancy_mesh, scan, truth, False, cut)
 
         def igr(scan=scan):
             return fit_igr(scan, s["igr_steps"], s["igr_resolution"], device=s["device"])
 
-        record("igr", name, igr, scan, truth, False)
+        record("igr", name, igr, scan, truth, False, cut)
         if in_figure:
             figure.append((name, scan, lbs_mesh, phrit_mesh))
 
@@ -488,7 +513,7 @@ def summarise(rows: list[dict], order: list[str]) -> list[dict]:
             "failed": len(mine) - len(ok),
             "seconds": float(np.mean([r["seconds"] for r in mine])),
         }
-        for k in (*METRICS, *TRUTH_METRICS, "vertices", "explained", "coverage"):
+        for k in (*METRICS, *TRUTH_METRICS, *CUT_METRICS, "vertices", "explained", "coverage"):
             vals = [r[k] for r in ok if k in r]
             e[k] = float(np.mean(vals)) if vals else float("nan")
         out.append(e)
@@ -501,23 +526,31 @@ def table_markdown(summary: list[dict], title: str) -> str:
         f"### {title}",
         "",
         "| method | input | V2V r→s | V2S r→s | V2V s→r | V2S s→r | V2S r→true | "
-        "V2S true→r | vertices | s / scan | fitted |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "V2S true→r | V2S r→s within the wrist cut | past the cut | vertices | s / scan | "
+        "fitted |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for e in summary:
         cells = " | ".join(
             "–" if np.isnan(e[k]) else f"{e[k]:.3f}" for k in (*METRICS, *TRUTH_METRICS)
         )
+        within = e.get("v2s_recon_to_scan_in_cut_mm", float("nan"))
+        past = e.get("past_cut", float("nan"))
+        cut_cells = ("–" if np.isnan(within) else f"{within:.3f}") + " | "
+        cut_cells += "–" if np.isnan(past) else f"{100 * past:.1f} %"
         size = "–" if np.isnan(e["vertices"]) else f"{e['vertices']:.0f}"
         lines.append(
-            f"| {e['label']} | {e['inputs']} | {cells} | {size} | {e['seconds']:.1f} | "
-            f"{e['scans'] - e['failed']}/{e['scans']} |"
+            f"| {e['label']} | {e['inputs']} | {cells} | {cut_cells} | {size} | "
+            f"{e['seconds']:.1f} | {e['scans'] - e['failed']}/{e['scans']} |"
         )
     paper = "; ".join(f"{k} {' / '.join(f'{x:.2f}' for x in v)}" for k, v in PAPER.items())
     lines += [
         "",
         "r→s: reconstruction to scan, s→r: scan to reconstruction (the paper's protocol); "
-        "r→true / true→r: against the true hand surface (the open world only). mm.",
+        "r→true / true→r: against the true hand surface (the open world only); within the "
+        "wrist cut: V2S r→s over the vertices on the scanned side of the plane across the "
+        "registration's wrist → middle-MCP axis through the scan's last point (past the cut: "
+        "the share of vertices beyond it, which no scan point can explain). mm.",
         "",
         "Reported, not reproduced (the paper, real MANO test set; V2V r→s / V2S r→s / "
         f"V2V s→r / V2S s→r): {paper}.",
