@@ -20,6 +20,8 @@ import numpy as np
 import trimesh
 from PIL import Image
 
+from phrit.atomic import atomic_path, write_text
+
 #: (azimuth, elevation) in radians of the three views
 VIEWS = ((0.0, 0.0), (0.6, 0.3), (-0.5, -0.2))
 SKIN = np.array([0.87, 0.64, 0.52])
@@ -70,9 +72,10 @@ def main(argv: list[str] | None = None) -> None:
             rot = trimesh.transformations.euler_matrix(elevation, azimuth, 0.0)[:3, :3]
             view.vertices = view.vertices @ rot.T
             stem = f"{path.stem}_{k}"
-            Image.fromarray(raycast(view, args.size)).save(args.out / f"{stem}.png")
+            with atomic_path(args.out / f"{stem}.png") as tmp:  # written whole or not at all
+                Image.fromarray(raycast(view, args.size)).save(tmp, format="PNG")
             if left:
-                (args.out / f"{stem}.json").write_text(json.dumps({"is_left": True}) + "\n")
+                write_text(args.out / f"{stem}.json", json.dumps({"is_left": True}) + "\n")
         print(f"{path}: {len(VIEWS)} images in {args.out}" + (" (left)" if left else ""))
 
 
