@@ -540,9 +540,7 @@ def test_wrist_cut_metric_drops_only_what_lies_past_the_scans_cut():
     g = np.linspace(0.0, 1.0, 11)
     xx, yy = np.meshgrid(g, g, indexing="ij")
     pts = np.stack([xx.ravel(), yy.ravel(), np.zeros(xx.size)], axis=1)
-    quads = [
-        (i * 11 + j, (i + 1) * 11 + j, i * 11 + j + 1) for i in range(10) for j in range(11 - 1)
-    ]
+    quads = [(i * 11 + j, (i + 1) * 11 + j, i * 11 + j + 1) for i in range(10) for j in range(10)]
     quads += [
         ((i + 1) * 11 + j, (i + 1) * 11 + j + 1, i * 11 + j + 1)
         for i in range(10)
