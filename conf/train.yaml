@@ -1,6 +1,6 @@
 # `make train EXP=mano` / `python -m phrit.train exp=mano`: train (then test) a hand model.
 # Ablations: `ablation=no_enorm|no_skip|mano_plus`; `make ablate` runs all four as a multirun.
-# Fidelity experiments: `fidelity=before|alpha_100|uniform_parts|sdf_paper|mano_x10`
+# Fidelity experiments: `fidelity=before|alpha_100|uniform_parts|sdf_paper|normal_paper|mano_x10`
 # (`make fidelity`). Scale: `size=cpu` (default) | `size=paper` (every model family; the
 # task's paper sizes are conf/size_task/<task>_paper.yaml).
 defaults:

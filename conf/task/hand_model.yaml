@@ -25,9 +25,9 @@ network:
   inv_deformnet: null
   bone_encoder:
     hidden: 64
-weights:                       # the paper's (§4 Implementation details), but w_S 1 (README)
+weights:                       # the paper's (§4 Implementation details), but w_S 1 and w_n 0.3 (README)
   sdf: 1.0
-  normal: 1.0
+  normal: 0.3                  # the scans' PCA normals are noisy: at 1 E_norm fits their noise (README)
   cycle: 0.1
   mano: 0.1
   regu: 1.0e-4
