@@ -8,14 +8,14 @@ import yaml
 from phrit.fidelity_table import collect, main, table
 
 
-def _run(folder, tag, sdf_weight, v2s):
+def _run(folder, tag, sdf_weight, v2s, normal_weight=0.3):
     folder.mkdir(parents=True)
     cfg = {
         "tag": tag,
         "task": {
             "sampling": {"alpha": 1000.0, "part_weighting": "area"},
             "warmup": {"steps": 600, "final_lr_fraction": 0.05, "length_unit": 0.1},
-            "weights": {"sdf": sdf_weight, "mano": 0.1},
+            "weights": {"sdf": sdf_weight, "normal": normal_weight, "mano": 0.1},
         },
     }
     (folder / "config.yaml").write_text(yaml.safe_dump(cfg))
@@ -25,13 +25,13 @@ def _run(folder, tag, sdf_weight, v2s):
 
 def test_table_rows_carry_settings_and_values(tmp_path):
     _run(tmp_path / "0_a", "fidelity_default", 1.0, 0.7171)
-    _run(tmp_path / "1_b", "fidelity_sdf_paper", 0.1, 0.9843)
+    _run(tmp_path / "1_b", "fidelity_sdf_paper", 0.1, 0.9843, normal_weight=1.0)
     runs = collect(tmp_path)
     text = table(runs)
     rows = [line for line in text.splitlines() if line.startswith("| fidelity_")]
     assert [r.split(" | ")[0] for r in rows] == ["| fidelity_default", "| fidelity_sdf_paper"]
-    assert "w_S 1," in rows[0] and "0.717" in rows[0] and "-0.250" in rows[0]
-    assert "w_S 0.1," in rows[1] and "0.984" in rows[1]
+    assert "w_S 1, w_n 0.3," in rows[0] and "0.717" in rows[0] and "-0.250" in rows[0]
+    assert "w_S 0.1, w_n 1," in rows[1] and "0.984" in rows[1]
     assert "lr decayed to 0.05" in rows[0] and "parts area" in rows[0]
     assert " – " in rows[0]  # a metric the run did not log
     out = main([str(tmp_path)])
