@@ -55,7 +55,7 @@ train: $(WORLD_IF_NEEDED)
 
 # The paper's ablations (full, no E_norm, no skip connections, E_mano+) as one Hydra multirun;
 # writes ablation.md (test-scan V2V / V2S) in the multirun folder. Two runs at a time, one thread
-# each (about 75 min on 2 cores): OMP_NUM_THREADS=1 make ablate ARGS="launcher=joblib"
+# each (67 min on 2 cores, measured 2026-12-18): OMP_NUM_THREADS=1 make ablate ARGS="launcher=joblib"
 ifndef ABLATE_DIR
 ABLATE_DIR := multirun/ablate/$(shell date +%Y-%m-%d_%H-%M-%S)
 endif
