@@ -6,11 +6,13 @@ Usage: ``python scripts/bench_layer.py [--checkpoint PATH] [--resolutions 128 76
 
 For every canonical-mesh resolution (default: 128³, and the resolution that gives about 10k
 vertices) and batch size it prints, measured in the same run: the median forward wall time (no
-grad, ``torch.inference_mode``) of PHRIT's fast path (``HandModel``, DeformNets evaluated on the
-node mesh and interpolated), of its exact path (``exact=True``, every (vertex, part) pair), and
+grad, ``torch.inference_mode``) of PHRIT's default path (``HandModel``: the fused kernel where it
+builds, else the node-mesh interpolation; the node path is timed too where the kernel replaced
+it), of its exact path (``exact=True``, every (vertex, part) pair), and
 of the LBS layer (``ManoLayer``) with the world's MANO-format model carried over to PHRIT's
-canonical mesh (so both produce the same vertex count); the ratios; and the accuracy of the fast
-path: the largest distance (mm) of any vertex of any of the batch's hands from the exact path.
+canonical mesh (so both produce the same vertex count); the ratios; and the accuracy of the
+default path: the largest distance (mm) of any vertex of any of the batch's hands from the exact
+path.
 Without ``--checkpoint`` the newest ``outputs/train/**/last.ckpt`` is used, or, when there is
 none, a fresh network warm-started on the template (speed does not depend on training; the
 accuracy figure of a fresh network means little). ``--device cuda`` runs on the GPU with the
@@ -152,6 +154,7 @@ def main() -> None:
             orient = 0.3 * torch.randn(b, 3, generator=g)
             betas = 0.5 * torch.randn(b, 10, generator=g)
             orient, pose, betas = orient.to(device), pose.to(device), betas.to(device)
+            path = layer.inference_path
             with torch.inference_mode():
                 kp = lbs(orient, pose, betas).keypoints
                 exact = layer(kp, exact=True).vertices
@@ -163,46 +166,70 @@ def main() -> None:
                 t_lbs = median_time(
                     lambda m=lbs, o=orient, p=pose, s=betas: m(o, p, s), args.repeats, device
                 )
+                t_node = node_err = None
+                if path == "fused" and layer.has_fast_path:  # the node path, for comparison
+                    layer.fused = False
+                    node_err = float((layer(kp).vertices - exact).norm(dim=-1).max()) * 1e3
+                    t_node = median_time(lambda m=layer, k=kp: m(k), args.repeats, device)
+                    layer.fused = True
             ok = "yes" if err_mm <= FAST_PATH_TOLERANCE_M * 1e3 else "NO"
+            node_txt = (
+                f"  node {t_node * 1e3:8.2f} ms ({t_node / t_lbs:.2f}x, {node_err:.4f} mm)"
+                if t_node is not None
+                else ""
+            )
             print(
-                f"  batch {b:3d}: PHRIT fast {t_fast * 1e3:8.2f} ms  exact {t_exact * 1e3:8.2f}"
-                f" ms  LBS {t_lbs * 1e3:8.2f} ms  fast/LBS {t_fast / t_lbs:6.2f}  exact/LBS "
-                f"{t_exact / t_lbs:6.2f}  ({t_fast / b * 1e3:.2f} ms per hand)  max |fast - "
-                f"exact| {err_mm:.4f} mm"
+                f"  batch {b:3d}: PHRIT {path} {t_fast * 1e3:8.2f} ms  exact {t_exact * 1e3:8.2f}"
+                f" ms  LBS {t_lbs * 1e3:8.2f} ms  {path}/LBS {t_fast / t_lbs:6.2f}  exact/LBS "
+                f"{t_exact / t_lbs:6.2f}  ({t_fast / b * 1e3:.2f} ms per hand)  max |{path} - "
+                f"exact| {err_mm:.5f} mm{node_txt}"
             )
             rows.append(
                 [
                     f"{res}³",
                     layer.num_vertices,
                     b,
+                    path,
                     f"{t_fast * 1e3:.1f}",
                     f"{t_exact * 1e3:.1f}",
                     f"{t_lbs * 1e3:.1f}",
                     f"{t_fast / t_lbs:.2f}",
                     f"{t_exact / t_lbs:.2f}",
                     f"{t_fast / b * 1e3:.2f}",
-                    f"{err_mm:.4f} ({ok})",
+                    f"{err_mm:.5f} ({ok})",
+                    "–"
+                    if t_node is None
+                    else f"{t_node * 1e3:.1f} ({t_node / t_lbs:.2f}×, {node_err:.4f} mm)",
                 ]
             )
+    from phrit.nets import fused
+
+    kernel = "built" if fused.available() else f"not used ({fused.unavailable_reason()})"
     body = (
         f"PHRIT: {label}. Device {device}, {torch.get_num_threads()} threads, median of "
         f"{args.repeats} forward passes ({args.exact_repeats} of the exact path) after a "
         "warm-up, no grad. LBS: the MANO-format model "
-        "carried over to PHRIT's canonical mesh (same vertex count). Accuracy: the largest "
-        "distance of any vertex of the batch's hands between the fast and the exact path "
-        f"(target ≤ {FAST_PATH_TOLERANCE_M * 1e3:.2f} mm).\n\n"
+        "carried over to PHRIT's canonical mesh (same vertex count). Path: what the layer "
+        "runs by default (`fused`: the compiled kernel of `phrit.nets.fused`, every (vertex, "
+        "part) pair; `node`: the node-mesh interpolation; `exact`: the torch per-pair path); "
+        f"fused kernel: {kernel}. Accuracy: the largest distance of any vertex of the "
+        "batch's hands between the default and the exact path "
+        f"(target ≤ {FAST_PATH_TOLERANCE_M * 1e3:.2f} mm). Node path: its time, ratio to LBS "
+        "and accuracy, where the fused kernel replaced it as the default.\n\n"
         + markdown_table(
             [
                 "mesh",
                 "vertices",
                 "batch",
-                "PHRIT fast (ms)",
+                "path",
+                "PHRIT (ms)",
                 "PHRIT exact (ms)",
                 "LBS (ms)",
-                "fast / LBS",
+                "PHRIT / LBS",
                 "exact / LBS",
-                "fast ms per hand",
-                "max |fast − exact| (mm)",
+                "PHRIT ms per hand",
+                "max |PHRIT − exact| (mm)",
+                "node path (ms)",
             ],
             rows,
         )

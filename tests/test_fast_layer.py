@@ -1,4 +1,5 @@
-"""The inference layer's fast path (phrit.model.HandModel, node-mesh interpolation)."""
+"""The inference layer's node path (phrit.model.HandModel, node-mesh interpolation); the
+layers here have ``fused=False`` (the compiled kernel: tests/test_fused_layer.py)."""
 
 from __future__ import annotations
 
@@ -15,7 +16,9 @@ from tests.helpers import randomise_deformations, small_network, torch_rotation
 def _layer(net, resolution=64, node_resolution=32) -> HandModel:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # torch's "sparse CSR is beta" notice
-        return HandModel.from_network(net, resolution=resolution, node_resolution=node_resolution)
+        return HandModel.from_network(
+            net, resolution=resolution, node_resolution=node_resolution, fused=False
+        )
 
 
 @pytest.fixture(scope="module")

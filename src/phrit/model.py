@@ -44,6 +44,10 @@ Choices made here (the paper and SPEC leave them open)
   ``g_i(y) - y`` is a smooth field, so it is evaluated (with its Jacobian) on a coarse node
   mesh (marching cubes at 56³) and interpolated to the dense mesh; the rigid part ``D_i C_i⁻¹``
   is applied exactly. ``exact=True`` evaluates every (vertex, part) pair as the paper does.
+* Fused inference path (:mod:`phrit.nets.fused`): without autograd on CPU the default is every
+  (vertex, part) pair through a compiled kernel (the exact path's function, float32 round-off
+  apart), faster than both torch paths; the node path serves autograd and machines without a
+  C compiler.
 * Left hands: keypoints are mirrored ``x -> -x`` (right-hand space), deformed, and the vertices
   mirrored back; :meth:`HandModel.faces` reverses the winding for left hands so that normals
   still point outward.
@@ -509,19 +513,29 @@ class HandModel(nn.Module):
     any value), its vertices get skinning weights upsampled from the template, and per vertex
     only the parts with weight above ``weight_threshold`` (at most ``max_parts``) are evaluated.
 
-    Fast path (the default of :meth:`forward`; ``exact=True`` for the per-pair evaluation): the
-    DeformNets and their exact Jacobians are evaluated at the vertices of a second, coarse
-    canonical mesh (marching cubes at ``node_resolution``, 56: ~5.5k vertices; 48 was 0.069 mm
-    off over a batch of 64 hands on the calibrated world's default) only, for the (node, part)
-    pairs some (vertex, part) pair needs, and interpolated to the dense vertices
-    by one precomputed sparse product (:func:`node_layout`: the mean of barycentric
-    interpolation and of the corners' first-order Taylor expansions, third-order accurate;
-    vertices farther than ``max_node_distance`` from the node mesh, between fingers, are nodes
-    themselves). On the trained default at 128³ it stays within
-    :data:`FAST_PATH_TOLERANCE_M` of the exact path (``scripts/bench_layer.py`` measures it).
-    It is built only when it needs under 40 % of the exact path's evaluations (a dense
-    mesh much finer than the node mesh); otherwise :attr:`has_fast_path` is False and
-    :meth:`forward` is always exact.
+    :meth:`forward` has three paths; ``exact=True`` always takes the first, otherwise the
+    fastest that applies (:attr:`inference_path` says which):
+
+    * **exact** (the paper's layer): the DeformNets in torch at every live (vertex, part) pair.
+    * **fused** (autograd off, CPU, float32, ``fused=True``): the same pairs through the
+      compiled kernel of :mod:`phrit.nets.fused` (each point through all DeformNet stages and
+      the blend in one pass; equal to the exact path to float32 round-off, ~1e-8 m). It is
+      built with the system C compiler on first use; without one the layer falls back to the
+      paths below, silently. On 2 CPU threads it is 3-7× faster than the exact path and
+      faster than the node path at 128³ as well (``make bench``).
+    * **node** (everything else, e.g. under autograd while fitting keypoints or γ): the
+      DeformNets and their exact Jacobians are evaluated at the vertices of a second, coarse
+      canonical mesh (marching cubes at ``node_resolution``, 56: ~5.5k vertices; 48 was
+      0.069 mm off over a batch of 64 hands on the calibrated world's default) only, for the
+      (node, part) pairs some (vertex, part) pair needs, and interpolated to the dense
+      vertices by one precomputed sparse product (:func:`node_layout`: the mean of
+      barycentric interpolation and of the corners' first-order Taylor expansions,
+      third-order accurate; vertices farther than ``max_node_distance`` from the node mesh,
+      between fingers, are nodes themselves). On the trained default at 128³ it stays within
+      :data:`FAST_PATH_TOLERANCE_M` of the exact path (``scripts/bench_layer.py`` measures
+      it). It is built only when it needs under 40 % of the exact path's evaluations (a dense
+      mesh much finer than the node mesh); otherwise :attr:`has_fast_path` is False and
+      the path is exact.
 
     Attributes:
         network: the :class:`PhritNetwork` (put in eval mode; its parameters are not frozen,
@@ -542,9 +556,11 @@ class HandModel(nn.Module):
         node_resolution: int | None = 56,
         max_node_distance: float = 1e-3,
         node_slot_size: int = 128,
+        fused: bool = True,
     ) -> None:
         super().__init__()
         self.network = network.eval()
+        self.fused = bool(fused)
         cv = np.asarray(canonical_vertices, dtype=np.float64)
         cf = np.asarray(canonical_faces, dtype=np.int64)
         weights = upsample_weights(
@@ -644,6 +660,30 @@ class HandModel(nn.Module):
                     coo = coo.to_sparse_csr()
             cache[key] = coo
         return cache[key]
+
+    def _fused_applies(self, device: torch.device) -> bool:
+        """Whether a forward without ``exact`` runs :mod:`phrit.nets.fused` (see the class
+        docstring): enabled, autograd off, CPU, float32, a DeformNet of the kernel's form."""
+        from phrit.nets import fused
+
+        return (
+            self.fused
+            and not torch.is_grad_enabled()
+            and device.type == "cpu"
+            and self.dtype == torch.float32
+            and fused.supports(self.network.deform)
+            and fused.available()
+        )
+
+    @property
+    def inference_path(self) -> str:
+        """What :meth:`forward` runs without autograd and without ``exact``: ``"fused"`` (the
+        compiled kernel, every pair), ``"node"`` (the node-mesh interpolation) or ``"exact"``
+        (the torch per-pair path). Under autograd the fused kernel never runs."""
+        with torch.no_grad():
+            if self._fused_applies(self.canonical_vertices.device):
+                return "fused"
+        return "node" if self.has_fast_path else "exact"
 
     @property
     def has_fast_path(self) -> bool:
@@ -785,9 +825,12 @@ class HandModel(nn.Module):
             sanity_check_hands(kp, left)
         gamma = self._shape_codes(gamma, bsz, unbatched)
         cond = self.network.conditioning(feats, gamma)  # (B, 16, C)
-        fast = not exact and self.has_fast_path
-        deform = self._deform_fast if fast else self._deform_exact
-        step = self._chunk(bsz, kp.device, self.node_points if fast else self.slot_points)
+        if not exact and self._fused_applies(kp.device):
+            deform, step = self._deform_fused, self.FUSED_CHUNK_HANDS
+        else:
+            fast = not exact and self.has_fast_path
+            deform = self._deform_fast if fast else self._deform_exact
+            step = self._chunk(bsz, kp.device, self.node_points if fast else self.slot_points)
         frames = feats.part_frames
         verts = torch.cat(
             [deform(frames[i : i + step], cond[i : i + step]) for i in range(0, max(bsz, 1), step)]
@@ -826,6 +869,26 @@ class HandModel(nn.Module):
             contrib = (world * weight[None, :, :, None]).flatten(1, 2)
             verts = verts.index_add(1, self.slot_vertex[start : start + group].flatten(), contrib)
         return verts
+
+    def _deform_fused(self, frames: Tensor, cond: Tensor) -> Tensor:
+        """The same sum over every live (vertex, part) pair by the compiled kernel
+        (:func:`phrit.nets.fused.deform_blend`; no autograd, CPU, float32): ``(B, V, 3)``."""
+        from phrit.nets import fused
+
+        return fused.deform_blend(
+            self.network.deform,
+            self.slot_points,
+            self.slot_part,
+            self.slot_vertex,
+            self.slot_weight,
+            cond,
+            frames,
+            self.num_vertices,
+        )
+
+    #: Fused path: hands per kernel call (bounds its (hands, slots, Q, 3) scratch: 14 MB at
+    #: 128³).
+    FUSED_CHUNK_HANDS = 16
 
     #: CPU exact path: points per DeformNet call (hands x slot points); the hidden activations
     #: of 8,192 points (4 MB) stay in cache: at 76³, 16 hands, 17 % faster than a whole hand

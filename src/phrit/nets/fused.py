@@ -1,0 +1,218 @@
+"""The inference layer's DeformNets and skinning blend as one compiled CPU kernel.
+
+:func:`deform_blend` computes ``v'_b = Σ_i w_i D_i g_i(C_i⁻¹ v)`` for the slot layout of
+:class:`phrit.model.HandModel` (every live (vertex, part) pair, as ``exact=True`` does), with
+``g_i`` the skip-form :class:`~phrit.nets.DeformNet`, but in one pass per slot of points: each
+point goes through all stages with its hidden activations in registers
+(``fused_deform.c``), where the torch form writes and reads ``(B, P, N, H)`` tensors five
+times per stage and spends half its time in ``exp`` / ``log`` passes. Measured on 2 CPU threads
+at ~10k vertices: 6-7× faster than the torch per-pair path at batch 64, ~4× at batch 1
+(``scripts/bench_layer.py``).
+
+Choices
+-------
+* **Same function, float32 round-off apart.** The soft-plus is evaluated with two
+  polynomials (``2^f``, relative error 1e-7; ``log1p``, absolute error 2e-7 in the unit
+  form, i.e. 2e-9 after the ``1/β`` of β = 100), so the vertices agree with the torch path
+  to ~1e-8 m (``tests/test_fused_layer.py`` asserts ≤ 1e-6 m on a randomised network; the
+  benchmark reports the maximum on the trained checkpoint).
+* **Inference only.** No backward: :class:`~phrit.model.HandModel` uses it when autograd is
+  off (``torch.no_grad`` / ``inference_mode``), on CPU, in float32, for a skip-form DeformNet
+  whose stages have one hidden layer (the default and the paper-size configs); otherwise the
+  torch paths run. ``PHRIT_FUSED_KERNEL=0`` turns it off.
+* **Built on first use, cached, optional.** The C file is compiled with the system C compiler
+  (``$CC`` or ``cc``; ``-O3 -fopenmp``, plus ``-mavx2 -mfma`` when torch reports an AVX2 CPU)
+  into ``$PHRIT_KERNEL_CACHE`` (default ``~/.cache/phrit/kernels``), named by a hash of the
+  source, the flags and the compiler, written to a temporary name and renamed (a concurrent
+  build of another process is harmless). About a second; no torch headers, no ninja. Without
+  a compiler, or when the build fails, :func:`available` is False and the layer runs the torch
+  paths, silently; :func:`unavailable_reason` says why (the benchmark prints it).
+* **OpenMP.** The kernel links ``libgomp.so.1``, the soname torch's CPU wheel already loaded,
+  so the process keeps one OpenMP runtime; the thread count is ``torch.get_num_threads()``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+from phrit.nets.deformnets import DeformNet
+
+__all__ = ["available", "deform_blend", "supports", "unavailable_reason"]
+
+_SOURCE = Path(__file__).with_name("fused_deform.c")
+_state: dict = {}
+
+
+def _flags() -> list[str]:
+    flags = ["-O3", "-fPIC", "-shared", "-std=c11", "-fopenmp", "-fno-math-errno"]
+    try:
+        capability = torch.backends.cpu.get_cpu_capability()
+    except (AttributeError, RuntimeError):
+        capability = "DEFAULT"
+    if capability.startswith(("AVX2", "AVX512")):
+        flags += ["-mavx2", "-mfma"]
+    return flags
+
+
+def _cache_dir() -> Path:
+    root = os.environ.get("PHRIT_KERNEL_CACHE")
+    if root:
+        return Path(root)
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "phrit" / "kernels"
+
+
+def _build() -> ctypes.CDLL:
+    """Compile (or find the cached) shared library and load it; raises on any failure."""
+    compiler = shutil.which(os.environ.get("CC", "cc"))
+    if compiler is None:
+        raise RuntimeError("no C compiler (set $CC or install cc)")
+    flags = _flags()
+    source = _SOURCE.read_bytes()
+    key = hashlib.sha1(source + " ".join(flags).encode() + compiler.encode()).hexdigest()[:16]
+    folder = _cache_dir()
+    target = folder / f"fused_deform-{key}.so"
+    if not target.is_file():
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp.so", dir=folder)
+        os.close(fd)
+        try:
+            done = subprocess.run(
+                [compiler, *flags, str(_SOURCE), "-o", tmp, "-lm"],
+                capture_output=True,
+                text=True,
+                timeout=300,
+            )
+            if done.returncode != 0:
+                raise RuntimeError(f"{compiler} failed: {done.stderr.strip()[-500:]}")
+            os.replace(tmp, target)  # atomic: another process's identical build is harmless
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+    lib = ctypes.CDLL(str(target))
+    fn = lib.phrit_deform_blend
+    p, i64 = ctypes.c_void_p, ctypes.c_int64
+    fn.argtypes = [p, p, p, p, i64, i64, p, p, p, p, i64, i64, i64, i64, p, p, p, i64]
+    fn.argtypes += [ctypes.c_float, ctypes.c_int]
+    fn.restype = ctypes.c_int
+    return lib
+
+
+def _library() -> ctypes.CDLL | None:
+    if "lib" not in _state:
+        if os.environ.get("PHRIT_FUSED_KERNEL", "1") == "0":
+            _state["lib"], _state["reason"] = None, "turned off by PHRIT_FUSED_KERNEL=0"
+        else:
+            try:
+                _state["lib"], _state["reason"] = _build(), None
+            except (OSError, RuntimeError, subprocess.SubprocessError) as err:
+                _state["lib"], _state["reason"] = None, f"kernel build failed: {err}"
+    return _state["lib"]
+
+
+def available() -> bool:
+    """Whether the kernel is built and loaded (builds it on the first call)."""
+    return _library() is not None
+
+
+def unavailable_reason() -> str | None:
+    """Why :func:`available` is False (None when it is True)."""
+    _library()
+    return _state["reason"]
+
+
+def supports(deform: DeformNet) -> bool:
+    """Whether ``deform`` has the form the kernel computes: skip form, 3-D points, every stage
+    one hidden layer (two linear layers), one soft-plus β."""
+    betas = {m.activation.beta for m in deform.stages}
+    return (
+        deform.form == "skip"
+        and len(betas) == 1
+        and all(
+            m.num_linear_layers == 2 and m.in_dim == 3 and m.out_dim == 3 and m.cond_dim > 0
+            for m in deform.stages
+        )
+    )
+
+
+def deform_blend(
+    deform: DeformNet,
+    points: Tensor,
+    slot_part: Tensor,
+    slot_vertex: Tensor,
+    slot_weight: Tensor,
+    cond: Tensor,
+    frames: Tensor,
+    num_vertices: int,
+) -> Tensor:
+    """``Σ_i w_i D_i g_i(y)`` over the slots, for every hand: ``(B, V, 3)`` float32.
+
+    Args:
+        deform: the (skip-form, :func:`supports`) DeformNet ``g``.
+        points: ``(L, Q, 3)`` part-local canonical points of the ``L`` slots (metres).
+        slot_part: ``(L,)`` long, each slot's part.
+        slot_vertex, slot_weight: ``(L, Q)`` long / float, each point's vertex and skinning
+            weight (0 for padding).
+        cond: ``(B, 16, C)`` per-part conditioning.
+        frames: ``(B, 16, 4, 4)`` posed part frames ``D_i``.
+        num_vertices: ``V``.
+
+    Call without autograd, on CPU tensors, after :func:`available` is True.
+    """
+    lib = _library()
+    if lib is None:
+        raise RuntimeError(f"the fused kernel is not available: {_state['reason']}")
+    bsz, parts = cond.shape[0], deform.num_parts
+    stages = deform.stages
+    beta = stages[0].activation.beta
+    f32 = torch.float32
+    w0 = torch.stack([m.weights[0] for m in stages]).to(f32).mul(beta).contiguous()
+    w1 = torch.stack([m.weights[1] for m in stages]).to(f32).div(beta).contiguous()
+    b1 = torch.stack([m.biases[1] for m in stages]).to(f32).contiguous()
+    # the first layers' per-(hand, part) biases: one (P, B, C) @ (P, C, K·H) product
+    cond_w = torch.cat([m.cond_weight for m in stages], dim=-1).to(f32)
+    base = torch.cat([m.biases[0] for m in stages], dim=-1).to(f32)  # (P, K·H)
+    b0 = torch.bmm(cond.to(f32).transpose(0, 1), cond_w) + base[:, None]  # (P, B, K·H)
+    hidden = w0.shape[-1]
+    b0 = b0.view(parts, bsz, len(stages), hidden).permute(1, 2, 0, 3).mul(beta).contiguous()
+    pts = points.to(f32).contiguous()
+    slots, q = pts.shape[:2]
+    sp_ = slot_part.to(torch.int64).contiguous()
+    sv = slot_vertex.to(torch.int64).contiguous()
+    sw = slot_weight.to(f32).contiguous()
+    fr = frames[..., :3, :].to(f32).contiguous()
+    scratch = torch.empty(bsz, slots, q, 3, dtype=f32)
+    verts = torch.zeros(bsz, num_vertices, 3, dtype=f32)
+    status = lib.phrit_deform_blend(
+        pts.data_ptr(),
+        sp_.data_ptr(),
+        sv.data_ptr(),
+        sw.data_ptr(),
+        slots,
+        q,
+        w0.data_ptr(),
+        b0.data_ptr(),
+        w1.data_ptr(),
+        b1.data_ptr(),
+        bsz,
+        len(stages),
+        parts,
+        hidden,
+        fr.data_ptr(),
+        scratch.data_ptr(),
+        verts.data_ptr(),
+        int(num_vertices),
+        float(deform.point_scale),
+        torch.get_num_threads(),
+    )
+    if status != 0:
+        raise ValueError(f"points: slots of {q} points are above the kernel's 1024")
+    return verts

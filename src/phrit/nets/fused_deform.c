@@ -1,0 +1,231 @@
+/* The inference layer's DeformNets and skinning blend in one pass (phrit.nets.fused).
+ *
+ * No autograd, float32, CPU. For every slot s (Q part-local points of part p = slot_part[s])
+ * of every hand b, the points go through the part's skip-form DeformNet -- stages of
+ * Linear(3 + C, H) -> softplus -> Linear(H, 3), one hidden layer each -- with the hidden
+ * activations in registers instead of (B, P, N, H) tensors, and are then blended into the
+ * posed vertices: verts[b, v] += w (R_p y + t_p).
+ *
+ * The weights come folded by phrit.nets.fused (beta applied; the conditioning already in the
+ * per-(hand, part) first-layer bias), so with y in network units (metres / point_scale) a
+ * stage is
+ *     u = y0 w0[0] + y1 w0[1] + y2 w0[2] + b0[b]       (H,)
+ *     y += softplus_1(u) w1 + b1                         (3,)
+ *
+ * softplus_1(u) = max(u, 0) + log1p(exp(-|u|)) is two polynomials, so the loop vectorises with
+ * no libm call: 2^f on [0, 1) (degree 6, relative error 1e-7) and log1p on [0, 1] (degree 8,
+ * absolute error 2e-7); |u| is capped at 87, where exp(-|u|) is still a normal float (its
+ * log1p is far below the result's resolution).  With AVX2 + FMA, 16 points go through all
+ * stages at once in registers (two interleaved 8-lane blocks); otherwise, and for a slot's
+ * remainder, a portable loop that the compiler vectorises as it can.
+ *
+ * Threads: OpenMP, num_threads passed by the caller (torch.get_num_threads()).
+ */
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+#if defined(__AVX2__) && defined(__FMA__)
+#include <immintrin.h>
+#define PHRIT_AVX2 1
+#endif
+
+#define PHRIT_MAX_Q 1024
+
+static inline float softplus_unit(float u) {
+    float a = fabsf(u);
+    a = a < 87.0f ? a : 87.0f;
+    const float t = -a * 1.4426950408889634f; /* exp(-a) = 2^t, t in [-125.6, 0] */
+    const float n = floorf(t);
+    const float f = t - n; /* [0, 1) */
+    float p = 0.000218712582074184f;
+    p = p * f + 0.0012382412400973064f;
+    p = p * f + 0.00968618724066469f;
+    p = p * f + 0.055478911548749364f;
+    p = p * f + 0.24023109713718913f;
+    p = p * f + 0.6931468376371382f;
+    p = p * f + 1.0000000061614156f;
+    const int32_t bits = ((int32_t)n + 127) << 23;
+    float scale;
+    memcpy(&scale, &bits, sizeof(scale));
+    const float e = p * scale; /* (0, 1] */
+    float l = -0.006074808083615455f;
+    l = l * e + 0.034418214600372254f;
+    l = l * e - 0.09231295801723789f;
+    l = l * e + 0.16478260299026642f;
+    l = l * e - 0.2391901644658728f;
+    l = l * e + 0.3313338129225977f;
+    l = l * e - 0.49980112728861054f;
+    l = l * e + 0.999991451478632f;
+    l = l * e + 9.092255220943812e-08f;
+    return (u > 0.0f ? u : 0.0f) + l;
+}
+
+#ifdef PHRIT_AVX2
+/* softplus_unit on 8 lanes: the same polynomials */
+static inline __m256 softplus_unit8(__m256 u) {
+    const __m256 abs_mask = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fffffff));
+    const __m256 a = _mm256_min_ps(_mm256_and_ps(u, abs_mask), _mm256_set1_ps(87.0f));
+    const __m256 t = _mm256_mul_ps(a, _mm256_set1_ps(-1.4426950408889634f));
+    const __m256 n = _mm256_floor_ps(t);
+    const __m256 f = _mm256_sub_ps(t, n);
+    __m256 p = _mm256_set1_ps(0.000218712582074184f);
+    p = _mm256_fmadd_ps(p, f, _mm256_set1_ps(0.0012382412400973064f));
+    p = _mm256_fmadd_ps(p, f, _mm256_set1_ps(0.00968618724066469f));
+    p = _mm256_fmadd_ps(p, f, _mm256_set1_ps(0.055478911548749364f));
+    p = _mm256_fmadd_ps(p, f, _mm256_set1_ps(0.24023109713718913f));
+    p = _mm256_fmadd_ps(p, f, _mm256_set1_ps(0.6931468376371382f));
+    p = _mm256_fmadd_ps(p, f, _mm256_set1_ps(1.0000000061614156f));
+    const __m256i bits =
+        _mm256_slli_epi32(_mm256_add_epi32(_mm256_cvtps_epi32(n), _mm256_set1_epi32(127)), 23);
+    const __m256 e = _mm256_mul_ps(p, _mm256_castsi256_ps(bits));
+    __m256 l = _mm256_set1_ps(-0.006074808083615455f);
+    l = _mm256_fmadd_ps(l, e, _mm256_set1_ps(0.034418214600372254f));
+    l = _mm256_fmadd_ps(l, e, _mm256_set1_ps(-0.09231295801723789f));
+    l = _mm256_fmadd_ps(l, e, _mm256_set1_ps(0.16478260299026642f));
+    l = _mm256_fmadd_ps(l, e, _mm256_set1_ps(-0.2391901644658728f));
+    l = _mm256_fmadd_ps(l, e, _mm256_set1_ps(0.3313338129225977f));
+    l = _mm256_fmadd_ps(l, e, _mm256_set1_ps(-0.49980112728861054f));
+    l = _mm256_fmadd_ps(l, e, _mm256_set1_ps(0.999991451478632f));
+    l = _mm256_fmadd_ps(l, e, _mm256_set1_ps(9.092255220943812e-08f));
+    return _mm256_add_ps(_mm256_max_ps(u, _mm256_setzero_ps()), l);
+}
+
+/* 16 points (y0, y1, y2: 16 each) through all K stages of part p for hand b, in registers */
+static void deform16(float *y0, float *y1, float *y2, const float *w0, const float *b0,
+                     const float *w1, const float *b1, int64_t K, int64_t P, int64_t H,
+                     int64_t p, int64_t b) {
+    __m256 ya0 = _mm256_loadu_ps(y0), ya1 = _mm256_loadu_ps(y1), ya2 = _mm256_loadu_ps(y2);
+    __m256 yb0 = _mm256_loadu_ps(y0 + 8), yb1 = _mm256_loadu_ps(y1 + 8);
+    __m256 yb2 = _mm256_loadu_ps(y2 + 8);
+    for (int64_t k = 0; k < K; ++k) {
+        const float *w0k = w0 + (k * P + p) * 3 * H;
+        const float *b0k = b0 + ((b * K + k) * P + p) * H;
+        const float *w1k = w1 + (k * P + p) * H * 3;
+        const float *b1k = b1 + (k * P + p) * 3;
+        __m256 aa0 = _mm256_set1_ps(b1k[0]), aa1 = _mm256_set1_ps(b1k[1]);
+        __m256 aa2 = _mm256_set1_ps(b1k[2]);
+        __m256 ab0 = aa0, ab1 = aa1, ab2 = aa2;
+        for (int64_t j = 0; j < H; ++j) {
+            const __m256 c0 = _mm256_set1_ps(w0k[j]), c1 = _mm256_set1_ps(w0k[H + j]);
+            const __m256 c2 = _mm256_set1_ps(w0k[2 * H + j]), d = _mm256_set1_ps(b0k[j]);
+            __m256 ua = _mm256_fmadd_ps(ya0, c0, d), ub = _mm256_fmadd_ps(yb0, c0, d);
+            ua = _mm256_fmadd_ps(ya1, c1, ua);
+            ub = _mm256_fmadd_ps(yb1, c1, ub);
+            ua = _mm256_fmadd_ps(ya2, c2, ua);
+            ub = _mm256_fmadd_ps(yb2, c2, ub);
+            const __m256 sa = softplus_unit8(ua), sb = softplus_unit8(ub);
+            const __m256 e0 = _mm256_set1_ps(w1k[3 * j]), e1 = _mm256_set1_ps(w1k[3 * j + 1]);
+            const __m256 e2 = _mm256_set1_ps(w1k[3 * j + 2]);
+            aa0 = _mm256_fmadd_ps(sa, e0, aa0);
+            ab0 = _mm256_fmadd_ps(sb, e0, ab0);
+            aa1 = _mm256_fmadd_ps(sa, e1, aa1);
+            ab1 = _mm256_fmadd_ps(sb, e1, ab1);
+            aa2 = _mm256_fmadd_ps(sa, e2, aa2);
+            ab2 = _mm256_fmadd_ps(sb, e2, ab2);
+        }
+        ya0 = _mm256_add_ps(ya0, aa0);
+        ya1 = _mm256_add_ps(ya1, aa1);
+        ya2 = _mm256_add_ps(ya2, aa2);
+        yb0 = _mm256_add_ps(yb0, ab0);
+        yb1 = _mm256_add_ps(yb1, ab1);
+        yb2 = _mm256_add_ps(yb2, ab2);
+    }
+    _mm256_storeu_ps(y0, ya0);
+    _mm256_storeu_ps(y1, ya1);
+    _mm256_storeu_ps(y2, ya2);
+    _mm256_storeu_ps(y0 + 8, yb0);
+    _mm256_storeu_ps(y1 + 8, yb1);
+    _mm256_storeu_ps(y2 + 8, yb2);
+}
+#endif
+
+/* points[first..last) of a slot, portable: all K stages, stage by stage over the points */
+static void deform_rest(float *y0, float *y1, float *y2, int64_t first, int64_t last,
+                        const float *w0, const float *b0, const float *w1, const float *b1,
+                        int64_t K, int64_t P, int64_t H, int64_t p, int64_t b) {
+    float a0[PHRIT_MAX_Q], a1[PHRIT_MAX_Q], a2[PHRIT_MAX_Q];
+    for (int64_t k = 0; k < K; ++k) {
+        const float *w0k = w0 + (k * P + p) * 3 * H;
+        const float *b0k = b0 + ((b * K + k) * P + p) * H;
+        const float *w1k = w1 + (k * P + p) * H * 3;
+        const float *b1k = b1 + (k * P + p) * 3;
+        for (int64_t i = first; i < last; ++i) {
+            a0[i] = b1k[0];
+            a1[i] = b1k[1];
+            a2[i] = b1k[2];
+        }
+        for (int64_t j = 0; j < H; ++j) {
+            const float c0 = w0k[j], c1 = w0k[H + j], c2 = w0k[2 * H + j], d = b0k[j];
+            const float e0 = w1k[3 * j], e1 = w1k[3 * j + 1], e2 = w1k[3 * j + 2];
+            for (int64_t i = first; i < last; ++i) {
+                const float s = softplus_unit(y0[i] * c0 + y1[i] * c1 + y2[i] * c2 + d);
+                a0[i] += s * e0;
+                a1[i] += s * e1;
+                a2[i] += s * e2;
+            }
+        }
+        for (int64_t i = first; i < last; ++i) {
+            y0[i] += a0[i];
+            y1[i] += a1[i];
+            y2[i] += a2[i];
+        }
+    }
+}
+
+/* Returns 0, or -1 when Q is above PHRIT_MAX_Q (nothing written).
+ *
+ * points (S, Q, 3) part-local metres; slot_part (S,); slot_vertex (S, Q); slot_weight (S, Q)
+ * (0 = padding); w0 (K, P, 3, H) = beta W0; b0 (B, K, P, H) = beta (b0 + c Wc); w1 (K, P, H, 3)
+ * = W1 / beta; b1 (K, P, 3); frames (B, P, 3, 4) = [R_p, t_p]; scratch (B, S, Q, 3); verts
+ * (B, V, 3), zeroed by the caller, receives the blend. All C-contiguous. */
+int phrit_deform_blend(const float *points, const int64_t *slot_part, const int64_t *slot_vertex,
+                       const float *slot_weight, int64_t S, int64_t Q, const float *w0,
+                       const float *b0, const float *w1, const float *b1, int64_t B, int64_t K,
+                       int64_t P, int64_t H, const float *frames, float *scratch, float *verts,
+                       int64_t V, float point_scale, int num_threads) {
+    if (Q > PHRIT_MAX_Q) return -1;
+    const float inv_scale = 1.0f / point_scale;
+#pragma omp parallel for schedule(dynamic, 4) num_threads(num_threads)
+    for (int64_t item = 0; item < B * S; ++item) {
+        float y0[PHRIT_MAX_Q], y1[PHRIT_MAX_Q], y2[PHRIT_MAX_Q];
+        const int64_t b = item / S, s = item % S, p = slot_part[s];
+        const float *x = points + s * Q * 3;
+        for (int64_t i = 0; i < Q; ++i) {
+            y0[i] = x[3 * i] * inv_scale;
+            y1[i] = x[3 * i + 1] * inv_scale;
+            y2[i] = x[3 * i + 2] * inv_scale;
+        }
+        int64_t done = 0;
+#ifdef PHRIT_AVX2
+        for (; done + 16 <= Q; done += 16)
+            deform16(y0 + done, y1 + done, y2 + done, w0, b0, w1, b1, K, P, H, p, b);
+#endif
+        if (done < Q) deform_rest(y0, y1, y2, done, Q, w0, b0, w1, b1, K, P, H, p, b);
+        float *out = scratch + item * Q * 3;
+        for (int64_t i = 0; i < Q; ++i) {
+            out[3 * i] = y0[i] * point_scale;
+            out[3 * i + 1] = y1[i] * point_scale;
+            out[3 * i + 2] = y2[i] * point_scale;
+        }
+    }
+    /* the blend, one hand per thread (no two threads write the same vertex) */
+#pragma omp parallel for schedule(static) num_threads(num_threads)
+    for (int64_t b = 0; b < B; ++b) {
+        float *vb = verts + b * V * 3;
+        for (int64_t s = 0; s < S; ++s) {
+            const float *T = frames + (b * P + slot_part[s]) * 12;
+            const float *y = scratch + (b * S + s) * Q * 3;
+            for (int64_t i = 0; i < Q; ++i) {
+                const float w = slot_weight[s * Q + i];
+                if (w == 0.0f) continue;
+                const float u0 = y[3 * i], u1 = y[3 * i + 1], u2 = y[3 * i + 2];
+                float *v = vb + slot_vertex[s * Q + i] * 3;
+                v[0] += w * (T[0] * u0 + T[1] * u1 + T[2] * u2 + T[3]);
+                v[1] += w * (T[4] * u0 + T[5] * u1 + T[6] * u2 + T[7]);
+                v[2] += w * (T[8] * u0 + T[9] * u1 + T[10] * u2 + T[11]);
+            }
+        }
+    }
+    return 0;
+}
