@@ -2,7 +2,7 @@
 
 Usage: ``python scripts/bench_layer.py [--checkpoint PATH] [--resolutions 128 76]
 [--batches 1 64] [--repeats 10] [--exact-repeats 3] [--threads N] [--device cpu|cuda]
-[--markdown PATH]``.
+[--markdown PATH] [--node-resolutions 56 64 72]``.
 
 For every canonical-mesh resolution (default: 128³, and the resolution that gives about 10k
 vertices) and batch size it prints, measured in the same run: the median forward wall time (no
@@ -88,14 +88,37 @@ def phrit_network(checkpoint: str | None, model: ManoModelData) -> tuple:
     return net, "fresh network (template warm start; accuracy not meaningful)"
 
 
-def build_layer(source, resolution: int, device: str) -> HandModel:
+def build_layer(source, resolution: int, device: str, **kwargs) -> HandModel:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # torch's "sparse CSR is beta" notice
         if isinstance(source, str):
-            layer = HandModel.from_checkpoint(source, resolution=resolution, map_location=device)
+            layer = HandModel.from_checkpoint(
+                source, resolution=resolution, map_location=device, **kwargs
+            )
         else:
-            layer = HandModel.from_network(source.to(device), resolution=resolution)
+            layer = HandModel.from_network(source.to(device), resolution=resolution, **kwargs)
     return layer
+
+
+def node_resolution_sweep(source, resolution, node_resolutions, kp, device, repeats) -> str:
+    """The node path's accuracy and time against its node mesh's resolution (Markdown)."""
+    rows = []
+    for nr in node_resolutions:
+        layer = build_layer(source, resolution, device, node_resolution=nr, fused=False)
+        if not layer.has_fast_path:
+            rows.append([f"{nr}³", "–", "no node path (not coarser)", "–"])
+            continue
+        with torch.inference_mode():
+            err = float((layer(kp).vertices - layer(kp, exact=True).vertices).norm(dim=-1).max())
+            t = median_time(lambda m=layer, k=kp: m(k), repeats, device)
+        ok = "yes" if err <= FAST_PATH_TOLERANCE_M else "NO"
+        print(f"  node mesh {nr}^3: {layer.num_nodes} pairs, {t * 1e3:.1f} ms, {err * 1e3:.4f} mm")
+        rows.append([f"{nr}³", layer.num_nodes, f"{t * 1e3:.1f}", f"{err * 1e3:.4f} ({ok})"])
+    head = ["node mesh", "(node, part) pairs", "node path (ms)", "max |node − exact| (mm)"]
+    return (
+        f"\n\nNode path against its node mesh's resolution ({resolution}³ mesh, batch "
+        f"{kp.shape[0]}, `--node-resolutions`):\n\n" + markdown_table(head, rows)
+    )
 
 
 def main() -> None:
@@ -116,6 +139,13 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--device", default="cpu", help="cpu or cuda[:i]")
     parser.add_argument("--markdown", default=None, help="write the table as a report section")
+    parser.add_argument(
+        "--node-resolutions",
+        type=int,
+        nargs="*",
+        default=[],
+        help="also sweep the node path's node mesh (first mesh, largest batch), e.g. 56 64 72",
+    )
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -157,6 +187,9 @@ def main() -> None:
             path = layer.inference_path
             with torch.inference_mode():
                 kp = lbs(orient, pose, betas).keypoints
+            if i == 0:
+                sweep_kp = kp  # the first mesh's largest batch, for --node-resolutions
+            with torch.inference_mode():
                 exact = layer(kp, exact=True).vertices
                 err_mm = float((layer(kp).vertices - exact).norm(dim=-1).max()) * 1e3
                 t_fast = median_time(lambda m=layer, k=kp: m(k), args.repeats, device)
@@ -234,6 +267,10 @@ def main() -> None:
             rows,
         )
     )
+    if args.node_resolutions:
+        body += node_resolution_sweep(
+            source, resolutions[0], args.node_resolutions, sweep_kp, device, args.repeats
+        )
     write_section(args.markdown, "PHRIT layer vs LBS layer", body)
 
 

@@ -90,8 +90,10 @@ __all__ = [
 #: at the canonical box, ``extract_mesh(close_at_bounds=True)``), so stale caches are rebuilt.
 _CANONICAL_MESH_RULE = b"marching-cubes/largest-component/closed-at-bounds"
 
-#: The fast path's accuracy target (metres): the largest distance of a vertex from the exact
-#: evaluation, measured on the trained default checkpoint by ``scripts/bench_layer.py``.
+#: The default path's accuracy target (metres): the largest distance of a vertex from the exact
+#: evaluation, measured on the trained default checkpoint by ``scripts/bench_layer.py``. The
+#: fused kernel is ~3e-5 mm off; the node path (under autograd) 0.085-0.112 mm on today's
+#: default at 128³ (see :class:`HandModel`).
 FAST_PATH_TOLERANCE_M = 5e-5
 
 
@@ -531,11 +533,14 @@ class HandModel(nn.Module):
       vertices by one precomputed sparse product (:func:`node_layout`: the mean of
       barycentric interpolation and of the corners' first-order Taylor expansions,
       third-order accurate; vertices farther than ``max_node_distance`` from the node mesh,
-      between fingers, are nodes themselves). On the trained default at 128³ it stays within
-      :data:`FAST_PATH_TOLERANCE_M` of the exact path (``scripts/bench_layer.py`` measures
-      it). It is built only when it needs under 40 % of the exact path's evaluations (a dense
-      mesh much finer than the node mesh); otherwise :attr:`has_fast_path` is False and
-      the path is exact.
+      between fingers, are nodes themselves). On the 2026-12-15 default checkpoint at 128³ it
+      stayed within :data:`FAST_PATH_TOLERANCE_M` of the exact path (0.044 mm); on today's
+      (E_norm weight 0.3) it does not: 0.085-0.112 mm over batches of 64 hands, 0.047-0.055
+      mm with ``node_resolution=64``, 0.024-0.031 mm with 72 (``scripts/bench_layer.py`` measures the
+      default's every run; 56 stays the default, as the node buffers' shapes are part of
+      saved layers; ``--node-resolutions`` sweeps it). It is built only when it needs under
+      40 % of the exact path's evaluations (a dense mesh much finer than the node mesh);
+      otherwise :attr:`has_fast_path` is False and the path is exact.
 
     Attributes:
         network: the :class:`PhritNetwork` (put in eval mode; its parameters are not frozen,
