@@ -536,9 +536,9 @@ class HandModel(nn.Module):
       between fingers, are nodes themselves). On the 2026-12-15 default checkpoint at 128³ it
       stayed within :data:`FAST_PATH_TOLERANCE_M` of the exact path (0.044 mm); on today's
       (E_norm weight 0.3) it does not: 0.085-0.112 mm over batches of 64 hands, 0.047-0.055
-      mm with ``node_resolution=64``, 0.024-0.031 mm with 72 (``scripts/bench_layer.py`` measures the
-      default's every run; 56 stays the default, as the node buffers' shapes are part of
-      saved layers; ``--node-resolutions`` sweeps it). It is built only when it needs under
+      mm with ``node_resolution=64``, 0.024-0.031 mm with 72 (``scripts/bench_layer.py``
+      measures the default's every run; 56 stays the default, as the node buffers' shapes
+      are part of saved layers; ``--node-resolutions`` sweeps it). It is built only when it needs under
       40 % of the exact path's evaluations (a dense mesh much finer than the node mesh);
       otherwise :attr:`has_fast_path` is False and the path is exact.
 
