@@ -538,9 +538,9 @@ class HandModel(nn.Module):
       (E_norm weight 0.3) it does not: 0.085-0.112 mm over batches of 64 hands, 0.047-0.055
       mm with ``node_resolution=64``, 0.024-0.031 mm with 72 (``scripts/bench_layer.py``
       measures the default's every run; 56 stays the default, as the node buffers' shapes
-      are part of saved layers; ``--node-resolutions`` sweeps it). It is built only when it needs under
-      40 % of the exact path's evaluations (a dense mesh much finer than the node mesh);
-      otherwise :attr:`has_fast_path` is False and the path is exact.
+      are part of saved layers; ``--node-resolutions`` sweeps it). It is built only when it
+      needs under 40 % of the exact path's evaluations (a dense mesh much finer than the
+      node mesh); otherwise :attr:`has_fast_path` is False and the path is exact.
 
     Attributes:
         network: the :class:`PhritNetwork` (put in eval mode; its parameters are not frozen,
