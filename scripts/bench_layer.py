@@ -187,9 +187,8 @@ def main() -> None:
             path = layer.inference_path
             with torch.inference_mode():
                 kp = lbs(orient, pose, betas).keypoints
-            if i == 0:
-                sweep_kp = kp  # the first mesh's largest batch, for --node-resolutions
-            with torch.inference_mode():
+                if i == 0:
+                    sweep_kp = kp  # the first mesh's largest batch, for --node-resolutions
                 exact = layer(kp, exact=True).vertices
                 err_mm = float((layer(kp).vertices - exact).norm(dim=-1).max()) * 1e3
                 t_fast = median_time(lambda m=layer, k=kp: m(k), args.repeats, device)

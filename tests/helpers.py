@@ -265,6 +265,18 @@ def randomise_deformations(net: PhritNetwork, scale: float = 0.05) -> None:
                 stage.weights[-1].copy_(scale * torch.randn(stage.weights[-1].shape, generator=g))
 
 
+def posed_hands(net: PhritNetwork, n: int = 3, seed: int = 0) -> torch.Tensor:
+    """(n, 21, 3) right hands: the network's canonical keypoints jittered by 4 mm, rotated by
+    0.7, 1.4, ... rad about random axes and moved by ~5 cm (the layers' test inputs)."""
+    g = torch.Generator().manual_seed(seed)
+    out = []
+    for i in range(n):
+        rot = torch_rotation(torch.randn(3, generator=g).tolist(), 0.7 * (i + 1))
+        kp = net.canonical_keypoints + 0.004 * torch.randn(21, 3, generator=g)
+        out.append(kp @ rot.T + 0.05 * torch.randn(3, generator=g))
+    return torch.stack(out)
+
+
 # --- shapes with analytic answers ------------------------------------------------------------
 def sphere(radius: float = 1.0, subdivisions: int = 3) -> tuple[np.ndarray, np.ndarray]:
     s = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)

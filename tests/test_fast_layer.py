@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from phrit.model import FAST_PATH_TOLERANCE_M, HandModel
-from tests.helpers import randomise_deformations, small_network, torch_rotation
+from tests.helpers import posed_hands, randomise_deformations, small_network
 
 
 def _layer(net, resolution=64, node_resolution=32) -> HandModel:
@@ -29,21 +29,11 @@ def deformed(tiny_world):
     return net, _layer(net)
 
 
-def _hands(net, n: int = 3, seed: int = 0) -> torch.Tensor:
-    g = torch.Generator().manual_seed(seed)
-    out = []
-    for i in range(n):
-        rot = torch_rotation(torch.randn(3, generator=g).tolist(), 0.7 * (i + 1))
-        kp = net.canonical_keypoints + 0.004 * torch.randn(21, 3, generator=g)
-        out.append(kp @ rot.T + 0.05 * torch.randn(3, generator=g))
-    return torch.stack(out)
-
-
 def test_fast_path_matches_the_exact_path(deformed):
     net, layer = deformed
     assert layer.has_fast_path
     assert 0 < layer.num_nodes < 0.4 * int((layer.slot_weight > 0).sum())
-    kp = _hands(net)
+    kp = posed_hands(net)
     with torch.inference_mode():
         exact = layer(kp, exact=True).vertices
         fast = layer(kp).vertices
@@ -61,7 +51,7 @@ def test_fast_path_is_exact_for_constant_displacements(tiny_world):
         for stage in net.deform.stages:
             stage.biases[-1].copy_(0.1 * torch.randn(stage.biases[-1].shape))
     layer = _layer(net, resolution=48, node_resolution=24)
-    kp = _hands(net, n=2, seed=1)
+    kp = posed_hands(net, n=2, seed=1)
     with torch.no_grad():
         exact = layer(kp, exact=True).vertices
         fast = layer(kp).vertices
@@ -73,7 +63,7 @@ def test_fast_path_is_exact_for_constant_displacements(tiny_world):
 def test_fast_path_gradients_match_finite_differences(deformed):
     net, _ = deformed
     layer = _layer(copy.deepcopy(net)).double()
-    kp = _hands(net, n=1, seed=2).double().requires_grad_(True)
+    kp = posed_hands(net, n=1, seed=2).double().requires_grad_(True)
     gamma = (net.mean_code().detach().double() + 0.1 * torch.randn(128))[None]
     gamma.requires_grad_(True)
     probe = torch.randn(1, layer.num_vertices, 3, dtype=torch.float64)
@@ -100,7 +90,7 @@ def test_no_fast_path_when_the_node_mesh_is_not_coarser(deformed):
     net, _ = deformed
     layer = _layer(net, resolution=24, node_resolution=48)
     assert not layer.has_fast_path
-    kp = _hands(net, n=1)
+    kp = posed_hands(net, n=1)
     with torch.no_grad():
         assert torch.equal(layer(kp).vertices, layer(kp, exact=True).vertices)
 
@@ -130,7 +120,7 @@ def test_fast_path_follows_the_layers_dtype(deformed):
     """The interpolation matrix is not a buffer: it is cast with the layer (here to float64)."""
     net, layer = deformed
     wide = _layer(copy.deepcopy(net)).double()
-    kp = _hands(net, n=1)
+    kp = posed_hands(net, n=1)
     with torch.no_grad():
         out = wide(kp.double()).vertices
         ref = layer(kp).vertices
@@ -145,7 +135,7 @@ def test_state_dict_with_another_slot_size_loads_and_agrees(deformed):
     old = HandModel.from_network(net, resolution=48, node_resolution=None, slot_size=1024)
     new = HandModel.from_network(net, resolution=48, node_resolution=None, slot_size=128)
     assert new.slot_points.shape != old.slot_points.shape
-    kp = _hands(net, n=2)
+    kp = posed_hands(net, n=2)
     with torch.no_grad():
         ref = old(kp).vertices
         new.load_state_dict(old.state_dict())

@@ -11,7 +11,7 @@ import torch
 from phrit.model import HandModel
 from phrit.nets import DeformNet, fused
 from phrit.skeleton import mirror_keypoints
-from tests.helpers import randomise_deformations, small_network, torch_rotation
+from tests.helpers import posed_hands, randomise_deformations, small_network
 
 HAS_COMPILER = shutil.which("cc") is not None
 
@@ -36,16 +36,6 @@ def deformed(tiny_world):
         return net, HandModel.from_network(net, resolution=48, node_resolution=24)
 
 
-def _hands(net, n: int = 3, seed: int = 0) -> torch.Tensor:
-    g = torch.Generator().manual_seed(seed)
-    out = []
-    for i in range(n):
-        rot = torch_rotation(torch.randn(3, generator=g).tolist(), 0.7 * (i + 1))
-        kp = net.canonical_keypoints + 0.004 * torch.randn(21, 3, generator=g)
-        out.append(kp @ rot.T + 0.05 * torch.randn(3, generator=g))
-    return torch.stack(out)
-
-
 @pytest.mark.skipif(not HAS_COMPILER, reason="no C compiler: the layer runs the torch paths")
 def test_the_kernel_builds_where_there_is_a_compiler():
     assert fused.available(), fused.unavailable_reason()
@@ -57,7 +47,9 @@ def test_fused_path_equals_the_exact_path(deformed):
     net, layer = deformed
     assert layer.inference_path == "fused"
     left = torch.tensor([False, True, False, True])
-    kp = torch.where(left[:, None, None], mirror_keypoints(_hands(net, n=4)), _hands(net, n=4))
+    kp = torch.where(
+        left[:, None, None], mirror_keypoints(posed_hands(net, n=4)), posed_hands(net, n=4)
+    )
     with torch.inference_mode():
         exact = layer(kp, is_left=left, exact=True).vertices
         out = layer(kp, is_left=left).vertices
@@ -99,7 +91,7 @@ def test_kernel_matches_the_deformnet_over_the_softplus_range(points_per_slot):
 @pytest.mark.skipif(not HAS_COMPILER, reason="no C compiler")
 def test_autograd_never_takes_the_fused_path(deformed):
     net, layer = deformed
-    kp = _hands(net, n=2).requires_grad_(True)
+    kp = posed_hands(net, n=2).requires_grad_(True)
     out = layer(kp).vertices
     assert out.requires_grad  # a graph exists: the kernel (no backward) did not run
     layer.fused = False
@@ -136,7 +128,7 @@ def test_a_failed_build_falls_back_silently(fresh_kernel_state, deformed, tmp_pa
         assert not fused.available()
         assert "no C compiler" in fused.unavailable_reason()
         assert layer.inference_path == "node"
-        kp = _hands(net, n=1)
+        kp = posed_hands(net, n=1)
         with torch.no_grad():
             out = layer(kp).vertices
             exact = layer(kp, exact=True).vertices
