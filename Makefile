@@ -72,7 +72,7 @@ ifndef FIDELITY_DIR
 FIDELITY_DIR := multirun/fidelity/$(shell date +%Y-%m-%d_%H-%M-%S)
 endif
 fidelity: $(WORLD_IF_NEEDED)
-	$(PY) -m phrit.train -m exp=$(EXP) size=$(SIZE) fidelity=before,default,alpha_100,uniform_parts,sdf_paper,normal_paper,mano_x10 \
+	$(PY) -m phrit.train -m exp=$(EXP) size=$(SIZE) fidelity=before,default,alpha_100,uniform_parts,sdf_paper,normal_paper,mano_x10,no_template \
 	  test=false trainer.max_steps=$(FIDELITY_STEPS) hydra.sweep.dir=$(FIDELITY_DIR) $(ARGS)
 	$(PY) -m phrit.fidelity_table $(FIDELITY_DIR)
 	$(PY) scripts/fidelity_warmstart.py --out $(FIDELITY_DIR)/warmstart.md

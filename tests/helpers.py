@@ -102,6 +102,8 @@ def tiny_train_overrides(world: Path, out_dir: Path) -> list[str]:
         "task.validation.resolution=24",
         "task.evaluation.resolution=24",
         "task.evaluation.fit_steps=2",
+        "task.evaluation.keypoint_fit.steps=3",
+        "task.evaluation.keypoint_fit.fit_resolution=24",
         "trainer.max_steps=4",
         "trainer.check_val_every_n_epoch=2",
         "trainer.log_every_n_steps=1",

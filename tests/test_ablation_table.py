@@ -24,10 +24,13 @@ def test_ablation_table_from_run_folders(tmp_path):
                 "v2s_scan_to_recon_mm",
             )
         }
-        return {
+        out = {
             s: {"num_scans": 2, "phrit": block, "lbs": {k: 9.0 for k in block}}
             for s in ("train", "test")
         }
+        if v == 1.0:  # this run's test phase also fitted the keypoints
+            out["test"]["phrit_fit"] = {k: 0.5 for k in block}
+        return out
 
     # the runs' saved configs carry the label of their conf/ablation/*.yaml; rows follow the
     # sweep's job numbers (10 after 2), not the folder names' order
@@ -42,3 +45,7 @@ def test_ablation_table_from_run_folders(tmp_path):
     assert lines[2].startswith("| w/o D.S.C. | 2.000 |")
     assert lines[3].startswith("| PHRIT (full) | 1.000 | 1.000 | 1.000 | 1.000 |")
     assert lines[4].startswith("| LBS (fitted MANO-format model) | 9.000 |")
+    # the keypoint + γ fit's columns (test V2S both ways): empty for a run that did not fit
+    assert lines[3].endswith("| 1.000 | 1.000 | 0.500 | 0.500 |")
+    assert lines[2].endswith("| 2.000 | 2.000 | – | – |")
+    assert lines[4].endswith("| 9.000 | 9.000 | – | – |")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import pytest
 import torch
 
@@ -128,8 +130,41 @@ def test_loss_terms_on_a_batch(tiny_world):
     assert net.refnet.linears[0].weight.grad.abs().sum() > 0
 
 
-@pytest.mark.parametrize("with_normals", [True, False])
-def test_fused_loss_terms_equal_the_term_by_term_ones(tiny_world, with_normals):
+def test_template_term_is_refnets_distance_from_the_template(tiny_world):
+    """E_template = mean |f| on template surface points, in length units (0.1 m): for f ± 1 m
+    the two values sum to 2 m / 0.1 m = 20 whatever f is; its gradient reaches RefNet."""
+    batch = tiny_scan_batch(tiny_world)
+    net = small_network(tiny_world)
+    corr = vertex_correspondences(net.template_vertices, net.template_faces, net.template_weights)
+    pool = OffSurfacePool(net, size=2000)
+    d, _, _ = closest_points_on_mesh(
+        pool.surface_points.double().numpy(),
+        net.template_vertices.double().numpy(),
+        net.template_faces.numpy(),
+    )
+    assert d.max() < 1e-6  # the pool's surface points lie on the template
+    args = dict(cap=32, mano_cap=8, num_off=64, num_template=256)
+    values, models = {}, {}
+    for shift in (1.0, -1.0):  # f ± 1 m: every |f| on the template is then ±f + 1 m
+        model = models[shift] = copy.deepcopy(net)
+        with torch.no_grad():
+            model.refnet.linears[-1].bias += shift / model.refnet.scale
+        torch.manual_seed(7)  # the same template points for both shifts
+        values[shift] = loss_terms(model, batch, corr, pool, **args)["template"]
+    # (mean f + 1) / 0.1 + (1 − mean f) / 0.1 = 20, whatever RefNet's surface is
+    total = float(values[1.0].detach() + values[-1.0].detach())
+    assert total == pytest.approx(20.0, rel=1e-5)
+    # and E_template is not that constant's half: RefNet's sphere initialisation is off the
+    # template by centimetres, so mean f on the template is not 0
+    assert abs(float(values[1.0].detach()) - 10.0) > 0.01
+    net.zero_grad()
+    values[1.0].backward()
+    with pytest.raises(ValueError, match="num_template"):
+        loss_terms(net, batch, corr, pool, cap=32, mano_cap=8, num_off=64, num_template=-1)
+
+
+@pytest.mark.parametrize("with_normals,num_template", [(True, 0), (False, 0), (True, 48)])
+def test_fused_loss_terms_equal_the_term_by_term_ones(tiny_world, with_normals, num_template):
     """Shared network calls (and RefNet on the real surface points only) change nothing but
     float round-off: same values, same parameter gradients, same random draws."""
     import copy
@@ -153,12 +188,14 @@ def test_fused_loss_terms_equal_the_term_by_term_ones(tiny_world, with_normals):
             num_off=64,
             with_normals=with_normals,
             fused=fused,
+            num_template=num_template,
         )
         sum(terms.values()).backward()
         grads = {k: p.grad.clone() for k, p in model.named_parameters() if p.grad is not None}
         results.append((terms, grads))
     (ref, ref_grads), (out, out_grads) = results
     assert set(out) == set(ref)
+    assert ("template" in ref) == (num_template > 0)
     assert float(ref["cycle"].detach()) > 1e-4
     for k in ref:
         assert torch.allclose(out[k], ref[k], rtol=1e-5, atol=1e-7), k

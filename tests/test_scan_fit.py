@@ -24,6 +24,7 @@ from phrit.scan_fit import (
     load_scan,
     prepare_scan,
     registration_keypoints,
+    select_inliers,
     vertex_normals,
 )
 
@@ -161,6 +162,29 @@ def test_outliers_are_set_aside_and_reported(lbs):
     assert not scan.inlier[len(pts) :].any()
     assert fit.quality.explained == pytest.approx(len(pts) / (len(pts) + len(far)), abs=0.01)
     assert _vertex_error_mm(fit.vertices, verts) < 5.0
+
+
+def test_select_inliers_by_a_given_hand_mesh(lbs):
+    """Scan points within outlier_mm of a given fit are the inliers (points ≤ 5 mm from the
+    hand in, a cluster ≥ 20 mm beyond its bounding box out); estimated normals are oriented by
+    it; too few inliers is an error naming the scan."""
+    verts, _ = _lbs_hand(lbs, seed=3)
+    faces = lbs.faces().numpy()
+    from phrit.metrics import sample_surface
+
+    rng = np.random.default_rng(1)
+    pts, nrm = sample_surface(verts, faces, 2000, rng=0)
+    near = pts + rng.uniform(0.0, 0.005, (len(pts), 1)) * nrm  # ≤ 5 mm from the hand
+    far = verts.max(0) + 0.02 + rng.uniform(0.0, 0.01, (40, 3))  # ≥ 20 mm from every point
+    scan = prepare_scan(np.concatenate([near, far]), None, None, name="offset")
+    assert scan.normals_estimated
+    select_inliers(scan, verts, faces, ScanFitConfig(outlier_mm=10.0))
+    assert scan.inlier[: len(near)].all() and not scan.inlier[len(near) :].any()
+    # oriented outwards: the estimated normals now agree with the hand's (PCA signs are random)
+    agree = np.einsum("ni,ni->n", scan.normals[: len(near)], nrm) > 0
+    assert agree.mean() > 0.95
+    with pytest.raises(ScanFitError, match="offset: only 0 scan points"):
+        select_inliers(scan, verts + np.array([0.5, 0.0, 0.0]), faces)
 
 
 @pytest.mark.parametrize("side", [1.0, -1.0], ids=["front", "back"])

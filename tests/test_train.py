@@ -49,6 +49,12 @@ def test_training_logs_checkpoints_and_test_metrics(trained_run):
     for split, block in result["summary"].items():
         for method in ("phrit", "lbs"):
             assert all(v >= 0 for v in block[method].values()), (split, method)
+    # the test scans are also fitted keypoints + γ (the training scans keep their own γ)
+    test_block = result["summary"]["test"]
+    assert "phrit_fit" in test_block and "phrit_fit" not in result["summary"]["train"]
+    assert test_block["phrit_fit"] != test_block["phrit"]
+    assert all(math.isfinite(v) and v >= 0 for v in test_block["phrit_fit"].values())
+    assert "keypoints + γ fitted" in (log_dir / "test_metrics.md").read_text()
     # the LBS row is the registration itself: far below a 4-step PHRIT
     train_block = result["summary"]["train"]
     assert train_block["lbs"]["v2s_scan_to_recon_mm"] < train_block["phrit"]["v2s_scan_to_recon_mm"]
@@ -182,6 +188,21 @@ def test_every_ablation_trains_the_model_it_names(ablation, tiny_world, tmp_path
     n_corr = len(task.correspondences.parts)
     # E_mano: one correspondence per template vertex; E_mano+: 10 barycentric points per vertex
     assert n_corr == (10 * n_template if ablation == "mano_plus" else n_template)
+
+
+def test_template_anchor_is_the_default_and_a_config_turns_it_off(
+    trained_run, tiny_world, tmp_path
+):
+    """E_template (not a paper term) is weighted, trained and logged by default;
+    fidelity=no_template (the paper's seven terms) neither weighs nor computes it."""
+    assert float(trained_run["metrics"]["train/template"]) > 0
+    assert _compose(["exp=mano"]).task.weights.template == 1.0
+    cfg = compose_train(
+        tiny_world, tmp_path, ["fidelity=no_template", "trainer.max_steps=2", "test=false"]
+    )
+    assert cfg.task.weights.template == 0.0
+    metrics = train(cfg)["metrics"]
+    assert "train/template" not in metrics and "train/sdf" in metrics
 
 
 # --- Killed and resumed training: the same final metrics and weights as one uninterrupted run. ---

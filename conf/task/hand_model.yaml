@@ -25,7 +25,7 @@ network:
   inv_deformnet: null
   bone_encoder:
     hidden: 64
-weights:                       # the paper's (§4 Implementation details), but w_S 1 and w_n 0.3 (README)
+weights:                       # the paper's (§4 Implementation details), but w_S 1, w_n 0.3, w_t 1 (README)
   sdf: 1.0
   normal: 0.3                  # the scans' PCA normals are noisy: at 1 E_norm fits their noise (README)
   cycle: 0.1
@@ -33,6 +33,7 @@ weights:                       # the paper's (§4 Implementation details), but w
   regu: 1.0e-4
   off_surface: 0.1
   igr: 1.0
+  template: 1.0                # E_template, f on the template surface (not a paper term; 0 = off, README)
 correspondence:                # E_mano: registration vertices (ablation=mano_plus: x10 barycentric)
   _target_: phrit.objectives.vertex_correspondences
   _partial_: true
@@ -46,6 +47,7 @@ sampling:
   length_unit: 0.1             # metres: E_SDF, E_cycle, E_mano are measured in this unit
   pool_size: 100000
   domain_radius: 0.01          # metres, Ω0 (E_O is over the box minus Ω0)
+  num_template: 1024           # template surface points per step of E_template (when weighted)
 optimizer:                     # Adam, lr halved at 25 % and 50 % of training (paper)
   lr: 5.0e-4
   milestones: [0.25, 0.5]
@@ -57,6 +59,9 @@ evaluation:
   fit_steps: 200               # γ fitting of unseen test scans (network frozen)
   fit_lr: 0.01
   fit_regu: 1.0e-3
+  keypoint_fit:                # test scans also fitted keypoints + γ (phrit.scan_fit; null = off)
+    steps: 100
+    fit_resolution: 64
 warmup:                        # RefNet fitted to the template before joint training (0 = none)
   steps: 600
   lr: 2.0e-3

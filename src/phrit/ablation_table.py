@@ -5,7 +5,8 @@ phase), and writes ``ablation.md`` there: one row per model variant, named by th
 ``label`` (``conf/ablation/*.yaml``; the ``tag`` for a run without one), in the sweep's order
 (the job number Hydra puts before the tag in the folder name), with the test scans' V2V / V2S
 in both directions (mm, as the paper's ablation table), plus the training scans' V2S for
-reference, and the LBS model on the same scans.
+reference, the test scans' V2S with PHRIT's keypoints fitted too (``phrit_fit``, where the run's
+test phase did that fit), and the LBS model on the same scans.
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ COLUMNS = (
     ("train", "v2s_recon_to_scan_mm"),
     ("train", "v2s_scan_to_recon_mm"),
 )
+#: (split, metric) columns of the keypoint + γ fit (``phrit_fit``) after :data:`COLUMNS`
+FIT_COLUMNS = (("test", "v2s_recon_to_scan_mm"), ("test", "v2s_scan_to_recon_mm"))
 
 
 def sweep_order(run_dir: Path) -> tuple:
@@ -59,12 +62,21 @@ def collect(folder: Path) -> dict[str, dict]:
 def table(runs: dict[str, dict]) -> str:
     """``ablation.md`` from :func:`collect`'s runs (rows in their order, the LBS row last)."""
 
-    def cells(summary, method):
-        return [cell(summary.get(split, {}).get(method, {}).get(key)) for split, key in COLUMNS]
+    def cells(summary, method, columns=COLUMNS):
+        return [cell(summary.get(split, {}).get(method, {}).get(key)) for split, key in columns]
 
-    rows = [[run["label"], *cells(run["summary"], "phrit")] for run in runs.values()]
+    rows = [
+        [
+            run["label"],
+            *cells(run["summary"], "phrit"),
+            *cells(run["summary"], "phrit_fit", FIT_COLUMNS),
+        ]
+        for run in runs.values()
+    ]
     first = next(iter(runs.values()))["summary"]
-    rows.append(["LBS (fitted MANO-format model)", *cells(first, "lbs")])
+    rows.append(
+        ["LBS (fitted MANO-format model)", *cells(first, "lbs"), *cells({}, "", FIT_COLUMNS)]
+    )
     head = [
         "model",
         "test V2V r→s",
@@ -73,11 +85,15 @@ def table(runs: dict[str, dict]) -> str:
         "test V2S s→r",
         "train V2S r→s",
         "train V2S s→r",
+        "test V2S r→s, kp + γ fitted",
+        "test V2S s→r, kp + γ fitted",
     ]
     return (
         markdown_table(head, rows) + "\nmm; r→s = reconstruction to scan, s→r = scan to "
         "reconstruction; test = unseen subjects and poses (γ fitted, network frozen), "
-        "train = the training scans with their own γ.\n"
+        "train = the training scans with their own γ; kp + γ fitted = the test scans with "
+        "PHRIT's keypoints fitted too, from the registration's (the LBS row is itself a fit to "
+        "the scan).\n"
     )
 
 

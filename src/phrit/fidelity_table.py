@@ -35,7 +35,8 @@ def describe(cfg: dict) -> str:
         f"α {smp.get('alpha', '?'):g}/m; warm start {warm.get('steps', 0)} steps, lr "
         f"{'decayed to ' + format(lr_end, 'g') if lr_end != 1.0 else 'constant'}, E_SDF unit "
         f"{warm.get('length_unit', 1.0):g} m; parts {smp.get('part_weighting', 'uniform')}; "
-        f"w_S {w.get('sdf', '?'):g}, w_n {w.get('normal', '?'):g}, w_m {w.get('mano', '?'):g}"
+        f"w_S {w.get('sdf', '?'):g}, w_n {w.get('normal', '?'):g}, w_m {w.get('mano', '?'):g}, "
+        f"w_t {w.get('template', 0.0):g}"
     )
 
 

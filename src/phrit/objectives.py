@@ -26,6 +26,14 @@ Choices made here (the paper and docs/design.md leave them open)
   pool points outside Ω₀; E_IGR uses all of them plus ``U`` of the canonical images of the
   surface points jittered by ``near_std``.
 * E_cycle is ``g(g⁻¹(x))`` vs ``x`` in the deformed part frame, both networks trained.
+* **E_template** (not one of the paper's seven; weighted 1 by default since 2026-12-18,
+  ``fidelity=no_template`` turns it off):
+  ``mean |f|`` on ``num_template`` points per step drawn from the template's surface (the
+  :class:`OffSurfacePool`'s surface samples), in ``length_unit``. The paper *defines* the
+  canonical mesh to have the MANO template's shape (§3.1: same skeleton and shape, more
+  vertices) but no term of its objective looks at f on the template: only the warm start does,
+  and E_mano ties g⁻¹, not f. The anchor keeps the warm start's objective alive at a weight,
+  so that RefNet's surface cannot drift inside the template while the DeformNets move.
 * **Length unit.** E_SDF, E_cycle and E_mano are lengths, E_norm and E_IGR are unitless, so the
   paper's weights only mean something in a stated unit. They are applied with lengths in
   ``length_unit`` = 0.1 m, RefNet's normalisation (a hand is ~2 units long, the scale at which
@@ -170,7 +178,8 @@ def barycentric_correspondences(vertices, faces, weights, factor: int = 10, seed
 
 
 class OffSurfacePool:
-    """Uniform points of the canonical box with their distance to the template surface.
+    """Uniform points of the canonical box with their distance to the template surface, and
+    area-uniform points of the template surface itself.
 
     Args:
         network: gives the canonical box and the template mesh.
@@ -194,11 +203,18 @@ class OffSurfacePool:
         self.points = torch.as_tensor(pts, dtype=torch.float32)
         self.outside_domain = torch.as_tensor(dist > domain_radius)
         self.domain_radius = float(domain_radius)
+        #: (50000, 3) area-uniform points of the template surface (E_template's draws)
+        self.surface_points = torch.as_tensor(dense[:50_000], dtype=torch.float32)
 
     def sample(self, n: int, device, generator: torch.Generator | None = None):
         """``(points (n, 3), outside_domain (n,) bool)``."""
         idx = torch.randint(0, len(self.points), (n,), generator=generator)
         return self.points[idx].to(device), self.outside_domain[idx].to(device)
+
+    def sample_surface(self, n: int, device, generator: torch.Generator | None = None) -> Tensor:
+        """``(n, 3)`` points of the template surface (canonical space, metres)."""
+        idx = torch.randint(0, len(self.surface_points), (n,), generator=generator)
+        return self.surface_points[idx].to(device)
 
 
 def loss_terms(
@@ -215,6 +231,7 @@ def loss_terms(
     length_unit: float = 0.1,
     part_weighting: str = "area",
     fused: bool = True,
+    num_template: int = 0,
 ) -> dict[str, Tensor]:
     """The seven terms (scalars, unweighted) for a batch of the scan datamodule.
 
@@ -223,7 +240,10 @@ def loss_terms(
     is 0). ``part_weighting``: ``"area"`` weighs the capped parts' points by
     :func:`part_area_weights` in E_SDF, E_norm and E_cycle (every surface point counts by its
     share of the scan's area), ``"uniform"`` counts every kept point once.
-    Keys: ``sdf, normal, cycle, mano, regu, off_surface, igr`` (``normal`` absent when skipped).
+    ``num_template > 0`` adds ``template``: E_template, ``mean |f|`` on that many template
+    surface points drawn from ``pool`` (module docstring), in ``length_unit``.
+    Keys: ``sdf, normal, cycle, mano, regu, off_surface, igr`` (``normal`` absent when skipped)
+    and ``template`` when asked for.
 
     ``fused=True`` (training) computes the same terms with fewer, larger network calls: one
     InvDeformNet call for the surface and correspondence points, and one RefNet call (and one
@@ -231,9 +251,13 @@ def loss_terms(
     together. ``fused=False`` evaluates term by term (the reference; equal up to float
     round-off, ``scripts/bench_train_step.py``).
     """
+    if num_template < 0:
+        raise ValueError(f"num_template must be >= 0, got {num_template}")
     if fused:
         args = (cap, mano_cap, num_off, near_std, alpha, with_normals, length_unit)
-        return _loss_terms_fused(network, batch, correspondences, pool, *args, part_weighting)
+        return _loss_terms_fused(
+            network, batch, correspondences, pool, *args, part_weighting, num_template
+        )
     kp = batch["keypoints"]
     feats = network.skeleton(kp)
     gamma = network.shape_codes(batch["identity"])
@@ -286,6 +310,9 @@ def loss_terms(
     f_off = f_eik[: len(off)]
     terms["off_surface"] = off_surface_loss(f_off, alpha=alpha, mask=outside)
     terms["igr"] = eikonal_loss(g_eik)
+    if num_template > 0:
+        on_template = pool.sample_surface(num_template, kp.device)
+        terms["template"] = sdf_loss(network.refnet(on_template)) / length_unit
     return terms
 
 
@@ -310,6 +337,7 @@ def _loss_terms_fused(
     with_normals,
     length_unit,
     part_weighting,
+    num_template=0,
 ) -> dict[str, Tensor]:
     """:func:`loss_terms` with shared network calls (same random draws, same order)."""
     kp = batch["keypoints"]
@@ -350,7 +378,9 @@ def _loss_terms_fused(
             near = xn + near_std * torch.randn_like(xn)
         eik_pts = torch.cat([off, near], 0).requires_grad_(True)
         surf = xc[mask]  # (n, 3): the real surface points only
-        f_all = network.refnet(torch.cat([surf, eik_pts], 0))
+        # (num_template, 3) template surface points for E_template (no input gradient needed)
+        on_template = pool.sample_surface(num_template, kp.device) if num_template else off[:0]
+        f_all = network.refnet(torch.cat([surf, eik_pts, on_template], 0))
         inputs = [x, eik_pts] if with_normals else [eik_pts]
         grads = torch.autograd.grad(
             f_all, inputs, grad_outputs=torch.ones_like(f_all), create_graph=True
@@ -363,9 +393,11 @@ def _loss_terms_fused(
     terms["cycle"] = cycle_loss(local, network.deform(y, cond), weight) / length_unit
     terms["mano"] = mano_loss(y_reg, target, c_mask) / length_unit
     terms["regu"] = code_regularizer(gamma)
-    f_eik = f_all[n:]
+    f_eik = f_all[n : n + len(eik_pts)]
     terms["off_surface"] = off_surface_loss(f_eik[: len(off)], alpha=alpha, mask=outside)
     terms["igr"] = eikonal_loss(grads[-1])
+    if num_template > 0:
+        terms["template"] = sdf_loss(f_all[n + len(eik_pts) :]) / length_unit
     return terms
 
 

@@ -132,6 +132,7 @@ __all__ = [
     "refine_lbs",
     "registration_keypoints",
     "scan_metrics",
+    "select_inliers",
     "vertex_normals",
 ]
 
@@ -852,6 +853,28 @@ def _orient_estimated_normals(scan: Scan, vertices: np.ndarray, faces: np.ndarra
     _, nn = cKDTree(vertices).query(scan.points)
     flip = np.einsum("ni,ni->n", scan.normals, vn[nn]) < 0
     scan.normals[flip] = -scan.normals[flip]
+
+
+def select_inliers(
+    scan: Scan, vertices: np.ndarray, faces: np.ndarray, config: ScanFitConfig | None = None
+) -> None:
+    """Mark as outliers the scan points farther than ``config.outlier_mm`` from a hand mesh
+    ``vertices (V, 3), faces (F, 3)`` already fitted to the scan (e.g. its registration), and
+    orient estimated normals by it: what :func:`fit_lbs` does with its own fit, for a
+    :func:`fit_phrit` started from a given registration. Changes ``scan.inlier``.
+
+    Raises:
+        ScanFitError: fewer than :data:`MIN_SCAN_POINTS` inliers.
+    """
+    config = config or ScanFitConfig()
+    v = np.asarray(vertices, dtype=np.float64)
+    _trim_outliers(scan, v, faces, config.outlier_mm)
+    if scan.inlier.sum() < MIN_SCAN_POINTS:
+        raise ScanFitError(
+            f"{scan.name}: only {int(scan.inlier.sum())} scan points lie within "
+            f"{config.outlier_mm:g} mm of the given hand mesh"
+        )
+    _orient_estimated_normals(scan, v, faces)
 
 
 def fit_lbs(

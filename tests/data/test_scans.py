@@ -113,6 +113,7 @@ def test_evaluation_batches_carry_the_ground_truth(tiny_world):
     for b, i in enumerate(val["index"].tolist()):
         scan = dm.train_set.scans[i]
         assert val["scan_vertices"][b] is scan.vertices and val["scan_faces"][b] is scan.faces
+        assert val["scan_normals"][b] is scan.normals
         assert val["split"][b] == "train"
         assert val["scan_name"][b] == dm.train_set.records[i].scan_path.name
     loaders = dm.test_dataloader()

@@ -83,6 +83,13 @@ def test_the_world_records_its_audit(tiny_world):
         assert 0.0 < d["resolution_floor_truth_to_model_mm"] < 3.0
         assert d["pose_residual_mm"] < d["pose_residual_without_correctives_mm"]
         assert set(a["regions"]) == set(REGIONS)
+        # the scan floor: the truth against its own scan. scan -> truth is the scanner's noise
+        # along the ray (a point's distance to the surface <= its offset; E|N(0, 0.1 mm)| =
+        # 0.08 mm); truth -> scan also counts the truth over holes and past the wrist cut
+        f = a["truth_vs_scan"]
+        assert 0.0 < f["v2s_scan_to_recon_mm"] <= 0.1 * np.sqrt(2 / np.pi) + 0.005
+        assert f["v2s_recon_to_scan_mm"] > 2 * f["v2s_scan_to_recon_mm"]
+        assert f["v2s_scan_to_recon_mm"] < a["vs_scan"]["v2s_scan_to_recon_mm"]
     assert set(audit["targets"]) == set(TARGETS)
     # the world's true hands are missed by far more than the LBS model's own (< 0.3 mm)
     assert audit["test"]["vs_truth"]["v2s_scan_to_recon_mm"] > 0.5
@@ -102,3 +109,25 @@ def test_elements_switch_off_by_config_overrides():
     off = _apply(cfg, ["scans.crop_mm=null", "identity.knuckle=[0.0, 0.0]", "tissue.thenar=0.0"])
     assert off.scans.crop_mm is None and list(off.identity.knuckle) == [0.0, 0.0]
     assert off.tissue.thenar == 0.0 and cfg.scans.crop_mm is not None  # the original is kept
+
+
+def test_scan_floor_script_matches_the_audit(tiny_world):
+    """scripts/scan_floor.py reads the world's files and gives the audit's floor (the audit
+    scores every test scan; the files are float32, so to a few micrometres)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[2] / "scripts" / "scan_floor.py"
+    out = subprocess.run(
+        [sys.executable, str(script), "--world", str(tiny_world)],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    row = next(line for line in out.splitlines() if line.startswith("| test |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    v2s_r2s, v2s_s2r = float(cells[3].split()[0]), float(cells[5].split()[0])
+    floor = json.loads((tiny_world / "world.json").read_text())["stats"]["audit"]["test"]
+    assert v2s_r2s == pytest.approx(floor["truth_vs_scan"]["v2s_recon_to_scan_mm"], abs=5e-3)
+    assert v2s_s2r == pytest.approx(floor["truth_vs_scan"]["v2s_scan_to_recon_mm"], abs=5e-3)

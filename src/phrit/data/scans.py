@@ -22,10 +22,11 @@ the tasks score against, so that no task reads the datamodule's datasets::
 
     scan_vertices    (S, 3)  the scan's vertices as read (float64), unequal S across scans
     scan_faces       (G, 3)  its triangles, or None for a point-cloud scan
+    scan_normals     (S, 3)  its vertex normals as read, or None where the file has none
     split            str     the dataset's split (``train`` / ``test``)
     scan_name        str     the scan file's name
 
-:func:`collate_samples` (every loader's ``collate_fn``) batches those two arrays as lists and
+:func:`collate_samples` (every loader's ``collate_fn``) batches those three arrays as lists and
 the rest as usual.
 
 Scans with faces (real MANO scans, the world's) are sampled area-uniformly with barycentric
@@ -70,7 +71,7 @@ def sample_rng(
 
 #: Sample entries whose size differs from scan to scan: :func:`collate_samples` keeps them as
 #: lists (one array, or None, per sample).
-RAGGED_KEYS = ("scan_vertices", "scan_faces")
+RAGGED_KEYS = ("scan_vertices", "scan_faces", "scan_normals")
 
 
 def collate_samples(samples: list[dict]) -> dict:
@@ -210,6 +211,7 @@ class ScanDataset(Dataset):
             sample.update(
                 scan_vertices=scan.vertices,
                 scan_faces=scan.faces,
+                scan_normals=scan.normals,
                 split=self.split,
                 scan_name=self.records[index].scan_path.name,
             )

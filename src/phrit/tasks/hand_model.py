@@ -30,7 +30,14 @@ returns and :meth:`HandModelTask.canonical_mesh`); the learning rate (``Learning
 
 Test: every split the datamodule's test loaders hold (each sample names its split). Training
 scans are reconstructed with their own trained γ; test scans (unseen subjects) with γ fitted by
-:func:`phrit.fitting.fit_shape_codes` with the network frozen. Each scan is scored with
+:func:`phrit.fitting.fit_shape_codes` with the network frozen, from the registration's
+keypoints (``phrit``). With ``evaluation.keypoint_fit`` set, each test scan is also fitted as
+the MANO-format model's registration was, keypoints *and* γ to the scan
+(:func:`phrit.scan_fit.fit_phrit` from the registration's keypoints, the point-cloud
+benchmark's *registration-given* track; ``phrit_fit``): the registration's own pose and shape
+were fitted to the scan, so this is the like-for-like comparison, while ``phrit`` inherits the
+registration's skeleton error. Its inliers are the scan points within ``outlier_mm`` of the
+registration (the benchmark takes them from its own LBS fit). Each scan is scored with
 :func:`phrit.metrics.pointcloud_metrics` for PHRIT and for the fitted MANO-format model (the
 scan's registration, i.e. the LBS model at its fitted pose and shape) on the same scan;
 ``test_metrics.json`` and ``test_metrics.md`` (with the canonical-surface diagnostic,
@@ -56,7 +63,15 @@ from phrit.metrics import pointcloud_metrics
 from phrit.model import HandModel, PhritNetwork, template_keypoints
 from phrit.objectives import OffSurfacePool, fit_refnet_to_template, loss_terms
 from phrit.reporting import markdown_table
+from phrit.scan_fit import ScanFitConfig, fit_phrit, prepare_scan, select_inliers
 from phrit.tasks import adam_with_milestones
+
+#: test-report rows, in order: method key -> label
+METHODS = {
+    "phrit": "PHRIT (registration keypoints)",
+    "phrit_fit": "PHRIT (keypoints + γ fitted to the scan)",
+    "lbs": "LBS (fitted MANO-format model)",
+}
 
 METRIC_KEYS = (
     "v2v_recon_to_scan_mm",
@@ -72,14 +87,16 @@ class HandModelTask(L.LightningModule):
     Args:
         network: keyword arguments of :class:`phrit.model.PhritNetwork` (sizes, frame rule).
         weights: loss weights ``sdf, normal, cycle, mano, regu, off_surface, igr`` (the paper's
-            by default).
+            by default) and ``template`` (E_template, :mod:`phrit.objectives`; 0 = not computed).
         correspondence: Hydra config of a correspondence builder (``_partial_``), called with
             the template's ``vertices, faces, weights``: E_mano or E_mano+.
         sampling: per-step sample counts and Ω₀: ``cap``, ``mano_cap``, ``num_off``,
-            ``near_std``, ``alpha``, ``pool_size``, ``domain_radius``.
+            ``near_std``, ``alpha``, ``pool_size``, ``domain_radius``, ``num_template``.
         optimizer: ``lr``, ``milestones`` (fractions of the total steps), ``gamma`` (decay factor).
         validation: ``resolution`` (marching cubes of the canonical mesh).
-        evaluation: ``resolution``, ``fit_steps``, ``fit_lr``, ``fit_regu``.
+        evaluation: ``resolution``, ``fit_steps``, ``fit_lr``, ``fit_regu``, and
+            ``keypoint_fit`` (fields of :class:`phrit.scan_fit.ScanFitConfig`, or None: no
+            keypoint + γ fit of the test scans).
         template: path of the MANO-format model (``MANO_RIGHT.pkl``) whose rest mesh, skinning
             weights and skeleton are the canonical template (module docstring).
         num_identities: rows of the shape-code table γ (the training subjects).
@@ -127,12 +144,13 @@ class HandModelTask(L.LightningModule):
         self.pool: OffSurfacePool | None = None
         self._val_layer: HandModel | None = None
         self._test_layer: HandModel | None = None
+        self._fit_layer: HandModel | None = None
         self._test_rows: list[dict] = []
 
     #: Inference layers built from ``self.network`` for validation / test: plain attributes, not
     #: submodules, so that neither they nor their buffers (the canonical mesh) are part of the
     #: module tree or the checkpoint's ``state_dict`` (the network is saved once, as ``network``).
-    _UNREGISTERED = frozenset({"_val_layer", "_test_layer"})
+    _UNREGISTERED = frozenset({"_val_layer", "_test_layer", "_fit_layer"})
 
     def __setattr__(self, name, value) -> None:
         if name in self._UNREGISTERED:
@@ -189,6 +207,8 @@ class HandModelTask(L.LightningModule):
             length_unit=s["length_unit"],
             part_weighting=s.get("part_weighting", "area"),
             with_normals=bool(self.hparams.normal_term),
+            # E_template is computed only where it is weighted (fidelity=no_template: 0)
+            num_template=s.get("num_template", 0) if self.hparams.weights.get("template") else 0,
         )
 
     def _log_terms(self, prefix: str, terms: dict, loss: torch.Tensor, bsz: int) -> None:
@@ -270,9 +290,14 @@ class HandModelTask(L.LightningModule):
 
     # -- test --------------------------------------------------------------------------------
     def on_test_epoch_start(self) -> None:
-        self._test_layer = HandModel.from_network(
-            self.network, resolution=self.hparams.evaluation["resolution"]
-        )
+        e = self.hparams.evaluation
+        self._test_layer = HandModel.from_network(self.network, resolution=e["resolution"])
+        self._fit_layer = None
+        if e.get("keypoint_fit"):
+            self._scan_fit = ScanFitConfig(**e["keypoint_fit"])
+            self._fit_layer = HandModel.from_network(
+                self.network, resolution=self._scan_fit.fit_resolution
+            )
         self._test_rows = []
 
     def test_step(self, batch, batch_idx, dataloader_idx: int = 0):
@@ -302,10 +327,11 @@ class HandModelTask(L.LightningModule):
         for b in range(verts.shape[0]):
             scan_v, scan_f = batch["scan_vertices"][b], batch["scan_faces"][b]
             row = {"split": split, "scan": batch["scan_name"][b]}
-            for method, (v, f) in {
-                "phrit": (verts[b], faces),
-                "lbs": (registrations[b], lbs_faces),
-            }.items():
+            meshes = {"phrit": (verts[b], faces)}
+            if split != "train" and self._fit_layer is not None:
+                meshes["phrit_fit"] = self._fit_to_scan(batch, b, registrations[b], lbs_faces)
+            meshes["lbs"] = (registrations[b], lbs_faces)
+            for method, (v, f) in meshes.items():
                 m = pointcloud_metrics(v, f, scan_v, scan_f)
                 row.update({f"{method}/{k}": float(m[k]) for k in METRIC_KEYS})
                 for k in METRIC_KEYS:
@@ -313,6 +339,28 @@ class HandModelTask(L.LightningModule):
                         f"test/{split}/{method}/{k}", m[k], batch_size=1, add_dataloader_idx=False
                     )
             self._test_rows.append(row)
+
+    def _fit_to_scan(self, batch, b: int, registration, lbs_faces):
+        """(vertices, faces) of PHRIT's keypoints and γ fitted to scan b of the batch from its
+        registration's keypoints, inliers chosen by the registration (module docstring)."""
+        scan = prepare_scan(
+            batch["scan_vertices"][b],
+            batch["scan_normals"][b],
+            batch["scan_faces"][b],
+            name=batch["scan_name"][b],
+            units="m",
+        )
+        select_inliers(scan, registration, lbs_faces, self._scan_fit)
+        with torch.enable_grad():
+            fit = fit_phrit(
+                self._fit_layer,
+                scan,
+                batch["keypoints"][b].double().cpu().numpy(),
+                config=self._scan_fit,
+                output_layer=self._test_layer,
+                check=False,
+            )
+        return fit.vertices, fit.faces
 
     def on_test_epoch_end(self) -> None:
         summary = summarise_rows(self._test_rows)
@@ -337,18 +385,25 @@ class HandModelTask(L.LightningModule):
         write_text(
             out / "test_metrics.md",
             metrics_table(summary)
+            + "\nmm. γ: fitted to each test scan with the network frozen (unseen subjects), the "
+            "trained code for a training scan. The registration is the MANO-format model fitted "
+            "to the scan (pose and shape); *keypoints + γ fitted* fits PHRIT's skeleton to the "
+            "scan too, from the registration's keypoints.\n"
             + "\nCanonical surface (RefNet's zero level set) against the template:\n\n"
             + diagnostic_table(diag),
         )
 
 
 def summarise_rows(rows: list[dict]) -> dict:
-    """Mean of every metric per split and method: ``{split: {method: {metric: mm}}}``."""
+    """Mean of every metric per split and method: ``{split: {method: {metric: mm}}}``, for
+    the methods of :data:`METHODS` that every row of the split has."""
     out: dict = {}
     for split in sorted({r["split"] for r in rows}):
         sel = [r for r in rows if r["split"] == split]
         out[split] = {"num_scans": len(sel)}
-        for method in ("phrit", "lbs"):
+        for method in METHODS:
+            if not all(f"{method}/{METRIC_KEYS[0]}" in r for r in sel):
+                continue
             out[split][method] = {
                 k: float(np.mean([r[f"{method}/{k}"] for r in sel])) for k in METRIC_KEYS
             }
@@ -357,15 +412,14 @@ def summarise_rows(rows: list[dict]) -> dict:
 
 def metrics_table(summary: dict) -> str:
     """Markdown: one row per (split, method), the paper's V2V / V2S columns in mm."""
-    names = {"phrit": "PHRIT", "lbs": "LBS (fitted MANO-format model)"}
     rows = []
     for split, block in summary.items():
-        for method in ("phrit", "lbs"):
+        for method in (k for k in METHODS if k in block):
             m = block[method]
             rows.append(
                 [
                     f"{split} ({block['num_scans']} scans)",
-                    names[method],
+                    METHODS[method],
                     *(
                         f"{m[k]:.3f}"
                         for k in (

@@ -11,6 +11,10 @@ Per split (``test``: unseen subjects in unseen poses, the calibration split; ``t
   paper's point-cloud table measures MANO (:func:`phrit.metrics.pointcloud_metrics`'s four
   numbers: V2V and V2S, recon->scan and scan->recon, mm);
 * **vs truth** -- the same four against the closed true surface;
+* **truth vs scan** -- the true surface itself in the registration's place: the *scan floor*,
+  what a perfect reconstruction of the hand scores against this scan (the four numbers). Its
+  recon->scan counts the true surface over the scan's occlusion holes and past its wrist cut,
+  its scan->recon the scanner's noise; no method can go below it on these scans;
 * **decomposition** (each its own number; they do not add):
   ``resolution_floor`` the truth against itself sampled at the model's vertices
   (the correspondence operator, on the model's faces; V2S both ways);
@@ -136,7 +140,7 @@ def audit_split(world: World, samples: list[HandSample], labels: np.ndarray) -> 
         world.model.shapedirs,
     )
     register(layer, oracle, betas0, mt, 30)
-    vs_scan, vs_truth, decomp = [], [], []
+    vs_scan, vs_truth, floor, decomp = [], [], [], []
     region_sums = {r: {"scan": [0.0, 0], "truth": [0.0, 0]} for r in REGIONS}
     for s, o in zip(samples, oracle, strict=True):
         rv = s.registration["v"]
@@ -145,6 +149,7 @@ def audit_split(world: World, samples: list[HandSample], labels: np.ndarray) -> 
         vs_scan.append(_mm(d))
         t = _four(rv, faces_m, s.vertices, faces_t)
         vs_truth.append(_mm(t))
+        floor.append(_mm(_four(s.vertices, faces_t, sc.points, sc.faces)))
         for key, dist, lab in (("scan", d[0], labels[sc.source]), ("truth", t[0], labels)):
             for r, name in enumerate(REGIONS):
                 sel = lab == r
@@ -191,6 +196,7 @@ def audit_split(world: World, samples: list[HandSample], labels: np.ndarray) -> 
         "samples": len(samples),
         "vs_scan": _summary(vs_scan),
         "vs_truth": _summary(vs_truth),
+        "truth_vs_scan": _summary(floor),
         "decomposition": _summary(decomp),
         "regions": regions,
     }
@@ -321,9 +327,16 @@ def report(name: str, audit: dict, ablation_rows: dict | None) -> str:
             a = audit[split][against]
             cells = " | ".join(f"{a[k]:.2f} ({a[k + '_std']:.2f})" for k in keys)
             lines.append(f"| {split} ({audit[split]['samples']}) | {against[3:]} | {cells} |")
+        if "truth_vs_scan" in audit[split]:  # worlds built before the floor was audited
+            a = audit[split]["truth_vs_scan"]
+            cells = " | ".join(f"{a[k]:.2f} ({a[k + '_std']:.2f})" for k in keys)
+            lines.append(f"| {split} ({audit[split]['samples']}) | floor | {cells} |")
     lines += [
         "",
-        "(`vs truth`: the same four with the closed true surface in the scan's place.)",
+        "(`vs truth`: the same four with the closed true surface in the scan's place. `floor`: "
+        "the true surface itself in the recon's place, against its scan: what a perfect "
+        "reconstruction scores on these scans (holes and the wrist cut in recon→scan, the "
+        "scanner's noise in scan→recon).)",
         "",
         "## Decomposition",
         "",

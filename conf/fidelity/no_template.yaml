@@ -1,0 +1,8 @@
+# @package _global_
+# The paper's seven terms only: no E_template (RefNet's f held on the template surface through
+# joint training, the default since 2026-12-18). Without it the canonical surface drifts ~0.9 mm
+# inside the template on the calibrated world (README, "PHRIT's fidelity").
+tag: fidelity_no_template
+task:
+  weights:
+    template: 0.0
