@@ -17,6 +17,12 @@ Without ``--checkpoint`` the newest ``outputs/train/**/last.ckpt`` is used, or, 
 none, a fresh network warm-started on the template (speed does not depend on training; the
 accuracy figure of a fresh network means little). ``--device cuda`` runs on the GPU with the
 queue drained around every timing; a CPU run never touches CUDA.
+
+A second table (``--grad-batches``, default 1 and 8) times forward + backward as fitting uses
+the layer: the network frozen, the gradient of a scalar with respect to the keypoints and γ
+(PHRIT, on its autograd path: the fused kernel and its backward where it builds), the node
+path, the exact path, and LBS's forward + backward with respect to pose and betas; and the
+relative difference of the keypoints' gradient from the exact path's.
 """
 
 from __future__ import annotations
@@ -121,6 +127,62 @@ def node_resolution_sweep(source, resolution, node_resolutions, kp, device, repe
     )
 
 
+def grad_rows(layer, lbs, res, batches, repeats, exact_repeats, device, g) -> list[list]:
+    """Forward + backward timings of the frozen layer (module docstring), one row a batch."""
+    for p in layer.network.parameters():
+        p.requires_grad_(False)
+    rows = []
+    for b in batches:
+        pose = 0.3 * torch.randn(b, 45, generator=g).to(device)
+        orient = 0.3 * torch.randn(b, 3, generator=g).to(device)
+        betas = 0.5 * torch.randn(b, 10, generator=g).to(device)
+        with torch.no_grad():
+            kp0 = lbs(orient, pose, betas).keypoints
+        gamma0 = layer.network.mean_code().detach()[None].expand(b, -1).clone()
+
+        def phrit_step(exact=False, kp0=kp0, gamma0=gamma0):
+            kp, gamma = kp0.clone().requires_grad_(True), gamma0.clone().requires_grad_(True)
+            layer(kp, gamma, exact=exact, sanity_checks=False).vertices.square().sum().backward()
+            return kp.grad
+
+        def lbs_step(o=orient, p=pose, s=betas):
+            p, s = p.clone().requires_grad_(True), s.clone().requires_grad_(True)
+            lbs(o, p, s).vertices.square().sum().backward()
+
+        path = layer.autograd_path
+        grad_fast, grad_exact = phrit_step(), phrit_step(exact=True)
+        rel = float((grad_fast - grad_exact).norm() / grad_exact.norm())
+        t_fast = median_time(phrit_step, repeats, device)
+        t_exact = median_time(lambda: phrit_step(exact=True), exact_repeats, device)
+        t_lbs = median_time(lbs_step, repeats, device)
+        t_node = None
+        if path == "fused" and layer.has_fast_path:
+            layer.fused = False
+            t_node = median_time(phrit_step, repeats, device)
+            layer.fused = True
+        print(
+            f"  batch {b:3d}, forward + backward: PHRIT {path} {t_fast * 1e3:8.2f} ms  exact "
+            f"{t_exact * 1e3:8.2f} ms  LBS {t_lbs * 1e3:8.2f} ms  {path}/LBS "
+            f"{t_fast / t_lbs:6.2f}  keypoint gradient vs exact {rel:.1e}"
+        )
+        rows.append(
+            [
+                f"{res}³",
+                layer.num_vertices,
+                b,
+                path,
+                f"{t_fast * 1e3:.1f}",
+                "–" if t_node is None else f"{t_node * 1e3:.1f}",
+                f"{t_exact * 1e3:.1f}",
+                f"{t_lbs * 1e3:.1f}",
+                f"{t_fast / t_lbs:.2f}",
+                f"{t_exact / t_lbs:.2f}",
+                f"{rel:.1e}",
+            ]
+        )
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", default=None)
@@ -135,6 +197,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument(
         "--exact-repeats", type=int, default=3, help="repeats of the (slow) exact path"
+    )
+    parser.add_argument(
+        "--grad-batches", type=int, nargs="*", default=[1, 8], help="forward + backward table"
     )
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--device", default="cpu", help="cpu or cuda[:i]")
@@ -163,7 +228,7 @@ def main() -> None:
         f"PHRIT: {label}; device {device}, threads {torch.get_num_threads()}; LBS: the "
         "MANO-format model carried over to the same vertices"
     )
-    rows = []
+    rows, grad_table = [], []
     g = torch.Generator().manual_seed(0)
     for i, res in enumerate(resolutions):
         layer = first if i == 0 else build_layer(source, res, device)
@@ -234,6 +299,13 @@ def main() -> None:
                     else f"{t_node * 1e3:.1f} ({t_node / t_lbs:.2f}×, {node_err:.4f} mm)",
                 ]
             )
+        if args.grad_batches:
+            flags = [p.requires_grad for p in layer.network.parameters()]
+            grad_table += grad_rows(
+                layer, lbs, res, args.grad_batches, args.repeats, args.exact_repeats, device, g
+            )
+            for p, flag in zip(layer.network.parameters(), flags, strict=True):
+                p.requires_grad_(flag)
     from phrit.nets import fused
 
     kernel = "built" if fused.available() else f"not used ({fused.unavailable_reason()})"
@@ -266,6 +338,30 @@ def main() -> None:
             rows,
         )
     )
+    if grad_table:
+        body += (
+            "\n\nForward + backward, as fitting uses the layer (network frozen): the gradient "
+            "of the vertices' sum of squares with respect to the keypoints and γ (PHRIT, on its "
+            "autograd path), or pose and betas (LBS); median of "
+            f"{args.repeats} ({args.exact_repeats} for the exact path). Keypoint gradient: "
+            "‖g − g_exact‖ / ‖g_exact‖.\n\n"
+            + markdown_table(
+                [
+                    "mesh",
+                    "vertices",
+                    "batch",
+                    "path",
+                    "PHRIT (ms)",
+                    "node path (ms)",
+                    "PHRIT exact (ms)",
+                    "LBS (ms)",
+                    "PHRIT / LBS",
+                    "exact / LBS",
+                    "keypoint gradient vs exact",
+                ],
+                grad_table,
+            )
+        )
     if args.node_resolutions:
         body += node_resolution_sweep(
             source, resolutions[0], args.node_resolutions, sweep_kp, device, args.repeats

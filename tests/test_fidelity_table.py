@@ -30,7 +30,8 @@ def test_table_rows_carry_settings_and_values(tmp_path):
     text = table(runs)
     rows = [line for line in text.splitlines() if line.startswith("| fidelity_")]
     assert [r.split(" | ")[0] for r in rows] == ["| fidelity_default", "| fidelity_sdf_paper"]
-    assert "w_S 1, w_n 0.3," in rows[0] and "w_t 0" in rows[0] and "0.717" in rows[0] and "-0.250" in rows[0]
+    assert "w_S 1, w_n 0.3," in rows[0] and "0.717" in rows[0] and "-0.250" in rows[0]
+    assert "w_t 0" in rows[0]  # a run saved before E_template: its weight 0
     assert "w_S 0.1, w_n 1," in rows[1] and "0.984" in rows[1]
     assert "lr decayed to 0.05" in rows[0] and "parts area" in rows[0]
     assert " – " in rows[0]  # a metric the run did not log

@@ -87,19 +87,71 @@ def test_kernel_matches_the_deformnet_over_the_softplus_range(points_per_slot):
     assert z.abs().max() > 87 and z.abs().min() < 1.0  # both ends of the soft-plus
     torch.testing.assert_close(got, want.flatten(1, 2), rtol=0, atol=2e-6)
 
+    # the kernel's backward: gradients with respect to the conditioning and the frames equal
+    # torch autograd's through the DeformNet and the blend, over the same range
+    for p in net.parameters():
+        p.requires_grad_(False)
+    rot = torch.linalg.qr(torch.randn(2, 16, 3, 3))[0]
+    posed = torch.eye(4).repeat(2, 16, 1, 1)
+    posed[..., :3, :3], posed[..., :3, 3] = rot, 0.05 * torch.randn(2, 16, 3)
+    weight = torch.rand(x.shape[:2])
+    upstream = torch.randn(2, vertex.numel(), 3)
+    grads = []
+    for kernel in (True, False):
+        c, f = cond.clone().requires_grad_(True), posed.clone().requires_grad_(True)
+        if kernel:
+            v = fused.deform_blend(net, x, parts, vertex, weight, c, f, vertex.numel())
+        else:
+            y = net(x.expand(2, -1, -1, -1), c, parts=parts, cond_per_part=True)
+            world = y @ f[:, parts, :3, :3].transpose(-1, -2) + f[:, parts, None, :3, 3]
+            v = (world * weight[None, :, :, None]).flatten(1, 2)
+        (v * upstream).sum().backward()
+        grads.append((c.grad, f.grad))
+    (gc, gf), (wc, wf) = grads
+    assert wc.abs().max() > 0 and wf.abs().max() > 0
+    torch.testing.assert_close(gc, wc, rtol=1e-4, atol=1e-5 * wc.abs().max().item())
+    torch.testing.assert_close(gf, wf, rtol=1e-4, atol=1e-5 * wf.abs().max().item())
+
 
 @pytest.mark.skipif(not HAS_COMPILER, reason="no C compiler")
-def test_autograd_never_takes_the_fused_path(deformed):
+def test_autograd_takes_the_fused_path_only_with_a_frozen_deformnet(deformed):
+    """A trainable DeformNet under autograd gets the node path (its weights need gradients the
+    kernel does not give); a frozen one the kernel and its backward, whose gradients with
+    respect to keypoints and γ equal the exact torch path's."""
     net, layer = deformed
     kp = posed_hands(net, n=2).requires_grad_(True)
+    assert layer.autograd_path == "node"
     out = layer(kp).vertices
-    assert out.requires_grad  # a graph exists: the kernel (no backward) did not run
     layer.fused = False
     ref = layer(kp).vertices
     layer.fused = True
     assert torch.equal(out, ref)  # the node path, as before the kernel existed
     out.sum().backward()
     assert torch.isfinite(kp.grad).all() and kp.grad.abs().sum() > 0
+    assert net.deform.stages[0].weights[0].grad is not None  # the DeformNet was trained
+
+    flags = [p.requires_grad for p in net.deform.parameters()]
+    for p in net.deform.parameters():
+        p.requires_grad_(False)
+    try:
+        assert layer.autograd_path == "fused"
+        gamma = net.mean_code().detach()[None].expand(2, -1) + 0.05 * torch.randn(2, 128)
+        upstream = torch.randn(2, layer.num_vertices, 3)
+        grads = []
+        for exact in (False, True):
+            k = kp.detach().clone().requires_grad_(True)
+            g = gamma.clone().requires_grad_(True)
+            v = layer(k, g, exact=exact).vertices
+            (v * upstream).sum().backward()
+            grads.append((v.detach(), k.grad, g.grad))
+        (v_f, k_f, g_f), (v_e, k_e, g_e) = grads
+        assert (v_f - v_e).norm(dim=-1).max() < 1e-6  # metres
+        assert k_e.abs().max() > 0 and g_e.abs().max() > 0
+        assert (k_f - k_e).norm() < 1e-5 * k_e.norm()
+        assert (g_f - g_e).norm() < 1e-5 * g_e.norm()
+    finally:
+        for p, flag in zip(net.deform.parameters(), flags, strict=True):
+            p.requires_grad_(flag)
 
 
 def test_a_float64_layer_does_not_take_the_fused_path(deformed):

@@ -1,5 +1,5 @@
 # PHRIT (paper §3): RefNet + part DeformNets / InvDeformNets trained through the deformation
-# field with the seven terms. CPU-sized networks; size=paper sets the paper-scale ones
+# field with the seven terms (+ E_template, README). CPU-sized networks; size=paper sets the paper-scale ones
 # (conf/size_task/hand_model_paper.yaml).
 _target_: phrit.tasks.hand_model.HandModelTask
 template: ${data.model_path}   # the MANO-format model: its rest mesh is the canonical template

@@ -519,13 +519,15 @@ class HandModel(nn.Module):
     fastest that applies (:attr:`inference_path` says which):
 
     * **exact** (the paper's layer): the DeformNets in torch at every live (vertex, part) pair.
-    * **fused** (autograd off, CPU, float32, ``fused=True``): the same pairs through the
-      compiled kernel of :mod:`phrit.nets.fused` (each point through all DeformNet stages and
-      the blend in one pass; equal to the exact path to float32 round-off, ~1e-8 m). It is
-      built with the system C compiler on first use; without one the layer falls back to the
-      paths below, silently. On 2 CPU threads it is 3-7× faster than the exact path and
-      faster than the node path at 128³ as well (``make bench``).
-    * **node** (everything else, e.g. under autograd while fitting keypoints or γ): the
+    * **fused** (CPU, float32, ``fused=True``, and autograd off or the DeformNet frozen): the
+      same pairs through the compiled kernel of :mod:`phrit.nets.fused` (each point through
+      all DeformNet stages and the blend in one pass; equal to the exact path to float32
+      round-off, ~1e-8 m), with its own backward for the keypoints' and γ's gradients (fitting,
+      the image heads' frozen layer). It is built with the system C compiler on first use;
+      without one the layer falls back to the paths below, silently. On 2 CPU threads it is
+      3-7× faster than the exact path and faster than the node path at 128³ as well, forward
+      and backward (``make bench``).
+    * **node** (everything else, e.g. under autograd with a trainable DeformNet): the
       DeformNets and their exact Jacobians are evaluated at the vertices of a second, coarse
       canonical mesh (marching cubes at ``node_resolution``, 56: ~5.5k vertices; 48 was
       0.069 mm off over a batch of 64 hands on the calibrated world's default) only, for the
@@ -668,24 +670,39 @@ class HandModel(nn.Module):
 
     def _fused_applies(self, device: torch.device) -> bool:
         """Whether a forward without ``exact`` runs :mod:`phrit.nets.fused` (see the class
-        docstring): enabled, autograd off, CPU, float32, a DeformNet of the kernel's form."""
+        docstring): enabled, CPU, float32, a DeformNet of the kernel's form, and either autograd
+        off or the DeformNet frozen (the kernel's backward gives the keypoints' and γ's
+        gradients, not the DeformNet weights')."""
         from phrit.nets import fused
 
         return (
             self.fused
-            and not torch.is_grad_enabled()
+            and (not torch.is_grad_enabled() or not self._deform_trainable())
             and device.type == "cpu"
             and self.dtype == torch.float32
             and fused.supports(self.network.deform)
             and fused.available()
         )
 
+    def _deform_trainable(self) -> bool:
+        return any(p.requires_grad for p in self.network.deform.parameters())
+
     @property
     def inference_path(self) -> str:
         """What :meth:`forward` runs without autograd and without ``exact``: ``"fused"`` (the
         compiled kernel, every pair), ``"node"`` (the node-mesh interpolation) or ``"exact"``
-        (the torch per-pair path). Under autograd the fused kernel never runs."""
+        (the torch per-pair path). Under autograd: :attr:`autograd_path`."""
         with torch.no_grad():
+            if self._fused_applies(self.canonical_vertices.device):
+                return "fused"
+        return "node" if self.has_fast_path else "exact"
+
+    @property
+    def autograd_path(self) -> str:
+        """What :meth:`forward` runs under autograd without ``exact``: ``"fused"`` (the kernel
+        and its backward: keypoints' and γ's gradients, e.g. fitting) while the DeformNet is
+        frozen, else ``"node"`` or ``"exact"`` (torch; the DeformNet weights get gradients)."""
+        with torch.enable_grad():
             if self._fused_applies(self.canonical_vertices.device):
                 return "fused"
         return "node" if self.has_fast_path else "exact"

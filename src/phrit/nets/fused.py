@@ -16,10 +16,17 @@ Choices
   form, i.e. 2e-9 after the ``1/β`` of β = 100), so the vertices agree with the torch path
   to ~1e-8 m (``tests/test_fused_layer.py`` asserts ≤ 1e-6 m on a randomised network; the
   benchmark reports the maximum on the trained checkpoint).
-* **Inference only.** No backward: :class:`~phrit.model.HandModel` uses it when autograd is
-  off (``torch.no_grad`` / ``inference_mode``), on CPU, in float32, for a skip-form DeformNet
-  whose stages have one hidden layer (the default and the paper-size configs); otherwise the
-  torch paths run. ``PHRIT_FUSED_KERNEL=0`` turns it off.
+* **A backward for the per-hand inputs only.** ``phrit_deform_blend_backward`` gives the
+  gradients with respect to the per-(hand, part) first-layer biases (the conditioning: keypoints
+  and γ) and the posed part frames (keypoints), recomputing each slot's forward stage by stage
+  (its stage inputs kept) and running it back, vectorised over the slot's points; not with
+  respect to the DeformNet's own weights. So :class:`~phrit.model.HandModel` uses the kernel
+  when autograd is off (``torch.no_grad`` / ``inference_mode``) *or* the DeformNet is frozen
+  (fitting keypoints and γ to a scan, the image heads' frozen layer), on CPU, in float32, for a
+  skip-form DeformNet whose stages have one hidden layer (the default and the paper-size
+  configs); otherwise (a trainable DeformNet) the torch paths run. Gradients equal the exact
+  torch path's to ~1e-7 relative (``tests/test_fused_layer.py``). ``PHRIT_FUSED_KERNEL=0``
+  turns it off.
 * **Built on first use, cached, optional.** The C file is compiled with the system C compiler
   (``$CC`` or ``cc``; ``-O3 -fopenmp``, plus ``-mavx2 -mfma`` when torch reports an AVX2 CPU)
   into ``$PHRIT_KERNEL_CACHE`` (default ``~/.cache/phrit/kernels``), named by a hash of the
@@ -53,7 +60,9 @@ _state: dict = {}
 
 
 def _flags() -> list[str]:
+    # -fno-trapping-math: lets the portable loops (with floorf) vectorise; no reassociation
     flags = ["-O3", "-fPIC", "-shared", "-std=c11", "-fopenmp", "-fno-math-errno"]
+    flags += ["-fno-trapping-math"]
     try:
         capability = torch.backends.cpu.get_cpu_capability()
     except (AttributeError, RuntimeError):
@@ -103,6 +112,10 @@ def _build() -> ctypes.CDLL:
     fn.argtypes = [p, p, p, p, i64, i64, p, p, p, p, i64, i64, i64, i64, p, p, p, i64]
     fn.argtypes += [ctypes.c_float, ctypes.c_int]
     fn.restype = ctypes.c_int
+    bwd = lib.phrit_deform_blend_backward
+    bwd.argtypes = [p, p, p, p, i64, i64, p, p, p, p, i64, i64, i64, i64, p, p, i64]
+    bwd.argtypes += [ctypes.c_float, p, p, ctypes.c_int]
+    bwd.restype = ctypes.c_int
     return lib
 
 
@@ -143,6 +156,92 @@ def supports(deform: DeformNet) -> bool:
     )
 
 
+class _DeformBlend(torch.autograd.Function):
+    """The kernel as an autograd function of the per-(hand, part) inputs: the first-layer
+    biases ``b0 (B, K, P, H)`` (they carry the conditioning, i.e. the keypoints and γ) and the
+    posed part frames ``frames (B, P, 3, 4)``. The network's weights are constants here."""
+
+    @staticmethod
+    def forward(ctx, b0, frames, lib, consts, num_vertices):
+        pts, sp_, sv, sw, w0, w1, b1, point_scale = consts
+        bsz, stages, parts, hidden = b0.shape
+        slots, q = pts.shape[:2]
+        b0c, frc = b0.contiguous(), frames.contiguous()
+        scratch = torch.empty(bsz, slots, q, 3, dtype=torch.float32)
+        verts = torch.zeros(bsz, num_vertices, 3, dtype=torch.float32)
+        status = lib.phrit_deform_blend(
+            pts.data_ptr(),
+            sp_.data_ptr(),
+            sv.data_ptr(),
+            sw.data_ptr(),
+            slots,
+            q,
+            w0.data_ptr(),
+            b0c.data_ptr(),
+            w1.data_ptr(),
+            b1.data_ptr(),
+            bsz,
+            stages,
+            parts,
+            hidden,
+            frc.data_ptr(),
+            scratch.data_ptr(),
+            verts.data_ptr(),
+            int(num_vertices),
+            float(point_scale),
+            torch.get_num_threads(),
+        )
+        if status != 0:
+            raise ValueError(f"points: slots of {q} points are above the kernel's 1024")
+        ctx.save_for_backward(b0c, frc)
+        ctx.lib, ctx.consts, ctx.num_vertices = lib, consts, num_vertices
+        return verts
+
+    @staticmethod
+    def backward(ctx, grad_verts):
+        b0, frames = ctx.saved_tensors
+        pts, sp_, sv, sw, w0, w1, b1, point_scale = ctx.consts
+        bsz, stages, parts, hidden = b0.shape
+        slots, q = pts.shape[:2]
+        grad = grad_verts.to(torch.float32).contiguous()
+        grad_b0_slot = torch.empty(bsz, slots, stages, hidden, dtype=torch.float32)
+        grad_frames_slot = torch.empty(bsz, slots, 12, dtype=torch.float32)
+        status = ctx.lib.phrit_deform_blend_backward(
+            pts.data_ptr(),
+            sp_.data_ptr(),
+            sv.data_ptr(),
+            sw.data_ptr(),
+            slots,
+            q,
+            w0.data_ptr(),
+            b0.data_ptr(),
+            w1.data_ptr(),
+            b1.data_ptr(),
+            bsz,
+            stages,
+            parts,
+            hidden,
+            frames.data_ptr(),
+            grad.data_ptr(),
+            int(ctx.num_vertices),
+            float(point_scale),
+            grad_b0_slot.data_ptr(),
+            grad_frames_slot.data_ptr(),
+            torch.get_num_threads(),
+        )
+        if status != 0:
+            raise ValueError(f"the kernel's backward takes at most {MAX_STAGES} stages")
+        # each slot's share to its part: (B, S, K, H) -> (B, K, P, H); (B, S, 12) -> (B, P, 12)
+        grad_b0 = torch.zeros_like(b0).index_add_(2, sp_, grad_b0_slot.transpose(1, 2))
+        grad_frames = torch.zeros(bsz, parts, 12, dtype=torch.float32)
+        grad_frames.index_add_(1, sp_, grad_frames_slot)
+        return grad_b0, grad_frames.view(bsz, parts, 3, 4), None, None, None
+
+
+#: Most DeformNet stages the kernel's backward handles (``PHRIT_MAX_K`` in the C file).
+MAX_STAGES = 8
+
+
 def deform_blend(
     deform: DeformNet,
     points: Tensor,
@@ -165,54 +264,39 @@ def deform_blend(
         frames: ``(B, 16, 4, 4)`` posed part frames ``D_i``.
         num_vertices: ``V``.
 
-    Call without autograd, on CPU tensors, after :func:`available` is True.
+    Differentiable with respect to ``cond`` and ``frames`` (hence keypoints and γ), by the
+    kernel's own backward; *not* with respect to the DeformNet's stage weights, whose
+    gradients would silently be missing: call it under autograd only with them frozen
+    (``requires_grad=False``, as the fitting and the image heads' frozen layers have them),
+    on CPU tensors, after :func:`available` is True.
     """
     lib = _library()
     if lib is None:
         raise RuntimeError(f"the fused kernel is not available: {_state['reason']}")
     bsz, parts = cond.shape[0], deform.num_parts
     stages = deform.stages
+    if torch.is_grad_enabled() and len(stages) > MAX_STAGES:
+        raise ValueError(f"the kernel's backward takes at most {MAX_STAGES} stages")
     beta = stages[0].activation.beta
     f32 = torch.float32
-    w0 = torch.stack([m.weights[0] for m in stages]).to(f32).mul(beta).contiguous()
-    w1 = torch.stack([m.weights[1] for m in stages]).to(f32).div(beta).contiguous()
-    b1 = torch.stack([m.biases[1] for m in stages]).to(f32).contiguous()
+    with torch.no_grad():
+        w0 = torch.stack([m.weights[0] for m in stages]).to(f32).mul(beta).contiguous()
+        w1 = torch.stack([m.weights[1] for m in stages]).to(f32).div(beta).contiguous()
+        b1 = torch.stack([m.biases[1] for m in stages]).to(f32).contiguous()
     # the first layers' per-(hand, part) biases: one (P, B, C) @ (P, C, K·H) product
     cond_w = torch.cat([m.cond_weight for m in stages], dim=-1).to(f32)
     base = torch.cat([m.biases[0] for m in stages], dim=-1).to(f32)  # (P, K·H)
     b0 = torch.bmm(cond.to(f32).transpose(0, 1), cond_w) + base[:, None]  # (P, B, K·H)
     hidden = w0.shape[-1]
-    b0 = b0.view(parts, bsz, len(stages), hidden).permute(1, 2, 0, 3).mul(beta).contiguous()
-    pts = points.to(f32).contiguous()
-    slots, q = pts.shape[:2]
-    sp_ = slot_part.to(torch.int64).contiguous()
-    sv = slot_vertex.to(torch.int64).contiguous()
-    sw = slot_weight.to(f32).contiguous()
-    fr = frames[..., :3, :].to(f32).contiguous()
-    scratch = torch.empty(bsz, slots, q, 3, dtype=f32)
-    verts = torch.zeros(bsz, num_vertices, 3, dtype=f32)
-    status = lib.phrit_deform_blend(
-        pts.data_ptr(),
-        sp_.data_ptr(),
-        sv.data_ptr(),
-        sw.data_ptr(),
-        slots,
-        q,
-        w0.data_ptr(),
-        b0.data_ptr(),
-        w1.data_ptr(),
-        b1.data_ptr(),
-        bsz,
-        len(stages),
-        parts,
-        hidden,
-        fr.data_ptr(),
-        scratch.data_ptr(),
-        verts.data_ptr(),
-        int(num_vertices),
+    b0 = b0.view(parts, bsz, len(stages), hidden).permute(1, 2, 0, 3).mul(beta)
+    consts = (
+        points.detach().to(f32).contiguous(),
+        slot_part.to(torch.int64).contiguous(),
+        slot_vertex.to(torch.int64).contiguous(),
+        slot_weight.detach().to(f32).contiguous(),
+        w0,
+        w1,
+        b1,
         float(deform.point_scale),
-        torch.get_num_threads(),
     )
-    if status != 0:
-        raise ValueError(f"points: slots of {q} points are above the kernel's 1024")
-    return verts
+    return _DeformBlend.apply(b0, frames[..., :3, :].to(f32), lib, consts, int(num_vertices))

@@ -229,3 +229,147 @@ int phrit_deform_blend(const float *points, const int64_t *slot_part, const int6
     }
     return 0;
 }
+
+/* softplus_unit(u) and its derivative sigmoid(u) from the same polynomial exp(-|u|) */
+static inline float softplus_sigmoid(float u, float *sigmoid) {
+    float a = fabsf(u);
+    a = a < 87.0f ? a : 87.0f;
+    const float t = -a * 1.4426950408889634f;
+    const float n = floorf(t);
+    const float f = t - n;
+    float p = 0.000218712582074184f;
+    p = p * f + 0.0012382412400973064f;
+    p = p * f + 0.00968618724066469f;
+    p = p * f + 0.055478911548749364f;
+    p = p * f + 0.24023109713718913f;
+    p = p * f + 0.6931468376371382f;
+    p = p * f + 1.0000000061614156f;
+    const int32_t bits = ((int32_t)n + 127) << 23;
+    float scale;
+    memcpy(&scale, &bits, sizeof(scale));
+    const float e = p * scale; /* exp(-|u|), (0, 1] */
+    float l = -0.006074808083615455f;
+    l = l * e + 0.034418214600372254f;
+    l = l * e - 0.09231295801723789f;
+    l = l * e + 0.16478260299026642f;
+    l = l * e - 0.2391901644658728f;
+    l = l * e + 0.3313338129225977f;
+    l = l * e - 0.49980112728861054f;
+    l = l * e + 0.999991451478632f;
+    l = l * e + 9.092255220943812e-08f;
+    const float r = 1.0f / (1.0f + e);
+    *sigmoid = u > 0.0f ? r : e * r;
+    return (u > 0.0f ? u : 0.0f) + l;
+}
+
+/* The backward of phrit_deform_blend with respect to its per-(hand, part) inputs: given
+ * grad_verts (B, V, 3) = dL/dverts, writes for every (hand, slot) item
+ *     grad_b0 (B, S, K, H): dL/db0[b, k, slot_part[s]] from that slot's points, and
+ *     grad_frames (B, S, 12): dL/d[R_p, t_p] (row-major 3 x 4) from that slot's points;
+ * the caller sums them over the slots of each part. The weights w0, w1, b1 and the points
+ * are constants here (their gradients are not computed). Per slot the forward is recomputed
+ * stage by stage (keeping every stage's input, 3 K floats a point), then run backwards:
+ *     d = dL/dy_K = point_scale w R^T g;  per stage k, from the last:
+ *     du_j = sigmoid(u_j) (w1_j . d);  grad_b0[k, j] += du_j;  d += sum_j du_j w0[:, j].
+ * The loops run over the slot's points, vectorised (OpenMP simd, reductions included).
+ * Returns 0, or -1 when Q is above PHRIT_MAX_Q or K above PHRIT_MAX_K (nothing written). */
+#define PHRIT_MAX_K 8
+int phrit_deform_blend_backward(const float *points, const int64_t *slot_part,
+                                const int64_t *slot_vertex, const float *slot_weight, int64_t S,
+                                int64_t Q, const float *w0, const float *b0, const float *w1,
+                                const float *b1, int64_t B, int64_t K, int64_t P, int64_t H,
+                                const float *frames, const float *grad_verts, int64_t V,
+                                float point_scale, float *grad_b0, float *grad_frames,
+                                int num_threads) {
+    if (Q > PHRIT_MAX_Q || K > PHRIT_MAX_K) return -1;
+    const float inv_scale = 1.0f / point_scale;
+#pragma omp parallel for schedule(dynamic, 4) num_threads(num_threads)
+    for (int64_t item = 0; item < B * S; ++item) {
+        const int64_t b = item / S, s = item % S, p = slot_part[s];
+        const float *T = frames + (b * P + p) * 12;
+        const float *wt = slot_weight + s * Q;
+        float *gb = grad_b0 + item * K * H;
+        float *gf = grad_frames + item * 12;
+        float ys[PHRIT_MAX_K][3][PHRIT_MAX_Q]; /* every stage's input, network units */
+        float y0[PHRIT_MAX_Q], y1[PHRIT_MAX_Q], y2[PHRIT_MAX_Q];
+        float a0[PHRIT_MAX_Q], a1[PHRIT_MAX_Q], a2[PHRIT_MAX_Q];
+        const float *x = points + s * Q * 3;
+        for (int64_t i = 0; i < Q; ++i) {
+            y0[i] = x[3 * i] * inv_scale;
+            y1[i] = x[3 * i + 1] * inv_scale;
+            y2[i] = x[3 * i + 2] * inv_scale;
+        }
+        for (int64_t k = 0; k < K; ++k) {
+            const float *w0k = w0 + (k * P + p) * 3 * H;
+            const float *b0k = b0 + ((b * K + k) * P + p) * H;
+            const float *w1k = w1 + (k * P + p) * H * 3;
+            const float *b1k = b1 + (k * P + p) * 3;
+            memcpy(ys[k][0], y0, sizeof(float) * Q);
+            memcpy(ys[k][1], y1, sizeof(float) * Q);
+            memcpy(ys[k][2], y2, sizeof(float) * Q);
+            for (int64_t i = 0; i < Q; ++i) a0[i] = b1k[0], a1[i] = b1k[1], a2[i] = b1k[2];
+            for (int64_t j = 0; j < H; ++j) {
+                const float c0 = w0k[j], c1 = w0k[H + j], c2 = w0k[2 * H + j], dj = b0k[j];
+                const float e0 = w1k[3 * j], e1 = w1k[3 * j + 1], e2 = w1k[3 * j + 2];
+#pragma omp simd
+                for (int64_t i = 0; i < Q; ++i) {
+                    const float sp = softplus_unit(y0[i] * c0 + y1[i] * c1 + y2[i] * c2 + dj);
+                    a0[i] += sp * e0;
+                    a1[i] += sp * e1;
+                    a2[i] += sp * e2;
+                }
+            }
+            for (int64_t i = 0; i < Q; ++i) y0[i] += a0[i], y1[i] += a1[i], y2[i] += a2[i];
+        }
+        /* the blend v += w (R (point_scale y) + t): the frames' gradient and d = dL/dy_K */
+        float g0[PHRIT_MAX_Q], g1[PHRIT_MAX_Q], g2[PHRIT_MAX_Q];
+        for (int64_t i = 0; i < Q; ++i) {
+            const float *g = grad_verts + (b * V + slot_vertex[s * Q + i]) * 3;
+            g0[i] = wt[i] * g[0], g1[i] = wt[i] * g[1], g2[i] = wt[i] * g[2]; /* 0: padding */
+        }
+        for (int r = 0; r < 3; ++r) {
+            const float *gr = r == 0 ? g0 : r == 1 ? g1 : g2;
+            float s0 = 0.0f, s1 = 0.0f, s2 = 0.0f, s3 = 0.0f;
+#pragma omp simd reduction(+ : s0, s1, s2, s3)
+            for (int64_t i = 0; i < Q; ++i) {
+                s0 += gr[i] * y0[i];
+                s1 += gr[i] * y1[i];
+                s2 += gr[i] * y2[i];
+                s3 += gr[i];
+            }
+            gf[4 * r] = s0 * point_scale, gf[4 * r + 1] = s1 * point_scale;
+            gf[4 * r + 2] = s2 * point_scale, gf[4 * r + 3] = s3;
+        }
+        float *d0 = y0, *d1 = y1, *d2 = y2; /* y is no longer needed: d in its place */
+        for (int64_t i = 0; i < Q; ++i) {
+            d0[i] = point_scale * (T[0] * g0[i] + T[4] * g1[i] + T[8] * g2[i]);
+            d1[i] = point_scale * (T[1] * g0[i] + T[5] * g1[i] + T[9] * g2[i]);
+            d2[i] = point_scale * (T[2] * g0[i] + T[6] * g1[i] + T[10] * g2[i]);
+        }
+        for (int64_t k = K - 1; k >= 0; --k) {
+            const float *w0k = w0 + (k * P + p) * 3 * H;
+            const float *b0k = b0 + ((b * K + k) * P + p) * H;
+            const float *w1k = w1 + (k * P + p) * H * 3;
+            const float *z0 = ys[k][0], *z1 = ys[k][1], *z2 = ys[k][2];
+            for (int64_t i = 0; i < Q; ++i) a0[i] = 0.0f, a1[i] = 0.0f, a2[i] = 0.0f;
+            for (int64_t j = 0; j < H; ++j) {
+                const float c0 = w0k[j], c1 = w0k[H + j], c2 = w0k[2 * H + j], dj = b0k[j];
+                const float e0 = w1k[3 * j], e1 = w1k[3 * j + 1], e2 = w1k[3 * j + 2];
+                float acc = 0.0f;
+#pragma omp simd reduction(+ : acc)
+                for (int64_t i = 0; i < Q; ++i) {
+                    float sg;
+                    (void)softplus_sigmoid(z0[i] * c0 + z1[i] * c1 + z2[i] * c2 + dj, &sg);
+                    const float du = sg * (e0 * d0[i] + e1 * d1[i] + e2 * d2[i]);
+                    acc += du;
+                    a0[i] += du * c0;
+                    a1[i] += du * c1;
+                    a2[i] += du * c2;
+                }
+                gb[k * H + j] = acc;
+            }
+            for (int64_t i = 0; i < Q; ++i) d0[i] += a0[i], d1[i] += a1[i], d2[i] += a2[i];
+        }
+    }
+    return 0;
+}
