@@ -156,6 +156,30 @@ def supports(deform: DeformNet) -> bool:
     )
 
 
+def _layout_args(consts: tuple, b0: Tensor) -> tuple:
+    """The arguments both kernel entry points start with: the slot layout, the folded weights
+    and biases ``b0 (B, K, P, H)`` (contiguous), and the sizes ``B, K, P, H``."""
+    pts, sp_, sv, sw, w0, w1, b1, _ = consts
+    slots, q = pts.shape[:2]
+    bsz, stages, parts, hidden = b0.shape
+    return (
+        pts.data_ptr(),
+        sp_.data_ptr(),
+        sv.data_ptr(),
+        sw.data_ptr(),
+        slots,
+        q,
+        w0.data_ptr(),
+        b0.data_ptr(),
+        w1.data_ptr(),
+        b1.data_ptr(),
+        bsz,
+        stages,
+        parts,
+        hidden,
+    )
+
+
 class _DeformBlend(torch.autograd.Function):
     """The kernel as an autograd function of the per-(hand, part) inputs: the first-layer
     biases ``b0 (B, K, P, H)`` (they carry the conditioning, i.e. the keypoints and γ) and the
@@ -163,27 +187,13 @@ class _DeformBlend(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, b0, frames, lib, consts, num_vertices):
-        pts, sp_, sv, sw, w0, w1, b1, point_scale = consts
-        bsz, stages, parts, hidden = b0.shape
+        pts, point_scale = consts[0], consts[-1]
         slots, q = pts.shape[:2]
         b0c, frc = b0.contiguous(), frames.contiguous()
-        scratch = torch.empty(bsz, slots, q, 3, dtype=torch.float32)
-        verts = torch.zeros(bsz, num_vertices, 3, dtype=torch.float32)
+        scratch = torch.empty(b0.shape[0], slots, q, 3, dtype=torch.float32)
+        verts = torch.zeros(b0.shape[0], num_vertices, 3, dtype=torch.float32)
         status = lib.phrit_deform_blend(
-            pts.data_ptr(),
-            sp_.data_ptr(),
-            sv.data_ptr(),
-            sw.data_ptr(),
-            slots,
-            q,
-            w0.data_ptr(),
-            b0c.data_ptr(),
-            w1.data_ptr(),
-            b1.data_ptr(),
-            bsz,
-            stages,
-            parts,
-            hidden,
+            *_layout_args(consts, b0c),
             frc.data_ptr(),
             scratch.data_ptr(),
             verts.data_ptr(),
@@ -200,27 +210,14 @@ class _DeformBlend(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad_verts):
         b0, frames = ctx.saved_tensors
-        pts, sp_, sv, sw, w0, w1, b1, point_scale = ctx.consts
+        pts, sp_, point_scale = ctx.consts[0], ctx.consts[1], ctx.consts[-1]
         bsz, stages, parts, hidden = b0.shape
-        slots, q = pts.shape[:2]
+        slots = pts.shape[0]
         grad = grad_verts.to(torch.float32).contiguous()
         grad_b0_slot = torch.empty(bsz, slots, stages, hidden, dtype=torch.float32)
         grad_frames_slot = torch.empty(bsz, slots, 12, dtype=torch.float32)
         status = ctx.lib.phrit_deform_blend_backward(
-            pts.data_ptr(),
-            sp_.data_ptr(),
-            sv.data_ptr(),
-            sw.data_ptr(),
-            slots,
-            q,
-            w0.data_ptr(),
-            b0.data_ptr(),
-            w1.data_ptr(),
-            b1.data_ptr(),
-            bsz,
-            stages,
-            parts,
-            hidden,
+            *_layout_args(ctx.consts, b0),
             frames.data_ptr(),
             grad.data_ptr(),
             int(ctx.num_vertices),

@@ -32,10 +32,9 @@
 
 #define PHRIT_MAX_Q 1024
 
-static inline float softplus_unit(float u) {
-    float a = fabsf(u);
-    a = a < 87.0f ? a : 87.0f;
-    const float t = -a * 1.4426950408889634f; /* exp(-a) = 2^t, t in [-125.6, 0] */
+/* exp(-a) for a in [0, 87]: 2^t, t = -a log2(e), as 2^floor(t) times a degree-6 2^f */
+static inline float exp_neg(float a) {
+    const float t = -a * 1.4426950408889634f; /* t in [-125.6, 0] */
     const float n = floorf(t);
     const float f = t - n; /* [0, 1) */
     float p = 0.000218712582074184f;
@@ -48,7 +47,11 @@ static inline float softplus_unit(float u) {
     const int32_t bits = ((int32_t)n + 127) << 23;
     float scale;
     memcpy(&scale, &bits, sizeof(scale));
-    const float e = p * scale; /* (0, 1] */
+    return p * scale; /* (0, 1] */
+}
+
+/* log1p(e) for e in [0, 1], degree 8 */
+static inline float log1p_unit(float e) {
     float l = -0.006074808083615455f;
     l = l * e + 0.034418214600372254f;
     l = l * e - 0.09231295801723789f;
@@ -58,7 +61,13 @@ static inline float softplus_unit(float u) {
     l = l * e - 0.49980112728861054f;
     l = l * e + 0.999991451478632f;
     l = l * e + 9.092255220943812e-08f;
-    return (u > 0.0f ? u : 0.0f) + l;
+    return l;
+}
+
+static inline float softplus_unit(float u) {
+    float a = fabsf(u);
+    a = a < 87.0f ? a : 87.0f;
+    return (u > 0.0f ? u : 0.0f) + log1p_unit(exp_neg(a));
 }
 
 #ifdef PHRIT_AVX2
@@ -230,36 +239,13 @@ int phrit_deform_blend(const float *points, const int64_t *slot_part, const int6
     return 0;
 }
 
-/* softplus_unit(u) and its derivative sigmoid(u) from the same polynomial exp(-|u|) */
-static inline float softplus_sigmoid(float u, float *sigmoid) {
+/* the derivative of softplus_unit, sigmoid(u), from the same polynomial exp(-|u|) */
+static inline float sigmoid_unit(float u) {
     float a = fabsf(u);
     a = a < 87.0f ? a : 87.0f;
-    const float t = -a * 1.4426950408889634f;
-    const float n = floorf(t);
-    const float f = t - n;
-    float p = 0.000218712582074184f;
-    p = p * f + 0.0012382412400973064f;
-    p = p * f + 0.00968618724066469f;
-    p = p * f + 0.055478911548749364f;
-    p = p * f + 0.24023109713718913f;
-    p = p * f + 0.6931468376371382f;
-    p = p * f + 1.0000000061614156f;
-    const int32_t bits = ((int32_t)n + 127) << 23;
-    float scale;
-    memcpy(&scale, &bits, sizeof(scale));
-    const float e = p * scale; /* exp(-|u|), (0, 1] */
-    float l = -0.006074808083615455f;
-    l = l * e + 0.034418214600372254f;
-    l = l * e - 0.09231295801723789f;
-    l = l * e + 0.16478260299026642f;
-    l = l * e - 0.2391901644658728f;
-    l = l * e + 0.3313338129225977f;
-    l = l * e - 0.49980112728861054f;
-    l = l * e + 0.999991451478632f;
-    l = l * e + 9.092255220943812e-08f;
+    const float e = exp_neg(a);
     const float r = 1.0f / (1.0f + e);
-    *sigmoid = u > 0.0f ? r : e * r;
-    return (u > 0.0f ? u : 0.0f) + l;
+    return u > 0.0f ? r : e * r;
 }
 
 /* The backward of phrit_deform_blend with respect to its per-(hand, part) inputs: given
@@ -358,8 +344,7 @@ int phrit_deform_blend_backward(const float *points, const int64_t *slot_part,
                 float acc = 0.0f;
 #pragma omp simd reduction(+ : acc)
                 for (int64_t i = 0; i < Q; ++i) {
-                    float sg;
-                    (void)softplus_sigmoid(z0[i] * c0 + z1[i] * c1 + z2[i] * c2 + dj, &sg);
+                    const float sg = sigmoid_unit(z0[i] * c0 + z1[i] * c1 + z2[i] * c2 + dj);
                     const float du = sg * (e0 * d0[i] + e1 * d1[i] + e2 * d2[i]);
                     acc += du;
                     a0[i] += du * c0;
