@@ -1,14 +1,14 @@
 """Benchmark PHRIT's training step (``loss_terms`` + weighted sum + backward + Adam step).
 
 Usage: ``python scripts/bench_train_step.py [--steps 5] [--threads N] [--profile]
-[--markdown PATH]``. Builds the default ``make train EXP=mano`` task (network, correspondences,
-off-surface pool, loss weights, sampling sizes) on the world's training scans, without
-Lightning, and times the step as it was (``before``: the term-by-term evaluation,
-``loss_terms(fused=False)``) against the default (``after``: ``loss_terms(fused=True)``, one
-InvDeformNet call for the surface and correspondence points, one RefNet call and one gradient
-for the real surface points -- padding skipped -- and the E_O / E_IGR points), alternating,
-from the same network state and the same random draws, so their loss values must agree to
-float round-off.
+[--markdown PATH] [--override KEY=VALUE ...]``. Builds the default ``make train EXP=mano``
+task (network, correspondences, off-surface pool, loss weights, sampling sizes) on the
+world's training scans, without Lightning, and times the step as it was (``before``: the
+term-by-term evaluation, ``loss_terms(fused=False)``) against the default (``after``:
+``loss_terms(fused=True)``, one InvDeformNet call for the surface and correspondence points,
+one RefNet call and one gradient for the real surface points -- padding skipped -- and the
+E_O / E_IGR points), alternating, from the same network state and the same random draws, so
+their loss values must agree to float round-off.
 
 ``--profile`` prints (and writes) the top operators (torch.profiler) of one step of each.
 """
@@ -33,8 +33,9 @@ from phrit.objectives import OffSurfacePool, loss_terms
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def build(batch_size: int | None):
-    """``(network, correspondences, pool, task config, a training batch)`` of exp=mano."""
+def build(batch_size: int | None, extra: list[str] | None = None):
+    """``(network, correspondences, pool, task config, a training batch)`` of exp=mano, with
+    ``extra`` Hydra overrides."""
     overrides = [
         "exp=mano",
         f"data.root={ROOT / 'data/world/scans'}",
@@ -42,6 +43,7 @@ def build(batch_size: int | None):
     ]
     if batch_size:
         overrides.append(f"data.batch_size={batch_size}")
+    overrides += list(extra or [])
     with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "conf")):
         cfg = compose("train", overrides=overrides)
     dm = instantiate(cfg.data)
@@ -101,12 +103,15 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=5)
     parser.add_argument("--batch-size", type=int, default=None, help="default: the config's")
     parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument(
+        "--override", action="append", default=[], help="a Hydra override of exp=mano (repeatable)"
+    )
     parser.add_argument("--profile", action="store_true")
     parser.add_argument("--markdown", default=None)
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
-    net, corr, pool, task, batch = build(args.batch_size)
+    net, corr, pool, task, batch = build(args.batch_size, args.override)
     steps = {
         name: step_fn(copy.deepcopy(net), corr, pool, task, batch, fused=name == "after")
         for name in ("before", "after")

@@ -199,3 +199,79 @@ def test_a_compiler_error_is_reported_and_leaves_no_file(fresh_kernel_state, tmp
     assert not fused.available()
     assert "failed" in fused.unavailable_reason() and false in fused.unavailable_reason()
     assert list(cache.iterdir()) == []
+
+
+@pytest.mark.skipif(not HAS_COMPILER, reason="no C compiler")
+@pytest.mark.parametrize("beta", [1.0, 100.0])
+def test_softplus_and_slope_match_torch_over_a_wide_range(beta):
+    """Both branches (|βz| small and large, either sign) against torch's soft-plus without
+    its linear cut-off, and σ(βz)."""
+    z = torch.linspace(-60.0, 60.0, 100_003) / beta
+    value, slope = fused.softplus_and_slope(z, beta)
+    z64 = z.double()
+    ref_value = torch.nn.functional.softplus(z64, beta=beta, threshold=1e9)
+    ref_slope = torch.sigmoid(beta * z64)
+    # an absolute floor of ~1e-7 / β (the log1p polynomial) plus a relative error of ~1e-7
+    assert ((value.double() - ref_value).abs() - 2e-6 * ref_value).max() < 2e-7 / beta
+    assert ((slope.double() - ref_slope).abs() / ref_slope).max() < 1e-5  # ~5e-6 in the tails
+    assert slope.min() >= 0 and slope.max() <= 1
+
+
+@pytest.mark.skipif(not HAS_COMPILER, reason="no C compiler")
+@pytest.mark.parametrize("broadcast", [False, True])
+def test_slope_adjoint_matches_its_formula(broadcast):
+    g = torch.Generator().manual_seed(3)
+    rows, hidden, beta = 257, 35, 100.0
+    slope = torch.sigmoid(4 * torch.randn(rows, hidden, generator=g))
+    dh = torch.randn(1 if broadcast else rows, hidden, generator=g)
+    delta_bar = torch.randn(rows, hidden, generator=g)
+    expected_z = beta * slope * (1 - slope) * delta_bar * dh
+    expected_d = delta_bar * slope
+    z_bar = fused.slope_adjoint_(delta_bar, slope, dh, beta)
+    torch.testing.assert_close(z_bar, expected_z, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(delta_bar, expected_d, rtol=1e-6, atol=1e-7)  # overwritten
+
+
+@pytest.mark.skipif(not HAS_COMPILER, reason="no C compiler")
+def test_elementwise_kernels_decline_other_tensors_and_reject_mismatched_shapes():
+    z = torch.randn(4, 8, dtype=torch.float64)
+    assert fused.softplus_and_slope(z, 100.0) is None
+    assert fused.softplus_and_slope(torch.randn(8, 4).t(), 100.0) is None  # not contiguous
+    kept = z.clone()
+    assert fused.slope_adjoint_(z, z, z, 100.0) is None
+    assert torch.equal(z, kept)  # nothing written
+    a = torch.rand(4, 8)
+    with pytest.raises(ValueError, match=r"slope_adjoint_: shapes \(4, 8\), \(4, 8\), \(2, 8\)"):
+        fused.slope_adjoint_(a, a.clone(), torch.rand(2, 8), 100.0)
+
+
+@pytest.mark.skipif(not HAS_COMPILER, reason="no C compiler")
+def test_refnet_value_and_gradient_kernel_path_equals_the_torch_path(fresh_kernel_state):
+    """Float32: the kernel's activations give the same SDF, gradient and parameter gradients
+    as the same hand-written pass in torch (the kernel turned off)."""
+    from phrit.nets import RefNet
+
+    torch.manual_seed(0)
+    centre = torch.tensor([0.0, 0.05, 0.0])
+    net = RefNet(hidden=64, layers=5, skip_in=(3,), centre=centre)
+    x = centre + 0.08 * torch.randn(500, 3)
+
+    def run():
+        net.zero_grad()
+        xi = x.clone().requires_grad_(True)
+        d, grad = net.value_and_gradient(xi)
+        loss = d.square().sum() + (grad.norm(dim=-1) - 1).square().sum()
+        loss.backward()
+        return d.detach(), grad.detach(), [p.grad.clone() for p in net.parameters()], xi.grad
+
+    assert fused.available()
+    with_kernel = run()
+    fused._state.clear()
+    fresh_kernel_state.setenv("PHRIT_FUSED_KERNEL", "0")
+    assert not fused.available()
+    without = run()
+    torch.testing.assert_close(with_kernel[0], without[0], rtol=1e-5, atol=1e-7)
+    torch.testing.assert_close(with_kernel[1], without[1], rtol=1e-5, atol=1e-6)
+    for a, b in zip(with_kernel[2], without[2], strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5 * b.abs().max().item())
+    torch.testing.assert_close(with_kernel[3], without[3], rtol=1e-4, atol=1e-5)

@@ -248,8 +248,9 @@ def loss_terms(
     ``fused=True`` (training) computes the same terms with fewer, larger network calls: one
     InvDeformNet call for the surface and correspondence points, and one RefNet call (and one
     gradient) for the *real* surface points (padding skipped) and the E_O / E_IGR points
-    together. ``fused=False`` evaluates term by term (the reference; equal up to float
-    round-off, ``scripts/bench_train_step.py``).
+    together, its gradient from :meth:`~phrit.nets.RefNet.value_and_gradient` (hand-written, no
+    double backward through RefNet). ``fused=False`` evaluates term by term (the reference;
+    equal up to float round-off, ``scripts/bench_train_step.py``).
     """
     if num_template < 0:
         raise ValueError(f"num_template must be >= 0, got {num_template}")
@@ -324,6 +325,25 @@ def _surface_weight(batch, mask, part_weighting: str) -> Tensor:
     raise ValueError(f"part_weighting: expected 'area' or 'uniform', got {part_weighting!r}")
 
 
+def _pull_back(
+    grad_canon: Tensor, mask: Tensor, jac: Tensor, network: PhritNetwork, inv_frames: Tensor
+) -> Tensor:
+    """∇f at the canonical images of the surface points, pulled back to the scan points
+    through ``x_c = C_p y + t_p`` (canonical part frame), ``y = g⁻¹(l)`` and
+    ``l = A_b x + c_b`` (the scan's part frame): ``∇ₓ f = A_bᵀ J Cᵀ ∇f``.
+
+    ``grad_canon (n, 3)`` at the ``mask (B, P, Q)`` slots, ``jac (B, P, Q, 3, 3)`` with
+    ``jac[..., a, c] = ∂y_c/∂l_a`` (:meth:`DeformNet.forward_with_jacobian`) -> ``(B, P, Q, 3)``
+    (zero at padding). Everything here is first-order differentiable, so E_norm needs no
+    double backward through g⁻¹ either.
+    """
+    slots = mask[..., None].expand(*mask.shape, 3)
+    g = grad_canon.new_zeros(slots.shape).masked_scatter(slots, grad_canon)
+    g = g @ network.canonical_frames[:, :3, :3].to(g.dtype)  # rows: (Cᵀ ∇f)ᵀ, (B, P, Q, 3)
+    g = (jac * g[..., None, :]).sum(-1)  # J (Cᵀ ∇f)
+    return g @ inv_frames[..., :3, :3]  # (A_bᵀ J Cᵀ ∇f)ᵀ
+
+
 def _loss_terms_fused(
     network,
     batch,
@@ -362,12 +382,16 @@ def _loss_terms_fused(
     )
 
     with torch.enable_grad():
-        x = pts.detach().requires_grad_(True) if with_normals else pts
-        local = transform_points(inv_frames, x)
+        local = transform_points(inv_frames, pts)
         reg_local = transform_points(inv_frames, reg_pts)
         q = local.shape[2]
-        # one InvDeformNet call: the surface points, then the correspondences, per part
-        y_all = network.inv_deform(torch.cat([local, reg_local], dim=2), cond)
+        # one InvDeformNet call: the surface points, then the correspondences, per part;
+        # E_norm also takes its Jacobian (forward mode, first-order differentiable)
+        both = torch.cat([local, reg_local], dim=2)
+        if with_normals:
+            y_all, jac_all = network.inv_deform.forward_with_jacobian(both, cond)
+        else:
+            y_all = network.inv_deform(both, cond)
         y, y_reg = y_all[:, :, :q], y_all[:, :, q:]
         xc = transform_points(network.canonical_frames, y)  # (B, P, Q, 3)
         off, outside = pool.sample(num_off, kp.device)
@@ -376,28 +400,32 @@ def _loss_terms_fused(
             xn = xc.detach()[mask]
             xn = xn[torch.randperm(len(xn), device=xn.device)[:num_off]]
             near = xn + near_std * torch.randn_like(xn)
-        eik_pts = torch.cat([off, near], 0).requires_grad_(True)
+        eik_pts = torch.cat([off, near], 0)
         surf = xc[mask]  # (n, 3): the real surface points only
+        n = surf.shape[0]
         # (num_template, 3) template surface points for E_template (no input gradient needed)
         on_template = pool.sample_surface(num_template, kp.device) if num_template else off[:0]
-        f_all = network.refnet(torch.cat([surf, eik_pts, on_template], 0))
-        inputs = [x, eik_pts] if with_normals else [eik_pts]
-        grads = torch.autograd.grad(
-            f_all, inputs, grad_outputs=torch.ones_like(f_all), create_graph=True
-        )
-    n = surf.shape[0]
-    sdf = f_all.new_zeros(mask.shape).masked_scatter(mask, f_all[:n])
+        if with_normals:
+            # ∇f at the surface and E_IGR points from one hand-written gradient pass
+            f_grad, g_canon = network.refnet.value_and_gradient(torch.cat([surf, eik_pts], 0))
+            f_surf, f_eik, g_eik = f_grad[:n], f_grad[n:], g_canon[n:]
+            g_scan = _pull_back(g_canon[:n], mask, jac_all[:, :, :q], network, inv_frames)
+            f_rest = network.refnet(on_template)
+        else:
+            f_eik, g_eik = network.refnet.value_and_gradient(eik_pts)
+            f_rest = network.refnet(torch.cat([surf, on_template], 0))
+            f_surf, f_rest = f_rest[:n], f_rest[n:]
+    sdf = f_surf.new_zeros(mask.shape).masked_scatter(mask, f_surf)
     terms = {"sdf": sdf_loss(sdf, weight) / length_unit}
     if with_normals:
-        terms["normal"] = normal_loss(grads[0], nrm, weight)
+        terms["normal"] = normal_loss(g_scan, nrm, weight)
     terms["cycle"] = cycle_loss(local, network.deform(y, cond), weight) / length_unit
     terms["mano"] = mano_loss(y_reg, target, c_mask) / length_unit
     terms["regu"] = code_regularizer(gamma)
-    f_eik = f_all[n : n + len(eik_pts)]
     terms["off_surface"] = off_surface_loss(f_eik[: len(off)], alpha=alpha, mask=outside)
-    terms["igr"] = eikonal_loss(grads[-1])
+    terms["igr"] = eikonal_loss(g_eik)
     if num_template > 0:
-        terms["template"] = sdf_loss(f_all[n + len(eik_pts) :]) / length_unit
+        terms["template"] = sdf_loss(f_rest) / length_unit
     return terms
 
 

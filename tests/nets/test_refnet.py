@@ -127,3 +127,50 @@ def test_bad_arguments():
         RefNet(scale=0.0)
     with pytest.raises(ValueError, match=r"x: expected shape \(\.\.\., 3\)"):
         RefNet(hidden=16, layers=2, skip_in=())(torch.zeros(4, 2))
+
+
+@pytest.mark.parametrize("skip_in", [(3,), (2, 4), ()])
+def test_value_and_gradient_equals_autograd_double_backward(skip_in):
+    """The hand-written gradient pass and its adjoint against autograd, float64: f, ∇f, and
+    every parameter's and the input's gradient of a loss on both."""
+    torch.manual_seed(0)
+    net = RefNet(hidden=32, layers=5, skip_in=skip_in, centre=CENTRE).double()
+    with torch.no_grad():  # move off the initial sphere, so every layer matters
+        for lin in net.linears:
+            lin.bias.add_(0.05 * torch.randn_like(lin.bias))
+    g = torch.Generator().manual_seed(1)
+    x0 = CENTRE.double() + 0.1 * torch.randn(200, 3, generator=g, dtype=torch.float64)
+    a = torch.randn(200, generator=g, dtype=torch.float64)
+    b = torch.randn(200, 3, generator=g, dtype=torch.float64)
+
+    def loss_and_grads(fn):
+        x = x0.clone().requires_grad_(True)
+        d, grad = fn(x)
+        loss = (a * d).sum() + (b * grad).sum() + (grad.norm(dim=-1) - 1).square().sum()
+        params = list(net.parameters())
+        grads = torch.autograd.grad(loss, [x, *params])
+        return d.detach(), grad.detach(), grads
+
+    d_new, g_new, grads_new = loss_and_grads(net.value_and_gradient)
+    # the reference without torch's linear cut-off above βz = 20 (slope 1 there, not σ)
+    net.activation = torch.nn.Softplus(beta=net.activation.beta, threshold=1e9)
+    d_ref, g_ref, grads_ref = loss_and_grads(lambda x: net.gradient(x, create_graph=True))
+    torch.testing.assert_close(d_new, d_ref, rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(g_new, g_ref, rtol=1e-10, atol=1e-12)
+    assert g_ref.abs().max() > 0.1  # a real gradient
+    for ref, new in zip(grads_ref, grads_new, strict=True):
+        assert ref.abs().max() > 0  # every parameter (and x) takes part
+        torch.testing.assert_close(new, ref, rtol=1e-9, atol=1e-11)
+
+
+def test_value_and_gradient_rejects_bad_shape_and_falls_back_with_encoding():
+    net = RefNet(hidden=32, layers=3, skip_in=(2,), centre=CENTRE)
+    with pytest.raises(ValueError, match=r"x: expected shape \(N, 3\)"):
+        net.value_and_gradient(torch.zeros(2, 5, 3))
+    enc = RefNet(hidden=64, layers=3, skip_in=(2,), pos_enc_freqs=2, centre=CENTRE)
+    x = CENTRE + 0.05 * torch.randn(10, 3)
+    d, grad = enc.value_and_gradient(x)
+    d_ref, g_ref = enc.gradient(x)
+    torch.testing.assert_close(d, d_ref)
+    torch.testing.assert_close(grad, g_ref)
+    assert grad.requires_grad

@@ -34,6 +34,12 @@ Choices
   build of another process is harmless). About a second; no torch headers, no ninja. Without
   a compiler, or when the build fails, :func:`available` is False and the layer runs the torch
   paths, silently; :func:`unavailable_reason` says why (the benchmark prints it).
+* **RefNet's training activations too** (:func:`softplus_and_slope`, :func:`slope_adjoint_`):
+  the hand-written gradient pass of :meth:`phrit.nets.RefNet.value_and_gradient` needs the
+  soft-plus and its slope of every pre-activation, and in its backward ``β σ (1 − σ) δ̄ D``;
+  each is one pass of the same polynomials here (torch: ten and four passes). Float32
+  contiguous CPU tensors only; they return None otherwise, or without the kernel, and the
+  caller computes the same in torch.
 * **OpenMP.** The kernel links ``libgomp.so.1``, the soname torch's CPU wheel already loaded,
   so the process keeps one OpenMP runtime; the thread count is ``torch.get_num_threads()``.
 """
@@ -53,7 +59,14 @@ from torch import Tensor
 
 from phrit.nets.deformnets import DeformNet
 
-__all__ = ["available", "deform_blend", "supports", "unavailable_reason"]
+__all__ = [
+    "available",
+    "deform_blend",
+    "slope_adjoint_",
+    "softplus_and_slope",
+    "supports",
+    "unavailable_reason",
+]
 
 _SOURCE = Path(__file__).with_name("fused_deform.c")
 _state: dict = {}
@@ -116,6 +129,12 @@ def _build() -> ctypes.CDLL:
     bwd.argtypes = [p, p, p, p, i64, i64, p, p, p, p, i64, i64, i64, i64, p, p, i64]
     bwd.argtypes += [ctypes.c_float, p, p, ctypes.c_int]
     bwd.restype = ctypes.c_int
+    act = lib.phrit_softplus_slope
+    act.argtypes = [p, p, p, i64, ctypes.c_float, ctypes.c_int]
+    act.restype = None
+    adj = lib.phrit_slope_adjoint
+    adj.argtypes = [p, p, p, p, i64, i64, i64, ctypes.c_float, ctypes.c_int]
+    adj.restype = None
     return lib
 
 
@@ -297,3 +316,59 @@ def deform_blend(
         float(deform.point_scale),
     )
     return _DeformBlend.apply(b0, frames[..., :3, :].to(f32), lib, consts, int(num_vertices))
+
+
+def _elementwise_ok(*tensors: Tensor) -> bool:
+    return all(
+        t.dtype == torch.float32 and t.device.type == "cpu" and t.is_contiguous() for t in tensors
+    )
+
+
+def softplus_and_slope(z: Tensor, beta: float) -> tuple[Tensor, Tensor] | None:
+    """``(softplus_β(z), σ(β z))`` of a float32 CPU tensor in one pass of the kernel's
+    polynomials (no autograd; absolute error ~1e-7 / β in the value, ~5e-6 relative in the
+    slope's far tail, ~1e-7 elsewhere); None when the kernel is not built or ``z`` is not a
+    contiguous float32 CPU tensor.
+    """
+    lib = _library()
+    if lib is None or not _elementwise_ok(z):
+        return None
+    value, slope = torch.empty_like(z), torch.empty_like(z)
+    lib.phrit_softplus_slope(
+        z.data_ptr(),
+        value.data_ptr(),
+        slope.data_ptr(),
+        z.numel(),
+        float(beta),
+        torch.get_num_threads(),
+    )
+    return value, slope
+
+
+def slope_adjoint_(delta_bar: Tensor, slope: Tensor, dh: Tensor, beta: float) -> Tensor | None:
+    """The adjoint of ``δ = D σ(βz)`` for ``delta_bar, slope (R, H)`` and ``dh`` ``D`` ``(R, H)``
+    or ``(1, H)``: returns ``z̄ = β σ (1 − σ) δ̄ D`` and overwrites ``delta_bar`` with
+    ``δ̄ σ`` (the adjoint of ``D``); one pass. None (nothing written) without the kernel or
+    for other than contiguous float32 CPU tensors."""
+    lib = _library()
+    if lib is None or not _elementwise_ok(delta_bar, slope, dh):
+        return None
+    rows, hidden = delta_bar.shape
+    if slope.shape != delta_bar.shape or dh.shape not in ((rows, hidden), (1, hidden)):
+        raise ValueError(
+            f"slope_adjoint_: shapes {tuple(delta_bar.shape)}, {tuple(slope.shape)}, "
+            f"{tuple(dh.shape)} do not match"
+        )
+    out = torch.empty_like(delta_bar)
+    lib.phrit_slope_adjoint(
+        delta_bar.data_ptr(),
+        slope.data_ptr(),
+        dh.data_ptr(),
+        out.data_ptr(),
+        rows,
+        hidden,
+        hidden if dh.shape[0] == rows else 0,
+        float(beta),
+        torch.get_num_threads(),
+    )
+    return out

@@ -358,3 +358,44 @@ int phrit_deform_blend_backward(const float *points, const int64_t *slot_part,
     }
     return 0;
 }
+
+/* RefNet's training activations (phrit.nets.refnet, _ValueAndGradient), elementwise over n
+ * float32 values, one pass each instead of torch's ten:
+ *   phrit_softplus_slope:  h = softplus_beta(z) = softplus_unit(beta z) / beta and
+ *                          s = sigmoid(beta z), from one exp(-|beta z|);
+ *   phrit_slope_adjoint:   the adjoint of delta = D s, s = sigmoid(beta z): given delta_bar
+ *                          (rows x H), z2 = beta s (1 - s) delta_bar D, and delta_bar := delta_bar s
+ *                          in place (the adjoint of D). D is rows x H, or one row of H
+ *                          broadcast over the rows (d_row_stride 0). */
+void phrit_softplus_slope(const float *z, float *h, float *s, int64_t n, float beta,
+                          int num_threads) {
+    const float inv_beta = 1.0f / beta;
+#pragma omp parallel for simd schedule(static) num_threads(num_threads)
+    for (int64_t i = 0; i < n; ++i) {
+        const float u = beta * z[i];
+        float a = fabsf(u);
+        a = a < 87.0f ? a : 87.0f;
+        const float e = exp_neg(a);
+        h[i] = ((u > 0.0f ? u : 0.0f) + log1p_unit(e)) * inv_beta;
+        const float r = 1.0f / (1.0f + e);
+        s[i] = u > 0.0f ? r : e * r;
+    }
+}
+
+void phrit_slope_adjoint(float *delta_bar, const float *s, const float *D, float *z2,
+                         int64_t rows, int64_t H, int64_t d_row_stride, float beta,
+                         int num_threads) {
+#pragma omp parallel for schedule(static) num_threads(num_threads)
+    for (int64_t r = 0; r < rows; ++r) {
+        float *db = delta_bar + r * H;
+        const float *sr = s + r * H;
+        const float *dr = D + r * d_row_stride;
+        float *zr = z2 + r * H;
+#pragma omp simd
+        for (int64_t j = 0; j < H; ++j) {
+            const float sj = sr[j], g = db[j];
+            zr[j] = beta * sj * (1.0f - sj) * g * dr[j];
+            db[j] = g * sj;
+        }
+    }
+}

@@ -33,6 +33,18 @@ Conventions and choices (where docs/design.md §3 and the paper leave them open)
   normalised ``u``, the identity part kept.
 * ``centre`` is a registered buffer (saved in the state dict, moves with ``.to``); pass the
   template's centroid.
+* **Training's SDF gradient** (:meth:`RefNet.value_and_gradient`): E_norm and E_IGR need ``∇f``
+  differentiable w.r.t. the parameters and the input. ``gradient(create_graph=True)`` gets it
+  from autograd's double backward (the soft-plus's backward differentiated once more, a dozen
+  elementwise passes per layer). :class:`_ValueAndGradient` instead writes the MLP's gradient
+  pass out (``δ_l = (∂o/∂h_l) ⊙ σ(βz_l)``, ``∂o/∂a_l = δ_l W_l``) and its adjoint by hand: the
+  same six matmuls per layer as autograd, but the value and slope from one soft-plus pass and
+  the second derivative ``β σ (1 − σ) δ̄ D`` from one more, each a single loop of the compiled
+  kernel's polynomials (:func:`phrit.nets.fused.softplus_and_slope`, float32 on CPU; torch
+  passes otherwise). Equal to the autograd form to
+  float round-off (``tests/nets/test_refnet.py``: values, ``∇f``, and every parameter's and the
+  input's gradient of a loss on both, in float64). Its backward is not itself differentiable
+  (nothing differentiates E_norm twice); with positional encoding the autograd form is used.
 """
 
 from __future__ import annotations
@@ -43,7 +55,8 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from phrit.nets.activations import Softplus
+from phrit.nets import fused
+from phrit.nets.activations import Softplus, softplus_value_and_slope
 
 
 def positional_encoding(u: Tensor, freqs: int) -> Tensor:
@@ -187,6 +200,23 @@ class RefNet(nn.Module):
                 h = self.activation(h)
         return h.squeeze(-1) * self.scale
 
+    def value_and_gradient(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """SDF and its spatial gradient, both differentiable (first order) w.r.t. the
+        parameters and ``x``: ``x (N, 3) -> (d (N,), ∇d (N, 3))``, metres.
+
+        The training form of ``gradient(x, create_graph=True)`` (same values to round-off,
+        module docstring): a hand-written gradient pass and adjoint. Falls back to that
+        autograd form with positional encoding.
+        """
+        if x.ndim != 2 or x.shape[-1] != 3:
+            raise ValueError(f"x: expected shape (N, 3), got {tuple(x.shape)}")
+        if self.pos_enc_freqs > 0:
+            return self.gradient(x, create_graph=True)
+        params = [t for lin in self.linears for t in (lin.weight, lin.bias)]
+        return _ValueAndGradient.apply(
+            x, self.centre, self.scale, self.activation.beta, self.skip_in, *params
+        )
+
     def gradient(self, x: Tensor, create_graph: bool = True) -> tuple[Tensor, Tensor]:
         """SDF and its spatial gradient: ``x (..., 3) -> (d (...), ∇d (..., 3))``.
 
@@ -203,3 +233,100 @@ class RefNet(nn.Module):
                 d, x, grad_outputs=torch.ones_like(d), create_graph=create_graph
             )
         return d, grad
+
+
+class _ValueAndGradient(torch.autograd.Function):
+    """``(x (N, 3), centre, scale, β, skip_in, W_0, b_0, ..., W_L, b_L) -> (f (N,), ∇f (N, 3))``
+    of the RefNet MLP without positional encoding, with a hand-written backward (module
+    docstring). Notation: ``a_l`` input of linear layer ``l``, ``z_l = a_l W_lᵀ + b_l``,
+    ``s_l = σ(β z_l)``, ``h_l = softplus_β(z_l)``, ``o = z_L``; ``D_l = ∂o/∂h_l``,
+    ``δ_l = D_l ⊙ s_l``, ``G_l = ∂o/∂a_l = δ_l W_l``; ``∇f = ∂o/∂u`` (``f = scale · o``,
+    ``u = (x − centre) / scale``)."""
+
+    @staticmethod
+    def forward(ctx, x, centre, scale, beta, skip_in, *params):
+        weights, biases = params[0::2], params[1::2]
+        last = len(weights) - 1
+        r2 = 1.0 / math.sqrt(2.0)
+        u = (x - centre) / scale
+        inputs, slopes = [], []
+        a = u
+        for idx in range(last + 1):
+            if idx in skip_in:
+                a = torch.cat([a, u], dim=-1).mul_(r2)
+            inputs.append(a)
+            z = torch.addmm(biases[idx], a, weights[idx].t())
+            if idx < last:
+                pair = fused.softplus_and_slope(z, beta)  # one pass; None without the kernel
+                a, s = pair if pair is not None else softplus_value_and_slope(z, beta)
+                slopes.append(s)
+        f = z.squeeze(-1) * scale
+        # the gradient pass, from the output down
+        grad_u = torch.zeros_like(u)
+        dh, deltas, g = [None] * last, [None] * last, None
+        for idx in range(last - 1, -1, -1):
+            nxt = idx + 1
+            g_next = weights[last] if nxt == last else g  # (1, H) broadcasts at the output
+            if nxt in skip_in:
+                width = weights[idx].shape[0]
+                grad_u.add_(g_next[:, width:].expand_as(u), alpha=r2)
+                d = g_next[:, :width] * r2
+            else:
+                d = g_next
+            dh[idx] = d
+            deltas[idx] = d * slopes[idx]
+            g = deltas[idx] @ weights[idx]
+        grad_u.add_(g)
+        ctx.save_for_backward(*weights, *inputs, *slopes, *dh, *deltas)
+        ctx.meta = (len(weights), float(scale), float(beta), tuple(skip_in))
+        return f, grad_u
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, f_bar, grad_bar):
+        nlin, scale, beta, skip_in = ctx.meta
+        saved = ctx.saved_tensors
+        weights = saved[:nlin]
+        inputs = saved[nlin : 2 * nlin]
+        rest = saved[2 * nlin :]
+        last = nlin - 1
+        slopes, dh, deltas = rest[:last], rest[last : 2 * last], rest[2 * last :]
+        r2 = 1.0 / math.sqrt(2.0)
+        w_bar = [None] * nlin
+        b_bar = [None] * nlin
+        z_second = [None] * last  # the gradient pass's share of z̄_l
+        # adjoint of the gradient pass, from the input up
+        g_bar = grad_bar
+        for idx in range(last):
+            w_bar[idx] = deltas[idx].t() @ g_bar
+            delta_bar = g_bar @ weights[idx].t()
+            s = slopes[idx]
+            # z̄ = (δ̄ ⊙ D) β s (1 − s), the slope's derivative, and D̄ = δ̄ ⊙ s
+            z_second[idx] = fused.slope_adjoint_(delta_bar, s, dh[idx], beta)  # one pass
+            if z_second[idx] is None:
+                z_second[idx] = torch.addcmul(s, s, s, value=-1.0).mul_(delta_bar).mul_(dh[idx])
+                z_second[idx].mul_(beta)
+                delta_bar.mul_(s)
+            d_bar = delta_bar
+            nxt = idx + 1
+            g_bar = torch.cat([d_bar, grad_bar], dim=-1).mul_(r2) if nxt in skip_in else d_bar
+        w_bar[last] = g_bar.sum(0, keepdim=True)
+        # adjoint of the forward pass, from the output down
+        z_bar = (f_bar * scale)[:, None]
+        u_bar = torch.zeros_like(grad_bar)
+        for idx in range(last, -1, -1):
+            w_bar[idx] = torch.addmm(w_bar[idx], z_bar.t(), inputs[idx])
+            b_bar[idx] = z_bar.sum(0)
+            # (N, 1) x (1, H) at the output: a broadcast product, not a matmul
+            a_bar = z_bar * weights[idx] if idx == last else z_bar @ weights[idx]
+            if idx in skip_in:
+                width = weights[idx - 1].shape[0]
+                u_bar.add_(a_bar[:, width:], alpha=r2)
+                a_bar = a_bar[:, :width] * r2
+            if idx == 0:
+                u_bar.add_(a_bar)
+                break
+            z_bar = z_second[idx - 1].addcmul_(a_bar, slopes[idx - 1])
+        x_bar = u_bar / scale
+        params_bar = [t for pair in zip(w_bar, b_bar, strict=True) for t in pair]
+        return (x_bar, None, None, None, None, *params_bar)
