@@ -5,6 +5,7 @@ _target_: phrit.tasks.hand_model.HandModelTask
 template: ${data.model_path}   # the MANO-format model: its rest mesh is the canonical template
 num_identities: null           # rows of γ: phrit.train fills in the datamodule's training subjects
 normal_term: true              # E_norm through the deformation field (ablation=no_enorm: false)
+fused_step: true               # shared network calls (false: the term-by-term reference step, slower)
 network:
   level0_frames: propagate     # smooth through a fist (see phrit.model)
   box_padding: 0.15            # canonical box = template bbox grown by this fraction per side

@@ -104,6 +104,9 @@ class HandModelTask(L.LightningModule):
             false; ``weights.normal`` is then unused).
         warmup: keyword arguments of :func:`phrit.objectives.fit_refnet_to_template`, run once
             at the start of a fresh fit (``steps: 0`` = none; skipped on resume).
+        fused_step: the training step's shared network calls and hand-written RefNet gradient
+            (``loss_terms(fused=True)``, the default); false runs the term-by-term reference
+            (same terms to float round-off, slower: ``scripts/bench_train_step.py``).
     """
 
     def __init__(
@@ -119,6 +122,7 @@ class HandModelTask(L.LightningModule):
         num_identities: int,
         normal_term: bool = True,
         warmup: dict | None = None,
+        fused_step: bool = True,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
@@ -209,6 +213,7 @@ class HandModelTask(L.LightningModule):
             with_normals=bool(self.hparams.normal_term),
             # E_template is computed only where it is weighted (fidelity=no_template: 0)
             num_template=s.get("num_template", 0) if self.hparams.weights.get("template") else 0,
+            fused=bool(self.hparams.get("fused_step", True)),
         )
 
     def _log_terms(self, prefix: str, terms: dict, loss: torch.Tensor, bsz: int) -> None:
