@@ -128,12 +128,9 @@ def main() -> None:
     med = {name: statistics.median(t) for name, t in times.items()}
     keys = list(values["after"][0])
 
-    def rel_diff(name: str) -> float:
-        return max(
-            abs(a[k] - b[k]) / max(abs(b[k]), 1e-12)
-            for a, b in zip(values[name], values["before"], strict=True)
-            for k in keys
-        )
+    def rel_diff(name: str, upto: int | None = None) -> float:
+        pairs = list(zip(values[name], values["before"], strict=True))[:upto]
+        return max(abs(a[k] - b[k]) / max(abs(b[k]), 1e-12) for a, b in pairs for k in keys)
 
     bsz = batch["keypoints"].shape[0]
     print(
@@ -141,7 +138,8 @@ def main() -> None:
         f"{args.steps}: "
         + ", ".join(f"{n} {t:.3f} s" for n, t in med.items())
         + f"; before/after {med['before'] / med['after']:.2f}; largest relative difference of "
-        f"any loss value from before {rel_diff('after'):.1e}"
+        f"any loss value from before {rel_diff('after'):.1e} over the steps (Adam carries "
+        f"round-off forward), {rel_diff('after', 1):.1e} at the first step (the same state)"
     )
     rows = [[k] + [f"{values[n][-1][k]:.7g}" for n in steps] for k in keys]
     for name in steps:

@@ -86,3 +86,26 @@ def test_sampling_rejects_bad_input():
         G.sample_surface(v, f, 0)
     with pytest.raises(ValueError, match="rng: expected a numpy Generator"):
         G.sample_surface(v, f, 10, rng="seed")
+
+
+@pytest.mark.parametrize("with_vertex_normals", [False, True])
+def test_surface_sampler_repeats_sample_surface_to_the_bit(with_vertex_normals):
+    v, f = sphere(0.4, 2)
+    vn = v / np.linalg.norm(v, axis=1, keepdims=True) if with_vertex_normals else None
+    sampler = G.SurfaceSampler(v, f, vertex_normals=vn)
+    gen, ref = np.random.default_rng(11), np.random.default_rng(11)
+    for n in (700, 1300):  # consecutive draws consume one generator as sample_surface does
+        pts, nrm = sampler.sample(n, gen)
+        want_pts, want_nrm = G.sample_surface(v, f, n, ref, vertex_normals=vn)
+        np.testing.assert_array_equal(pts, want_pts)
+        np.testing.assert_array_equal(nrm, want_nrm)
+    r = np.linalg.norm(pts, axis=1)
+    assert (r <= 0.4 + 1e-12).all() and (r > 0.4 * 0.97).all()  # on the sphere's facets
+
+
+def test_surface_sampler_rejects_a_mesh_without_area_by_name():
+    v = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0]], dtype=float)  # collinear: zero area
+    with pytest.raises(ValueError, match="scan_07.ply: total surface area is zero"):
+        G.SurfaceSampler(v, [[0, 1, 2]], name="scan_07.ply")
+    with pytest.raises(ValueError, match="vertex_normals"):
+        G.SurfaceSampler(*sphere(0.1, 1), vertex_normals=np.zeros((2, 3)))

@@ -103,7 +103,7 @@ class OccupancyDataset(Dataset):
             else:
                 mesh_v, mesh_f = scans.registrations[i].astype(np.float64), faces
             n_near = int(round(near_fraction * pool_size))
-            surf, _ = scans._surface(scan, n_near, rng)
+            surf, _ = scans._surface(i, n_near, rng)
             std = np.where(np.arange(n_near) % 2 == 0, near_std, far_std)[:, None]
             near = surf + rng.normal(size=surf.shape) * std
             lo, hi = scan.vertices.min(0), scan.vertices.max(0)

@@ -52,7 +52,7 @@ from torch.utils.data import DataLoader, Dataset, Subset, default_collate
 from phrit.data.sampling import ResumableLoader, ResumableSampler, loader_generator, sample_key
 from phrit.formats.mano_model import load_mano_model
 from phrit.formats.mano_scans import list_mano_scans, read_registration, read_scan
-from phrit.geometry.sampling import sample_surface
+from phrit.geometry.sampling import SurfaceSampler
 from phrit.mano.layer import registration_keypoints
 
 
@@ -144,6 +144,8 @@ class ScanDataset(Dataset):
         part_of_vertex = np.asarray(self.model.weights).argmax(1)
 
         self.scans, self.registrations, self.keypoints, self._trees = [], [], [], []
+        self._samplers: list[SurfaceSampler | None] = []  # meshed scans, prepared once
+        self._boxes: list[tuple[np.ndarray, np.ndarray]] = []  # scan bounding boxes (lo, hi)
         for rec in self.records:
             scan = read_scan(rec.scan_path)
             if scan.faces is None and scan.normals is None:
@@ -155,6 +157,14 @@ class ScanDataset(Dataset):
                     f"model {model_path} has {self.model.v_template.shape[0]}"
                 )
             self.scans.append(scan)
+            self._boxes.append((scan.vertices.min(0), scan.vertices.max(0)))
+            self._samplers.append(
+                None
+                if scan.faces is None
+                else SurfaceSampler(
+                    scan.vertices, scan.faces, vertex_normals=scan.normals, name=str(rec.scan_path)
+                )
+            )
             self.registrations.append(reg.v.astype(np.float32))
             self.keypoints.append(
                 registration_keypoints(
@@ -176,25 +186,28 @@ class ScanDataset(Dataset):
     def _rng(self, index: int, draw: tuple[int, ...] = ()) -> np.random.Generator:
         return sample_rng(self.seed, index, self.deterministic, draw)
 
-    def _surface(self, scan, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        if scan.faces is None:
+    def _surface(self, index: int, n: int, rng: np.random.Generator):
+        """Points (n, 3) and normals (n, 3) on scan ``index``: area-uniform on a meshed scan,
+        a subset of a point cloud's points."""
+        scan, sampler = self.scans[index], self._samplers[index]
+        if sampler is None:
             idx = rng.choice(len(scan.vertices), size=n, replace=len(scan.vertices) < n)
             return scan.vertices[idx], scan.normals[idx]
-        return sample_surface(scan.vertices, scan.faces, n, rng, vertex_normals=scan.normals)
+        return sampler.sample(n, rng)
 
     def __getitem__(self, key) -> dict[str, torch.Tensor]:
         """``key``: an index, or a training sampler's ``(index, seed, epoch)``."""
         index, draw = sample_key(key)
         rng = self._rng(index, draw)
         scan = self.scans[index]
-        points, normals = self._surface(scan, self.num_surface, rng)
+        points, normals = self._surface(index, self.num_surface, rng)
         _, nearest = self._trees[index].query(points)
         parts = self._part_of_vertex[nearest]
 
         n_near = int(round(self.near_surface_fraction * self.num_off_surface))
-        near_src, _ = self._surface(scan, n_near, rng) if n_near else (np.zeros((0, 3)), None)
+        near_src, _ = self._surface(index, n_near, rng) if n_near else (np.zeros((0, 3)), None)
         near = near_src + rng.normal(0.0, self.near_surface_std, size=near_src.shape)
-        lo, hi = scan.vertices.min(0), scan.vertices.max(0)
+        lo, hi = self._boxes[index]
         pad = self.box_padding * (hi - lo)
         box = rng.uniform(lo - pad, hi + pad, size=(self.num_off_surface - n_near, 3))
         sample = {

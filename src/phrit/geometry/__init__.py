@@ -9,7 +9,7 @@ Nothing here knows of Lightning, datasets or metrics; :mod:`phrit.metrics` build
 """
 
 from phrit.geometry.closest import closest_points_on_mesh
-from phrit.geometry.sampling import sample_barycentric, sample_surface
+from phrit.geometry.sampling import SurfaceSampler, sample_barycentric, sample_surface
 from phrit.geometry.transforms import (
     axis_angle_to_matrix,
     kinematic_chain,
@@ -29,6 +29,7 @@ __all__ = [
     "lbs_transforms",
     "matrix_to_axis_angle",
     "mirror_axis_angle",
+    "SurfaceSampler",
     "sample_barycentric",
     "sample_surface",
     "skinning_transforms",
