@@ -166,9 +166,21 @@ def main() -> None:
         "(`before`: term by term, `loss_terms(fused=False)`; `after`: shared network calls, "
         "padding skipped, the default).\n\n"
         + markdown_table(
-            ["variant", "step (s)", "before / variant", "max rel. loss diff from before"],
             [
-                [n, f"{t:.3f}", f"{med['before'] / t:.2f}", f"{rel_diff(n):.1e}"]
+                "variant",
+                "step (s)",
+                "before / variant",
+                "max rel. loss diff from before, first step",
+                "over the steps (Adam carries round-off forward)",
+            ],
+            [
+                [
+                    n,
+                    f"{t:.3f}",
+                    f"{med['before'] / t:.2f}",
+                    f"{rel_diff(n, 1):.1e}",
+                    f"{rel_diff(n):.1e}",
+                ]
                 for n, t in med.items()
             ],
         )
