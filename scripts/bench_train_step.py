@@ -4,7 +4,8 @@ Usage: ``python scripts/bench_train_step.py [--steps 5] [--threads N] [--profile
 [--markdown PATH] [--override KEY=VALUE ...]``. Builds the default ``make train EXP=mano``
 task (network, correspondences, off-surface pool, loss weights, sampling sizes) on the
 world's training scans, without Lightning, and times the step as it was (``before``: the
-term-by-term evaluation, ``loss_terms(fused=False)``) against the default (``after``:
+term-by-term evaluation, ``loss_terms(fused=False)``, with torch's soft-plus under autograd as
+then: ``kernel_under_autograd(False)``) against the default (``after``:
 ``loss_terms(fused=True)``, one InvDeformNet call for the surface and correspondence points,
 one RefNet call and one gradient for the real surface points -- padding skipped -- and the
 E_O / E_IGR points), alternating, from the same network state and the same random draws, so
@@ -28,6 +29,7 @@ from hydra.utils import instantiate
 
 from phrit.losses import total_loss
 from phrit.model import PhritNetwork, template_keypoints
+from phrit.nets.activations import kernel_under_autograd
 from phrit.objectives import OffSurfacePool, loss_terms
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -73,6 +75,10 @@ def step_fn(net, corr, pool, task, batch, fused: bool):
     optim = torch.optim.Adam(net.parameters(), lr=task.optimizer.lr)
 
     def step() -> dict[str, float]:
+        with kernel_under_autograd(fused):
+            return _step()
+
+    def _step() -> dict[str, float]:
         terms = loss_terms(
             net,
             batch,
@@ -163,8 +169,9 @@ def main() -> None:
         f"Default `exp=mano` step (loss terms, backward, Adam), batch {bsz}, "
         f"{torch.get_num_threads()} threads, median of {args.steps} steps after a warm-up, "
         "both from the same network state and random draws, alternating "
-        "(`before`: term by term, `loss_terms(fused=False)`; `after`: shared network calls, "
-        "padding skipped, the default).\n\n"
+        "(`before`: term by term, `loss_terms(fused=False)`, torch's soft-plus under autograd, "
+        "the step as it was; `after`: shared network calls, padding skipped, the kernel's "
+        "soft-plus, the default).\n\n"
         + markdown_table(
             [
                 "variant",

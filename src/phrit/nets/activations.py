@@ -1,14 +1,20 @@
 """Soft-plus for PHRIT's networks: ``torch.nn.Softplus`` under autograd, a faster form without.
 
 ``softplus_β(z) = log(1 + exp(β z)) / β``, slope ``σ(β z)``. Under autograd (training, the
-differentiable layer) :class:`Softplus` is exactly ``F.softplus(z, beta)`` (threshold 20).
+differentiable layer) :class:`Softplus` is ``F.softplus(z, beta)`` (threshold 20), or, where
+the compiled kernel is built (:mod:`phrit.nets.fused`) and ``z`` is a contiguous float32 CPU
+tensor, :func:`softplus_autograd`: the kernel's one pass for the value (and the slope it saves),
+``z̄ = ḡ σ`` for the backward, and under a double backward (``create_graph``) the same
+formula in differentiable torch ops from the saved ``z``. Values differ from ``F.softplus`` by
+the kernel's polynomial error (~1e-7 / β absolute).
 Without autograd (marching cubes, the inference layer under ``no_grad`` / ``inference_mode``)
 it computes ``max(βz, 0) + log(1 + e)`` with ``e = exp(-β|z|)`` in place: ``torch``'s CPU
 ``softplus`` uses a scalar ``log1p``, 2-3x slower. It differs from ``F.softplus`` by float32
 round-off: ``log(1 + e)`` for ``log1p(e)`` (at most ``eps / β`` absolute, ~1e-9 for β = 100)
 and no linear cut-off above the threshold (a few ulp relative). (A custom twice-differentiable
-autograd function was tried for training and was slower on CPU than torch's own derivatives:
-more elementwise passes.)
+autograd function of torch operators was tried for training and was slower on CPU than torch's
+own derivatives: more elementwise passes. The kernel's single pass for value and slope is what
+makes :func:`softplus_autograd` faster.)
 
 Denormals: with β = 100, ``exp(-β|z|)`` is subnormal for ``|z| > 0.87`` (float32), and a
 subnormal result or operand costs the CPU a micro-code assist (``exp_`` ran 5x slower on such
@@ -20,6 +26,7 @@ are bitwise those of the uncapped formula (``tests/nets/test_activations.py``).
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import torch
@@ -29,7 +36,10 @@ from torch import Tensor, nn
 __all__ = [
     "Softplus",
     "exp_cut",
+    "kernel_under_autograd",
     "softplus_unit_",
+    "softplus_and_slope_autograd",
+    "softplus_autograd",
     "softplus_unit_and_slope_",
     "softplus_value_and_slope",
 ]
@@ -66,6 +76,89 @@ def softplus_value_and_slope(z: Tensor, beta: float) -> tuple[Tensor, Tensor]:
     return value.mul_(1.0 / beta), slope
 
 
+_KERNEL_UNDER_AUTOGRAD = [True]
+
+
+@contextlib.contextmanager
+def kernel_under_autograd(enabled: bool):
+    """Within the block, the soft-plus under autograd uses the kernel (``True``, the default
+    outside any block) or ``F.softplus`` / ``torch.sigmoid`` (``False``: the form before the
+    kernel, e.g. the reference of ``scripts/bench_train_step.py``)."""
+    before = _KERNEL_UNDER_AUTOGRAD[0]
+    _KERNEL_UNDER_AUTOGRAD[0] = bool(enabled)
+    try:
+        yield
+    finally:
+        _KERNEL_UNDER_AUTOGRAD[0] = before
+
+
+def _kernel_pair(z: Tensor, beta: float) -> tuple[Tensor, Tensor] | None:
+    if not _KERNEL_UNDER_AUTOGRAD[0]:
+        return None
+    from phrit.nets import fused  # fused imports the networks: imported here, not at the top
+
+    return fused.softplus_and_slope(z, beta)
+
+
+def _slope_and_curvature_term(z: Tensor, slope: Tensor, beta: float, grad_slope):
+    """``σ`` (recomputed differentiably from ``z`` under a double backward) and, for a slope
+    output's gradient ``grad_slope``, its adjoint ``β σ (1 − σ) grad_slope``."""
+    if torch.is_grad_enabled():  # create_graph: differentiable in z and the incoming grads
+        slope = torch.sigmoid(beta * z)
+    if grad_slope is None:
+        return slope, None
+    return slope, grad_slope * slope * (1.0 - slope) * beta
+
+
+class _KernelSoftplus(torch.autograd.Function):
+    """``softplus_β(z)`` (the kernel's pass), backward ``ḡ σ(βz)``."""
+
+    @staticmethod
+    def forward(ctx, z: Tensor, beta: float, pair: tuple[Tensor, Tensor]) -> Tensor:
+        value, slope = pair
+        ctx.save_for_backward(z, slope)
+        ctx.beta = beta
+        return value
+
+    @staticmethod
+    def backward(ctx, grad_value: Tensor):
+        z, slope = ctx.saved_tensors
+        slope, _ = _slope_and_curvature_term(z, slope, ctx.beta, None)
+        return grad_value * slope, None, None
+
+
+class _KernelSoftplusAndSlope(torch.autograd.Function):
+    """``(softplus_β(z), σ(βz))`` (the kernel's pass), backward ``ḡ σ + ḡ_σ β σ (1 − σ)``."""
+
+    @staticmethod
+    def forward(ctx, z: Tensor, beta: float, pair: tuple[Tensor, Tensor]):
+        value, slope = pair
+        ctx.save_for_backward(z, slope)
+        ctx.beta = beta
+        return value, slope  # saved as an output: an in-place change of it would be caught
+
+    @staticmethod
+    def backward(ctx, grad_value: Tensor, grad_slope: Tensor):
+        z, slope = ctx.saved_tensors
+        slope, from_slope = _slope_and_curvature_term(z, slope, ctx.beta, grad_slope)
+        grad_z = grad_value * slope
+        return (grad_z if from_slope is None else grad_z + from_slope), None, None
+
+
+def softplus_autograd(z: Tensor, beta: float) -> Tensor | None:
+    """``softplus_β(z)`` under autograd from the compiled kernel (module docstring); None where
+    the kernel is not built or ``z`` is not a contiguous float32 CPU tensor."""
+    pair = _kernel_pair(z.detach(), beta)
+    return None if pair is None else _KernelSoftplus.apply(z, beta, pair)
+
+
+def softplus_and_slope_autograd(z: Tensor, beta: float) -> tuple[Tensor, Tensor] | None:
+    """``(softplus_β(z), σ(βz))`` under autograd, both differentiable, from one kernel pass
+    (module docstring); None where :func:`softplus_autograd` is."""
+    pair = _kernel_pair(z.detach(), beta)
+    return None if pair is None else _KernelSoftplusAndSlope.apply(z, beta, pair)
+
+
 class Softplus(nn.Module):
     """``nn.Softplus(beta)``; without autograd the faster in-place form (module docstring)."""
 
@@ -77,7 +170,8 @@ class Softplus(nn.Module):
         """``softplus_β(z)``; ``inplace`` (no autograd only): overwrite ``z`` with it, for a
         caller that owns ``z`` (one large allocation fewer; the same values)."""
         if torch.is_grad_enabled() and z.requires_grad:
-            return F.softplus(z, beta=self.beta)
+            out = softplus_autograd(z, self.beta)
+            return F.softplus(z, beta=self.beta) if out is None else out
         bz = z.mul_(self.beta) if inplace else z * self.beta
         return softplus_unit_(bz).mul_(1.0 / self.beta)
 

@@ -46,6 +46,7 @@ from torch import Tensor, nn
 from phrit.conventions import NUM_BONES, NUM_PARTS
 from phrit.nets.activations import (
     Softplus,
+    softplus_and_slope_autograd,
     softplus_unit_,
     softplus_unit_and_slope_,
     softplus_value_and_slope,
@@ -280,7 +281,8 @@ def softplus_and_slope(z: Tensor, beta: float) -> tuple[Tensor, Tensor]:
     exponential without autograd (:func:`phrit.nets.activations.softplus_value_and_slope`),
     ``F.softplus`` and ``torch.sigmoid`` (both differentiable) with it."""
     if torch.is_grad_enabled() and z.requires_grad:
-        return F.softplus(z, beta=beta), torch.sigmoid(beta * z)
+        pair = softplus_and_slope_autograd(z, beta)  # the kernel's pass, where it is built
+        return (F.softplus(z, beta=beta), torch.sigmoid(beta * z)) if pair is None else pair
     return softplus_value_and_slope(z, beta)
 
 
