@@ -106,7 +106,7 @@ class OccupancyDataset(Dataset):
             surf, _ = scans._surface(i, n_near, rng)
             std = np.where(np.arange(n_near) % 2 == 0, near_std, far_std)[:, None]
             near = surf + rng.normal(size=surf.shape) * std
-            lo, hi = scan.vertices.min(0), scan.vertices.max(0)
+            lo, hi = scans._boxes[i]
             pad = box_padding * (hi - lo)
             box = rng.uniform(lo - pad, hi + pad, size=(pool_size - n_near, 3))
             pts = np.concatenate([near, box])

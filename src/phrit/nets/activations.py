@@ -100,63 +100,46 @@ def _kernel_pair(z: Tensor, beta: float) -> tuple[Tensor, Tensor] | None:
     return fused.softplus_and_slope(z, beta)
 
 
-def _slope_and_curvature_term(z: Tensor, slope: Tensor, beta: float, grad_slope):
-    """``σ`` (recomputed differentiably from ``z`` under a double backward) and, for a slope
-    output's gradient ``grad_slope``, its adjoint ``β σ (1 − σ) grad_slope``."""
-    if torch.is_grad_enabled():  # create_graph: differentiable in z and the incoming grads
-        slope = torch.sigmoid(beta * z)
-    if grad_slope is None:
-        return slope, None
-    return slope, grad_slope * slope * (1.0 - slope) * beta
-
-
-class _KernelSoftplus(torch.autograd.Function):
-    """``softplus_β(z)`` (the kernel's pass), backward ``ḡ σ(βz)``."""
-
-    @staticmethod
-    def forward(ctx, z: Tensor, beta: float, pair: tuple[Tensor, Tensor]) -> Tensor:
-        value, slope = pair
-        ctx.save_for_backward(z, slope)
-        ctx.beta = beta
-        return value
-
-    @staticmethod
-    def backward(ctx, grad_value: Tensor):
-        z, slope = ctx.saved_tensors
-        slope, _ = _slope_and_curvature_term(z, slope, ctx.beta, None)
-        return grad_value * slope, None, None
-
-
 class _KernelSoftplusAndSlope(torch.autograd.Function):
-    """``(softplus_β(z), σ(βz))`` (the kernel's pass), backward ``ḡ σ + ḡ_σ β σ (1 − σ)``."""
+    """``(softplus_β(z), σ(βz))`` from the kernel's one pass; backward
+    ``z̄ = ḡ σ + ḡ_σ β σ (1 − σ)`` (the second term only where the slope is used: grads are not
+    materialised). Under a double backward (``create_graph``) ``σ`` is recomputed from ``z`` in
+    torch operators, so the backward is itself differentiable."""
 
     @staticmethod
     def forward(ctx, z: Tensor, beta: float, pair: tuple[Tensor, Tensor]):
         value, slope = pair
+        ctx.set_materialize_grads(False)
         ctx.save_for_backward(z, slope)
         ctx.beta = beta
         return value, slope  # saved as an output: an in-place change of it would be caught
 
     @staticmethod
-    def backward(ctx, grad_value: Tensor, grad_slope: Tensor):
+    def backward(ctx, grad_value: Tensor | None, grad_slope: Tensor | None):
         z, slope = ctx.saved_tensors
-        slope, from_slope = _slope_and_curvature_term(z, slope, ctx.beta, grad_slope)
-        grad_z = grad_value * slope
-        return (grad_z if from_slope is None else grad_z + from_slope), None, None
-
-
-def softplus_autograd(z: Tensor, beta: float) -> Tensor | None:
-    """``softplus_β(z)`` under autograd from the compiled kernel (module docstring); None where
-    the kernel is not built or ``z`` is not a contiguous float32 CPU tensor."""
-    pair = _kernel_pair(z.detach(), beta)
-    return None if pair is None else _KernelSoftplus.apply(z, beta, pair)
+        beta = ctx.beta
+        if torch.is_grad_enabled():  # create_graph: differentiable in z and the incoming grads
+            slope = torch.sigmoid(beta * z)
+        grad_z = None if grad_value is None else grad_value * slope
+        if grad_slope is not None:
+            curvature = grad_slope * slope * (1.0 - slope) * beta
+            grad_z = curvature if grad_z is None else grad_z + curvature
+        return grad_z, None, None
 
 
 def softplus_and_slope_autograd(z: Tensor, beta: float) -> tuple[Tensor, Tensor] | None:
     """``(softplus_β(z), σ(βz))`` under autograd, both differentiable, from one kernel pass
-    (module docstring); None where :func:`softplus_autograd` is."""
+    (module docstring); None where the kernel is not built (or is turned off by
+    :func:`kernel_under_autograd`) or ``z`` is not a contiguous float32 CPU tensor."""
     pair = _kernel_pair(z.detach(), beta)
     return None if pair is None else _KernelSoftplusAndSlope.apply(z, beta, pair)
+
+
+def softplus_autograd(z: Tensor, beta: float) -> Tensor | None:
+    """``softplus_β(z)`` under autograd from the compiled kernel (its slope unused, so the
+    backward is ``ḡ σ`` alone); None where :func:`softplus_and_slope_autograd` is."""
+    pair = softplus_and_slope_autograd(z, beta)
+    return None if pair is None else pair[0]
 
 
 class Softplus(nn.Module):
