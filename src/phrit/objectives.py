@@ -62,6 +62,7 @@ from phrit.losses import (
     sdf_loss,
 )
 from phrit.model import PhritNetwork
+from phrit.nets.segments import PartSegments
 from phrit.skeleton import invert_frames, transform_points
 
 __all__ = [
@@ -387,11 +388,15 @@ def _loss_terms_fused(
         q = local.shape[2]
         # one InvDeformNet call: the surface points, then the correspondences, per part;
         # E_norm also takes its Jacobian (forward mode, first-order differentiable)
-        both = torch.cat([local, reg_local], dim=2)
+        # on the real slots only, packed by part (padding is never evaluated; zero in y_all)
+        both = PartSegments.from_mask(torch.cat([mask, c_mask], dim=2))
+        x_both = both.pack(torch.cat([local, reg_local], dim=2))
         if with_normals:
-            y_all, jac_all = network.inv_deform.forward_with_jacobian(both, cond)
+            y_all, jac_all = network.inv_deform.forward_with_jacobian_packed(x_both, cond, both)
+            jac_all = both.unpack(jac_all)
         else:
-            y_all = network.inv_deform(both, cond)
+            y_all = network.inv_deform.forward_packed(x_both, cond, both)
+        y_all = both.unpack(y_all)
         y, y_reg = y_all[:, :, :q], y_all[:, :, q:]
         xc = transform_points(network.canonical_frames, y)  # (B, P, Q, 3)
         off, outside = pool.sample(num_off, kp.device)
@@ -419,7 +424,9 @@ def _loss_terms_fused(
     terms = {"sdf": sdf_loss(sdf, weight) / length_unit}
     if with_normals:
         terms["normal"] = normal_loss(g_scan, nrm, weight)
-    terms["cycle"] = cycle_loss(local, network.deform(y, cond), weight) / length_unit
+    surface = PartSegments.from_mask(mask)
+    cycled = surface.unpack(network.deform.forward_packed(surface.pack(y), cond, surface))
+    terms["cycle"] = cycle_loss(local, cycled, weight) / length_unit
     terms["mano"] = mano_loss(y_reg, target, c_mask) / length_unit
     terms["regu"] = code_regularizer(gamma)
     terms["off_surface"] = off_surface_loss(f_eik[: len(off)], alpha=alpha, mask=outside)

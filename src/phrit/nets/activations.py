@@ -103,8 +103,9 @@ def _kernel_pair(z: Tensor, beta: float) -> tuple[Tensor, Tensor] | None:
 class _KernelSoftplusAndSlope(torch.autograd.Function):
     """``(softplus_β(z), σ(βz))`` from the kernel's one pass; backward
     ``z̄ = ḡ σ + ḡ_σ β σ (1 − σ)`` (the second term only where the slope is used: grads are not
-    materialised). Under a double backward (``create_graph``) ``σ`` is recomputed from ``z`` in
-    torch operators, so the backward is itself differentiable."""
+    materialised), one kernel pass when both are there. Under a double backward
+    (``create_graph``) ``σ`` is recomputed from ``z`` in torch operators, so the backward is
+    itself differentiable."""
 
     @staticmethod
     def forward(ctx, z: Tensor, beta: float, pair: tuple[Tensor, Tensor]):
@@ -120,6 +121,14 @@ class _KernelSoftplusAndSlope(torch.autograd.Function):
         beta = ctx.beta
         if torch.is_grad_enabled():  # create_graph: differentiable in z and the incoming grads
             slope = torch.sigmoid(beta * z)
+        elif grad_value is not None and grad_slope is not None:
+            from phrit.nets import fused
+
+            grad_z = fused.softplus_pair_backward(
+                grad_value.contiguous(), grad_slope.contiguous(), slope, beta
+            )  # one pass
+            if grad_z is not None:
+                return grad_z, None, None
         grad_z = None if grad_value is None else grad_value * slope
         if grad_slope is not None:
             curvature = grad_slope * slope * (1.0 - slope) * beta

@@ -33,6 +33,11 @@ Conventions and choices (where SPEC §3 and the paper leave them open)
 * Padding: a DeformNet maps every point it is given; padded points are meaningless but finite,
   and the losses ignore them through their masks (:func:`phrit.losses.masked_mean`).
 * InvDeformNets are a second :class:`DeformNet` with the same arguments.
+* Packed rows (:meth:`DeformNet.forward_packed`, the fused training step): the real slots of
+  the grouped layout in (part, hand, slot) order (:class:`phrit.nets.segments.PartSegments`),
+  each part's layers applied to its own rows by :func:`phrit.nets.segments.segment_matmul`, so
+  padding costs nothing; the same function as :meth:`DeformNet.forward` on those slots, up to
+  float round-off. First-order differentiable only.
 """
 
 from __future__ import annotations
@@ -51,6 +56,7 @@ from phrit.nets.activations import (
     softplus_unit_and_slope_,
     softplus_value_and_slope,
 )
+from phrit.nets.segments import PartSegments, segment_matmul
 from phrit.skeleton import LENGTH_DIM, POSE_DIM
 
 SHAPE_CODE_DIM = 128
@@ -223,6 +229,69 @@ class PartMLP(nn.Module):
             else:
                 return (s @ (w / beta)).add_(b)
 
+    def _packed_first_weight(self, cond: Tensor | None, bsz: int) -> Tensor:
+        """``(P, I + B, O_0)``: ``W_0`` over the per-(hand, part) biases ``b_0 + c W_c`` (one row
+        per hand), for packed rows ``[x, onehot(hand)]`` (:mod:`phrit.nets.segments`)."""
+        bias = self.biases[0][:, None, :]  # (P, 1, O_0)
+        if self.cond_dim == 0:
+            bias = bias.expand(-1, bsz, -1)
+        else:
+            if cond is None:
+                raise ValueError(f"cond: expected a (B, {self.num_parts}, {self.cond_dim}) tensor")
+            _check_shape("cond", cond, (bsz, self.num_parts, self.cond_dim))
+            # (P, B, C) @ (P, C, O_0): one product per part, the weight not broadcast over B
+            bias = torch.baddbmm(bias, cond.transpose(0, 1), self.cond_weight)
+        return torch.cat([self.weights[0], bias], dim=1)
+
+    def _check_packed(self, x: Tensor, segments: PartSegments) -> None:
+        if len(segments.counts) != self.num_parts:
+            raise ValueError(
+                f"segments: expected {self.num_parts} parts, got {len(segments.counts)}"
+            )
+        _check_shape("x", x, (segments.num_rows, self.in_dim))
+
+    def forward_packed(
+        self, x: Tensor, cond: Tensor | None, segments: PartSegments, hands: Tensor
+    ) -> Tensor:
+        """:meth:`forward` on packed rows: ``x (M, I)``, ``cond (B, P, C)``, ``hands (M, B)``
+        (``segments.hand_columns``) -> ``(M, O)``. All ``P`` parts, first-order
+        differentiable."""
+        self._check_packed(x, segments)
+        first = self._packed_first_weight(cond, segments.shape[0])
+        h = segment_matmul(torch.cat([x, hands], 1), first, segments)
+        for i in range(1, len(self.weights)):
+            h = self.activation(h)
+            h = segment_matmul(h, self.weights[i], segments, bias=self.biases[i])
+        return h
+
+    def forward_with_jacobian_packed(
+        self, x: Tensor, cond: Tensor | None, segments: PartSegments, hands: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """:meth:`forward_with_jacobian` on packed rows (as :meth:`forward_packed`):
+        ``h (M, O)`` and ``∂h/∂x (M, I, O)``."""
+        self._check_packed(x, segments)
+        m, beta = x.shape[0], self.activation.beta
+        first = self._packed_first_weight(cond, segments.shape[0])
+        z = segment_matmul(torch.cat([x, hands], 1), first, segments)
+        last = len(self.weights) - 1
+        if last == 1:  # one hidden layer (the default): σ_0 @ M, as forward_with_jacobian
+            w0, w1 = self.weights
+            mix = (w0[:, :, :, None] * w1[:, None, :, :]).transpose(1, 2)  # (P, H, I, O)
+            h, slope = softplus_and_slope(z, beta)
+            jac = segment_matmul(slope, mix.flatten(2, 3), segments)  # (M, I·O)
+            out = segment_matmul(h, w1, segments, bias=self.biases[1])
+            return out, jac.view(m, self.in_dim, self.out_dim)
+        eye = torch.eye(self.in_dim, dtype=x.dtype, device=x.device).repeat(m, 1)  # (M·I, I)
+        dh = segment_matmul(eye, self.weights[0], segments, repeat=self.in_dim)
+        h = z
+        for i in range(1, last + 1):
+            h, slope = softplus_and_slope(h, beta)
+            dh = (dh.view(m, self.in_dim, -1) * slope[:, None, :]).view(m * self.in_dim, -1)
+            w = self.weights[i]
+            h = segment_matmul(h, w, segments, bias=self.biases[i])
+            dh = segment_matmul(dh, w, segments, repeat=self.in_dim)
+        return h, dh.view(m, self.in_dim, self.out_dim)
+
     def forward_with_jacobian(
         self,
         x: Tensor,
@@ -380,6 +449,30 @@ class DeformNet(nn.Module):
         for mlp in self.stages:
             step, dstep = mlp.forward_with_jacobian(y, cond, parts, cond_per_part)  # (…, 3, 3)
             # ∂y'/∂x = ∂y/∂x (I + ∂step/∂y)
+            eye = torch.eye(3, dtype=x.dtype, device=x.device)
+            jac = eye + dstep if jac is None else jac + jac @ dstep
+            y = y + step
+        return y * self.point_scale, jac
+
+    def forward_packed(self, x: Tensor, cond: Tensor, segments: PartSegments) -> Tensor:
+        """:meth:`forward` on the packed real slots of a grouped layout (module docstring):
+        ``x (M, 3)`` metres in ``segments``' order, ``cond (B, P, C)`` -> ``y (M, 3)``."""
+        hands = segments.hand_columns(x.dtype)
+        y = x / self.point_scale
+        for mlp in self.stages:
+            y = y + mlp.forward_packed(y, cond, segments, hands)
+        return y * self.point_scale
+
+    def forward_with_jacobian_packed(
+        self, x: Tensor, cond: Tensor, segments: PartSegments
+    ) -> tuple[Tensor, Tensor]:
+        """:meth:`forward_with_jacobian` on packed rows: ``x (M, 3)`` -> ``y (M, 3)``,
+        ``jac (M, 3, 3)`` (``jac[m, a, c] = ∂y_c / ∂x_a``)."""
+        hands = segments.hand_columns(x.dtype)
+        y = x / self.point_scale
+        jac = None  # the identity
+        for mlp in self.stages:
+            step, dstep = mlp.forward_with_jacobian_packed(y, cond, segments, hands)
             eye = torch.eye(3, dtype=x.dtype, device=x.device)
             jac = eye + dstep if jac is None else jac + jac @ dstep
             y = y + step

@@ -37,7 +37,9 @@ Choices
 * **RefNet's training activations too** (:func:`softplus_and_slope`, :func:`slope_adjoint_`):
   the hand-written gradient pass of :meth:`phrit.nets.RefNet.value_and_gradient` needs the
   soft-plus and its slope of every pre-activation, and in its backward ``β σ (1 − σ) δ̄ D``;
-  each is one pass of the same polynomials here (torch: ten and four passes). Float32
+  each is one pass of the same polynomials here (torch: ten and four passes); and the backward
+  of the soft-plus pair under autograd (:func:`softplus_pair_backward`, the DeformNets'
+  Jacobian in training, :mod:`phrit.nets.activations`). Float32
   contiguous CPU tensors only; they return None otherwise, or without the kernel, and the
   caller computes the same in torch.
 * **OpenMP.** The kernel links ``libgomp.so.1``, the soname torch's CPU wheel already loaded,
@@ -64,6 +66,7 @@ __all__ = [
     "deform_blend",
     "slope_adjoint_",
     "softplus_and_slope",
+    "softplus_pair_backward",
     "supports",
     "unavailable_reason",
 ]
@@ -132,6 +135,9 @@ def _build() -> ctypes.CDLL:
     act = lib.phrit_softplus_slope
     act.argtypes = [p, p, p, i64, ctypes.c_float, ctypes.c_int]
     act.restype = None
+    pair_bwd = lib.phrit_softplus_pair_backward
+    pair_bwd.argtypes = [p, p, p, p, i64, ctypes.c_float, ctypes.c_int]
+    pair_bwd.restype = None
     adj = lib.phrit_slope_adjoint
     adj.argtypes = [p, p, p, p, i64, i64, i64, ctypes.c_float, ctypes.c_int]
     adj.restype = None
@@ -343,6 +349,33 @@ def softplus_and_slope(z: Tensor, beta: float) -> tuple[Tensor, Tensor] | None:
         torch.get_num_threads(),
     )
     return value, slope
+
+
+def softplus_pair_backward(
+    value_bar: Tensor, slope_bar: Tensor, slope: Tensor, beta: float
+) -> Tensor | None:
+    """The adjoint of :func:`softplus_and_slope` given both outputs' adjoints (same shape):
+    ``z̄ = σ (h̄ + β (1 − σ) σ̄)`` in one pass; None without the kernel or for other than
+    contiguous float32 CPU tensors."""
+    lib = _library()
+    if lib is None or not _elementwise_ok(value_bar, slope_bar, slope):
+        return None
+    if value_bar.shape != slope.shape or slope_bar.shape != slope.shape:
+        raise ValueError(
+            f"softplus_pair_backward: shapes {tuple(value_bar.shape)}, "
+            f"{tuple(slope_bar.shape)}, {tuple(slope.shape)} do not match"
+        )
+    out = torch.empty_like(slope)
+    lib.phrit_softplus_pair_backward(
+        value_bar.data_ptr(),
+        slope_bar.data_ptr(),
+        slope.data_ptr(),
+        out.data_ptr(),
+        slope.numel(),
+        float(beta),
+        torch.get_num_threads(),
+    )
+    return out
 
 
 def slope_adjoint_(delta_bar: Tensor, slope: Tensor, dh: Tensor, beta: float) -> Tensor | None:

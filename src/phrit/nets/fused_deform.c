@@ -366,7 +366,9 @@ int phrit_deform_blend_backward(const float *points, const int64_t *slot_part,
  *   phrit_slope_adjoint:   the adjoint of delta = D s, s = sigmoid(beta z): given delta_bar
  *                          (rows x H), z2 = beta s (1 - s) delta_bar D, and delta_bar := delta_bar s
  *                          in place (the adjoint of D). D is rows x H, or one row of H
- *                          broadcast over the rows (d_row_stride 0). */
+ *                          broadcast over the rows (d_row_stride 0);
+ *   phrit_softplus_pair_backward: the adjoint of (h, s) given h_bar and s_bar (n values
+ *                          each): z_bar = s (h_bar + beta (1 - s) s_bar) (torch: six passes). */
 void phrit_softplus_slope(const float *z, float *h, float *s, int64_t n, float beta,
                           int num_threads) {
     const float inv_beta = 1.0f / beta;
@@ -379,6 +381,15 @@ void phrit_softplus_slope(const float *z, float *h, float *s, int64_t n, float b
         h[i] = ((u > 0.0f ? u : 0.0f) + log1p_unit(e)) * inv_beta;
         const float r = 1.0f / (1.0f + e);
         s[i] = u > 0.0f ? r : e * r;
+    }
+}
+
+void phrit_softplus_pair_backward(const float *h_bar, const float *s_bar, const float *s,
+                                  float *z_bar, int64_t n, float beta, int num_threads) {
+#pragma omp parallel for simd schedule(static) num_threads(num_threads)
+    for (int64_t i = 0; i < n; ++i) {
+        const float si = s[i];
+        z_bar[i] = si * (h_bar[i] + beta * (1.0f - si) * s_bar[i]);
     }
 }
 
