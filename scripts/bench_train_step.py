@@ -7,8 +7,9 @@ world's training scans, without Lightning, and times the step as it was (``befor
 term-by-term evaluation, ``loss_terms(fused=False)``, with torch's soft-plus under autograd as
 then: ``kernel_under_autograd(False)``) against the default (``after``:
 ``loss_terms(fused=True)``, one InvDeformNet call for the surface and correspondence points,
-one RefNet call and one gradient for the real surface points -- padding skipped -- and the
-E_O / E_IGR points), alternating, from the same network state and the same random draws, so
+the Deform / InvDeformNets on the real slots only (packed by part), one RefNet call and one
+gradient for the real surface points -- padding skipped -- and the E_O / E_IGR points),
+alternating, from the same network state and the same random draws, so
 their loss values must agree to float round-off.
 
 ``--profile`` prints (and writes) the top operators (torch.profiler) of one step of each.
@@ -170,8 +171,8 @@ def main() -> None:
         f"{torch.get_num_threads()} threads, median of {args.steps} steps after a warm-up, "
         "both from the same network state and random draws, alternating "
         "(`before`: term by term, `loss_terms(fused=False)`, torch's soft-plus under autograd, "
-        "the step as it was; `after`: shared network calls, padding skipped, the kernel's "
-        "soft-plus, the default).\n\n"
+        "the step as it was; `after`: shared network calls, padding skipped in every network, "
+        "the kernel's soft-plus, the default).\n\n"
         + markdown_table(
             [
                 "variant",

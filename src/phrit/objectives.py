@@ -247,9 +247,10 @@ def loss_terms(
     and ``template`` when asked for.
 
     ``fused=True`` (training) computes the same terms with fewer, larger network calls: one
-    InvDeformNet call for the surface and correspondence points, and one RefNet call (and one
-    gradient) for the *real* surface points (padding skipped) and the E_O / E_IGR points
-    together, its gradient from :meth:`~phrit.nets.RefNet.value_and_gradient` (hand-written, no
+    InvDeformNet call for the surface and correspondence points, it and the DeformNet call of
+    E_cycle on the real slots only (packed by part, :class:`phrit.nets.segments.PartSegments`),
+    and one RefNet call (and one gradient) for the *real* surface points (padding skipped) and
+    the E_O / E_IGR points together, its gradient from :meth:`~phrit.nets.RefNet.value_and_gradient` (hand-written, no
     double backward through RefNet). ``fused=False`` evaluates term by term (the reference;
     equal up to float round-off, ``scripts/bench_train_step.py``).
     """
