@@ -250,8 +250,9 @@ def loss_terms(
     InvDeformNet call for the surface and correspondence points, it and the DeformNet call of
     E_cycle on the real slots only (packed by part, :class:`phrit.nets.segments.PartSegments`),
     and one RefNet call (and one gradient) for the *real* surface points (padding skipped) and
-    the E_O / E_IGR points together, its gradient from :meth:`~phrit.nets.RefNet.value_and_gradient` (hand-written, no
-    double backward through RefNet). ``fused=False`` evaluates term by term (the reference;
+    the E_O / E_IGR points together, its gradient from
+    :meth:`~phrit.nets.RefNet.value_and_gradient` (hand-written, no double backward through
+    RefNet). ``fused=False`` evaluates term by term (the reference;
     equal up to float round-off, ``scripts/bench_train_step.py``).
     """
     if num_template < 0:
