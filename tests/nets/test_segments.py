@@ -29,7 +29,7 @@ def test_packing_is_part_major_and_unpack_restores_the_real_slots():
     part, hand, slot = seg.slots // q % parts, seg.slots // (parts * q), seg.slots % q
     key = (part * bsz + hand) * q + slot
     assert torch.equal(key, key.sort().values)
-    assert torch.equal(part, seg.row_part) and torch.equal(hand, seg.hand)
+    assert torch.equal(part, seg.part) and torch.equal(hand, seg.hand)
     values = torch.randn(bsz, parts, q, 2, 3)
     packed = seg.pack(values)
     assert packed.shape == (seg.num_rows, 2, 3)

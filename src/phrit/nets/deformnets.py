@@ -444,10 +444,18 @@ class DeformNet(nn.Module):
         path (:class:`phrit.model.HandModel`), which interpolates ``y`` between evaluated points.
         """
         parts = self._check_parts(parts, x.device)
+        return self._chain_stages(
+            x, lambda mlp, y: mlp.forward_with_jacobian(y, cond, parts, cond_per_part)
+        )
+
+    def _chain_stages(self, x: Tensor, stage_with_jacobian) -> tuple[Tensor, Tensor]:
+        """The stages' steps and the forward-mode chain rule through them: ``x (..., 3)``
+        metres, ``stage_with_jacobian(mlp, y) -> (step (..., 3), ∂step/∂y (..., 3, 3))`` ->
+        ``(y (..., 3) metres, ∂y/∂x (..., 3, 3))``."""
         y = x / self.point_scale
         jac = None  # the identity
         for mlp in self.stages:
-            step, dstep = mlp.forward_with_jacobian(y, cond, parts, cond_per_part)  # (…, 3, 3)
+            step, dstep = stage_with_jacobian(mlp, y)
             # ∂y'/∂x = ∂y/∂x (I + ∂step/∂y)
             eye = torch.eye(3, dtype=x.dtype, device=x.device)
             jac = eye + dstep if jac is None else jac + jac @ dstep
@@ -469,14 +477,9 @@ class DeformNet(nn.Module):
         """:meth:`forward_with_jacobian` on packed rows: ``x (M, 3)`` -> ``y (M, 3)``,
         ``jac (M, 3, 3)`` (``jac[m, a, c] = ∂y_c / ∂x_a``)."""
         hands = segments.hand_columns(x.dtype)
-        y = x / self.point_scale
-        jac = None  # the identity
-        for mlp in self.stages:
-            step, dstep = mlp.forward_with_jacobian_packed(y, cond, segments, hands)
-            eye = torch.eye(3, dtype=x.dtype, device=x.device)
-            jac = eye + dstep if jac is None else jac + jac @ dstep
-            y = y + step
-        return y * self.point_scale, jac
+        return self._chain_stages(
+            x, lambda mlp, y: mlp.forward_with_jacobian_packed(y, cond, segments, hands)
+        )
 
 
 class GlobalBoneEncoder(nn.Module):

@@ -121,7 +121,7 @@ def segment_matmul(
         raise ValueError(
             f"segment_matmul: expected bias ({w.shape[0]}, {w.shape[2]}), got {tuple(bias.shape)}"
         )
-    row_part = segments.row_part if bias is not None else None
+    row_part = segments.part if bias is not None else None
     return _SegmentMatmul.apply(x, w, bias, ends, bounds, row_part)
 
 
@@ -131,12 +131,14 @@ class PartSegments:
 
     Attributes:
         slots: ``(M,)`` long, each packed row's flat index into the ``B·P·Q`` slots.
+        part: ``(M,)`` long, each row's part.
         hand: ``(M,)`` long, each row's hand.
         counts: the rows of each part, ``P`` Python ints.
         shape: ``(B, P, Q)``.
     """
 
     slots: Tensor
+    part: Tensor
     hand: Tensor
     counts: tuple[int, ...]
     shape: tuple[int, int, int]
@@ -151,7 +153,7 @@ class PartSegments:
         bsz, parts, q = mask.shape
         p, b, s = mask.permute(1, 0, 2).nonzero(as_tuple=True)  # sorted by (p, b, s)
         counts = torch.bincount(p, minlength=parts).tolist()
-        return cls((b * parts + p) * q + s, b, tuple(counts), (bsz, parts, q))
+        return cls((b * parts + p) * q + s, p, b, tuple(counts), (bsz, parts, q))
 
     @property
     def num_rows(self) -> int:
@@ -181,11 +183,6 @@ class PartSegments:
         full = flat.new_zeros(self.shape[0] * self.shape[1] * self.shape[2], flat.shape[1])
         full = full.index_copy(0, self.slots, flat)
         return full.view(*self.shape, *packed.shape[1:])
-
-    @property
-    def row_part(self) -> Tensor:
-        """``(M,)`` long: each packed row's part."""
-        return (self.slots // self.shape[2]) % self.shape[1]
 
     def hand_columns(self, dtype: torch.dtype) -> Tensor:
         """``(M, B)``: each row's one-hot hand (the first layer's bias rows, module docstring)."""
