@@ -19,13 +19,14 @@ identity:                     # uniform ranges of the identity factors (see phri
   compliance: [0.75, 1.25]    # the subject's factor on all pose-dependent soft tissue
   nail: [0.9, 1.1]            # nail plate size (only with tissue.nail_height > 0)
 tissue:                       # pose-dependent soft tissue: SoftTissue defaults, except
-  contact_cap: 0.0            # self-contact off: the world is frozen without it (audit.candidates)
-  nail_height: 0.0            # fine detail off (nails, their folds, dorsal wrinkles): idem
+  contact_cap: 0.003          # self-contact: each side flattens by at most 3 mm (phrit.world.contact)
+  nail_height: 0.0            # fine detail off (nails, their folds, dorsal wrinkles): the world
+                              # is frozen without it (audit.candidates)
   nail_fold_depth: 0.0
   wrinkle_depth: 0.0
 poses:                        # the pose sampler (phrit.world.poses)
-  max_overlap: null           # metres: undo digits passing through each other (collision);
-                              # null: no test, as the world is frozen (audit.candidates)
+  max_overlap: 0.006          # metres: undo digits passing through each other deeper than
+                              # 2 x contact_cap (phrit.world.collision); null: no test
 model_fit:                    # the MANO-format model (as MANO was fitted to scans)
   template_vertices: 778      # its own quadric-decimated template (null: the 1,159-vertex one)
   identities: 24              # subjects of the shape space; the first train_subjects are scanned
@@ -114,9 +115,10 @@ audit:                        # phrit.world.audit (make audit-world)
     rich_identity: ["identity.ellipticity=[1.0, 1.0]", "identity.knuckle=[0.0, 0.0]",
                     identity.fat_rms=0.0]
     compliance: ["identity.compliance=[1.0, 1.0]"]
+    self_contact: [tissue.contact_cap=0.0]
+    collision_free: [poses.max_overlap=null]   # the thumb stops at contact
   candidates:                 # elements not in the frozen world -> the overrides that switch it on
-    self_contact: [tissue.contact_cap=0.003]
-    collision_free: [poses.max_overlap=0.006]   # thumb stops at contact; 2 x contact_cap
+                              # (self-contact and collision_free were, until the 2026-12-23 refreeze)
     fine_refinement: [refine_iterations=3]   # Loop x3 true hands (~0.8 mm edges)
     fine_detail: [refine_iterations=3, tissue.nail_height=0.0005, tissue.nail_fold_depth=0.0003,
                   tissue.wrinkle_depth=0.0003]

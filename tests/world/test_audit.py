@@ -134,14 +134,15 @@ def test_scan_floor_script_matches_the_audit(tiny_world):
     assert v2s_s2r == pytest.approx(floor["truth_vs_scan"]["v2s_scan_to_recon_mm"], abs=5e-3)
 
 
-def test_candidates_are_off_in_the_frozen_world_and_switch_on_by_overrides():
+def test_self_contact_is_in_the_world_and_its_element_row_switches_it_off():
     from phrit.world.audit import _apply
     from tests.helpers import compose_world
 
     cfg = compose_world("/tmp/unused")
-    assert cfg.tissue.contact_cap == 0.0  # the frozen world has no self-contact
-    on = _apply(cfg, list(cfg.audit.candidates.self_contact))
-    assert on.tissue.contact_cap > 0.0
+    assert cfg.tissue.contact_cap == pytest.approx(0.003)  # 3 mm a side (phrit.world.contact)
+    off = _apply(cfg, list(cfg.audit.elements.self_contact))
+    assert off.tissue.contact_cap == 0.0
+    assert "self_contact" not in cfg.audit.candidates
 
 
 def test_ablation_rows_say_what_each_element_adds(monkeypatch):
@@ -154,7 +155,10 @@ def test_ablation_rows_say_what_each_element_adds(monkeypatch):
 
     cfg = compose_world("/tmp/unused")
     with open_dict(cfg):
-        cfg.audit.elements = {"thenar_bulge": ["tissue.thenar=0.0"]}
+        cfg.audit.elements = {
+            "thenar_bulge": ["tissue.thenar=0.0"],
+            "self_contact": list(cfg.audit.elements.self_contact),
+        }
 
     def fake_generate(world_cfg, scans_only):
         return world_cfg
@@ -173,15 +177,18 @@ def test_ablation_rows_say_what_each_element_adds(monkeypatch):
     assert set(rows) == {
         "default",
         "thenar_bulge",
+        "self_contact",
         *cfg.audit.candidates,
         *cfg.audit.sensitivity,
     }
     kinds = {name: row["kind"] for name, row in rows.items()}
     assert kinds["default"] == "default" and kinds["thenar_bulge"] == "element"
+    assert kinds["self_contact"] == "element"
     assert {kinds[n] for n in cfg.audit.candidates} == {"candidate"}
     assert {kinds[n] for n in cfg.audit.sensitivity} == {"sensitivity"}
     assert rows["thenar_bulge"]["adds"]["v2s_scan_to_recon_mm"] == pytest.approx(0.2)
     assert rows["self_contact"]["adds"]["v2s_scan_to_recon_mm"] == pytest.approx(0.3)
+    assert rows["fine_detail"]["adds"]["v2s_scan_to_recon_mm"] == pytest.approx(0.0)
     assert cfg.scans.cameras == 4
     assert rows["cameras_16"]["adds"]["v2s_scan_to_recon_mm"] == pytest.approx(0.12)
     assert rows["cameras_3"]["adds"]["v2s_scan_to_recon_mm"] == pytest.approx(-0.01)
@@ -196,7 +203,8 @@ def test_ablation_rows_say_what_each_element_adds(monkeypatch):
         }
     }
     text = report("x", audit, rows)
-    assert "| self_contact (candidate: switched on) |" in text
+    assert "| fine_detail (candidate: switched on) |" in text
+    assert "| self_contact |" in text
     assert "| thenar_bulge |" in text
     head, sensitivity = text.split("## Sensitivity")
     assert "| cameras_16 |" in sensitivity and "| cameras_16 |" not in head
@@ -210,8 +218,8 @@ def test_ablation_rows_say_what_each_element_adds(monkeypatch):
     assert "## Sensitivity" not in report("x", audit, rows)
     # one name in two groups would overwrite a row: refused before any world is built
     with open_dict(cfg):
-        cfg.audit.sensitivity = {"self_contact": ["scans.cameras=3"]}
-    with pytest.raises(ValueError, match="sensitivity: 'self_contact'"):
+        cfg.audit.sensitivity = {"fine_detail": ["scans.cameras=3"]}
+    with pytest.raises(ValueError, match="sensitivity: 'fine_detail'"):
         audit_mod.ablation(cfg)
 
 

@@ -1,12 +1,13 @@
 """The pose sampler's collision test: segment distances with known answers, digits that pass
-through each other resolved (the thumb stops at contact), and the frozen world without it."""
+through each other resolved (the thumb stops at contact), the world with it, and fingertips
+against the palm measured."""
 
 import numpy as np
 import pytest
 from omegaconf import OmegaConf
 
 from phrit.conventions import PART_FINGER, PART_LEVEL
-from phrit.world.collision import DigitCapsules, segment_distances
+from phrit.world.collision import DigitCapsules, fingertip_palm_depths, segment_distances
 from phrit.world.poses import _draw, sample_local_poses
 from phrit.world.template import load_webxr_hand
 
@@ -60,6 +61,30 @@ def _fist(thumb_flexion_deg):
         else:
             lp[part, 0] = (85.0, 100.0, 67.0)[level] * DEG
     return lp
+
+
+def _finger_fist(flexion_deg):
+    """The four fingers flexed by (MCP, PIP, DIP) degrees, the thumb at rest."""
+    lp = np.zeros((16, 2))
+    for part in range(1, 16):
+        if PART_FINGER[part] > 0:
+            lp[part, 0] = flexion_deg[PART_LEVEL[part]] * DEG
+    return lp
+
+
+def test_fingertips_enter_the_palm_deeper_the_further_the_fingers_flex():
+    fists = [(60, 100, 67), (85, 100, 75), (85, 110, 90), (90, 120, 100)]
+    poses = np.stack([np.zeros((16, 2))] + [_finger_fist(f) for f in fists])
+    depth = fingertip_palm_depths(load_webxr_hand(), poses)
+    assert depth.shape == (5, 5)
+    assert np.all(depth[:2] == 0.0)  # at rest, and with the MCPs at 60 deg: short of the palm
+    assert np.all(depth[:, 0] == 0.0)  # the thumb, at rest, never
+    middle = depth[1:, 2]  # the longest finger reaches the palm first
+    assert 0.0 < middle[1] < 0.006  # the sampler's full range: within two pads' contact
+    assert np.all(np.diff(middle) > 0.0)  # flexed past it (110 / 120 deg PIPs): deeper
+    assert depth[4, 2] > 0.009
+    with pytest.raises(ValueError, match="local_poses"):
+        fingertip_palm_depths(load_webxr_hand(), np.zeros((16, 2)))
 
 
 def test_digits_apart_at_rest_and_a_thumb_through_the_fist_stops_at_contact(capsules):
@@ -123,15 +148,15 @@ def test_bad_thresholds_and_shapes_are_named(capsules):
         capsules.overlap(np.zeros((16, 2)))
 
 
-def test_the_frozen_world_has_no_test_and_a_world_with_it_has_no_crossing_digits(capsules):
+def test_the_world_has_the_test_and_no_crossing_digits_and_its_element_row_undoes_it(capsules):
     from phrit.world.audit import _apply
     from phrit.world.generate import generate_world
     from tests.helpers import CONF_DIR, compose_world
 
-    frozen = OmegaConf.load(f"{CONF_DIR}/world/default.yaml")
-    assert frozen.poses.max_overlap is None
-    cfg = _apply(compose_world("/tmp/unused"), list(frozen.audit.candidates.collision_free))
-    assert cfg.poses.max_overlap == pytest.approx(0.006)
+    default = OmegaConf.load(f"{CONF_DIR}/world/default.yaml")
+    assert default.poses.max_overlap == pytest.approx(2 * default.tissue.contact_cap)  # 6 mm
+    cfg = compose_world("/tmp/unused")
+    assert _apply(cfg, list(default.audit.elements.collision_free)).poses.max_overlap is None
     world = generate_world(cfg)
     frames = [f for seqs in world.sequences.values() for seq in seqs for f in seq]
     samples = world.train + world.test + frames + [s for v in world.freihand.values() for s in v]

@@ -1,5 +1,5 @@
 """The true hands' fine detail: nail plates with their folds, dorsal knuckle wrinkles that
-smooth out with flexion (phrit.world.true_hand; off in the frozen world)."""
+smooth out with flexion (phrit.world.true_hand; off in the frozen world, a candidate)."""
 
 import dataclasses
 
@@ -90,13 +90,12 @@ def test_dorsal_wrinkles_are_filled_in_by_flexion(models, subject):
     np.testing.assert_allclose(pk_on, pk_off, atol=1e-12)
 
 
-def test_the_frozen_world_has_neither_fine_detail_nor_self_contact():
+def test_the_frozen_world_has_no_fine_detail():
     from phrit.world.true_hand import SoftTissue
     from tests.helpers import compose_world
 
     cfg = compose_world("/tmp/unused")
     tissue = SoftTissue(**cfg.tissue)
-    assert tissue.contact_cap == 0.0
     assert not TrueHandModel(load_webxr_hand(), refine_iterations=0, tissue=tissue).has_fine_detail
     # and its candidate row switches all three on, on the finer refinement
     on = dict(item.split("=") for item in cfg.audit.candidates.fine_detail)

@@ -35,8 +35,8 @@ Per split (``test``: unseen subjects in unseen poses, the calibration split; ``t
 switch it off; the audit regenerates the (scans-only) world with each, at the size
 ``world.audit.ablation_overrides`` gives (fewer training scans; the same test scans), and
 reports the test numbers and what the element adds (the default at that size minus off).
-``world.audit.candidates`` maps each element that the frozen world leaves out (self-contact,
-the Loop x3 refinement and its fine detail) to the overrides that switch it on; its row reports
+``world.audit.candidates`` maps each element that the frozen world leaves out (the Loop x3
+refinement and its fine detail) to the overrides that switch it on; its row reports
 what it would add (on minus the default). ``world.audit.sensitivity`` maps a name to
 overrides of a setting that no published statistic fixes (where the wrist cut falls, how
 many cameras the rig has, how grazing a surface it still sees); its row reports how far the

@@ -34,23 +34,35 @@ subject):
   the random streams are untouched, so a world with the resolution on has the same subjects,
   poses and scans as one without, except where digits crossed.
 
-``poses.max_overlap`` (metres; null: no resolution, the frozen world) is the largest overlap
+``poses.max_overlap`` (metres; null: no resolution, the world before 2026-12-23; 6 mm in the
+default world since, the audit's ``collision_free`` element row) is the largest overlap
 a pose may keep: ``2 x tissue.contact_cap`` (6 mm), what the two sides of a contact can absorb
 between them (:mod:`phrit.world.contact`: each pad yields at most 3 mm; Serina et al. 1997,
 Pawluk & Howe 1999). Applied to every pose the world draws (the YT3D sequences' frames, each
-an interpolation of two key poses, each resolved in turn). Not resolved: fingertips against
-the palm (the palm is no capsule).
+an interpolation of two key poses, each resolved in turn).
+
+Not resolved: fingertips against the palm. :func:`fingertip_palm_depths` measures them on the
+skinned hand itself (no capsule stands in for the palm): each digit's distal-phalanx skin,
+taken into the palm's frame, inside the arched rest hand, nearest to its palm skin. On 1,000
+sampled poses (``scripts/fingertip_palm.py``, resolved at 6 mm) the middle fingertip, the
+longest, enters the palm in 8.5 % of them, by more than 3 mm in 2.9 % and by at most 5.3 mm;
+no other fingertip does (without the resolution the thumb's does too, in 0.8 %, by up to
+4.9 mm). That is within what the two sides of a contact absorb (2 x 3 mm,
+:mod:`phrit.world.contact`), so self-contact flattens them and the pose keeps them. Measured
+on the mean hand; a subject's longer fingers reach a little deeper.
 
 Shapes: n poses, C capsules, N segment pairs.
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
 from functools import partial
 
 import numpy as np
 
 from phrit.conventions import BONE_PART, FINGER_KEYPOINTS, KEYPOINT_PARENTS, PART_FINGER, PART_LEVEL
+from phrit.geometry import closest_points_on_mesh, contains
 from phrit.world.template import HandTemplate
 from phrit.world.true_hand import SoftTissue, TrueHandModel, posed_keypoints
 
@@ -174,6 +186,45 @@ class DigitCapsules:
         """The ``resolve`` of :func:`phrit.world.poses.sample_local_poses`: (n, 16, 2) ->
         (n, 16, 2), :meth:`resolve` at ``max_overlap`` metres (checked here, before any pose)."""
         return partial(self.resolve, max_overlap=_positive(max_overlap))
+
+
+def fingertip_palm_depths(
+    template: HandTemplate,
+    local_poses: np.ndarray,
+    tissue: SoftTissue | None = None,
+    refine_iterations: int = 1,
+) -> np.ndarray:
+    """(n, 5) how deep (metres; 0: not at all) each digit's fingertip lies inside the palm.
+
+    The mean hand (the template refined ``refine_iterations`` times, posed by the world's own
+    kinematics and skinning, self-contact off: the crossing as the skinning leaves it). A
+    vertex of a distal phalanx (largest skinning weight) counts when, taken into the palm's
+    frame, it lies inside the rest hand (with the pose's palm arch) and its closest point
+    there is on palm skin (every vertex of the face: the palm part); its depth is the distance
+    to that point.
+
+    Args:
+        local_poses: (n, 16, 2) flexion / abduction, radians (no global rotation).
+        tissue: the soft tissue (its ``contact_cap`` is ignored); None: the defaults.
+    """
+    tissue = replace(tissue or SoftTissue(), contact_cap=0.0)
+    model = TrueHandModel(template, refine_iterations=refine_iterations, tissue=tissue)
+    rest, faces, body = model.rest_vertices, model.faces, model.body
+    tips = np.flatnonzero(PART_LEVEL[body] == 2)
+    digit = PART_FINGER[body[tips]]
+    zero = np.zeros(3)
+    out = np.zeros((len(local_poses := _checked(local_poses)), 5))
+    for n, lp in enumerate(local_poses):
+        arched, _, A, _ = model.skeleton(rest, template.keypoints, lp, zero, zero)
+        posed = model.pose(rest, template.keypoints, lp, zero, zero)[0]
+        q = (posed[tips] - A[0, :3, 3]) @ A[0, :3, :3]  # into the palm's (rest) frame
+        inside = np.flatnonzero(contains(arched, faces, q))
+        if len(inside) == 0:
+            continue
+        depth, _, face = closest_points_on_mesh(q[inside], arched, faces)
+        palm = np.all(body[faces[face]] == 0, axis=1)
+        np.maximum.at(out[n], digit[inside[palm]], depth[palm])
+    return out
 
 
 def _positive(max_overlap: float) -> float:

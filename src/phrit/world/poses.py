@@ -13,7 +13,7 @@ axis-angle of a part is its joint rotation expressed in the world-aligned rest f
 
 The joints are drawn independently of where the other digits are; ``sample_local_poses``'s
 ``resolve`` undoes digits passing through each other (:mod:`phrit.world.collision`: the thumb
-stops at contact; ``world.poses.max_overlap``, off in the frozen world).
+stops at contact; ``world.poses.max_overlap``, 6 mm in the default world).
 """
 
 from __future__ import annotations

@@ -47,11 +47,11 @@ blend skinning model cannot fit them exactly, as real scans are for MANO:
   pass into another (fingertips into the palm in a fist, neighbouring fingers pressed
   together, the thumb across the palm), both sides flatten to their mid-surface, each by at
   most ``contact_cap`` (3 mm x the subject's compliance), and the volume they lose bulges out as
-  a rim around the contact patch. ``tissue.contact_cap = 0`` switches it off; the frozen
-  default world has it off (``conf/world/default.yaml``), the audit's ``candidates`` measure
-  what it would add.
+  a rim around the contact patch. ``tissue.contact_cap = 0`` switches it off; the
+  default world has it on since 2026-12-23 (``conf/world/default.yaml``; before, a candidate),
+  the audit's ``self_contact`` element row measures what it adds.
 * **Fine detail** (for a finer refinement, Loop x3: ~0.8 mm edges; off in the frozen world,
-  a candidate like self-contact): a raised **nail plate** on each distal segment's dorsal side
+  a candidate of the audit): a raised **nail plate** on each distal segment's dorsal side
   (the distal 55 % of the segment's surface, from the DIP joint to the fingertip, ending in a
   free edge 2 mm short of the fingertip, +/-50 deg about the dorsal midline, both x the subject's
   nail size U(0.9, 1.1)), 0.5 mm above its surroundings -- the plate's thickness: measured by
