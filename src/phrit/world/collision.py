@@ -212,8 +212,9 @@ def fingertip_palm_depths(
     rest, faces, body = model.rest_vertices, model.faces, model.body
     tips = np.flatnonzero(PART_LEVEL[body] == 2)
     digit = PART_FINGER[body[tips]]
+    local_poses = _checked(local_poses)
     zero = np.zeros(3)
-    out = np.zeros((len(local_poses := _checked(local_poses)), 5))
+    out = np.zeros((len(local_poses), 5))
     for n, lp in enumerate(local_poses):
         arched, _, A, _ = model.skeleton(rest, template.keypoints, lp, zero, zero)
         posed = model.pose(rest, template.keypoints, lp, zero, zero)[0]
