@@ -12,4 +12,5 @@ num_off_surface: 1024        # off-surface points per scan
 near_surface_fraction: 0.5   # of the off-surface points, near the surface
 near_surface_std: 0.005      # metres
 box_padding: 0.1             # of the bounding box, per side
+train_scans: null            # a subset to train on: {subjects: [1], poses: [1, 2], names: [01_01r]}
 test_splits: [train, test]   # trainer.test scores the training scans (own γ) and the test scans

@@ -163,3 +163,54 @@ def test_the_data_config_instantiates_the_datamodule(tiny_world):
     sample = dm.train_set[0]
     assert sample["surface_points"].shape == (32, 3)
     assert sample["off_points"].shape == (16, 3)  # the overrides reach the samples
+
+
+def test_a_training_selection_keeps_the_scans_that_match_every_key(tiny_world):
+    from phrit.data.scans import select_scans
+
+    records = list_mano_scans(tiny_world / "scans", "train")
+    assert {(r.subject, r.pose) for r in records} == {(1, 1), (1, 2), (2, 1), (2, 2)}
+    assert [r.name for r in select_scans(records, {"subjects": [2]})] == ["02_01r", "02_02r"]
+    assert [r.name for r in select_scans(records, {"poses": [2], "subjects": [1]})] == ["01_02r"]
+    assert [r.name for r in select_scans(records, {"names": ["02_01r"]})] == ["02_01r"]
+    assert select_scans(records, None) == records and select_scans(records, {}) == records
+
+
+@pytest.mark.parametrize(
+    ("selection", "message"),
+    [
+        ({"subject": [1]}, r"unknown key\(s\) \['subject'\]"),
+        ({"subjects": [7]}, r"train_scans.subjects: \[7\] not among the scans"),
+        ({"names": ["09_09r"]}, r"train_scans.names: \['09_09r'\] not among"),
+        ({"subjects": 1}, "expected a list"),
+        ({"poses": ["1"]}, "expected integer ids"),
+        ({"subjects": [1], "names": ["02_01r"]}, "keeps no scan"),
+    ],
+)
+def test_a_bad_training_selection_is_named(tiny_world, selection, message):
+    from phrit.data.scans import select_scans
+
+    records = list_mano_scans(tiny_world / "scans", "train")
+    with pytest.raises(ValueError, match=message):
+        select_scans(records, selection)
+
+
+def test_the_datamodule_trains_on_the_selected_scans_only(tiny_world):
+    """One scan selected: one shape code, and validation and the train test split are that
+    scan; the test split is untouched."""
+    dm = ScanDataModule(
+        str(tiny_world / "scans"),
+        str(tiny_world / "mano" / "MANO_RIGHT.pkl"),
+        batch_size=2,
+        num_val=4,
+        num_surface=64,
+        num_off_surface=32,
+        test_splits=["train", "test"],
+        train_scans={"names": ["02_02r"]},
+    )
+    assert dm.task_arguments() == {"num_identities": 1}
+    dm.setup("test")
+    assert [r.name for r in dm.train_set.records] == ["02_02r"]
+    assert dm.train_set.identities.tolist() == [0]
+    assert len(dm.val_set) == 1 and len(dm.test_sets["train"]) == 1
+    assert len(dm.test_sets["test"]) == len(list_mano_scans(tiny_world / "scans", "test"))

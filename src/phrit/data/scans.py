@@ -36,6 +36,13 @@ the key the training loader's :class:`phrit.data.sampling.ResumableSampler` hand
 loader's seed, drawn from torch's RNG which Lightning seeds, and the epoch: runs repeat, workers
 differ, and a resumed run draws what the interrupted one would have); evaluation samples
 (``deterministic=True``) are the same on every pass.
+
+Training on a subset of the training scans (a capacity check, a data-scaling point) needs no
+edited manifest: ``ScanDataModule(train_scans={"subjects": [1], "poses": [1, 2], "names":
+[...]})`` (Hydra: ``data.train_scans.subjects=[1]``, ``+data.train_scans.names=[01_01r]``)
+keeps the training scans that match every key given (:func:`select_scans`); the shape-code
+table then has one row per selected subject, and validation and the ``train`` test split use
+the selected scans only. The test split is never filtered.
 """
 
 from __future__ import annotations
@@ -101,8 +108,65 @@ def make_loader(datamodule: L.LightningDataModule, ds, shuffle: bool, **kwargs) 
     return ResumableLoader(ds, sampler=sampler, generator=loader_generator(), **kwargs)
 
 
+#: The keys of a training-scan selection (:func:`select_scans`).
+SELECTION_KEYS = ("subjects", "poses", "names")
+
+
+def select_scans(records: list, selection: dict | None, source: str = "train_scans") -> list:
+    """The records that match every key of ``selection``: ``subjects`` (subject ids, ints),
+    ``poses`` (pose ids, ints), ``names`` (scan file stems, e.g. ``"01_01r"``); a key that is
+    absent or None selects everything. None or an empty selection keeps every record.
+
+    Raises:
+        ValueError: an unknown key; a subject, pose or name that no record has (named, with
+            ``source``); a selection that keeps nothing.
+    """
+    if not selection:
+        return list(records)
+    unknown = sorted(set(selection) - set(SELECTION_KEYS))
+    if unknown:
+        raise ValueError(
+            f"{source}: unknown key(s) {unknown}; expected some of {list(SELECTION_KEYS)}"
+        )
+    have = {
+        "subjects": {r.subject for r in records},
+        "poses": {r.pose for r in records},
+        "names": {r.name for r in records},
+    }
+    wanted = {}
+    for key in SELECTION_KEYS:
+        values = selection.get(key)
+        if values is None:
+            continue
+        if isinstance(values, str | int):
+            raise ValueError(f"{source}.{key}: expected a list, got {values!r}")
+        values = [str(v) if key == "names" else v for v in values]
+        if key != "names":
+            bad = [v for v in values if isinstance(v, bool) or not isinstance(v, int)]
+            if bad:
+                raise ValueError(f"{source}.{key}: expected integer ids, got {bad}")
+        missing = sorted(set(values) - have[key], key=str)
+        if missing:
+            raise ValueError(
+                f"{source}.{key}: {missing} not among the scans (available: "
+                f"{sorted(have[key], key=str)})"
+            )
+        wanted[key] = set(values)
+    kept = [
+        r
+        for r in records
+        if r.subject in wanted.get("subjects", have["subjects"])
+        and r.pose in wanted.get("poses", have["poses"])
+        and r.name in wanted.get("names", have["names"])
+    ]
+    if not kept:
+        raise ValueError(f"{source}: {dict(selection)} keeps no scan")
+    return kept
+
+
 class ScanDataset(Dataset):
-    """MANO-layout scans under ``root`` (see module docstring for the sample layout)."""
+    """MANO-layout scans under ``root`` (see module docstring for the sample layout);
+    ``selection`` keeps a subset of them (:func:`select_scans`)."""
 
     def __init__(
         self,
@@ -116,6 +180,7 @@ class ScanDataset(Dataset):
         box_padding: float = 0.1,
         deterministic: bool = False,
         seed: int = 0,
+        selection: dict | None = None,
     ) -> None:
         if num_surface < 1 or num_off_surface < 0:
             raise ValueError(
@@ -130,6 +195,7 @@ class ScanDataset(Dataset):
         self.records = list_mano_scans(self.root, split)
         if not self.records:
             raise ValueError(f"no {split} scans found under {self.root}")
+        self.records = select_scans(self.records, selection)
         self.model = load_mano_model(model_path)
         if self.model.tip_vertex_ids is None:
             raise ValueError(
@@ -239,6 +305,8 @@ class ScanDataModule(L.LightningDataModule):
     Args:
         root: the MANO scan layout's root (the world's ``data/world/scans`` or the real archive).
         model_path: the MANO-format model (``MANO_RIGHT.pkl``).
+        train_scans: a subset of the training scans to train on (``subjects``, ``poses``,
+            ``names``; :func:`select_scans`), or None for all of them.
         sampling: keyword arguments of :class:`ScanDataset` (counts, noise, padding).
     """
 
@@ -251,6 +319,7 @@ class ScanDataModule(L.LightningDataModule):
         num_val: int = 4,
         seed: int = 0,
         test_splits: tuple[str, ...] | list[str] = ("test",),
+        train_scans: dict | None = None,
         **sampling,
     ) -> None:
         super().__init__()
@@ -268,6 +337,7 @@ class ScanDataModule(L.LightningDataModule):
             seed,
         )
         self.sampling = sampling
+        self.train_scans = dict(train_scans) if train_scans else None
         self.train_set = self.val_set = self.test_set = None
         self.test_sets: dict[str, Dataset] = {}
 
@@ -277,12 +347,18 @@ class ScanDataModule(L.LightningDataModule):
         records = list_mano_scans(self.root, "train")
         if not records:
             raise ValueError(f"no train scans found under {self.root}")
+        records = select_scans(records, self.train_scans, "data.train_scans")
         return {"num_identities": len({r.subject for r in records})}
 
     def setup(self, stage: str | None = None) -> None:
         if self.train_set is None:
             self.train_set = ScanDataset(
-                self.root, "train", self.model_path, seed=self.seed, **self.sampling
+                self.root,
+                "train",
+                self.model_path,
+                seed=self.seed,
+                selection=self.train_scans,
+                **self.sampling,
             )
             val_full = self.train_set.evaluation_view(seed=self.seed + 1)
             step = max(1, len(val_full) // max(self.num_val, 1))
