@@ -55,7 +55,8 @@ train: $(WORLD_IF_NEEDED)
 
 # The paper's ablations (full, no E_norm, no skip connections, E_mano+) as one Hydra multirun;
 # writes ablation.md (test-scan V2V / V2S) in the multirun folder. Two runs at a time, one thread
-# each (67 min on 2 cores, measured 2026-12-18): OMP_NUM_THREADS=1 make ablate ARGS="launcher=joblib"
+# each (51 min 53 s on 2 cores, docs/benchmarks.md "Ablations"):
+#   OMP_NUM_THREADS=1 make ablate ARGS="launcher=joblib"
 ifndef ABLATE_DIR
 ABLATE_DIR := multirun/ablate/$(shell date +%Y-%m-%d_%H-%M-%S)
 endif
@@ -64,7 +65,7 @@ ablate: $(WORLD_IF_NEEDED)
 	  hydra.sweep.dir=$(ABLATE_DIR) $(ARGS)
 	$(PY) -m phrit.ablation_table $(ABLATE_DIR)
 
-# The fidelity experiments (README, "PHRIT's fidelity"): the default and one run per fix undone
+# The fidelity experiments (docs/training.md): the default and one run per choice undone
 # (conf/fidelity/), FIDELITY_STEPS steps each, validation at the end; writes fidelity.md, then
 # the RefNet warm-start variants on the template (scripts/fidelity_warmstart.py): warmstart.md.
 FIDELITY_STEPS ?= 500

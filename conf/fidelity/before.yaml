@@ -1,7 +1,7 @@
 # @package _global_
-# Every fidelity fix undone: the previous default (α = 100 / m, E_SDF of the warm start in metres,
-# 300 warm-start steps at a constant lr, capped parts' points weighted uniformly, w_S 0.1,
-# w_n 1, no E_template).
+# Every fidelity choice undone at once (the `before` row of `make fidelity`): α = 100 / m, E_SDF
+# of the warm start in metres, 300 warm-start steps at a constant lr, capped parts' points
+# weighted uniformly, w_S 0.1, w_n 1, no E_template.
 tag: fidelity_before
 task:
   weights:
