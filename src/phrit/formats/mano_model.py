@@ -18,11 +18,17 @@ It is read here *without* chumpy or arbitrary imports, by :class:`RestrictedUnpi
   ``scipy.sparse._csc`` paths) map to a stand-in that keeps ``data/indices/indptr/_shape`` and
   is rebuilt as a checked ``scipy.sparse.csc_matrix``;
 * only numpy's array reconstruction (``_reconstruct`` restricted to ``ndarray``, ``ndarray``,
-  ``dtype``, ``scalar``), ``set``/``frozenset``/``bytes``, protocol-2 byte strings
-  (``_codecs.encode`` restricted to latin-1) and ``copy_reg._reconstructor`` restricted to
-  the stand-ins are allowed. Any other global -- ``os.system``, ``builtins.eval``, ... -- is
-  refused with :class:`RefusedGlobalError` (an ``UnpicklingError`` and a ``ValueError``)
-  naming the global and the file, before anything is called.
+  ``dtype``, ``scalar``, and protocol 5's ``_frombuffer`` of an in-band buffer),
+  ``set``/``frozenset``/``bytes``, protocol-2 byte strings (``_codecs.encode`` restricted to
+  latin-1) and ``copy_reg._reconstructor`` restricted to the stand-ins are allowed. Any
+  other global -- ``os.system``, ``builtins.eval``, ... -- is refused with
+  :class:`RefusedGlobalError` (an ``UnpicklingError`` and a ``ValueError``) naming the global
+  and the file, before anything is called.
+* BUILD (``__setstate__``) is allowed only on what the load itself made: a numpy array, a
+  stand-in, or a dtype not yet used by an array (byte order only: no fields, sub-arrays or
+  item-size changes). BUILD on anything else -- a global such as ``numpy.ndarray``, whose
+  defaults it would otherwise change for every later load -- is refused. ``numpy.dtype`` always
+  makes a new dtype, so no BUILD reaches numpy's shared ones.
 * hostile *sizes* are refused too, each a ``ValueError`` naming the file (and the field):
   an array or sparse matrix declaring more than ``MAX_ARRAY_BYTES`` / ``MAX_SPARSE_DIM``
   (checked before anything is allocated), a tuple of more than ``MAX_KEY_OBJECTS`` objects
@@ -31,6 +37,15 @@ It is read here *without* chumpy or arbitrary imports, by :class:`RestrictedUnpi
   cycle, nesting deeper than ``MAX_PICKLE_DEPTH``, or a structure that expands (counting each
   reference to a shared object) to more than ``MAX_PICKLE_OBJECTS`` objects (a 444-byte list
   shared 60 levels deep would be 2**60).
+* arrays must carry their data, and their memory is bounded by the file's size, before
+  numpy allocates anything: ``numpy.ndarray(shape, dtype)`` and ``_reconstruct`` (which hold
+  no data; numpy's own pickles declare ``(0,)`` there and fill the array by BUILD) may only
+  declare empty arrays, a BUILD state or protocol-5 buffer must hold the bytes its shape
+  declares (numpy checks the state, the reader the buffer), and the bytes all arrays of a
+  pickle declare may not exceed the file's size (data shared by several arrays counts for
+  each). A refusal names the field (the dict keys above the array, where the unpickler's
+  stacks still hold them), the array's shape, dtype and bytes and the file's size.
+* the file must end at the pickle's STOP opcode: data after it is an error giving its offset.
 
 Conventions and choices:
 
@@ -38,6 +53,8 @@ Conventions and choices:
   ``kintree_table`` keeps its stored values (the real root parent is 4294967295);
   :attr:`ManoModelData.parents` gives ``-1`` for the root. Its parents must be MANO's
   (``conventions.MANO_PARENTS``): the project assumes MANO's joint order for MANO files.
+* ``f`` (and a ``Select``'s ``idxs``) may be stored as floats only if every value is exactly
+  integral; other values are an error naming the field, never truncated.
 * ``tip_vertex_ids (5,)`` (thumb, index, middle, ring, pinky) is an *extension* key that real
   files lack: when absent and V == 778 (the real MANO mesh) it is
   ``conventions.MANO_RIGHT_TIP_VERTEX_IDS``; when absent otherwise it is None (a caller
@@ -53,6 +70,8 @@ Conventions and choices:
 
 from __future__ import annotations
 
+import io
+import math
 import os
 import pickle
 import reprlib
@@ -137,42 +156,19 @@ def _numpy_reconstruct_fn():
 _NP_RECONSTRUCT, _NP_SCALAR = _numpy_reconstruct_fn()
 
 
-def _check_array_size(shape: Any, dtype: Any) -> None:
-    """Refuse (before numpy allocates it) an array of more than ``MAX_ARRAY_BYTES``."""
-    dims = (shape,) if isinstance(shape, int) else shape
+def _numpy_frombuffer_fn():
+    core = getattr(np, "_core", None)
+    return (core.numeric if core is not None else np.core.numeric)._frombuffer
+
+
+def _dims(shape: Any) -> tuple[int, ...]:
+    """A pickled array shape as a tuple of sizes >= 0 (an int is one size)."""
+    dims = (shape,) if isinstance(shape, int | np.integer) else shape
     if not isinstance(dims, tuple | list) or not all(
-        isinstance(d, int) and not isinstance(d, bool) for d in dims
+        isinstance(d, int | np.integer) and not isinstance(d, bool) and d >= 0 for d in dims
     ):
-        raise pickle.UnpicklingError("numpy array with a malformed shape refused")
-    try:
-        itemsize = np.dtype(dtype).itemsize
-    except (TypeError, ValueError):
-        itemsize = 1  # numpy rejects it itself
-    nbytes = itemsize * int(np.prod([max(d, 0) for d in dims], dtype=object))
-    if nbytes > MAX_ARRAY_BYTES:
-        raise PickleLimitError(
-            f"declares an array of shape {tuple(dims)} ({nbytes:,} bytes; at most "
-            f"{MAX_ARRAY_BYTES:,} allowed)"
-        )
-
-
-def _ndarray(shape: Any, dtype: Any = float) -> np.ndarray:
-    """``numpy.ndarray(shape, dtype)`` called by a pickle: size-checked, no buffer argument."""
-    _check_array_size(shape, dtype)
-    return np.ndarray(shape, dtype)
-
-
-def _reconstruct(subtype: Any, shape: Any, dtype: Any) -> np.ndarray:
-    if subtype is not np.ndarray and subtype is not _ndarray:
-        raise pickle.UnpicklingError(f"numpy _reconstruct of {subtype!r} refused (ndarray only)")
-    _check_array_size(shape, dtype)
-    return _NP_RECONSTRUCT(np.ndarray, shape, dtype)
-
-
-def _scalar(dtype: Any, *args: Any) -> Any:
-    if not isinstance(dtype, np.dtype) or dtype.hasobject:
-        raise pickle.UnpicklingError("numpy scalar of an object dtype refused")
-    return _NP_SCALAR(dtype, *args)
+        raise pickle.UnpicklingError(f"numpy array with a malformed shape {shape!r} refused")
+    return tuple(int(d) for d in dims)
 
 
 def _latin1_encode(text: Any, encoding: str = "utf-8") -> bytes:
@@ -197,13 +193,9 @@ def _reconstructor(cls: Any, base: Any, state: Any) -> Any:
     return object.__new__(cls)
 
 
+#: Globals that hold no state of a load; the numpy constructors are the unpickler's methods
+#: (:meth:`RestrictedUnpickler.find_class`), which count the bytes each array declares.
 _ALLOWED = {
-    ("numpy", "ndarray"): _ndarray,
-    ("numpy", "dtype"): np.dtype,
-    ("numpy.core.multiarray", "_reconstruct"): _reconstruct,
-    ("numpy._core.multiarray", "_reconstruct"): _reconstruct,
-    ("numpy.core.multiarray", "scalar"): _scalar,
-    ("numpy._core.multiarray", "scalar"): _scalar,
     ("_codecs", "encode"): _latin1_encode,
     ("copy_reg", "_reconstructor"): _reconstructor,
     ("copyreg", "_reconstructor"): _reconstructor,
@@ -211,6 +203,25 @@ _ALLOWED = {
 for _mod in ("__builtin__", "builtins"):
     _ALLOWED[(_mod, "bytes")] = _empty_bytes
     _ALLOWED[(_mod, "object")] = object
+_NUMPY = {
+    ("numpy", "ndarray"): "_ndarray",
+    ("numpy", "dtype"): "_dtype",
+    ("numpy.core.multiarray", "_reconstruct"): "_reconstruct",
+    ("numpy._core.multiarray", "_reconstruct"): "_reconstruct",
+    ("numpy.core.multiarray", "scalar"): "_scalar",
+    ("numpy._core.multiarray", "scalar"): "_scalar",
+    ("numpy.core.numeric", "_frombuffer"): "_frombuffer",
+    ("numpy._core.numeric", "_frombuffer"): "_frombuffer",
+}
+_NP_FROMBUFFER = _numpy_frombuffer_fn()
+
+
+def _stream_size(file: Any) -> int:
+    pos = file.tell()
+    try:
+        return file.seek(0, os.SEEK_END)
+    finally:
+        file.seek(pos)
 
 
 class RestrictedUnpickler(pickle._Unpickler):
@@ -218,23 +229,40 @@ class RestrictedUnpickler(pickle._Unpickler):
 
     It is Python's own (pure-Python) unpickler, so that it can check what the C one cannot:
     a tuple used as a dict key or set element must hold at most ``MAX_KEY_OBJECTS`` objects
-    (counting shared ones each time), because hashing it visits them all.
+    (counting shared ones each time), because hashing it visits them all; the arrays must
+    carry their data and declare at most ``size`` bytes in all; BUILD sets the state of the
+    objects this load made (arrays, stand-ins, dtypes not yet used) and nothing else.
 
     Args:
-        file: a binary file object.
+        file: a binary, seekable file object.
         path: the file's name, for error messages.
+        size: the bytes the pickle's arrays may declare in all (default: the file's size).
     """
 
     dispatch = dict(pickle._Unpickler.dispatch)
 
-    def __init__(self, file: Any, path: str | os.PathLike = "<pickle>") -> None:
+    def __init__(
+        self, file: Any, path: str | os.PathLike = "<pickle>", size: int | None = None
+    ) -> None:
         super().__init__(file, encoding="latin1")
         self._path = str(path)
+        self._file_size = _stream_size(file) if size is None else int(size)
+        self._declared = 0  # bytes of the arrays declared so far
+        self._fresh_dtypes: dict[int, np.dtype] = {}  # made by this load, not used yet
+        self._globals: dict[int, tuple[Any, str]] = {}  # id -> (a resolved global, its name)
         self._standins: dict[tuple[str, str], type] = {}
         self._tuple_sizes: dict[int, tuple[tuple, int]] = {}  # id -> (tuple, objects in it)
+        self._numpy = {key: getattr(self, name) for key, name in _NUMPY.items()}
 
     def find_class(self, module: str, name: str) -> Any:
+        obj = self._find_class(module, name)
+        self._globals[id(obj)] = (obj, f"{module}.{name}")
+        return obj
+
+    def _find_class(self, module: str, name: str) -> Any:
         key = (module, name)
+        if key in self._numpy:
+            return self._numpy[key]
         if key in _ALLOWED:
             return _ALLOWED[key]
         if module in ("__builtin__", "builtins") and name in ("set", "frozenset"):
@@ -250,6 +278,160 @@ class RestrictedUnpickler(pickle._Unpickler):
             f"{self._path}: refusing to load global {module}.{name} "
             "(not one of the numpy / scipy.sparse / chumpy classes a MANO pickle needs)"
         )
+
+    # --- arrays: their bytes, counted before anything is allocated -----------------------
+    def _field(self, skip: int = 0) -> str:
+        """The dict keys above the object being built, e.g. ``'shapedirs.x'`` (best effort:
+        the keys whose values are still on the unpickler's stacks), or ``''``."""
+        frames = [*self.metastack, self.stack[: len(self.stack) - skip]]
+        keys: list[Any] = []
+        for i, frame in enumerate(frames):
+            found = {}
+            if i and frames[i - 1] and isinstance(frames[i - 1][-1], dict):
+                # A SETITEMS batch after the dict's MARK: key, value, key, value, ...
+                for j in range(0, len(frame) - 1, 2):
+                    if isinstance(frame[j], str | bytes):
+                        found = {j: frame[j]}
+            for j in range(1, len(frame) - 1):  # SETITEM: dict, key, value
+                if isinstance(frame[j - 1], dict) and isinstance(frame[j], str | bytes):
+                    found[j] = frame[j]
+            keys += [found[j] for j in sorted(found)]
+        where = ""
+        for key in keys:
+            where = _label(where, key)
+        return where
+
+    def _limit(self, msg: str, skip: int = 0) -> PickleLimitError:
+        where = self._field(skip)
+        return PickleLimitError(f"{where}: {msg}" if where else msg)
+
+    def _use_dtype(self, dtype: Any) -> np.dtype:
+        """``dtype`` (a dtype, a type code, or the type ``float``) as a dtype; a dtype made
+        by this load is then in use, and BUILD may no longer change it."""
+        if isinstance(dtype, np.dtype):
+            self._fresh_dtypes.pop(id(dtype), None)
+            return dtype
+        if dtype is float or isinstance(dtype, str | bytes):
+            return np.dtype(dtype)
+        raise pickle.UnpicklingError(f"numpy dtype {reprlib.repr(dtype)} refused")
+
+    def _declare(self, what: str, shape: Any, dtype: Any, has_data: bool, skip: int = 0) -> int:
+        """Count the bytes of an array of ``shape`` and ``dtype`` that ``what`` declares.
+
+        Refused (:class:`PickleLimitError`, before numpy allocates anything): more than
+        ``MAX_ARRAY_BYTES``; any bytes at all without data in the file (``has_data`` False:
+        ``numpy.ndarray(shape, dtype)``, ``_reconstruct``; numpy's own pickles declare
+        ``(0,)`` there and fill the array by BUILD); and a total over the load of more than
+        the file's size (data the pickle shares between arrays counts for each of them).
+        """
+        dims, dt = _dims(shape), self._use_dtype(dtype)
+        nbytes = dt.itemsize * math.prod(dims)
+        array = f"array of shape {dims}, {dt}"
+        if nbytes > MAX_ARRAY_BYTES:
+            raise self._limit(
+                f"declares an {array} ({nbytes:,} bytes; at most {MAX_ARRAY_BYTES:,} allowed)",
+                skip,
+            )
+        if nbytes and not has_data:
+            raise self._limit(
+                f"{what} declares an {array} ({nbytes:,} bytes) without its data: a pickle's "
+                f"arrays must carry their data (the file has {self._file_size:,} bytes)",
+                skip,
+            )
+        self._declared += nbytes
+        if self._declared > self._file_size:
+            raise self._limit(
+                f"an {array} ({nbytes:,} bytes) brings the pickle's arrays to "
+                f"{self._declared:,} bytes, more than the file's {self._file_size:,} bytes can "
+                "hold (data shared by several arrays counts for each)",
+                skip,
+            )
+        return nbytes
+
+    def _ndarray(self, shape: Any, dtype: Any = float) -> np.ndarray:
+        """``numpy.ndarray(shape, dtype)`` called by a pickle: an empty array (no data)."""
+        self._declare("numpy.ndarray(shape, dtype)", shape, dtype, has_data=False)
+        return np.ndarray(shape, self._use_dtype(dtype))
+
+    def _reconstruct(self, subtype: Any, shape: Any, dtype: Any) -> np.ndarray:
+        if subtype is not np.ndarray and subtype is not self._numpy[("numpy", "ndarray")]:
+            raise pickle.UnpicklingError(
+                f"numpy _reconstruct of {subtype!r} refused (ndarray only)"
+            )
+        self._declare("numpy _reconstruct", shape, dtype, has_data=False)
+        return _NP_RECONSTRUCT(np.ndarray, shape, self._use_dtype(dtype))
+
+    def _frombuffer(
+        self, buf: Any, dtype: Any, shape: Any, order: Any, axis_order: Any = None
+    ) -> np.ndarray:
+        """numpy's protocol-5 array: ``buf`` must hold exactly the array's bytes."""
+        if not isinstance(buf, bytes | bytearray) or not isinstance(dtype, np.dtype):
+            raise pickle.UnpicklingError("numpy _frombuffer needs a byte buffer and a dtype")
+        if dtype.hasobject or order not in ("C", "F", "K"):
+            raise pickle.UnpicklingError(f"numpy _frombuffer of {dtype} / order {order!r} refused")
+        nbytes = self._declare("a protocol-5 buffer", shape, dtype, has_data=True)
+        if len(buf) != nbytes:
+            raise pickle.UnpicklingError(
+                f"a protocol-5 buffer of {len(buf):,} bytes for an array of shape "
+                f"{_dims(shape)}, {dtype} ({nbytes:,} bytes)"
+            )
+        if axis_order is not None and sorted(axis_order) != list(range(len(_dims(shape)))):
+            raise pickle.UnpicklingError(f"numpy _frombuffer axis order {axis_order!r} refused")
+        return _NP_FROMBUFFER(buf, dtype, shape, order, axis_order)
+
+    def _dtype(self, obj: Any, align: Any = False, copy: Any = True) -> np.dtype:
+        """``numpy.dtype(obj, align, copy)``: always a new dtype, so BUILD changes only it."""
+        if not isinstance(obj, str | bytes | np.dtype):
+            raise pickle.UnpicklingError(f"numpy.dtype({reprlib.repr(obj)}) refused")
+        out = np.dtype(self._use_dtype(obj), bool(align), True)
+        self._fresh_dtypes[id(out)] = out
+        return out
+
+    def _scalar(self, dtype: Any, *args: Any) -> Any:
+        if not isinstance(dtype, np.dtype) or dtype.hasobject:
+            raise pickle.UnpicklingError("numpy scalar of an object dtype refused")
+        self._declare("a numpy scalar", (), dtype, has_data=True)
+        return _NP_SCALAR(dtype, *args)
+
+    def load_build(self) -> None:
+        """BUILD: only on what this load made -- an array (its state declares its bytes), a
+        stand-in, or a dtype not used yet (simple state only) -- never on a global."""
+        stack = self.stack
+        if len(stack) < 2:
+            raise pickle.UnpicklingError("BUILD on an empty stack")
+        state, inst = stack[-1], stack[-2]
+        if type(inst) is np.ndarray:
+            if not isinstance(state, tuple) or len(state) not in (4, 5):
+                raise pickle.UnpicklingError("BUILD of a numpy array with a malformed state")
+            shape, dtype = state[-4], state[-3]
+            if not isinstance(dtype, np.dtype):
+                raise pickle.UnpicklingError("BUILD of a numpy array without a dtype")
+            self._declare("an array's state", shape, dtype, has_data=True, skip=1)
+        elif isinstance(inst, np.dtype) and self._fresh_dtypes.get(id(inst)) is inst:
+            simple = isinstance(state, tuple) and len(state) in (8, 9) and state[0] in (3, 4)
+            if (
+                not simple
+                or state[2:5] != (None, None, None)
+                or state[5] not in (-1, inst.itemsize)
+            ):
+                raise pickle.UnpicklingError(
+                    f"BUILD of numpy dtype {inst} with state {reprlib.repr(state)} refused "
+                    "(byte order only: no fields, sub-arrays or item size changes)"
+                )
+        elif not isinstance(inst, _StandIn):
+            if isinstance(inst, np.dtype):
+                what = "a numpy dtype already in use"
+            elif id(inst) in self._globals:
+                what = f"the global {self._globals[id(inst)][1]}"
+            else:
+                what = f"a {type(inst).__name__}"
+            raise pickle.UnpicklingError(
+                f"BUILD on {what} refused (a pickle may set the state of the arrays and "
+                "objects it made, nothing else)"
+            )
+        pickle._Unpickler.load_build(self)
+
+    dispatch[pickle.BUILD[0]] = load_build
 
     # --- tuples and what gets hashed ---------------------------------------------------
     def _size(self, obj: Any) -> int:
@@ -403,7 +585,8 @@ class _Resolver:
                 out = np.array(get("x"), dtype=np.float64)
             elif obj.kind == "select":
                 a = np.asarray(get("a"))
-                out = a.ravel()[np.asarray(get("idxs"), dtype=np.int64).ravel()]
+                idxs = as_array(get("idxs"), f"{where}: idxs" if where else "idxs", kind="int")
+                out = a.ravel()[idxs.ravel()]
                 if "preferred_shape" in state:
                     out = out.reshape(get("preferred_shape"))
             elif obj.kind == "reshape":
@@ -460,23 +643,39 @@ def _kind_name(obj: Any) -> str:
 def load_pickle(path: str | os.PathLike, what: str = "pickle") -> Any:
     """Load a (Python 2 or 3) pickle with :class:`RestrictedUnpickler`; stand-ins resolved.
 
+    The file is read whole first (its size bounds what its arrays may declare); it must end at
+    the pickle's STOP opcode.
+
     Raises:
         FileNotFoundError: no such file.
         RefusedGlobalError: the pickle names a global that is not allowed (nothing is run).
-        PickleLimitError: it declares more than the ``MAX_*`` limits allow (nothing allocated).
-        ValueError: the file is not a readable pickle (truncated, corrupt), is cyclic, nested
-            too deep or expands too far (see :class:`_Resolver`); the message names the file.
+        PickleLimitError: it declares more than the ``MAX_*`` limits or the file's size allow
+            (nothing allocated).
+        ValueError: the file is not a readable pickle (truncated, corrupt, data after its
+            end, a refused BUILD), is cyclic, nested too deep or expands too far (see
+            :class:`_Resolver`); the message names the file.
     """
     p = require_file(path, what)
-    with p.open("rb") as fh:
-        try:
-            obj = RestrictedUnpickler(fh, p).load()
-        except RefusedGlobalError:
-            raise
-        except PickleLimitError as err:
-            raise PickleLimitError(f"{p}: {err}") from None
-        except Exception as err:  # corrupt data can make numpy / pickle raise anything
-            raise ValueError(f"{p}: not a readable pickle ({type(err).__name__}: {err})") from None
+    raw = p.read_bytes()
+    buf = io.BytesIO(raw)
+    unpickler = RestrictedUnpickler(buf, p, size=len(raw))
+    try:
+        obj = unpickler.load()
+    except RefusedGlobalError:
+        raise
+    except PickleLimitError as err:
+        raise PickleLimitError(f"{p}: {err}") from None
+    except Exception as err:  # corrupt data can make numpy / pickle raise anything
+        raise ValueError(f"{p}: not a readable pickle ({type(err).__name__}: {err})") from None
+    end = buf.tell()
+    frame = unpickler._unframer.current_frame  # protocol 4+: the rest of the last frame
+    if frame is not None:
+        end -= len(frame.getbuffer()) - frame.tell()
+    if end != len(raw):
+        raise ValueError(
+            f"{p}: {len(raw) - end:,} bytes after the pickle's end (its STOP opcode at offset "
+            f"{end - 1}): not a single pickle"
+        )
     return _Resolver(str(p))(obj)[0]
 
 
