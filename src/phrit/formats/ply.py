@@ -12,13 +12,19 @@ Conventions and choices:
   ``vertex_properties`` under its name, in the file's dtype (e.g. ``red`` as uint8).
 * Faces are read from the ``face`` element's ``vertex_indices`` (or ``vertex_index``) list;
   a polygon with P > 3 corners is triangulated as a fan ``(c0, c_k, c_k+1)``, k = 1..P-2, so
-  the winding is kept; a face with fewer than 3 corners is an error. Faces are ``int64``.
+  the winding is kept; a face with fewer than 3 corners is an error. Faces are ``int64``;
+  a list of ``float`` / ``double`` indices is read only if every value is exactly integral
+  (``2.0``), otherwise it is an error naming the face (never truncated).
   Other elements (``edge``, ``material``, ...) are parsed past and dropped.
 * The header ends at the first line that *is* ``end_header`` (a comment may mention the word).
 * A file with fewer rows than its header announces raises ``ValueError`` naming the file, the
   element and how many rows were expected vs found; so does one with more data than announced
   (bytes, or ascii values, after the last element: an undercounted element or trailing data),
   naming the last element. Face indices out of range and non-finite vertices are errors too.
+  Every count is bounded by the file before anything is allocated: an element may not declare
+  more rows than the bytes after the header (or rows without properties), a binary list more
+  items than the file's bytes, an ascii list more than the values left; each is a
+  ``ValueError`` naming the file and the element.
   Units are whatever the file holds (the project writes metres).
 * The writer writes ``float`` (float32) coordinates by default (``double=True`` for float64),
   faces as ``list uchar int vertex_indices``, binary little endian by default, atomically.
@@ -164,6 +170,16 @@ def _parse_header(path: Path, raw: bytes) -> tuple[str, list[_Element], list[str
             raise ValueError(f"{where}: unknown header keyword {key!r}")
     if fmt is None:
         raise ValueError(f"{path}: PLY header has no 'format' line")
+    for elem in elements:  # a row takes a byte (binary) or a value and a blank (ascii)
+        if elem.count and not elem.props:
+            raise ValueError(
+                f"{path}: element '{elem.name}' declares {elem.count} rows but no properties"
+            )
+        if elem.count > len(raw) - body_start:
+            raise ValueError(
+                f"{path}: element '{elem.name}' declares {elem.count} rows, more than the "
+                f"{len(raw) - body_start} bytes after the header can hold"
+            )
     return fmt, elements, comments, body_start
 
 
@@ -174,6 +190,28 @@ def _truncated(path: Path, elem: _Element, found: int) -> ValueError:
 
 
 # --- binary body --------------------------------------------------------------------------
+def _binary_list_count(
+    path: Path, raw: bytes, cursor: int, elem: _Element, prop: _Prop, row: int, bo: str
+) -> int:
+    """The length of the list at ``cursor``: more items than the file could hold are an error,
+    more than the bytes left a truncated file."""
+    cdt = np.dtype(bo + prop.count_dtype)
+    if cursor + cdt.itemsize > len(raw):
+        raise _truncated(path, elem, row)
+    c = int(np.frombuffer(raw, dtype=cdt, count=1, offset=cursor)[0])
+    if c < 0:
+        raise ValueError(f"{path}: element '{elem.name}' row {row}: negative list length {c}")
+    nbytes = c * np.dtype(prop.dtype).itemsize
+    if nbytes > len(raw):
+        raise ValueError(
+            f"{path}: element '{elem.name}' row {row}: list '{prop.name}' declares {c} items "
+            f"({nbytes} bytes), more than the file's {len(raw)} bytes"
+        )
+    if cursor + cdt.itemsize + nbytes > len(raw):
+        raise _truncated(path, elem, row)
+    return c
+
+
 def _scalar_dtype(props: list[_Prop], bo: str) -> np.dtype:
     return np.dtype([(f"p{i}", bo + p.dtype) for i, p in enumerate(props)])
 
@@ -197,12 +235,8 @@ def _read_binary_element(
     fields, cursor, counts = [], pos, []
     for i, p in enumerate(elem.props):
         if p.is_list:
+            c = _binary_list_count(path, raw, cursor, elem, p, 0, bo)
             cdt = np.dtype(bo + p.count_dtype)
-            if cursor + cdt.itemsize > len(raw):
-                raise _truncated(path, elem, 0)
-            c = int(np.frombuffer(raw, dtype=cdt, count=1, offset=cursor)[0])
-            if c < 0:
-                raise ValueError(f"{path}: element '{elem.name}' row 0: negative list length {c}")
             counts.append(c)
             fields += [(f"c{i}", cdt), (f"p{i}", np.dtype(bo + p.dtype), (c,))]
             cursor += cdt.itemsize + c * np.dtype(p.dtype).itemsize
@@ -224,18 +258,9 @@ def _read_binary_element(
     for row in range(n):
         for p in elem.props:
             if p.is_list:
-                cdt = np.dtype(bo + p.count_dtype)
-                if cursor + cdt.itemsize > len(raw):
-                    raise _truncated(path, elem, row)
-                c = int(np.frombuffer(raw, dtype=cdt, count=1, offset=cursor)[0])
-                if c < 0:
-                    raise ValueError(
-                        f"{path}: element '{elem.name}' row {row}: negative list length {c}"
-                    )
-                cursor += cdt.itemsize
+                c = _binary_list_count(path, raw, cursor, elem, p, row, bo)
+                cursor += np.dtype(p.count_dtype).itemsize
                 idt = np.dtype(bo + p.dtype)
-                if cursor + c * idt.itemsize > len(raw):
-                    raise _truncated(path, elem, row)
                 vals = np.frombuffer(raw, dtype=idt, count=c, offset=cursor).astype(p.dtype)
                 cursor += c * idt.itemsize
                 out_lists[p.name].append(vals)
@@ -297,6 +322,11 @@ def _read_ascii_element(
             c = int(_convert_tokens(path, elem, [tokens[cursor]], "i8")[0])
             if c < 0:
                 raise ValueError(f"{path}: element '{elem.name}' row 0: negative list length {c}")
+            if c > len(tokens) - cursor - 1:
+                raise ValueError(
+                    f"{path}: element '{elem.name}' row 0: list '{p.name}' declares {c} items, "
+                    f"more than the {len(tokens) - cursor - 1} values left in the file"
+                )
             counts.append(c)
             layout.append((p, cursor - pos, c))
             cursor += 1 + c
@@ -339,10 +369,24 @@ def _read_ascii_element(
 
 
 # --- faces --------------------------------------------------------------------------------
+def _indices(path: Path, corners: np.ndarray, first_face: int) -> np.ndarray:
+    """Vertex indices as int64: floats must be exactly integral (never truncated).
+
+    ``corners`` is ``(F0, P)`` (faces ``first_face`` ...) or one face's ``(P,)``."""
+    if corners.dtype.kind == "f":
+        bad = ~np.isfinite(corners) | (corners != np.round(corners))
+        if bad.any():
+            rows = bad.reshape(len(corners), -1).any(1) if corners.ndim == 2 else bad[:1]
+            face = first_face + int(np.flatnonzero(rows)[0])
+            value = float(corners[bad][0])
+            raise ValueError(f"{path}: face {face} has vertex index {value:g}, not an integer")
+    return corners.astype(np.int64)
+
+
 def _triangulate(path: Path, polys: object, n_vertices: int) -> np.ndarray:
     """(F0, P) array or list of (P_i,) arrays -> (F, 3) int64 fan triangles, checked."""
     if isinstance(polys, np.ndarray):
-        arr = polys.astype(np.int64)
+        arr = _indices(path, polys, 0)
         if arr.shape[0] and arr.shape[1] < 3:
             raise ValueError(f"{path}: face 0 has {arr.shape[1]} corners, need at least 3")
         p = arr.shape[1] if arr.shape[0] else 3
@@ -353,7 +397,7 @@ def _triangulate(path: Path, polys: object, n_vertices: int) -> np.ndarray:
     else:
         parts = []
         for i, poly in enumerate(polys):  # variable-size polygons: one at a time
-            poly = np.asarray(poly, dtype=np.int64)
+            poly = _indices(path, np.asarray(poly), i)
             if poly.size < 3:
                 raise ValueError(f"{path}: face {i} has {poly.size} corners, need at least 3")
             ks = np.arange(1, poly.size - 1)
