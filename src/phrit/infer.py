@@ -120,6 +120,9 @@ def read_keypoints(path: str | Path) -> dict[str, np.ndarray | None]:
             f"{path}: keypoints must have shape (21, 3) or (B, 21, 3) with B >= 1, got {shape}"
         )
     bsz = kp.shape[0]
+    for key in ("is_left", "gamma"):  # null is not an absent entry
+        if key in data and data[key] is None:
+            raise ValueError(f"{path}: {key}: null (leave the entry out for the default)")
     is_left = data.get("is_left")
     if is_left is not None:
         if from_json:
