@@ -814,6 +814,9 @@ class HandModel(nn.Module):
             keypoints: (B, 21, 3) or (21, 3) floating tensor (or numpy array); any floating
                 dtype, cast to the network's (:attr:`dtype`, float32 unless the layer was
                 converted) -- differentiably, so a float64 input gets a float64 gradient.
+                Each hand is deformed about its wrist (subtracted in float64 before the cast,
+                added back to the vertices in float64): a hand 1 km from the origin loses
+                nothing inside the layer, only the rounding of its vertices to :attr:`dtype`.
                 Validated (NaN, zero-length bones, ... raise a ValueError naming the sample
                 and keypoint).
             gamma: (B, 128) finite shape codes, or None for the mean trained code.
@@ -838,6 +841,11 @@ class HandModel(nn.Module):
             raise TypeError(f"keypoints: expected a torch.Tensor, got {type(keypoints).__name__}")
         unbatched = keypoints.ndim == 2
         kp = keypoints.unsqueeze(0) if unbatched else keypoints
+        origin = None  # (B, 1, 3) float64 wrists: the layer is translation-equivariant
+        if kp.is_floating_point() and kp.ndim == 3 and kp.shape[1:] == (21, 3):
+            kp64 = kp.to(torch.float64)
+            origin = kp64[:, :1]
+            kp = kp64 - origin
         if kp.is_floating_point():
             kp = kp.to(self.dtype)
         bsz = kp.shape[0]
@@ -867,6 +875,8 @@ class HandModel(nn.Module):
             faces = torch.where(
                 left[:, None, None], self.faces(True)[None], self.faces(False)[None]
             )
+        if origin is not None:
+            verts = (verts.to(torch.float64) + origin).to(self.dtype)
         if unbatched:
             verts = verts[0]
         return HandOutput(vertices=verts, faces=faces, keypoints=keypoints)
