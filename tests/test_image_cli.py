@@ -39,7 +39,7 @@ def test_folder_with_bad_files(tiny_world, mano_checkpoint, tmp_path, capsys):
     (photos / "notes.txt").write_text("not an image")
     out = tmp_path / "out"
     written, errors = reconstruct_folder(photos, mano_checkpoint, out)
-    assert sorted(p.name for p in written) == ["hand.ply", "left.ply"]
+    assert sorted(p.name for p in written) == ["hand.jpg.ply", "left.jpg.ply"]
     messages = "\n".join(errors)
     for name, why in [
         ("badside.json", "bbox"),
@@ -49,11 +49,11 @@ def test_folder_with_bad_files(tiny_world, mano_checkpoint, tmp_path, capsys):
         ("notes.txt", "not an image"),
     ]:
         assert any(name in e and why in e for e in errors), messages
-    mesh = trimesh.load(out / "hand.ply", process=False)
-    info = json.loads((out / "hand.json").read_text())
+    mesh = trimesh.load(out / "hand.jpg.ply", process=False)
+    info = json.loads((out / "hand.jpg.json").read_text())
     assert np.asarray(info["keypoints"]).shape == (21, 3) and info["is_left"] is False
-    assert len(mesh.vertices) == 778 and (out / "hand_overlay.png").stat().st_size > 1000
-    assert json.loads((out / "left.json").read_text())["is_left"] is True
+    assert len(mesh.vertices) == 778 and (out / "hand.jpg.overlay.png").stat().st_size > 1000
+    assert json.loads((out / "left.jpg.json").read_text())["is_left"] is True
     # the command: the same, exit code 1 because files were skipped, each named on stderr
     with pytest.raises(SystemExit) as exc:
         main([str(photos), "--checkpoint", str(mano_checkpoint), "--out", str(tmp_path / "o2")])
