@@ -391,11 +391,13 @@ def _first_line(err: BaseException, limit: int = 160) -> str:
     return f"{type(err).__name__}: {text}" if text else type(err).__name__
 
 
-def _check_checkpoint(path: Path) -> dict:
-    """The hyper-parameters of a PHRIT training checkpoint, after checking that the file is one.
+def _check_checkpoint(path: Path) -> tuple[dict, dict]:
+    """``(hyper-parameters, state dict)`` of a PHRIT training checkpoint, after checking that
+    the file is one.
 
     Every way the file can be unusable (empty, truncated, not a checkpoint, objects that
-    ``weights_only`` refuses, not a PHRIT checkpoint) is a ``ValueError`` naming the file.
+    ``weights_only`` refuses, another task's checkpoint, a name outside the allow-lists of
+    :mod:`phrit.registry`) is a one-line ``ValueError`` naming the file.
     """
     if path.stat().st_size == 0:
         raise ValueError(f"{path}: empty file (0 bytes), not a checkpoint")
@@ -414,6 +416,10 @@ def _check_checkpoint(path: Path) -> dict:
             "not a dict)"
         )
     hparams, state_dict = ckpt.get("hyper_parameters"), ckpt.get("state_dict")
+    if isinstance(hparams, dict):
+        other = _other_task(hparams)
+        if other:
+            raise ValueError(f"{path}: {other}, not a PHRIT layer checkpoint")
     if not isinstance(hparams, dict) or "network" not in hparams:
         raise ValueError(
             f"{path}: not a PHRIT training checkpoint (missing 'hyper_parameters."
@@ -426,40 +432,70 @@ def _check_checkpoint(path: Path) -> dict:
         )
     if not isinstance(state_dict, dict):
         raise ValueError(f"{path}: not a PHRIT training checkpoint (missing 'state_dict')")
-    return hparams
-
-
-def _network_from_checkpoint(path: Path, map_location, template: str | None) -> PhritNetwork:
-    """The network of a :class:`phrit.tasks.hand_model.HandModelTask` checkpoint, loaded by
-    Lightning's ``HandModelTask.load_from_checkpoint`` (the one way a checkpoint is loaded);
-    its failures a ``ValueError`` (a missing template file: ``FileNotFoundError``) naming
-    ``path``."""
-    from phrit.tasks.hand_model import HandModelTask  # the task owns its checkpoint format
-
-    hparams = _check_checkpoint(path)
-    overrides = {"template": str(template)} if template is not None else {}
-    missing = sorted({"template", "num_identities"} - set(hparams) - set(overrides))
-    if missing:
+    if "_instantiator" in hparams:
         raise ValueError(
-            f"{path}: a checkpoint from before the task built its network from config (no "
-            f"'hyper_parameters.{missing[0]}'): retrain it, or load it with "
-            "HandModelTask.load_from_checkpoint(path, template=<MANO_RIGHT.pkl>, "
-            "num_identities=<the shape-code rows>)"
+            f"{path}: 'hyper_parameters._instantiator' names code to run; a PHRIT checkpoint "
+            "carries data only"
         )
+    if "correspondence" in hparams:
+        from phrit.registry import correspondence_builder
+
+        try:
+            correspondence_builder(hparams["correspondence"], "hyper_parameters.correspondence")
+        except ValueError as err:
+            raise ValueError(f"{path}: {err}") from None
+    return hparams, state_dict
+
+
+def _other_task(hparams: dict) -> str | None:
+    """What a checkpoint of another of the project's tasks is (with how to load it), from its
+    hyper-parameters; None for anything else."""
+    network = hparams.get("network")
+    if isinstance(network, dict) and "frames" in network and {"loss", "optimizer"} <= set(hparams):
+        return (
+            "a NASA/HALO occupancy-baseline checkpoint (phrit.tasks.occupancy.OccupancyTask); "
+            "load it with phrit.baselines.occupancy.PartOccupancyNetwork.from_checkpoint, or "
+            "mesh it in the skeleton-driven benchmark (make bench-yt3d)"
+        )
+    if {"backbone", "head"} <= set(hparams):
+        return (
+            "an image-reconstruction checkpoint (phrit.tasks.image_recon.ImageReconTask); "
+            "run it with phrit-image"
+        )
+    return None
+
+
+#: Buffers of :class:`PhritNetwork` that carry the template (the network is built from them).
+_TEMPLATE_BUFFERS = (
+    "template_vertices",
+    "template_faces",
+    "template_weights",
+    "canonical_keypoints",
+    "shape_codes.embedding.weight",
+)
+
+
+def _network_from_checkpoint(path: Path, map_location) -> PhritNetwork:
+    """The network of a :class:`phrit.tasks.hand_model.HandModelTask` checkpoint, built from
+    the checkpoint's ``network`` config and state dict alone (the template travels as buffers:
+    no Lightning, no MANO-format file, nothing the checkpoint names is called); its failures a
+    one-line ``ValueError`` naming ``path``."""
+    hparams, state_dict = _check_checkpoint(path)
+    prefix = "network."
+    state = {k[len(prefix) :]: v for k, v in state_dict.items() if k.startswith(prefix)}
+    for key in _TEMPLATE_BUFFERS:
+        if not isinstance(state.get(key), Tensor):
+            raise ValueError(
+                f"{path}: not a PHRIT training checkpoint (no tensor 'state_dict.{prefix}{key}')"
+            )
     try:
-        task = HandModelTask.load_from_checkpoint(
-            path, map_location=map_location, weights_only=True, **overrides
-        )
-    except FileNotFoundError as err:
-        raise FileNotFoundError(f"{path}: {err}") from None
-    except KeyError as err:
-        raise ValueError(f"{path}: not a PHRIT training checkpoint (no {err.args[0]!r})") from None
-    except (TypeError, ValueError, RuntimeError, AttributeError) as err:
+        network = PhritNetwork.from_state_dict(hparams["network"], state)
+    except (TypeError, ValueError, RuntimeError, KeyError, AttributeError, IndexError) as err:
         raise ValueError(
             f"{path}: the checkpoint's config and weights do not build a PHRIT network "
             f"({_first_line(err)})"
         ) from None
-    return task.network
+    return network.to(map_location)
 
 
 def _read_mesh_cache(path: Path, digest: str) -> tuple[np.ndarray, np.ndarray] | None:
@@ -730,12 +766,13 @@ class HandModel(nn.Module):
         resolution: int = 128,
         map_location: str | torch.device = "cpu",
         cache: bool = True,
-        template: str | Path | None = None,
         **kwargs,
     ) -> HandModel:
-        """Load a training checkpoint (``.ckpt`` of :class:`phrit.tasks.hand_model.HandModelTask`)
-        through ``HandModelTask.load_from_checkpoint``; ``template`` replaces the MANO-format
-        model path saved in it (for a checkpoint moved from the machine it was trained on).
+        """Load a training checkpoint (``.ckpt`` of :class:`phrit.tasks.hand_model.HandModelTask`):
+        the network is built from its ``network`` config and state dict (the template is in
+        its buffers), without Lightning and without the MANO-format model it was trained on.
+        Hyper-parameters that name code (a correspondence builder outside
+        :mod:`phrit.registry`'s allow-list, a Lightning ``_instantiator``) are refused.
 
         With ``cache=True`` the canonical mesh is stored beside the checkpoint as
         ``<name>.canonical-r<resolution>.npz`` (keyed by the checkpoint's RefNet weights) and
@@ -746,7 +783,7 @@ class HandModel(nn.Module):
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"checkpoint not found: {path}")
-        network = _network_from_checkpoint(path, map_location, template).to(map_location)
+        network = _network_from_checkpoint(path, map_location)
         state = network.state_dict()
         weights = b"".join(t.cpu().numpy().tobytes() for k, t in state.items() if "refnet" in k)
         digest = hashlib.sha1(_CANONICAL_MESH_RULE + weights).hexdigest()[:16]

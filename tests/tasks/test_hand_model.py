@@ -1,5 +1,6 @@
-"""The PHRIT task built from config: Lightning's load_from_checkpoint on a trained checkpoint is
-the one way a PHRIT checkpoint loads (HandModel.from_checkpoint goes through it)."""
+"""The PHRIT task built from config: Lightning's load_from_checkpoint on a trained checkpoint
+restores the task, and HandModel.from_checkpoint builds the same network from the checkpoint
+alone."""
 
 from __future__ import annotations
 
@@ -61,34 +62,36 @@ def test_a_moved_template_is_named_and_can_be_given(last_ckpt, tiny_world, tmp_p
     ckpt["hyper_parameters"]["template"] = str(tmp_path / "gone" / "MANO_RIGHT.pkl")
     moved = tmp_path / "moved.ckpt"
     torch.save(ckpt, moved)
-    with pytest.raises(FileNotFoundError, match=r"moved.ckpt: .*gone/MANO_RIGHT.pkl"):
-        HandModel.from_checkpoint(moved, resolution=24, cache=False)
-    layer = HandModel.from_checkpoint(
-        moved, resolution=24, cache=False, template=tiny_world / "mano" / "MANO_RIGHT.pkl"
+    with pytest.raises(FileNotFoundError, match=r"gone/MANO_RIGHT.pkl: no such MANO-format"):
+        HandModelTask.load_from_checkpoint(moved, weights_only=True)
+    task = HandModelTask.load_from_checkpoint(
+        moved, weights_only=True, template=str(tiny_world / "mano" / "MANO_RIGHT.pkl")
     )
-    got = layer.network.state_dict()
-    assert all(torch.equal(v, ckpt["state_dict"][f"network.{k}"]) for k, v in got.items())
+    # the layer needs no template file: the checkpoint's buffers are the template
+    layer = HandModel.from_checkpoint(moved, resolution=24, cache=False)
+    for net in (task.network, layer.network):
+        got = net.state_dict()
+        assert all(torch.equal(v, ckpt["state_dict"][f"network.{k}"]) for k, v in got.items())
 
 
-def test_a_checkpoint_from_before_is_refused_with_the_remedy(last_ckpt, tiny_world, tmp_path):
+def test_a_checkpoint_from_before_loads_with_what_it_lacks(last_ckpt, tiny_world, tmp_path):
     ckpt = torch.load(last_ckpt, weights_only=True)
     for key in ("template", "num_identities", "normal_term"):
         del ckpt["hyper_parameters"][key]
     old = tmp_path / "old.ckpt"
     torch.save(ckpt, old)
-    with pytest.raises(ValueError, match=r"old.ckpt: a checkpoint from before .* retrain it"):
-        HandModel.from_checkpoint(old, resolution=24, cache=False)
-    # ... and loads with what it lacks given (normal_term has a default)
+    want = ckpt["state_dict"]["network.shape_codes.embedding.weight"]
+    # the layer reads the shape-code rows and the template from the weights
+    layer = HandModel.from_checkpoint(old, resolution=24, cache=False)
+    assert torch.equal(layer.network.shape_codes.embedding.weight, want)
+    # the task loads with both given (normal_term has a default)
     task = HandModelTask.load_from_checkpoint(
         old,
         weights_only=True,
         template=str(tiny_world / "mano" / "MANO_RIGHT.pkl"),
         num_identities=2,
     )
-    assert torch.equal(
-        task.network.shape_codes.embedding.weight,
-        ckpt["state_dict"]["network.shape_codes.embedding.weight"],
-    )
+    assert torch.equal(task.network.shape_codes.embedding.weight, want)
 
 
 def test_bad_task_arguments_are_named(tiny_world, tmp_path):

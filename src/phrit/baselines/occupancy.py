@@ -178,21 +178,49 @@ class PartOccupancyNetwork(nn.Module):
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, map_location: str = "cpu") -> PartOccupancyNetwork:
-        """The network of an :class:`phrit.tasks.occupancy.OccupancyTask` checkpoint, loaded by
-        Lightning's ``OccupancyTask.load_from_checkpoint`` (the one way a checkpoint is
-        loaded); a file that is not one is a ``ValueError`` naming it."""
-        from phrit.tasks.occupancy import OccupancyTask  # the task owns its checkpoint format
-
+        """The network of an :class:`phrit.tasks.occupancy.OccupancyTask` checkpoint, built from
+        its ``network`` hyper-parameters and state dict alone (no Lightning; nothing the
+        checkpoint names is called); a file that is not one is a one-line ``ValueError``
+        naming it."""
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"occupancy checkpoint {path}: no such file")
         try:
-            task = OccupancyTask.load_from_checkpoint(
-                path, map_location=map_location, weights_only=True
+            ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        except OSError:
+            raise
+        except Exception as err:  # any failure to deserialise: an unreadable file
+            line = (str(err).strip().splitlines() or [""])[0][:160]
+            raise ValueError(
+                f"{path}: not a readable PyTorch checkpoint ({type(err).__name__}: {line})"
+            ) from None
+        hparams = ckpt.get("hyper_parameters") if isinstance(ckpt, dict) else None
+        state = ckpt.get("state_dict") if isinstance(ckpt, dict) else None
+        if not isinstance(hparams, dict) or not isinstance(state, dict):
+            raise ValueError(
+                f"{path}: not an occupancy-task checkpoint (no 'hyper_parameters' and 'state_dict')"
             )
-        except (KeyError, TypeError, RuntimeError) as err:
-            raise ValueError(f"{path}: not an occupancy-task checkpoint ({err})") from None
-        return task.network.eval()
+        if "_instantiator" in hparams:
+            raise ValueError(
+                f"{path}: 'hyper_parameters._instantiator' names code to run; an occupancy "
+                "checkpoint carries data only"
+            )
+        config = hparams.get("network")
+        if not isinstance(config, dict) or "template" in hparams:
+            raise ValueError(
+                f"{path}: not an occupancy-task checkpoint (a NASA / HALO training's has "
+                "'hyper_parameters.network' and no 'template'; a PHRIT checkpoint loads with "
+                "phrit.model.HandModel.from_checkpoint)"
+            )
+        prefix = "network."
+        weights = {k[len(prefix) :]: v for k, v in state.items() if k.startswith(prefix)}
+        try:
+            network = cls(**config)
+            network.load_state_dict(weights)
+        except (KeyError, TypeError, ValueError, RuntimeError) as err:
+            line = " ".join(str(err).split())[:200]
+            raise ValueError(f"{path}: not an occupancy-task checkpoint ({line})") from None
+        return network.to(map_location).eval()
 
 
 def occupancy_loss(

@@ -9,13 +9,15 @@ The network is built in ``__init__`` from the hyper-parameters alone: the canoni
 comes from the MANO-format model file ``template`` (the data's ``model_path``) and the size of
 the shape-code table from ``num_identities`` (:func:`phrit.train.train` fills it in from the
 datamodule's training subjects). Both are saved with the other hyper-parameters, so
-``HandModelTask.load_from_checkpoint(path)`` rebuilds the task (and
-:meth:`phrit.model.HandModel.from_checkpoint` goes through it); the checkpoint's weights and
+``HandModelTask.load_from_checkpoint(path)`` rebuilds the task; the checkpoint's weights and
 template buffers then replace the freshly built ones. The template file must still exist at
-load time (for the buffers' shapes): a checkpoint moved elsewhere loads with
-``load_from_checkpoint(path, template=<MANO_RIGHT.pkl>)``. Checkpoints written before these two
-hyper-parameters existed are refused with that remedy in the message
-(:meth:`phrit.model.HandModel.from_checkpoint`), or load with both given as keyword arguments.
+load time: a checkpoint moved elsewhere loads with
+``load_from_checkpoint(path, template=<MANO_RIGHT.pkl>)``, and one written before these two
+hyper-parameters existed with both given as keyword arguments. The inference layer needs neither
+(:meth:`phrit.model.HandModel.from_checkpoint` builds the network from the checkpoint's
+``network`` config and state dict). The correspondence builder is named from the allow-list
+of :mod:`phrit.registry`, checked before anything is built: a checkpoint carries data, never
+code.
 Validation and test ground truth (the scans, the registrations, the split and the scan's name)
 come in the batch (:func:`phrit.data.scans.collate_samples`), never from the datamodule.
 
@@ -52,7 +54,6 @@ from pathlib import Path
 import lightning as L
 import numpy as np
 import torch
-from hydra.utils import instantiate
 
 from phrit.atomic import write_text
 from phrit.diagnostics import CanonicalSurfaceProbe, diagnostic_table
@@ -62,6 +63,7 @@ from phrit.losses import total_loss
 from phrit.metrics import pointcloud_metrics
 from phrit.model import HandModel, PhritNetwork, template_keypoints
 from phrit.objectives import OffSurfacePool, fit_refnet_to_template, loss_terms
+from phrit.registry import correspondence_builder
 from phrit.reporting import markdown_table
 from phrit.scan_fit import ScanFitConfig, fit_phrit, prepare_scan, select_inliers
 from phrit.tasks import adam_with_milestones
@@ -88,8 +90,10 @@ class HandModelTask(L.LightningModule):
         network: keyword arguments of :class:`phrit.model.PhritNetwork` (sizes, frame rule).
         weights: loss weights ``sdf, normal, cycle, mano, regu, off_surface, igr`` (the paper's
             by default) and ``template`` (E_template, :mod:`phrit.objectives`; 0 = not computed).
-        correspondence: Hydra config of a correspondence builder (``_partial_``), called with
-            the template's ``vertices, faces, weights``: E_mano or E_mano+.
+        correspondence: config of a correspondence builder: ``_target_`` one of
+            :data:`phrit.registry.CORRESPONDENCE_BUILDERS` (E_mano or E_mano+), ``_partial_``
+            and the builder's keyword arguments; it is called with the template's
+            ``vertices, faces, weights``.
         sampling: per-step sample counts and Ω₀: ``cap``, ``mano_cap``, ``num_off``,
             ``near_std``, ``alpha``, ``pool_size``, ``domain_radius``, ``num_template``.
         optimizer: ``lr``, ``milestones`` (fractions of the total steps), ``gamma`` (decay factor).
@@ -126,6 +130,7 @@ class HandModelTask(L.LightningModule):
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
+        build = correspondence_builder(self.hparams.correspondence)
         if not isinstance(num_identities, int) or num_identities < 1:
             raise ValueError(
                 f"num_identities: expected a positive int (the training subjects), "
@@ -143,7 +148,7 @@ class HandModelTask(L.LightningModule):
         self.network = PhritNetwork(
             mano.v_template, mano.f, mano.weights, kp, num_identities=num_identities, **network
         )
-        build = instantiate(self.hparams.correspondence)  # seeded: no global RNG drawn
+        # seeded: no global RNG drawn
         self.correspondences = build(mano.v_template, mano.f, mano.weights)
         self.pool: OffSurfacePool | None = None
         self._val_layer: HandModel | None = None

@@ -7,7 +7,9 @@ the head as Hydra groups (``backbone=resnet18|resnet34|resnet50`` with ``task.ba
 :mod:`phrit.nets.image_heads`; the loss terms :mod:`phrit.image_objectives`. A head config
 names its builder (``builder:``, one of the functions below, called with a
 :class:`HeadContext` and the config's ``args``), its loss on the vertices (``vertex_loss``) and
-its row label in the tables.
+its row label in the tables. The builder's name and arguments are checked against the
+allow-list of :mod:`phrit.registry` before anything is built (a checkpoint's saved ``head``
+carries data, never code).
 
 The PHRIT layer comes from a trained PHRIT checkpoint (``phrit_checkpoint``; null = the newest
 ``<outputs>/train/**/last.ckpt`` written by ``HandModelTask``), frozen; the path it resolved to
@@ -27,7 +29,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-import hydra
 import lightning as L
 import numpy as np
 import torch
@@ -42,6 +43,7 @@ from phrit.nets.image_heads import (
     template_correspondence,
 )
 from phrit.nets.resnet import ResNet
+from phrit.registry import head_builder
 from phrit.tasks import adam_with_milestones
 
 __all__ = [
@@ -124,8 +126,8 @@ class ImageReconTask(L.LightningModule):
 
     Args:
         backbone: :class:`phrit.nets.resnet.ResNet` keyword arguments (``depth``, ``width``).
-        head: ``builder`` (dotted path of a builder), ``args``, ``vertex_loss`` (l1 |
-            chamfer), ``label``.
+        head: ``builder`` (one of :data:`phrit.registry.IMAGE_HEAD_BUILDERS`), ``args`` (its
+            keyword arguments), ``vertex_loss`` (l1 | chamfer), ``label``.
         mano_model: the MANO-format model file (topology, ``J_regressor``, the MANO head's
             layer).
         phrit_checkpoint: a PHRIT training checkpoint, or null for the newest under
@@ -156,7 +158,7 @@ class ImageReconTask(L.LightningModule):
         super().__init__()
         from phrit.mano import ManoLayer
 
-        builder = hydra.utils.get_method(head["builder"])
+        builder, head_args = head_builder(head)
         ckpt = None
         if builder is phrit_head:
             ckpt = Path(phrit_checkpoint) if phrit_checkpoint else newest_phrit_checkpoint(outputs)
@@ -176,7 +178,7 @@ class ImageReconTask(L.LightningModule):
         ctx = HeadContext(
             self.backbone.out_channels, mano, ckpt, self.pose_cfg, int(phrit_resolution)
         )
-        self.head = builder(ctx, **(head.get("args") or {}))
+        self.head = builder(ctx, **head_args)
         self.uses_features = isinstance(self.head, LixelMeshHead)
         self.crop_size = int(crop_size)
         self.weights = dict(weights or {})

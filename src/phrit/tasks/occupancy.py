@@ -5,8 +5,10 @@ The network and the loss are :mod:`phrit.baselines.occupancy`; the data
 ``val/{occupancy,part,loss}`` and ``val/iou_points`` (IoU of the max-blended prediction
 against the labels over the validation scans' fixed points), and the learning rate. A
 checkpoint loads with Lightning's ``OccupancyTask.load_from_checkpoint`` (the network is built
-from the hyper-parameters alone); :meth:`PartOccupancyNetwork.from_checkpoint` goes through it,
-and the skeleton-driven benchmark (:mod:`phrit.tasks.skeleton_recon`) turns it into meshes.
+from the hyper-parameters alone, none of which names code);
+:meth:`PartOccupancyNetwork.from_checkpoint` builds the network from the same
+hyper-parameters and state dict without Lightning, and the skeleton-driven benchmark
+(:mod:`phrit.tasks.skeleton_recon`) turns it into meshes.
 """
 
 from __future__ import annotations
