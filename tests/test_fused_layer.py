@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import shutil
+import tempfile
 import warnings
 
 import pytest
@@ -165,27 +166,27 @@ def test_a_float64_layer_does_not_take_the_fused_path(deformed):
 
 
 def test_turned_off_by_the_environment(fresh_kernel_state, deformed):
+    """Without the kernel the layer runs its function in torch: the exact path (the node path
+    only where the kernel would not run either, e.g. ``fused=False``)."""
     fresh_kernel_state.setenv("PHRIT_FUSED_KERNEL", "0")
     assert not fused.available()
     assert "PHRIT_FUSED_KERNEL" in fused.unavailable_reason()
-    assert deformed[1].inference_path == "node"
+    layer = deformed[1]
+    assert layer.inference_path == "exact"
+    layer.fused = False
+    assert layer.inference_path == "node"
+    layer.fused = True
 
 
-def test_a_failed_build_falls_back_silently(fresh_kernel_state, deformed, tmp_path):
-    net, layer = deformed
+def test_a_missing_compiler_leaves_no_cache_folder(fresh_kernel_state, deformed, tmp_path):
     fresh_kernel_state.setenv("PHRIT_KERNEL_CACHE", str(tmp_path / "cache"))
+    fresh_kernel_state.setattr(tempfile, "tempdir", str(tmp_path))
     fresh_kernel_state.setenv("CC", str(tmp_path / "no-such-compiler"))
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")  # silent: no warning either
-        assert not fused.available()
-        assert "no C compiler" in fused.unavailable_reason()
-        assert layer.inference_path == "node"
-        kp = posed_hands(net, n=1)
-        with torch.no_grad():
-            out = layer(kp).vertices
-            exact = layer(kp, exact=True).vertices
-    assert (out - exact).norm(dim=-1).max() < 5e-5
+    assert not fused.available()
+    assert "no C compiler" in fused.unavailable_reason()
+    assert deformed[1].inference_path == "exact"
     assert not (tmp_path / "cache").exists()
+    assert not list(tmp_path.glob("phrit-kernels-*"))
 
 
 def test_a_compiler_error_is_reported_and_leaves_no_file(fresh_kernel_state, tmp_path):

@@ -256,9 +256,11 @@ def main(argv: list[str] | None = None) -> None:
             args.min_explained,
             args.fit_resolution,
         )
+    from phrit.model import layer_paths
+
     print(
         f"wrote phrit.ply, lbs.ply, keypoints.json, mano_fit.pkl, fit.json to {args.out} "
-        f"({report['units']}, {'left' if report['is_left'] else 'right'} hand)"
+        f"({report['units']}, {'left' if report['is_left'] else 'right'} hand); {layer_paths()}"
     )
 
 

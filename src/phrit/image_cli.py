@@ -203,7 +203,12 @@ def main(argv: list[str] | None = None) -> None:
         )
         for line in errors:
             print(f"phrit-image: skipped {line}", file=sys.stderr)
-        print(f"phrit-image: {len(written)} mesh(es) in {args.out}, {len(errors)} file(s) skipped")
+        from phrit.model import layer_paths
+
+        print(
+            f"phrit-image: {len(written)} mesh(es) in {args.out}, {len(errors)} file(s) "
+            f"skipped; {layer_paths()}"
+        )
     if errors:
         sys.exit(1)
 

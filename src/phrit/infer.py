@@ -293,7 +293,9 @@ def main(argv: list[str] | None = None) -> None:
             args.left,
             args.batch_size,
         )
-    print(f"wrote {len(paths)} mesh(es) to {args.out}")
+    from phrit.model import layer_paths
+
+    print(f"wrote {len(paths)} mesh(es) to {args.out}; {layer_paths()}")
 
 
 if __name__ == "__main__":

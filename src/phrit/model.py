@@ -46,8 +46,15 @@ Choices made here (the paper and SPEC leave them open)
   is applied exactly. ``exact=True`` evaluates every (vertex, part) pair as the paper does.
 * Fused inference path (:mod:`phrit.nets.fused`): without autograd on CPU the default is every
   (vertex, part) pair through a compiled kernel (the exact path's function, float32 round-off
-  apart), faster than both torch paths; the node path serves autograd and machines without a
-  C compiler.
+  apart), faster than both torch paths; the node path serves autograd with a trainable
+  DeformNet. Where the kernel would run but is unavailable (no C compiler and no built
+  library, no writable cache, a failed build: :func:`phrit.nets.fused.unavailable_reason`),
+  the layer runs the **exact** torch path in its place and warns once per process
+  (:class:`KernelFallbackWarning`), rather than the node path: the node path is up to 0.24 mm
+  from the exact result on trained checkpoints (5× :data:`FAST_PATH_TOLERANCE_M`), and the
+  exact path costs only 2.7-3.1× the node path's forward time at the default sizes (128³,
+  batch 1 / 64: 74 ms / 4.6 s against 27 ms / 1.5 s, ``make bench`` on 2 idle threads; the
+  fused kernel 13 ms / 0.54 s) and 0.9-2.0× its forward + backward when fitting (batch 1 / 8).
 * Left hands: keypoints are mirrored ``x -> -x`` (right-hand space), deformed, and the vertices
   mirrored back; :meth:`HandModel.faces` reverses the winding for left hands so that normals
   still point outward.
@@ -56,6 +63,7 @@ Choices made here (the paper and SPEC leave them open)
 from __future__ import annotations
 
 import hashlib
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -80,7 +88,9 @@ __all__ = [
     "FAST_PATH_TOLERANCE_M",
     "HandModel",
     "HandOutput",
+    "KernelFallbackWarning",
     "PhritNetwork",
+    "layer_paths",
     "node_layout",
     "template_keypoints",
 ]
@@ -95,6 +105,44 @@ _CANONICAL_MESH_RULE = b"marching-cubes/largest-component/closed-at-bounds"
 #: fused kernel is ~3e-5 mm off; the node path (under autograd) 0.085-0.112 mm on today's
 #: default at 128³ (see :class:`HandModel`).
 FAST_PATH_TOLERANCE_M = 5e-5
+
+#: How many :meth:`HandModel.forward` calls took each path in this process (:func:`layer_paths`).
+_PATHS_RUN: dict[str, int] = {}
+#: Whether a forward ran the exact path in place of the unavailable kernel (warned once).
+_KERNEL_MISSING = {"warned": False}
+
+
+class KernelFallbackWarning(UserWarning):
+    """The fused kernel is unavailable; the layer runs the exact torch path (slower)."""
+
+
+def _warn_kernel_missing() -> None:
+    """Warn, once per process, that the exact path stands in for the fused kernel, and why."""
+    if _KERNEL_MISSING["warned"]:
+        return
+    _KERNEL_MISSING["warned"] = True
+    from phrit.nets import fused
+
+    warnings.warn(
+        f"the fused kernel is unavailable ({fused.unavailable_reason()}); the hand layer runs "
+        "its exact torch path instead: the same vertices, 2.5-9x slower than the kernel (about "
+        "3x the node path, which would be up to 0.24 mm off)",
+        KernelFallbackWarning,
+        stacklevel=3,
+    )
+
+
+def layer_paths() -> str:
+    """The paths :class:`HandModel` forwards took in this process, for a CLI's summary line:
+    ``"layer path: fused"``, ``"layer path: exact (fused kernel unavailable: <why>)"``,
+    ``"layer path: fused, exact"``, or ``"layer path: none"`` before any forward."""
+    paths = sorted(_PATHS_RUN, key=lambda p: (-_PATHS_RUN[p], p))
+    text = "layer path: " + (", ".join(paths) or "none")
+    if _KERNEL_MISSING["warned"]:
+        from phrit.nets import fused
+
+        text += f" (fused kernel unavailable: {fused.unavailable_reason()})"
+    return text
 
 
 def template_keypoints(v_template, j_regressor, tip_vertex_ids) -> np.ndarray:
@@ -523,8 +571,10 @@ class HandModel(nn.Module):
       same pairs through the compiled kernel of :mod:`phrit.nets.fused` (each point through
       all DeformNet stages and the blend in one pass; equal to the exact path to float32
       round-off, ~1e-8 m), with its own backward for the keypoints' and γ's gradients (fitting,
-      the image heads' frozen layer). It is built with the system C compiler on first use;
-      without one the layer falls back to the paths below, silently. On 2 CPU threads it is
+      the image heads' frozen layer). It is built with the system C compiler on first use
+      and cached (a cached one is used without a compiler); where it is unavailable the
+      exact path runs in its place, with one :class:`KernelFallbackWarning` per process
+      (the module docstring says why not the node path). On 2 CPU threads it is
       3-7× faster than the exact path and faster than the node path at 128³ as well, forward
       and backward (``make bench``).
     * **node** (everything else, e.g. under autograd with a trainable DeformNet): the
@@ -660,19 +710,17 @@ class HandModel(nn.Module):
         if key not in cache:
             coo = self._node_matrix.to(device=like.device, dtype=like.dtype)
             if kind == "csr":
-                import warnings
-
                 with warnings.catch_warnings():  # torch: "Sparse CSR tensor support is in beta"
                     warnings.filterwarnings("ignore", message="Sparse CSR", category=UserWarning)
                     coo = coo.to_sparse_csr()
             cache[key] = coo
         return cache[key]
 
-    def _fused_applies(self, device: torch.device) -> bool:
-        """Whether a forward without ``exact`` runs :mod:`phrit.nets.fused` (see the class
-        docstring): enabled, CPU, float32, a DeformNet of the kernel's form, and either autograd
-        off or the DeformNet frozen (the kernel's backward gives the keypoints' and γ's
-        gradients, not the DeformNet weights')."""
+    def _fused_wanted(self, device: torch.device) -> bool:
+        """Whether a forward without ``exact`` is one for :mod:`phrit.nets.fused` (see the
+        class docstring): enabled, CPU, float32, a DeformNet of the kernel's form, and either
+        autograd off or the DeformNet frozen (the kernel's backward gives the keypoints' and
+        γ's gradients, not the DeformNet weights')."""
         from phrit.nets import fused
 
         return (
@@ -681,8 +729,17 @@ class HandModel(nn.Module):
             and device.type == "cpu"
             and self.dtype == torch.float32
             and fused.supports(self.network.deform)
-            and fused.available()
         )
+
+    def _path(self, device: torch.device) -> tuple[str, bool]:
+        """The path of a forward without ``exact`` under the current grad mode, and whether it
+        stands in for the kernel (wanted, but :func:`phrit.nets.fused.available` is False: the
+        exact path, the kernel's function)."""
+        from phrit.nets import fused
+
+        if self._fused_wanted(device):
+            return ("fused", False) if fused.available() else ("exact", True)
+        return ("node" if self.has_fast_path else "exact"), False
 
     def _deform_trainable(self) -> bool:
         return any(p.requires_grad for p in self.network.deform.parameters())
@@ -691,21 +748,20 @@ class HandModel(nn.Module):
     def inference_path(self) -> str:
         """What :meth:`forward` runs without autograd and without ``exact``: ``"fused"`` (the
         compiled kernel, every pair), ``"node"`` (the node-mesh interpolation) or ``"exact"``
-        (the torch per-pair path). Under autograd: :attr:`autograd_path`."""
+        (the torch per-pair path; also where the kernel is wanted but unavailable:
+        :func:`phrit.nets.fused.unavailable_reason` says why). Under autograd:
+        :attr:`autograd_path`."""
         with torch.no_grad():
-            if self._fused_applies(self.canonical_vertices.device):
-                return "fused"
-        return "node" if self.has_fast_path else "exact"
+            return self._path(self.canonical_vertices.device)[0]
 
     @property
     def autograd_path(self) -> str:
         """What :meth:`forward` runs under autograd without ``exact``: ``"fused"`` (the kernel
         and its backward: keypoints' and γ's gradients, e.g. fitting) while the DeformNet is
-        frozen, else ``"node"`` or ``"exact"`` (torch; the DeformNet weights get gradients)."""
+        frozen (``"exact"`` where the kernel is unavailable), else ``"node"`` or ``"exact"``
+        (torch; the DeformNet weights get gradients)."""
         with torch.enable_grad():
-            if self._fused_applies(self.canonical_vertices.device):
-                return "fused"
-        return "node" if self.has_fast_path else "exact"
+            return self._path(self.canonical_vertices.device)[0]
 
     @property
     def has_fast_path(self) -> bool:
@@ -847,10 +903,14 @@ class HandModel(nn.Module):
             sanity_check_hands(kp, left)
         gamma = self._shape_codes(gamma, bsz, unbatched)
         cond = self.network.conditioning(feats, gamma)  # (B, 16, C)
-        if not exact and self._fused_applies(kp.device):
+        path, instead_of_kernel = ("exact", False) if exact else self._path(kp.device)
+        if instead_of_kernel:
+            _warn_kernel_missing()
+        _PATHS_RUN[path] = _PATHS_RUN.get(path, 0) + 1
+        if path == "fused":
             deform, step = self._deform_fused, self.FUSED_CHUNK_HANDS
         else:
-            fast = not exact and self.has_fast_path
+            fast = path == "node"
             deform = self._deform_fast if fast else self._deform_exact
             step = self._chunk(bsz, kp.device, self.node_points if fast else self.slot_points)
         frames = feats.part_frames

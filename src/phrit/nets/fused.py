@@ -30,10 +30,19 @@ Choices
 * **Built on first use, cached, optional.** The C file is compiled with the system C compiler
   (``$CC`` or ``cc``; ``-O3 -fopenmp``, plus ``-mavx2 -mfma`` when torch reports an AVX2 CPU)
   into ``$PHRIT_KERNEL_CACHE`` (default ``~/.cache/phrit/kernels``), named by a hash of the
-  source, the flags and the compiler, written to a temporary name and renamed (a concurrent
-  build of another process is harmless). About a second; no torch headers, no ninja. Without
-  a compiler, or when the build fails, :func:`available` is False and the layer runs the torch
-  paths, silently; :func:`unavailable_reason` says why (the benchmark prints it).
+  source, the flags and the platform (:func:`library_name`; not of the compiler, so a library
+  built once is used on a machine, or a PATH, without one). It is written to a temporary name
+  with a trailer (a magic line and the SHA-256 of the library, ignored by the loader) and
+  renamed: a concurrent build is harmless, and a zero-byte, truncated or damaged cache entry
+  is recognised before it is loaded (a truncated ELF may load and fault later) and rebuilt,
+  as is one that does not load. A cache folder that cannot be written is replaced by a
+  per-user folder in the temp dir (``phrit-kernels-<uid>``, mode 0700, used only while it is
+  this user's and no one else can write it: a planted library would run in this process), or
+  failing that a fresh temp folder. About a second; no torch headers, no ninja. Without a
+  compiler and without a built library, or when the build fails, :func:`available` is False
+  and :func:`unavailable_reason` says why (no compiler, no writable folder, or the compiler's
+  first error line); :class:`~phrit.model.HandModel` then runs its exact torch path where it
+  would have run the kernel (the same vertices, slower) and warns once per process.
 * **RefNet's training activations too** (:func:`softplus_and_slope`, :func:`slope_adjoint_`):
   the hand-written gradient pass of :meth:`phrit.nets.RefNet.value_and_gradient` needs the
   soft-plus and its slope of every pre-activation, and in its backward ``β σ (1 − σ) δ̄ D``;
@@ -51,9 +60,13 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import os
+import platform
 import shutil
+import stat
 import subprocess
+import sys
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import torch
@@ -64,6 +77,7 @@ from phrit.nets.deformnets import DeformNet
 __all__ = [
     "available",
     "deform_blend",
+    "library_name",
     "slope_adjoint_",
     "softplus_and_slope",
     "softplus_pair_backward",
@@ -95,34 +109,88 @@ def _cache_dir() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "phrit" / "kernels"
 
 
-def _build() -> ctypes.CDLL:
-    """Compile (or find the cached) shared library and load it; raises on any failure."""
-    compiler = shutil.which(os.environ.get("CC", "cc"))
-    if compiler is None:
-        raise RuntimeError("no C compiler (set $CC or install cc)")
-    flags = _flags()
-    source = _SOURCE.read_bytes()
-    key = hashlib.sha1(source + " ".join(flags).encode() + compiler.encode()).hexdigest()[:16]
-    folder = _cache_dir()
-    target = folder / f"fused_deform-{key}.so"
-    if not target.is_file():
-        folder.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp.so", dir=folder)
-        os.close(fd)
+def _private_temp_dir(create: bool) -> Path | None:
+    """This user's kernel folder under the system temp dir (``create``: made, mode 0700), used
+    only while it is a real folder owned by this user that nobody else can write (another
+    user's planted library would run in this process); None otherwise."""
+    folder = Path(tempfile.gettempdir()) / f"phrit-kernels-{os.getuid()}"
+    try:
+        if create:
+            folder.mkdir(mode=0o700, exist_ok=True)
+        st = os.lstat(folder)
+    except OSError:
+        return None
+    if not stat.S_ISDIR(st.st_mode) or st.st_uid != os.getuid() or st.st_mode & 0o022:
+        return None
+    return folder
+
+
+def library_name() -> str:
+    """The cached library's file name: a hash of the source, the flags and the platform (not
+    of the compiler: a library built once is used without one)."""
+    platform_tag = f"{sys.platform}-{platform.machine()}-{'-'.join(platform.libc_ver())}"
+    key = _SOURCE.read_bytes() + " ".join(_flags()).encode() + platform_tag.encode()
+    return f"fused_deform-{hashlib.sha1(key).hexdigest()[:16]}.so"
+
+
+#: Trailer appended to a built library (the loader ignores bytes past the ELF's contents):
+#: magic + SHA-256 of everything before it, so a zero-byte, truncated or damaged file is seen
+#: as such before it is loaded (a truncated ELF can load and then fault on a missing page).
+_TRAILER_MAGIC = b"PHRIT-KERNEL-1\n"
+_TRAILER = len(_TRAILER_MAGIC) + 32
+
+
+def _intact(path: Path) -> bool:
+    """Whether ``path`` is a whole library written by :func:`_compile`."""
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return False
+    body, tail = data[:-_TRAILER], data[-_TRAILER:]
+    return (
+        len(data) > _TRAILER
+        and tail.startswith(_TRAILER_MAGIC)
+        and hashlib.sha256(body).digest() == tail[len(_TRAILER_MAGIC) :]
+    )
+
+
+def _compile(compiler: str, folder: Path, target: Path) -> None:
+    """Build the library into ``folder`` under a temporary name, append the trailer and rename
+    it to ``target`` (atomic: a concurrent loader sees the old file, none, or the whole new
+    one). Raises OSError when ``folder`` cannot be written, RuntimeError when the compiler
+    fails (with the first line of its error)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp.so", dir=folder)
+    os.close(fd)
+    try:
         try:
             done = subprocess.run(
-                [compiler, *flags, str(_SOURCE), "-o", tmp, "-lm"],
+                [compiler, *_flags(), str(_SOURCE), "-o", tmp, "-lm"],
                 capture_output=True,
                 text=True,
                 timeout=300,
             )
-            if done.returncode != 0:
-                raise RuntimeError(f"{compiler} failed: {done.stderr.strip()[-500:]}")
-            os.replace(tmp, target)  # atomic: another process's identical build is harmless
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-    lib = ctypes.CDLL(str(target))
+        except (OSError, subprocess.SubprocessError) as err:
+            raise RuntimeError(f"{compiler} failed: {err}") from err
+        if done.returncode != 0:
+            lines = [ln.strip() for ln in (done.stderr + done.stdout).splitlines() if ln.strip()]
+            errors = [ln for ln in lines if "error" in ln.lower()] or lines
+            first = errors[0] if errors else f"exit status {done.returncode}"
+            raise RuntimeError(f"{compiler} failed: {first[:300]}")
+        body = Path(tmp).read_bytes()
+        with open(tmp, "ab") as f:
+            f.write(_TRAILER_MAGIC + hashlib.sha256(body).digest())
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, target)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _load(path: Path) -> ctypes.CDLL:
+    """Load an intact library and declare its entry points; raises OSError / AttributeError."""
+    lib = ctypes.CDLL(str(path))
     fn = lib.phrit_deform_blend
     p, i64 = ctypes.c_void_p, ctypes.c_int64
     fn.argtypes = [p, p, p, p, i64, i64, p, p, p, p, i64, i64, i64, i64, p, p, p, i64]
@@ -144,6 +212,65 @@ def _build() -> ctypes.CDLL:
     return lib
 
 
+def _cached(path: Path, problems: list[str]) -> ctypes.CDLL | None:
+    """The library at ``path`` loaded, or None (with what is wrong with it, if it exists,
+    appended to ``problems``)."""
+    if not path.is_file():
+        return None
+    if not _intact(path):
+        problems.append(f"{path} is incomplete")
+        return None
+    try:
+        return _load(path)
+    except (OSError, AttributeError) as err:
+        problems.append(f"{path} does not load ({err})")
+        return None
+
+
+def _build_folders(primary: Path) -> Iterator[Path]:
+    """Where to build, in order: the cache, this user's temp folder, a fresh temp folder."""
+    yield primary
+    private = _private_temp_dir(create=True)
+    if private is not None:
+        yield private
+    try:
+        fresh = Path(tempfile.mkdtemp(prefix="phrit-kernels-"))
+    except OSError:
+        return
+    yield fresh
+
+
+def _build() -> ctypes.CDLL:
+    """Load the library from the cache (or this user's temp folder), else compile it there;
+    raises RuntimeError saying why there is none.
+
+    A cached file that is not intact or does not load is rebuilt; when the cache folder cannot
+    be written the library is built in :func:`_private_temp_dir`, or failing that in a fresh
+    temp folder."""
+    name, primary = library_name(), _cache_dir()
+    problems: list[str] = []
+    for folder in (primary, _private_temp_dir(create=False)):
+        lib = None if folder is None else _cached(folder / name, problems)
+        if lib is not None:
+            return lib
+    compiler = shutil.which(os.environ.get("CC", "cc"))
+    if compiler is None:
+        found = "; ".join(problems) or f"none built in {primary}"
+        raise RuntimeError(f"no C compiler ($CC or cc) and no usable built kernel ({found})")
+    unwritable = []
+    for folder in _build_folders(primary):
+        try:
+            _compile(compiler, folder, folder / name)
+        except OSError as err:
+            unwritable.append(f"{folder}: {err.strerror or err}")
+            continue
+        try:
+            return _load(folder / name)
+        except (OSError, AttributeError) as err:
+            raise RuntimeError(f"the kernel built by {compiler} does not load: {err}") from err
+    raise RuntimeError(f"no writable kernel cache folder ({'; '.join(unwritable)})")
+
+
 def _library() -> ctypes.CDLL | None:
     if "lib" not in _state:
         if os.environ.get("PHRIT_FUSED_KERNEL", "1") == "0":
@@ -151,8 +278,8 @@ def _library() -> ctypes.CDLL | None:
         else:
             try:
                 _state["lib"], _state["reason"] = _build(), None
-            except (OSError, RuntimeError, subprocess.SubprocessError) as err:
-                _state["lib"], _state["reason"] = None, f"kernel build failed: {err}"
+            except RuntimeError as err:
+                _state["lib"], _state["reason"] = None, str(err)
     return _state["lib"]
 
 
