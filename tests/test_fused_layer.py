@@ -18,8 +18,10 @@ HAS_COMPILER = shutil.which("cc") is not None
 
 
 @pytest.fixture
-def fresh_kernel_state(monkeypatch):
-    """Forget the loaded kernel for one test (and restore it after)."""
+def fresh_kernel_state(monkeypatch, tmp_path):
+    """Forget the loaded kernel for one test (and restore it after); the temp folder, where a
+    kernel is also looked for, is the test's own."""
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
     saved = dict(fused._state)
     fused._state.clear()
     yield monkeypatch
@@ -180,7 +182,6 @@ def test_turned_off_by_the_environment(fresh_kernel_state, deformed):
 
 def test_a_missing_compiler_leaves_no_cache_folder(fresh_kernel_state, deformed, tmp_path):
     fresh_kernel_state.setenv("PHRIT_KERNEL_CACHE", str(tmp_path / "cache"))
-    fresh_kernel_state.setattr(tempfile, "tempdir", str(tmp_path))
     fresh_kernel_state.setenv("CC", str(tmp_path / "no-such-compiler"))
     assert not fused.available()
     assert "no C compiler" in fused.unavailable_reason()
