@@ -111,7 +111,8 @@ bench: $(WORLD_IF_NEEDED)
 
 # The skeleton-driven benchmark (paper §4, YT3D table) on the world's test sequences: trains
 # whatever is missing under $(YT3D_DIR) (PHRIT = exp=mano, NASA, HALO, HALO from keypoints; each
-# run's metrics.json marks it finished), then scores every method with the same metric code:
+# run's metrics.json marks it finished; a killed one is resumed from its checkpoints/last.ckpt),
+# then scores every method with the same metric code:
 # $(YT3D_DIR)/eval/yt3d_table.md, yt3d_metrics.json, yt3d_figure.png. About an hour on 2 CPU
 # cores. Retrain one method by deleting its folder (or reuse a `make train` run by copying
 # its folder to $(YT3D_DIR)/phrit). SIZE=paper: the paper's sizes on a GPU for every method
@@ -123,11 +124,15 @@ YT3D_ARGS  ?=
 YT3D_BASELINE_ARGS ?=
 YT3D_DIR   ?= outputs/bench-yt3d$(if $(filter paper,$(SIZE)),-paper)
 YT3D_RUNS := $(foreach m,phrit nasa halo halo_kp,$(YT3D_DIR)/$(m)/metrics.json)
+# A benchmark run folder without metrics.json that holds a killed run's checkpoints/last.ckpt
+# resumes it (phrit.train refuses a fresh run into a folder that holds checkpoints).
+resume_in = $(if $(wildcard $(1)/checkpoints/last.ckpt),ckpt_path=$(abspath $(1))/checkpoints/last.ckpt)
 $(YT3D_DIR)/phrit/metrics.json: | $(WORLD_DIR)/world.json
-	$(PY) -m phrit.train exp=mano size=$(SIZE) hydra.run.dir=$(YT3D_DIR)/phrit $(YT3D_ARGS)
+	$(PY) -m phrit.train exp=mano size=$(SIZE) hydra.run.dir=$(YT3D_DIR)/phrit \
+	  $(call resume_in,$(YT3D_DIR)/phrit) $(YT3D_ARGS)
 $(YT3D_DIR)/%/metrics.json: | $(WORLD_DIR)/world.json
-	$(PY) -m phrit.train exp=$* size=$(SIZE) hydra.run.dir=$(YT3D_DIR)/$* $(YT3D_ARGS) \
-	  $(YT3D_BASELINE_ARGS)
+	$(PY) -m phrit.train exp=$* size=$(SIZE) hydra.run.dir=$(YT3D_DIR)/$* \
+	  $(call resume_in,$(YT3D_DIR)/$*) $(YT3D_ARGS) $(YT3D_BASELINE_ARGS)
 bench-yt3d: $(YT3D_RUNS)
 	$(PY) -m phrit.evaluate exp=yt3d size=$(SIZE) bench_dir=$(abspath $(YT3D_DIR)) \
 	  hydra.run.dir=$(YT3D_DIR)/eval $(ARGS)
@@ -150,13 +155,14 @@ bench-pointcloud: $(YT3D_RUNS)
 
 # The image benchmarks (paper §4.3, FreiHAND and DHM tables): train every head that is missing
 # under $(FREIHAND_DIR) / $(DHM_DIR) (conf/exp/<dataset>_<head>.yaml; each run's metrics.json
-# marks it finished; retrain one by deleting its folder), then score them all with
-# phrit.image_eval (phrit.image_bench): <dir>/eval/<dataset>_table.md (the paper's rows marked
-# "reported"), <dataset>_metrics.json, <dataset>_samples.jsonl (per test sample and head) and
-# <dataset>_figure.png (image | overlay | mesh). The PHRIT layer is PHRIT_CKPT, by default
-# bench-yt3d's PHRIT run (trained first if missing). CPU default: 400 (FreiHAND) / 300 (DHM)
-# steps per head, a quarter-width ResNet-18 at 128²; SIZE=paper: ResNet-50, 256², 25 epochs on
-# the full-size world, on a GPU (conf/size_task/image_recon_paper.yaml).
+# marks it finished, a killed one is resumed; retrain one by deleting its folder), then score
+# them all with phrit.image_eval (phrit.image_bench): <dir>/eval/<dataset>_table.md (the
+# paper's rows marked "reported"), <dataset>_metrics.json, <dataset>_samples.jsonl (per test
+# sample and head) and <dataset>_figure.png (image | overlay | mesh). The PHRIT layer is
+# PHRIT_CKPT, by default bench-yt3d's PHRIT run (trained first if missing). CPU default: 400
+# (FreiHAND) / 300 (DHM) steps per head, a quarter-width ResNet-18 at 128²; SIZE=paper:
+# ResNet-50, 256², 25 epochs on the full-size world, on a GPU
+# (conf/size_task/image_recon_paper.yaml).
 # IMAGE_ARGS: Hydra overrides for every head's training (e.g. trainer.max_steps=300); ARGS:
 # options of phrit.image_bench (e.g. --heads mano,phrit_low).
 IMAGE_ARGS    ?=
@@ -168,10 +174,12 @@ DHM_HEADS      := mano phrit_low phrit_high
 $(YT3D_DIR)/phrit/checkpoints/last.ckpt: | $(YT3D_DIR)/phrit/metrics.json
 $(FREIHAND_DIR)/%/metrics.json: | $(WORLD_DIR)/world.json $(PHRIT_CKPT)
 	$(PY) -m phrit.train exp=freihand_$* size=$(SIZE) hydra.run.dir=$(FREIHAND_DIR)/$* \
-	  task.phrit_checkpoint=$(abspath $(PHRIT_CKPT)) $(IMAGE_ARGS)
+	  task.phrit_checkpoint=$(abspath $(PHRIT_CKPT)) $(call resume_in,$(FREIHAND_DIR)/$*) \
+	  $(IMAGE_ARGS)
 $(DHM_DIR)/%/metrics.json: | $(WORLD_DIR)/world.json $(PHRIT_CKPT)
 	$(PY) -m phrit.train exp=dhm_$* size=$(SIZE) hydra.run.dir=$(DHM_DIR)/$* \
-	  task.phrit_checkpoint=$(abspath $(PHRIT_CKPT)) $(IMAGE_ARGS)
+	  task.phrit_checkpoint=$(abspath $(PHRIT_CKPT)) $(call resume_in,$(DHM_DIR)/$*) \
+	  $(IMAGE_ARGS)
 bench-freihand: $(foreach h,$(FREIHAND_HEADS),$(FREIHAND_DIR)/$(h)/metrics.json)
 	$(PY) -m phrit.image_bench freihand --bench-dir $(FREIHAND_DIR) --root $(WORLD_DIR)/freihand \
 	  --out $(FREIHAND_DIR)/eval $(ARGS)

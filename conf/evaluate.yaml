@@ -20,5 +20,6 @@ hydra:
   callbacks:
     claim_run_dir:  # phrit.run_dir: never two runs in one folder
       _target_: phrit.run_dir.ClaimRunDir
+      prog: phrit-evaluate
   job:
     chdir: false

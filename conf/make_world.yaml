@@ -8,5 +8,6 @@ hydra:
   callbacks:
     claim_run_dir:  # phrit.run_dir: never two runs in one folder
       _target_: phrit.run_dir.ClaimRunDir
+      prog: phrit-world
   job:
     chdir: false

@@ -27,8 +27,9 @@ ckpt_path: null             # resume from a checkpoint, e.g. outputs/train/.../c
 optimized_metric: null      # a callback metric returned to a Hydra sweeper
 
 # Run folders: `unique_dir` adds _2, _3, ... when a run started in the same second took the
-# time stamp; ClaimRunDir locks the folder, so an explicit hydra.run.dir=... in use by a live run
-# is refused (phrit.run_dir).
+# time stamp; ClaimRunDir locks the folder before Hydra writes to it, so an explicit
+# hydra.run.dir=... in use by a live run is refused, and so is a run without ckpt_path into a
+# folder that holds checkpoints (phrit.run_dir).
 hydra:
   run:
     dir: ${unique_dir:${paths.outputs}/train/${name}/${tag}/${now:%Y-%m-%d_%H-%M-%S}}
@@ -38,5 +39,7 @@ hydra:
   callbacks:
     claim_run_dir:
       _target_: phrit.run_dir.ClaimRunDir
+      prog: phrit-train
+      checkpoints: checkpoints  # callbacks.model_checkpoint.dirpath, under the run folder
   job:
     chdir: false

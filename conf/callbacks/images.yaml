@@ -7,6 +7,7 @@ model_checkpoint:
   auto_insert_metric_name: false
   every_n_train_steps: 500
   save_top_k: 1
+  enable_version_counter: false # never last-v1.ckpt: a resumed run overwrites last.ckpt
   save_last: true
 learning_rate_monitor:
   _target_: lightning.pytorch.callbacks.LearningRateMonitor

@@ -6,7 +6,10 @@ and its groups (``data``, ``task``, ``trainer``, ``logger``, ``callbacks``, ``ex
 final weights. Returns the value of ``optimized_metric`` for a Hydra sweeper.
 Output paths come from ``${hydra:runtime.output_dir}``, never the current directory; the run
 holds that folder's lock while it runs (:mod:`phrit.run_dir`), and every file is written
-atomically (``config.yaml``, ``metrics.json`` and the checkpoints: :mod:`phrit.atomic`).
+atomically (``config.yaml``, ``metrics.json`` and the checkpoints: :mod:`phrit.atomic`). A run
+that is not a resume (no ``ckpt_path``) into a folder whose checkpoint folder holds checkpoints
+is refused before it writes anything (:func:`phrit.run_dir.refuse_earlier_checkpoints`), so
+``checkpoints/last.ckpt`` is always the folder's newest run's.
 """
 
 from __future__ import annotations
@@ -21,7 +24,11 @@ from omegaconf import DictConfig, OmegaConf
 
 from phrit.atomic import write_json, write_text
 from phrit.config_dir import config_dir
-from phrit.run_dir import run_dir_lock  # also registers ${unique_dir:} for the configs
+from phrit.run_dir import (  # also registers ${unique_dir:} for the configs
+    EarlierCheckpoints,
+    refuse_earlier_checkpoints,
+    run_dir_lock,
+)
 
 
 def _metric_value(v):
@@ -63,6 +70,11 @@ def train(cfg: DictConfig) -> dict:
     writes = trainer.is_global_zero and trainer.log_dir is not None
     with run_dir_lock(trainer.log_dir) if writes else contextlib.nullcontext():
         if writes:
+            for callback in trainer.checkpoint_callbacks:
+                if getattr(callback, "dirpath", None) is not None:
+                    refuse_earlier_checkpoints(
+                        trainer.log_dir, callback.dirpath, cfg.get("ckpt_path")
+                    )
             write_text(Path(trainer.log_dir) / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
         # built once the run holds its folder (the task reads the template and the data's
         # subjects); nothing before it draws from the global RNG, which the network's
@@ -81,9 +93,18 @@ def train(cfg: DictConfig) -> dict:
 
 @hydra.main(version_base="1.3", config_path=config_dir(), config_name="train")
 def main(cfg: DictConfig) -> float | None:
-    from phrit.cli import hydra_errors
+    from phrit.cli import hydra_debug, hydra_errors, reported_errors
 
-    with hydra_errors("phrit-train"):  # a missing data path: one line naming it, exit code 2
+    # a missing data path, or a run folder holding checkpoints: one line naming it, exit code 2
+    with (
+        hydra_errors("phrit-train"),
+        reported_errors(
+            "phrit-train",
+            debug=hydra_debug(),
+            input_errors=(EarlierCheckpoints,),
+            other_os_errors=False,
+        ),
+    ):
         result = train(cfg)
     name = cfg.get("optimized_metric")
     return result["metrics"].get(name) if name else None

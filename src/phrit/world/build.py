@@ -24,7 +24,9 @@ a lock (``.<name>.lock``, ``fcntl.flock``): an interrupted build leaves nothing 
 (the temporary folder of a build that is no longer running is removed by the next one), and of
 two concurrent builds of one world the first publishes it and the second, finding that world
 complete with its config, keeps it (a build of another config replaces it). Every file is
-written atomically too (:mod:`phrit.atomic`).
+written atomically too (:mod:`phrit.atomic`). A ``world.out_dir`` that is a file, lies under a
+file, or whose parent cannot be written (a read-only file system) is an :class:`OutDirError`
+naming it and what is wrong, before anything is generated (``phrit-world``: one line, exit 2).
 """
 
 from __future__ import annotations
@@ -295,6 +297,26 @@ def _publish(tmp: Path, out: Path, config: dict) -> dict | None:
     return None
 
 
+class OutDirError(OSError):
+    """``world.out_dir`` cannot hold a world; the message names it and says why."""
+
+
+def _prepare_out_dir(out: Path) -> None:
+    """Create ``out``'s parent and the world's lock file there, or raise :class:`OutDirError`:
+    ``out`` a file, a file above it, or a parent that cannot be created or written."""
+    if out.exists() and not out.is_dir():
+        raise OutDirError(f"world.out_dir={out}: a file, not a folder")
+    above = next(p for p in out.parents if p.exists())  # the root always exists
+    if not above.is_dir():
+        raise OutDirError(f"world.out_dir={out}: {above} is a file, not a folder")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        os.close(os.open(out.parent / f".{out.name}.lock", os.O_RDWR | os.O_CREAT, 0o644))
+    except OSError as err:
+        reason = err.strerror or str(err)
+        raise OutDirError(f"world.out_dir={out}: cannot write to {out.parent} ({reason})") from None
+
+
 def build(cfg: DictConfig) -> dict:
     """Build the world ``cfg`` describes at ``cfg.out_dir``; returns its stats.
 
@@ -304,7 +326,7 @@ def build(cfg: DictConfig) -> dict:
     ``make clean-data`` rebuilds it.
     """
     out = Path(cfg.out_dir).absolute()
-    out.parent.mkdir(parents=True, exist_ok=True)
+    _prepare_out_dir(out)
     config = OmegaConf.to_container(cfg, resolve=True)
     with _locked(out.parent / f".{out.name}.lock"):
         existing = _existing_world(out, config)
@@ -335,9 +357,13 @@ def build(cfg: DictConfig) -> dict:
 
 @hydra.main(version_base="1.3", config_path=config_dir(), config_name="make_world")
 def main(cfg: DictConfig) -> None:
-    from phrit.cli import hydra_errors
+    from phrit.cli import hydra_debug, hydra_errors, reported_errors
 
-    with hydra_errors("phrit-world"):  # a missing asset path: one line naming it, exit code 2
+    # a missing asset path, or an unusable world.out_dir: one line naming it, exit code 2
+    with (
+        hydra_errors("phrit-world"),
+        reported_errors("phrit-world", hydra_debug(), (OutDirError,), other_os_errors=False),
+    ):
         build(cfg.world)
 
 
