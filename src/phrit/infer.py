@@ -16,7 +16,15 @@ Keypoints files (metres, OpenPose order, ``(21, 3)`` or ``(B, 21, 3)``):
 * ``.npy``: the array; ``.npz``: arrays ``keypoints`` and optionally ``is_left``, ``gamma``.
 
 Writes ``<out>/hand_<i>.<format>`` (a single-file format trimesh writes: ply, obj, stl, off,
-glb), each to a temporary name and renamed, so a failed run leaves no partial mesh.
+glb), each to a temporary name and renamed, so a failed run leaves no partial mesh, and
+``<out>/.phrit-infer.json`` (:data:`MANIFEST`), the names of the meshes it wrote. A folder is
+reused cleanly: a rerun removes the meshes the manifest names that it does not write itself (an
+earlier run's with more hands, or in another format), so the folder then holds exactly the
+meshes the summary line counts (``wrote 4 mesh(es) to <out>; removed 12 of an earlier
+phrit-infer run``). Nothing else is ever removed: not a file the manifest does not name, nor a
+name the manifest gives that is not phrit-infer's ``hand_<i>.<format>`` inside ``<out>``. The
+manifest lists this run's meshes (and the earlier ones) before the first is written, so even an
+interrupted run's meshes are removed by the next.
 
 Everything is checked before any compute: the keypoints (shape, NaN, degenerate skeletons, a
 scale that is not metres -- millimetres and centimetres are named --, a hand that looks like
@@ -31,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -38,6 +47,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from phrit.atomic import write_json
 from phrit.cli import reported_errors
 from phrit.formats._checks import atomic_open, check_json_leaves, load_json
 from phrit.model import HandModel
@@ -47,6 +57,9 @@ from phrit.skeleton import parse_is_left, sanity_check_hands, validate_keypoints
 PROG = "phrit-infer"
 MIN_RESOLUTION = 8
 _ENTRIES = ("keypoints", "is_left", "gamma")
+#: The record of the meshes phrit-infer wrote into an output folder: ``{"written": [names]}``.
+MANIFEST = ".phrit-infer.json"
+_MESH_NAME = re.compile(r"hand_\d{4,}\.[a-z0-9]+")
 
 
 def _numbers(value: Any, where: str, from_json: bool) -> np.ndarray:
@@ -163,6 +176,24 @@ def check_output_folder(out: str | Path) -> Path:
     return out
 
 
+def earlier_outputs(out: str | Path) -> list[str]:
+    """The meshes of earlier runs that ``out``'s :data:`MANIFEST` names and that are still
+    there: names of the form ``hand_<i>.<format>`` directly in ``out`` (any other name in it is
+    ignored). ``[]`` without a manifest; a ``ValueError`` naming it when it is not one."""
+    out = Path(out)
+    path = out / MANIFEST
+    if not path.exists():
+        return []
+    data = load_json(path, "phrit-infer manifest")
+    names = data.get("written") if isinstance(data, dict) else None
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise ValueError(
+            f'{path}: not a phrit-infer manifest (expected {{"written": [mesh names]}}); '
+            "remove it to reuse the folder"
+        )
+    return [n for n in dict.fromkeys(names) if _MESH_NAME.fullmatch(n) and (out / n).is_file()]
+
+
 def check_mesh_format(fmt: str) -> str:
     """``fmt`` (lower case) if trimesh writes a one-triangle mesh as a single file of it."""
     import trimesh
@@ -210,7 +241,8 @@ def run(
     """Reconstruct every hand of ``keypoints`` (a file) and write one mesh per hand.
 
     All inputs and the output folder are checked first; the hands then go through the layer
-    ``batch_size`` at a time. Returns the mesh paths, ``<out>/hand_<i>.<fmt>``.
+    ``batch_size`` at a time. Returns the mesh paths, ``<out>/hand_<i>.<fmt>``; the meshes of
+    an earlier run in ``out`` that are not rewritten are removed (module docstring).
     """
     if int(batch_size) != batch_size or batch_size < 1:
         raise ValueError(f"batch_size: expected an integer >= 1, got {batch_size!r}")
@@ -228,10 +260,13 @@ def run(
         raise FileNotFoundError(f"{checkpoint}: checkpoint not found")
     out = check_output_folder(out)
     fmt = check_mesh_format(fmt)
+    earlier = earlier_outputs(out)
 
     layer = HandModel.from_checkpoint(checkpoint, resolution=int(resolution))
     faces = {side: layer.faces(side).cpu().numpy() for side in (False, True)}
     gamma = data["gamma"]
+    names = [f"hand_{i:04d}.{fmt}" for i in range(len(kp))]
+    write_json(out / MANIFEST, {"written": list(dict.fromkeys(earlier + names))})
     paths = []
     for start in range(0, len(kp), int(batch_size)):
         chunk = slice(start, start + int(batch_size))
@@ -244,8 +279,10 @@ def run(
                 sanity_checks=False,
             ).vertices
         for i, v in enumerate(verts.cpu().numpy(), start=start):
-            target = out / f"hand_{i:04d}.{fmt}"
-            paths.append(_write_mesh(target, v, faces[bool(is_left[i])], fmt))
+            paths.append(_write_mesh(out / names[i], v, faces[bool(is_left[i])], fmt))
+    for name in set(earlier) - set(names):
+        (out / name).unlink(missing_ok=True)
+    write_json(out / MANIFEST, {"written": names})
     return paths
 
 
@@ -284,6 +321,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
     args = parser.parse_args(argv)
     with reported_errors(PROG, debug=args.debug):
+        earlier = earlier_outputs(args.out)
         paths = run(
             args.checkpoint,
             args.keypoints,
@@ -293,7 +331,9 @@ def main(argv: list[str] | None = None) -> None:
             args.left,
             args.batch_size,
         )
-    print(f"wrote {len(paths)} mesh(es) to {args.out}")
+    removed = len(set(earlier) - {p.name for p in paths})
+    tail = f"; removed {removed} of an earlier phrit-infer run" if removed else ""
+    print(f"wrote {len(paths)} mesh(es) to {args.out}{tail}")
 
 
 if __name__ == "__main__":
