@@ -15,8 +15,8 @@ import pytest
 import torch
 import trimesh
 
+from phrit.infer import MANIFEST, read_keypoints
 from phrit.infer import main as infer_main
-from phrit.infer import read_keypoints
 from phrit.infer import run as infer_run
 from phrit.model import HandModel
 from phrit.skeleton import mirror_keypoints
@@ -276,7 +276,8 @@ def test_hands_are_processed_in_chunks(checkpoint, hands_file, tmp_path, monkeyp
         a, b = (trimesh.load(x, process=False) for x in (p, q))
         assert np.allclose(a.vertices, b.vertices, atol=1e-6)
         assert np.array_equal(a.faces, b.faces)
-    assert sorted(os.listdir(tmp_path / "a")) == [p.name for p in paths]  # no temp files left
+    names = sorted([MANIFEST, *(p.name for p in paths)])
+    assert sorted(os.listdir(tmp_path / "a")) == names  # no temp files left
 
 
 def test_a_failed_write_leaves_no_partial_file(checkpoint, hands_file, tmp_path):
@@ -298,7 +299,7 @@ def test_a_failed_write_leaves_no_partial_file(checkpoint, hands_file, tmp_path)
     assert proc.returncode == 1, proc.stderr
     assert len(lines) == 1 and lines[0].startswith("phrit-infer: error: "), proc.stderr
     assert "hand_0000.ply" in lines[0]
-    assert not out.exists() or os.listdir(out) == []
+    assert not out.exists() or set(os.listdir(out)) <= {MANIFEST}  # the manifest, no mesh
 
 
 # --- the Hydra entry points -----------------------------------------------------------------
