@@ -25,13 +25,19 @@ Writes to ``DIR`` (each file to a temporary name, then renamed), in the scan's f
   ``phrit-infer --keypoints`` reads back (the scan's frame, scaled to metres);
 * ``mano_fit.pkl`` -- the MANO-format fit as a registration (pose, betas, trans, v,
   J_transformed; metres, left hands in the left convention);
-* ``fit.json`` -- units, side, each fit's residuals (V2S both ways, the fraction of the scan it
-  explains, its coverage), the paper's four numbers, seconds.
+* ``fit.json`` -- units, side, the shape test's statistics, the side check's residuals, each
+  fit's residuals (V2S both ways, the fraction of the scan it explains, its coverage), the
+  paper's four numbers, seconds.
 
-and prints the residuals. Errors are one line ``phrit-fit: error: <what>`` with exit code 2
-(bad input, or a fit that explains less than ``--min-explained`` of the scan), warnings one
-line ``phrit-fit: warning: <what>`` (a partial scan, outliers, a hand that looks like the
-other side).
+and prints the residuals. Before any fitting, the checkpoint is loaded (an empty, truncated or
+non-PHRIT file is an error at once) and the scan must pass the shape test
+(:func:`phrit.scan_fit.check_hand_shape`: a line-like, flat or convex cloud -- a rod, a disc, a
+sphere, a box, a cylinder -- is not a hand). Before the LBS fit the side check
+(:func:`phrit.scan_fit.compare_sides`) places the model rigidly on the scan and on its mirror
+and warns when the other side fits better. Errors are one line ``phrit-fit: error: <what>``
+with exit code 2 (bad input, or a fit that explains less than ``--min-explained`` of the
+scan), warnings one line ``phrit-fit: warning: <what>`` (a partial scan, outliers, a hand that
+looks like the other side, with both sides' residuals).
 """
 
 from __future__ import annotations
@@ -52,6 +58,8 @@ from phrit.infer import check_output_folder, read_keypoints
 from phrit.scan_fit import (
     ScanFitConfig,
     ScanFitWarning,
+    check_hand_shape,
+    compare_sides,
     fit_lbs,
     fit_phrit,
     load_scan,
@@ -117,12 +125,18 @@ def run(
         raise FileNotFoundError(f"{checkpoint}: checkpoint not found")
     out = check_output_folder(out)
     model_path = find_mano_model(checkpoint, mano_model)
-    scan = load_scan(scan_path, units=units, is_left=left)
     config = ScanFitConfig(min_explained=float(min_explained))
     if steps is not None:
         config = replace(config, steps=int(steps))
     if fit_resolution is not None:
         config = replace(config, fit_resolution=int(fit_resolution))
+    from phrit.model import HandModel
+
+    # the checkpoint before the scan: an unusable one is an error before any fitting
+    fit_layer = HandModel.from_checkpoint(checkpoint, resolution=config.fit_resolution)
+    out_layer = HandModel.from_checkpoint(checkpoint, resolution=int(resolution))
+    scan = load_scan(scan_path, units=units, is_left=left)
+    shape = check_hand_shape(scan)
     start_kp, reg = None, None
     from phrit.mano import ManoLayer
 
@@ -141,13 +155,10 @@ def run(
         start_kp = registration_keypoints(layer, v, j)
         if r.is_parametric and not scan.is_left and scan.scale == 1.0:
             reg = {"pose": r.pose, "betas": r.betas, "trans": r.trans}
-    from phrit.model import HandModel
-
+    side = compare_sides(layer, scan, config)
     t0 = time.perf_counter()
     lbs = fit_lbs(layer, scan, keypoints=start_kp, registration=reg, config=config)
     t_lbs = time.perf_counter() - t0
-    fit_layer = HandModel.from_checkpoint(checkpoint, resolution=config.fit_resolution)
-    out_layer = HandModel.from_checkpoint(checkpoint, resolution=int(resolution))
     t0 = time.perf_counter()
     kp0 = start_kp if start_kp is not None else lbs.keypoints
     phrit = fit_phrit(fit_layer, scan, kp0, config=config, output_layer=out_layer)
@@ -180,6 +191,8 @@ def run(
         "normals_estimated": bool(scan.normals_estimated),
         "track": "keypoints" if keypoints else "registration" if registration else "scan-only",
         "mano_model": str(model_path),
+        "shape": shape.to_dict(),
+        "side": side,
         "phrit": {
             **phrit.quality.to_dict(),
             **scan_metrics(phrit.vertices, phrit.faces, scan),

@@ -14,7 +14,7 @@ The protocol (the paper does not say how PHRIT was fitted; this is the choice, t
 every method of the benchmark)
 ----------------------------------------------------------------------------------------------
 1. **The scan** (:func:`prepare_scan`). Non-finite points, fewer than :data:`MIN_SCAN_POINTS`
-   points, a degenerate (flat or line-like) cloud are errors naming the scan. Units: with
+   points, points all at one place or on one line are errors naming the scan. Units: with
    ``units="auto"`` the file unit is the one of metres / centimetres / millimetres that makes the
    cloud's longest extent (1st–99th percentile along its principal axis) a hand's,
    :data:`HAND_EXTENT_M`; none fits -> an error asking for ``units``. A left hand
@@ -25,6 +25,29 @@ every method of the benchmark)
    estimated normal is flipped to agree with the fitted surface. Fits use
    :attr:`ScanFitConfig.num_points` points (area-uniform samples of a mesh scan, a random subset
    of a cloud); metrics use the whole scan.
+
+   **The shape test** (:func:`check_hand_shape`; ``phrit-fit`` runs it before any fitting):
+   of the scan's points (isolated ones set aside, at most :data:`SHAPE_POINTS`), the extents
+   along the principal axes (1st-99th percentile) e1 >= e2 >= e3 and the share of points
+   deeper than :data:`CONCAVE_DEPTH` × e1 inside the convex hull (*concave*). Below
+   :data:`HAND_SHAPE_LIMITS` the scan is refused as line-like (e2 / e1 < 0.2), flat (e3 / e1
+   < 0.06) or convex (concave < 0.03: a sphere, box, cylinder, ellipsoid -- what a hand's
+   palm and the gaps between its fingers are not). Measured (``scripts/fit_shape_test.py``;
+   e2 / e1, e3 / e1, concave):
+
+   * hands: 49 world scans (the tiny world's 5, and a world with the default world's scan
+     counts and scanner, 44) 0.47-0.90, 0.34-0.63, 0.47-0.70; 195 world-like scans made by
+     the world's hand model and scanner (3 identities × flat, fingers together, spread,
+     half-closed, 3 fists, 6 random natural poses × 5 / 2 / 1 cameras, the whole surface,
+     1 mm noise) 0.49-0.98, 0.21-0.77, 0.10-0.79 -- fists 0.52-0.93, 0.40-0.77, 0.31-0.79;
+     the low concave values are one-camera (one-sided) scans: of another 57 (another seed)
+     down to 0.05; 5 cameras 0.48 and up;
+   * not hands, 0.3 mm noise, 1,000-20,000 points: discs and rectangles (0-3 mm thick)
+     e3 / e1 0.008-0.032; 18 cm lines and rods e2 / e1 0.03-0.06; spheres, boxes (cubes of
+     10-20 cm, 18 × 9 × 3-15 × 10 × 7 cm), cylinders (12-20 cm), ellipsoids, hemispheres of
+     hand size concave 0.000-0.013. With 1 mm noise convex shapes reach concave 0.46 (the
+     noise's outermost points make the hull): those pass the test and are left to the fit's
+     quality check (step 5); a torus (concave 0.35) too.
 2. **Outliers.** Before placement, points whose 8th-nearest-neighbour distance exceeds
    8 × the median are set aside (isolated far points); after the LBS fit, every scan point
    farther than :attr:`ScanFitConfig.outlier_mm` from the fitted surface is an outlier for the
@@ -48,8 +71,14 @@ every method of the benchmark)
    half a finger's thickness onto the seen side, the points midway between each finger's
    two faces, a local minimum (measured: 10-16 mm mean vertex error on one-sided scans of
    the LBS model's own hands, against 4-8 mm; whole scans 2-8 mm either way). The side is
-   not detected: a left hand needs ``is_left`` (a mirrored hand fitted as the wrong side
-   explains less of the scan, which the quality check reports). Given keypoints, the
+   not detected: a left hand needs ``is_left``. The side check (:func:`compare_sides`,
+   ``phrit-fit`` runs it before the LBS fit) repeats the rigid search on the mirrored scan
+   and warns when the other side's best Chamfer is lower. Measured on the tiny world's 5
+   scans, each as built (right) and mirrored: the true side was the lower in all 10, by
+   3-31 % (5.6-7.1 mm against 6.0-7.7 mm): a small margin, so the check warns and does not
+   refuse (a mirrored hand fitted as the wrong side also explains less of the scan, which
+   the quality check reports; after a full fit of one of them, 2.17 mm V2S as the right side
+   against 2.74 mm as the wrong one). Given keypoints, the
    placement is :func:`~phrit.mano.fit_to_keypoints` instead; given a parametric
    registration, its parameters.
 4. **Refinement, every model** (:func:`refine_lbs`, :func:`fit_phrit`): Adam on the model's
@@ -113,19 +142,26 @@ from phrit.metrics import closest_points_on_mesh, pointcloud_metrics
 from phrit.skeleton import bone_lengths, sanity_check_hands, validate_keypoints
 
 __all__ = [
+    "CONCAVE_DEPTH",
     "HAND_EXTENT_M",
+    "HAND_SHAPE_LIMITS",
     "MIN_SCAN_POINTS",
     "FitQuality",
+    "HandShape",
     "LbsFit",
     "PhritFit",
+    "SHAPE_POINTS",
     "Scan",
     "ScanFitConfig",
     "ScanFitError",
     "ScanFitWarning",
+    "check_hand_shape",
+    "compare_sides",
     "estimate_normals",
     "fit_lbs",
     "fit_phrit",
     "fit_quality",
+    "hand_shape",
     "load_scan",
     "place_lbs",
     "prepare_scan",
@@ -141,6 +177,15 @@ MIN_SCAN_POINTS = 200
 #: A hand scan's longest extent (metres): wrist crop to fingertip, fist to spread hand.
 HAND_EXTENT_M = (0.06, 0.45)
 _UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+#: The shape test's limits (:func:`check_hand_shape`): a hand scan has ``line`` (second /
+#: longest extent), ``flat`` (smallest / longest) and ``concave`` (share of points deeper than
+#: :data:`CONCAVE_DEPTH` × the longest extent inside the convex hull) at least these. Measured
+#: in the module docstring (step 1); ``scripts/fit_shape_test.py`` reproduces it.
+HAND_SHAPE_LIMITS = {"line": 0.2, "flat": 0.06, "concave": 0.03}
+#: The depth (× the longest extent) past which a point counts as inside the convex hull.
+CONCAVE_DEPTH = 0.02
+#: Points the shape statistics are computed from (a seeded random subset of a larger scan).
+SHAPE_POINTS = 4000
 
 
 class ScanFitError(ValueError):
@@ -318,6 +363,94 @@ def _principal_extent(points: np.ndarray) -> float:
     t = c @ vecs[:, -1]
     lo, hi = np.percentile(t, [1, 99])
     return float(hi - lo)
+
+
+@dataclass
+class HandShape:
+    """The shape statistics of :func:`hand_shape` (see :data:`HAND_SHAPE_LIMITS`).
+
+    ``extents_m`` (3,) the cloud's extents along its principal axes, longest first (1st-99th
+    percentile, metres); ``line`` = second / longest, ``flat`` = smallest / longest;
+    ``concave`` the fraction of points deeper inside the cloud's convex hull than
+    :data:`CONCAVE_DEPTH` × the longest extent.
+    """
+
+    extents_m: tuple[float, float, float]
+    line: float
+    flat: float
+    concave: float
+
+    def to_dict(self) -> dict:
+        return {
+            "extents_mm": [round(e * MM_PER_M, 2) for e in self.extents_m],
+            "line": self.line,
+            "flat": self.flat,
+            "concave": self.concave,
+        }
+
+
+def hand_shape(points: np.ndarray, max_points: int = SHAPE_POINTS, seed: int = 0) -> HandShape:
+    """:class:`HandShape` of (N, 3) points (any unit), from at most ``max_points`` of them
+    (a seeded random subset). A cloud whose extents do not span 3-D (a plane) has
+    ``concave`` 0."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    pts = np.asarray(points, dtype=np.float64)
+    if len(pts) > max_points:
+        pts = pts[np.random.default_rng(seed).choice(len(pts), max_points, replace=False)]
+    c = pts - pts.mean(0)
+    _, vecs = np.linalg.eigh(c.T @ c)
+    lo, hi = np.percentile(c @ vecs, [1, 99], axis=0)
+    e = np.sort(hi - lo)[::-1]
+    longest = max(float(e[0]), 1e-300)
+    concave = 0.0
+    if e[2] > 1e-6 * longest:
+        try:
+            hull = ConvexHull(pts)
+        except QhullError:  # numerically flat
+            hull = None
+        if hull is not None:
+            # depth inside a convex hull = the distance to its nearest facet plane
+            depth = -(pts @ hull.equations[:, :3].T + hull.equations[:, 3]).max(1)
+            concave = float((depth > CONCAVE_DEPTH * longest).mean())
+    return HandShape(
+        (float(e[0]), float(e[1]), float(e[2])),
+        float(e[1] / longest),
+        float(e[2] / longest),
+        concave,
+    )
+
+
+def check_hand_shape(scan: Scan) -> HandShape:
+    """The shape test of step 1 (what ``phrit-fit`` runs before fitting): the
+    :class:`HandShape` of the scan's points (outliers set aside), or an error naming the scan
+    when it is line-like, flat or convex (:data:`HAND_SHAPE_LIMITS`).
+
+    Raises:
+        ScanFitError: the scan is not shaped like a hand.
+    """
+    keep = scan.inlier if scan.inlier is not None else slice(None)
+    shape = hand_shape(scan.points[keep])
+    lim = HAND_SHAPE_LIMITS
+    e1, e2, e3 = (x * MM_PER_M for x in shape.extents_m)
+    if shape.line < lim["line"]:
+        raise ScanFitError(
+            f"{scan.name}: line-like, not a hand: {e2:.0f} mm across for {e1:.0f} mm long "
+            f"({100 * shape.line:.0f} %; a hand scan is at least {100 * lim['line']:.0f} %)"
+        )
+    if shape.flat < lim["flat"]:
+        raise ScanFitError(
+            f"{scan.name}: flat, not a hand: {e3:.1f} mm thick for {e1:.0f} mm long "
+            f"({100 * shape.flat:.1f} %; a hand scan is at least {100 * lim['flat']:.0f} %)"
+        )
+    if shape.concave < lim["concave"]:
+        raise ScanFitError(
+            f"{scan.name}: convex (a sphere, box, cylinder or the like), not a hand: "
+            f"{100 * shape.concave:.1f} % of its points lie more than "
+            f"{CONCAVE_DEPTH * e1:.1f} mm inside its convex hull; a hand scan's palm and "
+            f"fingers put at least {100 * lim['concave']:.0f} % there"
+        )
+    return shape
 
 
 def _isolated(points: np.ndarray, k: int = 8, factor: float = 8.0) -> np.ndarray:
@@ -923,6 +1056,39 @@ def fit_lbs(
     )
     if check:
         _judge(result.quality, scan, "LBS fit", config)
+    return result
+
+
+def compare_sides(layer: ManoLayer, scan: Scan, config: ScanFitConfig | None = None) -> dict:
+    """The side check of step 3: the mean-pose LBS model's best rigid placement (the
+    scan-only track's search, :func:`_search_orientation`) on the scan and on its mirror x ->
+    -x (the other side), and a :class:`ScanFitWarning` naming the other side when it fits
+    better.
+
+    Returns:
+        ``{"given": "right" | "left", "given_mm", "other_mm"}``: the two placements'
+        Chamfer-L1 (mm).
+    """
+    config = config or ScanFitConfig()
+    pts, nrm = _sample(scan, min(config.num_points, 1500), np.random.default_rng(config.seed))
+    nrm = None if scan.normals_estimated else nrm
+    flip = np.array([-1.0, 1.0, 1.0])
+    trim = config.trim or None
+    errors = [
+        _search_orientation(layer, p, config.search_iters, n, trim, keep=1)[0][1] * MM_PER_M
+        for p, n in ((pts, nrm), (pts * flip, None if nrm is None else nrm * flip))
+    ]
+    given, flipped = ("left", "right") if scan.is_left else ("right", "left")
+    result = {"given": given, "given_mm": errors[0], "other_mm": errors[1]}
+    if errors[1] < errors[0]:
+        warnings.warn(
+            f"{scan.name}: this looks like a {flipped} hand, not a {given} one: the mean-pose "
+            f"model placed rigidly on it is {errors[1]:.2f} mm from it (Chamfer) as a "
+            f"{flipped} hand, {errors[0]:.2f} mm as a {given} hand; "
+            + ("drop --left" if scan.is_left else "pass --left (is_left)"),
+            ScanFitWarning,
+            stacklevel=2,
+        )
     return result
 
 
