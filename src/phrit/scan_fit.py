@@ -29,25 +29,26 @@ every method of the benchmark)
    **The shape test** (:func:`check_hand_shape`; ``phrit-fit`` runs it before any fitting):
    of the scan's points (isolated ones set aside, at most :data:`SHAPE_POINTS`), the extents
    along the principal axes (1st-99th percentile) e1 >= e2 >= e3 and the share of points
-   deeper than :data:`CONCAVE_DEPTH` × e1 inside the convex hull (*concave*). Below
+   (each the mean of its 8 nearest) deeper than :data:`CONCAVE_DEPTH` × e1 inside their
+   convex hull (*concave*). Below
    :data:`HAND_SHAPE_LIMITS` the scan is refused as line-like (e2 / e1 < 0.2), flat (e3 / e1
    < 0.06) or convex (concave < 0.03: a sphere, box, cylinder, ellipsoid -- what a hand's
    palm and the gaps between its fingers are not). Measured (``scripts/fit_shape_test.py``;
    e2 / e1, e3 / e1, concave):
 
    * hands: 49 world scans (the tiny world's 5, and a world with the default world's scan
-     counts and scanner, 44) 0.47-0.90, 0.34-0.63, 0.47-0.70; 195 world-like scans made by
+     counts and scanner, 44) 0.47-0.90, 0.34-0.63, 0.44-0.66; 195 world-like scans made by
      the world's hand model and scanner (3 identities × flat, fingers together, spread,
      half-closed, 3 fists, 6 random natural poses × 5 / 2 / 1 cameras, the whole surface,
-     1 mm noise) 0.49-0.98, 0.21-0.77, 0.10-0.79 -- fists 0.52-0.93, 0.40-0.77, 0.31-0.79;
-     the low concave values are one-camera (one-sided) scans: of another 57 (another seed)
-     down to 0.05; 5 cameras 0.48 and up;
-   * not hands, 0.3 mm noise, 1,000-20,000 points: discs and rectangles (0-3 mm thick)
-     e3 / e1 0.008-0.032; 18 cm lines and rods e2 / e1 0.03-0.06; spheres, boxes (cubes of
-     10-20 cm, 18 × 9 × 3-15 × 10 × 7 cm), cylinders (12-20 cm), ellipsoids, hemispheres of
-     hand size concave 0.000-0.013. With 1 mm noise convex shapes reach concave 0.46 (the
-     noise's outermost points make the hull): those pass the test and are left to the fit's
-     quality check (step 5); a torus (concave 0.35) too.
+     1 mm noise) e2 / e1 0.49-0.98, e3 / e1 0.21-0.77 (fists 0.52-0.93, 0.40-0.77); concave
+     on 180 others (another seed, 8 random poses; 5 / 2 / 1 cameras, 1 mm noise) 0.14-0.71,
+     the lowest values one-camera (one-sided) scans, 5 cameras 0.47 and up;
+   * not hands, 1,000-20,000 points: discs and rectangles (0-3 mm thick) e3 / e1
+     0.008-0.032; 18 cm lines and rods e2 / e1 0.03-0.06; spheres, boxes (cubes of 10-20 cm,
+     18 × 9 × 3-15 × 10 × 7 cm), cylinders (12-20 cm), ellipsoids of hand size concave
+     0.000 with 0.3 mm noise, 0.000-0.001 with 1 mm (without the 8-neighbour mean up to
+     0.46: the noise's outermost points make the hull), up to 0.12 with 2 mm (those above the
+     limit pass, and are left to the fit's quality check, step 5, as a torus, 0.35, is).
 2. **Outliers.** Before placement, points whose 8th-nearest-neighbour distance exceeds
    8 × the median are set aside (isolated far points); after the LBS fit, every scan point
    farther than :attr:`ScanFitConfig.outlier_mm` from the fitted surface is an outlier for the
@@ -405,13 +406,16 @@ def hand_shape(points: np.ndarray, max_points: int = SHAPE_POINTS, seed: int = 0
     longest = max(float(e[0]), 1e-300)
     concave = 0.0
     if e[2] > 1e-6 * longest:
+        # each point the mean of its 8 nearest: noise would otherwise make the hull (its
+        # outermost points), and put a noisy sphere's points inside it
+        smooth = pts[cKDTree(pts).query(pts, k=min(8, len(pts)))[1]].mean(1)
         try:
-            hull = ConvexHull(pts)
+            hull = ConvexHull(smooth)
         except QhullError:  # numerically flat
             hull = None
         if hull is not None:
             # depth inside a convex hull = the distance to its nearest facet plane
-            depth = -(pts @ hull.equations[:, :3].T + hull.equations[:, 3]).max(1)
+            depth = -(smooth @ hull.equations[:, :3].T + hull.equations[:, 3]).max(1)
             concave = float((depth > CONCAVE_DEPTH * longest).mean())
     return HandShape(
         (float(e[0]), float(e[1]), float(e[2])),
