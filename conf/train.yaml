@@ -16,6 +16,8 @@ defaults:
   - optional size_task: ${task}_${size}
   - ablation: null
   - fidelity: null
+  - capacity: null           # the capacity check's training subsets (`make capacity`)
+  - capacity_fix: null       # what the capacity check varies (`make capacity`)
   - launcher: null
 
 name: phrit                 # experiment name (the exp config sets it)
