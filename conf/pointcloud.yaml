@@ -17,8 +17,9 @@ checkpoint: ${bench_dir}/phrit/checkpoints/last.ckpt
 out: ${paths.outputs}/bench-pointcloud
 methods: null           # a subset of phrit.pointcloud_bench.LABELS, e.g. [lbs,phrit_scan]
 figure_scans: 3
-# Keep the rows already in <out>/pointcloud_rows.jsonl (an interrupted or partial run) and fit
-# only the (method, scan) pairs missing there; false: start the rows afresh.
+# Keep the rows already in <out>/pointcloud_rows.jsonl (an interrupted or partial run) that were
+# made with this run's checkpoint (by content), world, bench_dir and sizes, and fit the other
+# (method, scan) pairs; false: empty the rows first and fit every pair.
 resume: true
 pointcloud:             # the sizes (size=cpu: the default world's 8 test scans, ~30 min on 2 cores)
   scans: null           # only the first N test scans (null: all)

@@ -510,7 +510,8 @@ def test_pointcloud_sizes_come_from_the_size_group(tmp_path):
 def test_pointcloud_benchmark_writes_every_row_table_and_figure(tiny_world, bench_dir, tmp_path):
     """``make bench-pointcloud``'s entry (the composed config) on the tiny world and the tiny
     trained runs: one row per (method, scan), the table with every method and the paper's
-    rows, the figure; run again, it fits only the missing rows; other sizes are refused."""
+    rows, the figure; run again, it fits only the missing rows; with other sizes, the rows of
+    the methods run are refitted and the others kept."""
     from phrit.pointcloud_bench import LABELS, PAPER, bench
 
     out = tmp_path / "pc"
@@ -550,8 +551,10 @@ def test_pointcloud_benchmark_writes_every_row_table_and_figure(tiny_world, benc
     again = [json.loads(x) for x in rows_path.read_text().splitlines()]
     assert again[: len(kept)] == kept and [r["method"] for r in again[len(kept) :]] == ["halo"]
     assert (out / "pointcloud_figure.png").stat().st_size > 0  # from the kept meshes
-    with pytest.raises(ValueError, match=r"other \['sizes'\].*resume=false"):
-        bench(_pointcloud_config(tmp_path, [*overrides, "pointcloud.steps=4"]))
+    bench(_pointcloud_config(tmp_path, [*overrides, "pointcloud.steps=4", "methods=[lbs]"]))
+    refit = [json.loads(x) for x in rows_path.read_text().splitlines()]
+    assert [r["provenance"]["sizes"]["steps"] for r in refit if r["method"] == "lbs"] == [4]
+    assert [r for r in refit if r["method"] != "lbs"] == [r for r in again if r["method"] != "lbs"]
 
 
 def test_wrist_cut_metric_drops_only_what_lies_past_the_scans_cut():

@@ -45,19 +45,32 @@ coloured by each vertex's distance to the scan surface).
 A method that fails on a scan (a fit that explains too little of it, an occupancy field without
 surface) gets a row with ``failed`` and no metrics; the table counts them.
 
-Resuming (``resume=true``, the default): the rows already in ``pointcloud_rows.jsonl`` are
-kept and only the missing (method, scan) pairs are fitted, so an interrupted run, or one
-with ``methods=[...]`` a subset, is completed by running the same command again. The LBS fit
-of a scan is redone (seeded: the same fit) whenever another of its rows is missing, since
-every other method uses its outlier trimming and skeleton. ``pointcloud_run.json`` records
-the world, checkpoint and sizes the rows were made with; resuming with others is an error.
-The figure's meshes are kept as ``meshes/<scan>_<method>.npz``.
+Every row records what made it (``provenance``): the SHA-256 of the PHRIT checkpoint's bytes,
+of the world's MANO model and of the scan's files (scan, registration, true surface), the
+resolved world and ``bench_dir``, the sizes and the fitting protocol's settings, and for NASA /
+HALO the SHA-256 of their own checkpoint. Resuming (``resume=true``, the default): a row
+already in ``pointcloud_rows.jsonl`` is kept when this run would make it the same way, and
+every other (method, scan) pair is fitted -- a missing one, or one whose row was made by other
+weights, inputs or sizes (refitted, with one log line naming what differs) -- so an
+interrupted run, or one with ``methods=[...]`` a subset, is completed by running the same
+command again. The LBS fit of a scan is redone (seeded: the same fit) whenever another of its
+rows is fitted, since every other method uses its outlier trimming and skeleton.
+``resume=false`` empties the rows file (and removes the summary, table and figure) before it
+fits anything, so a run killed early leaves no rows for the next to adopt.
+``pointcloud_run.json`` records the current run's provenance and checkpoint path. One run at a
+time writes to an ``out``: the run holds its lock (:mod:`phrit.run_dir`), and a second run
+into it stops with a one-line error naming the folder and the holder's pid.
+The figure's meshes are kept as ``meshes/<scan>_<method>.npz``, with their row's provenance.
 """
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
+import hashlib
 import json
 import logging
+import sys
 import time
 import warnings
 from pathlib import Path
@@ -68,6 +81,7 @@ import torch
 from phrit.atomic import savez, write_json, write_text
 from phrit.conventions import MM_PER_M
 from phrit.metrics import closest_points_on_mesh, pointcloud_metrics
+from phrit.run_dir import LOCK_NAME, RunDirInUse, claim_run_dir, release_run_dir
 from phrit.scan_fit import (
     Scan,
     ScanFitConfig,
@@ -123,6 +137,10 @@ SIZE_KEYS = (
     "occupancy_resolution",
     "device",
 )
+OCCUPANCY = ("nasa", "halo", "halo_kp")
+ROWS_NAME = "pointcloud_rows.jsonl"
+#: What a ``resume=false`` run removes before it fits anything (with the rows).
+SUMMARY_NAMES = ("pointcloud_metrics.json", "pointcloud_table.md", "pointcloud_figure.png")
 
 
 # --------------------------------------------------------------------------------------------
@@ -222,21 +240,104 @@ def _row_metrics(v: np.ndarray, f: np.ndarray, scan: Scan, truth, cut=None) -> d
     return row
 
 
-def _occupancy_methods(bench_dir: Path | None, resolution: int) -> dict:
-    """NASA / HALO / HALO (keypoints) from the finished runs under ``bench_dir`` (a run is
-    finished when its ``metrics.json`` is there, as ``make bench-yt3d`` marks it: a training
-    still running has a ``last.ckpt`` too)."""
-    from phrit.baselines.reconstruct import OccupancyReconstructor
-
+def _occupancy_checkpoints(bench_dir: Path | None) -> dict[str, Path]:
+    """The checkpoints of NASA / HALO / HALO (keypoints) from the finished runs under
+    ``bench_dir`` (a run is finished when its ``metrics.json`` is there, as ``make bench-yt3d``
+    marks it: a training still running has a ``last.ckpt`` too)."""
     out = {}
-    for name in ("nasa", "halo", "halo_kp"):
+    for name in OCCUPANCY:
         run_dir = None if bench_dir is None else bench_dir / name
         ckpt = None if run_dir is None else run_dir / "checkpoints" / "last.ckpt"
         if ckpt is not None and ckpt.is_file() and (run_dir / "metrics.json").is_file():
-            out[name] = OccupancyReconstructor(str(ckpt), resolution=resolution)
+            out[name] = ckpt
         else:
             log.warning("%s: no finished run under %s; its rows are skipped", name, bench_dir)
     return out
+
+
+def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
+    """The SHA-256 hex digest of the file's bytes, read ``chunk`` bytes at a time."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while block := fh.read(chunk):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _files_sha256(paths: list[Path]) -> str:
+    """One SHA-256 over the files' digests in order (a missing file counts as missing)."""
+    digest = hashlib.sha256()
+    for path in paths:
+        digest.update(f"{sha256_file(path) if path.is_file() else 'missing'}\n".encode())
+    return digest.hexdigest()
+
+
+def _differences(made: dict, wanted: dict) -> set[str]:
+    """The keys of two provenance dicts whose values differ (``sizes.steps`` inside a dict)."""
+    keys = set()
+    for k in {*made, *wanted}:
+        a, b = made.get(k), wanted.get(k)
+        if isinstance(a, dict) and isinstance(b, dict):
+            keys |= {f"{k}.{sub}" for sub in {*a, *b} if a.get(sub) != b.get(sub)}
+        elif a != b:
+            keys.add(k)
+    return keys
+
+
+def _stale_rows(rows: list[dict], provenance, methods: list[str], scans: set[str]) -> list[dict]:
+    """The rows of ``methods`` x ``scans`` whose recorded provenance is not
+    ``provenance(method, scan)`` (what this run would record); one log line says what differs.
+    The rows of other methods and scans are not this run's to reuse and are not checked."""
+    stale, why = [], set()
+    for row in rows:
+        if row["method"] not in methods or row["scan"] not in scans:
+            continue
+        made, wanted = row.get("provenance"), provenance(row["method"], row["scan"])
+        if not isinstance(made, dict):
+            stale.append(row)
+            why.add("provenance (none recorded)")
+        elif made != wanted:
+            stale.append(row)
+            why |= _differences(made, wanted)
+    if stale:
+        log.warning(
+            "%d kept row(s) were made with other %s; they are refitted",
+            len(stale),
+            ", ".join(sorted(why)),
+        )
+    return stale
+
+
+@contextlib.contextmanager
+def _out_lock(out: Path):
+    """Hold ``out``'s run-folder lock (:func:`phrit.run_dir.claim_run_dir`; created if
+    missing) for the block. Raises :class:`~phrit.run_dir.RunDirInUse` naming the folder and
+    the holder's pid when another live process holds it."""
+    try:
+        took = claim_run_dir(out)
+    except RunDirInUse:
+        holder = (out / LOCK_NAME).read_text(errors="replace").strip()
+        who = f" (pid {holder})" if holder.isdigit() else ""
+        raise RunDirInUse(
+            f"{out.resolve()}: another point-cloud benchmark run{who} is writing to this "
+            "folder; wait for it to end or give this run another out="
+        ) from None
+    try:
+        yield
+    finally:
+        if took:
+            release_run_dir(out)
+
+
+def _kept_mesh(path: Path, provenance: dict | None) -> tuple[np.ndarray, np.ndarray] | None:
+    """The mesh ``(V, 3), (F, 3)`` kept at ``path`` when it was made with ``provenance``
+    (its row's), else None."""
+    if provenance is None or not path.is_file():
+        return None
+    with np.load(path) as z:
+        if "provenance" not in z or json.loads(str(z["provenance"])) != provenance:
+            return None
+        return z["vertices"], z["faces"]
 
 
 def check_sizes(sizes) -> dict:
@@ -269,21 +370,18 @@ def _read_rows(path: Path) -> list[dict]:
 
 
 def _start_rows(out: Path, run_info: dict, resume: bool) -> list[dict]:
-    """The rows to keep (resume) after checking ``pointcloud_run.json`` against ``run_info``;
-    writes ``run_info`` there."""
-    info_path, rows_path = out / "pointcloud_run.json", out / "pointcloud_rows.jsonl"
-    rows = []
+    """The rows already in ``out`` (``resume``), or none: then the rows file is emptied
+    (atomically) and the previous summary removed before anything is fitted. Writes
+    ``run_info`` to ``pointcloud_run.json``."""
+    rows_path = out / ROWS_NAME
     if resume and rows_path.is_file():
-        if info_path.is_file():
-            before = json.loads(info_path.read_text())
-            if before != run_info:
-                diff = sorted(k for k in {*before, *run_info} if before.get(k) != run_info.get(k))
-                raise ValueError(
-                    f"{rows_path}: its rows were made with other {diff} ({info_path}); "
-                    "resume=false to start afresh, or another out="
-                )
         rows = _read_rows(rows_path)
-    write_json(info_path, run_info, indent=2)
+    else:
+        rows = []
+        write_text(rows_path, "")
+        for name in SUMMARY_NAMES:
+            (out / name).unlink(missing_ok=True)
+    write_json(out / "pointcloud_run.json", run_info, indent=2)
     return rows
 
 
@@ -301,10 +399,7 @@ def run(
 
     ``sizes``: the config's ``pointcloud`` block (:data:`SIZE_KEYS`); ``resume``: keep the
     rows already in ``out`` (see the module docstring)."""
-    from phrit.formats.mano_scans import list_mano_scans, read_registration
-    from phrit.formats.ply import read_ply
-    from phrit.mano import ManoLayer
-    from phrit.model import HandModel
+    from phrit.formats.mano_scans import list_mano_scans
 
     s = check_sizes(sizes)
     wanted = list(methods) if methods else list(LABELS)
@@ -317,35 +412,90 @@ def run(
     records = records[: s["scans"]] if s["scans"] else records
     if not checkpoint.is_file():
         raise FileNotFoundError(f"{checkpoint}: PHRIT checkpoint not found")
-    out.mkdir(parents=True, exist_ok=True)
+    with _out_lock(out):
+        return _fit_all(world, out, checkpoint, bench_dir, s, wanted, records, figure_scans, resume)
+
+
+def _fit_all(
+    world: Path,
+    out: Path,
+    checkpoint: Path,
+    bench_dir: Path | None,
+    s: dict,
+    wanted: list[str],
+    records: list,
+    figure_scans: int,
+    resume: bool,
+) -> dict:
+    """:func:`run`'s work once its arguments are checked and ``out`` is locked."""
+    from phrit.baselines.reconstruct import OccupancyReconstructor
+    from phrit.formats.mano_scans import read_registration
+    from phrit.formats.ply import read_ply
+    from phrit.mano import ManoLayer
+    from phrit.model import HandModel
+
     config = ScanFitConfig(steps=s["steps"], fit_resolution=s["fit_resolution"])
-    run_info = {
-        "world": str(world.resolve()),
-        "checkpoint": str(checkpoint.resolve()),
-        "sizes": {k: v for k, v in s.items() if k != "scans"},  # more scans: a resume
-    }
-    rows = _start_rows(out, run_info, resume)
-    done = {(r["method"], r["scan"]) for r in rows}
-    layer = ManoLayer(world / "mano" / "MANO_RIGHT.pkl", dtype=torch.float64)
+    mano_path = world / "mano" / "MANO_RIGHT.pkl"
+    layer = ManoLayer(mano_path, dtype=torch.float64)
     lbs_faces = layer.faces().numpy()
+    occupancy_ckpts = _occupancy_checkpoints(bench_dir)
+    wanted = [m for m in wanted if m in occupancy_ckpts or m not in OCCUPANCY]
+    made_by = {
+        "checkpoint_sha256": sha256_file(checkpoint),
+        "world": str(world.resolve()),
+        "mano_sha256": sha256_file(mano_path),
+        "bench_dir": None if bench_dir is None else str(bench_dir.resolve()),
+        "sizes": {k: v for k, v in s.items() if k != "scans"},  # more scans: a resume
+        "fit": dataclasses.asdict(config),
+    }
+    scan_sha256 = {
+        rec.name: _files_sha256(
+            [rec.scan_path, rec.registration_path, world / "truth" / "test" / f"{rec.name}.ply"]
+        )
+        for rec in records
+    }
+    weights_sha256 = {name: sha256_file(path) for name, path in occupancy_ckpts.items()}
+
+    def provenance(method: str, name: str) -> dict:
+        """What a row of ``method`` on scan ``name`` is made with in this run (as JSON reads
+        it back)."""
+        made = {**made_by, "scan_sha256": scan_sha256[name]}
+        if method in weights_sha256:
+            made["weights_sha256"] = weights_sha256[method]
+        return json.loads(json.dumps(made))
+
+    rows = _start_rows(out, {**made_by, "checkpoint": str(checkpoint.resolve())}, resume)
+    stale = _stale_rows(rows, provenance, wanted, set(scan_sha256))
+    stale_ids = {id(r) for r in stale}
+    rows = [r for r in rows if id(r) not in stale_ids]
+    done = {(r["method"], r["scan"]) for r in rows}
     dev = s["device"]  # PHRIT and the per-scan SDF run there; the LBS fits on the CPU
     fit_layer = HandModel.from_checkpoint(checkpoint, config.fit_resolution, map_location=dev)
     out_layer = HandModel.from_checkpoint(checkpoint, s["resolution"], map_location=dev)
-    occupancy = _occupancy_methods(bench_dir, s["occupancy_resolution"])
-    wanted = [m for m in wanted if m in occupancy or m not in ("nasa", "halo", "halo_kp")]
-    rows_path = out / "pointcloud_rows.jsonl"
+    res = s["occupancy_resolution"]
+    occupancy = {
+        name: OccupancyReconstructor(str(path), resolution=res)
+        for name, path in occupancy_ckpts.items()
+    }
+    rows_path = out / ROWS_NAME
     meshes_dir = out / "meshes"
     lines = [json.dumps(r) for r in rows]
     figure = []
+
+    def kept_mesh(method: str, name: str) -> tuple[np.ndarray, np.ndarray] | None:
+        """The kept mesh of the kept row of ``method`` on scan ``name``, when it is that row's
+        (made with its provenance)."""
+        row = next((r for r in rows if (r["method"], r["scan"]) == (method, name)), None)
+        if row is None or "failed" in row:
+            return None
+        return _kept_mesh(meshes_dir / f"{name}_{method}.npz", row.get("provenance"))
 
     def record(method: str, name: str, fn, scan: Scan, truth, keep_mesh: bool, cut=None):
         """Fit ``method`` to a scan (unless its row is there), append its row; its mesh."""
         mesh_path = meshes_dir / f"{name}_{method}.npz"
         if method not in wanted or (method, name) in done:
-            if keep_mesh and mesh_path.is_file():
-                with np.load(mesh_path) as z:
-                    return z["vertices"], z["faces"]
-            return None
+            return kept_mesh(method, name) if keep_mesh else None
+        made = provenance(method, name)
         t0 = time.perf_counter()
         try:
             with warnings.catch_warnings(record=True) as caught:
@@ -360,19 +510,27 @@ def run(
                 **_row_metrics(v, f, scan, truth, cut),
                 **fit_quality(v, f, scan, config.explained_mm).to_dict(),
                 "warnings": [str(w.message) for w in caught],
+                "provenance": made,
             }
             mesh = (v, f)
             if keep_mesh:
                 meshes_dir.mkdir(exist_ok=True)
-                savez(mesh_path, vertices=np.asarray(v), faces=np.asarray(f))
+                savez(
+                    mesh_path,
+                    vertices=np.asarray(v),
+                    faces=np.asarray(f),
+                    provenance=np.array(json.dumps(made)),
+                )
         except ValueError as err:
             row = {
                 "method": method,
                 "scan": name,
                 "seconds": time.perf_counter() - t0,
                 "failed": " ".join(str(err).split()),
+                "provenance": made,
             }
             mesh = None
+            mesh_path.unlink(missing_ok=True)
         rows.append(row)
         done.add((method, name))
         lines.append(json.dumps(row))
@@ -392,14 +550,15 @@ def run(
         in_figure = index < figure_scans
         missing = [m for m in wanted if (m, name) not in done]
         failed = {(r["method"], r["scan"]) for r in rows if "failed" in r}
-        # a kept figure row whose mesh is not there (an older run's): refitted for the figure
+        # a kept figure row whose mesh is missing or another run's: refitted for the figure
         refit = [
             m
             for m in ("lbs", "phrit_scan")
             if in_figure
+            and m in wanted
             and (m, name) in done
             and (m, name) not in failed
-            and not (meshes_dir / f"{name}_{m}.npz").is_file()
+            and kept_mesh(m, name) is None
         ]
         if not missing and not refit:
             if in_figure:
@@ -630,8 +789,13 @@ def _hydra_main():
         from phrit.cli import hydra_errors
 
         logging.getLogger("phrit.pointcloud_bench").setLevel(logging.INFO)
-        with hydra_errors("phrit-bench-pointcloud"):
-            print(bench(cfg)["table"])
+        prog = "phrit-bench-pointcloud"
+        try:
+            with hydra_errors(prog):
+                print(bench(cfg)["table"])
+        except RunDirInUse as err:
+            print(f"{prog}: error: {err}", file=sys.stderr)
+            raise SystemExit(2) from None
 
     return main
 
