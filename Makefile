@@ -16,7 +16,7 @@ EXP    ?= mano
 SIZE   ?= cpu
 WORLD_DIR := $(if $(filter paper,$(SIZE)),data/world-full,data/world)
 
-.PHONY: install data audit-world contact-sheet contact-sheet-images train ablate fidelity tensorboard test test-slow lint bench bench-yt3d bench-pointcloud bench-freihand bench-dhm clean-data
+.PHONY: capacity install data audit-world contact-sheet contact-sheet-images train ablate fidelity tensorboard test test-slow lint bench bench-yt3d bench-pointcloud bench-freihand bench-dhm clean-data
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -77,6 +77,26 @@ fidelity: $(WORLD_IF_NEEDED)
 	  test=false trainer.max_steps=$(FIDELITY_STEPS) hydra.sweep.dir=$(FIDELITY_DIR) $(ARGS)
 	$(PY) -m phrit.fidelity_table $(FIDELITY_DIR)
 	$(PY) scripts/fidelity_warmstart.py --out $(FIDELITY_DIR)/warmstart.md
+
+# The capacity check (docs/capacity.md): PHRIT trained on one training scan (CAPACITY=one_scan)
+# or one subject's six poses (one_subject) and tested on them, once per variant of
+# conf/capacity_fix/ (`none` = the default objective), each run then probed stage by stage
+# (scripts/capacity_probe.py); writes outputs/capacity/capacity.md. A killed run resumes.
+CAPACITY ?= one_scan
+CAPACITY_FIXES ?= none cycle_x10 lr_decay
+CAPACITY_DIR ?= outputs/capacity
+capacity: $(WORLD_IF_NEEDED)
+	@set -e; for fix in $(CAPACITY_FIXES); do \
+	  dir=$(CAPACITY_DIR)/$(CAPACITY)-$$fix; \
+	  if [ ! -f $$dir/metrics.json ]; then \
+	    resume=; [ -f $$dir/checkpoints/last.ckpt ] && resume="ckpt_path=$$(realpath $$dir)/checkpoints/last.ckpt"; \
+	    $(PY) -m phrit.train exp=$(EXP) capacity=$(CAPACITY) \
+	      $$( [ $$fix = none ] || echo capacity_fix=$$fix ) hydra.run.dir=$$dir $$resume $(ARGS); \
+	  fi; \
+	  [ -f $$dir/probe.json ] || $(PY) scripts/capacity_probe.py --world $(WORLD_DIR) \
+	    --ckpt $$dir/checkpoints/last.ckpt --out $$dir/probe.json; \
+	done
+	$(PY) scripts/capacity_table.py $(CAPACITY_DIR)
 
 tensorboard:
 	$(VENV)/bin/tensorboard --logdir outputs/train

@@ -79,6 +79,18 @@ def posed_mesh(network, scan_v, registration, part_of_vertex, frames, cond, reso
     return _mesh_from_grid(values.reshape((resolution,) * 3), lo, hi, spacing, 0.0)
 
 
+def run_selection(ckpt: Path) -> dict | None:
+    """The training-scan selection (``data.train_scans``) of the run that wrote ``ckpt``, from
+    the run folder's ``config.yaml`` (``<run>/checkpoints/<name>.ckpt``), or None."""
+    import yaml
+
+    config = ckpt.resolve().parent.parent / "config.yaml"
+    if not config.is_file():
+        return None
+    selection = (yaml.safe_load(config.read_text()).get("data") or {}).get("train_scans")
+    return dict(selection) if selection else None
+
+
 def probe(ckpt: Path, world: Path, names: list[str] | None, resolution: int) -> dict:
     network = _network_from_checkpoint(ckpt, "cpu").eval()
     for p in network.parameters():
@@ -91,7 +103,7 @@ def probe(ckpt: Path, world: Path, names: list[str] | None, resolution: int) -> 
         num_off_surface=0,
         deterministic=True,
         seed=7,
-        selection={"names": names} if names else None,
+        selection={"names": names} if names else run_selection(ckpt),
     )
     if data.model.v_template.shape[0] != network.template_vertices.shape[0]:
         raise SystemExit(f"{ckpt}: trained on another MANO-format model than {world}")

@@ -7,6 +7,7 @@ batch_size: 8
 num_workers: 0
 num_val: 4
 seed: 0
+part_assignment: argmax       # argmax | weights: each surface point's part (phrit.data.scans)
 num_surface: 2048            # surface points (with normals and part labels) per scan
 num_off_surface: 1024        # off-surface points per scan
 near_surface_fraction: 0.5   # of the off-surface points, near the surface

@@ -214,3 +214,55 @@ def test_the_datamodule_trains_on_the_selected_scans_only(tiny_world):
     assert dm.train_set.identities.tolist() == [0]
     assert len(dm.val_set) == 1 and len(dm.test_sets["train"]) == 1
     assert len(dm.test_sets["test"]) == len(list_mano_scans(tiny_world / "scans", "test"))
+
+
+def test_parts_drawn_by_weight_follow_the_nearest_registration_vertex_weights(tiny_world):
+    """``part_assignment="weights"``: a point's part is one with weight on its nearest
+    registration vertex, drawn in proportion to that weight (pooled over many draws, within
+    five binomial standard deviations); the argmax assignment is unchanged by the option."""
+    ds = ScanDataset(
+        tiny_world / "scans",
+        "train",
+        tiny_world / "mano" / "MANO_RIGHT.pkl",
+        num_surface=4000,
+        num_off_surface=0,
+        part_assignment="weights",
+        deterministic=True,
+    )
+    weights = np.asarray(ds.model.weights)
+    expected, counts = np.zeros(16), np.zeros(16)
+    for i in range(len(ds)):
+        s = ds[i]
+        reg = s["registration"].numpy().astype(np.float64)
+        p = s["surface_points"].numpy()
+        nearest = np.argmin(((p[:, None] - reg[None]) ** 2).sum(-1), axis=1)
+        parts = s["surface_parts"].numpy()
+        assert (weights[nearest, parts] > 0).all()
+        expected += weights[nearest].sum(0)
+        counts += np.bincount(parts, minlength=16)
+    n = counts.sum()
+    share = expected / n
+    sigma = np.sqrt(n * share * (1 - share))
+    assert (np.abs(counts - expected) <= 5 * sigma + 1).all(), (counts, expected)
+    # blending regions exist: some points get a part other than their vertex's largest weight
+    argmax = ScanDataset(
+        tiny_world / "scans",
+        "train",
+        tiny_world / "mano" / "MANO_RIGHT.pkl",
+        num_surface=4000,
+        num_off_surface=0,
+        deterministic=True,
+    )
+    a, w = argmax[0], ds[0]
+    assert torch.equal(a["surface_points"], w["surface_points"])
+    assert (a["surface_parts"] != w["surface_parts"]).any()
+
+
+def test_an_unknown_part_assignment_is_named(tiny_world):
+    with pytest.raises(ValueError, match="part_assignment: expected one of"):
+        ScanDataset(
+            tiny_world / "scans",
+            "train",
+            tiny_world / "mano" / "MANO_RIGHT.pkl",
+            part_assignment="nearest",
+        )

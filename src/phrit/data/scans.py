@@ -5,8 +5,10 @@ vertices, K = 21 keypoints)::
 
     surface_points   (N, 3)  float32  points on the scan surface, metres
     surface_normals  (N, 3)  float32  their unit normals
-    surface_parts    (N,)    int64    part 0..15: argmax skinning weight of the nearest
-                                      registration vertex (docs/design.md §3)
+    surface_parts    (N,)    int64    part 0..15 of the nearest registration vertex: its
+                                      largest skinning weight (``part_assignment="argmax"``,
+                                      docs/design.md §3) or one part drawn by its weights
+                                      (``"weights"``, see below)
     off_points       (M, 3)  float32  a ``near_surface_fraction`` of them near the surface
                                       (surface + N(0, near_surface_std)), the rest uniform in
                                       the scan's bounding box padded by ``box_padding`` (relative)
@@ -37,6 +39,14 @@ loader's seed, drawn from torch's RNG which Lightning seeds, and the epoch: runs
 differ, and a resumed run draws what the interrupted one would have); evaluation samples
 (``deterministic=True``) are the same on every pass.
 
+Part assignment: ``"argmax"`` (SPEC §3, the default) gives each surface point the part of
+the nearest registration vertex's largest skinning weight, so part ``i``'s DeformNets only see
+points of its own region. The inference layer blends every part with weight on a vertex, so
+in a blend region it also evaluates the neighbouring parts' DeformNets, where they were never
+trained. ``"weights"`` draws each point's part from the nearest registration vertex's weights
+(a fresh draw per sample, from the sample's generator): over training every part's maps see
+its whole weight support, with density proportional to the weight the layer blends with.
+
 Training on a subset of the training scans (a capacity check, a data-scaling point) needs no
 edited manifest: ``ScanDataModule(train_scans={"subjects": [1], "poses": [1, 2], "names":
 [...]})`` (Hydra: ``data.train_scans.subjects=[1]``, ``+data.train_scans.names=[01_01r]``)
@@ -56,6 +66,7 @@ import torch
 from scipy.spatial import cKDTree
 from torch.utils.data import DataLoader, Dataset, Subset, default_collate
 
+from phrit.conventions import NUM_PARTS
 from phrit.data.sampling import ResumableLoader, ResumableSampler, loader_generator, sample_key
 from phrit.formats.mano_model import load_mano_model
 from phrit.formats.mano_scans import list_mano_scans, read_registration, read_scan
@@ -107,6 +118,9 @@ def make_loader(datamodule: L.LightningDataModule, ds, shuffle: bool, **kwargs) 
     sampler = ResumableSampler(ds, datamodule._loader_seed, num_replicas=replicas, rank=rank)
     return ResumableLoader(ds, sampler=sampler, generator=loader_generator(), **kwargs)
 
+
+#: How surface points get their part (module docstring).
+PART_ASSIGNMENTS = ("argmax", "weights")
 
 #: The keys of a training-scan selection (:func:`select_scans`).
 SELECTION_KEYS = ("subjects", "poses", "names")
@@ -181,6 +195,7 @@ class ScanDataset(Dataset):
         deterministic: bool = False,
         seed: int = 0,
         selection: dict | None = None,
+        part_assignment: str = "argmax",
     ) -> None:
         if num_surface < 1 or num_off_surface < 0:
             raise ValueError(
@@ -191,6 +206,12 @@ class ScanDataset(Dataset):
             raise ValueError(
                 f"near_surface_fraction must be in [0, 1], got {near_surface_fraction}"
             )
+        if part_assignment not in PART_ASSIGNMENTS:
+            raise ValueError(
+                f"part_assignment: expected one of {list(PART_ASSIGNMENTS)}, "
+                f"got {part_assignment!r}"
+            )
+        self.part_assignment = part_assignment
         self.root, self.split = Path(root), split
         self.records = list_mano_scans(self.root, split)
         if not self.records:
@@ -207,7 +228,10 @@ class ScanDataset(Dataset):
         self.subjects = sorted({r.subject for r in self.records})
         subject_index = {s: i for i, s in enumerate(self.subjects)}
         self.identities = np.array([subject_index[r.subject] for r in self.records])
-        part_of_vertex = np.asarray(self.model.weights).argmax(1)
+        weights = np.asarray(self.model.weights, dtype=np.float64)
+        part_of_vertex = weights.argmax(1)
+        cdf = np.cumsum(np.clip(weights, 0.0, None), axis=1)
+        self._weight_cdf = cdf / cdf[:, -1:]  # (V, 16) per-vertex cumulative part weights
 
         self.scans, self.registrations, self.keypoints, self._trees = [], [], [], []
         self._samplers: list[SurfaceSampler | None] = []  # meshed scans, prepared once
@@ -268,7 +292,11 @@ class ScanDataset(Dataset):
         scan = self.scans[index]
         points, normals = self._surface(index, self.num_surface, rng)
         _, nearest = self._trees[index].query(points)
-        parts = self._part_of_vertex[nearest]
+        if self.part_assignment == "weights":
+            draw = rng.random(len(nearest))[:, None]
+            parts = np.minimum((self._weight_cdf[nearest] < draw).sum(1), NUM_PARTS - 1)
+        else:
+            parts = self._part_of_vertex[nearest]
 
         n_near = int(round(self.near_surface_fraction * self.num_off_surface))
         near_src, _ = self._surface(index, n_near, rng) if n_near else (np.zeros((0, 3)), None)
