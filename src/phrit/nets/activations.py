@@ -33,6 +33,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from phrit.nets import fused
+
 __all__ = [
     "Softplus",
     "exp_cut",
@@ -95,8 +97,6 @@ def kernel_under_autograd(enabled: bool):
 def _kernel_pair(z: Tensor, beta: float) -> tuple[Tensor, Tensor] | None:
     if not _KERNEL_UNDER_AUTOGRAD[0]:
         return None
-    from phrit.nets import fused  # fused imports the networks: imported here, not at the top
-
     return fused.softplus_and_slope(z, beta)
 
 
@@ -122,8 +122,6 @@ class _KernelSoftplusAndSlope(torch.autograd.Function):
         if torch.is_grad_enabled():  # create_graph: differentiable in z and the incoming grads
             slope = torch.sigmoid(beta * z)
         elif grad_value is not None and grad_slope is not None:
-            from phrit.nets import fused
-
             grad_z = fused.softplus_pair_backward(
                 grad_value.contiguous(), grad_slope.contiguous(), slope, beta
             )  # one pass

@@ -68,11 +68,13 @@ import sys
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor
 
-from phrit.nets.deformnets import DeformNet
+if TYPE_CHECKING:  # a type only: the networks import this module's kernels
+    from phrit.nets.deformnets import DeformNet
 
 __all__ = [
     "available",
