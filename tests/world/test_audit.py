@@ -11,8 +11,8 @@ from scipy.spatial.transform import Rotation
 
 from phrit.formats.mano_model import load_mano_model
 from phrit.mano import ManoLayer
-from phrit.world.audit import REGIONS, TARGETS, _four, report
 from phrit.world.generate import pose_prior
+from phrit.world.misfit import REGIONS, TARGETS, _four, report
 from phrit.world.poses import mano_axis_angles, sample_local_poses
 from phrit.world.registration import RegistrationConfig, register_to_scans
 from phrit.world.scanner import ScannerConfig, scan_surface

@@ -15,7 +15,7 @@ Layout of ``world.out_dir`` (``data/world`` by default)::
     freihand/{training,evaluation}_*.json       FreiHAND-layout annotations (+ _is_left.json), and
     freihand/{training,evaluation}/rgb/, mask/  with world.images its images (phrit.world.images)
     dhm/annotations/, images/, depthmaps/       DeepHandMesh-layout image set (idem)
-    AUDIT.md                                    the LBS misfit audit (phrit.world.audit)
+    AUDIT.md                                    the LBS misfit audit (phrit.world.misfit)
     contact_sheet.png                           true hands, scans, fitted-LBS registrations
 
 The world is written into a temporary sibling folder of its own (``.<name>.build-XXXXXXXX``,
@@ -61,8 +61,8 @@ from phrit.formats.mano_scans import (
 from phrit.formats.ply import write_ply
 from phrit.formats.yt3d import YT3DSet, write_yt3d
 from phrit.geometry.closest import closest_points_on_mesh
-from phrit.world.audit import audit_world, report
 from phrit.world.generate import HandSample, World, generate_world
+from phrit.world.misfit import audit_world, report
 
 log = logging.getLogger(__name__)
 
