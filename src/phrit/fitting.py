@@ -19,7 +19,7 @@ from torch import Tensor
 
 from phrit.losses import code_regularizer, sdf_loss
 from phrit.model import PhritNetwork
-from phrit.objectives import gather_grouped, group_by_part
+from phrit.parts import gather_grouped, group_by_part
 
 __all__ = ["fit_shape_codes"]
 

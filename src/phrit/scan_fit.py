@@ -140,6 +140,7 @@ from phrit.mano import (
     mirror_axis_angle,
 )
 from phrit.metrics import closest_points_on_mesh, pointcloud_metrics
+from phrit.parts import gather_grouped, group_by_part
 from phrit.skeleton import bone_lengths, sanity_check_hands, validate_keypoints
 
 __all__ = [
@@ -1182,8 +1183,6 @@ def fit_phrit(
         ]
     )
     sched = _decayed(optim, config.steps)
-    from phrit.objectives import gather_grouped, group_by_part
-
     history, pairs = [], None
     flags = [p.requires_grad for p in net.parameters()]
     for p in net.parameters():
