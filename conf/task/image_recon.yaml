@@ -4,8 +4,7 @@
 # task.backbone, task.head.
 _target_: phrit.tasks.image_recon.ImageReconTask
 mano_model: ${paths.world}/mano/MANO_RIGHT.pkl   # topology, J_regressor, the MANO head's layer
-phrit_checkpoint: null         # null: the newest ${paths.outputs}/train/**/last.ckpt of a PHRIT run
-outputs: ${paths.outputs}
+phrit_checkpoint: null         # the PHRIT heads need one: <run>/checkpoints/last.ckpt
 phrit_resolution: 76          # phrit_high: marching cubes of the layer's canonical mesh
 crop_size: ${data.crop_size}
 pose:

@@ -8,7 +8,7 @@ import pytest
 import torch
 from hydra.utils import instantiate
 
-from phrit.tasks.image_recon import ImageReconTask, newest_phrit_checkpoint
+from phrit.tasks.image_recon import ImageReconTask
 from phrit.train import build_task, train
 from tests.helpers import compose_config, tiny_image_overrides, tiny_phrit_checkpoint
 
@@ -71,16 +71,23 @@ def test_train_writes_metrics_tensorboard_images_and_a_loadable_checkpoint(
     assert task.hparams.phrit_checkpoint == (str(phrit_ckpt) if phrit else None)
 
 
-def test_newest_phrit_checkpoint_skips_other_runs(phrit_ckpt, tmp_path):
-    (tmp_path / "train" / "a" / "checkpoints").mkdir(parents=True)
-    with pytest.raises(FileNotFoundError, match="no PHRIT training checkpoint"):
-        newest_phrit_checkpoint(tmp_path)
-    other = tmp_path / "train" / "a" / "checkpoints" / "last.ckpt"
-    torch.save({"hyper_parameters": {"backbone": {}}}, other)
-    phrit = tmp_path / "train" / "b" / "checkpoints" / "last.ckpt"
-    phrit.parent.mkdir(parents=True)
-    phrit.write_bytes(phrit_ckpt.read_bytes())
-    assert newest_phrit_checkpoint(tmp_path) == phrit
+def test_a_phrit_head_without_a_checkpoint_says_how_to_pass_one(tiny_world, phrit_ckpt, tmp_path):
+    """No silent default: a PHRIT run under ``paths.outputs`` is not picked up; the error is
+    one line naming the override (and the Makefile's variable). Heads without the PHRIT
+    layer need none."""
+    run = tmp_path / "outputs" / "train" / "run" / "checkpoints" / "last.ckpt"
+    run.parent.mkdir(parents=True)
+    run.write_bytes(phrit_ckpt.read_bytes())
+    extra = ["task.phrit_checkpoint=null", f"paths.outputs={tmp_path / 'outputs'}"]
+    cfg = _cfg(tiny_world, tmp_path / "low", "freihand_phrit_low", phrit_ckpt, extra)
+    with pytest.raises(FileNotFoundError) as err:
+        build_task(cfg.task)
+    message = str(err.value)
+    assert "\n" not in message
+    assert "task.phrit_checkpoint=<run>/checkpoints/last.ckpt" in message
+    assert "PHRIT_CKPT=" in message
+    cfg = _cfg(tiny_world, tmp_path / "lixel", "freihand_lixel_mesh", phrit_ckpt, extra)
+    assert build_task(cfg.task).hparams.phrit_checkpoint is None
 
 
 def test_bench_scores_the_trained_heads(tiny_world, phrit_ckpt, tmp_path):

@@ -11,8 +11,9 @@ its row label in the tables. The builder's name and arguments are checked agains
 allow-list of :mod:`phrit.registry` before anything is built (a checkpoint's saved ``head``
 carries data, never code).
 
-The PHRIT layer comes from a trained PHRIT checkpoint (``phrit_checkpoint``; null = the newest
-``<outputs>/train/**/last.ckpt`` written by ``HandModelTask``), frozen; the path it resolved to
+The PHRIT layer comes from a trained PHRIT checkpoint, frozen: the PHRIT heads need
+``task.phrit_checkpoint=<run>/checkpoints/last.ckpt`` (``make bench-freihand`` /
+``bench-dhm`` pass ``PHRIT_CKPT``); without one they stop with an error that says so. The path
 is what the task's saved hyper-parameters hold, so ``ImageReconTask.load_from_checkpoint``
 rebuilds the same layer (the checkpoint must still exist there, or be given as
 ``phrit_checkpoint=``).
@@ -51,29 +52,8 @@ __all__ = [
     "ImageReconTask",
     "lixel_mesh_head",
     "mano_head",
-    "newest_phrit_checkpoint",
     "phrit_head",
 ]
-
-
-def newest_phrit_checkpoint(outputs: str | Path) -> Path:
-    """The newest ``<outputs>/train/**/last.ckpt`` whose hyper-parameters are a PHRIT
-    training's (``template`` and ``num_identities``), else a FileNotFoundError naming where
-    it looked."""
-    found = sorted(
-        Path(outputs).glob("train/**/last.ckpt"), key=lambda p: p.stat().st_mtime, reverse=True
-    )
-    for path in found:
-        try:
-            hp = torch.load(path, map_location="cpu", weights_only=True).get("hyper_parameters")
-        except Exception:  # noqa: BLE001 - an unreadable file is just not a candidate
-            continue
-        if isinstance(hp, dict) and {"template", "num_identities", "network"} <= set(hp):
-            return path
-    raise FileNotFoundError(
-        f"task.phrit_checkpoint: no PHRIT training checkpoint under {outputs}/train/**/"
-        "last.ckpt (train one with `make train EXP=mano`, or give the path)"
-    )
 
 
 @dataclass
@@ -130,9 +110,8 @@ class ImageReconTask(L.LightningModule):
             keyword arguments), ``vertex_loss`` (l1 | chamfer), ``label``.
         mano_model: the MANO-format model file (topology, ``J_regressor``, the MANO head's
             layer).
-        phrit_checkpoint: a PHRIT training checkpoint, or null for the newest under
-            ``outputs``.
-        outputs: the outputs folder searched for it.
+        phrit_checkpoint: a PHRIT training checkpoint (the PHRIT heads need one; others
+            none).
         phrit_resolution: marching cubes of the PHRIT layer's canonical mesh (``phrit_high``).
         crop_size: the datamodule's crop side S.
         pose: :class:`~phrit.nets.image_heads.PoseStage` keyword arguments.
@@ -147,7 +126,6 @@ class ImageReconTask(L.LightningModule):
         head: dict,
         mano_model: str,
         phrit_checkpoint: str | None = None,
-        outputs: str = "outputs",
         phrit_resolution: int = 128,
         crop_size: int = 128,
         pose: dict | None = None,
@@ -161,7 +139,13 @@ class ImageReconTask(L.LightningModule):
         builder, head_args = head_builder(head)
         ckpt = None
         if builder is phrit_head:
-            ckpt = Path(phrit_checkpoint) if phrit_checkpoint else newest_phrit_checkpoint(outputs)
+            if not phrit_checkpoint:
+                raise FileNotFoundError(
+                    "task.phrit_checkpoint: a PHRIT head needs a trained PHRIT checkpoint: "
+                    "pass task.phrit_checkpoint=<run>/checkpoints/last.ckpt "
+                    "(make bench-freihand / bench-dhm: PHRIT_CKPT=<run>/checkpoints/last.ckpt)"
+                )
+            ckpt = Path(phrit_checkpoint)
             if not ckpt.is_file():
                 raise FileNotFoundError(f"task.phrit_checkpoint: not found: {ckpt}")
         self.save_hyperparameters()
