@@ -14,6 +14,8 @@ from __future__ import annotations
 import contextlib
 import math
 import signal
+import sys
+import types
 from collections.abc import Iterator
 from pathlib import Path
 from types import SimpleNamespace
@@ -502,3 +504,48 @@ def tiny_scan_batch(world: Path) -> dict:
     )
     dm.setup("fit")
     return next(iter(dm.train_dataloader()))
+
+
+def fake_chumpy(monkeypatch) -> tuple[type, type]:
+    """Install a stand-in ``chumpy`` package whose classes pickle like chumpy's.
+
+    chumpy's ``Ch.__getstate__`` returns its ``__dict__`` minus ``_parents``/``_cache``; a plain
+    ``Ch`` keeps its array in ``x``, a ``reordering.Select`` its source in ``a`` plus ``idxs``
+    and ``preferred_shape``. Objects pickle by reference to ``chumpy.ch.Ch`` etc.
+    """
+    pkg = types.ModuleType("chumpy")
+    ch_mod = types.ModuleType("chumpy.ch")
+    re_mod = types.ModuleType("chumpy.reordering")
+
+    class Ch:
+        def __init__(self, x):
+            self.x = np.asarray(x, dtype=np.float64)
+            self._dirty_vars = {"x"}
+            self._itr = None
+            self._depends_on_deps = {}
+            self._make_dense = False
+            self._make_sparse = False
+            self._parents = object()  # not picklable state, dropped as chumpy does
+            self._cache = {"r": None}
+
+        def __getstate__(self):
+            state = dict(self.__dict__)
+            del state["_parents"], state["_cache"]
+            return state
+
+    class Select(Ch):
+        def __init__(self, a, idxs, preferred_shape):
+            self.a = a
+            self.idxs = np.asarray(idxs)
+            self.preferred_shape = preferred_shape
+            self._dirty_vars = set()
+            self._parents = object()
+            self._cache = {}
+
+    Ch.__module__, Ch.__qualname__ = "chumpy.ch", "Ch"
+    Select.__module__, Select.__qualname__ = "chumpy.reordering", "Select"
+    ch_mod.Ch, re_mod.Select = Ch, Select
+    pkg.ch, pkg.reordering = ch_mod, re_mod
+    for name, mod in (("chumpy", pkg), ("chumpy.ch", ch_mod), ("chumpy.reordering", re_mod)):
+        monkeypatch.setitem(sys.modules, name, mod)
+    return Ch, Select

@@ -8,7 +8,6 @@ import struct
 import subprocess
 import sys
 import textwrap
-import types
 
 import numpy as np
 import pytest
@@ -25,6 +24,7 @@ from phrit.formats.mano_model import (
 from phrit.formats.mano_scans import read_registration
 from tests.helpers import (
     deep_list_pickle,
+    fake_chumpy,
     model_fields,
     registration_fields,
     shared_tuple_key_pickle,
@@ -32,51 +32,6 @@ from tests.helpers import (
 )
 
 ROOT_PARENT = 4294967295  # what the real MANO_RIGHT.pkl stores as the root's parent
-
-
-def _fake_chumpy(monkeypatch) -> tuple[type, type]:
-    """Install a stand-in ``chumpy`` package whose classes pickle like chumpy's.
-
-    chumpy's ``Ch.__getstate__`` returns its ``__dict__`` minus ``_parents``/``_cache``; a plain
-    ``Ch`` keeps its array in ``x``, a ``reordering.Select`` its source in ``a`` plus ``idxs``
-    and ``preferred_shape``. Objects pickle by reference to ``chumpy.ch.Ch`` etc.
-    """
-    pkg = types.ModuleType("chumpy")
-    ch_mod = types.ModuleType("chumpy.ch")
-    re_mod = types.ModuleType("chumpy.reordering")
-
-    class Ch:
-        def __init__(self, x):
-            self.x = np.asarray(x, dtype=np.float64)
-            self._dirty_vars = {"x"}
-            self._itr = None
-            self._depends_on_deps = {}
-            self._make_dense = False
-            self._make_sparse = False
-            self._parents = object()  # not picklable state, dropped as chumpy does
-            self._cache = {"r": None}
-
-        def __getstate__(self):
-            state = dict(self.__dict__)
-            del state["_parents"], state["_cache"]
-            return state
-
-    class Select(Ch):
-        def __init__(self, a, idxs, preferred_shape):
-            self.a = a
-            self.idxs = np.asarray(idxs)
-            self.preferred_shape = preferred_shape
-            self._dirty_vars = set()
-            self._parents = object()
-            self._cache = {}
-
-    Ch.__module__, Ch.__qualname__ = "chumpy.ch", "Ch"
-    Select.__module__, Select.__qualname__ = "chumpy.reordering", "Select"
-    ch_mod.Ch, re_mod.Select = Ch, Select
-    pkg.ch, pkg.reordering = ch_mod, re_mod
-    for name, mod in (("chumpy", pkg), ("chumpy.ch", ch_mod), ("chumpy.reordering", re_mod)):
-        monkeypatch.setitem(sys.modules, name, mod)
-    return Ch, Select
 
 
 class _Py2Pickler(pickle._Pickler):
@@ -125,7 +80,7 @@ def _model_arrays(nv: int = 12, seed: int = 0) -> dict:
 def test_reads_pickle_holding_chumpy_objects_without_chumpy(tmp_path, monkeypatch, style):
     arrays = _model_arrays()
     with monkeypatch.context() as m:
-        Ch, Select = _fake_chumpy(m)
+        Ch, Select = fake_chumpy(m)
         raw = dict(arrays)
         raw["shapedirs"] = Ch(arrays["shapedirs"])
         flat = Ch(arrays["hands_components"].ravel()[::-1].copy())

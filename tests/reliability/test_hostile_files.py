@@ -17,8 +17,7 @@ import pytest
 from phrit.formats import mano_model
 from phrit.formats.mano_model import load_mano_model, load_pickle
 from phrit.formats.ply import read_ply
-from tests.formats.test_mano_model import _fake_chumpy
-from tests.helpers import model_fields
+from tests.helpers import fake_chumpy, model_fields
 
 
 # --- opcodes ---------------------------------------------------------------------------------
@@ -192,7 +191,7 @@ def test_data_after_stop_is_refused(tmp_path):
 def test_float_indices_of_a_chumpy_select_are_refused(tmp_path, monkeypatch):
     raw = model_fields()
     with monkeypatch.context() as m:
-        ch, select = _fake_chumpy(m)
+        ch, select = fake_chumpy(m)
         flat = ch(raw["hands_components"].ravel())
         raw["hands_components"] = select(flat, np.arange(45 * 45) + 0.5, (45, 45))
         path = tmp_path / "select.pkl"
