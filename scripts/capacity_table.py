@@ -8,6 +8,9 @@ posed-space SDF's own surface, of the layer without the skinning-weight blend, t
 residual at the scan points, the forward/inverse cycle error at the canonical mesh, the scan
 floor, and the LBS registration.
 
+Also ``capacity.png`` beside it: validation V2S scan→recon against training steps per run,
+with the scan floor.
+
 Usage: ``python scripts/capacity_table.py outputs/capacity [--out outputs/capacity/capacity.md]``
 """
 
@@ -86,13 +89,62 @@ def table(root: Path) -> str:
     )
 
 
+def validation_curve(run: Path) -> list[tuple[int, float]]:
+    """``(step, V2S scan→recon mm)`` of a run's validations (its TensorBoard events)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    points = {}
+    for events in sorted(run.glob("events.out.tfevents.*")):
+        acc = EventAccumulator(str(events), size_guidance={"scalars": 0})
+        acc.Reload()
+        if "val/v2s_scan_to_recon_mm" in acc.Tags()["scalars"]:
+            points.update({e.step + 1: e.value for e in acc.Scalars("val/v2s_scan_to_recon_mm")})
+    return sorted(points.items())
+
+
+def figure(root: Path, out: Path) -> None:
+    """V2S scan→recon against training steps (validation, 64³), one line per run, with each
+    subset's scan floor (the probe's) as a dashed line."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    floors = {}
+    for run in sorted(p for p in root.iterdir() if (p / "probe.json").is_file()):
+        curve = validation_curve(run)
+        if curve:
+            ax.plot(*zip(*curve, strict=True), marker="o", label=run.name)
+        rows = json.loads((run / "probe.json").read_text())["scans"]
+        if all("floor" in r for r in rows):
+            floors[run.name.split("-")[0]] = np.mean([r["floor"][S2R] for r in rows])
+    for subset, floor in floors.items():
+        ax.axhline(floor, linestyle="--", color="grey")
+        ax.text(
+            0.01, floor, f" scan floor ({subset})", transform=ax.get_yaxis_transform(), va="bottom"
+        )
+    ax.set_xlabel("training step")
+    ax.set_ylabel("V2S scan→recon (mm), validation mesh 64³")
+    ax.set_ylim(bottom=0)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    from phrit.atomic import atomic_path
+
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("root", type=Path)
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
     text = table(args.root)
-    write_text(args.out or args.root / "capacity.md", text)
+    out = args.out or args.root / "capacity.md"
+    write_text(out, text)
+    figure(args.root, out.with_suffix(".png"))
     print(text)
     return 0
 

@@ -57,6 +57,7 @@ validation:
   resolution: 64               # marching cubes of the canonical mesh at validation
 evaluation:
   resolution: 128              # canonical mesh of the test-time layer
+  max_parts: 4                 # parts blended per vertex by the test-time layer (1: no blend)
   fit_steps: 200               # γ fitting of unseen test scans (network frozen)
   fit_lr: 0.01
   fit_regu: 1.0e-3

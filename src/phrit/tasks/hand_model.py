@@ -98,7 +98,9 @@ class HandModelTask(L.LightningModule):
             ``near_std``, ``alpha``, ``pool_size``, ``domain_radius``, ``num_template``.
         optimizer: ``lr``, ``milestones`` (fractions of the total steps), ``gamma`` (decay factor).
         validation: ``resolution`` (marching cubes of the canonical mesh).
-        evaluation: ``resolution``, ``fit_steps``, ``fit_lr``, ``fit_regu``, and
+        evaluation: ``resolution``, ``fit_steps``, ``fit_lr``, ``fit_regu``, ``max_parts`` (parts
+            the test-time layer blends per vertex, :class:`phrit.model.HandModel`; 1 = each
+            vertex deformed by its largest-weight part only, docs/capacity.md), and
             ``keypoint_fit`` (fields of :class:`phrit.scan_fit.ScanFitConfig`, or None: no
             keypoint + γ fit of the test scans).
         template: path of the MANO-format model (``MANO_RIGHT.pkl``) whose rest mesh, skinning
@@ -301,12 +303,13 @@ class HandModelTask(L.LightningModule):
     # -- test --------------------------------------------------------------------------------
     def on_test_epoch_start(self) -> None:
         e = self.hparams.evaluation
-        self._test_layer = HandModel.from_network(self.network, resolution=e["resolution"])
+        blend = {"max_parts": int(e.get("max_parts", 4))}
+        self._test_layer = HandModel.from_network(self.network, resolution=e["resolution"], **blend)
         self._fit_layer = None
         if e.get("keypoint_fit"):
             self._scan_fit = ScanFitConfig(**e["keypoint_fit"])
             self._fit_layer = HandModel.from_network(
-                self.network, resolution=self._scan_fit.fit_resolution
+                self.network, resolution=self._scan_fit.fit_resolution, **blend
             )
         self._test_rows = []
 
