@@ -136,6 +136,8 @@ IN_PLACE = re.compile(
 #: (file, line) pairs that are not in-place writes.
 ALLOWED = {
     ("render.py", "fig.savefig(path, dpi=dpi)"),  # the caller's file object
+    # the compiler's temporary output gets its checksum trailer, then is renamed into place
+    ("fused.py", 'with open(tmp, "ab") as f:'),
 }
 
 

@@ -132,3 +132,22 @@ def test_validation_and_test_layers_are_not_in_the_state_dict(tiny_world, tmp_pa
     }
     task.on_load_checkpoint(ckpt)
     assert list(ckpt["state_dict"]) == ["network.x"]
+
+
+@pytest.mark.parametrize("max_parts", [1, 4])
+def test_the_test_layer_blends_as_many_parts_as_the_config_says(last_ckpt, max_parts):
+    """``task.evaluation.max_parts``: the test-time layers deform each vertex by at most that
+    many parts (1: its largest-weight part only, every vertex once)."""
+    task = HandModelTask.load_from_checkpoint(last_ckpt, map_location="cpu", weights_only=True)
+    task.hparams.evaluation["max_parts"] = max_parts
+    task.hparams.evaluation["resolution"] = 24
+    task.hparams.evaluation["keypoint_fit"] = {"steps": 1, "fit_resolution": 24}
+    task.on_test_epoch_start()
+    for layer in (task._test_layer, task._fit_layer):
+        live = layer.slot_weight > 0
+        per_vertex = torch.bincount(layer.slot_vertex[live], minlength=layer.num_vertices)
+        assert int(per_vertex.min()) == 1
+        if max_parts == 1:
+            assert int(per_vertex.max()) == 1
+        else:
+            assert int(per_vertex.max()) > 1
