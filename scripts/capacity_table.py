@@ -119,11 +119,11 @@ def figure(root: Path, out: Path) -> None:
         rows = json.loads((run / "probe.json").read_text())["scans"]
         if all("floor" in r for r in rows):
             floors[run.name.split("-")[0]] = np.mean([r["floor"][S2R] for r in rows])
-    for subset, floor in floors.items():
+    for k, (subset, floor) in enumerate(floors.items()):  # labels alternate left / right
         ax.axhline(floor, linestyle="--", color="grey")
-        ax.text(
-            0.01, floor, f" scan floor ({subset})", transform=ax.get_yaxis_transform(), va="bottom"
-        )
+        x, ha = (0.01, "left") if k % 2 == 0 else (0.99, "right")
+        label = f" scan floor ({subset}) "
+        ax.text(x, floor, label, transform=ax.get_yaxis_transform(), va="bottom", ha=ha)
     ax.set_xlabel("training step")
     ax.set_ylabel("V2S scan→recon (mm), validation mesh 64³")
     ax.set_ylim(bottom=0)
