@@ -250,6 +250,16 @@ SMALL = dict(
 )
 
 
+def untrained_image_checkpoint(world: Path, out: Path) -> Path:
+    """An untrained image task (``freihand_mano``: the mano head) of the tiny config, saved as
+    ``out/last.ckpt``."""
+    from phrit.train import build_task
+
+    overrides = tiny_image_overrides(world, out, "freihand_mano", out / "none.ckpt")
+    task = build_task(compose_config("train", overrides, out).task)
+    return save_task_checkpoint(task, out / "last.ckpt")
+
+
 def small_network(world, **kw) -> PhritNetwork:
     """A small PHRIT network on ``world``'s MANO model (3 identities, fresh weights)."""
     from phrit.formats.mano_model import load_mano_model
@@ -267,6 +277,21 @@ def randomise_deformations(net: PhritNetwork, scale: float = 0.05) -> None:
         for deform in (net.deform, net.inv_deform):
             for stage in deform.stages:
                 stage.weights[-1].copy_(scale * torch.randn(stage.weights[-1].shape, generator=g))
+
+
+def deformed_layer(world):
+    """``(network, layer)``: :func:`small_network` on ``world`` with DeformNets of a real effect
+    (:func:`randomise_deformations`, scale 0.3) and its layer at 48³ (node mesh 24³)."""
+    import warnings
+
+    from phrit.model import HandModel
+
+    torch.manual_seed(0)
+    net = small_network(world)
+    randomise_deformations(net, scale=0.3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # torch's "sparse CSR is beta" notice
+        return net, HandModel.from_network(net, resolution=48, node_resolution=24)
 
 
 def posed_hands(net: PhritNetwork, n: int = 3, seed: int = 0) -> torch.Tensor:

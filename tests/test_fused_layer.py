@@ -12,7 +12,7 @@ import torch
 from phrit.model import HandModel
 from phrit.nets import DeformNet, fused
 from phrit.skeleton import mirror_keypoints
-from tests.helpers import posed_hands, randomise_deformations, small_network
+from tests.helpers import deformed_layer, posed_hands
 
 HAS_COMPILER = shutil.which("cc") is not None
 
@@ -31,12 +31,7 @@ def fresh_kernel_state(monkeypatch, tmp_path):
 
 @pytest.fixture(scope="module")
 def deformed(tiny_world):
-    torch.manual_seed(0)
-    net = small_network(tiny_world)
-    randomise_deformations(net, scale=0.3)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)  # torch's "sparse CSR is beta" notice
-        return net, HandModel.from_network(net, resolution=48, node_resolution=24)
+    return deformed_layer(tiny_world)
 
 
 @pytest.mark.skipif(not HAS_COMPILER, reason="no C compiler: the layer runs the torch paths")

@@ -10,17 +10,14 @@ import trimesh
 from PIL import Image
 
 from phrit.image_cli import main, reconstruct_folder
-from phrit.train import build_task
-from tests.helpers import compose_config, save_task_checkpoint, tiny_image_overrides
+from tests.helpers import (
+    untrained_image_checkpoint,
+)
 
 
 @pytest.fixture(scope="module")
 def mano_checkpoint(tiny_world, tmp_path_factory):
-    """An untrained image task (mano head) of the tiny config, saved as a checkpoint."""
-    out = tmp_path_factory.mktemp("image_cli")
-    overrides = tiny_image_overrides(tiny_world, out, "freihand_mano", out / "none.ckpt")
-    task = build_task(compose_config("train", overrides, out).task)
-    return save_task_checkpoint(task, out / "last.ckpt")
+    return untrained_image_checkpoint(tiny_world, tmp_path_factory.mktemp("image_cli"))
 
 
 def test_folder_with_bad_files(tiny_world, mano_checkpoint, tmp_path, capsys):

@@ -18,7 +18,7 @@ import torch
 from phrit import model as model_module
 from phrit.model import FAST_PATH_TOLERANCE_M, HandModel, KernelFallbackWarning, layer_paths
 from phrit.nets import fused
-from tests.helpers import posed_hands, randomise_deformations, small_network
+from tests.helpers import deformed_layer, posed_hands
 
 COMPILER = shutil.which(os.environ.get("CC", "cc"))
 needs_compiler = pytest.mark.skipif(COMPILER is None, reason="no C compiler here")
@@ -84,12 +84,7 @@ def reload() -> bool:
 
 @pytest.fixture(scope="module")
 def deformed(tiny_world):
-    torch.manual_seed(0)
-    net = small_network(tiny_world)
-    randomise_deformations(net, scale=0.3)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)  # torch's "sparse CSR is beta" notice
-        return net, HandModel.from_network(net, resolution=48, node_resolution=24)
+    return deformed_layer(tiny_world)
 
 
 @needs_compiler
