@@ -40,7 +40,7 @@ from phrit.formats.ply import read_ply
 from phrit.geometry import closest_points_on_mesh
 from phrit.mesh import _mesh_from_grid
 from phrit.metrics import pointcloud_metrics
-from phrit.model import HandModel, _network_from_checkpoint
+from phrit.model import HandModel
 from phrit.skeleton import invert_frames, transform_points
 
 
@@ -92,7 +92,8 @@ def run_selection(ckpt: Path) -> dict | None:
 
 
 def probe(ckpt: Path, world: Path, names: list[str] | None, resolution: int) -> dict:
-    network = _network_from_checkpoint(ckpt, "cpu").eval()
+    layer = HandModel.from_checkpoint(ckpt, resolution=resolution, cache=False, fused=False)
+    network = layer.network
     for p in network.parameters():
         p.requires_grad_(False)
     data = ScanDataset(
@@ -107,7 +108,6 @@ def probe(ckpt: Path, world: Path, names: list[str] | None, resolution: int) -> 
     )
     if data.model.v_template.shape[0] != network.template_vertices.shape[0]:
         raise SystemExit(f"{ckpt}: trained on another MANO-format model than {world}")
-    layer = HandModel.from_network(network, resolution=resolution, fused=False)
     argmax = HandModel(
         network,
         layer.canonical_vertices.numpy(),
