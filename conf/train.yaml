@@ -18,6 +18,7 @@ defaults:
   - fidelity: null
   - capacity: null           # the capacity check's training subsets (`make capacity`)
   - capacity_fix: null       # what the capacity check varies (`make capacity`)
+  - scaling: null            # a point of the scaling study (`make scaling`)
   - launcher: null
 
 name: phrit                 # experiment name (the exp config sets it)
@@ -25,7 +26,9 @@ tag: full                   # model variant (an ablation config sets it)
 label: ${tag}               # the variant's name in tables (ablation.md; an ablation config sets it)
 seed: 0
 test: true                  # run trainer.test on the final weights (test_metrics.md/json)
-ckpt_path: null             # resume from a checkpoint, e.g. outputs/train/.../checkpoints/last.ckpt
+ckpt_path: null             # resume from a checkpoint, e.g. outputs/train/.../checkpoints/last.ckpt;
+                            # auto: the run folder's own last.ckpt if it has one, and a finished
+                            # run there (its metrics.json) is kept, not rerun (restartable sweeps)
 optimized_metric: null      # a callback metric returned to a Hydra sweeper
 
 # Run folders: `unique_dir` adds _2, _3, ... when a run started in the same second took the

@@ -235,6 +235,19 @@ def test_pointcloud_metrics_on_nested_boxes():
     assert points_only["v2s_scan_to_recon_mm"] == out["v2s_scan_to_recon_mm"]
 
 
+def test_truth_metrics_on_nested_boxes():
+    inner, outer = box(), box((1.02, 1.02, 1.02))  # half sides 0.5 and 0.51
+    out = M.truth_metrics(*inner, *outer)
+    assert out["v2s_recon_to_true_mm"] == pytest.approx(10.0, abs=1e-9)  # to the face planes
+    assert out["v2s_true_to_recon_mm"] == pytest.approx(0.01 * np.sqrt(3) * MM_PER_M, abs=1e-9)
+    assert M.truth_metrics(*inner, *inner) == {
+        "v2s_recon_to_true_mm": 0.0,
+        "v2s_true_to_recon_mm": 0.0,
+    }
+    with pytest.raises(ValueError, match="truth faces"):
+        M.truth_metrics(*inner, outer[0], outer[1][:, :2])
+
+
 def test_image_recon_metrics_of_a_translated_prediction():
     rng = np.random.default_rng(15)
     b = 3

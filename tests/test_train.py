@@ -59,6 +59,14 @@ def test_training_logs_checkpoints_and_test_metrics(trained_run):
     train_block = result["summary"]["train"]
     assert train_block["lbs"]["v2s_scan_to_recon_mm"] < train_block["phrit"]["v2s_scan_to_recon_mm"]
     assert "| train (" in (log_dir / "test_metrics.md").read_text()
+    # the tiny world has true surfaces (data.truth_root=auto): scored against them too, and
+    # the registration is closer to the truth than a 4-step PHRIT
+    for block in result["summary"].values():
+        for method in ("phrit", "lbs"):
+            assert {"v2s_recon_to_true_mm", "v2s_true_to_recon_mm"} <= block[method].keys()
+    lbs, phrit = train_block["lbs"], train_block["phrit"]
+    assert lbs["v2s_true_to_recon_mm"] < phrit["v2s_true_to_recon_mm"]
+    assert "V2S true→recon" in (log_dir / "test_metrics.md").read_text()
 
 
 def test_learning_rate_halves_at_the_milestones(trained_run):
@@ -300,3 +308,37 @@ def test_resume_with_loader_workers_matches(tiny_world, tmp_path):
     resume = [*workers, f"ckpt_path={ckpt}"]
     result = train(compose_train(tiny_world, tmp_path / "resumed", resume))
     _assert_same_run(result, reference, tmp_path / "resumed", tmp_path / "full")
+
+
+def test_auto_resume_continues_a_killed_run_in_its_folder_and_keeps_a_finished_one(
+    uninterrupted, tiny_world, tmp_path
+):
+    """``ckpt_path=auto`` (``make scaling``'s restartable multirun): a killed run resumes from
+    its own folder's last.ckpt and matches the uninterrupted run; a finished run is kept."""
+    ref_dir, reference = uninterrupted
+    run = tmp_path / "run"
+    kill = [f"+callbacks.kill._target_={__name__}.KillAtStep", "+callbacks.kill.step=3"]
+    with pytest.raises(Killed):
+        train(compose_train(tiny_world, run, [*RESUME, *kill, "ckpt_path=auto"]))
+    killed_clock = torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)["callbacks"]
+    before = killed_clock["WallClock"]["seconds"]
+    assert before > 0.0
+    result = train(compose_train(tiny_world, run, [*RESUME, "ckpt_path=auto"]))
+    _assert_same_run(result, reference, run, ref_dir)
+    assert result["seconds"]["fit"] > before  # the killed part counted, then the rest
+    last = run / "checkpoints" / "last.ckpt"
+    stamp = last.stat().st_mtime_ns
+    again = train(compose_train(tiny_world, run, [*RESUME, "ckpt_path=auto"]))
+    assert again == json.loads((run / "metrics.json").read_text())
+    assert last.stat().st_mtime_ns == stamp  # nothing trained or written
+
+
+def test_finished_run_needs_its_test_metrics_when_the_run_tests(tmp_path):
+    from phrit.train import finished_run
+
+    assert finished_run(tmp_path, tested=False) is None  # no metrics.json
+    (tmp_path / "metrics.json").write_text("{not json")
+    assert finished_run(tmp_path, tested=False) is None
+    (tmp_path / "metrics.json").write_text(json.dumps({"metrics": {"val/loss": 1.0}}))
+    assert finished_run(tmp_path, tested=False) == {"metrics": {"val/loss": 1.0}}
+    assert finished_run(tmp_path, tested=True) is None  # killed in its test phase

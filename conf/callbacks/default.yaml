@@ -12,6 +12,8 @@ learning_rate_monitor:
   logging_interval: step
 rich_progress_bar:
   _target_: lightning.pytorch.callbacks.RichProgressBar
+wall_clock:                     # training seconds across resumes (metrics.json's seconds.fit)
+  _target_: phrit.callbacks.WallClock
 rng_state:                      # RNG states in the checkpoint: a resumed run repeats an uninterrupted one
   _target_: phrit.callbacks.RNGState
 validation_meshes:              # TensorBoard meshes + renders of the canonical mesh and validation hands

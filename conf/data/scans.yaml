@@ -14,4 +14,6 @@ near_surface_fraction: 0.5   # of the off-surface points, near the surface
 near_surface_std: 0.005      # metres
 box_padding: 0.1             # of the bounding box, per side
 train_scans: null            # a subset to train on: {subjects: [1], poses: [1, 2], names: [01_01r]}
+truth_root: auto              # true surfaces: the test phase also scores against them (auto: the
+                              # world's truth/ when data.root is a world's scans; real scans: none)
 test_splits: [train, test]   # trainer.test scores the training scans (own γ) and the test scans

@@ -39,6 +39,8 @@ scans:                        # MANO-scan layout: train = subjects x poses, test
   train_poses: 6
   test_subjects: 4
   test_poses_per_subject: 2
+  extra_train_subjects: 0     # the scaling study's worlds (conf/world/scaling_*.yaml): more
+  extra_train_poses: 0        # training subjects / poses, drawn apart so the test scans stay
   global_rotation: true
   transl_std: 0.02
   # the scanner (phrit.world.scanner): cameras around the hand, occlusion holes, noise along

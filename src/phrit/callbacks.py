@@ -8,6 +8,9 @@ checkpoint was written just before it -- never shifts the training stream. With 
 loader's own state (:class:`phrit.data.sampling.ResumableLoader`), a killed and resumed run
 trains on the same batches with the same draws as an uninterrupted one.
 
+:class:`WallClock` keeps the training's wall time in the checkpoint, so a resumed run reports
+the time of an uninterrupted one (``metrics.json``'s ``seconds``).
+
 :class:`AtomicCheckpointIO` (the trainer's checkpoint writer in :func:`phrit.train.train`)
 writes each checkpoint to a temporary file beside it and renames it into place
 (:mod:`phrit.atomic`): a process killed while writing ``last.ckpt`` leaves the previous one.
@@ -31,6 +34,7 @@ from __future__ import annotations
 
 import io
 import random
+import time
 from pathlib import Path
 
 import lightning as L
@@ -46,6 +50,7 @@ __all__ = [
     "ImageValidation",
     "RNGState",
     "ValidationMeshes",
+    "WallClock",
     "get_rng_states",
     "set_rng_states",
 ]
@@ -113,6 +118,34 @@ class RNGState(L.Callback):
         if self._before_validation is not None:
             set_rng_states(self._before_validation)
             self._before_validation = None
+
+
+class WallClock(L.Callback):
+    """The training's wall time across resumes: seconds spent in ``fit`` (set-up excluded),
+    kept in the checkpoint, so a killed and resumed run reports the time an uninterrupted one
+    would have taken (the steps redone after the last checkpoint counted once).
+    :func:`phrit.train.train` writes it to ``metrics.json`` (``seconds.fit``)."""
+
+    def __init__(self) -> None:
+        self.seconds = 0.0
+        self._start: float | None = None
+
+    def elapsed(self) -> float:
+        """Seconds of training so far (this process and the runs it resumed)."""
+        running = time.perf_counter() - self._start if self._start is not None else 0.0
+        return self.seconds + running
+
+    def state_dict(self) -> dict:
+        return {"seconds": self.elapsed()}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        self.seconds = float(state_dict.get("seconds", 0.0))
+
+    def on_train_start(self, trainer, pl_module) -> None:
+        self._start = time.perf_counter()
+
+    def on_train_end(self, trainer, pl_module) -> None:
+        self.seconds, self._start = self.elapsed(), None
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):

@@ -547,6 +547,18 @@ def pointcloud_metrics(recon_vertices, recon_faces, scan_points, scan_faces=None
     return out
 
 
+def truth_metrics(recon_vertices, recon_faces, true_vertices, true_faces) -> dict:
+    """V2S against the true surface (the open world's closed true hands), both ways, mm:
+    ``v2s_recon_to_true_mm`` (reconstructed vertex → true surface) and
+    ``v2s_true_to_recon_mm`` (true vertex → reconstructed surface), exact point-to-triangle."""
+    rv, rf = _mesh_arrays(recon_vertices, recon_faces, "recon")
+    tv, tf = _mesh_arrays(true_vertices, true_faces, "truth")
+    return {
+        "v2s_recon_to_true_mm": float(closest_points_on_mesh(rv, tv, tf)[0].mean() * MM_PER_M),
+        "v2s_true_to_recon_mm": float(closest_points_on_mesh(tv, rv, rf)[0].mean() * MM_PER_M),
+    }
+
+
 def image_recon_metrics(
     pred_keypoints,
     gt_keypoints,

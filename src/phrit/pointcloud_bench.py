@@ -80,7 +80,7 @@ import torch
 
 from phrit.atomic import savez, write_json, write_text
 from phrit.conventions import MM_PER_M
-from phrit.metrics import closest_points_on_mesh, pointcloud_metrics
+from phrit.metrics import closest_points_on_mesh, pointcloud_metrics, truth_metrics
 from phrit.run_dir import LOCK_NAME, RunDirInUse, claim_run_dir, release_run_dir
 from phrit.scan_fit import (
     Scan,
@@ -234,9 +234,7 @@ def _row_metrics(v: np.ndarray, f: np.ndarray, scan: Scan, truth, cut=None) -> d
         row["v2s_recon_to_scan_in_cut_mm"] = float(d.mean() * MM_PER_M)
         row["past_cut"] = float(1.0 - kept.mean())
     if truth is not None:
-        tv, tf = truth
-        row["v2s_recon_to_true_mm"] = float(closest_points_on_mesh(v, tv, tf)[0].mean() * MM_PER_M)
-        row["v2s_true_to_recon_mm"] = float(closest_points_on_mesh(tv, v, f)[0].mean() * MM_PER_M)
+        row.update(truth_metrics(v, f, *truth))
     return row
 
 

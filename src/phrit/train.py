@@ -10,11 +10,19 @@ atomically (``config.yaml``, ``metrics.json`` and the checkpoints: :mod:`phrit.a
 that is not a resume (no ``ckpt_path``) into a folder whose checkpoint folder holds checkpoints
 is refused before it writes anything (:func:`phrit.run_dir.refuse_earlier_checkpoints`), so
 ``checkpoints/last.ckpt`` is always the folder's newest run's.
+
+``ckpt_path=auto`` makes a run restartable in its folder (``make scaling``'s multirun): a folder
+whose ``metrics.json`` says the run finished (with its test metrics when ``test=true``) is kept
+and its metrics returned; otherwise the run resumes from the folder's ``checkpoints/last.ckpt``
+when there is one, and starts fresh when there is none.
 """
 
 from __future__ import annotations
 
 import contextlib
+import json
+import logging
+import time
 from pathlib import Path
 
 import hydra
@@ -29,6 +37,8 @@ from phrit.run_dir import (  # also registers ${unique_dir:} for the configs
     refuse_earlier_checkpoints,
     run_dir_lock,
 )
+
+log = logging.getLogger(__name__)
 
 
 def _metric_value(v):
@@ -56,36 +66,77 @@ def build_task(task_cfg: DictConfig, datamodule: L.LightningDataModule | None = 
     return cls(**kwargs)
 
 
+AUTO = "auto"
+
+
+def finished_run(run_dir: str | Path, tested: bool) -> dict | None:
+    """The result stored in ``run_dir/metrics.json`` by a finished run (with test metrics when
+    ``tested``), or None when the run has not finished there."""
+    path = Path(run_dir) / "metrics.json"
+    if not path.is_file():
+        return None
+    try:
+        result = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    metrics = result.get("metrics") if isinstance(result, dict) else None
+    if not isinstance(metrics, dict) or (tested and not any(k.startswith("test") for k in metrics)):
+        return None
+    return result
+
+
+def _resume_from(checkpoint_dirs: list[str]) -> str | None:
+    """``ckpt_path=auto``'s checkpoint: the first ``last.ckpt`` of ``checkpoint_dirs``, or None."""
+    for folder in checkpoint_dirs:
+        last = Path(folder) / "last.ckpt"
+        if last.is_file():
+            return str(last)
+    return None
+
+
 def train(cfg: DictConfig) -> dict:
     """Fit (and test) per ``cfg``; returns ``{"metrics": {...}, "log_dir": str}``."""
     L.seed_everything(cfg.seed, workers=True)
     datamodule = instantiate(cfg.data)
     loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values() if c is not None]
     callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
-    from phrit.callbacks import AtomicCheckpointIO
+    from phrit.callbacks import AtomicCheckpointIO, WallClock
 
     trainer: L.Trainer = instantiate(
         cfg.trainer, logger=loggers or False, callbacks=callbacks, plugins=[AtomicCheckpointIO()]
     )
     writes = trainer.is_global_zero and trainer.log_dir is not None
+    ckpt_path = cfg.get("ckpt_path")
     with run_dir_lock(trainer.log_dir) if writes else contextlib.nullcontext():
+        if ckpt_path == AUTO:
+            done = finished_run(trainer.log_dir, bool(cfg.get("test"))) if writes else None
+            if done is not None:
+                log.info("%s: a finished run; kept (ckpt_path=auto)", trainer.log_dir)
+                return done
+            ckpt_path = _resume_from(
+                [c.dirpath for c in trainer.checkpoint_callbacks if getattr(c, "dirpath", None)]
+            )
+            if ckpt_path is not None:
+                log.info("resuming from %s (ckpt_path=auto)", ckpt_path)
         if writes:
             for callback in trainer.checkpoint_callbacks:
                 if getattr(callback, "dirpath", None) is not None:
-                    refuse_earlier_checkpoints(
-                        trainer.log_dir, callback.dirpath, cfg.get("ckpt_path")
-                    )
+                    refuse_earlier_checkpoints(trainer.log_dir, callback.dirpath, ckpt_path)
             write_text(Path(trainer.log_dir) / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
         # built once the run holds its folder (the task reads the template and the data's
         # subjects); nothing before it draws from the global RNG, which the network's
         # initialisation does
         task = build_task(cfg.task, datamodule)
-        trainer.fit(task, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+        trainer.fit(task, datamodule=datamodule, ckpt_path=ckpt_path)
         metrics = {k: _metric_value(v) for k, v in trainer.callback_metrics.items()}
+        clocks = [c for c in trainer.callbacks if isinstance(c, WallClock)]
+        seconds = {"fit": clocks[0].seconds} if clocks else {}
         if cfg.get("test"):
+            t0 = time.perf_counter()
             trainer.test(task, datamodule=datamodule)
+            seconds["test"] = time.perf_counter() - t0
             metrics.update({k: _metric_value(v) for k, v in trainer.callback_metrics.items()})
-        result = {"metrics": metrics, "log_dir": trainer.log_dir}
+        result = {"metrics": metrics, "log_dir": trainer.log_dir, "seconds": seconds}
         if writes:
             write_json(Path(trainer.log_dir) / "metrics.json", result, indent=2)
     return result

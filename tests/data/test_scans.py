@@ -266,3 +266,37 @@ def test_an_unknown_part_assignment_is_named(tiny_world):
             tiny_world / "mano" / "MANO_RIGHT.pkl",
             part_assignment="nearest",
         )
+
+
+def test_test_batches_carry_the_true_surfaces_of_a_world_and_none_for_real_scans(
+    tiny_world, tmp_path
+):
+    """``truth_root="auto"``: the world's truth/<split>/<scan>.ply on the test sets only (not
+    validation); scans without a world.json beside them (real data) get none; a missing truth
+    file is named."""
+    import shutil
+
+    from phrit.data.scans import world_truth_root
+    from phrit.formats.ply import read_ply
+
+    args = dict(batch_size=2, num_val=1, num_surface=32, num_off_surface=8)
+    root, model = str(tiny_world / "scans"), str(tiny_world / "mano" / "MANO_RIGHT.pkl")
+    assert world_truth_root(root) == tiny_world / "truth"
+    dm = ScanDataModule(root, model, test_splits=["train", "test"], truth_root="auto", **args)
+    dm.setup("test")
+    assert "truth_vertices" not in next(iter(dm.val_dataloader()))
+    for split, loader in zip(dm.test_splits, dm.test_dataloader(), strict=True):
+        batch = next(iter(loader))
+        truth = read_ply(tiny_world / "truth" / split / batch["scan_name"][0])
+        np.testing.assert_array_equal(batch["truth_vertices"][0], truth.vertices)
+        np.testing.assert_array_equal(batch["truth_faces"][0], truth.faces)
+    real = tmp_path / "real"
+    shutil.copytree(tiny_world / "scans", real / "scans")  # no world.json: as the real archive
+    assert world_truth_root(real / "scans") is None
+    dm = ScanDataModule(str(real / "scans"), model, test_splits=["test"], truth_root="auto", **args)
+    dm.setup("test")
+    assert "truth_vertices" not in next(iter(dm.test_dataloader()[0]))
+    dm = ScanDataModule(root, model, test_splits=["test"], truth_root=str(tmp_path), **args)
+    dm.setup("test")
+    with pytest.raises(FileNotFoundError, match=r"test/.*\.ply: no true surface for scan"):
+        next(iter(dm.test_dataloader()[0]))

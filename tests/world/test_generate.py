@@ -80,3 +80,53 @@ def test_coarse_correspondence_is_exact_on_the_refined_rest_template():
     )
     with pytest.raises(ValueError, match=r"expected 0\.\.2 \(world.refine_iterations\), got 3"):
         image_hand_model(fine, 3)
+
+
+def test_extra_training_scans_leave_every_other_draw_of_the_world_bitwise_unchanged():
+    """The scaling study's worlds (conf/world/scaling_*.yaml) add training subjects and poses
+    without moving the test scans, their truths, the core training scans or the model."""
+    from phrit.world.generate import generate_world
+    from tests.helpers import compose_world
+
+    base = generate_world(compose_world("/tmp/unused"))
+    more = generate_world(
+        compose_world(
+            "/tmp/unused", ["world.scans.extra_train_subjects=2", "world.scans.extra_train_poses=1"]
+        )
+    )
+    assert base.extra_train == [] and base.train_scans == base.train
+    for a, b in zip(base.train + base.test, more.train + more.test, strict=True):
+        assert (a.subject, a.pose_id) == (b.subject, b.pose_id)
+        for name in ("vertices", "keypoints", "mano_pose", "transl"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+        np.testing.assert_array_equal(a.scan.points, b.scan.points)
+        np.testing.assert_array_equal(a.scan.normals, b.scan.normals)
+        for key in ("pose", "betas", "trans", "v"):
+            np.testing.assert_array_equal(a.registration[key], b.registration[key])
+    np.testing.assert_array_equal(base.model.shapedirs, more.model.shapedirs)
+    np.testing.assert_array_equal(base.model.posedirs, more.model.posedirs)
+    for split, seqs in base.sequences.items():
+        for sa, sb in zip(seqs, more.sequences[split], strict=True):
+            for fa, fb in zip(sa, sb, strict=True):
+                np.testing.assert_array_equal(fa.registration["v"], fb.registration["v"])
+    # tiny world: 2 subjects x 2 poses, 1 test subject (number 2); extras: the core subjects'
+    # third pose, then subjects 3 and 4 (after the test subject) in all three poses
+    got = [(s.subject, s.pose_id) for s in more.extra_train]
+    assert got == [(0, 2), (1, 2)] + [(s, p) for s in (3, 4) for p in range(3)]
+    assert {s.subject for s in more.test} == {2}
+    core_poses = {s.pose_id: s.local_pose for s in more.train if s.subject == 0}
+    for s in more.extra_train:  # every training subject performs the same poses
+        if s.pose_id in core_poses:
+            np.testing.assert_array_equal(s.local_pose, core_poses[s.pose_id])
+        assert s.scan is not None and s.registration["v"].shape == (len(more.model.v_template), 3)
+    assert not np.allclose(more.extra_train[0].vertices, base.train[0].vertices)
+
+
+def test_extra_training_subjects_beyond_the_model_fit_identities_are_refused():
+    from phrit.world.generate import generate_world
+    from tests.helpers import compose_world
+
+    with pytest.raises(ValueError, match="extra_train_subjects"):
+        generate_world(compose_world("/tmp/unused", ["world.scans.extra_train_subjects=11"]))
+    with pytest.raises(ValueError, match="must not be negative"):
+        generate_world(compose_world("/tmp/unused", ["world.scans.extra_train_poses=-1"]))

@@ -27,6 +27,8 @@ the tasks score against, so that no task reads the datamodule's datasets::
     scan_normals     (S, 3)  its vertex normals as read, or None where the file has none
     split            str     the dataset's split (``train`` / ``test``)
     scan_name        str     the scan file's name
+    truth_vertices   (T, 3)  with ``truth_root``: the closed true surface the scan was taken of
+    truth_faces      (H, 3)  (the open world's ``truth/<split>/<scan>.ply``; real scans have none)
 
 :func:`collate_samples` (every loader's ``collate_fn``) batches those three arrays as lists and
 the rest as usual.
@@ -70,6 +72,7 @@ from phrit.conventions import NUM_PARTS
 from phrit.data.sampling import ResumableLoader, ResumableSampler, loader_generator, sample_key
 from phrit.formats.mano_model import load_mano_model
 from phrit.formats.mano_scans import list_mano_scans, read_registration, read_scan
+from phrit.formats.ply import read_ply
 from phrit.geometry.sampling import SurfaceSampler
 from phrit.mano.layer import registration_keypoints
 
@@ -89,7 +92,16 @@ def sample_rng(
 
 #: Sample entries whose size differs from scan to scan: :func:`collate_samples` keeps them as
 #: lists (one array, or None, per sample).
-RAGGED_KEYS = ("scan_vertices", "scan_faces", "scan_normals")
+RAGGED_KEYS = ("scan_vertices", "scan_faces", "scan_normals", "truth_vertices", "truth_faces")
+
+
+def world_truth_root(root: str | Path) -> Path | None:
+    """``truth_root="auto"``: the true surfaces' folder of the open world whose scans are under
+    ``root`` (``<world>/scans`` beside ``<world>/world.json`` and ``<world>/truth``), or None
+    (real scans: no truth)."""
+    world = Path(root).parent
+    truth = world / "truth"
+    return truth if (world / "world.json").is_file() and truth.is_dir() else None
 
 
 def collate_samples(samples: list[dict]) -> dict:
@@ -196,6 +208,7 @@ class ScanDataset(Dataset):
         seed: int = 0,
         selection: dict | None = None,
         part_assignment: str = "argmax",
+        truth_root: str | Path | None = None,
     ) -> None:
         if num_surface < 1 or num_off_surface < 0:
             raise ValueError(
@@ -212,6 +225,8 @@ class ScanDataset(Dataset):
                 f"got {part_assignment!r}"
             )
         self.part_assignment = part_assignment
+        self.truth_root = None if truth_root is None else Path(truth_root)
+        self._truths: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # read on first use
         self.root, self.split = Path(root), split
         self.records = list_mano_scans(self.root, split)
         if not self.records:
@@ -267,11 +282,29 @@ class ScanDataset(Dataset):
     def __len__(self) -> int:
         return len(self.records)
 
-    def evaluation_view(self, seed: int) -> ScanDataset:
-        """The same scans (shared, not re-read) with deterministic sampling under ``seed``."""
+    def evaluation_view(self, seed: int, truth_root: str | Path | None = None) -> ScanDataset:
+        """The same scans (shared, not re-read) with deterministic sampling under ``seed``, and
+        their true surfaces from ``truth_root`` (None: none)."""
         view = copy.copy(self)
         view.deterministic, view.seed = True, seed
+        view.truth_root = None if truth_root is None else Path(truth_root)
+        view._truths = {}
         return view
+
+    def truth(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """The true surface (vertices (T, 3), faces (H, 3)) of scan ``index`` under
+        ``truth_root``; a missing or unreadable file is an error naming it."""
+        if index not in self._truths:
+            path = self.truth_root / self.split / f"{self.records[index].scan_path.stem}.ply"
+            if not path.is_file():
+                raise FileNotFoundError(
+                    f"{path}: no true surface for scan {self.records[index].scan_path}"
+                )
+            mesh = read_ply(path)
+            if mesh.faces is None:
+                raise ValueError(f"{path}: a true surface needs faces")
+            self._truths[index] = (mesh.vertices, mesh.faces)
+        return self._truths[index]
 
     def _rng(self, index: int, draw: tuple[int, ...] = ()) -> np.random.Generator:
         return sample_rng(self.seed, index, self.deterministic, draw)
@@ -322,6 +355,9 @@ class ScanDataset(Dataset):
                 split=self.split,
                 scan_name=self.records[index].scan_path.name,
             )
+            if self.truth_root is not None:
+                truth_vertices, truth_faces = self.truth(index)
+                sample.update(truth_vertices=truth_vertices, truth_faces=truth_faces)
         return sample
 
 
@@ -335,6 +371,9 @@ class ScanDataModule(L.LightningDataModule):
         model_path: the MANO-format model (``MANO_RIGHT.pkl``).
         train_scans: a subset of the training scans to train on (``subjects``, ``poses``,
             ``names``; :func:`select_scans`), or None for all of them.
+        truth_root: the scans' true surfaces for the test sets (``truth/<split>/<scan>.ply``):
+            a folder, ``"auto"`` (the open world's, :func:`world_truth_root`; none for real
+            scans) or None; with them the test phase also scores against the truth.
         sampling: keyword arguments of :class:`ScanDataset` (counts, noise, padding).
     """
 
@@ -348,6 +387,7 @@ class ScanDataModule(L.LightningDataModule):
         seed: int = 0,
         test_splits: tuple[str, ...] | list[str] = ("test",),
         train_scans: dict | None = None,
+        truth_root: str | None = None,
         **sampling,
     ) -> None:
         super().__init__()
@@ -366,6 +406,7 @@ class ScanDataModule(L.LightningDataModule):
         )
         self.sampling = sampling
         self.train_scans = dict(train_scans) if train_scans else None
+        self.truth_root = world_truth_root(root) if truth_root == "auto" else truth_root
         self.train_set = self.val_set = self.test_set = None
         self.test_sets: dict[str, Dataset] = {}
 
@@ -394,7 +435,9 @@ class ScanDataModule(L.LightningDataModule):
         if stage in (None, "test") and not self.test_sets:
             for split in self.test_splits:
                 if split == "train":
-                    self.test_sets[split] = self.train_set.evaluation_view(seed=self.seed + 3)
+                    self.test_sets[split] = self.train_set.evaluation_view(
+                        seed=self.seed + 3, truth_root=self.truth_root
+                    )
                 else:
                     self.test_sets[split] = ScanDataset(
                         self.root,
@@ -402,6 +445,7 @@ class ScanDataModule(L.LightningDataModule):
                         self.model_path,
                         deterministic=True,
                         seed=self.seed + 2,
+                        truth_root=self.truth_root,
                         **self.sampling,
                     )
             self.test_set = self.test_sets.get("test")

@@ -60,7 +60,7 @@ from phrit.diagnostics import CanonicalSurfaceProbe, diagnostic_table
 from phrit.fitting import fit_shape_codes
 from phrit.formats.mano_model import load_mano_model
 from phrit.losses import total_loss
-from phrit.metrics import pointcloud_metrics
+from phrit.metrics import pointcloud_metrics, truth_metrics
 from phrit.model import HandModel, PhritNetwork, template_keypoints
 from phrit.objectives import OffSurfacePool, fit_refnet_to_template, loss_terms
 from phrit.registry import correspondence_builder
@@ -81,6 +81,9 @@ METRIC_KEYS = (
     "v2s_recon_to_scan_mm",
     "v2s_scan_to_recon_mm",
 )
+
+#: against the scan's true surface, where the data has one (the open world; ``data.truth_root``)
+TRUTH_KEYS = ("v2s_recon_to_true_mm", "v2s_true_to_recon_mm")
 
 
 class HandModelTask(L.LightningModule):
@@ -344,10 +347,19 @@ class HandModelTask(L.LightningModule):
             if split != "train" and self._fit_layer is not None:
                 meshes["phrit_fit"] = self._fit_to_scan(batch, b, registrations[b], lbs_faces)
             meshes["lbs"] = (registrations[b], lbs_faces)
+            truth = (
+                (batch["truth_vertices"][b], batch["truth_faces"][b])
+                if "truth_vertices" in batch
+                else None
+            )
             for method, (v, f) in meshes.items():
                 m = pointcloud_metrics(v, f, scan_v, scan_f)
-                row.update({f"{method}/{k}": float(m[k]) for k in METRIC_KEYS})
-                for k in METRIC_KEYS:
+                keys = METRIC_KEYS
+                if truth is not None:
+                    m.update(truth_metrics(v, f, *truth))
+                    keys = METRIC_KEYS + TRUTH_KEYS
+                row.update({f"{method}/{k}": float(m[k]) for k in keys})
+                for k in keys:
                     self.log(
                         f"test/{split}/{method}/{k}", m[k], batch_size=1, add_dataloader_idx=False
                     )
@@ -417,39 +429,37 @@ def summarise_rows(rows: list[dict]) -> dict:
         for method in METHODS:
             if not all(f"{method}/{METRIC_KEYS[0]}" in r for r in sel):
                 continue
+            keys = METRIC_KEYS + tuple(
+                k for k in TRUTH_KEYS if all(f"{method}/{k}" in r for r in sel)
+            )
             out[split][method] = {
-                k: float(np.mean([r[f"{method}/{k}"] for r in sel])) for k in METRIC_KEYS
+                k: float(np.mean([r[f"{method}/{k}"] for r in sel])) for k in keys
             }
     return out
 
 
 def metrics_table(summary: dict) -> str:
-    """Markdown: one row per (split, method), the paper's V2V / V2S columns in mm."""
-    rows = []
-    for split, block in summary.items():
-        for method in (k for k in METHODS if k in block):
-            m = block[method]
-            rows.append(
-                [
-                    f"{split} ({block['num_scans']} scans)",
-                    METHODS[method],
-                    *(
-                        f"{m[k]:.3f}"
-                        for k in (
-                            "v2v_recon_to_scan_mm",
-                            "v2s_recon_to_scan_mm",
-                            "v2v_scan_to_recon_mm",
-                            "v2s_scan_to_recon_mm",
-                        )
-                    ),
-                ]
-            )
-    head = [
-        "split",
-        "method",
-        "V2V recon→scan",
-        "V2S recon→scan",
-        "V2V scan→recon",
-        "V2S scan→recon",
+    """Markdown: one row per (split, method), the paper's V2V / V2S columns in mm, and V2S
+    against the true surface both ways where the summary has it (the open world)."""
+    scan_cols = (
+        ("v2v_recon_to_scan_mm", "V2V recon→scan"),
+        ("v2s_recon_to_scan_mm", "V2S recon→scan"),
+        ("v2v_scan_to_recon_mm", "V2V scan→recon"),
+        ("v2s_scan_to_recon_mm", "V2S scan→recon"),
+    )
+    truth_cols = (
+        ("v2s_recon_to_true_mm", "V2S recon→true"),
+        ("v2s_true_to_recon_mm", "V2S true→recon"),
+    )
+    blocks = [(split, block, m) for split, block in summary.items() for m in METHODS if m in block]
+    with_truth = bool(blocks) and all(TRUTH_KEYS[0] in block[m] for _, block, m in blocks)
+    cols = scan_cols + (truth_cols if with_truth else ())
+    rows = [
+        [
+            f"{split} ({block['num_scans']} scans)",
+            METHODS[m],
+            *(f"{block[m][k]:.3f}" for k, _ in cols),
+        ]
+        for split, block, m in blocks
     ]
-    return markdown_table(head, rows)
+    return markdown_table(["split", "method", *(label for _, label in cols)], rows)

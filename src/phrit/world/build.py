@@ -94,7 +94,7 @@ def export_world(world: World, cfg: DictConfig, out: Path) -> dict:
     faces = world.true_model.faces
     save_mano_model(out / "mano" / "MANO_RIGHT.pkl", world.model)
     scans_root = out / "scans"
-    for split, samples in (("train", world.train), ("test", world.test)):
+    for split, samples in (("train", world.train_scans), ("test", world.test)):
         keypoints = {}
         for s in samples:
             write_scan(
@@ -172,14 +172,19 @@ def export_world(world: World, cfg: DictConfig, out: Path) -> dict:
         "template": {"vertices": len(world.template.vertices), "faces": len(world.template.faces)},
         "model_template": {"vertices": len(world.model.v_template), "faces": len(world.model.f)},
         "true_hand": {"vertices": len(world.true_model.rest_vertices), "faces": len(faces)},
-        "scans": {"train": len(world.train), "test": len(world.test)},
+        "scans": {"train": len(world.train_scans), "test": len(world.test)},
         "yt3d_frames": {k: sum(len(f) for f in v) for k, v in world.sequences.items()},
         "freihand": {k: len(v) for k, v in world.freihand.items()},
         "images": images,
         "fit_error": {
             split: fit_errors_mm(samples, world.model.f, faces)
             for split, samples in (("train", world.train), ("test", world.test))
-        },
+        }
+        | (  # a scaling world's extra training scans (phrit.world.generate), kept apart
+            {"extra_train": fit_errors_mm(world.extra_train, world.model.f, faces)}
+            if world.extra_train
+            else {}
+        ),
         "scan_points": {
             split: float(np.mean([len(s.scan.points) for s in samples])) if samples else 0.0
             for split, samples in (("train", world.train), ("test", world.test))

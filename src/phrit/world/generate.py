@@ -7,6 +7,15 @@ Splits mirror MANO's: the model is fitted on ``model_fit.identities`` subjects (
 ``scans.train_subjects`` of them are the training-scan subjects, who all perform the same
 ``scans.train_poses`` poses); the test scans are *unseen* subjects in *unseen* poses.
 
+Larger training sets for a scaling study (``scans.extra_train_subjects``,
+``scans.extra_train_poses``): the extra subjects are the next model-fit identities and every
+training subject performs the extra poses too. All extra scans draw their poses, global
+placements, scanner noise and registrations from streams of their own, after everything else,
+so the core training scans, the test scans, their truths, the YT3D and FreiHAND sets and the
+MANO-format model are bitwise those of the world without extras. Extra subjects are numbered
+after the test subjects (the test scans keep their names): with 6 + 4 core and test subjects,
+the first extra subject's scans are ``11_01r`` ...
+
 The model lives on its own template (:mod:`.model_template`, 778 vertices by default) and
 learns its shape space, correctives and joint regressor from the fitting subjects sampled at
 that template's surface correspondence. Scans are simulated by :mod:`.scanner`; with
@@ -71,13 +80,19 @@ class World:
     true_model: TrueHandModel
     model_template: ModelTemplate
     model: ManoModelData
-    train: list[HandSample]
+    train: list[HandSample]  # the core training scans (train_subjects x train_poses)
     test: list[HandSample]
     sequences: dict[str, list[list[HandSample]]]  # split -> sequences -> frames
     freihand: dict[str, list[HandSample]]
     test_rest: list[tuple[np.ndarray, np.ndarray]]  # unseen subjects' rest (Vf, 3), (K, 3)
     train_rest: list[tuple[np.ndarray, np.ndarray]]  # training-scan subjects' rest shapes
     freihand_model: TrueHandModel | None = None  # the FreiHAND samples' (None: true_model)
+    extra_train: list[HandSample] = field(default_factory=list)  # the scaling study's extras
+
+    @property
+    def train_scans(self) -> list[HandSample]:
+        """Every training scan: the core ones, then the extras."""
+        return self.train + self.extra_train
 
     @property
     def image_model(self) -> TrueHandModel:
@@ -235,6 +250,10 @@ def generate_world(cfg, scans_only: bool = False) -> World:
         "freihand",
         "scans",
         "registration",
+        "extra_poses",  # streams of the extra training scans (module docstring), after all else
+        "extra_globals",
+        "extra_scans",
+        "extra_registration",
     )
     template = load_webxr_hand()
     tissue = SoftTissue(**cfg.get("tissue", {}))
@@ -249,6 +268,21 @@ def generate_world(cfg, scans_only: bool = False) -> World:
         raise ValueError(
             f"world.scans.train_subjects ({sc.train_subjects}) must not exceed "
             f"world.model_fit.identities ({mf.identities}): training subjects are model-fit ones"
+        )
+    n_extra, extra_poses = (
+        int(sc.get("extra_train_subjects", 0)),
+        int(sc.get("extra_train_poses", 0)),
+    )
+    if n_extra < 0 or extra_poses < 0:
+        raise ValueError(
+            f"world.scans.extra_train_subjects ({n_extra}) and extra_train_poses ({extra_poses}) "
+            "must not be negative"
+        )
+    if sc.train_subjects + n_extra > mf.identities:
+        raise ValueError(
+            f"world.scans.train_subjects + extra_train_subjects ({sc.train_subjects} + {n_extra}) "
+            f"must not exceed world.model_fit.identities ({mf.identities}): training subjects "
+            "are model-fit ones"
         )
     source = str(cfg.registration.source)
     if source not in ("scan", "truth"):
@@ -375,10 +409,11 @@ def generate_world(cfg, scans_only: bool = False) -> World:
         smp.scan = scan_surface(
             smp.vertices, true_model.faces, smp.keypoints, rngs["scans"], scanner
         )
-    for samples, betas in ((train, train_b), (test, test_b)):
+
+    def registered(samples, betas, rng_reg):
         if source == "truth" or not samples:
             register(layer, samples, betas, mt, int(mf.registration_iters))
-            continue
+            return
         tips = model.tip_vertex_ids
         landmarks = np.stack(
             [
@@ -396,11 +431,58 @@ def generate_world(cfg, scans_only: bool = False) -> World:
             [(smp.scan.points, smp.scan.faces, smp.scan.normals) for smp in samples],
             landmarks,
             pose_prior(fit_poses),
-            rngs["registration"],
+            rng_reg,
             registration_config(cfg.registration),
         )
         for smp, reg in zip(samples, regs, strict=True):
             smp.registration = reg
+
+    registered(train, train_b, rngs["registration"])
+    registered(test, test_b, rngs["registration"])
+
+    # the scaling study's extra training scans (module docstring): own streams, numbered after
+    # the test subjects
+    extra: list[HandSample] = []
+    if n_extra or extra_poses:
+        more_poses = sample_local_poses(extra_poses, rngs["extra_poses"], resolve=resolve)
+        first_extra = n_train + len(test_ids)
+        n_core_poses = int(sc.train_poses)
+        blocks = [  # (subject ids, fit-identity indices, poses, pose ids)
+            (
+                range(n_train),
+                range(n_train),
+                more_poses,
+                range(n_core_poses, n_core_poses + extra_poses),
+            ),
+            (
+                range(first_extra, first_extra + n_extra),
+                range(n_train, n_train + n_extra),
+                np.concatenate([train_poses, more_poses]) if extra_poses else train_poses,
+                range(n_core_poses + extra_poses),
+            ),
+        ]
+        extra_b = []
+        for subjects, idx, lps, pose_ids in blocks:
+            if not len(subjects) or not len(lps):
+                continue
+            got, b = posed_samples(
+                subjects,
+                [fit_ids[i] for i in idx],
+                [rest[i] for i in idx],
+                fit_betas[list(idx)],
+                lps,
+                rngs["extra_globals"],
+                bool(sc.global_rotation),
+                pose_ids,
+            )
+            extra += got
+            extra_b.append(b)
+        log.info("scanning and registering %d extra train scans", len(extra))
+        for smp in extra:
+            smp.scan = scan_surface(
+                smp.vertices, true_model.faces, smp.keypoints, rngs["extra_scans"], scanner
+            )
+        registered(extra, np.concatenate(extra_b), rngs["extra_registration"])
     return World(
         template,
         true_model,
@@ -413,6 +495,7 @@ def generate_world(cfg, scans_only: bool = False) -> World:
         test_rest,
         rest[:n_train],
         freihand_model,
+        extra,
     )
 
 

@@ -1,0 +1,7 @@
+# @package _global_
+# Scaling study point s12_8k (`make scaling`, docs/scaling.md): 12 training subjects x 6 poses (conf/world/scaling_s12.yaml), 8,000 steps.
+tag: scaling_s12_8k
+paths:
+  world: ${.root}/data/world-scaling_s12
+trainer:
+  max_steps: 8000

@@ -1,0 +1,15 @@
+# @package _global_
+# Scaling study point s24_8k_wide (`make scaling`, docs/scaling.md): 24 training subjects x 6 poses, 8,000 steps, with the paper's network widths (conf/size_task/hand_model_paper.yaml: RefNet 256 x 8, skip at 4; DeformNets 128), the CPU sample counts.
+tag: scaling_s24_8k_wide
+paths:
+  world: ${.root}/data/world-scaling_s24
+trainer:
+  max_steps: 8000
+task:
+  network:
+    refnet:
+      hidden: 256
+      layers: 8
+      skip_in: [4]
+    deformnet:
+      hidden: 128

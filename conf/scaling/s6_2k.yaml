@@ -1,0 +1,7 @@
+# @package _global_
+# Scaling study point s6_2k (`make scaling`, docs/scaling.md): the default world (6 training subjects x 6 poses), the default budget (2,000 steps of batch 8): `make train EXP=mano` itself.
+tag: scaling_s6_2k
+paths:
+  world: ${.root}/data/world
+trainer:
+  max_steps: 2000

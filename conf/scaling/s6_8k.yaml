@@ -1,0 +1,7 @@
+# @package _global_
+# Scaling study point s6_8k (`make scaling`, docs/scaling.md): the default world (6 subjects x 6 poses), 8,000 steps.
+tag: scaling_s6_8k
+paths:
+  world: ${.root}/data/world
+trainer:
+  max_steps: 8000
