@@ -16,7 +16,7 @@ EXP    ?= mano
 SIZE   ?= cpu
 WORLD_DIR := $(if $(filter paper,$(SIZE)),data/world-full,data/world)
 
-.PHONY: capacity install data audit-world contact-sheet contact-sheet-images train ablate fidelity tensorboard test test-slow lint bench bench-yt3d bench-pointcloud bench-freihand bench-dhm clean-data
+.PHONY: capacity scaling install data audit-world contact-sheet contact-sheet-images train ablate fidelity tensorboard test test-slow lint bench bench-yt3d bench-pointcloud bench-freihand bench-dhm clean-data
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -98,6 +98,26 @@ capacity: $(WORLD_IF_NEEDED)
 	done
 	$(PY) scripts/capacity_table.py $(CAPACITY_DIR)
 
+# The scaling study (docs/scaling.md): PHRIT trained at each point of SCALING_POINTS
+# (conf/scaling/: training subjects x poses x steps x network size) as one Hydra multirun into
+# $(SCALING_DIR)/runs/<tag>. Restartable: ckpt_path=auto keeps a finished run and resumes a
+# killed one from its last.ckpt, so rerunning the target after an interruption redoes nothing
+# finished. The study's worlds (conf/world/scaling_*.yaml; their test scans are the default
+# world's, bitwise) are built first; the references (LBS fit, LBS registration, per-scan SDF)
+# are fitted once to the test scans (phrit.pointcloud_bench, resumable rows); the collector
+# writes $(SCALING_DIR)/scaling.{md,png,json}. Two runs at a time, one thread each:
+#   OMP_NUM_THREADS=1 make scaling ARGS="launcher=joblib"
+# The default points take about 12 h on 2 CPU cores (s24_32k alone about 4 h).
+SCALING_POINTS ?= s6_2k,s6_8k,s12_8k,s12p12_8k,s24_8k,s24_32k,s24_8k_wide
+SCALING_DIR    ?= outputs/scaling
+SCALING_WORLDS := data/world/world.json $(foreach w,s12 s24 s12_p12,data/world-scaling_$(w)/world.json)
+scaling: $(SCALING_WORLDS)
+	$(PY) -m phrit.train -m exp=mano scaling=$(SCALING_POINTS) ckpt_path=auto \
+	  hydra.sweep.dir=$(abspath $(SCALING_DIR))/runs 'hydra.sweep.subdir=$${tag}' $(ARGS)
+	$(PY) -m phrit.pointcloud_bench checkpoint=$(abspath $(SCALING_DIR))/runs/scaling_s6_2k/checkpoints/last.ckpt \
+	  'methods=[lbs,lbs_registration,igr]' out=$(abspath $(SCALING_DIR))/references
+	$(PY) -m phrit.scaling_table $(SCALING_DIR)
+
 tensorboard:
 	$(VENV)/bin/tensorboard --logdir outputs/train
 
@@ -106,6 +126,9 @@ data/world/world.json:
 
 data/world-full/world.json:
 	$(PY) -m phrit.world.build world=full
+
+data/world-scaling_%/world.json:
+	$(PY) -m phrit.world.build world=scaling_$*
 
 test:
 	$(PY) -m pytest -q

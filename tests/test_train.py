@@ -18,6 +18,8 @@ from phrit.tasks.hand_model import HandModelTask
 from phrit.train import train
 from tests.helpers import CONF_DIR, compose_train
 
+CONF = Path(CONF_DIR)
+
 TERMS = ("sdf", "normal", "cycle", "mano", "regu", "off_surface", "igr")
 
 
@@ -113,6 +115,34 @@ def test_no_skip_has_the_same_depth():
     a, b = DeformNet(**full), DeformNet(**holistic)
     assert a.num_linear_layers == b.num_linear_layers == full.stages * full.layers_per_stage
     assert len(a.stages) == full.stages and len(b.stages) == 1
+
+
+def test_scaling_points_name_their_world_steps_and_sizes():
+    """conf/scaling/: each point trains on its world for its steps; the worlds it names are
+    conf/world/scaling_*.yaml's (the default world plus extra training subjects / poses)."""
+    points = sorted(p.stem for p in (CONF / "scaling").glob("*.yaml"))
+    assert {"s6_2k", "s6_8k", "s12_8k", "s24_8k", "s24_32k", "s24_8k_wide"} <= set(points)
+    base = _compose(["exp=mano"])
+    for point in points:
+        cfg = _compose(["exp=mano", f"scaling={point}"])
+        assert cfg.tag == f"scaling_{point}"
+        steps = int(point.split("_")[1].rstrip("k")) * 1000
+        assert cfg.trainer.max_steps == steps, point
+        world = OmegaConf.to_container(cfg.paths)["world"].rsplit("/", 1)[1]
+        name = point.split("_")[0]
+        extra = {"s6": 0, "s12": 6, "s12p12": 6, "s24": 18}[name]
+        if extra == 0:
+            assert world == "world"
+            continue
+        with initialize_config_dir(version_base="1.3", config_dir=CONF_DIR):
+            overrides = [f"world={world.removeprefix('world-')}"]
+            wcfg = compose(config_name="make_world", overrides=overrides).world
+        assert wcfg.scans.extra_train_subjects == extra and wcfg.scans.train_subjects == 6
+        assert wcfg.scans.extra_train_poses == (6 if "p12" in name else 0)
+        out_dir = OmegaConf.to_container(wcfg, resolve=False)["out_dir"]
+        assert out_dir.endswith(f"/data/{world}") and wcfg.images.enabled is False
+        wide = cfg.task.network.refnet.hidden != base.task.network.refnet.hidden
+        assert wide == point.endswith("_wide"), point
 
 
 def test_trainer_configs_compose():
