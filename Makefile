@@ -16,7 +16,7 @@ EXP    ?= mano
 SIZE   ?= cpu
 WORLD_DIR := $(if $(filter paper,$(SIZE)),data/world-full,data/world)
 
-.PHONY: capacity scaling install data audit-world contact-sheet contact-sheet-images train ablate fidelity tensorboard test test-slow lint bench bench-yt3d bench-pointcloud bench-freihand bench-dhm clean-data
+.PHONY: capacity scaling scaling-fit install data audit-world contact-sheet contact-sheet-images train ablate fidelity tensorboard test test-slow lint bench bench-yt3d bench-pointcloud bench-freihand bench-dhm clean-data
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -116,6 +116,24 @@ scaling: $(SCALING_WORLDS)
 	  hydra.sweep.dir=$(abspath $(SCALING_DIR))/runs 'hydra.sweep.subdir=$${tag}' $(ARGS)
 	$(PY) -m phrit.pointcloud_bench checkpoint=$(abspath $(SCALING_DIR))/runs/scaling_s6_2k/checkpoints/last.ckpt \
 	  'methods=[lbs,lbs_registration,igr]' out=$(abspath $(SCALING_DIR))/references
+	$(PY) -m phrit.scaling_table $(SCALING_DIR)
+
+# The study's test-time fit (docs/scaling.md): PHRIT's keypoints + γ fitted to the first
+# SCALING_FIT_SCANS test scans from the registration's keypoints (the point-cloud benchmark's
+# registration-given track) with SCALING_FIT_STEPS steps at a 64³ fit mesh, and 100 steps at
+# each of SCALING_FIT_RESOLUTIONS, on SCALING_FIT_CKPT; each setting's rows resume; the
+# collector adds the table to scaling.md.
+SCALING_FIT_CKPT        ?= $(SCALING_DIR)/runs/scaling_s24_8k/checkpoints/last.ckpt
+SCALING_FIT_STEPS       ?= 100 300 1000
+SCALING_FIT_RESOLUTIONS ?= 64 96 128
+SCALING_FIT_SCANS       ?= 4
+scaling-fit: $(WORLD_DIR)/world.json
+	@set -e; for s in $(SCALING_FIT_STEPS); do for r in $(SCALING_FIT_RESOLUTIONS); do \
+	  if [ $$s = 100 ] || [ $$r = 64 ]; then \
+	    $(PY) -m phrit.pointcloud_bench checkpoint=$(abspath $(SCALING_FIT_CKPT)) \
+	      'methods=[phrit_registration]' pointcloud.steps=$$s pointcloud.fit_resolution=$$r \
+	      pointcloud.scans=$(SCALING_FIT_SCANS) out=$(abspath $(SCALING_DIR))/fit_sweep/steps$$s-res$$r; \
+	  fi; done; done
 	$(PY) -m phrit.scaling_table $(SCALING_DIR)
 
 tensorboard:

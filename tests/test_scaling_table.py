@@ -88,3 +88,23 @@ def test_main_writes_the_table_and_names_a_missing_study(tiny_world, tmp_path, c
     assert (tmp_path / "scaling.png").stat().st_size > 1000
     data = json.loads((tmp_path / "scaling.json").read_text())
     assert np.isclose(data["runs"][0]["summary"]["test"]["phrit_fit"][st.T2R], 1.5)
+
+
+def test_fit_sweep_table_orders_the_settings(tmp_path):
+    assert st.fit_sweep_table(tmp_path) == ""
+    for steps, res, err in ((300, 64, 1.2), (100, 96, 1.4), (100, 64, 1.5)):
+        out = tmp_path / "fit_sweep" / f"steps{steps}-res{res}"
+        out.mkdir(parents=True)
+        entry = {"method": "phrit_registration", "scans": 4, "seconds": 12.0}
+        entry |= {k: err for k in KEYS}
+        sizes = {"steps": steps, "fit_resolution": res}
+        (out / "pointcloud_metrics.json").write_text(
+            json.dumps({"sizes": sizes, "summary": [entry, {"method": "lbs", "scans": 4}]})
+        )
+    lines = [ln for ln in st.fit_sweep_table(tmp_path).splitlines() if ln[2:3].isdigit()]
+    assert [ln.split(" | ")[:2] for ln in lines] == [
+        ["| 100", "64³"],
+        ["| 100", "96³"],
+        ["| 300", "64³"],
+    ]
+    assert "1.500" in lines[0] and "1.200" in lines[2]

@@ -294,6 +294,43 @@ def table(study: Path, runs: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def fit_sweep_table(study: Path) -> str:
+    """``make scaling-fit``'s table: PHRIT (registration-given, kp + γ fitted) per fit setting
+    in ``study/fit_sweep/steps<S>-res<R>/`` (empty without one)."""
+    rows = []
+    for path in (study / "fit_sweep").glob("steps*-res*/pointcloud_metrics.json"):
+        data = json.loads(path.read_text())
+        sizes = data.get("sizes", {})
+        for e in data["summary"]:
+            if e["method"] != "phrit_registration":
+                continue
+            rows.append(
+                (
+                    int(sizes.get("steps", 0)),
+                    int(sizes.get("fit_resolution", 0)),
+                    [
+                        str(sizes.get("steps")),
+                        f"{sizes.get('fit_resolution')}³",
+                        str(e["scans"]),
+                        cell(e.get(S2R)),
+                        cell(e.get(R2S)),
+                        cell(e.get(R2T)),
+                        cell(e.get(T2R)),
+                        f"{e['seconds']:.0f}",
+                    ],
+                )
+            )
+    if not rows:
+        return ""
+    head = ["fit steps", "fit mesh", "scans", "s→r vs scan", "r→s vs scan", "r→true", "true→r"]
+    body = [r for _, _, r in sorted(rows, key=lambda t: (t[0], t[1]))]
+    return (
+        "\n## Test-time fit (`make scaling-fit`)\n\nPHRIT's keypoints + γ fitted to each test "
+        "scan from its registration's keypoints, V2S in mm; output mesh 128³.\n\n"
+        + markdown_table([*head, "s per scan"], body)
+    )
+
+
 def figure(study: Path, runs: list[dict]) -> bytes:
     """``scaling.png``'s PNG bytes (module docstring)."""
     import io
@@ -379,7 +416,7 @@ def main(argv: list[str] | None = None) -> int:
     if not runs:
         print(f"phrit-scaling-table: error: {args.study}/runs: no finished run", file=sys.stderr)
         return 2
-    body = table(args.study, runs)
+    body = table(args.study, runs) + fit_sweep_table(args.study)
     command = f"python -m phrit.scaling_table {args.study}"
     write_text(
         args.study / "scaling.md",
