@@ -156,15 +156,18 @@ test-slow:
 
 # Speed figures from benchmark scripts (never from timed tests); each prints its own lines and
 # writes a section; bench_report.py joins them into outputs/bench/report.md (machine in its
-# header). BENCH_ARGS go to the layer benchmark, e.g. BENCH_ARGS="--device cuda" or
-# BENCH_ARGS="--checkpoint path/to/last.ckpt" (default: the newest outputs/train/**/last.ckpt).
+# header). The layer benchmark times BENCH_CKPT's network (a trained checkpoint; empty: a fresh
+# one warm-started on the template, said so in its section), e.g.
+# BENCH_CKPT=outputs/bench-yt3d/phrit/checkpoints/last.ckpt; BENCH_ARGS go to it too, e.g.
+# BENCH_ARGS="--device cuda".
 BENCH_DIR  ?= outputs/bench
+BENCH_CKPT ?=
 BENCH_ARGS ?=
 bench: $(WORLD_IF_NEEDED)
 	$(PY) scripts/bench_skeleton.py --batch 1024 --markdown $(BENCH_DIR)/sections/1_skeleton.md
 	$(PY) scripts/bench_metrics.py --markdown $(BENCH_DIR)/sections/2_metrics.md
 	$(PY) scripts/bench_layer.py --batches 1 64 --markdown $(BENCH_DIR)/sections/3_layer.md \
-	  $(BENCH_ARGS)
+	  $(if $(BENCH_CKPT),--checkpoint $(BENCH_CKPT),--fresh) $(BENCH_ARGS)
 	$(PY) scripts/bench_train_step.py --steps 5 --profile --markdown $(BENCH_DIR)/sections/4_train.md
 	$(PY) scripts/bench_report.py --out $(BENCH_DIR)/report.md $(BENCH_DIR)/sections/1_skeleton.md \
 	  $(BENCH_DIR)/sections/2_metrics.md $(BENCH_DIR)/sections/3_layer.md \

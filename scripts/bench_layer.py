@@ -1,6 +1,6 @@
 """Benchmark PHRIT's hand layer against the MANO-format LBS layer at the same vertex count.
 
-Usage: ``python scripts/bench_layer.py [--checkpoint PATH] [--resolutions 128 76]
+Usage: ``python scripts/bench_layer.py (--checkpoint PATH | --fresh) [--resolutions 128 76]
 [--batches 1 64] [--repeats 10] [--exact-repeats 3] [--threads N] [--device cpu|cuda]
 [--markdown PATH] [--node-resolutions 56 64 72]``.
 
@@ -13,10 +13,11 @@ of the LBS layer (``ManoLayer``) with the world's MANO-format model carried over
 canonical mesh (so both produce the same vertex count); the ratios; and the accuracy of the
 default path: the largest distance (mm) of any vertex of any of the batch's hands from the exact
 path.
-Without ``--checkpoint`` the newest ``outputs/train/**/last.ckpt`` is used, or, when there is
-none, a fresh network warm-started on the template (speed does not depend on training; the
-accuracy figure of a fresh network means little). ``--device cuda`` runs on the GPU with the
-queue drained around every timing; a CPU run never touches CUDA.
+The network is a trained checkpoint's (``--checkpoint``) or, with ``--fresh``, a fresh one
+warm-started on the template (speed does not depend on training; the accuracy figure of a fresh
+network means little); one of the two is required, so a report never times an unnamed model.
+``--device cuda`` runs on the GPU with the queue drained around every timing; a CPU run never
+touches CUDA.
 
 A second table (``--grad-batches``, default 1 and 8) times forward + backward as fitting uses
 the layer: the network frozen, the gradient of a scalar with respect to the keypoints and γ
@@ -74,13 +75,11 @@ def lbs_on_mesh(model: ManoModelData, vertices, faces, weights) -> ManoModelData
 
 
 def phrit_network(checkpoint: str | None, model: ManoModelData) -> tuple:
-    """``(PhritNetwork or checkpoint path, description)``."""
-    if checkpoint is None:
-        found = sorted(
-            Path("outputs/train").glob("**/checkpoints/last.ckpt"), key=lambda p: p.stat().st_mtime
-        )
-        checkpoint = str(found[-1]) if found else None
+    """``(PhritNetwork or checkpoint path, description)``: the checkpoint's, or with None a
+    fresh network warm-started on the template."""
     if checkpoint is not None:
+        if not Path(checkpoint).is_file():
+            raise SystemExit(f"bench_layer: error: --checkpoint {checkpoint}: no such file")
         return checkpoint, checkpoint
     from hydra import compose, initialize_config_dir
 
@@ -185,7 +184,11 @@ def grad_rows(layer, lbs, res, batches, repeats, exact_repeats, device, g) -> li
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--checkpoint", default=None)
+    which = parser.add_mutually_exclusive_group(required=True)
+    which.add_argument("--checkpoint", default=None, help="a trained PHRIT checkpoint")
+    which.add_argument(
+        "--fresh", action="store_true", help="a fresh network warm-started on the template"
+    )
     parser.add_argument(
         "--resolutions",
         type=int,
