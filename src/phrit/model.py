@@ -89,10 +89,12 @@ __all__ = [
     "HandModel",
     "HandOutput",
     "KernelFallbackWarning",
+    "PointCorrespondence",
     "PhritNetwork",
     "layer_paths",
     "node_layout",
     "template_keypoints",
+    "VertexCorrespondence",
 ]
 
 
@@ -293,6 +295,64 @@ class HandOutput:
     vertices: Tensor
     faces: Tensor
     keypoints: Tensor
+
+
+@dataclass
+class VertexCorrespondence:
+    """Where every output vertex of :class:`HandModel` sits in the canonical space and on the
+    template (the network's MANO-format rest mesh ``template_vertices (T, 3)`` /
+    ``template_faces (G, 3)``), the same for every hand, pose, shape code and side:
+
+    * ``canonical`` ``(V, 3)`` metres: the canonical-mesh vertex the output vertex is deformed
+      from (right-hand canonical space; a left hand's vertex ``v`` is the mirror image of the
+      deformed ``canonical[v]``).
+    * ``face`` ``(V,)`` int64: the template face holding the template-surface point closest to
+      ``canonical[v]``; ``barycentric`` ``(V, 3)``: its coordinates in that face's corners
+      ``template_faces[face]`` (non-negative, summing to 1), so the point is
+      ``Σ_k barycentric[v, k] · template_vertices[template_faces[face[v], k]]``.
+    """
+
+    canonical: Tensor
+    face: Tensor
+    barycentric: Tensor
+
+
+@dataclass
+class PointCorrespondence:
+    """Posed points mapped to the canonical space (:meth:`HandModel.canonical_points`), for
+    ``B`` hands of ``N`` points:
+
+    * ``canonical`` ``(B, N, 3)`` metres, right-hand canonical space (a left hand's points are
+      mirrored first), differentiable w.r.t. the points, keypoints and γ;
+    * ``part`` ``(B, N)`` int64: the part whose inverse map gave it (the combination rule of
+      :meth:`HandModel.sdf`);
+    * ``face`` ``(B, N)`` int64 and ``barycentric`` ``(B, N, 3)``: the closest template-surface
+      point to ``canonical``, as in :class:`VertexCorrespondence` (not differentiable);
+    * ``sdf`` ``(B, N)`` metres: the signed distance :meth:`HandModel.sdf` returns.
+    """
+
+    canonical: Tensor
+    part: Tensor
+    face: Tensor
+    barycentric: Tensor
+    sdf: Tensor
+
+
+def template_location(points, template_vertices, template_faces) -> tuple[np.ndarray, np.ndarray]:
+    """The closest template-surface point of each of ``points (N, 3)``: its face ``(N,)`` int64
+    and barycentric coordinates ``(N, 3)`` (clipped to the face, summing to 1)."""
+    from phrit.mesh import barycentric_coordinates
+
+    tv = np.asarray(template_vertices, dtype=np.float64)
+    tf = np.asarray(template_faces, dtype=np.int64)
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(pts) == 0:
+        return np.zeros(0, np.int64), np.zeros((0, 3))
+    from phrit.geometry.closest import closest_points_on_mesh
+
+    _, closest, face = closest_points_on_mesh(pts, tv, tf)
+    bary = np.clip(barycentric_coordinates(closest, tv[tf[face]]), 0.0, 1.0)
+    return face, bary / bary.sum(axis=1, keepdims=True)
 
 
 def _slot_layout(idx: np.ndarray, val: np.ndarray, slot_size: int):
@@ -676,6 +736,12 @@ class HandModel(nn.Module):
         inv_c = invert_frames(network.canonical_frames)[self.slot_part]
         local = transform_points(inv_c, self.canonical_vertices[self.slot_vertex])
         self.register_buffer("slot_points", local)
+        # each vertex's place on the template (VertexCorrespondence); derived, not saved
+        face, bary = template_location(
+            cv, network.template_vertices.detach().cpu(), network.template_faces.cpu()
+        )
+        self.register_buffer("template_face", torch.as_tensor(face, device=dev), persistent=False)
+        self.register_buffer("template_barycentric", torch.as_tensor(bary, **f32), persistent=False)
         self.num_nodes = self.num_exact_nodes = 0
         self._node_matrix = None
         if node_resolution is not None:
@@ -1050,6 +1116,334 @@ class HandModel(nn.Module):
         phi = phi.permute(1, 0, 2).reshape(phi.shape[1], bsz * 3)
         out = torch.sparse.mm(self._interpolation(phi), phi)  # (V, B·3)
         return out.view(self.num_vertices, bsz, 3).transpose(0, 1)
+
+    # --- correspondence and posed-space signed distance ------------------------------------
+    @property
+    def rest_keypoints(self) -> Tensor:
+        """(21, 3) metres, OpenPose order: the template's skeleton ``K̄`` (a right hand at rest,
+        the canonical pose), a pose to start from; a copy."""
+        return self.network.canonical_keypoints.detach().clone()
+
+    def correspondence(self) -> VertexCorrespondence:
+        """Every output vertex's canonical position ``(V, 3)`` and template location (face
+        ``(V,)``, barycentric ``(V, 3)``): :class:`VertexCorrespondence`. Computed once with
+        the canonical mesh; the same for every hand (any pose, γ or side), so vertex ``v`` of
+        :meth:`forward`'s output carries whatever is defined at that template point (a
+        texture, a label)."""
+        return VertexCorrespondence(
+            canonical=self.canonical_vertices,
+            face=self.template_face,
+            barycentric=self.template_barycentric,
+        )
+
+    #: :meth:`sdf`: a canonical candidate counts for its part when the template's skinning
+    #: weight of that part at the candidate (the weight of its closest template-surface point)
+    #: is at least this (measured: 0.1 / 0.3 / 0.5 give 1.53 / 1.30 / 2.34 mm mean error at
+    #: |d| < 2 mm against the layer's mesh and 96.2 / 98.2 / 97.6 % sign at 2-30 mm).
+    REGION_WEIGHT = 0.3
+    #: :meth:`sdf`: Newton steps that solve ``D_p g_p(y) = x`` from the InvDeformNet's ``y``
+    #: (residual 2.6 mm -> 0.055 mm -> 0.001 mm on the trained default), then one more step
+    #: that carries the gradients.
+    NEWTON_STEPS = 2
+    #: :meth:`sdf`: points per chunk and hand (16 candidates each).
+    SDF_CHUNK_POINTS = 8192
+    #: :meth:`sdf`: cells per axis of the grid of the template's skinning weights over the
+    #: canonical box (the region test; built on first use).
+    REGION_GRID = 48
+
+    def sdf(
+        self,
+        points: Tensor,
+        keypoints: Tensor,
+        gamma: Tensor | None = None,
+        is_left: bool | Tensor = False,
+        sanity_checks: bool = True,
+    ) -> Tensor:
+        """Signed distance of posed points to the hand of ``keypoints``: ``(B, N)`` metres,
+        negative inside.
+
+        Args:
+            points: ``(B, N, 3)`` (or ``(N, 3)`` with unbatched keypoints) finite, metres, in
+                the keypoints' frame.
+            keypoints, gamma, is_left, sanity_checks: as :meth:`forward` (left hands: the
+                points are mirrored with the keypoints; the distance is the mirror hand's).
+
+        How a point ``x`` is taken back to the canonical space, where RefNet ``f`` gives the
+        distance (the combination of the 16 parts):
+
+        1. every part's InvDeformNet gives a candidate ``x_c^i = C_i g_i⁻¹(D_i⁻¹ x)`` (the fused
+           kernel where :meth:`forward` would use it, else torch);
+        2. a candidate counts for part ``i`` only when it lies in that part's region: the
+           template's skinning weight of part ``i`` at the candidate (trilinear on a grid of
+           the weights of the closest template-surface point) is at least
+           :attr:`REGION_WEIGHT`, or it is the point's best such weight; a part that maps the
+           point into another part's region (the middle finger's map of a point beside the
+           index finger, say) is out;
+        3. the part ``p`` with the smallest distance among them is taken (the hand is the
+           union of its parts);
+        4. its candidate is refined by Newton's method on the layer's own forward map,
+           ``D_p g_p(y) = x`` (:attr:`NEWTON_STEPS`; InvDeformNets are trained to invert the
+           DeformNets, not exactly), so that the distance is to the surface the layer's
+           meshes lie on, apart from blends between parts; the last step carries the
+           gradients (implicit differentiation: ``∂y/∂x = J⁻¹ D_p⁻¹``);
+        5. ``sdf = max(f(x_c), d_box(x_c))``, ``d_box`` the signed distance to the canonical
+           box, where the layer's canonical mesh is capped (the wrist); outside the box
+           ``f`` is taken at the closest box point ``b`` and combined as
+           ``√(f(b)² + d_box²)`` (or ``d_box`` where ``f(b) ≤ 0``), so points far from the hand
+           are positive.
+
+        Measured on the trained default (``scripts/bench_sdf.py``, docs/layer.md): the rules
+        "min over every part" and "argmax region weight" are far worse (4.8 / 21.5 mm at
+        |d| < 2 mm, 67 / 82 % sign), skinning-weighted means worse still.
+
+        Differentiable w.r.t. ``points``, ``keypoints`` and ``gamma`` (a.e.: the part choice is
+        piecewise constant), in chunks of :attr:`SDF_CHUNK_POINTS` points per hand.
+        """
+        return self._unpose(points, keypoints, gamma, is_left, sanity_checks, locate=False).sdf
+
+    def canonical_points(
+        self,
+        points: Tensor,
+        keypoints: Tensor,
+        gamma: Tensor | None = None,
+        is_left: bool | Tensor = False,
+        sanity_checks: bool = True,
+    ) -> PointCorrespondence:
+        """Posed points near the hand of ``keypoints`` in the canonical space and on the
+        template: :class:`PointCorrespondence` (canonical ``(B, N, 3)``, part ``(B, N)``,
+        face ``(B, N)``, barycentric ``(B, N, 3)``, sdf ``(B, N)``), by :meth:`sdf`'s rule.
+        Arguments as :meth:`sdf`. The template location is meaningful near the surface
+        (where ``|sdf|`` is small); for an output vertex it agrees with
+        :meth:`correspondence` up to the layer's blend between parts."""
+        return self._unpose(points, keypoints, gamma, is_left, sanity_checks, locate=True)
+
+    def _region_grid(self) -> Tensor:
+        """``(16, 1, R, R, R)`` the template's skinning weights of the closest template-surface
+        point, on an ``R`` = :attr:`REGION_GRID` grid over the canonical box, indexed
+        ``[part, 0, z, y, x]`` (``grid_sample``'s order); built once."""
+        cache = self.__dict__.setdefault("_region_cache", {})
+        dev = self.canonical_vertices.device
+        if dev not in cache:
+            net = self.network
+            lo, hi = net.canonical_bounds.detach().cpu().double().numpy()
+            axes = [np.linspace(lo[a], hi[a], self.REGION_GRID) for a in range(3)]
+            z, y, x = np.meshgrid(axes[2], axes[1], axes[0], indexing="ij")
+            pts = np.stack([x, y, z], axis=-1).reshape(-1, 3)
+            tv = net.template_vertices.detach().cpu().double().numpy()
+            tf = net.template_faces.cpu().numpy()
+            face, bary = template_location(pts, tv, tf)
+            tw = net.template_weights.detach().cpu().double().numpy()
+            w = np.einsum("nc,ncp->pn", bary, tw[tf[face]])
+            r = self.REGION_GRID
+            grid = torch.as_tensor(w.reshape(NUM_PARTS, 1, r, r, r), dtype=torch.float32)
+            cache[dev] = grid.to(dev)
+        return cache[dev]
+
+    def _region_weights(self, xc: Tensor) -> Tensor:
+        """``xc (P, M, 3)`` canonical candidates of parts ``0..P-1`` -> ``(P, M)`` the
+        template's weight of each candidate's own part there (no autograd)."""
+        lo, hi = self.network.canonical_bounds.to(xc.dtype)
+        unit = (2 * (xc - lo) / (hi - lo) - 1).to(torch.float32)
+        out = torch.nn.functional.grid_sample(
+            self._region_grid(),
+            unit[:, :, None, None, :],
+            mode="bilinear",
+            padding_mode="border",
+            align_corners=True,
+        )
+        return out[:, 0, :, 0, 0].to(xc.dtype)
+
+    def _canonical_sdf(self, xc: Tensor) -> Tensor:
+        """RefNet's distance ``(...)`` at ``xc (..., 3)``, cut by the canonical box (step 5 of
+        :meth:`sdf`)."""
+        lo, hi = self.network.canonical_bounds.to(xc.dtype)
+        inside_box = xc.clamp(lo, hi)
+        f = self.network.refnet(inside_box)
+        q = torch.maximum(lo - xc, xc - hi)
+        outside = q.clamp_min(0).norm(dim=-1)
+        d_box = outside + q.amax(-1).clamp_max(0)
+        far = torch.where(f > 0, torch.sqrt(f.clamp_min(0) ** 2 + outside**2 + 1e-30), outside)
+        return torch.where(outside > 0, far, torch.maximum(f, d_box))
+
+    def _candidates(self, local: Tensor, cond: Tensor) -> Tensor:
+        """``local (P, M, 3)`` part-local posed points ``D_i⁻¹ x`` -> ``(P, M, 3)`` canonical
+        candidates ``C_i g_i⁻¹(·)`` of one hand (``cond (1, P, C)``), no autograd; through
+        the fused kernel when the layer's forward would use it."""
+        from phrit.nets import fused
+
+        net = self.network
+        frames = net.canonical_frames.to(local.dtype)
+        use_kernel = (
+            self.fused
+            and local.device.type == "cpu"
+            and local.dtype == torch.float32
+            and fused.supports(net.inv_deform)
+            and fused.available()
+        )
+        if not use_kernel:
+            return transform_points(frames, net.inv_deform(local[None], cond))[0]
+        parts, m = local.shape[:2]
+        q = 128
+        slots = -(-m // q)
+        pts = local.new_zeros(parts, slots * q, 3)
+        pts[:, :m] = local
+        slot_part = torch.arange(parts, device=local.device).repeat_interleave(slots)
+        slot_vertex = torch.arange(parts * slots * q, device=local.device).view(-1, q)
+        out = fused.deform_blend(
+            net.inv_deform,
+            pts.view(parts * slots, q, 3),
+            slot_part,
+            slot_vertex,
+            torch.ones(parts * slots, q, dtype=torch.float32, device=local.device),
+            cond,
+            frames[None],
+            parts * slots * q,
+        )
+        return out.view(parts, slots * q, 3)[:, :m]
+
+    def _unpose(self, points, keypoints, gamma, is_left, sanity_checks, locate: bool):
+        """:meth:`sdf` / :meth:`canonical_points` for validated inputs (see there)."""
+        if isinstance(keypoints, np.ndarray):
+            keypoints = torch.as_tensor(keypoints)
+        if not isinstance(keypoints, Tensor):
+            raise TypeError(f"keypoints: expected a torch.Tensor, got {type(keypoints).__name__}")
+        if isinstance(points, np.ndarray):
+            points = torch.as_tensor(points)
+        if not isinstance(points, Tensor):
+            raise TypeError(f"points: expected a torch.Tensor, got {type(points).__name__}")
+        unbatched = keypoints.ndim == 2
+        kp = keypoints.unsqueeze(0) if unbatched else keypoints
+        pts = points.unsqueeze(0) if unbatched and points.ndim == 2 else points
+        if not pts.is_floating_point() or pts.ndim != 3 or pts.shape[-1] != 3:
+            raise ValueError(
+                f"points: expected a floating (B, N, 3) tensor (B = {kp.shape[0]} hands), got "
+                f"{pts.dtype} {tuple(points.shape)}"
+            )
+        if kp.ndim == 3 and pts.shape[0] != kp.shape[0]:
+            raise ValueError(
+                f"points: expected (B, N, 3) with B = {kp.shape[0]} (the keypoints' hands), got "
+                f"{tuple(points.shape)}"
+            )
+        bad = ~torch.isfinite(pts.detach()).all(-1)
+        if bad.any():
+            b, n = (int(i) for i in bad.nonzero()[0])
+            raise ValueError(
+                f"points: hand {b} has a non-finite (NaN/inf) point at index {n} "
+                f"({int(bad.sum())} point(s) affected)"
+            )
+        origin = None
+        if kp.is_floating_point() and kp.ndim == 3 and kp.shape[1:] == (21, 3):
+            origin = kp.to(torch.float64)[:, :1]
+            kp = kp.to(torch.float64) - origin
+        if kp.is_floating_point():
+            kp = kp.to(self.dtype)
+        bsz = kp.shape[0]
+        left = parse_is_left(is_left, bsz)
+        feats = self.network.skeleton(kp, is_left=left)
+        if sanity_checks:
+            sanity_check_hands(kp, left)
+        gamma = self._shape_codes(gamma, bsz, unbatched)
+        cond = self.network.conditioning(feats, gamma)  # (B, 16, C)
+        x = pts.to(torch.float64) - origin if origin is not None else pts
+        x = x.to(self.dtype)
+        flags = torch.full((bsz,), left) if isinstance(left, bool) else left.to(torch.bool)
+        flags = flags.to(x.device)
+        x = torch.where(flags[:, None, None], mirror_keypoints(x), x)
+        step = self.SDF_CHUNK_POINTS
+        chunks = [
+            self._unpose_hand(x[b, i : i + step], feats.part_frames[b], cond[b : b + 1])
+            for b in range(bsz)
+            for i in range(0, x.shape[1], step)
+        ]
+        n = x.shape[1]
+        per = max(1, -(-n // step))
+        canonical = (
+            torch.stack(
+                [torch.cat([c[0] for c in chunks[b * per : (b + 1) * per]]) for b in range(bsz)]
+            )
+            if n
+            else x.new_zeros(bsz, 0, 3)
+        )
+        part = (
+            torch.stack(
+                [torch.cat([c[1] for c in chunks[b * per : (b + 1) * per]]) for b in range(bsz)]
+            )
+            if n
+            else torch.zeros(bsz, 0, dtype=torch.int64)
+        )
+        dist = (
+            torch.stack(
+                [torch.cat([c[2] for c in chunks[b * per : (b + 1) * per]]) for b in range(bsz)]
+            )
+            if n
+            else x.new_zeros(bsz, 0)
+        )
+        face = bary = None
+        if locate:
+            net = self.network
+            face, bary = template_location(
+                canonical.detach().cpu().reshape(-1, 3).numpy(),
+                net.template_vertices.detach().cpu(),
+                net.template_faces.cpu(),
+            )
+            face = torch.as_tensor(face, device=x.device).view(bsz, n)
+            bary = torch.as_tensor(bary, dtype=self.dtype, device=x.device).view(bsz, n, 3)
+        if unbatched:
+            canonical, part, dist = canonical[0], part[0], dist[0]
+            face, bary = (None, None) if face is None else (face[0], bary[0])
+        return PointCorrespondence(canonical, part, face, bary, dist)
+
+    def _unpose_hand(self, x: Tensor, frames: Tensor, cond: Tensor):
+        """One hand's chunk: ``x (M, 3)`` (right-hand space, wrist at the origin), posed part
+        frames ``(16, 4, 4)``, ``cond (1, 16, C)`` -> canonical ``(M, 3)``, part ``(M,)``,
+        sdf ``(M,)`` (:meth:`sdf`'s steps 1-5)."""
+        net = self.network
+        m = x.shape[0]
+        inv_posed = invert_frames(frames)  # (16, 4, 4)
+        with torch.no_grad():
+            local = transform_points(inv_posed, x.detach()[None])
+            cand = self._candidates(local, cond.detach())  # (16, M, 3)
+            region = self._region_weights(cand)
+            valid = region >= self.REGION_WEIGHT
+            valid[region.argmax(0), torch.arange(m, device=x.device)] = True
+            idx_p, idx_n = valid.nonzero(as_tuple=True)
+            d = torch.full_like(region, float("inf"))
+            d[idx_p, idx_n] = self._canonical_sdf(cand[idx_p, idx_n])
+            part = d.argmin(0)  # (M,)
+            ar = torch.arange(m, device=x.device)
+            inv_c = invert_frames(net.canonical_frames.to(x.dtype))[part]  # (M, 4, 4)
+            y = transform_points(inv_c, cand[part, ar][:, None])[:, 0]
+            target = local[part, ar]
+            for _ in range(self.NEWTON_STEPS):
+                y = y - self._newton_step(y, target, part, cond)[0]
+        # the last step, with gradients: y* = y - J⁻ᵀ (g_p(y) - D_p⁻¹ x), y and J held fixed
+        target = transform_points(inv_posed[part], x[:, None])[:, 0]
+        delta, _ = self._newton_step(y, target, part, cond)
+        y = y - delta
+        xc = transform_points(net.canonical_frames.to(x.dtype)[part], y[:, None])[:, 0]
+        return xc, part, self._canonical_sdf(xc)
+
+    def _newton_step(self, y: Tensor, target: Tensor, part: Tensor, cond: Tensor):
+        """The Newton update ``δ (M, 3)`` of ``g_p(y) = target`` (part-local; ``y`` and the
+        Jacobian without gradients, ``g_p(y)`` and ``target`` with them), one DeformNet call
+        per part present, and the residual ``(M, 3)``."""
+        deform = self.network.deform
+        g = torch.zeros_like(target if target.requires_grad else y)
+        jac = y.new_zeros(y.shape[0], 3, 3)
+        for p in torch.unique(part).tolist():
+            sel = (part == p).nonzero().flatten()
+            pp = torch.tensor([p], device=y.device)
+            yp = y[sel][None, None]  # (1, 1, n, 3)
+            with torch.no_grad():
+                _, jp = deform.forward_with_jacobian(
+                    yp, cond.detach(), parts=pp, cond_per_part=True
+                )
+            jac[sel] = jp[0, 0]
+            g = g.index_put((sel,), deform(yp, cond, parts=pp, cond_per_part=True)[0, 0])
+        residual = g - target
+        # jac[a, c] = ∂g_c/∂y_a: g(y + δ) ≈ g(y) + δ J, so δ solves Jᵀ δ = residual
+        delta = torch.linalg.solve(jac.transpose(-1, -2), residual[..., None])[..., 0]
+        return delta, residual
 
     def export(self, path: str | Path, vertices: Tensor, is_left: bool = False) -> Path:
         """Write one hand ``vertices (V, 3)`` as .ply / .obj / any format trimesh knows."""
