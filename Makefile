@@ -159,7 +159,8 @@ test-slow:
 # header). The layer benchmark times BENCH_CKPT's network (a trained checkpoint; empty: a fresh
 # one warm-started on the template, said so in its section), e.g.
 # BENCH_CKPT=outputs/bench-yt3d/phrit/checkpoints/last.ckpt; BENCH_ARGS go to it too, e.g.
-# BENCH_ARGS="--device cuda".
+# BENCH_ARGS="--device cuda". With BENCH_CKPT, HandModel.sdf's accuracy and speed against libigl
+# too (scripts/bench_sdf.py; a fresh network's SDF would say nothing).
 BENCH_DIR  ?= outputs/bench
 BENCH_CKPT ?=
 BENCH_ARGS ?=
@@ -169,9 +170,11 @@ bench: $(WORLD_IF_NEEDED)
 	$(PY) scripts/bench_layer.py --batches 1 64 --markdown $(BENCH_DIR)/sections/3_layer.md \
 	  $(if $(BENCH_CKPT),--checkpoint $(BENCH_CKPT),--fresh) $(BENCH_ARGS)
 	$(PY) scripts/bench_train_step.py --steps 5 --profile --markdown $(BENCH_DIR)/sections/4_train.md
+	$(if $(BENCH_CKPT),$(PY) scripts/bench_sdf.py --checkpoint $(BENCH_CKPT) --world $(WORLD_DIR) \
+	  --out $(BENCH_DIR)/sections/5_sdf.md,rm -f $(BENCH_DIR)/sections/5_sdf.md)
 	$(PY) scripts/bench_report.py --out $(BENCH_DIR)/report.md $(BENCH_DIR)/sections/1_skeleton.md \
 	  $(BENCH_DIR)/sections/2_metrics.md $(BENCH_DIR)/sections/3_layer.md \
-	  $(BENCH_DIR)/sections/4_train.md
+	  $(BENCH_DIR)/sections/4_train.md $$(ls $(BENCH_DIR)/sections/5_sdf.md 2>/dev/null)
 	cat $(BENCH_DIR)/report.md
 
 # The skeleton-driven benchmark (paper §4, YT3D table) on the world's test sequences: trains
