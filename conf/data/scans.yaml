@@ -16,4 +16,5 @@ box_padding: 0.1             # of the bounding box, per side
 train_scans: null            # a subset to train on: {subjects: [1], poses: [1, 2], names: [01_01r]}
 truth_root: auto              # true surfaces: the test phase also scores against them (auto: the
                               # world's truth/ when data.root is a world's scans; real scans: none)
+test_root: null               # the test split's root (null: root; the scaling study: the default world's)
 test_splits: [train, test]   # trainer.test scores the training scans (own γ) and the test scans

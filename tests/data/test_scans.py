@@ -300,3 +300,29 @@ def test_test_batches_carry_the_true_surfaces_of_a_world_and_none_for_real_scans
     dm.setup("test")
     with pytest.raises(FileNotFoundError, match=r"test/.*\.ply: no true surface for scan"):
         next(iter(dm.test_dataloader()[0]))
+
+
+def test_the_test_split_can_come_from_another_root(tiny_world, tmp_path):
+    """``test_root``: train on one world, test on another's test files (the scaling study);
+    with ``truth_root="auto"`` each split's truths come from its own world."""
+    import shutil
+
+    other = tmp_path / "other"
+    shutil.copytree(tiny_world, other)
+    scan = next((other / "scans" / "handsOnly_testDataset_SCANS").glob("*.ply"))
+    args = dict(batch_size=1, num_val=1, num_surface=16, num_off_surface=4, truth_root="auto")
+    model = str(tiny_world / "mano" / "MANO_RIGHT.pkl")
+    dm = ScanDataModule(
+        str(tiny_world / "scans"),
+        model,
+        test_splits=["train", "test"],
+        test_root=str(other / "scans"),
+        **args,
+    )
+    dm.setup("test")
+    assert (
+        dm.test_sets["test"].root == other / "scans" and dm.train_set.root == tiny_world / "scans"
+    )
+    assert dm.test_sets["test"].records[0].scan_path == scan
+    assert dm.test_sets["test"].truth_root == other / "truth"
+    assert dm.test_sets["train"].truth_root == tiny_world / "truth"

@@ -374,6 +374,9 @@ class ScanDataModule(L.LightningDataModule):
         truth_root: the scans' true surfaces for the test sets (``truth/<split>/<scan>.ply``):
             a folder, ``"auto"`` (the open world's, :func:`world_truth_root`; none for real
             scans) or None; with them the test phase also scores against the truth.
+        test_root: the ``test`` split's MANO-layout root (None: ``root``): the scaling study
+            trains on larger worlds and tests every point on the default world's test files
+            themselves. With ``truth_root="auto"`` its truths are its own world's.
         sampling: keyword arguments of :class:`ScanDataset` (counts, noise, padding).
     """
 
@@ -388,6 +391,7 @@ class ScanDataModule(L.LightningDataModule):
         test_splits: tuple[str, ...] | list[str] = ("test",),
         train_scans: dict | None = None,
         truth_root: str | None = None,
+        test_root: str | None = None,
         **sampling,
     ) -> None:
         super().__init__()
@@ -407,6 +411,10 @@ class ScanDataModule(L.LightningDataModule):
         self.sampling = sampling
         self.train_scans = dict(train_scans) if train_scans else None
         self.truth_root = world_truth_root(root) if truth_root == "auto" else truth_root
+        self.test_root = root if test_root is None else test_root
+        self.test_truth_root = (
+            world_truth_root(self.test_root) if truth_root == "auto" else truth_root
+        )
         self.train_set = self.val_set = self.test_set = None
         self.test_sets: dict[str, Dataset] = {}
 
@@ -440,12 +448,12 @@ class ScanDataModule(L.LightningDataModule):
                     )
                 else:
                     self.test_sets[split] = ScanDataset(
-                        self.root,
+                        self.test_root,
                         "test",
                         self.model_path,
                         deterministic=True,
                         seed=self.seed + 2,
-                        truth_root=self.truth_root,
+                        truth_root=self.test_truth_root,
                         **self.sampling,
                     )
             self.test_set = self.test_sets.get("test")
