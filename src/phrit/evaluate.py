@@ -14,6 +14,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig
 
 from phrit.config_dir import config_dir
+from phrit.quiet import quiet_lightning
 from phrit.train import build_task
 
 
@@ -23,8 +24,9 @@ def evaluate(cfg: DictConfig) -> dict:
     datamodule = instantiate(cfg.data)
     task = build_task(cfg.task, datamodule)
     loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values() if c is not None]
-    trainer: L.Trainer = instantiate(cfg.trainer, logger=loggers or False, callbacks=[])
-    trainer.test(task, datamodule=datamodule)
+    with quiet_lightning():  # Lightning's notices that say nothing here (phrit.quiet)
+        trainer: L.Trainer = instantiate(cfg.trainer, logger=loggers or False, callbacks=[])
+        trainer.test(task, datamodule=datamodule)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
     return {"metrics": metrics, "output_dir": task.hparams.output_dir}
 

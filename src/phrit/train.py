@@ -32,6 +32,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from phrit.atomic import write_json, write_text
 from phrit.config_dir import config_dir
+from phrit.quiet import quiet_lightning
 from phrit.run_dir import (  # also registers ${unique_dir:} for the configs
     EarlierCheckpoints,
     refuse_earlier_checkpoints,
@@ -102,43 +103,51 @@ def train(cfg: DictConfig) -> dict:
     callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
     from phrit.callbacks import AtomicCheckpointIO, WallClock
 
-    trainer: L.Trainer = instantiate(
-        cfg.trainer, logger=loggers or False, callbacks=callbacks, plugins=[AtomicCheckpointIO()]
-    )
-    writes = trainer.is_global_zero and trainer.log_dir is not None
-    ckpt_path = cfg.get("ckpt_path")
-    with run_dir_lock(trainer.log_dir) if writes else contextlib.nullcontext():
-        if ckpt_path == AUTO:
-            done = finished_run(trainer.log_dir, bool(cfg.get("test"))) if writes else None
-            if done is not None:
-                log.info("%s: a finished run; kept (ckpt_path=auto)", trainer.log_dir)
-                return done
-            ckpt_path = _resume_from(
-                [c.dirpath for c in trainer.checkpoint_callbacks if getattr(c, "dirpath", None)]
-            )
-            if ckpt_path is not None:
-                log.info("resuming from %s (ckpt_path=auto)", ckpt_path)
-        if writes:
+    with quiet_lightning() as quiet:  # Lightning's notices that say nothing here (phrit.quiet)
+        trainer: L.Trainer = instantiate(
+            cfg.trainer,
+            logger=loggers or False,
+            callbacks=callbacks,
+            plugins=[AtomicCheckpointIO()],
+        )
+        writes = trainer.is_global_zero and trainer.log_dir is not None
+        ckpt_path = cfg.get("ckpt_path")
+        with run_dir_lock(trainer.log_dir) if writes else contextlib.nullcontext():
+            if ckpt_path == AUTO:
+                done = finished_run(trainer.log_dir, bool(cfg.get("test"))) if writes else None
+                if done is not None:
+                    log.info("%s: a finished run; kept (ckpt_path=auto)", trainer.log_dir)
+                    return done
+                ckpt_path = _resume_from(
+                    [c.dirpath for c in trainer.checkpoint_callbacks if getattr(c, "dirpath", None)]
+                )
+                if ckpt_path is not None:
+                    log.info("resuming from %s (ckpt_path=auto)", ckpt_path)
             for callback in trainer.checkpoint_callbacks:
                 if getattr(callback, "dirpath", None) is not None:
-                    refuse_earlier_checkpoints(trainer.log_dir, callback.dirpath, ckpt_path)
-            write_text(Path(trainer.log_dir) / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
-        # built once the run holds its folder (the task reads the template and the data's
-        # subjects); nothing before it draws from the global RNG, which the network's
-        # initialisation does
-        task = build_task(cfg.task, datamodule)
-        trainer.fit(task, datamodule=datamodule, ckpt_path=ckpt_path)
-        metrics = {k: _metric_value(v) for k, v in trainer.callback_metrics.items()}
-        clocks = [c for c in trainer.callbacks if isinstance(c, WallClock)]
-        seconds = {"fit": clocks[0].seconds} if clocks else {}
-        if cfg.get("test"):
-            t0 = time.perf_counter()
-            trainer.test(task, datamodule=datamodule)
-            seconds["test"] = time.perf_counter() - t0
-            metrics.update({k: _metric_value(v) for k, v in trainer.callback_metrics.items()})
-        result = {"metrics": metrics, "log_dir": trainer.log_dir, "seconds": seconds}
-        if writes:
-            write_json(Path(trainer.log_dir) / "metrics.json", result, indent=2)
+                    if writes:
+                        refuse_earlier_checkpoints(trainer.log_dir, callback.dirpath, ckpt_path)
+                    quiet.resuming_in(callback.dirpath, ckpt_path)  # its own checkpoints: expected
+            if writes:
+                write_text(
+                    Path(trainer.log_dir) / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True)
+                )
+            # built once the run holds its folder (the task reads the template and the data's
+            # subjects); nothing before it draws from the global RNG, which the network's
+            # initialisation does
+            task = build_task(cfg.task, datamodule)
+            trainer.fit(task, datamodule=datamodule, ckpt_path=ckpt_path)
+            metrics = {k: _metric_value(v) for k, v in trainer.callback_metrics.items()}
+            clocks = [c for c in trainer.callbacks if isinstance(c, WallClock)]
+            seconds = {"fit": clocks[0].seconds} if clocks else {}
+            if cfg.get("test"):
+                t0 = time.perf_counter()
+                trainer.test(task, datamodule=datamodule)
+                seconds["test"] = time.perf_counter() - t0
+                metrics.update({k: _metric_value(v) for k, v in trainer.callback_metrics.items()})
+            result = {"metrics": metrics, "log_dir": trainer.log_dir, "seconds": seconds}
+            if writes:
+                write_json(Path(trainer.log_dir) / "metrics.json", result, indent=2)
     return result
 
 
