@@ -40,6 +40,7 @@ from phrit.mano import ManoLayer, fit_to_vertices
 from phrit.world import fit
 from phrit.world.model_template import ModelTemplate, decimated_template
 from phrit.world.poses import random_global_rotations, sample_local_poses
+from phrit.world.progress import Progress
 from phrit.world.registration import RegistrationConfig, register_to_scans
 from phrit.world.scanner import Scan, ScannerConfig, scan_surface
 from phrit.world.subdivision import loop_subdivision_operator
@@ -121,6 +122,7 @@ def fit_mano_model(
     ``resolve``, :func:`pose_resolver`'s).
 
     Returns the model, the subjects' betas (N, S) and the fitted hand poses (M, 45).
+    Logs its progress every ~10 s (:class:`~phrit.world.progress.Progress`).
     """
     t = true_model.template
     C = mt.correspondence
@@ -131,6 +133,9 @@ def fit_mano_model(
     betas = fit.project_betas(rest_v, v_template, shapedirs)
 
     posed, poses, shaped, joints = [], [], [], []
+    progress = Progress(
+        log, "fitting the MANO-format model", len(rest) * poses_per_identity, "posed hands"
+    )
     for s, (v_rest, k_rest) in enumerate(rest):
         v_shaped = v_template + shapedirs @ betas[s]
         J = j_regressor @ v_shaped
@@ -142,6 +147,7 @@ def fit_mano_model(
             poses.append(mp)
             shaped.append(v_shaped)
             joints.append(J)
+            progress.advance()
     posed, poses = np.stack(posed), np.stack(poses)
     posedirs = fit.fit_pose_correctives(
         posed,
@@ -405,14 +411,17 @@ def generate_world(cfg, scans_only: bool = False) -> World:
 
     scanner = scanner_config(sc)
     log.info("scanning and registering %d train and %d test scans", len(train), len(test))
+    progress = Progress(log, "scanning", len(train) + len(test), "scans")
     for smp in train + test:
         smp.scan = scan_surface(
             smp.vertices, true_model.faces, smp.keypoints, rngs["scans"], scanner
         )
+        progress.advance()
 
-    def registered(samples, betas, rng_reg):
+    def registered(samples, betas, rng_reg, progress):
         if source == "truth" or not samples:
             register(layer, samples, betas, mt, int(mf.registration_iters))
+            progress.advance(len(samples))
             return
         tips = model.tip_vertex_ids
         landmarks = np.stack(
@@ -433,12 +442,14 @@ def generate_world(cfg, scans_only: bool = False) -> World:
             pose_prior(fit_poses),
             rng_reg,
             registration_config(cfg.registration),
+            progress,
         )
         for smp, reg in zip(samples, regs, strict=True):
             smp.registration = reg
 
-    registered(train, train_b, rngs["registration"])
-    registered(test, test_b, rngs["registration"])
+    progress = Progress(log, "registering", len(train) + len(test), "scans")
+    registered(train, train_b, rngs["registration"], progress)
+    registered(test, test_b, rngs["registration"], progress)
 
     # the scaling study's extra training scans (module docstring): own streams, numbered after
     # the test subjects
@@ -478,11 +489,14 @@ def generate_world(cfg, scans_only: bool = False) -> World:
             extra += got
             extra_b.append(b)
         log.info("scanning and registering %d extra train scans", len(extra))
+        progress = Progress(log, "scanning the extra train scans", len(extra), "scans")
         for smp in extra:
             smp.scan = scan_surface(
                 smp.vertices, true_model.faces, smp.keypoints, rngs["extra_scans"], scanner
             )
-        registered(extra, np.concatenate(extra_b), rngs["extra_registration"])
+            progress.advance()
+        progress = Progress(log, "registering the extra train scans", len(extra), "scans")
+        registered(extra, np.concatenate(extra_b), rngs["extra_registration"], progress)
     return World(
         template,
         true_model,
@@ -647,6 +661,7 @@ def _freihand(
         )
         samples = []
         lps = sample_local_poses(count, rng, resolve=resolve)
+        progress = Progress(log, f"FreiHAND {split} samples", count, "posed")
         for i in range(count):
             s = int(rng.integers(len(rests)))
             go = random_global_rotations(1, rng, True)[0]
@@ -654,6 +669,8 @@ def _freihand(
             v, k, mp = model.pose(rests[s][0], rests[s][1], lps[i], go, tr, ids[s].compliance)
             samples.append(HandSample(s, i, v, k, mp, tr, local_pose=lps[i]))
             samples[-1].registration = {"betas": betas[s]}
+            progress.advance()
+        progress = Progress(log, f"FreiHAND {split} samples", count, "registered")
         for c in range(0, len(samples), REGISTER_CHUNK):
             chunk = samples[c : c + REGISTER_CHUNK]
             register(
@@ -663,6 +680,7 @@ def _freihand(
                 mt,
                 int(cfg.model_fit.registration_iters),
             )
+            progress.advance(len(chunk))
         for i, s in enumerate(samples):
             if left_sample(i, share):
                 mirror_sample(s)

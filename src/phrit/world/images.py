@@ -87,6 +87,7 @@ from phrit.imaging.backgrounds import Backgrounds
 from phrit.imaging.renderer import Camera, Light, Lighting, make_renderer
 from phrit.imaging.scene import ImageStyle, render_hand_image
 from phrit.world.generate import image_hand_model, pose_resolver
+from phrit.world.progress import Progress
 
 log = logging.getLogger(__name__)
 
@@ -163,14 +164,17 @@ class _Painter:
             self._tones[key, topology] = skin_colors(self._maps[topology], tone, rng)
         return self._tones[key, topology]
 
-    def run(self, jobs, count: int) -> None:
+    def run(self, jobs, count: int, what: str) -> None:
         """Render and write the ``count`` jobs of the iterable ``jobs`` (:func:`_render_job`):
         here, or in the worker processes when there are workers and at least
-        :data:`MIN_PARALLEL_IMAGES` jobs (starting a worker costs seconds)."""
+        :data:`MIN_PARALLEL_IMAGES` jobs (starting a worker costs seconds). Logs the progress
+        of rendering ``what`` (e.g. "the FreiHAND training images") every ~10 s."""
+        progress = Progress(log, f"rendering {what}", count, "images")
         if self.workers <= 1 or count < MIN_PARALLEL_IMAGES:
             _WORKER.update(renderer=self.renderer, backgrounds=self.backgrounds, faces=self.faces)
             for job in jobs:
                 _render_job(job)
+                progress.advance()
             return
         from concurrent.futures import FIRST_COMPLETED, wait
 
@@ -181,8 +185,11 @@ class _Painter:
                 done, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for d in done:
                     d.result()
-        for d in wait(pending).done:
+                progress.advance(len(done))
+        done = wait(pending).done
+        for d in done:
             d.result()
+        progress.advance(len(done))
 
     def _workers(self):
         if self._pool is None:
@@ -305,7 +312,7 @@ def write_freihand_images(world, cfg: DictConfig, painter: _Painter, root: Path)
                         else None,
                     }
 
-        painter.run(jobs(), n * len(names))
+        painter.run(jobs(), n * len(names), f"the FreiHAND {split} images")
         reg = [s.registration for s in samples]
         write_freihand(
             root,
@@ -439,7 +446,7 @@ def write_dhm_images(world, cfg: DictConfig, painter: _Painter, root: Path) -> d
                 written.append(frame)
                 frame += 1
 
-    painter.run(jobs(), len(keys) * int(dc.frames_per_pose) * len(names))
+    painter.run(jobs(), len(keys) * int(dc.frames_per_pose) * len(names), "the DHM images")
     return {"frames": len(written), "cameras": len(names), "images": counts}
 
 

@@ -49,6 +49,7 @@ from phrit.conventions import MM_PER_M
 from phrit.geometry.closest import closest_points_on_mesh
 from phrit.mano import ManoLayer
 from phrit.world.model_template import barycentric
+from phrit.world.progress import Progress
 
 
 @dataclass(frozen=True)
@@ -212,11 +213,13 @@ def register_to_scans(
     pose_prior: tuple[np.ndarray, np.ndarray],
     rng: np.random.Generator,
     cfg: RegistrationConfig,
+    progress: Progress | None = None,
 ) -> list[dict[str, np.ndarray]]:
     """Register the layer's model to each scan (points (N_b, 3), faces (M_b, 3), normals
     (N_b, 3)), starting from its true landmarks (B, 21, 3) perturbed (module docstring), with
     the Gaussian hand-pose prior ``pose_prior`` = (mean (45,), precision (45, 45)). Returns
-    MANO-style registrations (pose, betas, trans, v, J_transformed), float64 numpy."""
+    MANO-style registrations (pose, betas, trans, v, J_transformed), float64 numpy.
+    ``progress`` advances by each batch's scans."""
     out = []
     faces = layer.faces().numpy()
     for start in range(0, len(scans), cfg.batch):
@@ -264,6 +267,8 @@ def register_to_scans(
                     "J_transformed": res.joints[i].numpy().copy(),
                 }
             )
+        if progress is not None:
+            progress.advance(len(chunk))
     return out
 
 
