@@ -3,7 +3,10 @@
 
 from __future__ import annotations
 
+import logging
+import warnings
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
@@ -11,13 +14,34 @@ from tests.helpers import compose_config, compose_train, compose_world, tiny_occ
 
 
 @pytest.fixture(scope="session")
-def tiny_world(tmp_path_factory) -> Path:
-    """Build the tiny world once; returns its root folder."""
+def tiny_world_build(tmp_path_factory) -> SimpleNamespace:
+    """Build the tiny world once: ``root`` (its folder), ``stats`` (``build``'s), ``warnings``
+    (every warning the build raised) and ``lines`` (what it logged through ``phrit``'s loggers).
+    """
     from phrit.world.build import build
 
     out = tmp_path_factory.mktemp("world") / "world"
-    build(compose_world(out))
-    return out
+    lines: list[str] = []
+    handler = logging.Handler(logging.INFO)
+    handler.emit = lambda record: lines.append(record.getMessage())
+    logger = logging.getLogger("phrit")
+    level = logger.level
+    logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            stats = build(compose_world(out))
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(level)
+    return SimpleNamespace(root=out, stats=stats, warnings=caught, lines=lines)
+
+
+@pytest.fixture(scope="session")
+def tiny_world(tiny_world_build) -> Path:
+    """The tiny world's root folder (built once)."""
+    return tiny_world_build.root
 
 
 @pytest.fixture(scope="session")

@@ -12,6 +12,7 @@ from phrit.formats.mano_scans import list_mano_scans, read_registration
 from phrit.formats.ply import read_ply
 from phrit.formats.yt3d import read_yt3d
 from phrit.mano import ManoLayer
+from phrit.world.build import summary
 
 
 def test_layout_and_sizes(tiny_world):
@@ -97,3 +98,64 @@ def test_interrupted_build_leaves_nothing(tmp_path, monkeypatch):
         build_mod.build(compose_world(out))
     assert not out.exists()
     assert not list(tmp_path.glob(".w.build-*"))  # the build's temporary folder is gone too
+
+
+def test_a_clean_build_raises_no_warning_and_logs_each_long_step_and_a_short_summary(
+    tiny_world_build,
+):
+    b = tiny_world_build
+    assert [f"{w.category.__name__}: {w.message}" for w in b.warnings] == []
+    # each long step's progress (phrit.world.progress), at least its last line
+    for done in (
+        "fitting the MANO-format model: 48/48 posed hands",  # 12 identities x 4 poses
+        "FreiHAND training samples: 2/2 posed",
+        "FreiHAND training samples: 2/2 registered",
+        "scanning: 5/5 scans",
+        "registering: 5/5 scans",
+        "rendering the FreiHAND training images: 4/4 images",  # 2 samples x gs, sample
+        "rendering the DHM images: 6/6 images",  # 3 poses x 2 cameras
+    ):
+        assert any(line.startswith(done + ", ") for line in b.lines), done
+    # the end: a few short lines; the JSON is in world.json only
+    renderer = b.stats["images"]["renderer"]
+    assert b.lines[-4:] == summary(b.root, b.stats)
+    assert b.lines[-3:-1] == [
+        "  scans: 4 train, 1 test; YT3D frames: 2 train, 4 test; FreiHAND samples: 2 training, "
+        "1 evaluation",
+        f"  images: 5 FreiHAND, 6 DHM ({renderer} renderer)",
+    ]
+    assert b.lines[-4].startswith(f"world written to {b.root} in ")
+    assert all(len(line) < 300 and "{" not in line for line in b.lines)
+    assert json.loads((b.root / "world.json").read_text())["stats"]["scans"] == b.stats["scans"]
+
+
+def test_the_summary_names_the_audit_figures_and_those_outside_their_target(tmp_path):
+    stats = {
+        "seconds": 423.4,
+        "scans": {"train": 36, "test": 8},
+        "yt3d_frames": {"train": 12, "test": 12},
+        "freihand": {"training": 800, "evaluation": 200},
+        "images": {
+            "renderer": "gl",
+            "freihand": {"training": {"images": 3200}, "evaluation": {"images": 200}},
+            "dhm": {"images": {"train": 432, "test": 144}},
+        },
+        "audit": {
+            "targets": {
+                "v2s_scan_to_recon_mm": {"target": 1.57, "tolerance": 0.3, "got": 1.311},
+                "v2s_recon_to_scan_mm": {"target": 2.9, "tolerance": 0.5, "got": 2.150},
+                "v2v_scan_to_recon_mm": {"target": 3.9, "tolerance": 0.5, "got": 3.584},
+            }
+        },
+    }
+    for t in stats["audit"]["targets"].values():
+        t["within"] = abs(t["got"] - t["target"]) <= t["tolerance"]
+    assert summary(tmp_path / "world", stats) == [
+        f"world written to {tmp_path / 'world'} in 423 s (sizes, fit errors, audit: world.json, "
+        "AUDIT.md)",
+        "  scans: 36 train, 8 test; YT3D frames: 12 train, 12 test; FreiHAND samples: 800 "
+        "training, 200 evaluation",
+        "  images: 3400 FreiHAND, 576 DHM (gl renderer)",
+        "  audit, test scans: V2S scan→recon 1.31 mm (target 1.57 ± 0.3); V2S recon→scan 2.15 mm "
+        "(target 2.90 ± 0.5, outside); V2V scan→recon 3.58 mm (target 3.90 ± 0.5)",
+    ]

@@ -356,8 +356,45 @@ def build(cfg: DictConfig) -> dict:
         log.info("%s: the same world was published by a concurrent build; kept it", out)
         return existing
     stats["seconds"] = time.time() - t0
-    log.info("world written to %s in %.0f s: %s", out, stats["seconds"], json.dumps(stats))
+    for line in summary(out, stats):
+        log.info("%s", line)
     return stats
+
+
+#: The audit's headline figures as the summary names them (``stats["audit"]["targets"]``).
+_TARGET_NAMES = {
+    "v2s_scan_to_recon_mm": "V2S scan→recon",
+    "v2s_recon_to_scan_mm": "V2S recon→scan",
+    "v2v_scan_to_recon_mm": "V2V scan→recon",
+}
+
+
+def summary(out: Path, stats: dict) -> list[str]:
+    """A few lines for a person on the world at ``out`` whose :func:`export_world` stats (with
+    ``seconds``) are ``stats``: where it is, its scans, YT3D frames, FreiHAND samples, images
+    and the audit's headline figures against the paper's MANO row (the rest: world.json)."""
+    scans, frames, fh = stats["scans"], stats["yt3d_frames"], stats["freihand"]
+    lines = [
+        f"world written to {out} in {stats['seconds']:.0f} s (sizes, fit errors, audit: "
+        "world.json, AUDIT.md)",
+        f"  scans: {scans['train']} train, {scans['test']} test; YT3D frames: "
+        f"{frames.get('train', 0)} train, {frames.get('test', 0)} test; FreiHAND samples: "
+        f"{fh.get('training', 0)} training, {fh.get('evaluation', 0)} evaluation",
+    ]
+    images = stats.get("images") or {}
+    if images:
+        n_fh = sum(v["images"] for v in images.get("freihand", {}).values())
+        n_dhm = sum((images.get("dhm") or {}).get("images", {}).values())
+        lines.append(f"  images: {n_fh} FreiHAND, {n_dhm} DHM ({images['renderer']} renderer)")
+    targets = stats.get("audit", {}).get("targets")
+    if targets:
+        figures = [
+            f"{_TARGET_NAMES.get(k, k)} {t['got']:.2f} mm (target {t['target']:.2f} ± "
+            f"{t['tolerance']:.1f}{'' if t['within'] else ', outside'})"
+            for k, t in targets.items()
+        ]
+        lines.append("  audit, test scans: " + "; ".join(figures))
+    return lines
 
 
 @hydra.main(version_base="1.3", config_path=config_dir(), config_name="make_world")
