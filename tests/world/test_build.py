@@ -108,6 +108,7 @@ def test_a_clean_build_raises_no_warning_and_logs_each_long_step_and_a_short_sum
     # each long step's progress (phrit.world.progress), at least its last line
     for done in (
         "fitting the MANO-format model: 48/48 posed hands",  # 12 identities x 4 poses
+        "YT3D sequences: 6/6 frames posed and registered",  # (1 + 2) sequences x 2 frames
         "FreiHAND training samples: 2/2 posed",
         "FreiHAND training samples: 2/2 registered",
         "scanning: 5/5 scans",

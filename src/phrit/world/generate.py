@@ -531,6 +531,8 @@ def _sequences(
     sequences = {}
     yc = cfg.yt3d
     resolve = pose_resolver(cfg, true_model)
+    total = (int(yc.train_sequences) + int(yc.test_sequences)) * int(yc.frames)
+    progress = Progress(log, "YT3D sequences", total, "frames posed and registered")
     for split, subjects, ids, rests, betas in (
         ("train", range(n_train), fit_ids[:n_train], rest[:n_train], fit_betas[:n_train]),
         ("test", range(n_train, n_train + len(test_ids)), test_ids, test_rest, test_betas),
@@ -558,6 +560,7 @@ def _sequences(
                 mt,
                 int(cfg.model_fit.registration_iters),
             )
+            progress.advance(len(frames))
             seqs.append(frames)
         sequences[split] = seqs
     return sequences
