@@ -3,6 +3,8 @@ name: default
 out_dir: ${hydra:runtime.cwd}/data/world
 seed: 0
 refine_iterations: 2          # Loop steps: 2 -> 18,514 vertices per true hand
+threads: 2                    # torch and BLAS threads of the build, on any machine: the world is
+                              # bitwise the same only at one thread count (generate.pinned_threads)
 identity:                     # uniform ranges of the identity factors (see phrit.world.true_hand)
   scale: [0.88, 1.12]
   palm_width: [0.9, 1.1]

@@ -130,3 +130,45 @@ def test_extra_training_subjects_beyond_the_model_fit_identities_are_refused():
         generate_world(compose_world("/tmp/unused", ["world.scans.extra_train_subjects=11"]))
     with pytest.raises(ValueError, match="must not be negative"):
         generate_world(compose_world("/tmp/unused", ["world.scans.extra_train_poses=-1"]))
+
+
+_REGISTRATIONS = """
+import sys
+import numpy as np
+from phrit.world.generate import generate_world
+from tests.helpers import compose_world
+w = generate_world(compose_world("/tmp/unused"), scans_only=True)
+np.save(sys.argv[1], np.stack([s.registration["v"] for s in w.train + w.test]))
+"""
+
+
+def test_the_world_is_the_same_whatever_thread_count_the_machine_gives(tmp_path):
+    """``world.threads`` pins torch's and BLAS's threads: the tiny world built under
+    OMP_NUM_THREADS=1 and =2 has the same registrations to the bit (without the pin they
+    differed by millimetres: the registration fits amplify the sums' round-off)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    out = {}
+    for n in (1, 2):
+        env = {**os.environ, "OMP_NUM_THREADS": str(n), "OPENBLAS_NUM_THREADS": str(n)}
+        out[n] = tmp_path / f"reg{n}.npy"
+        subprocess.run(
+            [sys.executable, "-c", _REGISTRATIONS, str(out[n])], cwd=root, env=env, check=True
+        )
+    np.testing.assert_array_equal(np.load(out[1]), np.load(out[2]))
+
+
+def test_pinned_threads_restores_the_count_and_rejects_a_bad_one():
+    from phrit.world.generate import pinned_threads
+
+    before = torch.get_num_threads()
+    with pinned_threads(1):
+        assert torch.get_num_threads() == 1
+    assert torch.get_num_threads() == before
+    with pytest.raises(ValueError, match="world.threads"):
+        with pinned_threads(0):
+            pass

@@ -28,7 +28,9 @@ correspondence.
 
 from __future__ import annotations
 
+import contextlib
 import logging
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -238,12 +240,42 @@ def registration_config(rc) -> RegistrationConfig:
     return RegistrationConfig(**{k: v for k, v in rc.items() if k != "source"})
 
 
+@contextlib.contextmanager
+def pinned_threads(threads: int | None) -> Iterator[None]:
+    """Run the block with ``threads`` torch and BLAS / OpenMP threads (None: as they are),
+    restoring them afterwards. A world is bitwise reproducible only at a fixed thread count:
+    the order of a parallel sum's terms follows the count, and the registration fits amplify
+    that round-off (on the tiny world, 1 vs 2 threads moved registration vertices by 2.7 mm).
+    The CPU's instruction set still matters (another BLAS kernel sums otherwise)."""
+    if threads is None:
+        yield
+        return
+    if threads < 1:
+        raise ValueError(f"world.threads: expected a positive count or null, got {threads}")
+    from threadpoolctl import threadpool_limits
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        with threadpool_limits(limits=threads):
+            yield
+    finally:
+        torch.set_num_threads(before)
+
+
 def generate_world(cfg, scans_only: bool = False) -> World:
-    """Build the world described by ``cfg`` (the ``world`` Hydra config group).
+    """Build the world described by ``cfg`` (the ``world`` Hydra config group), with
+    ``cfg.threads`` threads (:func:`pinned_threads`).
 
     ``scans_only``: skip the YT3D sequences and the FreiHAND annotations (the audit's
     ablations need the scans alone).
     """
+    threads = cfg.get("threads")
+    with pinned_threads(None if threads is None else int(threads)):
+        return _generate_world(cfg, scans_only)
+
+
+def _generate_world(cfg, scans_only: bool) -> World:
     rngs = _streams(
         int(cfg.seed),
         "fit_ids",
