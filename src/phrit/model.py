@@ -1445,14 +1445,51 @@ class HandModel(nn.Module):
         delta = torch.linalg.solve(jac.transpose(-1, -2), residual[..., None])[..., 0]
         return delta, residual
 
-    def export(self, path: str | Path, vertices: Tensor, is_left: bool = False) -> Path:
-        """Write one hand ``vertices (V, 3)`` as .ply / .obj / any format trimesh knows."""
+    def texture_layout(self):
+        """The output mesh's UV layout, split along the seams
+        (:class:`phrit.texture.TexturedLayout`, built once from :meth:`correspondence` and the
+        template's UVs, :func:`phrit.texture.template_uv`); the same for every hand."""
+        cache = self.__dict__.setdefault("_texture_cache", {})
+        if "layout" not in cache:
+            from phrit.texture import template_uv, textured_layout
+
+            net = self.network
+            tuv = template_uv(
+                net.template_vertices.detach().cpu().double().numpy(),
+                net.template_faces.cpu().numpy(),
+            )
+            cache["layout"] = textured_layout(
+                self.template_face.cpu().numpy(),
+                self.template_barycentric.cpu().double().numpy(),
+                self.canonical_faces.cpu().numpy(),
+                tuv,
+            )
+        return cache["layout"]
+
+    def export(
+        self, path: str | Path, vertices: Tensor, is_left: bool = False, texture=None
+    ) -> Path:
+        """Write one hand ``vertices (V, 3)`` as .ply / .obj / any format trimesh knows.
+
+        With ``texture`` (an image path or an ``(H, W, 3)`` uint8 array in the template's UV
+        layout, :mod:`phrit.texture`) the mesh is written textured, split along the UV seams
+        (:meth:`texture_layout`): ``.obj`` with ``<stem>.mtl`` and ``<stem>.png`` beside it,
+        or ``.glb`` with ``TEXCOORD_0``. A left hand (``is_left``: its vertices are already
+        mirrored) gets reversed faces and the same texture."""
         import trimesh
 
         path = Path(path)
         v = vertices.detach().cpu().numpy()
         if v.shape != (self.num_vertices, 3):
             raise ValueError(f"vertices: expected ({self.num_vertices}, 3), got {v.shape}")
+        if texture is not None:
+            from phrit.texture import load_texture, write_textured_mesh
+
+            image = load_texture(texture)
+            layout = self.texture_layout()
+            split_v, split_f = layout.mesh(v, is_left=bool(is_left))
+            write_textured_mesh(path, split_v, split_f, layout.uv, image)
+            return path
         mesh = trimesh.Trimesh(v, self.faces(is_left).cpu().numpy(), process=False)
         from phrit.atomic import atomic_path
 
