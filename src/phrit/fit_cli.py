@@ -5,7 +5,8 @@
     phrit-fit --checkpoint outputs/train/mano/full/<time>/checkpoints/last.ckpt \\
         --scan my_hand.ply [--keypoints kp.json | --registration reg.pkl] [--left] \\
         [--units auto|m|cm|mm] [--mano-model MANO_RIGHT.pkl] [--resolution 128] \\
-        [--fit-resolution 64] [--steps 100] [--min-explained 0.5] --out DIR [--debug]
+        [--fit-resolution 64] [--steps 100] [--min-explained 0.5] [--texture IMAGE] \\
+        --out DIR [--debug]
 
 The scan is a ``.ply`` / ``.obj`` / ``.npz`` mesh or point cloud (normals optional), of any
 vertex count, anywhere in space, in metres, centimetres or millimetres (detected, or
@@ -21,6 +22,8 @@ The MANO-format model file is ``--mano-model``, else the training run's ``data.m
 Writes to ``DIR`` (each file to a temporary name, then renamed), in the scan's frame and units:
 
 * ``phrit.ply`` -- the fitted PHRIT mesh; ``lbs.ply`` -- the fitted MANO-format mesh;
+* with ``--texture IMAGE`` (an image in the template's UV layout, :mod:`phrit.texture`) also
+  ``phrit.obj`` (+ ``phrit.mtl``, ``phrit.png``) and ``phrit.glb``, the PHRIT mesh textured;
 * ``keypoints.json`` -- ``{"keypoints" (21, 3) metres, "is_left", "gamma" (128,)}``, which
   ``phrit-infer --keypoints`` reads back (the scan's frame, scaled to metres);
 * ``mano_fit.pkl`` -- the MANO-format fit as a registration (pose, betas, trans, v,
@@ -116,6 +119,7 @@ def run(
     min_explained=0.5,
     fit_resolution=None,
     echo=print,
+    texture=None,
 ) -> dict:
     """Fit and write everything (see the module docstring); returns ``fit.json``'s content."""
     if keypoints and registration:
@@ -124,6 +128,10 @@ def run(
     if not checkpoint.is_file():
         raise FileNotFoundError(f"{checkpoint}: checkpoint not found")
     out = check_output_folder(out)
+    if texture is not None:
+        from phrit.texture import load_texture
+
+        texture = load_texture(texture)
     model_path = find_mano_model(checkpoint, mano_model)
     config = ScanFitConfig(min_explained=float(min_explained))
     if steps is not None:
@@ -167,6 +175,10 @@ def run(
     out.mkdir(parents=True, exist_ok=True)
     _write_mesh(out / "phrit.ply", scan.to_file_frame(phrit.vertices), scan.file_faces(phrit.faces))
     _write_mesh(out / "lbs.ply", scan.to_file_frame(lbs.vertices), scan.file_faces(lbs.faces))
+    if texture is not None:
+        v_file = torch.as_tensor(scan.to_file_frame(phrit.vertices))
+        for name in ("phrit.obj", "phrit.glb"):
+            out_layer.export(out / name, v_file, is_left=scan.is_left, texture=texture)
     kp_m = scan.to_file_frame(phrit.keypoints) * scan.scale
     write_json(
         out / "keypoints.json",
@@ -242,6 +254,9 @@ def main(argv: list[str] | None = None) -> None:
         default=0.5,
         help="refuse a fit explaining less of the scan than this (0.5)",
     )
+    parser.add_argument(
+        "--texture", help="an image in the template's UV layout: also textured phrit.obj / .glb"
+    )
     parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
     args = parser.parse_args(argv)
     with reported_errors(PROG, debug=args.debug), warnings.catch_warnings():
@@ -268,11 +283,13 @@ def main(argv: list[str] | None = None) -> None:
             args.steps,
             args.min_explained,
             args.fit_resolution,
+            texture=args.texture,
         )
     from phrit.model import layer_paths
 
+    textured = "phrit.obj/.mtl/.png, phrit.glb, " if args.texture else ""
     print(
-        f"wrote phrit.ply, lbs.ply, keypoints.json, mano_fit.pkl, fit.json to {args.out} "
+        f"wrote phrit.ply, {textured}lbs.ply, keypoints.json, mano_fit.pkl, fit.json to {args.out} "
         f"({report['units']}, {'left' if report['is_left'] else 'right'} hand); {layer_paths()}"
     )
 

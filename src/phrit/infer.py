@@ -4,7 +4,7 @@
 
     phrit-infer --checkpoint outputs/train/mano/full/<time>/checkpoints/last.ckpt \\
         --keypoints hands.json --out meshes/ [--resolution 128] [--format ply] [--left] \\
-        [--batch-size 64] [--debug]
+        [--batch-size 64] [--texture IMAGE] [--debug]
 
 Keypoints files (metres, OpenPose order, ``(21, 3)`` or ``(B, 21, 3)``):
 
@@ -240,12 +240,15 @@ def run(
     fmt: str = "ply",
     left: bool = False,
     batch_size: int = 64,
+    texture=None,
 ) -> list[Path]:
     """Reconstruct every hand of ``keypoints`` (a file) and write one mesh per hand.
 
     All inputs and the output folder are checked first; the hands then go through the layer
-    ``batch_size`` at a time. Returns the mesh paths, ``<out>/hand_<i>.<fmt>``; the meshes of
-    an earlier run in ``out`` that are not rewritten are removed (module docstring).
+    ``batch_size`` at a time. Returns the paths written, ``<out>/hand_<i>.<fmt>`` (with
+    ``texture``, an image in the template's UV layout: textured ``glb``, or ``obj`` with
+    ``hand_<i>.mtl`` and ``hand_<i>.png``); the files of an earlier run in ``out`` that are
+    not rewritten are removed (module docstring).
     """
     if int(batch_size) != batch_size or batch_size < 1:
         raise ValueError(f"batch_size: expected an integer >= 1, got {batch_size!r}")
@@ -263,12 +266,21 @@ def run(
         raise FileNotFoundError(f"{checkpoint}: checkpoint not found")
     out = check_output_folder(out)
     fmt = check_mesh_format(fmt)
+    image = None
+    if texture is not None:
+        from phrit.texture import load_texture
+
+        if fmt not in ("obj", "glb"):
+            raise ValueError(f"--texture: textured meshes are written as obj or glb, not {fmt}")
+        image = load_texture(texture)
     earlier = earlier_outputs(out)
 
     layer = HandModel.from_checkpoint(checkpoint, resolution=int(resolution))
     faces = {side: layer.faces(side).cpu().numpy() for side in (False, True)}
     gamma = data["gamma"]
     names = [f"hand_{i:04d}.{fmt}" for i in range(len(kp))]
+    extras = ("mtl", "png") if image is not None and fmt == "obj" else ()
+    names += [f"hand_{i:04d}.{ext}" for i in range(len(kp)) for ext in extras]
     write_json(out / MANIFEST, {"written": list(dict.fromkeys(earlier + names))})
     paths = []
     for start in range(0, len(kp), int(batch_size)):
@@ -282,7 +294,11 @@ def run(
                 sanity_checks=False,
             ).vertices
         for i, v in enumerate(verts.cpu().numpy(), start=start):
-            paths.append(_write_mesh(out / names[i], v, faces[bool(is_left[i])], fmt))
+            if image is None:
+                paths.append(_write_mesh(out / names[i], v, faces[bool(is_left[i])], fmt))
+                continue
+            path = layer.export(out / names[i], verts[i - start], bool(is_left[i]), image)
+            paths += [path] + [path.with_suffix(f".{ext}") for ext in extras]
     for name in set(earlier) - set(names):
         (out / name).unlink(missing_ok=True)
     write_json(out / MANIFEST, {"written": names})
@@ -316,6 +332,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--format", default="ply", help="mesh file type (ply, obj, off, stl, glb)")
     parser.add_argument("--left", action="store_true", help="treat hands as left hands")
     parser.add_argument(
+        "--texture", help="an image in the template's UV layout: textured obj / glb meshes"
+    )
+    parser.add_argument(
         "--batch-size",
         type=_at_least(1),
         default=64,
@@ -333,12 +352,14 @@ def main(argv: list[str] | None = None) -> None:
             args.format,
             args.left,
             args.batch_size,
+            args.texture,
         )
     from phrit.model import layer_paths
 
     removed = len(set(earlier) - {p.name for p in paths})
     tail = f"; removed {removed} of an earlier phrit-infer run" if removed else ""
-    print(f"wrote {len(paths)} mesh(es) to {args.out}{tail}; {layer_paths()}")
+    meshes = sum(p.suffix == paths[0].suffix for p in paths) if paths else 0
+    print(f"wrote {meshes} mesh(es) to {args.out}{tail}; {layer_paths()}")
 
 
 if __name__ == "__main__":

@@ -344,7 +344,10 @@ def painted_skin(size: int = 512) -> np.ndarray:
     rot, pivot = hand.part_rotations[part], hand.part_pivots[part]
     local = np.einsum("nji,nj->ni", rot, x - pivot)  # part frame: bone along -z, +y dorsal
     n_local = np.einsum("nji,nj->ni", rot, normal)
-    dorsal = _smoothstep(n_local[:, 1], -0.35, 0.35)
+    # the back of the hand: the part frame's +y, the wrist's for the thumb's metacarpal (part
+    # 13, inside the palm, whose frame is turned with the thumb)
+    back_axis = np.where((part == 13)[:, None], hand.part_rotations[0][:, 1], rot[:, :, 1])
+    dorsal = _smoothstep((normal * back_axis).sum(1), -0.35, 0.35)
     palm_rgb, back_rgb = np.array([0.93, 0.72, 0.63]), np.array([0.82, 0.60, 0.48])
     rgb = palm_rgb + dorsal[:, None] * (back_rgb - palm_rgb)
 
@@ -371,7 +374,7 @@ def painted_skin(size: int = 512) -> np.ndarray:
         sel = np.isin(part, [p, q]) & (np.linalg.norm(x - joint, axis=1) < 0.02)
         s = np.abs((x[sel] - joint) @ axis)
         strength = np.where(dorsal[sel] > 0.5, 0.25, 0.8)
-        line = (1 - _smoothstep(s, 0.0004, 0.0012)) * strength
+        line = (1 - _smoothstep(s, 0.0006, 0.0018)) * strength
         rgb[sel] *= (1 - 0.35 * line)[:, None]
 
     img = np.zeros((size, size, 3))
