@@ -297,3 +297,57 @@ def test_bad_inputs_raise_clear_errors():
         M.iou(tiny, box((1e-3, 1e-3, 1e-3), shift=(5.0, 5.0, 5.0)), n_points=10, rng=0)
     with pytest.raises(ValueError, match=r"pred_vertices\[1\]: expected shape \(N, 3\)"):
         M.dhm_errors(v[None], v[None], [v, v[:, :2]], [v, v])
+
+
+# --- dense correspondence ---------------------------------------------------------------------
+def _two_triangles():
+    faces = np.array([[0, 1, 2], [1, 3, 2]])
+    true_template = np.array([[0, 0, 0], [0.01, 0, 0], [0, 0.01, 0], [0.01, 0.01, 0]], float)
+    return faces, true_template
+
+
+def test_correspondence_error_known_offsets():
+    """Vertices at known template locations, moved by 1, 2, 3 and 10 mm off the true hand."""
+    from phrit.metrics import correspondence_error
+
+    faces, true_template = _two_triangles()
+    face = np.array([0, 1, 0, 1])
+    bary = np.array([[1, 0, 0], [0, 0.5, 0.5], [1 / 3] * 3, [0, 1, 0]])
+    exact = np.einsum("vk,vkc->vc", bary, true_template[faces[face]])
+    # face 1's (0, 0.5, 0.5) is the midpoint of vertices 3 and 2: (0.005, 0.01, 0)
+    np.testing.assert_allclose(exact[1], [0.005, 0.01, 0])
+    offsets = np.array([1.0, 2.0, 3.0, 10.0]) * 1e-3
+    moved = exact + offsets[:, None] * np.array([0.0, 0.0, 1.0])
+    got = correspondence_error(moved, face, bary, faces, true_template)
+    assert got["corr_mean_mm"] == pytest.approx(4.0)
+    assert got["corr_p95_mm"] == pytest.approx(np.percentile([1, 2, 3, 10], 95))  # 8.95
+    zero = correspondence_error(exact, face, bary, faces, true_template)
+    assert zero["corr_mean_mm"] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_vertex_locations_give_each_template_vertex_back():
+    from phrit.metrics import correspondence_error, vertex_locations
+
+    faces, true_template = _two_triangles()
+    face, bary = vertex_locations(faces, 4)
+    np.testing.assert_array_equal(face, [0, 0, 0, 1])
+    np.testing.assert_array_equal(bary.argmax(1), [0, 1, 2, 1])
+    shifted = true_template + [0.0, 0.0, 0.002]
+    got = correspondence_error(shifted, face, bary, faces, true_template)
+    assert got["corr_mean_mm"] == pytest.approx(2.0) and got["corr_p95_mm"] == pytest.approx(2.0)
+    with pytest.raises(ValueError, match="vertex 4 is in no face"):
+        vertex_locations(faces, 5)
+
+
+def test_correspondence_error_bad_inputs_are_named():
+    from phrit.metrics import correspondence_error
+
+    faces, true_template = _two_triangles()
+    v = true_template[:2]
+    bary = np.full((2, 3), 1 / 3)
+    with pytest.raises(ValueError, match=r"face: expected \(2,\) indices below 2"):
+        correspondence_error(v, np.array([0, 2]), bary, faces, true_template)
+    with pytest.raises(ValueError, match=r"barycentric: expected finite \(2, 3\)"):
+        correspondence_error(v, np.array([0, 1]), bary[:, :2], faces, true_template)
+    with pytest.raises(ValueError, match="template_faces: expected .* below 3"):
+        correspondence_error(v, np.array([0, 1]), bary, faces, true_template[:3])

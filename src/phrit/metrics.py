@@ -103,6 +103,8 @@ __all__ = [
     "SkeletonReconReference",
     "pointcloud_metrics",
     "image_recon_metrics",
+    "correspondence_error",
+    "vertex_locations",
 ]
 
 #: Largest N x M distance block of the brute-force nearest neighbours (F-score batches).
@@ -557,6 +559,57 @@ def truth_metrics(recon_vertices, recon_faces, true_vertices, true_faces) -> dic
         "v2s_recon_to_true_mm": float(closest_points_on_mesh(rv, tv, tf)[0].mean() * MM_PER_M),
         "v2s_true_to_recon_mm": float(closest_points_on_mesh(tv, rv, rf)[0].mean() * MM_PER_M),
     }
+
+
+def vertex_locations(template_faces, num_vertices: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each template vertex's own template location: a face ``(T,)`` holding it (its first)
+    and one-hot barycentric coordinates ``(T, 3)`` there (a mesh on the template's topology,
+    e.g. the LBS model's, sits at these locations). A vertex in no face is a ValueError."""
+    tf = np.asarray(template_faces, dtype=np.int64)
+    n = _count(num_vertices, "num_vertices")
+    if tf.ndim != 2 or tf.shape[1] != 3 or tf.min(initial=0) < 0 or tf.max(initial=0) >= n:
+        raise ValueError(f"template_faces: expected (G, 3) indices below {n}, got {tf.shape}")
+    used, corner = np.unique(tf.ravel(), return_index=True)  # each vertex's first corner
+    if len(used) < n:
+        missing = np.setdiff1d(np.arange(n), used)
+        raise ValueError(f"template_faces: vertex {int(missing[0])} is in no face")
+    first = np.empty(n, np.int64)
+    first[used] = corner
+    bary = np.zeros((n, 3))
+    bary[np.arange(n), first % 3] = 1.0
+    return first // 3, bary
+
+
+def correspondence_error(vertices, face, barycentric, template_faces, true_template) -> dict:
+    """Dense-correspondence error, mm: the distance of each of ``vertices (V, 3)`` from the
+    true hand at its predicted template location.
+
+    A location is a template face ``face (V,)`` (into ``template_faces (G, 3)``) and
+    ``barycentric (V, 3)`` coordinates there; it is mapped through the true hand of the same
+    sample given as ``true_template (T, 3)``, the true hand at the template's vertices (all true
+    hands share the template's topology; in the open world ``mt.correspondence @ true_vertices``,
+    :mod:`phrit.world.model_template`): the point ``Σ_k b_k true_template[template_faces[face,
+    k]]``. A model on the template's topology (the LBS model) uses :func:`vertex_locations`.
+
+    Returns ``{"corr_mean_mm", "corr_p95_mm"}``: the mean and 95th percentile over vertices.
+    """
+    v = _points(vertices, "vertices")
+    tt = _points(true_template, "true_template")
+    tf = np.asarray(template_faces, dtype=np.int64)
+    f = np.asarray(face, dtype=np.int64)
+    b = np.asarray(barycentric, dtype=np.float64)
+    if tf.ndim != 2 or tf.shape[1] != 3 or tf.min(initial=0) < 0 or tf.max(initial=0) >= len(tt):
+        raise ValueError(
+            f"template_faces: expected (G, 3) indices below {len(tt)} (true_template's "
+            f"vertices), got {tf.shape}"
+        )
+    if f.shape != (len(v),) or f.min(initial=0) < 0 or f.max(initial=0) >= len(tf):
+        raise ValueError(f"face: expected ({len(v)},) indices below {len(tf)}, got {f.shape}")
+    if b.shape != (len(v), 3) or not np.isfinite(b).all():
+        raise ValueError(f"barycentric: expected finite ({len(v)}, 3), got {b.shape}")
+    target = np.einsum("vk,vkc->vc", b, tt[tf[f]])
+    d = np.linalg.norm(v - target, axis=1) * MM_PER_M
+    return {"corr_mean_mm": float(d.mean()), "corr_p95_mm": float(np.percentile(d, 95))}
 
 
 def image_recon_metrics(
