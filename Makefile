@@ -16,7 +16,7 @@ EXP    ?= mano
 SIZE   ?= cpu
 WORLD_DIR := $(if $(filter paper,$(SIZE)),data/world-full,data/world)
 
-.PHONY: capacity scaling scaling-fit install data audit-world contact-sheet contact-sheet-images train ablate fidelity tensorboard test test-slow lint bench bench-yt3d bench-pointcloud bench-freihand bench-dhm clean-data
+.PHONY: capacity scaling scaling-fit textures figure-texture bench-correspondence install data audit-world contact-sheet contact-sheet-images train ablate fidelity tensorboard test test-slow lint bench bench-yt3d bench-pointcloud bench-freihand bench-dhm clean-data
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -135,6 +135,20 @@ scaling-fit: $(WORLD_DIR)/world.json
 	      pointcloud.scans=$(SCALING_FIT_SCANS) out=$(abspath $(SCALING_DIR))/fit_sweep/steps$$s-res$$r; \
 	  fi; done; done
 	$(PY) -m phrit.scaling_table $(SCALING_DIR)
+
+# Textures and dense correspondence (docs/layer.md "Textures"): the shipped textures
+# (data/textures/{checker,skin}.png, made by code), the texture figure (docs/figures/texture.png:
+# the world's 8 test hands, every second one left) and the correspondence accuracy on the
+# world's test scans and YT3D test frames, of the layer of FIGURE_CKPT (a trained run).
+FIGURE_CKPT ?= $(YT3D_DIR)/phrit/checkpoints/last.ckpt
+textures:
+	$(PY) scripts/make_textures.py --out data/textures
+figure-texture: $(WORLD_DIR)/world.json $(FIGURE_CKPT)
+	$(PY) scripts/texture_figure.py --checkpoint $(FIGURE_CKPT) --world $(WORLD_DIR) \
+	  --texture data/textures/skin.png --out docs/figures/texture.png
+bench-correspondence: $(WORLD_DIR)/world.json $(FIGURE_CKPT)
+	$(PY) scripts/correspondence_accuracy.py --checkpoint $(FIGURE_CKPT) --world $(WORLD_DIR) \
+	  --out $(BENCH_DIR)/correspondence.json
 
 tensorboard:
 	$(VENV)/bin/tensorboard --logdir outputs/train
