@@ -49,6 +49,8 @@ scan's registration, i.e. the LBS model at its fitted pose and shape) on the sam
 from __future__ import annotations
 
 import json
+import logging
+import time
 from pathlib import Path
 
 import lightning as L
@@ -67,6 +69,8 @@ from phrit.registry import correspondence_builder
 from phrit.reporting import markdown_table
 from phrit.scan_fit import ScanFitConfig, fit_phrit, prepare_scan, select_inliers
 from phrit.tasks import adam_with_milestones
+
+log = logging.getLogger(__name__)
 
 #: test-report rows, in order: method key -> label
 METHODS = {
@@ -345,7 +349,13 @@ class HandModelTask(L.LightningModule):
             row = {"split": split, "scan": batch["scan_name"][b]}
             meshes = {"phrit": (verts[b], faces)}
             if split != "train" and self._fit_layer is not None:
+                t0 = time.perf_counter()
                 meshes["phrit_fit"] = self._fit_to_scan(batch, b, registrations[b], lbs_faces)
+                log.info(
+                    "test: keypoints + γ fitted to %s in %.0f s",
+                    row["scan"],
+                    time.perf_counter() - t0,
+                )
             meshes["lbs"] = (registrations[b], lbs_faces)
             truth = (
                 (batch["truth_vertices"][b], batch["truth_faces"][b])
