@@ -75,7 +75,9 @@ def test_table_ratio_trend_digest_and_figure(tiny_world, tmp_path):
     reg = next((other / "scans" / "handsOnly_testDataset_REGISTRATIONS").glob("*"))
     reg.write_bytes(reg.read_bytes() + b"\0")  # one byte more in one test registration
     assert st.digest_of_test_scans(other) != st.digest_of_test_scans(tiny_world)
-    assert "DIFFERENT" in st.table(study, runs)
+    body = st.table(study, runs)
+    assert "Test registrations of the 2 worlds (SHA-256 over names and bytes): DIFFERENT" in body
+    assert "Test scans and truths of the 2 worlds (SHA-256 over names and bytes): identical" in body
 
 
 def test_main_writes_the_table_and_names_a_missing_study(tiny_world, tmp_path, capsys):

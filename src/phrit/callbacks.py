@@ -124,11 +124,20 @@ class WallClock(L.Callback):
     """The training's wall time across resumes: seconds spent in ``fit`` (set-up excluded),
     kept in the checkpoint, so a killed and resumed run reports the time an uninterrupted one
     would have taken (the steps redone after the last checkpoint counted once).
-    :func:`phrit.train.train` writes it to ``metrics.json`` (``seconds.fit``)."""
+    :func:`phrit.train.train` writes it to ``metrics.json`` (``seconds.fit``). A run resumed
+    from a checkpoint without a clock (written before it existed) cannot know its earlier
+    time: :attr:`known` is then False."""
 
     def __init__(self) -> None:
         self.seconds = 0.0
+        self._restored = self._resumed = False
         self._start: float | None = None
+
+    @property
+    def known(self) -> bool:
+        """Whether :attr:`seconds` covers the whole training (False for a resume from a
+        checkpoint that holds no clock)."""
+        return self._restored or not self._resumed
 
     def elapsed(self) -> float:
         """Seconds of training so far (this process and the runs it resumed)."""
@@ -140,6 +149,10 @@ class WallClock(L.Callback):
 
     def load_state_dict(self, state_dict: dict) -> None:
         self.seconds = float(state_dict.get("seconds", 0.0))
+        self._restored = True
+
+    def on_fit_start(self, trainer, pl_module) -> None:
+        self._resumed = trainer.ckpt_path is not None
 
     def on_train_start(self, trainer, pl_module) -> None:
         self._start = time.perf_counter()

@@ -57,15 +57,19 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def digest_of_test_scans(world: Path) -> str:
+TEST_FOLDERS = {
+    "scans and truths": ("scans/handsOnly_testDataset_SCANS", "truth/test"),
+    "registrations": ("scans/handsOnly_testDataset_REGISTRATIONS",),
+}
+
+
+def digest_of_test_scans(world: Path, part: str | None = None) -> str:
     """One SHA-256 over the world's test scans, registrations and true surfaces (names and
-    bytes), so worlds whose test sets are bitwise identical have the same digest."""
+    bytes), or over one ``part`` of :data:`TEST_FOLDERS`, so worlds whose test sets are bitwise
+    identical have the same digest."""
     h = hashlib.sha256()
-    folders = (
-        world / "scans" / "handsOnly_testDataset_SCANS",
-        world / "scans" / "handsOnly_testDataset_REGISTRATIONS",
-        world / "truth" / "test",
-    )
+    names = TEST_FOLDERS[part] if part else [f for v in TEST_FOLDERS.values() for f in v]
+    folders = [world / name for name in names]
     files = sorted(p for folder in folders for p in folder.glob("*") if p.is_file())
     if not files:
         raise FileNotFoundError(f"{world}: no test scans (scans/handsOnly_testDataset_SCANS)")
@@ -74,8 +78,9 @@ def digest_of_test_scans(world: Path) -> str:
     return h.hexdigest()
 
 
-def _world_of(cfg: dict) -> Path | None:
-    root = (cfg.get("data") or {}).get("root")
+def _world_of(cfg: dict, key: str = "root") -> Path | None:
+    data = cfg.get("data") or {}
+    root = data.get(key) or data.get("root")
     return Path(root).parent if root else None
 
 
@@ -89,7 +94,7 @@ def collect(study: Path) -> list[dict]:
         if not test_path.is_file():
             continue
         cfg = yaml.safe_load((run / "config.yaml").read_text()) or {}
-        world = _world_of(cfg)
+        world, test_world = _world_of(cfg), _world_of(cfg, "test_root")
         info = json.loads((world / "world.json").read_text()) if world else {}
         wcfg = (info.get("config") or {}).get("scans", {})
         subjects = int(wcfg.get("train_subjects", 0)) + int(wcfg.get("extra_train_subjects", 0))
@@ -102,6 +107,7 @@ def collect(study: Path) -> list[dict]:
                 "tag": str(cfg.get("tag", run.name)),
                 "run": str(run),
                 "world": str(world) if world else None,
+                "test_world": str(test_world) if test_world else None,
                 "subjects": subjects,
                 "poses": poses,
                 "train_scans": int((info.get("stats") or {}).get("scans", {}).get("train", 0)),
@@ -233,9 +239,10 @@ def table(study: Path, runs: list[dict]) -> str:
             ref_rows.append(
                 [label, cell(e.get(R2T)), cell(e.get(T2R)), cell(e.get(S2R)), cell(e.get(R2S))]
             )
-    worlds = sorted({r["world"] for r in runs if r["world"]})
-    if worlds:
-        floor = scan_floor(Path(worlds[0]))
+    test_worlds = sorted({r["test_world"] for r in runs if r["test_world"]})
+    worlds = sorted({r["world"] for r in runs if r["world"]} | set(test_worlds))
+    if test_worlds:
+        floor = scan_floor(Path(test_worlds[0]))
         ref_rows.append(
             [
                 "scan floor (the true hand against its scan)",
@@ -253,16 +260,18 @@ def table(study: Path, runs: list[dict]) -> str:
         if ref_rows
         else "(none: `make scaling` fits them into references/)\n",
     ]
-    digests = {w: digest_of_test_scans(Path(w)) for w in worlds}
-    same = len(set(digests.values())) <= 1
-    lines += [
-        "",
-        f"Test sets of the study's {len(worlds)} worlds (scans, registrations, truths; "
-        f"SHA-256 over names and bytes): {'identical' if same else 'DIFFERENT'}"
-        + (f", `{next(iter(digests.values()))[:16]}…`." if same and digests else "."),
-    ]
-    if not same:
-        lines += [f"- {w}: `{d[:16]}…`" for w, d in digests.items()]
+    where = ", ".join(f"`{w}`" for w in test_worlds) or "–"
+    lines += ["", f"Every run is tested on the test files of {where}."]
+    for part in TEST_FOLDERS:
+        digests = {w: digest_of_test_scans(Path(w), part) for w in worlds}
+        same = len(set(digests.values())) <= 1
+        lines.append(
+            f"Test {part} of the {len(worlds)} worlds (SHA-256 over names and bytes): "
+            f"{'identical' if same else 'DIFFERENT'}"
+            + (f", `{next(iter(digests.values()))[:16]}…`." if same and digests else ":")
+        )
+        if not same:
+            lines += [f"- {w}: `{d[:16]}…`" for w, d in digests.items()]
     trends = []
     for label, split, method, key in (
         ("kp + γ fitted r→true", "test", "phrit_fit", R2T),
@@ -341,8 +350,8 @@ def figure(study: Path, runs: list[dict]) -> bytes:
     import matplotlib.pyplot as plt
 
     refs = references(study)
-    worlds = sorted({r["world"] for r in runs if r["world"]})
-    floor = scan_floor(Path(worlds[0])) if worlds else None
+    test_worlds = sorted({r["test_world"] for r in runs if r["test_world"]})
+    floor = scan_floor(Path(test_worlds[0])) if test_worlds else None
     panels = (
         ("test recon→true", "test", R2T),
         ("test true→recon", "test", T2R),

@@ -139,7 +139,7 @@ def train(cfg: DictConfig) -> dict:
             trainer.fit(task, datamodule=datamodule, ckpt_path=ckpt_path)
             metrics = {k: _metric_value(v) for k, v in trainer.callback_metrics.items()}
             clocks = [c for c in trainer.callbacks if isinstance(c, WallClock)]
-            seconds = {"fit": clocks[0].seconds} if clocks else {}
+            seconds = {"fit": clocks[0].seconds} if clocks and clocks[0].known else {}
             if cfg.get("test"):
                 t0 = time.perf_counter()
                 trainer.test(task, datamodule=datamodule)
