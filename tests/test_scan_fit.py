@@ -16,12 +16,17 @@ from phrit.formats.ply import write_ply
 from phrit.mano import ManoLayer
 from phrit.scan_fit import (
     MIN_SCAN_POINTS,
+    TIP_FAR_MM,
     ScanFitConfig,
     ScanFitError,
     ScanFitWarning,
+    check_fit,
     fit_lbs,
     fit_phrit,
+    fit_quality,
+    is_closed,
     load_scan,
+    orient_faces,
     prepare_scan,
     registration_keypoints,
     select_inliers,
@@ -94,6 +99,96 @@ def test_lbs_left_hand_is_the_mirror_of_the_right(lbs):
             is_left=True,
         )
     assert np.abs(out.vertices[0].numpy() - in_file).max() < 1e-6
+
+
+# --- closed meshes, face winding and what a poor fit is called --------------------------------
+def _true_hand(world: Path):
+    """A world's first true test hand: its closed mesh (V, 3) m, (F, 3), keypoints (21, 3)."""
+    from phrit.formats.ply import read_ply
+
+    path = sorted((world / "truth" / "test").glob("*.ply"))[0]
+    mesh = read_ply(path)
+    keypoints = json.loads((world / "truth" / "test_keypoints.json").read_text())[path.stem]
+    return mesh.vertices.astype(np.float64), mesh.faces.astype(np.int64), np.asarray(keypoints)
+
+
+def _signed_volume(v: np.ndarray, f: np.ndarray) -> float:
+    return float(np.einsum("fi,fi->f", v[f[:, 0]], np.cross(v[f[:, 1]], v[f[:, 2]])).sum() / 6)
+
+
+def test_closed_meshes_are_told_and_wound_outward_whatever_the_corner_order(tiny_world):
+    """A true hand is closed; cut open (or one face fewer) it is not, and split seams (every
+    face with its own corners) do not open it. Its faces come out wound outward (positive
+    volume) and the same, as given, reversed, rotated or with a third of them reversed."""
+    v, f, kp = _true_hand(tiny_world)
+    assert is_closed(v, f) and not is_closed(v, f[1:])
+    tip_cut = f[np.linalg.norm(v[f].mean(1) - kp[8], axis=1) > 0.01]  # index fingertip off
+    assert not is_closed(v, tip_cut)
+    split = v[f].reshape(-1, 3)
+    assert is_closed(split, np.arange(len(split)).reshape(-1, 3))
+    outward = orient_faces(v, f)
+    assert _signed_volume(v, outward) > 1e-5  # m³: a hand's 200-600 cm³
+    some = np.random.default_rng(0).random(len(f)) < 0.3
+    mixed = np.where(some[:, None], f[:, ::-1], f)
+    for faces in (f[:, ::-1], f[:, [0, 2, 1]], f[:, [1, 2, 0]], mixed):
+        assert np.array_equal(orient_faces(v, faces), outward)
+    scan = prepare_scan(v, faces=f[:, ::-1], name="inside-out")
+    assert scan.closed and np.array_equal(scan.faces, outward)
+    assert np.array_equal(scan.normals, vertex_normals(v, outward))  # outward normals
+    assert not prepare_scan(v, faces=tip_cut, name="cut").closed
+
+
+def _lift_index(v: np.ndarray, kp: np.ndarray):
+    """The hand with its index finger (the vertices nearest its PIP, DIP and tip keypoints)
+    moved 60 mm along the palm's normal, to the side where its tip ends farther from the
+    hand: a misplaced finger. Vertices (V, 3), keypoints (21, 3)."""
+    from scipy.spatial import cKDTree
+
+    finger = np.isin(cKDTree(kp).query(v)[1], [6, 7, 8])
+    normal = np.cross(kp[5] - kp[0], kp[17] - kp[0])
+    normal *= 0.06 / np.linalg.norm(normal)
+    tree = cKDTree(v)
+    shift = max((normal, -normal), key=lambda n: tree.query(kp[8] + n)[0])
+    moved_v, moved_kp = v.copy(), kp.copy()
+    moved_v[finger] += shift
+    moved_kp[[6, 7, 8]] += shift
+    return moved_v, moved_kp
+
+
+def test_a_closed_mesh_poorly_covered_is_a_misfit_naming_the_finger(tiny_world):
+    """A fit with the index finger lifted off a closed true hand: a misfit, never a partial
+    scan, naming the index (its tip tens of mm from the hand, the others' a few mm); the same
+    fit of the hand cut open at the wrist is a partial scan, and the index is still named."""
+    v, f, kp = _true_hand(tiny_world)
+    fit_v, fit_kp = _lift_index(v, kp)
+    closed = prepare_scan(v, faces=f, name="closed")
+    q = fit_quality(fit_v, f, closed, 5.0, fit_kp)
+    assert q.tips_mm["index"] > 2 * TIP_FAR_MM
+    assert all(d < TIP_FAR_MM for name, d in q.tips_mm.items() if name != "index")
+    assert q.coverage < 0.97
+    config = ScanFitConfig(partial_coverage=0.97)  # above what the bent finger leaves covered
+    with pytest.warns(ScanFitWarning) as seen:
+        check_fit(q, closed, "LBS fit", config)
+    [message] = [str(w.message) for w in seen]
+    assert message.startswith(
+        f"closed: misfit: only {100 * q.coverage:.0f} % of the LBS fit lies within 5 mm of "
+        "the input, a closed mesh (complete: not a partial scan); fingertips farther than "
+        f"10 mm from any input point: index {q.tips_mm['index']:.0f} mm"
+    )
+    assert "partial scan)" not in message.replace("not a partial scan", "")
+    with pytest.warns(ScanFitWarning, match=r"closed: misfit: fingertips .*: index \d+ mm"):
+        check_fit(q, closed, "LBS fit", ScanFitConfig(partial_coverage=0.5))  # the tip alone
+    wrist_cut = f[np.linalg.norm(v[f].mean(1) - kp[0], axis=1) > 0.02]
+    cut = prepare_scan(v, faces=wrist_cut, name="cut")
+    assert not cut.closed
+    q = fit_quality(fit_v, f, cut, 5.0, fit_kp)
+    with pytest.warns(ScanFitWarning) as seen:
+        check_fit(q, cut, "LBS fit", config)
+    messages = [str(w.message) for w in seen]
+    assert len(messages) == 2 and not any("misfit" in m for m in messages)
+    assert messages[0].startswith("cut: the scan covers only") and "(a partial scan)" in messages[0]
+    assert "index" in messages[1] and "did not see" in messages[1]
+    assert "thumb" not in messages[1] and "middle" not in messages[1]
 
 
 # --- bad input ----------------------------------------------------------------------------------
@@ -329,6 +424,62 @@ def _start_v2s(layer, kp, scan) -> float:
     return fit_quality(v, layer.faces().numpy(), scan, 5.0).v2s_scan_to_fit_mm
 
 
+# --- invariance: corner order, side, placement ------------------------------------------------
+#: 1e-4 mm: the same fit.
+SAME_M = 1e-7
+
+
+def _both_fits(lbs, phrit_layer, scan):
+    """The scan-only track on ``scan``: the LBS fit (FAST) and PHRIT from its keypoints."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ScanFitWarning)
+        lbs_fit = fit_lbs(lbs, scan, config=FAST, check=False)
+        phrit_fit = fit_phrit(phrit_layer, scan, lbs_fit.keypoints, config=FAST, check=False)
+    return lbs_fit, phrit_fit
+
+
+def _assert_same(fits, others, move=lambda x: x) -> None:
+    for fit, other in zip(fits, others, strict=True):
+        assert np.abs(move(fit.vertices) - other.vertices).max() < SAME_M
+        assert np.abs(move(fit.keypoints) - other.keypoints).max() < SAME_M
+
+
+def test_fit_does_not_depend_on_the_faces_corner_order(lbs, phrit_layer, tiny_world):
+    """A closed true hand without normals and the same mesh with every face's corners
+    reversed (inside out: normals from the faces point inwards) fit the same, LBS and PHRIT."""
+    v, f, _ = _true_hand(tiny_world)
+    fits = _both_fits(lbs, phrit_layer, prepare_scan(v, faces=f, name="hand"))
+    _assert_same(fits, _both_fits(lbs, phrit_layer, prepare_scan(v, faces=f[:, ::-1])))
+
+
+def test_mirrored_left_hand_fits_as_the_mirror_of_the_right(lbs, phrit_layer, tiny_world):
+    """A world scan (open, normals from its faces) mirrored x -> -x into a left hand, its faces
+    reversed or not: fitted as a left hand, the fit is the right hand's, mirrored."""
+    from phrit.formats.mano_scans import list_mano_scans, read_scan
+
+    s = read_scan(list_mano_scans(tiny_world / "scans", "test")[0].scan_path)
+    flip = np.array([-1.0, 1.0, 1.0])
+    fits = _both_fits(lbs, phrit_layer, prepare_scan(s.vertices, faces=s.faces, name="right"))
+    for faces in (s.faces, s.faces[:, [0, 2, 1]]):
+        scan = prepare_scan(s.vertices * flip, faces=faces, name="left", is_left=True)
+        left = _both_fits(lbs, phrit_layer, scan)
+        for fit, other in zip(fits, left, strict=True):
+            mirrored = scan.to_file_frame(other.vertices)
+            assert np.abs(fit.vertices * flip - mirrored).max() < SAME_M
+
+
+def test_rigidly_moved_hand_fits_as_the_moved_fit(lbs, phrit_layer, tiny_world):
+    """A true hand turned by an arbitrary rotation and moved: its fit is the first one's,
+    moved the same way (the placement search, the ICP and the refinements run in frames
+    their starts define)."""
+    v, f, _ = _true_hand(tiny_world)
+    rot = Rotation.random(random_state=7).as_matrix()
+    shift = np.array([0.2, -0.4, 0.1])
+    fits = _both_fits(lbs, phrit_layer, prepare_scan(v, faces=f, name="hand"))
+    moved = _both_fits(lbs, phrit_layer, prepare_scan(v @ rot.T + shift, faces=f, name="moved"))
+    _assert_same(fits, moved, lambda x: x @ rot.T + shift)
+
+
 def test_phrit_start_keypoints_are_checked(phrit_layer):
     scan = prepare_scan(np.random.default_rng(0).normal(size=(500, 3)) * 0.03, name="s")
     with pytest.raises(ValueError, match="start keypoints: expected .21, 3."):
@@ -395,6 +546,8 @@ def test_phrit_fit_cli_on_a_moved_millimetre_left_hand(trained_run, tiny_world, 
     assert "MANO-format LBS" in printed and "PHRIT" in printed and "(mm, left hand)" in printed
     report = json.loads((out / "fit.json").read_text())
     assert report["units"] == "mm" and report["is_left"] and report["track"] == "scan-only"
+    assert report["closed"] is False  # a scan: open
+    assert sorted(report["lbs"]["tips_mm"]) == sorted(("thumb", "index", "middle", "ring", "pinky"))
     # placed right (a wrong placement is > 5 mm); 10 refinement steps on a tiny world
     assert report["lbs"]["v2s_scan_to_fit_mm"] < 2.5 and report["lbs"]["explained"] > 0.9
     from phrit.formats.ply import read_ply

@@ -25,8 +25,9 @@ Writes to ``DIR`` (each file to a temporary name, then renamed), in the scan's f
   ``phrit-infer --keypoints`` reads back (the scan's frame, scaled to metres);
 * ``mano_fit.pkl`` -- the MANO-format fit as a registration (pose, betas, trans, v,
   J_transformed; metres, left hands in the left convention);
-* ``fit.json`` -- units, side, the shape test's statistics, the side check's residuals, each
-  fit's residuals (V2S both ways, the fraction of the scan it explains, its coverage), the
+* ``fit.json`` -- units, side, whether the scan is a closed mesh, the shape test's
+  statistics, the side check's residuals, each fit's residuals (V2S both ways, the fraction of
+  the scan it explains, its coverage, each fitted fingertip's distance to the scan), the
   paper's four numbers, seconds.
 
 and prints the residuals. Before any fitting, the checkpoint is loaded (an empty, truncated or
@@ -37,7 +38,9 @@ sphere, a box, a cylinder -- is not a hand). Before the LBS fit the side check
 and warns when the other side fits better. Errors are one line ``phrit-fit: error: <what>``
 with exit code 2 (bad input, or a fit that explains less than ``--min-explained`` of the
 scan), warnings one line ``phrit-fit: warning: <what>`` (a partial scan, outliers, a hand that
-looks like the other side, with both sides' residuals).
+looks like the other side, with both sides' residuals; for a closed mesh, which is complete, a
+poorly covered fit is a "misfit", never a partial scan; the fingers whose fitted tips lie more
+than :data:`phrit.scan_fit.TIP_FAR_MM` from the scan are named).
 """
 
 from __future__ import annotations
@@ -189,6 +192,7 @@ def run(
         "units": {1.0: "m", 0.01: "cm", 0.001: "mm"}[scan.scale],
         "is_left": bool(scan.is_left),
         "normals_estimated": bool(scan.normals_estimated),
+        "closed": bool(scan.closed),
         "track": "keypoints" if keypoints else "registration" if registration else "scan-only",
         "mano_model": str(model_path),
         "shape": shape.to_dict(),

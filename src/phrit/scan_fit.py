@@ -19,10 +19,19 @@ every method of the benchmark)
    cloud's longest extent (1st–99th percentile along its principal axis) a hand's,
    :data:`HAND_EXTENT_M`; none fits -> an error asking for ``units``. A left hand
    (``is_left``) is mirrored x -> -x and fitted as a right hand; every output is mirrored back.
-   A mesh scan's normals are its area-weighted vertex normals (its own ``nx ny nz`` if it has
-   them); a point cloud without normals gets PCA normals of its 16 nearest neighbours, whose
-   sign is unknown: the normal terms are then unsigned, and once the LBS model is placed each
-   estimated normal is flipped to agree with the fitted surface. Fits use
+   A mesh scan's faces are wound outward whatever their corner order (:func:`orient_faces`:
+   coherently, then by its ``nx ny nz`` where it has them, else by the flux away from the
+   centroid -- the signed volume for a closed mesh) and each starts at its lowest vertex, so
+   that a mesh and the same mesh with its faces' corners in another order fit alike. (Left
+   as given, reversed faces turn the normals inwards, and the normal-compatible pairs and
+   normal terms with them: measured on the world's true hand 07_01r, fits 23 mm apart on
+   average, and so for a mirrored left hand with unreversed faces; rotated corners move the
+   area-uniform fitting samples: 0.9 mm.) Whether the mesh is closed
+   (:func:`is_closed`) decides what a low coverage means (step 5). A mesh scan's normals are
+   its area-weighted vertex normals (its own ``nx ny nz`` if it has them); a point cloud
+   without normals gets PCA normals of its 16 nearest neighbours, whose sign is unknown: the
+   normal terms are then unsigned, and once the LBS model is placed each estimated normal is
+   flipped to agree with the fitted surface. Fits use
    :attr:`ScanFitConfig.num_points` points (area-uniform samples of a mesh scan, a random subset
    of a cloud); metrics use the whole scan.
 
@@ -82,6 +91,18 @@ every method of the benchmark)
    against 2.74 mm as the wrong one). Given keypoints, the
    placement is :func:`~phrit.mano.fit_to_keypoints` instead; given a parametric
    registration, its parameters.
+
+   **Equivariance.** Each articulation (every candidate's, the last ICP, the refinement of
+   step 4) runs in its start's own frame -- the candidate's rigid placement, the placed
+   model's global rotation about its root joint, PHRIT's start keypoints' palm (wrist; the
+   middle MCP; the palm plane's normal) -- and is moved back: Levenberg-Marquardt and Adam
+   act per coordinate and on an axis-angle global rotation, so in the scan's own frame a
+   rigidly moved scan fits differently (measured, the world's true hand 07_01r and a
+   rotated, moved copy, LBS with few steps: vertices 0.09 mm apart on average, 0.19 mm at
+   most, once moved back). The candidates' own search
+   (principal axes × the cube's rotations, rigid ICP) is equivariant already. A rigidly
+   moved scan therefore fits as the first one's fit moved, a mirrored left hand (``is_left``)
+   as the mirror of the right's, to round-off.
 4. **Refinement, every model** (:func:`refine_lbs`, :func:`fit_phrit`): Adam on the model's
    parameters, :attr:`ScanFitConfig.steps` steps, learning rates decayed to 10 %, minimising
    in millimetres
@@ -114,7 +135,14 @@ every method of the benchmark)
    less than :attr:`ScanFitConfig.min_explained` of the scan raises :class:`ScanFitError`
    (wrong units, the other side, not a hand, heavy outliers); explained < 90 % or coverage
    < :attr:`ScanFitConfig.partial_coverage` (80 %: a partial scan) is a
-   :class:`ScanFitWarning`. Never a silent garbage mesh. (Measured: whole scans of the
+   :class:`ScanFitWarning`. A closed input mesh (:attr:`Scan.closed`) is complete, so there a
+   low coverage is a *misfit* ("misfit: only X % of the fit lies within 5 mm of the input"),
+   never a partial scan. Each fitted fingertip's distance to the scan (its surface, for a
+   mesh) is in :attr:`FitQuality.tips_mm`; the fingers whose tips lie farther than
+   :data:`TIP_FAR_MM` (10 mm, half a finger's width and more) from it are named in a warning
+   (for a closed mesh, in the misfit's). A finger laid in another's place keeps its tip near
+   the input: the coverage and explained fractions, not this test, see that. Never a silent
+   garbage mesh. (Measured: whole scans of the
    calibrated world 87-97 % coverage, one-sided scans 57-69 %.)
 """
 
@@ -131,9 +159,10 @@ import torch
 from scipy.spatial import cKDTree
 from torch import Tensor
 
-from phrit.conventions import MANO21_TO_OPENPOSE, MM_PER_M, NUM_PARTS
+from phrit.conventions import FINGER_KEYPOINTS, FINGERS, MANO21_TO_OPENPOSE, MM_PER_M, NUM_PARTS
 from phrit.mano import (
     ManoLayer,
+    axis_angle_to_matrix,
     fit_to_keypoints,
     fit_to_points,
     matrix_to_axis_angle,
@@ -153,10 +182,12 @@ __all__ = [
     "LbsFit",
     "PhritFit",
     "SHAPE_POINTS",
+    "TIP_FAR_MM",
     "Scan",
     "ScanFitConfig",
     "ScanFitError",
     "ScanFitWarning",
+    "check_fit",
     "check_hand_shape",
     "compare_sides",
     "estimate_normals",
@@ -164,7 +195,9 @@ __all__ = [
     "fit_phrit",
     "fit_quality",
     "hand_shape",
+    "is_closed",
     "load_scan",
+    "orient_faces",
     "place_lbs",
     "prepare_scan",
     "refine_lbs",
@@ -188,6 +221,8 @@ HAND_SHAPE_LIMITS = {"line": 0.2, "flat": 0.06, "concave": 0.03}
 CONCAVE_DEPTH = 0.02
 #: Points the shape statistics are computed from (a seeded random subset of a larger scan).
 SHAPE_POINTS = 4000
+#: A fitted fingertip farther than this (mm) from the scan is named in a warning (step 5).
+TIP_FAR_MM = 10.0
 
 
 class ScanFitError(ValueError):
@@ -242,7 +277,8 @@ class Scan:
         points: (N, 3) float64. normals: (N, 3) unit. faces: (F, 3) int64 or None.
         name: how messages call it. scale: file unit -> metres (1, 0.01, 0.001).
         is_left: mirrored x -> -x from the file. normals_estimated: PCA normals (sign unknown).
-        inlier: (N,) bool, points kept by the fits.
+        inlier: (N,) bool, points kept by the fits. closed: a closed (watertight) mesh
+        (:func:`is_closed`): a complete surface, never a partial scan.
     """
 
     points: np.ndarray
@@ -253,6 +289,7 @@ class Scan:
     is_left: bool = False
     normals_estimated: bool = False
     inlier: np.ndarray | None = None
+    closed: bool = False
 
     def to_file_frame(self, vertices: np.ndarray) -> np.ndarray:
         """(V, 3) fitting-frame metres -> the file's frame and units."""
@@ -282,6 +319,87 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     for k in range(3):
         np.add.at(vn, faces[:, k], fn)
     return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-30)
+
+
+def _welded(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F, 3) faces with vertices at the same position merged (split seams joined)."""
+    rows = np.ascontiguousarray(points, dtype=np.float64).view(np.dtype((np.void, 24)))
+    _, ids = np.unique(rows.reshape(-1), return_inverse=True)
+    return ids.reshape(-1)[faces]
+
+
+def _manifold_edge_pairs(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """The faces on either side of every edge that exactly two faces share.
+
+    Returns (E,) face ids ``a``, ``b``, (E,) bool ``same`` (both traverse the edge in the same
+    direction: their windings disagree), and the number of boundary edges (one face)."""
+    directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    face_id = np.tile(np.arange(len(faces)), 3)
+    proper = directed[:, 0] != directed[:, 1]  # a degenerate face's repeated corner: no edge
+    directed, face_id = directed[proper], face_id[proper]
+    forward = directed[:, 0] < directed[:, 1]
+    ends = np.sort(directed, axis=1)
+    key = ends[:, 0] * (int(faces.max(initial=0)) + 1) + ends[:, 1]
+    _, edge, counts = np.unique(key, return_inverse=True, return_counts=True)
+    edge = edge.reshape(-1)
+    order = np.argsort(edge, kind="stable")
+    first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    two = first[counts == 2]
+    i, j = order[two], order[two + 1]
+    return face_id[i], face_id[j], forward[i] == forward[j], int((counts == 1).sum())
+
+
+def is_closed(points: np.ndarray, faces: np.ndarray) -> bool:
+    """Whether a triangle mesh ``points (N, 3), faces (F, 3)`` is closed (watertight): no edge
+    belongs to one face only, once vertices at the same position are merged."""
+    return _manifold_edge_pairs(_welded(points, faces))[3] == 0
+
+
+def orient_faces(
+    points: np.ndarray, faces: np.ndarray, normals: np.ndarray | None = None
+) -> np.ndarray:
+    """(F, 3) the faces of a triangle mesh ``points (N, 3)`` wound outward, whatever the
+    corner order given.
+
+    1. Each connected part (faces joined by edges two faces share, vertices at the same
+       position merged) is wound coherently: the faces of the part that disagree with the
+       majority of it are reversed.
+    2. One sign for the whole mesh: with ``normals (N, 3)``, the faces' normals agree with
+       them on the whole (area-weighted); without, the faces' flux away from the points'
+       centroid, ``Σ (c_f - c̄) · n_f A_f`` (3 × the signed volume for a closed mesh), is
+       positive.
+    3. Each face starts at its lowest vertex index (the cyclic order kept).
+
+    A mesh and the same mesh with every face's corner order reversed, or any faces' corners
+    rotated, give the same array; for a mesh of one part, also with any faces reversed. (A
+    non-orientable part, e.g. a Möbius strip, keeps its given windings in step 1.)
+    """
+    f = np.asarray(faces, dtype=np.int64).copy()
+    a, b, same, _ = _manifold_edge_pairs(_welded(points, f))
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    nf = len(f)
+    # nodes: face k as given (k) and reversed (nf + k); disagreeing neighbours join k to nf + l
+    rows = np.concatenate([a, a + nf])
+    cols = np.concatenate([np.where(same, b + nf, b), np.where(same, b, b + nf)])
+    graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(2 * nf, 2 * nf))
+    _, label = connected_components(graph, directed=False)
+    # a part's faces fall in two winding classes (one the other reversed); keep the class
+    # holding most of its faces as given (ties: the lower label), reverse the other's faces
+    kept, flipped = label[:nf], label[nf:]
+    votes = np.bincount(kept, minlength=2 * nf)
+    reverse = (votes[flipped] > votes[kept]) | ((votes[flipped] == votes[kept]) & (flipped < kept))
+    reverse &= kept != flipped  # non-orientable: as given
+    f[reverse] = f[reverse][:, [0, 2, 1]]
+    f = np.take_along_axis(f, (np.arange(3) + f.argmin(1)[:, None]) % 3, axis=1)
+    tri = points[f]
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    if normals is not None:
+        score = float((fn * normals[f].sum(1)).sum())
+    else:
+        score = float((fn * (tri.mean(1) - points.mean(0))).sum())
+    return f[:, [0, 2, 1]] if score < 0 else f
 
 
 def estimate_normals(points: np.ndarray, k: int = 16) -> np.ndarray:
@@ -549,8 +667,10 @@ def prepare_scan(
         pts = pts * np.array([-1.0, 1.0, 1.0])
         if nrm is not None:
             nrm = nrm * np.array([-1.0, 1.0, 1.0])
-        if f is not None:
-            f = f[:, [0, 2, 1]]
+    closed = False
+    if f is not None:  # wound outward: the mirror, and any corner order, do not matter
+        f = orient_faces(pts, f, nrm)
+        closed = is_closed(pts, f)
     estimated = False
     if nrm is None:
         if f is not None:
@@ -560,7 +680,7 @@ def prepare_scan(
                 nrm[unused] = estimate_normals(pts)[unused]
         else:
             nrm, estimated = estimate_normals(pts), True
-    return Scan(pts, nrm, f, name, scale, mirrored, estimated, keep)
+    return Scan(pts, nrm, f, name, scale, mirrored, estimated, keep, closed)
 
 
 def _sample(scan: Scan, n: int, rng: np.random.Generator):
@@ -595,7 +715,9 @@ class FitQuality:
     ``v2s_scan_to_fit_mm`` / ``v2s_fit_to_scan_mm`` (the latter only for a mesh scan, else
     the vertex -> nearest point distance), ``explained`` (fraction of scan points within
     ``tolerance_mm`` of the fitted surface), ``coverage`` (fraction of fitted vertices within it
-    of a scan point), ``outliers`` (scan points the fit set aside).
+    of a scan point), ``outliers`` (scan points the fit set aside), ``tips_mm`` (where the
+    fit's keypoints were given: each fitted fingertip's distance to the scan, the surface of a
+    mesh scan, ``{finger: mm}`` thumb -> pinky).
     """
 
     v2s_scan_to_fit_mm: float
@@ -604,6 +726,7 @@ class FitQuality:
     coverage: float
     outliers: int
     tolerance_mm: float
+    tips_mm: dict[str, float] | None = None
 
     def line(self) -> str:
         return (
@@ -614,20 +737,34 @@ class FitQuality:
         )
 
     def to_dict(self) -> dict:
-        return dict(self.__dict__)
+        return {k: v for k, v in self.__dict__.items() if k != "tips_mm" or v is not None}
+
+
+def _distance_to_scan(points: np.ndarray, scan: Scan) -> np.ndarray:
+    """(M,) metres from each of ``points`` (M, 3) to the scan's surface (a mesh scan) or its
+    nearest point (a cloud)."""
+    if scan.faces is not None:
+        return closest_points_on_mesh(points, scan.points, scan.faces)[0]
+    return cKDTree(scan.points).query(points)[0]
 
 
 def fit_quality(
-    vertices: np.ndarray, faces: np.ndarray, scan: Scan, tolerance_mm: float
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    scan: Scan,
+    tolerance_mm: float,
+    keypoints: np.ndarray | None = None,
 ) -> FitQuality:
-    """:class:`FitQuality` of a mesh (fitting frame, metres) against ``scan``."""
+    """:class:`FitQuality` of a mesh (fitting frame, metres) against ``scan``; with the fit's
+    ``keypoints`` (21, 3) (OpenPose order), its fingertips' distances to the scan too."""
     d_scan, _, _ = closest_points_on_mesh(scan.points, vertices, faces)
-    if scan.faces is not None:
-        d_fit, _, _ = closest_points_on_mesh(vertices, scan.points, scan.faces)
-    else:
-        d_fit, _ = cKDTree(scan.points).query(vertices)
+    d_fit = _distance_to_scan(vertices, scan)
     tol = tolerance_mm / MM_PER_M
     outliers = int((~scan.inlier).sum()) if scan.inlier is not None else 0
+    tips = None
+    if keypoints is not None:
+        d_tip = _distance_to_scan(np.asarray(keypoints)[FINGER_KEYPOINTS[:, -1]], scan)
+        tips = {f: float(d * MM_PER_M) for f, d in zip(FINGERS, d_tip, strict=True)}
     return FitQuality(
         float(d_scan.mean() * MM_PER_M),
         float(d_fit.mean() * MM_PER_M),
@@ -635,10 +772,22 @@ def fit_quality(
         float((d_fit < tol).mean()),
         outliers,
         float(tolerance_mm),
+        tips,
     )
 
 
-def _judge(quality: FitQuality, scan: Scan, what: str, config: ScanFitConfig) -> None:
+def check_fit(
+    quality: FitQuality, scan: Scan, what: str = "fit", config: ScanFitConfig | None = None
+) -> None:
+    """Step 5's verdict on a fit (``what``, e.g. "LBS fit") of ``scan`` whose
+    :func:`fit_quality` is ``quality``: an error, or warnings (:class:`ScanFitWarning`) that
+    say what happened -- outliers, a partial scan, a misfit of a closed mesh, the fingers whose
+    tips lie far from the scan.
+
+    Raises:
+        ScanFitError: the fit explains less than ``config.min_explained`` of the scan.
+    """
+    config = config or ScanFitConfig()
     if quality.explained < config.min_explained:
         raise ScanFitError(
             f"{scan.name}: the {what} explains only {100 * quality.explained:.0f} % of the scan "
@@ -653,11 +802,35 @@ def _judge(quality: FitQuality, scan: Scan, what: str, config: ScanFitConfig) ->
             ScanFitWarning,
             stacklevel=3,
         )
-    if quality.coverage < config.partial_coverage:
+    far = {f: d for f, d in (quality.tips_mm or {}).items() if d > TIP_FAR_MM}
+    tips = ", ".join(f"{f} {d:.0f} mm" for f, d in far.items())
+    low = quality.coverage < config.partial_coverage
+    tol = f"{quality.tolerance_mm:g} mm"
+    if scan.closed and (low or far):
+        said = []
+        if low:
+            said.append(
+                f"only {100 * quality.coverage:.0f} % of the {what} lies within {tol} of the "
+                "input, a closed mesh (complete: not a partial scan)"
+            )
+        if far:
+            said.append(
+                f"fingertips farther than {TIP_FAR_MM:g} mm from any input point: {tips} "
+                "(misplaced fingers)"
+            )
+        warnings.warn(f"{scan.name}: misfit: {'; '.join(said)}", ScanFitWarning, stacklevel=3)
+        return
+    if low:
         warnings.warn(
             f"{scan.name}: the scan covers only {100 * quality.coverage:.0f} % of the "
-            f"fitted {what} within {quality.tolerance_mm:g} mm (a partial scan): its unseen "
-            "side is the model's guess",
+            f"fitted {what} within {tol} (a partial scan): its unseen side is the model's guess",
+            ScanFitWarning,
+            stacklevel=3,
+        )
+    if far:
+        warnings.warn(
+            f"{scan.name}: the {what}'s fingertips farther than {TIP_FAR_MM:g} mm from any scan "
+            f"point: {tips} (misplaced fingers, or parts the scan did not see)",
             ScanFitWarning,
             stacklevel=3,
         )
@@ -739,6 +912,87 @@ class LbsFit:
             trans[0] = -trans[0]
         v = scan.to_file_frame(self.vertices) * scan.scale
         return {"pose": pose, "betas": self.betas.copy(), "trans": trans, "v": v}
+
+
+@dataclass
+class _Frame:
+    """A rigid frame in the fitting frame: ``x = rot @ x_local + origin``; rot (3, 3),
+    origin (3,) metres. Every fit runs in a frame its start defines (the LBS model's placement,
+    PHRIT's start keypoints): the optimisers (Levenberg-Marquardt, Adam) act per coordinate
+    and on an axis-angle global rotation, so run in the scan's own frame a rigidly moved scan
+    would fit differently."""
+
+    rot: np.ndarray
+    origin: np.ndarray
+
+    def local(self, points: np.ndarray) -> np.ndarray:
+        """(M, 3) fitting-frame points -> this frame."""
+        return (points - self.origin) @ self.rot
+
+    def turn(self, normals: np.ndarray) -> np.ndarray:
+        """(M, 3) fitting-frame directions -> this frame."""
+        return normals @ self.rot
+
+    def world(self, points: np.ndarray) -> np.ndarray:
+        """(M, 3) points of this frame -> the fitting frame."""
+        return points @ self.rot.T + self.origin
+
+
+def _keypoint_frame(keypoints: np.ndarray, name: str) -> _Frame:
+    """The palm's frame of (21, 3) keypoints (OpenPose order): origin the wrist, x towards the
+    middle finger's MCP, z the normal of the plane of the wrist and the index and pinky MCPs.
+
+    Raises:
+        ScanFitError: a degenerate palm (those keypoints on a line).
+    """
+    kp = np.asarray(keypoints, dtype=np.float64)
+    x = kp[9] - kp[0]
+    z = np.cross(kp[5] - kp[0], kp[17] - kp[0])
+    z = z - (z @ x) / max(x @ x, 1e-300) * x
+    if np.linalg.norm(x) < 1e-9 or np.linalg.norm(z) < 1e-18:
+        raise ScanFitError(f"{name}: the wrist and the index, middle and pinky MCPs are on a line")
+    x, z = x / np.linalg.norm(x), z / np.linalg.norm(z)
+    return _Frame(np.stack([x, np.cross(z, x), z], axis=1), kp[0].copy())
+
+
+def _lbs_root(layer: ManoLayer, betas: Tensor) -> np.ndarray:
+    """(3,) the rest root joint of shape ``betas`` (1, S), about which the global rotation
+    turns."""
+    with torch.no_grad():
+        return layer(betas=betas).joints[0, 0].double().cpu().numpy()
+
+
+def _lbs_frame(layer: ManoLayer, params: dict) -> tuple[_Frame, dict]:
+    """The frame of LBS parameters ``{pose (1, 48), betas (1, S), trans (1, 3)}``: in it
+    they have no global rotation and no translation. Returns it and the parameters there."""
+    rot = axis_angle_to_matrix(params["pose"][0, :3].detach().double()).cpu().numpy()
+    root = _lbs_root(layer, params["betas"])
+    origin = params["trans"][0].detach().double().cpu().numpy() + root - rot @ root
+    pose = params["pose"].detach().clone()
+    pose[:, :3] = 0.0
+    local = {
+        "pose": pose,
+        "betas": params["betas"].detach().clone(),
+        "trans": torch.zeros_like(params["trans"]),
+    }
+    return _Frame(rot, origin), local
+
+
+def _lbs_to_world(layer: ManoLayer, params: dict, frame: _Frame) -> dict:
+    """LBS parameters in ``frame`` -> the fitting frame (the same mesh, moved by it)."""
+    dt = params["pose"].dtype
+    rot = axis_angle_to_matrix(params["pose"][0, :3].detach().double()).cpu().numpy()
+    root = _lbs_root(layer, params["betas"])
+    pose = params["pose"].detach().clone()
+    pose[0, :3] = matrix_to_axis_angle(torch.as_tensor(frame.rot @ rot, dtype=dt))
+    # R_f (R (x - J) + J + t) + o = R_f R (x - J) + J + [R_f (J + t) + o - J]
+    trans = frame.rot @ (root + params["trans"][0].detach().double().cpu().numpy())
+    trans = trans + frame.origin - root
+    return {
+        "pose": pose,
+        "betas": params["betas"].detach().clone(),
+        "trans": torch.as_tensor(trans, dtype=dt)[None],
+    }
 
 
 def _lbs_eval(layer: ManoLayer, pose, betas, trans):
@@ -887,29 +1141,28 @@ def place_lbs(
     nrm = None if scan.normals_estimated else nrm  # an estimated normal's sign is a guess
     trim = config.trim or None
     dt = layer.dtype
-    target = torch.as_tensor(pts, dtype=dt)[None]
-    normals = None if nrm is None else torch.as_tensor(nrm, dtype=dt)[None]
-    icp = dict(trim=trim, target_normals=normals)
     faces = layer.faces().cpu().numpy()
 
-    def anneal(params: dict) -> tuple[dict, float]:
+    def anneal(params: dict) -> tuple[float, _Frame, dict, dict]:
         """The articulation freed step by step (one ICP from the mean pose falls into local
-        minima); returns the parameters and their :func:`_placement_error`."""
+        minima), in the start's frame; returns the :func:`_placement_error`, the frame, the
+        parameters there and the ICP's targets there."""
+        frame, params = _lbs_frame(layer, params)
+        p, n = frame.local(pts), None if nrm is None else frame.turn(nrm)
+        icp = dict(
+            target_points=torch.as_tensor(p, dtype=dt)[None],
+            trim=trim,
+            target_normals=None if n is None else torch.as_tensor(n, dtype=dt)[None],
+        )
         for weight in (10.0, 1.0, 0.1):
             params = fit_to_points(
-                layer,
-                target,
-                init=params,
-                rounds=4,
-                pose_prior_weight=weight,
-                betas_weight=weight,
-                **icp,
+                layer, init=params, rounds=4, pose_prior_weight=weight, betas_weight=weight, **icp
             ).params()
         with torch.no_grad():
             v = layer(pose=params["pose"], betas=params["betas"], transl=params["trans"])
         v = v.vertices[0].double().cpu().numpy()
-        vn = None if nrm is None else vertex_normals(v, faces)
-        return params, _placement_error(v, vn, pts, nrm, trim)[0]
+        vn = None if n is None else vertex_normals(v, faces)
+        return _placement_error(v, vn, p, n, trim)[0], frame, params, icp
 
     if registration is not None and registration.get("pose") is not None:
         starts = [
@@ -919,15 +1172,17 @@ def place_lbs(
             }
         ]
     elif keypoints is not None:
-        starts = [fit_to_keypoints(layer, torch.as_tensor(keypoints, dtype=dt)[None]).params()]
+        kp_frame = _keypoint_frame(keypoints, f"{scan.name}: keypoints")
+        kp = torch.as_tensor(kp_frame.local(np.asarray(keypoints)), dtype=dt)[None]
+        starts = [_lbs_to_world(layer, fit_to_keypoints(layer, kp).params(), kp_frame)]
     else:
         found = _search_orientation(
             layer, pts, config.search_iters, nrm, trim, keep=config.placement_candidates
         )
         starts = [params for params, _ in found]
-    params = min((anneal(p) for p in starts), key=lambda c: c[1])[0]
-    params = fit_to_points(layer, target, init=params, rounds=config.icp_rounds, **icp).params()
-    return params
+    _, frame, params, icp = min((anneal(p) for p in starts), key=lambda c: c[0])
+    params = fit_to_points(layer, init=params, rounds=config.icp_rounds, **icp).params()
+    return _lbs_to_world(layer, params, frame)
 
 
 def refine_lbs(
@@ -938,6 +1193,8 @@ def refine_lbs(
     config = config or ScanFitConfig()
     rng = np.random.default_rng(config.seed + 1)
     pts_np, nrm_np = _sample(scan, config.num_points, rng)
+    frame, init = _lbs_frame(layer, init)  # fitted in the frame of the start
+    pts_np, nrm_np = frame.local(pts_np), frame.turn(nrm_np)
     dt = layer.dtype
     pts, nrm = torch.as_tensor(pts_np, dtype=dt), torch.as_tensor(nrm_np, dtype=dt)
     faces = layer.faces()
@@ -972,11 +1229,12 @@ def refine_lbs(
         optim.step()
         sched.step()
         history.append(float(loss.detach()))
-    return {
+    fitted = {
         "pose": pose.detach(),
         "betas": betas.detach(),
         "trans": trans0 + dtrans.detach() / MM_PER_M,
-    }, history
+    }
+    return _lbs_to_world(layer, fitted, frame), history
 
 
 def _trim_outliers(scan: Scan, vertices: np.ndarray, faces: np.ndarray, outlier_mm: float) -> None:
@@ -1056,11 +1314,11 @@ def fit_lbs(
         v,
         kp[0].double().numpy(),
         faces,
-        fit_quality(v, faces, scan, config.explained_mm),
+        fit_quality(v, faces, scan, config.explained_mm, kp[0].double().numpy()),
         history,
     )
     if check:
-        _judge(result.quality, scan, "LBS fit", config)
+        check_fit(result.quality, scan, "LBS fit", config)
     return result
 
 
@@ -1164,11 +1422,15 @@ def fit_phrit(
     output_layer = output_layer or layer
     net = layer.network
     dt, dev = layer.dtype, layer.canonical_vertices.device
-    kp0 = _check_start_keypoints(keypoints, f"{scan.name}: start keypoints").to(dev, dt)
+    name = f"{scan.name}: start keypoints"
+    start = _check_start_keypoints(keypoints, name).numpy()
     if scan.inlier is None or scan.inlier.sum() < MIN_SCAN_POINTS:
         raise ScanFitError(f"{scan.name}: fewer than {MIN_SCAN_POINTS} inlier points to fit")
+    frame = _keypoint_frame(start, name)  # fitted in the frame of the start keypoints' palm
+    kp0 = torch.as_tensor(frame.local(start), dtype=dt, device=dev)
     rng = np.random.default_rng(config.seed + 2)
     pts_np, nrm_np = _sample(scan, config.num_points, rng)
+    pts_np, nrm_np = frame.local(pts_np), frame.turn(nrm_np)
     pts = torch.as_tensor(pts_np, dtype=dt, device=dev)
     nrm = torch.as_tensor(nrm_np, dtype=dt, device=dev)
     faces = layer.faces()
@@ -1232,19 +1494,20 @@ def fit_phrit(
         v = output_layer(
             kp.to(output_layer.dtype), gamma.detach().to(output_layer.dtype), sanity_checks=False
         ).vertices[0]
-    v = v.double().cpu().numpy()
+    v = frame.world(v.double().cpu().numpy())
     f = output_layer.faces().cpu().numpy()
+    kp = frame.world(kp[0].double().cpu().numpy())
     result = PhritFit(
-        kp[0].double().cpu().numpy(),
+        kp,
         gamma.detach()[0].double().cpu().numpy(),
         v,
         f,
-        kp0.double().cpu().numpy(),
-        fit_quality(v, f, scan, config.explained_mm),
+        start,
+        fit_quality(v, f, scan, config.explained_mm, kp),
         history,
     )
     if check:
-        _judge(result.quality, scan, "PHRIT fit", config)
+        check_fit(result.quality, scan, "PHRIT fit", config)
     return result
 
 
