@@ -138,6 +138,9 @@ ALLOWED = {
     ("render.py", "fig.savefig(path, dpi=dpi)"),  # the caller's file object
     # the compiler's temporary output gets its checksum trailer, then is renamed into place
     ("fused.py", 'with open(tmp, "ab") as f:'),
+    # HandModel.export, which writes atomically (phrit.atomic.atomic_path / write_bytes)
+    ("fit_cli.py", "out_layer.export(out / name, v_file, is_left=scan.is_left, texture=texture)"),
+    ("infer.py", "path = layer.export(out / names[i], verts[i - start], bool(is_left[i]), image)"),
 }
 
 

@@ -373,14 +373,17 @@ def summary(out: Path, stats: dict) -> list[str]:
     """A few lines for a person on the world at ``out`` whose :func:`export_world` stats (with
     ``seconds``) are ``stats``: where it is, its scans, YT3D frames, FreiHAND samples, images
     and the audit's headline figures against the paper's MANO row (the rest: world.json)."""
-    scans, frames, fh = stats["scans"], stats["yt3d_frames"], stats["freihand"]
     lines = [
         f"world written to {out} in {stats['seconds']:.0f} s (sizes, fit errors, audit: "
-        "world.json, AUDIT.md)",
-        f"  scans: {scans['train']} train, {scans['test']} test; YT3D frames: "
-        f"{frames.get('train', 0)} train, {frames.get('test', 0)} test; FreiHAND samples: "
-        f"{fh.get('training', 0)} training, {fh.get('evaluation', 0)} evaluation",
+        "world.json, AUDIT.md)"
     ]
+    if "scans" in stats:  # (a stand-in world of the tests has none of these)
+        scans, frames, fh = stats["scans"], stats.get("yt3d_frames", {}), stats.get("freihand", {})
+        lines.append(
+            f"  scans: {scans['train']} train, {scans['test']} test; YT3D frames: "
+            f"{frames.get('train', 0)} train, {frames.get('test', 0)} test; FreiHAND samples: "
+            f"{fh.get('training', 0)} training, {fh.get('evaluation', 0)} evaluation"
+        )
     images = stats.get("images") or {}
     if images:
         n_fh = sum(v["images"] for v in images.get("freihand", {}).values())
