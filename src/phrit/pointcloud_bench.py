@@ -238,12 +238,12 @@ def _row_metrics(v: np.ndarray, f: np.ndarray, scan: Scan, truth, cut=None) -> d
     return row
 
 
-def _occupancy_checkpoints(bench_dir: Path | None) -> dict[str, Path]:
-    """The checkpoints of NASA / HALO / HALO (keypoints) from the finished runs under
-    ``bench_dir`` (a run is finished when its ``metrics.json`` is there, as ``make bench-yt3d``
-    marks it: a training still running has a ``last.ckpt`` too)."""
+def _occupancy_checkpoints(bench_dir: Path | None, wanted=OCCUPANCY) -> dict[str, Path]:
+    """The checkpoints of NASA / HALO / HALO (keypoints) -- those of them ``wanted`` -- from the
+    finished runs under ``bench_dir`` (a run is finished when its ``metrics.json`` is there, as
+    ``make bench-yt3d`` marks it: a training still running has a ``last.ckpt`` too)."""
     out = {}
-    for name in OCCUPANCY:
+    for name in (n for n in OCCUPANCY if n in wanted):
         run_dir = None if bench_dir is None else bench_dir / name
         ckpt = None if run_dir is None else run_dir / "checkpoints" / "last.ckpt"
         if ckpt is not None and ckpt.is_file() and (run_dir / "metrics.json").is_file():
@@ -436,7 +436,7 @@ def _fit_all(
     mano_path = world / "mano" / "MANO_RIGHT.pkl"
     layer = ManoLayer(mano_path, dtype=torch.float64)
     lbs_faces = layer.faces().numpy()
-    occupancy_ckpts = _occupancy_checkpoints(bench_dir)
+    occupancy_ckpts = _occupancy_checkpoints(bench_dir, wanted)
     wanted = [m for m in wanted if m in occupancy_ckpts or m not in OCCUPANCY]
     made_by = {
         "checkpoint_sha256": sha256_file(checkpoint),
