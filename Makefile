@@ -108,7 +108,7 @@ capacity: $(WORLD_IF_NEEDED)
 # writes $(SCALING_DIR)/scaling.{md,png,json}. Two runs at a time, one thread each:
 #   OMP_NUM_THREADS=1 make scaling ARGS="launcher=joblib"
 # The default points take about 12 h on 2 CPU cores (s24_32k alone about 4 h).
-SCALING_POINTS ?= s6_2k,s6_8k,s12_8k,s12p12_8k,s24_8k,s24_32k,s24_8k_wide
+SCALING_POINTS ?= s6_2k,s24_2k,s6_8k,s12_8k,s12p12_8k,s24_8k,s24_32k,s24_8k_wide
 SCALING_DIR    ?= outputs/scaling
 SCALING_WORLDS := data/world/world.json $(foreach w,s12 s24 s12_p12,data/world-scaling_$(w)/world.json)
 scaling: $(SCALING_WORLDS)
