@@ -651,6 +651,15 @@ def _read_mesh_cache(path: Path, digest: str) -> tuple[np.ndarray, np.ndarray] |
     return v, f
 
 
+def _as_tensor(value, name: str) -> Tensor:
+    """``value`` as a tensor (a NumPy array converted); anything else is a TypeError naming it."""
+    if isinstance(value, np.ndarray):
+        value = torch.as_tensor(value)
+    if not isinstance(value, Tensor):
+        raise TypeError(f"{name}: expected a torch.Tensor, got {type(value).__name__}")
+    return value
+
+
 class HandModel(nn.Module):
     """PHRIT's differentiable hand layer (paper §3.3).
 
@@ -936,6 +945,26 @@ class HandModel(nn.Module):
         """The network's floating dtype: inputs are cast to it, outputs come in it."""
         return self.slot_points.dtype
 
+    def _conditioned(self, kp: Tensor, gamma, is_left, sanity_checks: bool, unbatched: bool):
+        """The per-hand network inputs of batched keypoints ``kp (B, 21, 3)``: the keypoints
+        recentred on the wrist in the layer's dtype, the wrists ``origin (B, 1, 3)`` float64
+        (None for input the checks reject; the layer is translation-equivariant), the side
+        flags, the skeleton features and the DeformNets' conditioning ``(B, 16, C)``."""
+        origin = None
+        if kp.is_floating_point() and kp.ndim == 3 and kp.shape[1:] == (21, 3):
+            kp64 = kp.to(torch.float64)
+            origin = kp64[:, :1]
+            kp = kp64 - origin
+        if kp.is_floating_point():
+            kp = kp.to(self.dtype)
+        bsz = kp.shape[0]
+        left = parse_is_left(is_left, bsz)
+        feats = self.network.skeleton(kp, is_left=left)
+        if sanity_checks:
+            sanity_check_hands(kp, left)
+        gamma = self._shape_codes(gamma, bsz, unbatched)
+        return kp, origin, left, feats, self.network.conditioning(feats, gamma)
+
     def _shape_codes(self, gamma, bsz: int, unbatched: bool) -> Tensor:
         """``gamma`` checked: ``(B, S)`` finite, in the network's dtype (None: the mean code)."""
         width = self.network.shape_codes.embedding.weight.shape[1]
@@ -994,26 +1023,13 @@ class HandModel(nn.Module):
             :class:`HandOutput` with ``vertices (B, V, 3)`` (unbatched input: ``(V, 3)``) in
             the network's dtype.
         """
-        if isinstance(keypoints, np.ndarray):
-            keypoints = torch.as_tensor(keypoints)
-        if not isinstance(keypoints, Tensor):
-            raise TypeError(f"keypoints: expected a torch.Tensor, got {type(keypoints).__name__}")
+        keypoints = _as_tensor(keypoints, "keypoints")
         unbatched = keypoints.ndim == 2
         kp = keypoints.unsqueeze(0) if unbatched else keypoints
-        origin = None  # (B, 1, 3) float64 wrists: the layer is translation-equivariant
-        if kp.is_floating_point() and kp.ndim == 3 and kp.shape[1:] == (21, 3):
-            kp64 = kp.to(torch.float64)
-            origin = kp64[:, :1]
-            kp = kp64 - origin
-        if kp.is_floating_point():
-            kp = kp.to(self.dtype)
+        kp, origin, left, feats, cond = self._conditioned(
+            kp, gamma, is_left, sanity_checks, unbatched
+        )
         bsz = kp.shape[0]
-        left = parse_is_left(is_left, bsz)
-        feats = self.network.skeleton(kp, is_left=left)
-        if sanity_checks:
-            sanity_check_hands(kp, left)
-        gamma = self._shape_codes(gamma, bsz, unbatched)
-        cond = self.network.conditioning(feats, gamma)  # (B, 16, C)
         path, instead_of_kernel = ("exact", False) if exact else self._path(kp.device)
         if instead_of_kernel:
             _warn_kernel_missing()
@@ -1303,14 +1319,7 @@ class HandModel(nn.Module):
 
     def _unpose(self, points, keypoints, gamma, is_left, sanity_checks, locate: bool):
         """:meth:`sdf` / :meth:`canonical_points` for validated inputs (see there)."""
-        if isinstance(keypoints, np.ndarray):
-            keypoints = torch.as_tensor(keypoints)
-        if not isinstance(keypoints, Tensor):
-            raise TypeError(f"keypoints: expected a torch.Tensor, got {type(keypoints).__name__}")
-        if isinstance(points, np.ndarray):
-            points = torch.as_tensor(points)
-        if not isinstance(points, Tensor):
-            raise TypeError(f"points: expected a torch.Tensor, got {type(points).__name__}")
+        keypoints, points = _as_tensor(keypoints, "keypoints"), _as_tensor(points, "points")
         unbatched = keypoints.ndim == 2
         kp = keypoints.unsqueeze(0) if unbatched else keypoints
         pts = points.unsqueeze(0) if unbatched and points.ndim == 2 else points
@@ -1331,19 +1340,10 @@ class HandModel(nn.Module):
                 f"points: hand {b} has a non-finite (NaN/inf) point at index {n} "
                 f"({int(bad.sum())} point(s) affected)"
             )
-        origin = None
-        if kp.is_floating_point() and kp.ndim == 3 and kp.shape[1:] == (21, 3):
-            origin = kp.to(torch.float64)[:, :1]
-            kp = kp.to(torch.float64) - origin
-        if kp.is_floating_point():
-            kp = kp.to(self.dtype)
+        kp, origin, left, feats, cond = self._conditioned(
+            kp, gamma, is_left, sanity_checks, unbatched
+        )
         bsz = kp.shape[0]
-        left = parse_is_left(is_left, bsz)
-        feats = self.network.skeleton(kp, is_left=left)
-        if sanity_checks:
-            sanity_check_hands(kp, left)
-        gamma = self._shape_codes(gamma, bsz, unbatched)
-        cond = self.network.conditioning(feats, gamma)  # (B, 16, C)
         x = pts.to(torch.float64) - origin if origin is not None else pts
         x = x.to(self.dtype)
         flags = torch.full((bsz,), left) if isinstance(left, bool) else left.to(torch.bool)
