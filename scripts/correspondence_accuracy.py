@@ -35,26 +35,10 @@ import torch
 def world_model_template(world: Path):
     """The world's model template (with its correspondence), rebuilt from its config."""
     from phrit.formats.mano_model import load_mano_model
-    from phrit.world.model_template import decimated_template
-    from phrit.world.template import load_webxr_hand
-    from phrit.world.true_hand import SoftTissue, TrueHandModel
+    from phrit.world.generate import world_hand_models
 
     cfg = json.loads((world / "world.json").read_text())["config"]
-    template = load_webxr_hand()
-    true_model = TrueHandModel(
-        template,
-        refine_iterations=int(cfg["refine_iterations"]),
-        tissue=SoftTissue(**cfg.get("tissue", {})),
-    )
-    tv = cfg["model_fit"].get("template_vertices")
-    mt = decimated_template(
-        template.vertices,
-        template.faces,
-        true_model.rest_vertices,
-        true_model.faces,
-        true_model.weights,
-        None if tv is None else int(tv),
-    )
+    _, _, mt = world_hand_models(cfg)
     model = load_mano_model(world / "mano" / "MANO_RIGHT.pkl")
     if not np.array_equal(np.asarray(model.f), mt.faces):
         raise ValueError(f"{world}: the rebuilt model template differs from the MANO model's")

@@ -263,6 +263,28 @@ def pinned_threads(threads: int | None) -> Iterator[None]:
         torch.set_num_threads(before)
 
 
+def world_hand_models(cfg) -> tuple[HandTemplate, TrueHandModel, ModelTemplate]:
+    """The WebXR template, the true-hand model and the MANO-format model's own template (with
+    its correspondence to the true hands) of the world config ``cfg`` (the ``world`` group, or
+    a built world's ``world.json`` ``config`` as a plain dict)."""
+    template = load_webxr_hand()
+    true_model = TrueHandModel(
+        template,
+        refine_iterations=int(cfg["refine_iterations"]),
+        tissue=SoftTissue(**cfg.get("tissue", {})),
+    )
+    tv = cfg["model_fit"].get("template_vertices")
+    mt = decimated_template(
+        template.vertices,
+        template.faces,
+        true_model.rest_vertices,
+        true_model.faces,
+        true_model.weights,
+        None if tv is None else int(tv),
+    )
+    return template, true_model, mt
+
+
 def generate_world(cfg, scans_only: bool = False) -> World:
     """Build the world described by ``cfg`` (the ``world`` Hydra config group), with
     ``cfg.threads`` threads (:func:`pinned_threads`).
@@ -293,11 +315,6 @@ def _generate_world(cfg, scans_only: bool) -> World:
         "extra_scans",
         "extra_registration",
     )
-    template = load_webxr_hand()
-    tissue = SoftTissue(**cfg.get("tissue", {}))
-    true_model = TrueHandModel(
-        template, refine_iterations=int(cfg.refine_iterations), tissue=tissue
-    )
     ranges = IdentityRanges(
         **{k: tuple(v) if not isinstance(v, float) else v for k, v in cfg.identity.items()}
     )
@@ -325,15 +342,7 @@ def _generate_world(cfg, scans_only: bool) -> World:
     source = str(cfg.registration.source)
     if source not in ("scan", "truth"):
         raise ValueError(f"world.registration.source: expected 'scan' or 'truth', got {source!r}")
-    tv = mf.get("template_vertices")
-    mt = decimated_template(
-        template.vertices,
-        template.faces,
-        true_model.rest_vertices,
-        true_model.faces,
-        true_model.weights,
-        None if tv is None else int(tv),
-    )
+    template, true_model, mt = world_hand_models(cfg)
     fit_ids: list[Identity] = sample_identities(int(mf.identities), rngs["fit_ids"], ranges)
     rest = [true_model.shape(i) for i in fit_ids]
     log.info(
