@@ -12,11 +12,19 @@ from phrit.geometry import closest_points_on_mesh
 from phrit.objectives import (
     OffSurfacePool,
     barycentric_correspondences,
+    blended_posing,
     fit_refnet_to_template,
     loss_terms,
     vertex_correspondences,
 )
-from tests.helpers import randomise_deformations, small_network, tiny_scan_batch
+from phrit.skeleton import transform_points
+from tests.helpers import (
+    deformed_layer,
+    posed_hands,
+    randomise_deformations,
+    small_network,
+    tiny_scan_batch,
+)
 
 
 @pytest.fixture(scope="module")
@@ -123,8 +131,13 @@ def test_template_term_is_refnets_distance_from_the_template(tiny_world):
         loss_terms(net, batch, corr, pool, cap=32, mano_cap=8, num_off=64, num_template=-1)
 
 
-@pytest.mark.parametrize("with_normals,num_template", [(True, 0), (False, 0), (True, 48)])
-def test_fused_loss_terms_equal_the_term_by_term_ones(tiny_world, with_normals, num_template):
+@pytest.mark.parametrize(
+    "with_normals,num_template,cycle",
+    [(True, 0, "part"), (False, 0, "part"), (True, 48, "part"), (True, 0, "blend")],
+)
+def test_fused_loss_terms_equal_the_term_by_term_ones(
+    tiny_world, with_normals, num_template, cycle
+):
     """Shared network calls (and RefNet on the real surface points only) change nothing but
     float round-off: same values, same parameter gradients, same random draws."""
     import copy
@@ -149,6 +162,7 @@ def test_fused_loss_terms_equal_the_term_by_term_ones(tiny_world, with_normals, 
             with_normals=with_normals,
             fused=fused,
             num_template=num_template,
+            cycle=cycle,
         )
         sum(terms.values()).backward()
         grads = {k: p.grad.clone() for k, p in model.named_parameters() if p.grad is not None}
@@ -162,3 +176,60 @@ def test_fused_loss_terms_equal_the_term_by_term_ones(tiny_world, with_normals, 
     assert set(out_grads) == set(ref_grads)
     for k, g in ref_grads.items():
         assert torch.allclose(out_grads[k], g, rtol=1e-4, atol=1e-6), k
+
+
+def _grouped(parts, *points):
+    """``parts (B, N)`` and point sets ``(B, N, 3)`` -> each in one :func:`group_by_part`
+    layout (every point kept), then its ``mask``."""
+    from phrit.parts import gather_grouped, group_by_part
+
+    index, mask = group_by_part(parts, 16, parts.shape[1])
+    return (*(gather_grouped(p, index) for p in points), mask)
+
+
+def test_blended_posing_at_rest_with_identity_deformations_is_the_canonical_point(tiny_world):
+    """Rest pose (D_j = C_j) and g_j = identity: Σ_j w_j C_j C_j⁻¹ x_c = x_c, as the weights
+    sum to 1, whatever part each point came from."""
+    net = small_network(tiny_world)  # fresh DeformNets are the identity
+    gen = torch.Generator().manual_seed(0)
+    xc = net.template_vertices[
+        torch.randint(0, len(net.template_vertices), (2, 200), generator=gen)
+    ]
+    xc = xc + 0.003 * torch.randn(xc.shape, generator=gen)
+    parts = torch.randint(0, 16, (2, 200), generator=gen)
+    canon = net.canonical_frames  # (16, 4, 4)
+    # each point in its (random) part's canonical frame: y = C_p⁻¹ x_c
+    local = torch.linalg.solve(
+        canon[parts][..., :3, :3], (xc - canon[parts][..., :3, 3])[..., None]
+    )
+    y, xc_grouped, mask = _grouped(parts, local[..., 0], xc)
+    feats = net.skeleton(net.canonical_keypoints.expand(2, 21, 3))
+    cond = net.conditioning(feats, net.shape_codes(torch.tensor([0, 1])))
+    posed = blended_posing(net, y, mask, feats.part_frames, cond)
+    assert torch.allclose(posed[mask], xc_grouped[mask], atol=1e-6)
+    assert (posed[~mask] == 0).all()
+
+
+def test_blended_posing_is_the_layers_blend_at_its_vertices(tiny_world):
+    """At the canonical mesh's vertices the blend is HandModel's forward map (paper §3.3):
+    the same weights (the closest template point's) and the same parts' DeformNets."""
+    net, layer = deformed_layer(tiny_world)
+    kp = posed_hands(net, n=2)
+    kp = kp - kp[:, :1]  # wrist at the origin: the layer poses about the wrist
+    with torch.no_grad():
+        out = layer(kp, exact=True).vertices  # (2, V, 3)
+        feats = net.skeleton(kp)
+        cond = net.conditioning(feats, net.mean_code().expand(2, -1))
+        v = layer.canonical_vertices
+        w = net.canonical_weights(v)
+        parts = w.argmax(1).expand(2, -1)
+        canon = net.canonical_frames[parts]
+        local = torch.linalg.solve(canon[..., :3, :3], (v - canon[..., :3, 3])[..., None])[..., 0]
+        y, out_grouped, mask = _grouped(parts, local, out)
+        posed = blended_posing(net, y, mask, feats.part_frames, cond)
+        own_part = transform_points(feats.part_frames, net.deform(y, cond))
+    assert torch.allclose(w, layer.skinning_weights, atol=1e-6)
+    assert (w > 1e-3).sum(1).float().mean() > 1.5  # most vertices blend several parts
+    assert (posed[mask] - out_grouped[mask]).norm(dim=-1).max() < 1e-6
+    # and it is not the point's own part's map (E_cycle="part"): the parts disagree
+    assert (own_part[mask] - out_grouped[mask]).norm(dim=-1).median() > 1e-3

@@ -277,6 +277,70 @@ class PhritNetwork(nn.Module):
             )
         return sdf, grad, y
 
+    #: Cells per axis of :meth:`canonical_weights`' grid over the canonical box.
+    WEIGHT_GRID = 48
+
+    def _weight_grid(self) -> Tensor:
+        """``(16, 1, R, R, R)`` the template's skinning weights at the closest template-surface
+        point (:func:`phrit.mesh.upsample_weights`, the layer's upsampling), on an ``R`` =
+        :attr:`WEIGHT_GRID` grid over the canonical box, indexed ``[part, 0, z, y, x]``
+        (``grid_sample``'s order); built once per device (~2 s), not saved."""
+        from phrit.mesh import upsample_weights
+
+        cache = self.__dict__.setdefault("_weight_grid_cache", {})
+        dev = self.canonical_bounds.device
+        if dev not in cache:
+            lo, hi = self.canonical_bounds.detach().cpu().double().numpy()
+            r = self.WEIGHT_GRID
+            axes = [np.linspace(lo[a], hi[a], r) for a in range(3)]
+            z, y, x = np.meshgrid(axes[2], axes[1], axes[0], indexing="ij")
+            w = upsample_weights(
+                np.stack([x, y, z], axis=-1).reshape(-1, 3),
+                self.template_vertices.detach().cpu().double().numpy(),
+                self.template_faces.cpu().numpy(),
+                self.template_weights.detach().cpu().double().numpy(),
+            )
+            grid = torch.as_tensor(w.T.reshape(NUM_PARTS, 1, r, r, r), dtype=torch.float32)
+            cache[dev] = grid.to(dev)
+        return cache[dev]
+
+    def canonical_weights(self, xc: Tensor, interpolated: bool = False) -> Tensor:
+        """The template's skinning weights at canonical points ``xc (..., 3)`` metres ->
+        ``(..., 16)``, no autograd: those of the closest template-surface point
+        (:func:`phrit.mesh.upsample_weights`, how the inference layer weights its canonical
+        vertices; ~40 ms per 16k points on CPU).
+
+        ``interpolated=True``: trilinear on :meth:`_weight_grid` (clamped at the box) instead,
+        for many points at once. It is approximate where the closest template point jumps
+        between fingers: measured at a 48³ layer's vertices on the tiny test world, the L1
+        distance to the exact weights is 0.006 at the median, 0.11 at the 95th percentile.
+        """
+        if not interpolated:
+            from phrit.mesh import upsample_weights
+
+            pts = xc.detach().reshape(-1, 3).cpu().double().numpy()
+            if len(pts) == 0:
+                return xc.new_zeros(*xc.shape[:-1], NUM_PARTS)
+            w = upsample_weights(
+                pts,
+                self.template_vertices.detach().cpu().double().numpy(),
+                self.template_faces.cpu().numpy(),
+                self.template_weights.detach().cpu().double().numpy(),
+            )
+            out = torch.as_tensor(w, dtype=xc.dtype, device=xc.device)
+            return out.reshape(*xc.shape[:-1], NUM_PARTS)
+        lo, hi = self.canonical_bounds.to(xc.dtype)
+        unit = (2 * (xc.detach() - lo) / (hi - lo) - 1).to(torch.float32).reshape(1, -1, 1, 1, 3)
+        grid = self._weight_grid()
+        out = torch.nn.functional.grid_sample(
+            grid.view(1, NUM_PARTS, *grid.shape[2:]),
+            unit,
+            mode="bilinear",
+            padding_mode="border",
+            align_corners=True,
+        )  # (1, 16, n, 1, 1)
+        return out[0, :, :, 0, 0].T.reshape(*xc.shape[:-1], NUM_PARTS).to(xc.dtype)
+
     def canonical_mesh(self, resolution: int, chunk: int = 65536) -> tuple[np.ndarray, np.ndarray]:
         """Marching cubes on ``f`` over the canonical box: vertices (V, 3), faces (F, 3);
         watertight (a surface the box cuts is capped at the box, ``close_at_bounds``)."""
@@ -1163,9 +1227,6 @@ class HandModel(nn.Module):
     NEWTON_STEPS = 2
     #: :meth:`sdf`: points per chunk and hand (16 candidates each).
     SDF_CHUNK_POINTS = 8192
-    #: :meth:`sdf`: cells per axis of the grid of the template's skinning weights over the
-    #: canonical box (the region test; built on first use).
-    REGION_GRID = 48
 
     def sdf(
         self,
@@ -1190,8 +1251,8 @@ class HandModel(nn.Module):
         1. every part's InvDeformNet gives a candidate ``x_c^i = C_i g_i⁻¹(D_i⁻¹ x)`` (the fused
            kernel where :meth:`forward` would use it, else torch);
         2. a candidate counts for part ``i`` only when it lies in that part's region: the
-           template's skinning weight of part ``i`` at the candidate (trilinear on a grid of
-           the weights of the closest template-surface point) is at least
+           template's skinning weight of part ``i`` at the candidate
+           (:meth:`PhritNetwork.canonical_weights`, interpolated on a grid) is at least
            :attr:`REGION_WEIGHT`, or it is the point's best such weight; a part that maps the
            point into another part's region (the middle finger's map of a point beside the
            index finger, say) is out;
@@ -1233,41 +1294,13 @@ class HandModel(nn.Module):
         :meth:`correspondence` up to the layer's blend between parts."""
         return self._unpose(points, keypoints, gamma, is_left, sanity_checks, locate=True)
 
-    def _region_grid(self) -> Tensor:
-        """``(16, 1, R, R, R)`` the template's skinning weights of the closest template-surface
-        point, on an ``R`` = :attr:`REGION_GRID` grid over the canonical box, indexed
-        ``[part, 0, z, y, x]`` (``grid_sample``'s order); built once."""
-        cache = self.__dict__.setdefault("_region_cache", {})
-        dev = self.canonical_vertices.device
-        if dev not in cache:
-            net = self.network
-            lo, hi = net.canonical_bounds.detach().cpu().double().numpy()
-            axes = [np.linspace(lo[a], hi[a], self.REGION_GRID) for a in range(3)]
-            z, y, x = np.meshgrid(axes[2], axes[1], axes[0], indexing="ij")
-            pts = np.stack([x, y, z], axis=-1).reshape(-1, 3)
-            tv = net.template_vertices.detach().cpu().double().numpy()
-            tf = net.template_faces.cpu().numpy()
-            face, bary = template_location(pts, tv, tf)
-            tw = net.template_weights.detach().cpu().double().numpy()
-            w = np.einsum("nc,ncp->pn", bary, tw[tf[face]])
-            r = self.REGION_GRID
-            grid = torch.as_tensor(w.reshape(NUM_PARTS, 1, r, r, r), dtype=torch.float32)
-            cache[dev] = grid.to(dev)
-        return cache[dev]
-
     def _region_weights(self, xc: Tensor) -> Tensor:
         """``xc (P, M, 3)`` canonical candidates of parts ``0..P-1`` -> ``(P, M)`` the
-        template's weight of each candidate's own part there (no autograd)."""
-        lo, hi = self.network.canonical_bounds.to(xc.dtype)
-        unit = (2 * (xc - lo) / (hi - lo) - 1).to(torch.float32)
-        out = torch.nn.functional.grid_sample(
-            self._region_grid(),
-            unit[:, :, None, None, :],
-            mode="bilinear",
-            padding_mode="border",
-            align_corners=True,
-        )
-        return out[:, 0, :, 0, 0].to(xc.dtype)
+        template's weight of each candidate's own part there
+        (:meth:`PhritNetwork.canonical_weights` on its grid, no autograd)."""
+        w = self.network.canonical_weights(xc, interpolated=True)  # (P, M, 16)
+        own = torch.arange(xc.shape[0], device=xc.device)
+        return w[own, :, own]
 
     def _canonical_sdf(self, xc: Tensor) -> Tensor:
         """RefNet's distance ``(...)`` at ``xc (..., 3)``, cut by the canonical box (step 5 of

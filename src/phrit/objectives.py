@@ -23,6 +23,13 @@ Choices made here (the paper and docs/design.md leave them open)
   pool points outside Ω₀; E_IGR uses all of them plus ``U`` of the canonical images of the
   surface points jittered by ``near_std``.
 * E_cycle is ``g(g⁻¹(x))`` vs ``x`` in the deformed part frame, both networks trained.
+  With argmax part assignment part ``i``'s g_i then only sees points of its own region, but
+  the inference layer blends every part with weight on a vertex (paper §3.3), so in a blend
+  region it evaluates neighbouring parts' g_j where they were never trained
+  (docs/capacity.md: on one scan that blend costs 0.17 mm of scan→recon). ``cycle="blend"``
+  trains the map the layer uses: the cycle goes through the skinning-weighted sum of the
+  parts' forward maps at the point's canonical image (:func:`blended_posing`), with the
+  template's weights there (:meth:`PhritNetwork.canonical_weights`).
 * **E_template** (not one of the paper's seven; weighted 1 by default since 2026-12-18,
   ``fidelity=no_template`` turns it off):
   ``mean |f|`` on ``num_template`` points per step drawn from the template's surface (the
@@ -63,10 +70,15 @@ from phrit.nets.segments import PartSegments
 from phrit.parts import gather_grouped, group_by_part, part_area_weights
 from phrit.skeleton import invert_frames, transform_points
 
+#: E_cycle's forward map (:func:`loss_terms`' ``cycle``)
+CYCLE_MAPS = ("part", "blend")
+
 __all__ = [
+    "CYCLE_MAPS",
     "Correspondences",
     "OffSurfacePool",
     "barycentric_correspondences",
+    "blended_posing",
     "fit_refnet_to_template",
     "loss_terms",
     "vertex_correspondences",
@@ -170,6 +182,7 @@ def loss_terms(
     part_weighting: str = "area",
     fused: bool = True,
     num_template: int = 0,
+    cycle: str = "part",
 ) -> dict[str, Tensor]:
     """The seven terms (scalars, unweighted) for a batch of the scan datamodule.
 
@@ -183,6 +196,12 @@ def loss_terms(
     Keys: ``sdf, normal, cycle, mano, regu, off_surface, igr`` (``normal`` absent when skipped)
     and ``template`` when asked for.
 
+    ``cycle``: ``"part"`` is the paper's E_cycle, ``‖g_p(g_p⁻¹(x)) − x‖`` with the point's own
+    part ``p``; ``"blend"`` cycles through the inference layer's blended map instead,
+    ``‖Σ_j w_j D_j g_j(C_j⁻¹ C_p g_p⁻¹(D_p⁻¹ x)) − x‖`` (:func:`blended_posing`; equal to
+    ``"part"`` where one part has all the weight), so every part's DeformNet is trained
+    wherever the layer blends it (module docstring).
+
     ``fused=True`` (training) computes the same terms with fewer, larger network calls: one
     InvDeformNet call for the surface and correspondence points, it and the DeformNet call of
     E_cycle on the real slots only (packed by part, :class:`phrit.nets.segments.PartSegments`),
@@ -194,10 +213,12 @@ def loss_terms(
     """
     if num_template < 0:
         raise ValueError(f"num_template must be >= 0, got {num_template}")
+    if cycle not in CYCLE_MAPS:
+        raise ValueError(f"cycle: expected one of {list(CYCLE_MAPS)}, got {cycle!r}")
     if fused:
         args = (cap, mano_cap, num_off, near_std, alpha, with_normals, length_unit)
         return _loss_terms_fused(
-            network, batch, correspondences, pool, *args, part_weighting, num_template
+            network, batch, correspondences, pool, *args, part_weighting, num_template, cycle
         )
     kp = batch["keypoints"]
     feats = network.skeleton(kp)
@@ -224,8 +245,12 @@ def loss_terms(
     terms = {"sdf": sdf_loss(sdf, weight) / length_unit}
     if with_normals:
         terms["normal"] = normal_loss(grad, nrm, weight)
-    local = transform_points(invert_frames(frames), pts)
-    terms["cycle"] = cycle_loss(local, network.deform(y, cond), weight) / length_unit
+    if cycle == "blend":
+        posed = blended_posing(network, y, mask, frames, cond)
+        terms["cycle"] = cycle_loss(pts, posed, weight) / length_unit
+    else:
+        local = transform_points(invert_frames(frames), pts)
+        terms["cycle"] = cycle_loss(local, network.deform(y, cond), weight) / length_unit
 
     # sparse correspondences with the MANO-format registration (local frames)
     corr = correspondences
@@ -284,6 +309,54 @@ def _pull_back(
     return g @ inv_frames[..., :3, :3]  # (A_bᵀ J Cᵀ ∇f)ᵀ
 
 
+def blended_posing(
+    network: PhritNetwork,
+    y: Tensor,
+    mask: Tensor,
+    frames: Tensor,
+    cond: Tensor,
+    threshold: float = 1e-3,
+    max_parts: int = 4,
+) -> Tensor:
+    """The inference layer's forward map at the canonical images of grouped surface points:
+    ``Σ_j w_j D_j g_j(C_j⁻¹ x_c)``, ``x_c = C_p y`` (paper §3.3's blend, as
+    :meth:`phrit.model.HandModel.forward` poses a canonical vertex).
+
+    ``y (B, P, Q, 3)`` part-local canonical points of each slot's part ``p``, ``mask (B, P, Q)``
+    the real slots, posed part frames ``frames (B, P, 4, 4)``, ``cond (B, P, C)`` -> posed
+    points ``(B, P, Q, 3)``, zero at padding. The weights ``w`` are the template's at ``x_c``
+    (:meth:`PhritNetwork.canonical_weights`, exact: those of the closest template-surface
+    point, not differentiated), sparsified like the layer's
+    (:func:`phrit.mesh.sparse_weights`: ``threshold``, at most ``max_parts``); the
+    (point, part) pairs go through the DeformNets packed by part. Differentiable in ``y`` and
+    the DeformNets' parameters and ``cond`` (first order).
+    """
+    from phrit.mesh import sparse_weights
+
+    bsz, num_parts = mask.shape[:2]
+    xc = transform_points(network.canonical_frames, y)[mask]  # (n, 3)
+    hand = mask.nonzero(as_tuple=True)[0]  # (n,)
+    parts, values = sparse_weights(
+        network.canonical_weights(xc).double(), threshold=threshold, max_parts=max_parts
+    )
+    row, k = (values > 0).nonzero(as_tuple=True)  # the live (point, part) pairs
+    part = parts[row, k]
+    order = torch.argsort(part * bsz + hand[row], stable=True)  # packed by (part, hand)
+    row, part, weight = row[order], part[order], values[row, k][order].to(y.dtype)
+    pair_hand = hand[row]
+    counts = torch.bincount(part, minlength=num_parts).tolist()
+    segments = PartSegments(
+        torch.arange(len(row), device=y.device), part, pair_hand, tuple(counts), (bsz, num_parts, 1)
+    )
+    inv_canonical = invert_frames(network.canonical_frames)
+    local = transform_points(inv_canonical[part], xc[row][:, None])[:, 0]  # (m, 3)
+    posed_local = network.deform.forward_packed(local, cond, segments)
+    posed = transform_points(frames[pair_hand, part], posed_local[:, None])[:, 0]
+    blended = posed.new_zeros(xc.shape).index_add(0, row, weight[:, None] * posed)
+    slots = mask[..., None].expand(*mask.shape, 3)
+    return blended.new_zeros(slots.shape).masked_scatter(slots, blended)
+
+
 def _loss_terms_fused(
     network,
     batch,
@@ -298,6 +371,7 @@ def _loss_terms_fused(
     length_unit,
     part_weighting,
     num_template=0,
+    cycle="part",
 ) -> dict[str, Tensor]:
     """:func:`loss_terms` with shared network calls (same random draws, same order)."""
     kp = batch["keypoints"]
@@ -363,9 +437,13 @@ def _loss_terms_fused(
     terms = {"sdf": sdf_loss(sdf, weight) / length_unit}
     if with_normals:
         terms["normal"] = normal_loss(g_scan, nrm, weight)
-    surface = PartSegments.from_mask(mask)
-    cycled = surface.unpack(network.deform.forward_packed(surface.pack(y), cond, surface))
-    terms["cycle"] = cycle_loss(local, cycled, weight) / length_unit
+    if cycle == "blend":
+        posed = blended_posing(network, y, mask, frames, cond)
+        terms["cycle"] = cycle_loss(pts, posed, weight) / length_unit
+    else:
+        surface = PartSegments.from_mask(mask)
+        cycled = surface.unpack(network.deform.forward_packed(surface.pack(y), cond, surface))
+        terms["cycle"] = cycle_loss(local, cycled, weight) / length_unit
     terms["mano"] = mano_loss(y_reg, target, c_mask) / length_unit
     terms["regu"] = code_regularizer(gamma)
     terms["off_surface"] = off_surface_loss(f_eik[: len(off)], alpha=alpha, mask=outside)

@@ -64,7 +64,7 @@ from phrit.formats.mano_model import load_mano_model
 from phrit.losses import total_loss
 from phrit.metrics import pointcloud_metrics, truth_metrics
 from phrit.model import HandModel, PhritNetwork, template_keypoints
-from phrit.objectives import OffSurfacePool, fit_refnet_to_template, loss_terms
+from phrit.objectives import CYCLE_MAPS, OffSurfacePool, fit_refnet_to_template, loss_terms
 from phrit.registry import correspondence_builder
 from phrit.reporting import markdown_table
 from phrit.scan_fit import ScanFitConfig, fit_phrit, prepare_scan, select_inliers
@@ -120,6 +120,9 @@ class HandModelTask(L.LightningModule):
         fused_step: the training step's shared network calls and hand-written RefNet gradient
             (``loss_terms(fused=True)``, the default); false runs the term-by-term reference
             (same terms to float round-off, slower: ``scripts/bench_train_step.py``).
+        cycle: E_cycle's forward map (:func:`phrit.objectives.loss_terms`): ``"part"`` (the
+            paper's, each point's own part) or ``"blend"`` (the inference layer's
+            skinning-weighted blend of the parts; ``capacity_fix=blend_cycle``).
     """
 
     def __init__(
@@ -136,9 +139,12 @@ class HandModelTask(L.LightningModule):
         normal_term: bool = True,
         warmup: dict | None = None,
         fused_step: bool = True,
+        cycle: str = "part",
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
+        if cycle not in CYCLE_MAPS:
+            raise ValueError(f"cycle: expected one of {list(CYCLE_MAPS)}, got {cycle!r}")
         build = correspondence_builder(self.hparams.correspondence)
         if not isinstance(num_identities, int) or num_identities < 1:
             raise ValueError(
@@ -228,6 +234,7 @@ class HandModelTask(L.LightningModule):
             # E_template is computed only where it is weighted (fidelity=no_template: 0)
             num_template=s.get("num_template", 0) if self.hparams.weights.get("template") else 0,
             fused=bool(self.hparams.get("fused_step", True)),
+            cycle=self.hparams.get("cycle", "part"),
         )
 
     def _log_terms(self, prefix: str, terms: dict, loss: torch.Tensor, bsz: int) -> None:
