@@ -104,6 +104,12 @@ def test_bad_task_arguments_are_named(tiny_world, tmp_path):
     cfg.num_identities = 2
     with pytest.raises(FileNotFoundError, match="nope.pkl: no such MANO-format model file"):
         build_task(cfg)
+    cfg.template = str(tiny_world / "mano" / "MANO_RIGHT.pkl")
+    cfg.cycle = "blended"
+    with pytest.raises(
+        ValueError, match=r"cycle: expected one of \['part', 'blend'\], got 'blended'"
+    ):
+        build_task(cfg)
 
 
 def test_task_hparams_are_plain_containers(tiny_world, tmp_path):
