@@ -16,7 +16,7 @@ EXP    ?= mano
 SIZE   ?= cpu
 WORLD_DIR := $(if $(filter paper,$(SIZE)),data/world-full,data/world)
 
-.PHONY: capacity scaling scaling-fit textures figure-texture bench-correspondence install data audit-world contact-sheet contact-sheet-images train ablate fidelity tensorboard test test-slow lint bench bench-yt3d bench-pointcloud bench-freihand bench-dhm clean-data
+.PHONY: capacity scaling scaling-fit textures figure-texture bench-correspondence contact install data audit-world contact-sheet contact-sheet-images train ablate fidelity tensorboard test test-slow lint bench bench-yt3d bench-pointcloud bench-freihand bench-dhm clean-data
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -149,6 +149,13 @@ figure-texture: $(WORLD_DIR)/world.json $(FIGURE_CKPT)
 bench-correspondence: $(WORLD_DIR)/world.json $(FIGURE_CKPT)
 	$(PY) scripts/correspondence_accuracy.py --checkpoint $(FIGURE_CKPT) --world $(WORLD_DIR) \
 	  --out $(BENCH_DIR)/correspondence.json
+# The hand–object contact example (docs/layer.md "Hand–object contact"): a world test hand pushed
+# out of a sphere, a box and a cylinder mesh with HandModel.sdf, beside the LBS model with a mesh
+# SDF each step: outputs/contact/contact.{md,json,png}.
+CONTACT_CKPT ?= $(FIGURE_CKPT)
+contact: $(WORLD_DIR)/world.json $(CONTACT_CKPT)
+	$(PY) scripts/contact_example.py --checkpoint $(CONTACT_CKPT) --world $(WORLD_DIR) \
+	  --out outputs/contact
 
 tensorboard:
 	$(VENV)/bin/tensorboard --logdir outputs/train

@@ -97,7 +97,9 @@ def panel(renderer, lighting, obj, hand_v, hand_f, view, up, frame_v, size) -> n
     """The hand (red where inside ``obj``) and the far half of the object (cut by the plane
     through its centre facing the camera, so that the contact shows), on white:
     (size, size, 3) uint8."""
-    ov, of = obj.mesh()
+    import trimesh
+
+    ov, of = trimesh.remesh.subdivide_to_size(*obj.mesh(), max_edge=0.003)  # a clean cut
     far = (ov[of].mean(1) - obj.centre) @ view >= 0
     inside = (obj.sdf(torch.as_tensor(hand_v)) < 0).numpy()
     colors = np.concatenate(

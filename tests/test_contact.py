@@ -253,3 +253,60 @@ def test_bad_push_out_arguments_raise(layer):
         place_object(ball, torch.zeros(4, 3), [0, 0, 0], [0, 0, 0], 0.005)
     with pytest.raises(ValueError, match="depth"):
         place_object(ball, torch.zeros(4, 3), [0, 0, 0], [0, 0, 1], 0.0)
+
+
+# -- the example script --------------------------------------------------------------------------
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "contact_example.py"
+
+
+def _run_script(*args: str):
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, PYTHONPATH=str(SCRIPT.parents[1] / "src"), OMP_NUM_THREADS="1")
+    return subprocess.run(
+        [sys.executable, str(SCRIPT), *args], capture_output=True, text=True, env=env
+    )
+
+
+def test_contact_example_reports_a_missing_world_in_one_line(tmp_path):
+    r = _run_script("--checkpoint", "x.ckpt", "--world", str(tmp_path), "--out", str(tmp_path))
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0
+    assert r.stderr.startswith("contact_example: error: --world:")
+    assert "test_keypoints.json not found" in r.stderr
+
+
+def _example_module():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("contact_example", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _flat_hand(flex: float = 0.0) -> np.ndarray:
+    """A right hand's keypoints (21, 3): the palm in the xy plane facing +z, the fingers along
+    +y, every finger joint flexed by ``flex`` radians towards the palm (+z)."""
+    kp = np.zeros((21, 3))
+    for f, x in enumerate([0.04, 0.03, 0.01, -0.01, -0.03]):
+        base = np.array([x, 0.08 if f else 0.03, 0.0])
+        kp[1 + 4 * f] = base
+        direction, point = np.array([0.0, 1.0, 0.0]), base
+        for j in range(2, 5):
+            angle = flex * (j - 1)
+            direction = np.array([0.0, np.cos(angle), np.sin(angle)])
+            point = point + 0.025 * direction
+            kp[4 * f + j] = point
+    return kp
+
+
+def test_contact_example_pad_direction_and_straightest_hand():
+    ex = _example_module()
+    flat, bent = _flat_hand(), _flat_hand(np.pi / 4)
+    assert np.allclose(ex.pad_direction(flat, 10, 11), [0.0, 0.0, 1.0])
+    # the middle phalanx of the bent hand points along (0, cos 90°, sin 90°): its pad faces -y
+    assert np.allclose(ex.pad_direction(bent, 10, 11), [0.0, -1.0, 0.0], atol=1e-12)
+    assert ex.straightest({"a": bent.tolist(), "b": flat.tolist()}) == "b"

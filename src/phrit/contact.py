@@ -682,10 +682,16 @@ def place_object(
 
     grid = np.arange(0.02, -0.02 - 1e-9, -0.001)  # outside -> inside, 1 mm apart
     deep = next((i for i, g in enumerate(grid) if at(g)[1] >= depth), None)
-    if deep is None or deep == 0:
+    where = f"the {obj.name} at the anchor {np.round(a, 4).tolist()}"
+    if deep is None:
         raise ValueError(
-            f"place_object: the hand is not {depth * 1e3:.1f} mm inside the {obj.name} "
-            f"within 2 cm of the anchor {np.round(a, 4).tolist()} along the direction"
+            f"place_object: the hand is nowhere {depth * 1e3:.1f} mm inside {where} "
+            "within 2 cm along the direction"
+        )
+    if deep == 0:
+        raise ValueError(
+            f"place_object: the hand is {depth * 1e3:.1f} mm inside {where} already 2 cm "
+            "out along the direction (another part of the hand is in the way)"
         )
     lo, hi = grid[deep], grid[deep - 1]
     for _ in range(_count(iters, "iters")):
