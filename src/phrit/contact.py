@@ -34,6 +34,7 @@ reports (:class:`ContactStats`) in mm and cm³. No Lightning here.
 
 from __future__ import annotations
 
+import abc
 import math
 import time
 from dataclasses import dataclass
@@ -138,7 +139,7 @@ def _keypoints(keypoints, name: str = "keypoints") -> Tensor:
 
 
 # --- objects --------------------------------------------------------------------------------
-class ContactObject:
+class ContactObject(abc.ABC):
     """A rigid closed object: ``sdf (N, 3) -> (N,)`` metres, negative inside, in the points'
     dtype, differentiable with respect to the points; ``sample_surface(n, seed) -> (n, 3)``
     float64 area-uniform surface points; ``bounds (2, 3)``; ``support(u)`` the largest
@@ -148,8 +149,9 @@ class ContactObject:
     name: str
     centre: np.ndarray
 
+    @abc.abstractmethod
     def sdf(self, points: Tensor) -> Tensor:
-        raise NotImplementedError
+        """See the class docstring."""
 
     def sample_surface(self, n: int, seed: int = 0) -> Tensor:
         v, f = self.mesh()
@@ -168,11 +170,13 @@ class ContactObject:
         v, _ = self.mesh()
         return float(((v - self.centre) @ u).max())
 
+    @abc.abstractmethod
     def moved(self, offset) -> ContactObject:
-        raise NotImplementedError
+        """See the class docstring."""
 
+    @abc.abstractmethod
     def mesh(self) -> tuple[np.ndarray, np.ndarray]:
-        raise NotImplementedError
+        """See the class docstring."""
 
 
 class Sphere(ContactObject):
