@@ -6,7 +6,7 @@ template: ${data.model_path}   # the MANO-format model: its rest mesh is the can
 num_identities: null           # rows of γ: phrit.train fills in the datamodule's training subjects
 normal_term: true              # E_norm through the deformation field (ablation=no_enorm: false)
 fused_step: true               # shared network calls (false: the term-by-term reference step, slower)
-cycle: part                    # E_cycle's forward map: part (paper: the point's own part) | blend (the layer's blend)
+cycle: blend                   # E_cycle through the layer's blend of the parts (docs/capacity.md); part: the paper's, own part only
 network:
   level0_frames: propagate     # smooth through a fist (see phrit.model)
   box_padding: 0.15            # canonical box = template bbox grown by this fraction per side
