@@ -83,7 +83,7 @@ fidelity: $(WORLD_IF_NEEDED)
 # conf/capacity_fix/ (`none` = the default objective), each run then probed stage by stage
 # (scripts/capacity_probe.py); writes outputs/capacity/capacity.md. A killed run resumes.
 CAPACITY ?= one_scan
-CAPACITY_FIXES ?= none cycle_x10 lr_decay
+CAPACITY_FIXES ?= none paper_cycle
 CAPACITY_DIR ?= outputs/capacity
 capacity: $(WORLD_IF_NEEDED)
 	@set -e; for fix in $(CAPACITY_FIXES); do \
