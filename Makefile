@@ -15,6 +15,9 @@ EXP    ?= mano
 # GPU, on the full-size world data/world-full, which is built first if missing).
 SIZE   ?= cpu
 WORLD_DIR := $(if $(filter paper,$(SIZE)),data/world-full,data/world)
+# Where bench-yt3d trains its methods; its PHRIT run is the layer of the figure, image and
+# contact targets (set here, before any rule names it as a prerequisite).
+YT3D_DIR   ?= outputs/bench-yt3d$(if $(filter paper,$(SIZE)),-paper)
 
 .PHONY: capacity scaling scaling-fit textures figure-texture bench-correspondence contact install data audit-world contact-sheet contact-sheet-images train ablate fidelity tensorboard test test-slow lint bench bench-yt3d bench-pointcloud bench-freihand bench-dhm clean-data
 
@@ -211,7 +214,6 @@ bench: $(WORLD_IF_NEEDED)
 # data.num_points=2048); ARGS: for the evaluation.
 YT3D_ARGS  ?=
 YT3D_BASELINE_ARGS ?=
-YT3D_DIR   ?= outputs/bench-yt3d$(if $(filter paper,$(SIZE)),-paper)
 YT3D_RUNS := $(foreach m,phrit nasa halo halo_kp,$(YT3D_DIR)/$(m)/metrics.json)
 # A benchmark run folder without metrics.json that holds a killed run's checkpoints/last.ckpt
 # resumes it (phrit.train refuses a fresh run into a folder that holds checkpoints).

@@ -1,0 +1,30 @@
+"""The Makefile's targets name the files they need (make -n on a copy, nothing run)."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("target", ["figure-texture", "bench-correspondence", "contact"])
+def test_the_layer_targets_need_bench_yt3ds_phrit_run(tmp_path, target):
+    """The figure, correspondence and contact targets' checkpoint is bench-yt3d's PHRIT run
+    (FIGURE_CKPT), also where no variable is given on the command line: a prerequisite is
+    expanded when make reads the rule, so YT3D_DIR must be set above it."""
+    if shutil.which("make") is None:
+        pytest.skip("no make on this machine")
+    shutil.copy(ROOT / "Makefile", tmp_path / "Makefile")
+    (tmp_path / "data" / "world").mkdir(parents=True)
+    (tmp_path / "data" / "world" / "world.json").write_text("{}")
+    done = subprocess.run(
+        ["make", "-n", target], cwd=tmp_path, capture_output=True, text=True, timeout=60
+    )
+    assert done.returncode == 0, done.stderr
+    # the run is trained first where it is missing, then the target reads it
+    assert "hydra.run.dir=outputs/bench-yt3d/phrit" in done.stdout
+    assert "--checkpoint outputs/bench-yt3d/phrit/checkpoints/last.ckpt" in done.stdout
