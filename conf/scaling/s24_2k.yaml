@@ -7,3 +7,5 @@ paths:
   world: ${.root}/data/world-scaling_s24
 trainer:
   max_steps: 2000
+task:
+  cycle: part                   # the study runs the paper's E_cycle (docs/scaling.md)

@@ -8,6 +8,7 @@ paths:
 trainer:
   max_steps: 8000
 task:
+  cycle: part                   # the study runs the paper's E_cycle (docs/scaling.md)
   network:
     refnet:
       hidden: 256
