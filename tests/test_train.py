@@ -128,6 +128,8 @@ def test_scaling_points_name_their_world_steps_and_sizes():
         assert cfg.tag == f"scaling_{point}"
         steps = int(point.split("_")[1].rstrip("k")) * 1000
         assert cfg.trainer.max_steps == steps, point
+        # the study keeps the paper's E_cycle, which its first points were trained with
+        assert cfg.task.cycle == "part" and base.task.cycle == "blend", point
         world = OmegaConf.to_container(cfg.paths)["world"].rsplit("/", 1)[1]
         name = point.split("_")[0]
         extra = {"s6": 0, "s12": 6, "s12p12": 6, "s24": 18}[name]
