@@ -95,6 +95,7 @@ def step_fn(net, corr, pool, task, batch, fused: bool):
             with_normals=float(weights["normal"]) != 0.0,
             fused=fused,
             num_template=s.num_template if weights.get("template") else 0,  # as the task
+            cycle=task.cycle,
         )
         loss = total_loss(terms, weights)
         optim.zero_grad(set_to_none=True)
