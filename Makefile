@@ -19,7 +19,7 @@ WORLD_DIR := $(if $(filter paper,$(SIZE)),data/world-full,data/world)
 # contact targets (set here, before any rule names it as a prerequisite).
 YT3D_DIR   ?= outputs/bench-yt3d$(if $(filter paper,$(SIZE)),-paper)
 
-.PHONY: capacity scaling scaling-fit textures figure-texture bench-correspondence contact install data audit-world contact-sheet contact-sheet-images train ablate fidelity tensorboard test test-slow lint bench bench-yt3d bench-pointcloud bench-freihand bench-dhm clean-data
+.PHONY: capacity scaling scaling-fit textures figure-texture bench-correspondence contact install data data-images audit-world contact-sheet contact-sheet-images train ablate fidelity tensorboard test test-slow lint bench bench-yt3d bench-pointcloud bench-freihand bench-dhm clean-data
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -32,6 +32,11 @@ install: $(PY)
 # The open hand world (docs/design.md §4) under data/world (default) or data/world-<name>.
 data:
 	$(PY) -m phrit.world.build world=$(WORLD) $(ARGS)
+
+# The world's image sets (FreiHAND annotations and images, DHM images: only the image benchmarks
+# read them), added to it; the image targets build them when they first need them.
+data-images:
+	$(PY) -m phrit.world.build world=$(WORLD) image_sets=true $(ARGS)
 
 # The world's audit: the LBS misfit on its scans against the calibration targets, its
 # decomposition, per region, and what each element adds (each switched off in turn); builds
@@ -53,7 +58,10 @@ contact-sheet-images:
 # Outputs: outputs/train/<name>/<tag>/<time>/ (TensorBoard events, checkpoints/last.ckpt,
 # test_metrics.md). Resume: make train ARGS="ckpt_path=.../checkpoints/last.ckpt"
 WORLD_IF_NEEDED = $(if $(findstring data.root=,$(ARGS)),,$(WORLD_DIR)/world.json)
-train: $(WORLD_IF_NEEDED)
+# An image experiment (exp=freihand_*, dhm_*) reads the world's image sets.
+IMAGE_SETS := $(WORLD_DIR)/freihand/evaluation_xyz.json
+IMAGE_SETS_IF_NEEDED = $(if $(findstring data.root=,$(ARGS)),,$(if $(filter freihand_% dhm_%,$(EXP)),$(IMAGE_SETS)))
+train: $(WORLD_IF_NEEDED) $(IMAGE_SETS_IF_NEEDED)
 	$(PY) -m phrit.train exp=$(EXP) size=$(SIZE) $(ARGS)
 
 # The paper's ablations (full, no E_norm, no skip connections, E_mano+) as one Hydra multirun;
@@ -169,6 +177,12 @@ data/world/world.json:
 data/world-full/world.json:
 	$(PY) -m phrit.world.build world=full
 
+data/world/freihand/evaluation_xyz.json:
+	$(PY) -m phrit.world.build world=default image_sets=true
+
+data/world-full/freihand/evaluation_xyz.json:
+	$(PY) -m phrit.world.build world=full image_sets=true
+
 data/world-scaling_%/world.json:
 	$(PY) -m phrit.world.build world=scaling_$*
 
@@ -263,11 +277,11 @@ DHM_DIR       ?= outputs/bench-dhm$(if $(filter paper,$(SIZE)),-paper)
 FREIHAND_HEADS := lixel_mesh mano phrit_low phrit_high
 DHM_HEADS      := mano phrit_low phrit_high
 $(YT3D_DIR)/phrit/checkpoints/last.ckpt: | $(YT3D_DIR)/phrit/metrics.json
-$(FREIHAND_DIR)/%/metrics.json: | $(WORLD_DIR)/world.json $(PHRIT_CKPT)
+$(FREIHAND_DIR)/%/metrics.json: | $(IMAGE_SETS) $(PHRIT_CKPT)
 	$(PY) -m phrit.train exp=freihand_$* size=$(SIZE) hydra.run.dir=$(FREIHAND_DIR)/$* \
 	  task.phrit_checkpoint=$(abspath $(PHRIT_CKPT)) $(call resume_in,$(FREIHAND_DIR)/$*) \
 	  $(IMAGE_ARGS)
-$(DHM_DIR)/%/metrics.json: | $(WORLD_DIR)/world.json $(PHRIT_CKPT)
+$(DHM_DIR)/%/metrics.json: | $(IMAGE_SETS) $(PHRIT_CKPT)
 	$(PY) -m phrit.train exp=dhm_$* size=$(SIZE) hydra.run.dir=$(DHM_DIR)/$* \
 	  task.phrit_checkpoint=$(abspath $(PHRIT_CKPT)) $(call resume_in,$(DHM_DIR)/$*) \
 	  $(IMAGE_ARGS)

@@ -11,3 +11,5 @@ hydra:
       prog: phrit-world
   job:
     chdir: false
+# also the image sets (FreiHAND, DHM; only the image benchmarks read them): `make data-images`
+image_sets: false

@@ -15,8 +15,9 @@ from tests.helpers import compose_config, compose_train, compose_world, tiny_occ
 
 @pytest.fixture(scope="session")
 def tiny_world_build(tmp_path_factory) -> SimpleNamespace:
-    """Build the tiny world once: ``root`` (its folder), ``stats`` (``build``'s), ``warnings``
-    (every warning the build raised) and ``lines`` (what it logged through ``phrit``'s loggers).
+    """Build the tiny world once, as ``make data`` then ``make data-images`` do: ``root`` (its
+    folder), ``core`` and ``stats`` (``build``'s stats after each step), ``warnings`` (every
+    warning the build raised) and ``lines`` (what it logged through ``phrit``'s loggers).
     """
     from phrit.world.build import build
 
@@ -31,11 +32,12 @@ def tiny_world_build(tmp_path_factory) -> SimpleNamespace:
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            stats = build(compose_world(out))
+            core = build(compose_world(out))
+            stats = build(compose_world(out), image_sets=True)
     finally:
         logger.removeHandler(handler)
         logger.setLevel(level)
-    return SimpleNamespace(root=out, stats=stats, warnings=caught, lines=lines)
+    return SimpleNamespace(root=out, core=core, stats=stats, warnings=caught, lines=lines)
 
 
 @pytest.fixture(scope="session")

@@ -28,3 +28,33 @@ def test_the_layer_targets_need_bench_yt3ds_phrit_run(tmp_path, target):
     # the run is trained first where it is missing, then the target reads it
     assert "hydra.run.dir=outputs/bench-yt3d/phrit" in done.stdout
     assert "--checkpoint outputs/bench-yt3d/phrit/checkpoints/last.ckpt" in done.stdout
+
+
+@pytest.mark.parametrize(
+    "args, builds_image_sets",
+    [
+        (["bench-freihand"], True),
+        (["bench-dhm"], True),
+        (["train", "EXP=freihand_mano"], True),
+        (["train", "EXP=dhm_phrit_low"], True),
+        (["train"], False),
+        (["train", "EXP=freihand_mano", "ARGS=data.root=/elsewhere"], False),
+    ],
+)
+def test_the_image_targets_build_the_image_sets_first_and_only_they(
+    tmp_path, args, builds_image_sets
+):
+    """``make data`` leaves the image sets out; a target that reads them builds them first."""
+    if shutil.which("make") is None:
+        pytest.skip("no make on this machine")
+    shutil.copy(ROOT / "Makefile", tmp_path / "Makefile")
+    (tmp_path / "data" / "world").mkdir(parents=True)
+    (tmp_path / "data" / "world" / "world.json").write_text("{}")
+    done = subprocess.run(
+        ["make", "-n", *args], cwd=tmp_path, capture_output=True, text=True, timeout=60
+    )
+    assert done.returncode == 0, done.stderr
+    step = "-m phrit.world.build world=default image_sets=true"
+    assert (step in done.stdout) == builds_image_sets, done.stdout
+    if builds_image_sets:  # before anything reads them
+        assert done.stdout.index(step) < done.stdout.index("-m phrit.train")

@@ -140,8 +140,12 @@ def test_dhm_splits_depth_and_keypoints(tiny_world):
 def test_bad_configuration_is_named(tiny_world, tmp_path):
     with pytest.raises(ValueError, match="data.dataset"):
         ImageDataModule("ho3d", str(tiny_world))
-    with pytest.raises(FileNotFoundError, match="data.root"):
+    with pytest.raises(FileNotFoundError, match="data.root") as err:
         ImageDataModule("freihand", str(tmp_path / "missing"))
+    assert "make data-images" not in str(err.value)  # not an open hand world
+    (tmp_path / "world.json").write_text("{}")  # an open hand world without its image sets
+    with pytest.raises(FileNotFoundError, match=r"not built: make data-images\)$"):
+        ImageDataModule("freihand", str(tmp_path / "freihand"))
     with pytest.raises(ValueError, match="versions"):
         FreiHANDImages(tiny_world / "freihand", "training", versions=("rgb",))
     import shutil

@@ -160,7 +160,7 @@ def test_ablation_rows_say_what_each_element_adds(monkeypatch):
             "self_contact": list(cfg.audit.elements.self_contact),
         }
 
-    def fake_generate(world_cfg, scans_only):
+    def fake_generate(world_cfg, part):
         return world_cfg
 
     keys = [*TARGETS, "v2v_recon_to_scan_mm"]

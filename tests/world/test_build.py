@@ -1,6 +1,7 @@
 """The built world: formats read back, the fitted model's error, registrations, atomicity."""
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -117,17 +118,24 @@ def test_a_clean_build_raises_no_warning_and_logs_each_long_step_and_a_short_sum
         "rendering the DHM images: 6/6 images",  # 3 poses x 2 cameras
     ):
         assert any(line.startswith(done + ", ") for line in b.lines), done
-    # the end: a few short lines; the JSON is in world.json only
+    # the end of each step: a few short lines; the JSON is in world.json only
     renderer = b.stats["images"]["renderer"]
-    assert b.lines[-4:] == summary(b.root, b.stats)
-    assert b.lines[-3:-1] == [
-        "  scans: 4 train, 1 test; YT3D frames: 2 train, 4 test; FreiHAND samples: 2 training, "
-        "1 evaluation",
+    core_end = b.lines.index(next(line for line in b.lines if line.startswith("world written")))
+    assert b.lines[core_end : core_end + 4] == summary(b.root, b.core)
+    assert b.lines[core_end + 1 : core_end + 3] == [
+        "  scans: 4 train, 1 test; YT3D frames: 2 train, 4 test",
+        "  image sets (FreiHAND, DHM): not built; the image benchmarks build them when first run "
+        "(make data-images builds them now)",
+    ]
+    assert b.lines[core_end].startswith(f"world written to {b.root} in ")
+    assert b.lines[-3].startswith(f"image sets written to {b.root} in ")
+    assert b.lines[-2:] == [
+        "  FreiHAND samples: 2 training, 1 evaluation",
         f"  images: 5 FreiHAND, 6 DHM ({renderer} renderer)",
     ]
-    assert b.lines[-4].startswith(f"world written to {b.root} in ")
     assert all(len(line) < 300 and "{" not in line for line in b.lines)
-    assert json.loads((b.root / "world.json").read_text())["stats"]["scans"] == b.stats["scans"]
+    meta = json.loads((b.root / "world.json").read_text())["stats"]
+    assert meta["scans"] == b.stats["scans"] and meta["freihand"] == b.stats["freihand"]
 
 
 def test_the_summary_names_the_audit_figures_and_those_outside_their_target(tmp_path):
@@ -154,9 +162,55 @@ def test_the_summary_names_the_audit_figures_and_those_outside_their_target(tmp_
     assert summary(tmp_path / "world", stats) == [
         f"world written to {tmp_path / 'world'} in 423 s (sizes, fit errors, audit: world.json, "
         "AUDIT.md)",
-        "  scans: 36 train, 8 test; YT3D frames: 12 train, 12 test; FreiHAND samples: 800 "
-        "training, 200 evaluation",
+        "  scans: 36 train, 8 test; YT3D frames: 12 train, 12 test",
+        "  FreiHAND samples: 800 training, 200 evaluation",
         "  images: 3400 FreiHAND, 576 DHM (gl renderer)",
         "  audit, test scans: V2S scan→recon 1.31 mm (target 1.57 ± 0.3); V2S recon→scan 2.15 mm "
         "(target 2.90 ± 0.5, outside); V2V scan→recon 3.58 mm (target 3.90 ± 0.5)",
     ]
+
+
+def test_make_data_leaves_the_image_sets_to_a_step_of_their_own(tiny_world_build):
+    assert tiny_world_build.core["freihand"] == {} and tiny_world_build.core["images"] == {}
+    assert tiny_world_build.stats["freihand"] == {"training": 2, "evaluation": 1}
+    assert (tiny_world_build.root / "freihand" / "evaluation_xyz.json").is_file()
+    assert (tiny_world_build.root / "images_contact_sheet.png").is_file()
+
+
+def test_image_sets_there_are_kept_without_generating(tiny_world, monkeypatch):
+    from phrit.world import build as build_mod
+    from tests.helpers import compose_world
+
+    def boom(*args, **kwargs):
+        raise AssertionError("generated again")
+
+    monkeypatch.setattr(build_mod, "generate_world", boom)
+    stats = build_mod.build(compose_world(tiny_world), image_sets=True)
+    assert stats["freihand"] == {"training": 2, "evaluation": 1}
+
+
+def test_image_sets_need_a_built_world_and_an_interrupted_step_loses_nothing(
+    tiny_world, tmp_path, monkeypatch
+):
+    from phrit.world import build as build_mod
+    from tests.helpers import compose_world
+
+    with pytest.raises(build_mod.OutDirError, match=f"world.out_dir={tmp_path / 'none'}: no "):
+        build_mod.add_image_sets(compose_world(tmp_path / "none"))
+    # a world whose image sets were never added (its world.json says so)
+    out = tmp_path / "w"
+    shutil.copytree(tiny_world, out, ignore=shutil.ignore_patterns("freihand", "dhm"))
+    meta = json.loads((out / "world.json").read_text())
+    meta["config"]["out_dir"] = str(out)
+    meta["stats"]["freihand"], meta["stats"]["images"] = {}, {}
+    (out / "world.json").write_text(json.dumps(meta))
+
+    def interrupted(cfg, part):
+        assert part == "image_sets"
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(build_mod, "generate_world", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        build_mod.build(compose_world(out), image_sets=True)
+    assert json.loads((out / "world.json").read_text()) == meta
+    assert not (out / "freihand").exists() and not list(tmp_path.glob(".w.build-*"))

@@ -158,8 +158,10 @@ def test_the_world_has_the_test_and_no_crossing_digits_and_its_element_row_undoe
     cfg = compose_world("/tmp/unused")
     assert _apply(cfg, list(default.audit.elements.collision_free)).poses.max_overlap is None
     world = generate_world(cfg)
+    image_sets = generate_world(cfg, part="image_sets")
     frames = [f for seqs in world.sequences.values() for seq in seqs for f in seq]
-    samples = world.train + world.test + frames + [s for v in world.freihand.values() for s in v]
+    freihand = [s for v in image_sets.freihand.values() for s in v]
+    samples = world.train + world.test + frames + freihand
     assert len(frames) > 0 and len(samples) > len(frames) + len(world.train + world.test)
     poses = np.stack([s.local_pose for s in samples])
     assert np.all(capsules.overlap(poses) <= 0.006 + 1e-12)

@@ -405,7 +405,11 @@ class ImageDataModule(L.LightningDataModule):
             raise ValueError(f"data.dataset: expected one of {DATASETS}, got {dataset!r}")
         self.dataset, self.root = dataset, Path(root)
         if not self.root.is_dir():
-            raise FileNotFoundError(f"data.root: {dataset} folder not found: {self.root}")
+            built = (self.root.parent / "world.json").is_file()  # an open hand world's folder
+            hint = " (the open hand world's image sets are not built: make data-images)"
+            raise FileNotFoundError(
+                f"data.root: {dataset} folder not found: {self.root}{hint if built else ''}"
+            )
         self.common = {"size": int(crop_size), "bbox_scale": float(bbox_scale), "seed": seed}
         self.augment = Augmentation(
             **{k: tuple(v) if k == "scale" else v for k, v in (augment or {}).items()}

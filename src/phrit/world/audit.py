@@ -78,7 +78,7 @@ def ablation(cfg: DictConfig) -> dict:
             rows.append((name, kind, sign, list(overrides)))
 
     def test_audit(overrides):
-        world = generate_world(_apply(cfg, small + overrides), scans_only=True)
+        world = generate_world(_apply(cfg, small + overrides), part="scans")
         return audit_world(world, splits=("test",))["test"]
 
     log.info("audit: the default world at the ablation's size (%s)", small)

@@ -12,11 +12,19 @@ Layout of ``world.out_dir`` (``data/world`` by default)::
     truth/{train,test}_keypoints.json           their true skeletons (21 x 3, metres)
     yt3d/{train,test}.json                      skeleton sequences in the YT3D json layout
     yt3d/truth/{train,test}/<id>.ply, ..._keypoints.json   true meshes and skeletons per annotation
+    AUDIT.md                                    the LBS misfit audit (phrit.world.misfit)
+    contact_sheet.png                           true hands, scans, fitted-LBS registrations
+
+and the image sets, which only the image benchmarks read, added by a step of their own
+(:func:`add_image_sets`: ``make data-images``, or the first image target that needs them)::
+
     freihand/{training,evaluation}_*.json       FreiHAND-layout annotations (+ _is_left.json), and
     freihand/{training,evaluation}/rgb/, mask/  with world.images its images (phrit.world.images)
     dhm/annotations/, images/, depthmaps/       DeepHandMesh-layout image set (idem)
-    AUDIT.md                                    the LBS misfit audit (phrit.world.misfit)
-    contact_sheet.png                           true hands, scans, fitted-LBS registrations
+    images_contact_sheet.png                    a sheet of those images
+
+The image sets draw from streams of their own (:data:`phrit.world.generate.PARTS`), so the
+world built in two steps is, file for file, the world built in one.
 
 The world is written into a temporary sibling folder of its own (``.<name>.build-XXXXXXXX``,
 one per build, so concurrent builds never share one) and renamed into place at the end, under
@@ -90,7 +98,9 @@ def _stem(s: HandSample) -> str:
 
 
 def export_world(world: World, cfg: DictConfig, out: Path) -> dict:
-    """Write ``world`` under ``out`` (see the module docstring). Returns the stats written."""
+    """Write the core ``world`` (:func:`generate_world`'s ``"core"`` part) under ``out``: all of
+    the module docstring's layout but ``freihand/``, ``dhm/`` and ``images_contact_sheet.png``.
+    Returns the stats written to ``world.json``."""
     faces = world.true_model.faces
     save_mano_model(out / "mano" / "MANO_RIGHT.pkl", world.model)
     scans_root = out / "scans"
@@ -144,6 +154,43 @@ def export_world(world: World, cfg: DictConfig, out: Path) -> dict:
         )
         write_json(out / "yt3d" / "truth" / f"{split}_keypoints.json", truth_kp)
 
+    stats = {
+        "template": {"vertices": len(world.template.vertices), "faces": len(world.template.faces)},
+        "model_template": {"vertices": len(world.model.v_template), "faces": len(world.model.f)},
+        "true_hand": {"vertices": len(world.true_model.rest_vertices), "faces": len(faces)},
+        "scans": {"train": len(world.train_scans), "test": len(world.test)},
+        "yt3d_frames": {k: sum(len(f) for f in v) for k, v in world.sequences.items()},
+        "freihand": {},  # the image sets' (export_image_sets): empty until they are built
+        "images": {},
+        "fit_error": {
+            split: fit_errors_mm(samples, world.model.f, faces)
+            for split, samples in (("train", world.train), ("test", world.test))
+        }
+        | (  # a scaling world's extra training scans (phrit.world.generate), kept apart
+            {"extra_train": fit_errors_mm(world.extra_train, world.model.f, faces)}
+            if world.extra_train
+            else {}
+        ),
+        "scan_points": {
+            split: float(np.mean([len(s.scan.points) for s in samples])) if samples else 0.0
+            for split, samples in (("train", world.train), ("test", world.test))
+        },
+        "audit": audit_world(world, int(cfg.audit.train_samples)),
+    }
+    meta = {"config": OmegaConf.to_container(cfg, resolve=True), "stats": stats}
+    write_json(out / "world.json", meta, indent=2)
+    write_text(out / "README.md", README.format(name=cfg.name, seed=cfg.seed))
+    write_text(out / "AUDIT.md", report(cfg.name, stats["audit"], None))
+    from phrit.world.contact_sheet import write_contact_sheet
+
+    write_contact_sheet(world, out / "contact_sheet.png")
+    return stats
+
+
+def export_image_sets(world: World, cfg: DictConfig, out: Path) -> dict:
+    """Write the image sets of ``world`` (:func:`generate_world`'s ``"image_sets"`` part) under
+    ``out``: ``freihand/`` (annotations, with ``world.images`` their images), ``dhm/`` and
+    ``images_contact_sheet.png``. Returns ``world.json``'s ``freihand`` and ``images`` stats."""
     fc = cfg.freihand
     K = np.array([[fc.focal, 0, fc.image_size / 2], [0, fc.focal, fc.image_size / 2], [0, 0, 1]])
     with_images = cfg.get("images") is not None and cfg.images.enabled
@@ -168,37 +215,7 @@ def export_world(world: World, cfg: DictConfig, out: Path) -> dict:
 
         images = write_image_sets(world, cfg, out)
 
-    stats = {
-        "template": {"vertices": len(world.template.vertices), "faces": len(world.template.faces)},
-        "model_template": {"vertices": len(world.model.v_template), "faces": len(world.model.f)},
-        "true_hand": {"vertices": len(world.true_model.rest_vertices), "faces": len(faces)},
-        "scans": {"train": len(world.train_scans), "test": len(world.test)},
-        "yt3d_frames": {k: sum(len(f) for f in v) for k, v in world.sequences.items()},
-        "freihand": {k: len(v) for k, v in world.freihand.items()},
-        "images": images,
-        "fit_error": {
-            split: fit_errors_mm(samples, world.model.f, faces)
-            for split, samples in (("train", world.train), ("test", world.test))
-        }
-        | (  # a scaling world's extra training scans (phrit.world.generate), kept apart
-            {"extra_train": fit_errors_mm(world.extra_train, world.model.f, faces)}
-            if world.extra_train
-            else {}
-        ),
-        "scan_points": {
-            split: float(np.mean([len(s.scan.points) for s in samples])) if samples else 0.0
-            for split, samples in (("train", world.train), ("test", world.test))
-        },
-        "audit": audit_world(world, int(cfg.audit.train_samples)),
-    }
-    meta = {"config": OmegaConf.to_container(cfg, resolve=True), "stats": stats}
-    write_json(out / "world.json", meta, indent=2)
-    write_text(out / "README.md", README.format(name=cfg.name, seed=cfg.seed))
-    write_text(out / "AUDIT.md", report(cfg.name, stats["audit"], None))
-    from phrit.world.contact_sheet import write_contact_sheet
-
-    write_contact_sheet(world, out / "contact_sheet.png")
-    return stats
+    return {"freihand": {k: len(v) for k, v in world.freihand.items()}, "images": images}
 
 
 README = """# The open hand world ({name}, seed {seed})
@@ -322,14 +339,21 @@ def _prepare_out_dir(out: Path) -> None:
         raise OutDirError(f"world.out_dir={out}: cannot write to {out.parent} ({reason})") from None
 
 
-def build(cfg: DictConfig) -> dict:
-    """Build the world ``cfg`` describes at ``cfg.out_dir``; returns its stats.
+def build(cfg: DictConfig, image_sets: bool = False) -> dict:
+    """Build the world ``cfg`` describes at ``cfg.out_dir``, and with ``image_sets`` its image
+    sets too (:func:`add_image_sets`); returns its stats.
 
     A complete world built from the same config (up to the audit's ablation rows,
     :data:`ABLATION_KEYS`) is kept as it is: its stats are returned without generating
     anything. The config, not the code, names a world, so after a change to the generator
     ``make clean-data`` rebuilds it.
     """
+    stats = _build_core(cfg)
+    return add_image_sets(cfg) if image_sets else stats
+
+
+def _build_core(cfg: DictConfig) -> dict:
+    """:func:`build` without the image sets."""
     out = Path(cfg.out_dir).absolute()
     _prepare_out_dir(out)
     config = OmegaConf.to_container(cfg, resolve=True)
@@ -361,6 +385,77 @@ def build(cfg: DictConfig) -> dict:
     return stats
 
 
+def has_image_sets(stats: dict) -> bool:
+    """Whether the world whose ``world.json`` stats are ``stats`` holds its image sets."""
+    return bool(stats.get("freihand"))
+
+
+def add_image_sets(cfg: DictConfig) -> dict:
+    """Add the image sets (FreiHAND annotations and images, DHM images; only the image
+    benchmarks read them) to the complete world of ``cfg`` at ``cfg.out_dir``; returns the
+    world's stats, with its ``freihand`` and ``images`` blocks filled in.
+
+    Image sets already there are kept. They draw from streams of their own
+    (:data:`phrit.world.generate.PARTS`), so a world built in two steps is bitwise the world
+    built in one. They are written into a temporary sibling folder and moved in under the
+    world's lock, ``world.json`` last: an interrupted run leaves a world whose ``world.json``
+    says it has no image sets, and the next run replaces whatever the interrupted one moved in.
+    Raises :class:`OutDirError` when no complete world of this config is at ``cfg.out_dir``.
+    """
+    out = Path(cfg.out_dir).absolute()
+    _prepare_out_dir(out)
+    config = OmegaConf.to_container(cfg, resolve=True)
+    with _locked(out.parent / f".{out.name}.lock"):
+        existing = _existing_world(out, config)
+    if existing is None:
+        raise OutDirError(
+            f"world.out_dir={out}: no complete world of this config to add image sets to "
+            "(build it first: make data)"
+        )
+    if has_image_sets(existing):
+        log.info("%s: the image sets are there; kept", out)
+        return existing
+    _remove_stale_builds(out)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.build-", dir=out.parent))
+    t0 = time.time()
+    with _building(tmp):
+        try:
+            world = generate_world(cfg, part="image_sets")
+            added = export_image_sets(world, cfg, tmp)
+            stats = _move_in(tmp, out, config, added)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    for line in image_sets_summary(out, stats, time.time() - t0):
+        log.info("%s", line)
+    return stats
+
+
+def _move_in(tmp: Path, out: Path, config: dict, added: dict) -> dict:
+    """Move the image sets written under ``tmp`` into the world at ``out`` and add ``added`` to
+    its ``world.json`` stats (under the world's lock); returns the stats."""
+    with _locked(out.parent / f".{out.name}.lock"):
+        meta = json.loads((out / "world.json").read_text())
+        if _identity(meta["config"]) != _identity(config):
+            raise OutDirError(
+                f"world.out_dir={out}: replaced by a world of another config while its image "
+                "sets were built"
+            )
+        if has_image_sets(meta["stats"]):  # a concurrent run added them first
+            return meta["stats"]
+        for entry in sorted(tmp.iterdir()):
+            if entry.name == BUILDING:
+                continue
+            target = out / entry.name
+            if target.is_dir():
+                shutil.rmtree(target)
+            elif target.exists():
+                target.unlink()
+            entry.rename(target)
+        meta["stats"].update(added)
+        write_json(out / "world.json", meta, indent=2)
+    return meta["stats"]
+
+
 #: The audit's headline figures as the summary names them (``stats["audit"]["targets"]``).
 _TARGET_NAMES = {
     "v2s_scan_to_recon_mm": "V2S scan→recon",
@@ -371,24 +466,23 @@ _TARGET_NAMES = {
 
 def summary(out: Path, stats: dict) -> list[str]:
     """A few lines for a person on the world at ``out`` whose :func:`export_world` stats (with
-    ``seconds``) are ``stats``: where it is, its scans, YT3D frames, FreiHAND samples, images
-    and the audit's headline figures against the paper's MANO row (the rest: world.json)."""
+    ``seconds``) are ``stats``: where it is, its scans and YT3D frames, its image sets (or how
+    to build them) and the audit's headline figures against the paper's MANO row (the rest:
+    world.json)."""
     lines = [
         f"world written to {out} in {stats['seconds']:.0f} s (sizes, fit errors, audit: "
         "world.json, AUDIT.md)"
     ]
     if "scans" in stats:  # (a stand-in world of the tests has none of these)
-        scans, frames, fh = stats["scans"], stats.get("yt3d_frames", {}), stats.get("freihand", {})
+        scans, frames = stats["scans"], stats.get("yt3d_frames", {})
         lines.append(
             f"  scans: {scans['train']} train, {scans['test']} test; YT3D frames: "
-            f"{frames.get('train', 0)} train, {frames.get('test', 0)} test; FreiHAND samples: "
-            f"{fh.get('training', 0)} training, {fh.get('evaluation', 0)} evaluation"
+            f"{frames.get('train', 0)} train, {frames.get('test', 0)} test"
         )
-    images = stats.get("images") or {}
-    if images:
-        n_fh = sum(v["images"] for v in images.get("freihand", {}).values())
-        n_dhm = sum((images.get("dhm") or {}).get("images", {}).values())
-        lines.append(f"  images: {n_fh} FreiHAND, {n_dhm} DHM ({images['renderer']} renderer)")
+    lines += _image_lines(stats) if has_image_sets(stats) else [
+        "  image sets (FreiHAND, DHM): not built; the image benchmarks build them when first "
+        "run (make data-images builds them now)"
+    ]  # fmt: skip
     targets = stats.get("audit", {}).get("targets")
     if targets:
         figures = [
@@ -397,6 +491,26 @@ def summary(out: Path, stats: dict) -> list[str]:
             for k, t in targets.items()
         ]
         lines.append("  audit, test scans: " + "; ".join(figures))
+    return lines
+
+
+def image_sets_summary(out: Path, stats: dict, seconds: float) -> list[str]:
+    """A few lines for a person on the image sets that :func:`add_image_sets` added, in
+    ``seconds``, to the world at ``out`` whose stats are now ``stats``."""
+    return [f"image sets written to {out} in {seconds:.0f} s", *_image_lines(stats)]
+
+
+def _image_lines(stats: dict) -> list[str]:
+    fh = stats.get("freihand", {})
+    lines = [
+        f"  FreiHAND samples: {fh.get('training', 0)} training, {fh.get('evaluation', 0)} "
+        "evaluation"
+    ]
+    images = stats.get("images") or {}
+    if images:
+        n_fh = sum(v["images"] for v in images.get("freihand", {}).values())
+        n_dhm = sum((images.get("dhm") or {}).get("images", {}).values())
+        lines.append(f"  images: {n_fh} FreiHAND, {n_dhm} DHM ({images['renderer']} renderer)")
     return lines
 
 
@@ -409,7 +523,7 @@ def main(cfg: DictConfig) -> None:
         hydra_errors("phrit-world"),
         reported_errors("phrit-world", hydra_debug(), (OutDirError,), other_os_errors=False),
     ):
-        build(cfg.world)
+        build(cfg.world, image_sets=bool(cfg.image_sets))
 
 
 if __name__ == "__main__":

@@ -285,19 +285,30 @@ def world_hand_models(cfg) -> tuple[HandTemplate, TrueHandModel, ModelTemplate]:
     return template, true_model, mt
 
 
-def generate_world(cfg, scans_only: bool = False) -> World:
-    """Build the world described by ``cfg`` (the ``world`` Hydra config group), with
-    ``cfg.threads`` threads (:func:`pinned_threads`).
+#: What :func:`generate_world` draws: the core world (the MANO-format model, the scans and
+#: the YT3D sequences: what ``make data`` writes), the scans alone (the audit's ablations), or
+#: the FreiHAND samples of the image sets alone (``make data-images``; only the image
+#: benchmarks read them). Each part draws from streams of its own, so a part drawn alone is
+#: bitwise the same part of the whole.
+PARTS = ("core", "scans", "image_sets")
 
-    ``scans_only``: skip the YT3D sequences and the FreiHAND annotations (the audit's
-    ablations need the scans alone).
+
+def generate_world(cfg, part: str = "core") -> World:
+    """Build the ``part`` (:data:`PARTS`) of the world described by ``cfg`` (the ``world`` Hydra
+    config group), with ``cfg.threads`` threads (:func:`pinned_threads`).
+
+    Every part fits the MANO-format model first (the other parts are built on it). The lists a
+    part does not draw are empty: ``"image_sets"`` has no scans or sequences, ``"core"`` and
+    ``"scans"`` no FreiHAND samples, ``"scans"`` no sequences.
     """
+    if part not in PARTS:
+        raise ValueError(f"generate_world: part must be one of {PARTS}, got {part!r}")
     threads = cfg.get("threads")
     with pinned_threads(None if threads is None else int(threads)):
-        return _generate_world(cfg, scans_only)
+        return _generate_world(cfg, part)
 
 
-def _generate_world(cfg, scans_only: bool) -> World:
+def _generate_world(cfg, part: str) -> World:
     rngs = _streams(
         int(cfg.seed),
         "fit_ids",
@@ -421,7 +432,7 @@ def _generate_world(cfg, scans_only: bool) -> World:
     test_b = np.concatenate(test_b) if test_b else np.zeros((0, fit_betas.shape[1]))
 
     sequences, freihand, freihand_model = {}, {}, None
-    if not scans_only:
+    if part == "core":
         sequences = _sequences(
             cfg,
             true_model,
@@ -436,6 +447,7 @@ def _generate_world(cfg, scans_only: bool) -> World:
             test_rest,
             test_betas,
         )
+    if part == "image_sets":
         freihand, freihand_model = _freihand(
             cfg,
             true_model,
@@ -449,6 +461,10 @@ def _generate_world(cfg, scans_only: bool) -> World:
             test_rest,
             test_betas,
         )
+        return World(
+            template, true_model, mt, model, [], [], {}, freihand, test_rest, rest[:n_train],
+            freihand_model,
+        )  # fmt: skip
 
     scanner = scanner_config(sc)
     log.info("scanning and registering %d train and %d test scans", len(train), len(test))
