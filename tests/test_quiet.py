@@ -28,6 +28,16 @@ def test_a_tiny_training_its_test_and_its_resume_in_its_own_folder_raise_no_warn
     assert any(k.startswith("test/") for k in resumed["metrics"])  # the test phase ran
 
 
+def test_an_epoch_shorter_than_the_logging_interval_raises_no_warning(tiny_world, tmp_path):
+    """The default world's epoch is 5 batches, the CPU trainer logs every 10 steps; Lightning
+    logs by global step, so its warning about the epoch says nothing about a phrit run."""
+    overrides = ["trainer.max_steps=3", "test=false", "trainer.log_every_n_steps=50"]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        train(compose_train(tiny_world, tmp_path / "run", overrides))
+    assert [f"{w.category.__name__}: {w.message}" for w in caught] == []
+
+
 def test_a_resume_from_another_folder_into_one_holding_checkpoints_still_warns(
     trained_run, tiny_world, tmp_path
 ):

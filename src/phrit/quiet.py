@@ -6,6 +6,10 @@ trainer in it) leaves out, and only these:
 * the ``FutureWarning`` "`isinstance(treespec, LeafSpec)` is deprecated" that Lightning's own
   ``lightning/pytorch/utilities/_pytree.py`` raises under torch >= 2.10 whenever a trainer
   combines its data loaders (Lightning's code, not phrit's);
+* the warning "The number of training batches (N) is smaller than the logging interval
+  Trainer(log_every_n_steps=M)": Lightning logs by global step, across epochs, so a run whose
+  epoch (a pass over the scans: 5 batches of the default world) is shorter than its logging
+  interval is still logged every M steps;
 * Lightning's info lines "GPU available: False, used: False" and "TPU available: False, ..."
   (a run without the accelerator: nothing to say; a used GPU is still reported) and its
   "💡 Tip: ..." advertisements;
@@ -28,12 +32,14 @@ import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["LEAFSPEC_MESSAGE", "QuietLightning", "quiet_lightning"]
+__all__ = ["LEAFSPEC_MESSAGE", "SHORT_EPOCH_MESSAGE", "QuietLightning", "quiet_lightning"]
 
 #: The start of Lightning's ``_pytree.py`` FutureWarning (a regular expression, as
 #: ``warnings.filterwarnings`` takes it).
 LEAFSPEC_MESSAGE = r"`isinstance\(treespec, LeafSpec\)` is deprecated"
 
+#: The start of Lightning's warning on epochs shorter than the logging interval.
+SHORT_EPOCH_MESSAGE = r"The number of training batches \(\d+\) is smaller than the logging interval"
 #: Lightning's info lines left out (regular expressions matched at the start of the message).
 _NOTICES = re.compile(r"💡 Tip: |GPU available: False, used: False$|TPU available: False, ")
 
@@ -77,6 +83,7 @@ def quiet_lightning() -> Iterator[QuietLightning]:
             category=FutureWarning,
             module=r"lightning\.pytorch\.utilities\._pytree",
         )
+        warnings.filterwarnings("ignore", message=SHORT_EPOCH_MESSAGE)
         for logger in loggers:
             logger.addFilter(drop)
         try:
