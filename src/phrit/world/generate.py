@@ -39,7 +39,7 @@ import torch
 from phrit.conventions import MANO21_TO_OPENPOSE, MANO_JOINT_TO_KEYPOINT
 from phrit.formats.mano_model import ManoModelData
 from phrit.mano import ManoLayer, fit_to_vertices
-from phrit.world import fit
+from phrit.world import model_learning
 from phrit.world.model_template import ModelTemplate, decimated_template
 from phrit.world.poses import random_global_rotations, sample_local_poses
 from phrit.world.progress import Progress
@@ -130,9 +130,9 @@ def fit_mano_model(
     C = mt.correspondence
     rest_v = np.stack([C @ v for v, _ in rest])
     rest_j = np.stack([k[MANO_JOINT_TO_KEYPOINT] for _, k in rest])
-    j_regressor = fit.fit_joint_regressor(mt.vertices, rest_v, rest_j)
-    v_template, shapedirs = fit.fit_shape_space(rest_v, num_betas)
-    betas = fit.project_betas(rest_v, v_template, shapedirs)
+    j_regressor = model_learning.fit_joint_regressor(mt.vertices, rest_v, rest_j)
+    v_template, shapedirs = model_learning.fit_shape_space(rest_v, num_betas)
+    betas = model_learning.project_betas(rest_v, v_template, shapedirs)
 
     posed, poses, shaped, joints = [], [], [], []
     progress = Progress(
@@ -151,7 +151,7 @@ def fit_mano_model(
             joints.append(J)
             progress.advance()
     posed, poses = np.stack(posed), np.stack(poses)
-    posedirs = fit.fit_pose_correctives(
+    posedirs = model_learning.fit_pose_correctives(
         posed,
         np.stack(shaped),
         np.stack(joints),
@@ -160,13 +160,13 @@ def fit_mano_model(
         mt.weights,
         ridge=ridge,
     )
-    comps, mean = fit.fit_pose_space(poses[:, 3:])
+    comps, mean = model_learning.fit_pose_space(poses[:, 3:])
     model = ManoModelData(
         v_template=v_template,
         f=mt.faces.copy(),
         weights=mt.weights.copy(),
         J_regressor=j_regressor,
-        kintree_table=fit.kintree_table(),
+        kintree_table=model_learning.kintree_table(),
         shapedirs=shapedirs,
         posedirs=posedirs,
         hands_components=comps,
@@ -174,7 +174,7 @@ def fit_mano_model(
         J=j_regressor @ v_template,
         bs_style="lbs",
         bs_type="lrotmin",
-        tip_vertex_ids=fit.tip_vertex_ids(mt.vertices, mt.weights, t.keypoints),
+        tip_vertex_ids=model_learning.tip_vertex_ids(mt.vertices, mt.weights, t.keypoints),
     )
     return model, betas, poses[:, 3:]
 
@@ -378,7 +378,7 @@ def _generate_world(cfg, part: str) -> World:
 
     test_ids = sample_identities(int(sc.test_subjects), rngs["test_ids"], ranges)
     test_rest = [true_model.shape(i) for i in test_ids]
-    test_betas = fit.project_betas(
+    test_betas = model_learning.project_betas(
         np.stack([mt.correspondence @ v for v, _ in test_rest]).reshape(len(test_rest), -1, 3)
         if test_rest
         else np.zeros((0, len(mt.vertices), 3)),

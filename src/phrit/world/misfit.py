@@ -42,7 +42,7 @@ from scipy.spatial import cKDTree
 from phrit.conventions import MM_PER_M, PART_LEVEL
 from phrit.geometry.closest import closest_points_on_mesh
 from phrit.mano import ManoLayer
-from phrit.world import fit
+from phrit.world import model_learning
 from phrit.world.generate import HandSample, World, register
 
 TARGETS = {  # test split, vs scan: (target, tolerance), mm
@@ -97,7 +97,7 @@ def pose_residual(world: World, s: HandSample, correctives: bool = True) -> floa
     v_rest, k_rest = _rest_of(world, s)
     v_shaped = C @ v_rest
     if correctives:
-        v_shaped = v_shaped + m.posedirs @ fit.pose_feature(s.mano_pose[None])[0]
+        v_shaped = v_shaped + m.posedirs @ model_learning.pose_feature(s.mano_pose[None])[0]
     A = world.true_model.part_transforms(k_rest, s.mano_pose, s.transl)
     T = np.einsum("vk,kij->vij", m.weights, A)
     posed = np.einsum("vij,vj->vi", T[:, :3, :3], v_shaped) + T[:, :3, 3]
@@ -115,7 +115,7 @@ def audit_split(world: World, samples: list[HandSample], labels: np.ndarray) -> 
         HandSample(s.subject, s.pose_id, s.vertices, s.keypoints, s.mano_pose, s.transl)
         for s in samples
     ]
-    betas0 = fit.project_betas(
+    betas0 = model_learning.project_betas(
         np.stack([C @ _rest_of(world, s)[0] for s in samples]),
         world.model.v_template,
         world.model.shapedirs,
@@ -185,7 +185,7 @@ def audit_split(world: World, samples: list[HandSample], labels: np.ndarray) -> 
 
 def _projected(world: World, v: np.ndarray) -> np.ndarray:
     m = world.model
-    b = fit.project_betas(v[None], m.v_template, m.shapedirs)[0]
+    b = model_learning.project_betas(v[None], m.v_template, m.shapedirs)[0]
     return m.v_template + m.shapedirs @ b
 
 
