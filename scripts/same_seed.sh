@@ -9,7 +9,7 @@ REPO=$(cd "$1" && pwd); OUT=$(mkdir -p "$2" && cd "$2" && pwd)
 PY="env PYTHONPATH=$REPO/src OMP_NUM_THREADS=1 nice -n 5 ${PYTHON:-$REPO/.venv/bin/python}"
 cd "$REPO"
 W=$OUT/world
-TINY_WORLD="world.refine_iterations=1 world.model_fit.identities=12 world.model_fit.poses_per_identity=4 world.model_fit.registration_iters=30 world.scans.train_subjects=2 world.scans.train_poses=2 world.scans.test_subjects=1 world.scans.test_poses_per_subject=1 world.scans.holes=1 world.scans.noise_std=0.0001 world.yt3d.train_sequences=1 world.yt3d.test_sequences=2 world.yt3d.frames=2 world.freihand.training=2 world.freihand.evaluation=1"
+TINY_WORLD="world.refine_iterations=1 world.model_fit.identities=12 world.model_fit.poses_per_identity=4 world.model_fit.registration_iters=30 world.scans.train_subjects=2 world.scans.train_poses=2 world.scans.test_subjects=1 world.scans.test_poses_per_subject=1 world.scans.noise_std=0.0001 world.yt3d.train_sequences=1 world.yt3d.test_sequences=2 world.yt3d.frames=2 world.freihand.training=2 world.freihand.evaluation=1"
 [ -f $W/world.json ] || $PY -m phrit.world.build $TINY_WORLD world.out_dir=$W > $OUT/world.log 2>&1
 DATA="data.root=$W/scans data.model_path=$W/mano/MANO_RIGHT.pkl"
 $PY -m phrit.train exp=mano $DATA data.batch_size=2 data.num_val=1 data.num_surface=256 data.num_off_surface=16 \
@@ -31,7 +31,7 @@ $PY -m phrit.evaluate exp=yt3d bench_dir=$OUT/bench data.root=$W/yt3d data.model
   $M.nasa.resolution=17 $M.halo.resolution=17 $M.halo_kp.resolution=17 \
   $M.nasa.initial_resolution=9 $M.halo.initial_resolution=9 $M.halo_kp.initial_resolution=9 $M.phrit.resolution=24 \
   hydra.run.dir=$OUT/eval > $OUT/eval.log 2>&1
-cat $W/world.json | python3 -c "import json,sys; d=json.load(sys.stdin); print(json.dumps(d.get('fit_error'), sort_keys=True))" > $OUT/summary.txt
+cat $W/world.json | python3 -c "import json,sys; d=json.load(sys.stdin); print(json.dumps(d['stats']['fit_error'], sort_keys=True))" > $OUT/summary.txt
 cat $OUT/bench/phrit/test_metrics.md >> $OUT/summary.txt
 cat $OUT/eval/yt3d_table.md >> $OUT/summary.txt
 cat $OUT/summary.txt

@@ -1,4 +1,6 @@
 # @package _global_
-# PHRIT on MANO-layout scans: the open hand world by default; the real MANO scans with
-#   make train EXP=mano ARGS="data.root=/path/to/mano_scans data.model_path=/path/to/MANO_RIGHT.pkl"
-name: mano
+# The old name of exp=phrit (the PHRIT experiment), kept for one release: the run is exp=phrit's,
+# and phrit.cli.train prints the deprecation message below first.
+defaults:
+  - phrit
+deprecated: "exp=mano is deprecated and will be removed in the next release: it trains PHRIT, now exp=phrit"
