@@ -54,7 +54,7 @@ contact-sheet-images:
 # test_metrics.md). Resume: make train ARGS="ckpt_path=.../checkpoints/last.ckpt"
 WORLD_IF_NEEDED = $(if $(findstring data.root=,$(ARGS)),,$(WORLD_DIR)/world.json)
 train: $(WORLD_IF_NEEDED)
-	$(PY) -m phrit.train exp=$(EXP) size=$(SIZE) $(ARGS)
+	$(PY) -m phrit.cli.train exp=$(EXP) size=$(SIZE) $(ARGS)
 
 # The paper's ablations (full, no E_norm, no skip connections, E_mano+) as one Hydra multirun;
 # writes ablation.md (test-scan V2V / V2S) in the multirun folder. Two runs at a time, one thread
@@ -64,9 +64,9 @@ ifndef ABLATE_DIR
 ABLATE_DIR := multirun/ablate/$(shell date +%Y-%m-%d_%H-%M-%S)
 endif
 ablate: $(WORLD_IF_NEEDED)
-	$(PY) -m phrit.train -m exp=$(EXP) size=$(SIZE) ablation=full,no_enorm,no_skip,mano_plus \
+	$(PY) -m phrit.cli.train -m exp=$(EXP) size=$(SIZE) ablation=full,no_enorm,no_skip,mano_plus \
 	  hydra.sweep.dir=$(ABLATE_DIR) $(ARGS)
-	$(PY) -m phrit.ablation_table $(ABLATE_DIR)
+	$(PY) -m phrit.reports.ablation $(ABLATE_DIR)
 
 # The fidelity experiments (docs/training.md): the default and one run per choice undone
 # (conf/fidelity/), FIDELITY_STEPS steps each, validation at the end; writes fidelity.md, then
@@ -76,9 +76,9 @@ ifndef FIDELITY_DIR
 FIDELITY_DIR := multirun/fidelity/$(shell date +%Y-%m-%d_%H-%M-%S)
 endif
 fidelity: $(WORLD_IF_NEEDED)
-	$(PY) -m phrit.train -m exp=$(EXP) size=$(SIZE) fidelity=before,default,alpha_100,uniform_parts,sdf_paper,normal_paper,mano_x10,no_template \
+	$(PY) -m phrit.cli.train -m exp=$(EXP) size=$(SIZE) fidelity=before,default,alpha_100,uniform_parts,sdf_paper,normal_paper,mano_x10,no_template \
 	  test=false trainer.max_steps=$(FIDELITY_STEPS) hydra.sweep.dir=$(FIDELITY_DIR) $(ARGS)
-	$(PY) -m phrit.fidelity_table $(FIDELITY_DIR)
+	$(PY) -m phrit.reports.fidelity $(FIDELITY_DIR)
 	$(PY) scripts/fidelity_warmstart.py --out $(FIDELITY_DIR)/warmstart.md
 
 # The capacity check (docs/capacity.md): PHRIT trained on one training scan (CAPACITY=one_scan)
@@ -93,7 +93,7 @@ capacity: $(WORLD_IF_NEEDED)
 	  dir=$(CAPACITY_DIR)/$(CAPACITY)-$$fix; \
 	  if [ ! -f $$dir/metrics.json ]; then \
 	    resume=; [ -f $$dir/checkpoints/last.ckpt ] && resume="ckpt_path=$$(realpath $$dir)/checkpoints/last.ckpt"; \
-	    $(PY) -m phrit.train exp=$(EXP) capacity=$(CAPACITY) \
+	    $(PY) -m phrit.cli.train exp=$(EXP) capacity=$(CAPACITY) \
 	      $$( [ $$fix = none ] || echo capacity_fix=$$fix ) hydra.run.dir=$$dir $$resume $(ARGS); \
 	  fi; \
 	  [ -f $$dir/probe.json ] || $(PY) scripts/capacity_probe.py --world $(WORLD_DIR) \
@@ -107,7 +107,7 @@ capacity: $(WORLD_IF_NEEDED)
 # killed one from its last.ckpt, so rerunning the target after an interruption redoes nothing
 # finished. The study's worlds (conf/world/scaling_*.yaml; their test scans are the default
 # world's, bitwise) are built first; the references (LBS fit, LBS registration, per-scan SDF)
-# are fitted once to the test scans (phrit.pointcloud_bench, resumable rows); the collector
+# are fitted once to the test scans (phrit.benchmarks.pointcloud, resumable rows); the collector
 # writes $(SCALING_DIR)/scaling.{md,png,json}. Two runs at a time, one thread each:
 #   OMP_NUM_THREADS=1 make scaling ARGS="launcher=joblib"
 # The default points take about 12 h on 2 CPU cores (s24_32k alone about 4 h).
@@ -115,11 +115,11 @@ SCALING_POINTS ?= s6_2k,s24_2k,s6_8k,s12_8k,s12p12_8k,s24_8k,s24_32k,s24_8k_wide
 SCALING_DIR    ?= outputs/scaling
 SCALING_WORLDS := data/world/world.json $(foreach w,s12 s24 s12_p12,data/world-scaling_$(w)/world.json)
 scaling: $(SCALING_WORLDS)
-	$(PY) -m phrit.train -m exp=mano scaling=$(SCALING_POINTS) ckpt_path=auto \
+	$(PY) -m phrit.cli.train -m exp=mano scaling=$(SCALING_POINTS) ckpt_path=auto \
 	  hydra.sweep.dir=$(abspath $(SCALING_DIR))/runs 'hydra.sweep.subdir=$${tag}' $(ARGS)
-	$(PY) -m phrit.pointcloud_bench checkpoint=$(abspath $(SCALING_DIR))/runs/scaling_s6_2k/checkpoints/last.ckpt \
+	$(PY) -m phrit.benchmarks.pointcloud checkpoint=$(abspath $(SCALING_DIR))/runs/scaling_s6_2k/checkpoints/last.ckpt \
 	  'methods=[lbs,lbs_registration,igr]' out=$(abspath $(SCALING_DIR))/references
-	$(PY) -m phrit.scaling_table $(SCALING_DIR)
+	$(PY) -m phrit.reports.scaling $(SCALING_DIR)
 
 # The study's test-time fit (docs/scaling.md): PHRIT's keypoints + γ fitted to the first
 # SCALING_FIT_SCANS test scans from the registration's keypoints (the point-cloud benchmark's
@@ -133,11 +133,11 @@ SCALING_FIT_SCANS       ?= 4
 scaling-fit: $(WORLD_DIR)/world.json
 	@set -e; for s in $(SCALING_FIT_STEPS); do for r in $(SCALING_FIT_RESOLUTIONS); do \
 	  if [ $$s = 100 ] || [ $$r = 64 ]; then \
-	    $(PY) -m phrit.pointcloud_bench checkpoint=$(abspath $(SCALING_FIT_CKPT)) \
+	    $(PY) -m phrit.benchmarks.pointcloud checkpoint=$(abspath $(SCALING_FIT_CKPT)) \
 	      'methods=[phrit_registration]' pointcloud.steps=$$s pointcloud.fit_resolution=$$r \
 	      pointcloud.scans=$(SCALING_FIT_SCANS) out=$(abspath $(SCALING_DIR))/fit_sweep/steps$$s-res$$r; \
 	  fi; done; done
-	$(PY) -m phrit.scaling_table $(SCALING_DIR)
+	$(PY) -m phrit.reports.scaling $(SCALING_DIR)
 
 # Textures and dense correspondence (docs/layer.md "Textures"): the shipped textures
 # (data/textures/{checker,skin}.png, made by code), the texture figure (docs/figures/texture.png:
@@ -216,23 +216,23 @@ YT3D_ARGS  ?=
 YT3D_BASELINE_ARGS ?=
 YT3D_RUNS := $(foreach m,phrit nasa halo halo_kp,$(YT3D_DIR)/$(m)/metrics.json)
 # A benchmark run folder without metrics.json that holds a killed run's checkpoints/last.ckpt
-# resumes it (phrit.train refuses a fresh run into a folder that holds checkpoints).
+# resumes it (phrit.cli.train refuses a fresh run into a folder that holds checkpoints).
 resume_in = $(if $(wildcard $(1)/checkpoints/last.ckpt),ckpt_path=$(abspath $(1))/checkpoints/last.ckpt)
 $(YT3D_DIR)/phrit/metrics.json: | $(WORLD_DIR)/world.json
-	$(PY) -m phrit.train exp=mano size=$(SIZE) hydra.run.dir=$(YT3D_DIR)/phrit \
+	$(PY) -m phrit.cli.train exp=mano size=$(SIZE) hydra.run.dir=$(YT3D_DIR)/phrit \
 	  $(call resume_in,$(YT3D_DIR)/phrit) $(YT3D_ARGS)
 $(YT3D_DIR)/%/metrics.json: | $(WORLD_DIR)/world.json
-	$(PY) -m phrit.train exp=$* size=$(SIZE) hydra.run.dir=$(YT3D_DIR)/$* \
+	$(PY) -m phrit.cli.train exp=$* size=$(SIZE) hydra.run.dir=$(YT3D_DIR)/$* \
 	  $(call resume_in,$(YT3D_DIR)/$*) $(YT3D_ARGS) $(YT3D_BASELINE_ARGS)
 bench-yt3d: $(YT3D_RUNS)
-	$(PY) -m phrit.evaluate exp=yt3d size=$(SIZE) bench_dir=$(abspath $(YT3D_DIR)) \
+	$(PY) -m phrit.cli.evaluate exp=yt3d size=$(SIZE) bench_dir=$(abspath $(YT3D_DIR)) \
 	  hydra.run.dir=$(YT3D_DIR)/eval $(ARGS)
 	cat $(YT3D_DIR)/eval/yt3d_table.md
 
 # The point-cloud benchmark (paper §4.3, the MANO-test-set table): trains what is missing under
 # $(YT3D_DIR) (the same runs as bench-yt3d), then fits the MANO-format LBS model, PHRIT (both
 # tracks), NASA / HALO (driven by the fitted skeleton) and a per-scan SDF reference to every
-# test scan of the world (phrit.pointcloud_bench): $(PC_DIR)/pointcloud_table.md,
+# test scan of the world (phrit.benchmarks.pointcloud): $(PC_DIR)/pointcloud_table.md,
 # pointcloud_metrics.json, pointcloud_rows.jsonl, pointcloud_figure.png. CPU default about
 # 30 min on 2 cores once the runs exist; SIZE=paper: the full world's 50 test scans on
 # a GPU (the sizes: conf/pointcloud.yaml and conf/size_task/pointcloud_paper.yaml). Rows
@@ -241,13 +241,13 @@ bench-yt3d: $(YT3D_RUNS)
 PC_DIR  ?= outputs/bench-pointcloud$(if $(filter paper,$(SIZE)),-paper,)
 PC_ARGS ?=
 bench-pointcloud: $(YT3D_RUNS)
-	$(PY) -m phrit.pointcloud_bench size=$(SIZE) bench_dir=$(abspath $(YT3D_DIR)) \
+	$(PY) -m phrit.benchmarks.pointcloud size=$(SIZE) bench_dir=$(abspath $(YT3D_DIR)) \
 	  out=$(abspath $(PC_DIR)) $(PC_ARGS)
 
 # The image benchmarks (paper §4.3, FreiHAND and DHM tables): train every head that is missing
 # under $(FREIHAND_DIR) / $(DHM_DIR) (conf/exp/<dataset>_<head>.yaml; each run's metrics.json
 # marks it finished, a killed one is resumed; retrain one by deleting its folder), then score
-# them all with phrit.image_eval (phrit.image_bench): <dir>/eval/<dataset>_table.md (the
+# them all with phrit.benchmarks.image_eval (phrit.benchmarks.images): <dir>/eval/<dataset>_table.md (the
 # paper's rows marked "reported"), <dataset>_metrics.json, <dataset>_samples.jsonl (per test
 # sample and head) and <dataset>_figure.png (image | overlay | mesh). The PHRIT layer is
 # PHRIT_CKPT, by default bench-yt3d's PHRIT run (trained first if missing). CPU default: 400
@@ -255,7 +255,7 @@ bench-pointcloud: $(YT3D_RUNS)
 # ResNet-50, 256², 25 epochs on the full-size world, on a GPU
 # (conf/size_task/image_recon_paper.yaml).
 # IMAGE_ARGS: Hydra overrides for every head's training (e.g. trainer.max_steps=300); ARGS:
-# options of phrit.image_bench (e.g. --heads mano,phrit_low).
+# options of phrit.benchmarks.images (e.g. --heads mano,phrit_low).
 IMAGE_ARGS    ?=
 PHRIT_CKPT    ?= $(YT3D_DIR)/phrit/checkpoints/last.ckpt
 FREIHAND_DIR  ?= outputs/bench-freihand$(if $(filter paper,$(SIZE)),-paper)
@@ -264,18 +264,18 @@ FREIHAND_HEADS := lixel_mesh mano phrit_low phrit_high
 DHM_HEADS      := mano phrit_low phrit_high
 $(YT3D_DIR)/phrit/checkpoints/last.ckpt: | $(YT3D_DIR)/phrit/metrics.json
 $(FREIHAND_DIR)/%/metrics.json: | $(WORLD_DIR)/world.json $(PHRIT_CKPT)
-	$(PY) -m phrit.train exp=freihand_$* size=$(SIZE) hydra.run.dir=$(FREIHAND_DIR)/$* \
+	$(PY) -m phrit.cli.train exp=freihand_$* size=$(SIZE) hydra.run.dir=$(FREIHAND_DIR)/$* \
 	  task.phrit_checkpoint=$(abspath $(PHRIT_CKPT)) $(call resume_in,$(FREIHAND_DIR)/$*) \
 	  $(IMAGE_ARGS)
 $(DHM_DIR)/%/metrics.json: | $(WORLD_DIR)/world.json $(PHRIT_CKPT)
-	$(PY) -m phrit.train exp=dhm_$* size=$(SIZE) hydra.run.dir=$(DHM_DIR)/$* \
+	$(PY) -m phrit.cli.train exp=dhm_$* size=$(SIZE) hydra.run.dir=$(DHM_DIR)/$* \
 	  task.phrit_checkpoint=$(abspath $(PHRIT_CKPT)) $(call resume_in,$(DHM_DIR)/$*) \
 	  $(IMAGE_ARGS)
 bench-freihand: $(foreach h,$(FREIHAND_HEADS),$(FREIHAND_DIR)/$(h)/metrics.json)
-	$(PY) -m phrit.image_bench freihand --bench-dir $(FREIHAND_DIR) --root $(WORLD_DIR)/freihand \
+	$(PY) -m phrit.benchmarks.images freihand --bench-dir $(FREIHAND_DIR) --root $(WORLD_DIR)/freihand \
 	  --out $(FREIHAND_DIR)/eval $(ARGS)
 bench-dhm: $(foreach h,$(DHM_HEADS),$(DHM_DIR)/$(h)/metrics.json)
-	$(PY) -m phrit.image_bench dhm --bench-dir $(DHM_DIR) --root $(WORLD_DIR)/dhm \
+	$(PY) -m phrit.benchmarks.images dhm --bench-dir $(DHM_DIR) --root $(WORLD_DIR)/dhm \
 	  --out $(DHM_DIR)/eval $(ARGS)
 
 lint:

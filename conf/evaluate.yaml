@@ -1,4 +1,4 @@
-# `python -m phrit.evaluate exp=yt3d` (make bench-yt3d): score trained methods on a benchmark.
+# `python -m phrit.cli.evaluate exp=yt3d` (make bench-yt3d): score trained methods on a benchmark.
 defaults:
   - _self_
   - paths: default
@@ -18,8 +18,8 @@ hydra:
   run:
     dir: ${unique_dir:${paths.outputs}/eval/${name}/${now:%Y-%m-%d_%H-%M-%S}}
   callbacks:
-    claim_run_dir:  # phrit.run_dir: never two runs in one folder
-      _target_: phrit.run_dir.ClaimRunDir
+    claim_run_dir:  # phrit.training.run_dir: never two runs in one folder
+      _target_: phrit.training.run_dir.ClaimRunDir
       prog: phrit-evaluate
   job:
     chdir: false

@@ -6,8 +6,8 @@ hydra:
   run:
     dir: ${unique_dir:${hydra:runtime.cwd}/outputs/world/${now:%Y-%m-%d_%H-%M-%S}}
   callbacks:
-    claim_run_dir:  # phrit.run_dir: never two runs in one folder
-      _target_: phrit.run_dir.ClaimRunDir
+    claim_run_dir:  # phrit.training.run_dir: never two runs in one folder
+      _target_: phrit.training.run_dir.ClaimRunDir
       prog: phrit-world
   job:
     chdir: false

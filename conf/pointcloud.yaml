@@ -1,10 +1,10 @@
-# `python -m phrit.pointcloud_bench` (make bench-pointcloud): the point-cloud benchmark (paper
+# `python -m phrit.benchmarks.pointcloud` (make bench-pointcloud): the point-cloud benchmark (paper
 # §4.3) on the world's test scans. The sizes are the `size` group's, as for every other target:
 # the CPU sizes below (size=cpu, the default) and conf/size_task/pointcloud_paper.yaml for
 # size=paper (the full-size world's 50 test scans on a GPU; conf/size/paper.yaml also points
 # paths.world at data/world-full).
-#   python -m phrit.pointcloud_bench size=paper bench_dir=outputs/bench-yt3d-paper
-#   python -m phrit.pointcloud_bench pointcloud.scans=2 'methods=[lbs,phrit_scan]'
+#   python -m phrit.benchmarks.pointcloud size=paper bench_dir=outputs/bench-yt3d-paper
+#   python -m phrit.benchmarks.pointcloud pointcloud.scans=2 'methods=[lbs,phrit_scan]'
 # The world (a MANO-layout root: its scans/, truth/) is paths.world.
 defaults:
   - _self_
@@ -15,7 +15,7 @@ defaults:
 bench_dir: ${paths.outputs}/bench-yt3d       # trained runs: <dir>/{phrit,nasa,halo,halo_kp}
 checkpoint: ${bench_dir}/phrit/checkpoints/last.ckpt
 out: ${paths.outputs}/bench-pointcloud
-methods: null           # a subset of phrit.pointcloud_bench.LABELS, e.g. [lbs,phrit_scan]
+methods: null           # a subset of phrit.benchmarks.pointcloud.LABELS, e.g. [lbs,phrit_scan]
 figure_scans: 3
 # Keep the rows already in <out>/pointcloud_rows.jsonl (an interrupted or partial run) that were
 # made with this run's checkpoint (by content), world, bench_dir and sizes, and fit the other
@@ -25,7 +25,7 @@ pointcloud:             # the sizes (size=cpu: the default world's 8 test scans,
   scans: null           # only the first N test scans (null: all)
   resolution: 128       # PHRIT's output mesh (canonical marching cubes)
   fit_resolution: 64    # PHRIT's canonical mesh during the fit
-  steps: 100            # refinement steps (phrit.scan_fit.ScanFitConfig.steps)
+  steps: 100            # refinement steps (phrit.fitting.scan.ScanFitConfig.steps)
   igr_steps: 300        # the per-scan SDF reference's steps
   igr_resolution: 96
   occupancy_resolution: 129   # NASA / HALO marching-cubes grid

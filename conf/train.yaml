@@ -1,4 +1,4 @@
-# `make train EXP=mano` / `python -m phrit.train exp=mano`: train (then test) a hand model.
+# `make train EXP=mano` / `python -m phrit.cli.train exp=mano`: train (then test) a hand model.
 # Ablations: `ablation=no_enorm|no_skip|mano_plus`; `make ablate` runs all four as a multirun.
 # Fidelity experiments: `fidelity=before|alpha_100|uniform_parts|sdf_paper|normal_paper|mano_x10`
 # (`make fidelity`). Scale: `size=cpu` (default) | `size=paper` (every model family; the
@@ -34,7 +34,7 @@ optimized_metric: null      # a callback metric returned to a Hydra sweeper
 # Run folders: `unique_dir` adds _2, _3, ... when a run started in the same second took the
 # time stamp; ClaimRunDir locks the folder before Hydra writes to it, so an explicit
 # hydra.run.dir=... in use by a live run is refused, and so is a run without ckpt_path into a
-# folder that holds checkpoints (phrit.run_dir).
+# folder that holds checkpoints (phrit.training.run_dir).
 hydra:
   run:
     dir: ${unique_dir:${paths.outputs}/train/${name}/${tag}/${now:%Y-%m-%d_%H-%M-%S}}
@@ -43,7 +43,7 @@ hydra:
     subdir: ${hydra.job.num}_${tag}
   callbacks:
     claim_run_dir:
-      _target_: phrit.run_dir.ClaimRunDir
+      _target_: phrit.training.run_dir.ClaimRunDir
       prog: phrit-train
       checkpoints: checkpoints  # callbacks.model_checkpoint.dirpath, under the run folder
   job:

@@ -39,9 +39,9 @@ import torch
 from benchtools import markdown_table, median_time, write_section
 
 from phrit.formats.mano_model import ManoModelData, load_mano_model
+from phrit.layer.model import FAST_PATH_TOLERANCE_M, HandModel, PhritNetwork, template_keypoints
 from phrit.mano import ManoLayer
-from phrit.model import FAST_PATH_TOLERANCE_M, HandModel, PhritNetwork, template_keypoints
-from phrit.objectives import fit_refnet_to_template
+from phrit.training.objectives import fit_refnet_to_template
 
 WORLD = Path("data/world")
 #: vertex count of the second mesh (the issue's "~10k vertices")

@@ -1,4 +1,5 @@
-"""Time the mesh metrics (phrit.metrics, phrit.geometry) at the Occupancy Networks default counts.
+"""Time the mesh metrics (phrit.benchmarks.metrics, phrit.geometry) at the Occupancy Networks
+default counts.
 
 Usage::
 
@@ -21,7 +22,8 @@ import numpy as np
 import trimesh
 from benchtools import markdown_table, write_section
 
-from phrit import geometry, metrics
+from phrit import geometry
+from phrit.benchmarks import metrics
 
 ROOT = Path(__file__).resolve().parents[1]
 HAND_GLB = ROOT / "data" / "webxr-generic-hand" / "right.glb"
@@ -102,7 +104,7 @@ def main() -> None:
     write_section(
         args.markdown,
         "Mesh metrics",
-        "Wall time of one call each (`phrit.metrics`).\n\n"
+        "Wall time of one call each (`phrit.benchmarks.metrics`).\n\n"
         + markdown_table(["mesh", "measurement", "seconds", "value"], ROWS),
     )
 

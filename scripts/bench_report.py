@@ -15,7 +15,7 @@ from pathlib import Path
 
 import torch
 
-from phrit.atomic import write_text
+from phrit.util.atomic import write_text
 
 
 def cpu_model() -> str:

@@ -92,7 +92,7 @@ def main(argv=None) -> int:
         import trimesh
         from benchtools import markdown_table, median_time, write_section
 
-        from phrit.model import HandModel
+        from phrit.layer.model import HandModel
 
         layer = HandModel.from_checkpoint(args.checkpoint, resolution=args.resolution)
     except (FileNotFoundError, ValueError) as err:

@@ -1,4 +1,5 @@
-"""Benchmark phrit.skeleton.skeleton_features: median wall time of forward and forward+backward.
+"""Benchmark phrit.layer.skeleton.skeleton_features: median wall time of forward and
+forward+backward.
 
 Usage: ``python scripts/bench_skeleton.py [--batch 1024] [--repeats 20] [--dtype float32]
 [--no-validate] [--level0-frames reference|propagate] [--threads N] [--markdown PATH]``.
@@ -13,7 +14,7 @@ import torch
 from benchtools import markdown_table, median_time, write_section
 
 from phrit.conventions import BONE_START, FINGER_KEYPOINTS
-from phrit.skeleton import LEVEL0_FRAME_RULES, skeleton_features
+from phrit.layer.skeleton import LEVEL0_FRAME_RULES, skeleton_features
 
 
 def plausible_hands(batch: int, dtype: torch.dtype, seed: int = 0) -> torch.Tensor:

@@ -28,10 +28,10 @@ from benchtools import markdown_table, write_section
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
-from phrit.losses import total_loss
-from phrit.model import PhritNetwork, template_keypoints
+from phrit.layer.model import PhritNetwork, template_keypoints
 from phrit.nets.activations import kernel_under_autograd
-from phrit.objectives import OffSurfacePool, loss_terms
+from phrit.training.losses import total_loss
+from phrit.training.objectives import OffSurfacePool, loss_terms
 
 ROOT = Path(__file__).resolve().parents[1]
 

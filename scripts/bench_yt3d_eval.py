@@ -1,6 +1,6 @@
 """Time the skeleton-driven benchmark's evaluation of the occupancy baselines, before / after.
 
-Runs ``phrit.evaluate exp=yt3d`` for NASA / HALO / HALO (keypoints) only (PHRIT and the LBS
+Runs ``phrit.cli.evaluate exp=yt3d`` for NASA / HALO / HALO (keypoints) only (PHRIT and the LBS
 oracle off, no figure) on the same checkpoints twice in one invocation: once with the code of
 ``--reference`` (a git revision, exported with ``git archive`` into a temporary folder and put
 first on ``PYTHONPATH``) and once with this checkout's ``src``; each in a fresh subprocess with
@@ -40,8 +40,12 @@ from hydra import compose, initialize_config_dir
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import open_dict
-from phrit.config_dir import config_dir
-from phrit.train import build_task
+try:
+    from phrit.util.config_dir import config_dir
+    from phrit.cli.train import build_task
+except ImportError:  # a --reference revision from before the package regroup (flat modules)
+    from phrit.config_dir import config_dir
+    from phrit.train import build_task
 
 out, overrides = sys.argv[1], sys.argv[2:]
 with initialize_config_dir(version_base="1.3", config_dir=config_dir()):
@@ -168,7 +172,7 @@ def main() -> None:
     ]
     print("\n".join(lines))
     if args.markdown:
-        from phrit.atomic import write_text
+        from phrit.util.atomic import write_text
 
         md = "## YT3D evaluation of the occupancy baselines (before / after)\n\n" + "".join(
             f"- {x}\n" for x in lines

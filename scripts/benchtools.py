@@ -44,7 +44,7 @@ def write_section(path: str | None, title: str, body: str) -> None:
     """Write one report section (``## title`` + body) atomically; nothing when ``path`` is None."""
     if path is None:
         return
-    from phrit.atomic import write_text
+    from phrit.util.atomic import write_text
 
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     write_text(path, f"## {title}\n\n{body.rstrip()}\n")

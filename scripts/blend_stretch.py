@@ -6,7 +6,8 @@ Each of the world's 8 test hands is meshed from its true keypoints with the mean
 ``--resolution``. A blend region whose parts' deformations disagree stretches the canonical
 mesh's faces between them: in strongly abducted thumbs the web between thumb and index finger
 becomes a thin membrane of long edges. Columns: the longest edge and the 99.9th percentile of
-the edge lengths (mm), and V2S recon→true / true→recon (mm, :func:`phrit.metrics.truth_metrics`).
+the edge lengths (mm), and V2S recon→true / true→recon (mm,
+:func:`phrit.benchmarks.metrics.truth_metrics`).
 
     OMP_NUM_THREADS=1 python scripts/blend_stretch.py --world data/world \\
         --checkpoint NAME=RUN/checkpoints/last.ckpt [NAME=...] [--out table.md]
@@ -30,9 +31,9 @@ def edge_lengths(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 def hand_rows(checkpoint: str, world: Path, resolution: int) -> list[dict]:
     """One row per test hand of ``world``: name, edge statistics (mm), V2S against the truth."""
+    from phrit.benchmarks.metrics import truth_metrics
     from phrit.formats.ply import read_ply
-    from phrit.metrics import truth_metrics
-    from phrit.model import HandModel
+    from phrit.layer.model import HandModel
 
     layer = HandModel.from_checkpoint(checkpoint, resolution=resolution)
     truth = json.loads((world / "truth" / "test_keypoints.json").read_text())
@@ -82,7 +83,7 @@ def table(results: dict[str, list[dict]]) -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
-    from phrit.atomic import write_text
+    from phrit.util.atomic import write_text
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(

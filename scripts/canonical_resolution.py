@@ -5,7 +5,7 @@ For each resolution R, extracts the canonical mesh of a trained checkpoint (no c
 prints the extraction time, the vertex count, and the discretisation error: mean and 95th
 percentile |f| of RefNet at 200k area-uniform samples of the extracted mesh (the distance
 between the triangles and the implicit surface they approximate, mm), next to the canonical
-surface's own mean |offset| from the template (:mod:`phrit.diagnostics`) for scale.
+surface's own mean |offset| from the template (:mod:`phrit.training.diagnostics`) for scale.
 """
 
 from __future__ import annotations
@@ -16,9 +16,9 @@ import time
 import numpy as np
 import torch
 
-from phrit.diagnostics import CanonicalSurfaceProbe
 from phrit.geometry import sample_surface
-from phrit.model import HandModel
+from phrit.layer.model import HandModel
+from phrit.training.diagnostics import CanonicalSurfaceProbe
 
 
 def main() -> None:

@@ -34,14 +34,14 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
+from phrit.benchmarks.metrics import pointcloud_metrics
 from phrit.conventions import MM_PER_M
 from phrit.data.scans import ScanDataset
 from phrit.formats.ply import read_ply
 from phrit.geometry import closest_points_on_mesh
-from phrit.mesh import _mesh_from_grid
-from phrit.metrics import pointcloud_metrics
-from phrit.model import HandModel
-from phrit.skeleton import invert_frames, transform_points
+from phrit.layer.mesh import _mesh_from_grid
+from phrit.layer.model import HandModel
+from phrit.layer.skeleton import invert_frames, transform_points
 
 
 def posed_sdf(network, points, registration, part_of_vertex, frames, cond, chunk=65536):
@@ -177,7 +177,7 @@ def main(argv=None) -> int:
     torch.set_grad_enabled(False)
     result = probe(args.ckpt, args.world, args.names, args.resolution)
     if args.out:
-        from phrit.atomic import write_text
+        from phrit.util.atomic import write_text
 
         write_text(args.out, json.dumps(result, indent=2))
     return 0

@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from phrit.atomic import write_text
-from phrit.reporting import markdown_table
+from phrit.reports.markdown import markdown_table
+from phrit.util.atomic import write_text
 
 S2R, R2S = "v2s_scan_to_recon_mm", "v2s_recon_to_scan_mm"
 
@@ -129,7 +129,7 @@ def figure(root: Path, out: Path) -> None:
     ax.set_ylim(bottom=0)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    from phrit.atomic import atomic_path
+    from phrit.util.atomic import atomic_path
 
     with atomic_path(out) as tmp:
         fig.savefig(tmp, dpi=110)

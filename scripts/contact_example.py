@@ -5,14 +5,15 @@ or the layer's rest skeleton with ``--hand rest``) is posed into a sphere (3 cm 
 index finger's distal phalanx), a box (4 cm, on the middle finger's middle phalanx) and a
 cylinder mesh (1.5 cm radius, across the proximal phalanges), each moved onto its phalanx from
 the palm's side until the PHRIT hand's mesh is ``--depth`` inside it
-(:func:`phrit.contact.place_object`). The hand is then pushed out by optimising its keypoints
-against the penetration (object points in the hand by ``HandModel.sdf``, hand vertices in the
-object) plus a keypoint prior (:func:`phrit.contact.push_out`); for comparison, the
+(:func:`phrit.fitting.contact.place_object`). The hand is then pushed out by optimising its
+keypoints against the penetration (object points in the hand by ``HandModel.sdf``, hand vertices in
+the object) plus a keypoint prior (:func:`phrit.fitting.contact.push_out`); for comparison, the
 MANO-format LBS model fitted to the same keypoints is pushed out by optimising its pose and
-translation, the SDF of its posed mesh rebuilt every step (:func:`phrit.contact.push_out_lbs`).
-Writes ``<out>/contact.md`` (the table), ``<out>/contact.json`` and ``<out>/contact.png``
-(rows: the objects; columns: PHRIT before / after, LBS before / after; seen side-on, the
-object's near half cut away, hand vertices inside the object in red).
+translation, the SDF of its posed mesh rebuilt every step
+(:func:`phrit.fitting.contact.push_out_lbs`). Writes ``<out>/contact.md`` (the table),
+``<out>/contact.json`` and ``<out>/contact.png`` (rows: the objects; columns: PHRIT before / after,
+LBS before / after; seen side-on, the object's near half cut away, hand vertices inside the object
+in red).
 
     OMP_NUM_THREADS=1 python scripts/contact_example.py --checkpoint CKPT --world data/world \\
         --out outputs/contact
@@ -64,7 +65,7 @@ def pad_direction(kp: np.ndarray, start: int, end: int) -> np.ndarray:
 def scenes(kp: np.ndarray):
     """The three objects (unplaced), their anchors (3,) and directions (3,) for a right hand's
     keypoints (21, 3): each object comes from the palmar side of its phalanx (or phalanges)."""
-    from phrit.contact import Box, Sphere, cylinder
+    from phrit.fitting.contact import Box, Sphere, cylinder
 
     proximal = np.mean([pad_direction(kp, b, b + 1) for b in (5, 9, 13, 17)], 0)
     return [
@@ -113,7 +114,7 @@ def panel(renderer, lighting, obj, hand_v, hand_f, view, up, frame_v, size) -> n
 
 
 def main(argv: list[str] | None = None) -> None:
-    from phrit.cli import reported_errors
+    from phrit.cli.errors import reported_errors
 
     ap = argparse.ArgumentParser(prog="contact_example", description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", required=True, help="a PHRIT training checkpoint (.ckpt)")
@@ -135,12 +136,12 @@ def main(argv: list[str] | None = None) -> None:
 def run(args) -> None:
     from PIL import Image
 
-    from phrit.atomic import atomic_path, write_json, write_text
-    from phrit.contact import place_object, push_out, push_out_lbs
+    from phrit.fitting.contact import place_object, push_out, push_out_lbs
     from phrit.imaging.renderer import Light, Lighting, make_renderer
+    from phrit.layer.model import HandModel
     from phrit.mano import ManoLayer
     from phrit.mano.fit import fit_to_keypoints
-    from phrit.model import HandModel
+    from phrit.util.atomic import atomic_path, write_json, write_text
 
     world = Path(args.world)
     kp_file, mano_file = world / "truth" / "test_keypoints.json", world / "mano" / "MANO_RIGHT.pkl"

@@ -10,13 +10,13 @@ against the MANO-format model's faces) and interpolated there. For each test sca
 * PHRIT: the layer posed with the scan's true keypoints (mean shape code); each output vertex
   at its template location (``HandModel.correspondence()``);
 * LBS: the world's registration of the scan (the MANO-format model fitted to it); each vertex
-  at its own template location (:func:`phrit.metrics.vertex_locations`).
+  at its own template location (:func:`phrit.benchmarks.metrics.vertex_locations`).
 
 The YT3D test frames the same way: PHRIT at the frame's true keypoints (left hands mirrored,
 ``is_left``), LBS the frame's annotation (the MANO-format model fitted to the true hand).
 
-:func:`phrit.metrics.correspondence_error` gives each hand's mean and 95th percentile (mm);
-the table reports their means over the scans.
+:func:`phrit.benchmarks.metrics.correspondence_error` gives each hand's mean and 95th percentile
+(mm); the table reports their means over the scans.
 
     OMP_NUM_THREADS=1 python scripts/correspondence_accuracy.py --checkpoint CKPT \\
         --world data/world [--resolution 128] [--out outputs/bench/correspondence.json]
@@ -46,11 +46,11 @@ def world_model_template(world: Path):
 
 
 def main(argv: list[str] | None = None) -> None:
+    from phrit.benchmarks.metrics import correspondence_error, vertex_locations
     from phrit.formats.mano_scans import list_mano_scans, read_registration
     from phrit.formats.ply import read_ply
     from phrit.formats.yt3d import read_yt3d
-    from phrit.metrics import correspondence_error, vertex_locations
-    from phrit.model import HandModel
+    from phrit.layer.model import HandModel
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", required=True)
@@ -113,7 +113,7 @@ def main(argv: list[str] | None = None) -> None:
                 f"{m[f'{model}_corr_p95_mm']:.2f} |"
             )
     if args.out:
-        from phrit.atomic import write_json
+        from phrit.util.atomic import write_json
 
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         write_json(args.out, {"rows": rows, "means": means}, indent=2)

@@ -3,9 +3,9 @@
 Usage: ``python scripts/fidelity_fitting.py --checkpoint outputs/train/<run>/checkpoints/last.ckpt
 [--variants default,regu_train,...] [--train-scans 16] [--test] [--out FILE]``.
 
-The network is frozen; only :func:`phrit.fitting.fit_shape_codes`'s settings vary. Selection
-protocol: each variant fits γ from the mean code to *training* scans (their subjects' trained
-codes are ignored), as if they were unseen; the row "own γ" reconstructs the same scans with
+The network is frozen; only :func:`phrit.fitting.shape_code.fit_shape_codes`'s settings vary.
+Selection protocol: each variant fits γ from the mean code to *training* scans (their subjects'
+trained codes are ignored), as if they were unseen; the row "own γ" reconstructs the same scans with
 their trained codes, the floor that fitting can reach. Only with ``--test`` are the test scans
 (unseen subjects) fitted too, in separate columns; choose settings on the training columns.
 Canonical mesh at the checkpoint's evaluation resolution (cached beside the checkpoint).
@@ -21,12 +21,12 @@ import numpy as np
 import torch
 import yaml
 
-from phrit.atomic import write_text
+from phrit.benchmarks.metrics import pointcloud_metrics
 from phrit.data.scans import ScanDataModule
-from phrit.fitting import fit_shape_codes
-from phrit.metrics import pointcloud_metrics
-from phrit.model import HandModel
-from phrit.reporting import markdown_table
+from phrit.fitting.shape_code import fit_shape_codes
+from phrit.layer.model import HandModel
+from phrit.reports.markdown import markdown_table
+from phrit.util.atomic import write_text
 
 DEFAULT = dict(steps=200, lr=1e-2, regu_weight=1e-3, cap=128)
 VARIANTS = {

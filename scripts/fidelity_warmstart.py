@@ -3,10 +3,10 @@
 Usage: ``python scripts/fidelity_warmstart.py [--model data/world/mano/MANO_RIGHT.pkl]
 [--variants before,alpha_units,decay_300,decay_600,default,pos_enc] [--out FILE]``.
 For each variant, a fresh PhritNetwork (the CPU default's sizes, seed 0) is warm-started on
-the MANO-format template (:func:`phrit.objectives.fit_refnet_to_template`) and measured by
-:class:`phrit.diagnostics.CanonicalSurfaceProbe`: signed offset (+ = the surface lies inside
-the template), mean |offset| and volume ratio. Prints a Markdown table (the README's warm-start
-table) and each variant's wall time.
+the MANO-format template (:func:`phrit.training.objectives.fit_refnet_to_template`) and measured by
+:class:`phrit.training.diagnostics.CanonicalSurfaceProbe`: signed offset (+ = the surface lies
+inside the template), mean |offset| and volume ratio. Prints a Markdown table (the README's
+warm-start table) and each variant's wall time.
 """
 
 from __future__ import annotations
@@ -17,11 +17,11 @@ from pathlib import Path
 
 import torch
 
-from phrit.atomic import write_text
-from phrit.diagnostics import CanonicalSurfaceProbe
 from phrit.formats.mano_model import load_mano_model
-from phrit.model import PhritNetwork, template_keypoints
-from phrit.objectives import fit_refnet_to_template
+from phrit.layer.model import PhritNetwork, template_keypoints
+from phrit.training.diagnostics import CanonicalSurfaceProbe
+from phrit.training.objectives import fit_refnet_to_template
+from phrit.util.atomic import write_text
 
 REFNET = dict(hidden=128, layers=6, skip_in=[3], softplus_beta=100.0, sphere_radius=0.08, scale=0.1)
 DEFORMNET = dict(hidden=64, layers_per_stage=2, stages=4, form="skip", point_scale=0.05)

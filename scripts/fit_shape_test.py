@@ -1,4 +1,4 @@
-"""Measure phrit-fit's shape test (phrit.scan_fit.check_hand_shape) on hands and on shapes that
+"""Measure phrit-fit's shape test (phrit.fitting.scan.check_hand_shape) on hands and on shapes that
 are not hands, and print each group's range of the three statistics beside the limits.
 
     python scripts/fit_shape_test.py [WORLD ...] [--synthetic N] [--sides K]
@@ -10,7 +10,7 @@ are not hands, and print each group's range of the three statistics beside the l
   noise);
 * primitives at hand sizes with 0.3 mm and 1 mm noise, 1,000 / 4,000 / 20,000 surface samples
   each: spheres, hemispheres, discs, rectangles, lines, rods, boxes, cylinders, ellipsoids, a torus;
-* ``--sides K``: the side check (phrit.scan_fit.compare_sides) on the first K scans of the
+* ``--sides K``: the side check (phrit.fitting.scan.compare_sides) on the first K scans of the
   first world, each as built and mirrored.
 """
 
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phrit.scan_fit import HAND_SHAPE_LIMITS, _isolated, hand_shape, prepare_scan
+from phrit.fitting.scan import HAND_SHAPE_LIMITS, _isolated, hand_shape, prepare_scan
 
 KEYS = ("line", "flat", "concave")
 
@@ -177,8 +177,8 @@ def side_check(world: Path, count: int) -> None:
     """The side check on ``count`` scans of ``world``, as built (right) and mirrored."""
     import torch
 
+    from phrit.fitting.scan import ScanFitWarning, compare_sides
     from phrit.mano import ManoLayer
-    from phrit.scan_fit import ScanFitWarning, compare_sides
 
     layer = ManoLayer(world / "mano" / "MANO_RIGHT.pkl", dtype=torch.float64)
     flip = np.array([-1.0, 1.0, 1.0])

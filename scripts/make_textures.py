@@ -1,4 +1,4 @@
-"""Write the project's own textures (phrit.texture) in the template's UV layout:
+"""Write the project's own textures (phrit.layer.texture) in the template's UV layout:
 ``<out>/checker.png`` (a UV checkerboard) and ``<out>/skin.png`` (the painted skin).
 
     python scripts/make_textures.py --out data/textures [--size 512]
@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from phrit.texture import checkerboard, painted_skin, write_png
+from phrit.layer.texture import checkerboard, painted_skin, write_png
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -20,7 +20,7 @@ import numpy as np
 import trimesh
 from PIL import Image
 
-from phrit.atomic import atomic_path, write_text
+from phrit.util.atomic import atomic_path, write_text
 
 #: (azimuth, elevation) in radians of the three views
 VIEWS = ((0.0, 0.0), (0.6, 0.3), (-0.5, -0.2))

@@ -2,11 +2,12 @@
 
 Usage: ``python scripts/scan_floor.py [--world data/world]``. For every scan of both splits
 that has a true surface under ``<world>/truth/<split>/`` (the open hand world's; real data has
-none), :func:`phrit.metrics.pointcloud_metrics` of the true surface (in the reconstruction's
-place) against the scan, and per split the mean (std) over scans, printed as Markdown. This is
-what a *perfect* reconstruction of the hand scores on those scans: recon→scan counts the true
-surface over the scanner's occlusion holes and past the wrist cut, scan→recon the scanner's
-noise. ``make audit-world`` reports the same quantity for its audited scans (``floor`` rows).
+none), :func:`phrit.benchmarks.metrics.pointcloud_metrics` of the true surface (in the
+reconstruction's place) against the scan, and per split the mean (std) over scans, printed as
+Markdown. This is what a *perfect* reconstruction of the hand scores on those scans: recon→scan
+counts the true surface over the scanner's occlusion holes and past the wrist cut, scan→recon the
+scanner's noise. ``make audit-world`` reports the same quantity for its audited scans (``floor``
+rows).
 """
 
 from __future__ import annotations
@@ -16,9 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
+from phrit.benchmarks.metrics import pointcloud_metrics
 from phrit.formats.mano_scans import list_mano_scans
 from phrit.formats.ply import read_ply
-from phrit.metrics import pointcloud_metrics
 
 KEYS = (
     "v2v_recon_to_scan_mm",

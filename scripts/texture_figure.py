@@ -41,9 +41,9 @@ def main(argv: list[str] | None = None) -> None:
     from PIL import Image
 
     from phrit.imaging.renderer import Light, Lighting, make_renderer
-    from phrit.model import HandModel
-    from phrit.skeleton import mirror_keypoints
-    from phrit.texture import load_texture, sample_texture
+    from phrit.layer.model import HandModel
+    from phrit.layer.skeleton import mirror_keypoints
+    from phrit.layer.texture import load_texture, sample_texture
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", required=True)
@@ -82,7 +82,7 @@ def main(argv: list[str] | None = None) -> None:
         panel = r.rgb * r.alpha[..., None] + (1 - r.alpha[..., None])  # on white
         panels.append(np.round(panel * 255).astype(np.uint8))
     grid = np.concatenate([np.concatenate(panels[:4], 1), np.concatenate(panels[4:], 1)], 0)
-    from phrit.atomic import atomic_path
+    from phrit.util.atomic import atomic_path
 
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(args.out) as tmp:

@@ -47,7 +47,7 @@ def tiny_world(tiny_world_build) -> Path:
 @pytest.fixture(scope="session")
 def trained_run(tiny_world, tmp_path_factory) -> dict:
     """One tiny training + test run; returns ``train()``'s result (``log_dir``, ``metrics``)."""
-    from phrit.train import train
+    from phrit.cli.train import train
 
     out = tmp_path_factory.mktemp("train")
     return train(compose_train(tiny_world, out))
@@ -56,7 +56,7 @@ def trained_run(tiny_world, tmp_path_factory) -> dict:
 @pytest.fixture(scope="session")
 def bench_dir(tiny_world, trained_run, tmp_path_factory) -> Path:
     """``make bench-yt3d``'s layout, tiny: <dir>/{phrit,nasa,halo,halo_kp} trained runs."""
-    from phrit.train import train
+    from phrit.cli.train import train
 
     root = tmp_path_factory.mktemp("bench")
     (root / "phrit").symlink_to(Path(trained_run["log_dir"]).resolve(), target_is_directory=True)

@@ -30,7 +30,7 @@ from hydra import compose, initialize_config_dir
 from phrit.conventions import FINGER_KEYPOINTS, MANO_PARENTS
 
 if TYPE_CHECKING:
-    from phrit.model import PhritNetwork
+    from phrit.layer.model import PhritNetwork
 
 # --- configs ---------------------------------------------------------------------------------
 CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
@@ -204,7 +204,7 @@ def tiny_phrit_checkpoint(world: Path, out_dir: Path, overrides: list[str] = ())
     training checkpoint: ``out_dir/tiny.ckpt``."""
     import torch
 
-    from phrit.train import build_task
+    from phrit.cli.train import build_task
 
     torch.manual_seed(0)
     cfg = compose_train(world, out_dir, ["task.num_identities=2", *overrides])
@@ -253,7 +253,7 @@ SMALL = dict(
 def untrained_image_checkpoint(world: Path, out: Path) -> Path:
     """An untrained image task (``freihand_mano``: the mano head) of the tiny config, saved as
     ``out/last.ckpt``."""
-    from phrit.train import build_task
+    from phrit.cli.train import build_task
 
     overrides = tiny_image_overrides(world, out, "freihand_mano", out / "none.ckpt")
     task = build_task(compose_config("train", overrides, out).task)
@@ -263,7 +263,7 @@ def untrained_image_checkpoint(world: Path, out: Path) -> Path:
 def small_network(world, **kw) -> PhritNetwork:
     """A small PHRIT network on ``world``'s MANO model (3 identities, fresh weights)."""
     from phrit.formats.mano_model import load_mano_model
-    from phrit.model import PhritNetwork, template_keypoints
+    from phrit.layer.model import PhritNetwork, template_keypoints
 
     m = load_mano_model(world / "mano" / "MANO_RIGHT.pkl")
     kp = template_keypoints(m.v_template, m.J_regressor, m.tip_vertex_ids)
@@ -284,7 +284,7 @@ def deformed_layer(world):
     (:func:`randomise_deformations`, scale 0.3) and its layer at 48³ (node mesh 24³)."""
     import warnings
 
-    from phrit.model import HandModel
+    from phrit.layer.model import HandModel
 
     torch.manual_seed(0)
     net = small_network(world)

@@ -1,6 +1,7 @@
 """The structure drawn from the imports: only the tasks and the entry points import a task or a
-datamodule; no import circles; the layer never reaches training code; ``from phrit import
-HandModel`` is the layer's one import line and pulls in no Lightning."""
+datamodule; no import circles; no import points up the packages' ranks; the layer never reaches
+training code; ``from phrit import HandModel`` is the layer's one import line and pulls in no
+Lightning."""
 
 from __future__ import annotations
 
@@ -12,11 +13,11 @@ from pathlib import Path
 SRC = Path(__file__).resolve().parents[1] / "src" / "phrit"
 #: Modules that may import tasks and datamodules: the tasks and the entry points.
 ENTRY_POINTS = {
-    "phrit.train",
-    "phrit.evaluate",
-    "phrit.cli",
-    "phrit.image_bench",
-    "phrit.image_cli",
+    "phrit.cli.train",
+    "phrit.cli.evaluate",
+    "phrit.cli.errors",
+    "phrit.benchmarks.images",
+    "phrit.cli.image",
 }
 
 
@@ -63,10 +64,10 @@ def test_the_scanner_sees_function_level_imports():
 
 MODULES = {_module_name(p): p for p in SRC.rglob("*.py")}
 #: The layer: what ``from phrit import HandModel`` and a checkpoint load need.
-LAYER = ("phrit", "phrit.model", "phrit.nets", "phrit.skeleton", "phrit.mesh", "phrit.conventions")
-LAYER_PACKAGES = ("phrit.nets.", "phrit.geometry")
+LAYER = ("phrit", "phrit.conventions", "phrit.nets", "phrit.mano")
+LAYER_PACKAGES = ("phrit.layer", "phrit.nets.", "phrit.geometry", "phrit.mano.")
 #: Training code: the layer reaches none of it, at any level of import.
-TRAINING = ("phrit.tasks", "phrit.objectives", "phrit.losses", "phrit.train", "phrit.data")
+TRAINING = ("phrit.tasks", "phrit.training", "phrit.cli", "phrit.data", "phrit.fitting")
 LIGHTNING = ("lightning", "pytorch_lightning", "lightning_fabric")
 
 
@@ -175,12 +176,78 @@ def test_no_import_circles():
     assert _cycles(_graph(module_level_only=False)) == []
 
 
+#: The packages' ranks, lowest first: a module imports only modules of its own package (its
+#: entry here) or of a lower rank; packages of one rank import none of each other. A dotted
+#: name is a package or a module; a module's entry is the longest that names it or a package
+#: above it ("phrit" itself: the package's ``__init__`` only). Three modules rank below their
+#: package, each for the edges named:
+#:
+#: * ``phrit.layer.skeleton``: the kinematic skeleton (keypoints -> frames) is the vocabulary
+#:   of the networks, the MANO-format layer and the error helpers too, not only of the layer;
+#: * ``phrit.benchmarks.metrics``: the mesh metrics are shared by the fitters, the tasks and the
+#:   reports as well as the benchmarks;
+#: * ``phrit.cli.errors``: the one-line error helpers serve every entry point, also the
+#:   world's (``phrit.world.build``, ``audit``, ``images``) and the benchmarks' ``python -m``
+#:   mains;
+#:
+#: and one module of a higher package is allowed to the layer: ``phrit.layer.texture`` reads
+#: the WebXR hand asset (its UV layout) with ``phrit.world.template``, which therefore ranks
+#: with the layer's lower neighbours (it needs only ``phrit.conventions``), not with the world
+#: builder.
+RANKS: tuple[tuple[str, ...], ...] = (
+    ("phrit.util",),
+    ("phrit.conventions",),
+    ("phrit.geometry", "phrit.formats", "phrit.layer.skeleton"),
+    ("phrit.nets", "phrit.mano", "phrit.benchmarks.metrics", "phrit.cli.errors"),
+    ("phrit.world.template",),
+    ("phrit.layer",),
+    ("phrit",),
+    ("phrit.imaging",),
+    ("phrit.world", "phrit.reports"),
+    ("phrit.data", "phrit.training", "phrit.baselines"),
+    ("phrit.fitting",),
+    ("phrit.tasks",),
+    ("phrit.benchmarks",),
+    ("phrit.cli",),
+)
+RANK = {name: rank for rank, names in enumerate(RANKS) for name in names}
+
+
+def _ranked(module: str) -> str | None:
+    """The entry of :data:`RANKS` that ranks ``module`` (None: not ranked)."""
+    if module == "phrit":
+        return "phrit"
+    names = [n for n in RANK if n != "phrit" and (module == n or module.startswith(n + "."))]
+    return max(names, key=len, default=None)
+
+
+def test_every_module_has_a_rank():
+    assert _ranked("phrit.layer.model") == "phrit.layer"
+    assert _ranked("phrit.layer.skeleton") == "phrit.layer.skeleton"
+    assert _ranked("phrit.cli.errors") == "phrit.cli.errors" and _ranked("phrit.x") is None
+    assert sorted(m for m in MODULES if _ranked(m) is None) == []
+
+
+def test_no_upward_arrows():
+    """No module imports (at module or function level) a module of a higher rank, nor one of
+    another package of its own rank (:data:`RANKS`)."""
+    offences = []
+    for module, imported in sorted(_graph(module_level_only=False).items()):
+        mine = _ranked(module)
+        for other in sorted(i for i in imported if i in MODULES):
+            theirs = _ranked(other)
+            if RANK[theirs] > RANK[mine] or (RANK[theirs] == RANK[mine] and theirs != mine):
+                offences.append(f"{module} ({mine}) imports {other} ({theirs})")
+    assert not offences, offences
+
+
 def test_the_layer_never_imports_training_code():
     """Every import the layer's modules can reach (module and function level, transitively):
     no task, objective, loss, datamodule, training entry point, nor Lightning."""
     graph = _graph(module_level_only=False)
     layer = [m for m in MODULES if m in LAYER or m.startswith(LAYER_PACKAGES)]
-    assert "phrit.model" in layer and "phrit.nets.deformnets" in layer
+    assert {"phrit.layer.model", "phrit.layer.skeleton", "phrit.layer.texture"} <= set(layer)
+    assert "phrit.layer.registry" in layer and "phrit.nets.deformnets" in layer
     assert "phrit.geometry.closest" in layer
     offences = []
     for start in layer:
@@ -209,9 +276,9 @@ def test_the_scanner_resolves_submodules_and_skips_type_checking(tmp_path):
     activations = {i for i, _ in _edges("phrit.nets.activations", SRC / "nets" / "activations.py")}
     assert "phrit.nets.fused" in activations
     relative = tmp_path / "x.py"
-    relative.write_text("from .fused import supports\nfrom .. import skeleton\n")
+    relative.write_text("from .fused import supports\nfrom ..layer import skeleton\n")
     got = [i for i, _ in _edges("phrit.nets.x", relative)]
-    assert got == ["phrit.nets.fused", "phrit.skeleton"]
+    assert got == ["phrit.nets.fused", "phrit.layer.skeleton"]
 
 
 def test_from_phrit_import_hand_model_needs_no_lightning():
@@ -220,7 +287,7 @@ def test_from_phrit_import_hand_model_needs_no_lightning():
         "import phrit\n"
         "assert 'torch' not in sys.modules\n"
         "from phrit import HandModel\n"
-        "from phrit.model import HandModel as Layer\n"
+        "from phrit.layer.model import HandModel as Layer\n"
         "assert HandModel is Layer\n"
         "print(sorted({m.split('.')[0] for m in sys.modules} & "
         "{'lightning', 'pytorch_lightning', 'lightning_fabric', 'hydra'}))\n"

@@ -5,5 +5,5 @@ tag: mano_plus
 label: E_mano+
 task:
   correspondence:
-    _target_: phrit.objectives.barycentric_correspondences
+    _target_: phrit.training.objectives.barycentric_correspondences
     factor: 10

@@ -13,10 +13,10 @@ learning_rate_monitor:
 rich_progress_bar:
   _target_: lightning.pytorch.callbacks.RichProgressBar
 wall_clock:                     # training seconds across resumes (metrics.json's seconds.fit)
-  _target_: phrit.callbacks.WallClock
+  _target_: phrit.training.callbacks.WallClock
 rng_state:                      # RNG states in the checkpoint: a resumed run repeats an uninterrupted one
-  _target_: phrit.callbacks.RNGState
+  _target_: phrit.training.callbacks.RNGState
 validation_meshes:              # TensorBoard meshes + renders of the canonical mesh and validation hands
-  _target_: phrit.callbacks.ValidationMeshes
+  _target_: phrit.training.callbacks.ValidationMeshes
   num_hands: 2
   max_faces: 20000              # TensorBoard's mesh plugin garbles > 65k elements

@@ -1,5 +1,5 @@
 # Callbacks of the image tasks: checkpoints, the learning rate, keypoint overlays and rendered
-# predictions in TensorBoard at every validation (phrit.callbacks.ImageValidation).
+# predictions in TensorBoard at every validation (phrit.training.callbacks.ImageValidation).
 model_checkpoint:
   _target_: lightning.pytorch.callbacks.ModelCheckpoint
   dirpath: ${hydra:runtime.output_dir}/checkpoints
@@ -15,7 +15,7 @@ learning_rate_monitor:
 rich_progress_bar:
   _target_: lightning.pytorch.callbacks.RichProgressBar
 rng_state:
-  _target_: phrit.callbacks.RNGState
+  _target_: phrit.training.callbacks.RNGState
 image_validation:
-  _target_: phrit.callbacks.ImageValidation
+  _target_: phrit.training.callbacks.ImageValidation
   num_images: 4

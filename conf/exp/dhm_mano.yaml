@@ -1,6 +1,6 @@
 # @package _global_
 # Image benchmark (dhm), head=mano: trained by make bench-dhm
-# (python -m phrit.train exp=dhm_mano).
+# (python -m phrit.cli.train exp=dhm_mano).
 defaults:
   - /backbone: resnet18
   - /head: mano

@@ -1,6 +1,6 @@
 # @package _global_
 # Image benchmark (dhm), head=phrit_high: trained by make bench-dhm
-# (python -m phrit.train exp=dhm_phrit_high).
+# (python -m phrit.cli.train exp=dhm_phrit_high).
 defaults:
   - /backbone: resnet18
   - /head: phrit_high

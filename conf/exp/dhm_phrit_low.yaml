@@ -1,6 +1,6 @@
 # @package _global_
 # Image benchmark (dhm), head=phrit_low: trained by make bench-dhm
-# (python -m phrit.train exp=dhm_phrit_low).
+# (python -m phrit.cli.train exp=dhm_phrit_low).
 defaults:
   - /backbone: resnet18
   - /head: phrit_low

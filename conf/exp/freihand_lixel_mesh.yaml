@@ -1,6 +1,6 @@
 # @package _global_
 # Image benchmark (freihand), head=lixel_mesh: trained by make bench-freihand
-# (python -m phrit.train exp=freihand_lixel_mesh).
+# (python -m phrit.cli.train exp=freihand_lixel_mesh).
 defaults:
   - /backbone: resnet18
   - /head: lixel_mesh

@@ -1,6 +1,6 @@
 # @package _global_
 # Image benchmark (freihand), head=mano: trained by make bench-freihand
-# (python -m phrit.train exp=freihand_mano).
+# (python -m phrit.cli.train exp=freihand_mano).
 defaults:
   - /backbone: resnet18
   - /head: mano

@@ -1,6 +1,6 @@
 # @package _global_
 # Image benchmark (freihand), head=phrit_high: trained by make bench-freihand
-# (python -m phrit.train exp=freihand_phrit_high).
+# (python -m phrit.cli.train exp=freihand_phrit_high).
 defaults:
   - /backbone: resnet18
   - /head: phrit_high

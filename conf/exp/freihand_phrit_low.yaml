@@ -1,6 +1,6 @@
 # @package _global_
 # Image benchmark (freihand), head=phrit_low: trained by make bench-freihand
-# (python -m phrit.train exp=freihand_phrit_low).
+# (python -m phrit.cli.train exp=freihand_phrit_low).
 defaults:
   - /backbone: resnet18
   - /head: phrit_low

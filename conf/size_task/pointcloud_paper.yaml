@@ -1,6 +1,6 @@
 # @package _global_
 # The point-cloud benchmark at the paper's scale (size=paper with python -m
-# phrit.pointcloud_bench): 50 test scans of the full-size world, 256³ meshes, 300 refinement
+# phrit.benchmarks.pointcloud): 50 test scans of the full-size world, 256³ meshes, 300 refinement
 # steps, on a GPU. Our choice of sizes (the paper does not give its fitting protocol).
 pointcloud:
   scans: 50

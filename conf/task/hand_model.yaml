@@ -3,12 +3,12 @@
 # (conf/size_task/hand_model_paper.yaml).
 _target_: phrit.tasks.hand_model.HandModelTask
 template: ${data.model_path}   # the MANO-format model: its rest mesh is the canonical template
-num_identities: null           # rows of γ: phrit.train fills in the datamodule's training subjects
+num_identities: null           # rows of γ: phrit.cli.train fills in the datamodule's training subjects
 normal_term: true              # E_norm through the deformation field (ablation=no_enorm: false)
 fused_step: true               # shared network calls (false: the term-by-term reference step, slower)
 cycle: blend                   # E_cycle through the layer's blend of the parts (docs/capacity.md); part: the paper's, own part only
 network:
-  level0_frames: propagate     # smooth through a fist (see phrit.model)
+  level0_frames: propagate     # smooth through a fist (see phrit.layer.model)
   box_padding: 0.15            # canonical box = template bbox grown by this fraction per side
   refnet:
     hidden: 128
@@ -37,7 +37,7 @@ weights:                       # the paper's (§4 Implementation details), but w
   igr: 1.0
   template: 1.0                # E_template, f on the template surface (not a paper term; 0 = off, README)
 correspondence:                # E_mano: registration vertices (ablation=mano_plus: x10 barycentric)
-  _target_: phrit.objectives.vertex_correspondences
+  _target_: phrit.training.objectives.vertex_correspondences
   _partial_: true
 sampling:
   cap: 128                     # surface points per part per scan and step
@@ -62,7 +62,7 @@ evaluation:
   fit_steps: 200               # γ fitting of unseen test scans (network frozen)
   fit_lr: 0.01
   fit_regu: 1.0e-3
-  keypoint_fit:                # test scans also fitted keypoints + γ (phrit.scan_fit; null = off)
+  keypoint_fit:                # test scans also fitted keypoints + γ (phrit.fitting.scan; null = off)
     steps: 100
     fit_resolution: 64
 warmup:                        # RefNet fitted to the template before joint training (0 = none)

@@ -12,7 +12,7 @@ network:
   length_scale: 0.1
   smooth_max_beta: 10.0        # training blend; inference uses the max
   softplus_beta: 100.0
-  level0_frames: propagate     # as PHRIT's (phrit.model)
+  level0_frames: propagate     # as PHRIT's (phrit.layer.model)
 loss:
   part_weight: 0.5             # NASA's part-wise term
 optimizer:

@@ -11,7 +11,7 @@ The layer is one import (it loads without Lightning, the objectives or a MANO pi
     layer = HandModel.from_checkpoint("<run>/checkpoints/last.ckpt")
 
 ``import phrit`` itself is light: :class:`HandModel`, :class:`HandOutput` and
-:class:`PhritNetwork` (:mod:`phrit.model`) are imported on first use.
+:class:`PhritNetwork` (:mod:`phrit.layer.model`) are imported on first use.
 """
 
 from __future__ import annotations
@@ -24,12 +24,12 @@ __all__ = ["HandModel", "HandOutput", "PhritNetwork", "__version__"]
 _LAYER = ("HandModel", "HandOutput", "PhritNetwork")
 
 if TYPE_CHECKING:
-    from phrit.model import HandModel, HandOutput, PhritNetwork
+    from phrit.layer.model import HandModel, HandOutput, PhritNetwork
 
 
 def __getattr__(name: str):
     if name in _LAYER:
-        from phrit import model
+        from phrit.layer import model
 
         return getattr(model, name)
     raise AttributeError(f"module 'phrit' has no attribute {name!r}")

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from phrit.baselines.occupancy import PartOccupancyNetwork, occupancy_loss
-from phrit.skeleton import make_frames
+from phrit.layer.skeleton import make_frames
 from tests.helpers import template
 
 

@@ -8,7 +8,7 @@ import torch
 
 from phrit.baselines.occupancy import PartOccupancyNetwork
 from phrit.baselines.reconstruct import LbsOracle, OccupancyReconstructor
-from phrit.mesh import signed_volume
+from phrit.layer.mesh import signed_volume
 from phrit.tasks.occupancy import OccupancyTask
 from tests.helpers import save_task_checkpoint, template
 

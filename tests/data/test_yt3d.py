@@ -14,9 +14,9 @@ import torch
 from phrit.data.yt3d import YT3DSkeletonDataset
 from phrit.formats.mano_model import load_mano_model
 from phrit.formats.yt3d import read_yt3d, write_yt3d
+from phrit.layer.mesh import signed_volume
+from phrit.layer.skeleton import bone_lengths
 from phrit.mano import registration_keypoints
-from phrit.mesh import signed_volume
-from phrit.skeleton import bone_lengths
 
 
 @pytest.fixture(scope="module")

@@ -82,8 +82,8 @@ def test_contains_recomputes_unsure_points_exactly(monkeypatch):
 
 
 def test_inside_test_queries_only_the_bounding_box_and_matches_the_exact_winding(monkeypatch):
-    from phrit.arrays import as_mesh_arrays
     from phrit.geometry import winding
+    from phrit.util.arrays import as_mesh_arrays
 
     v, f = as_mesh_arrays(*sphere(1.0, 2), "sphere")
     q = np.random.default_rng(5).uniform(-1.6, 1.6, (3000, 3))

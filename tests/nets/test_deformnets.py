@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+from phrit.layer.skeleton import LENGTH_MASK, POSE_MASK
 from phrit.nets.deformnets import (
     CONDITION_DIM,
     DeformNet,
@@ -13,7 +14,6 @@ from phrit.nets.deformnets import (
     ShapeCodes,
     part_conditioning,
 )
-from phrit.skeleton import LENGTH_MASK, POSE_MASK
 
 B, P, N, C = 2, 16, 5, 7
 
@@ -166,7 +166,7 @@ def test_part_conditioning_layout_and_masking():
 
 
 def test_end_to_end_with_skeleton_features():
-    from phrit.skeleton import skeleton_features
+    from phrit.layer.skeleton import skeleton_features
 
     # a synthetic right hand: fingers along +y, spread in x, slightly curled
     kp = torch.zeros(21, 3)

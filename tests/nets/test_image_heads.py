@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 import torch
 
+from phrit.layer.model import HandModel
 from phrit.mano import ManoLayer
-from phrit.model import HandModel
 from phrit.nets.image_heads import (
     LixelMeshHead,
     ManoHead,

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from phrit import fit_cli
+from phrit.cli import fit as fit_cli
 
 
 class Reached(Exception):
@@ -139,10 +139,10 @@ def test_unusable_checkpoint_is_one_line_before_any_fit(
 
 def test_every_world_scan_passes_the_shape_test(tiny_world):
     """The world's scans (every train and test scan of the tiny world) pass, with the margin
-    the limits were set with (module docstring of phrit.scan_fit: hands at least 0.47 /
+    the limits were set with (module docstring of phrit.fitting.scan: hands at least 0.47 /
     0.34 / 0.47 on the world's scans)."""
+    from phrit.fitting.scan import HAND_SHAPE_LIMITS, check_hand_shape, load_scan
     from phrit.formats.mano_scans import list_mano_scans
-    from phrit.scan_fit import HAND_SHAPE_LIMITS, check_hand_shape, load_scan
 
     recs = [r for split in ("train", "test") for r in list_mano_scans(tiny_world / "scans", split)]
     assert len(recs) >= 5

@@ -1,6 +1,6 @@
 """Checkpoints carry data, never code: what a checkpoint names (the E_mano correspondence
-builder, the image head's builder) comes from the project's allow-lists (phrit.registry), and a
-name outside them is a one-line ValueError before anything runs; the PHRIT layer loads from
+builder, the image head's builder) comes from the project's allow-lists (phrit.layer.registry), and
+a name outside them is a one-line ValueError before anything runs; the PHRIT layer loads from
 the checkpoint's network config and weights alone (no Lightning, no MANO file)."""
 
 from __future__ import annotations
@@ -13,10 +13,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from phrit.model import HandModel
+from phrit.layer.model import HandModel
 from tests.helpers import save_task_checkpoint
 
-ALLOWED_CORRESPONDENCE = "phrit.objectives.vertex_correspondences"
+ALLOWED_CORRESPONDENCE = "phrit.training.objectives.vertex_correspondences"
 
 
 @pytest.fixture(scope="module")
@@ -35,14 +35,22 @@ def _edited(source: Path, out: Path, edit) -> Path:
 def _payloads(victim: Path, legit: Path) -> dict[str, dict]:
     """Correspondence configs that write ``victim`` when instantiated."""
     return {
-        "write_text": {"_target_": "phrit.atomic.write_text", "path": str(victim), "text": "x"},
+        "write_text": {
+            "_target_": "phrit.util.atomic.write_text",
+            "path": str(victim),
+            "text": "x",
+        },
         "copyfile": {"_target_": "shutil.copyfile", "src": str(legit), "dst": str(victim)},
         "os.system": {"_target_": "os.system", "command": f"touch {victim}"},
         # an allowed builder whose argument is itself a config (Hydra instantiates it first)
         "nested": {
-            "_target_": "phrit.objectives.barycentric_correspondences",
+            "_target_": "phrit.training.objectives.barycentric_correspondences",
             "_partial_": True,
-            "factor": {"_target_": "phrit.atomic.write_text", "path": str(victim), "text": "x"},
+            "factor": {
+                "_target_": "phrit.util.atomic.write_text",
+                "path": str(victim),
+                "text": "x",
+            },
         },
     }
 
@@ -97,7 +105,7 @@ def test_task_load_from_checkpoint_refuses_a_correspondence_outside_the_allow_li
 
 @pytest.mark.parametrize("kind", PAYLOADS)
 def test_phrit_infer_refuses_a_hostile_checkpoint_in_one_line(legit, tmp_path, capsys, kind):
-    from phrit.infer import main as infer_main
+    from phrit.cli.infer import main as infer_main
 
     path, victim = _hostile(legit, tmp_path, kind)
     kp = torch.load(legit, weights_only=True)["state_dict"]["network.canonical_keypoints"]
@@ -129,7 +137,7 @@ def test_an_unknown_argument_of_an_allowed_builder_is_named(legit, tmp_path):
 
 def test_the_configs_correspondences_are_allowed(tiny_world, tmp_path):
     """Both builders the project's conf/ names (E_mano and ablation=mano_plus) still build."""
-    from phrit.train import build_task
+    from phrit.cli.train import build_task
     from tests.helpers import compose_train
 
     for extra in ([], ["ablation=mano_plus"]):
@@ -164,7 +172,7 @@ def test_from_checkpoint_needs_no_template_file_and_no_lightning(legit, tmp_path
     moved = _edited(legit, tmp_path / "moved.ckpt", edit)
     code = (
         "import sys\n"
-        "from phrit.model import HandModel\n"
+        "from phrit.layer.model import HandModel\n"
         f"layer = HandModel.from_checkpoint({str(moved)!r}, resolution=24, cache=False)\n"
         "print(layer.num_vertices)\n"
         "print(sorted({m.split('.')[0] for m in sys.modules} & "
@@ -189,7 +197,7 @@ def test_a_lightning_instantiator_in_a_checkpoint_is_refused(legit, tmp_path):
     victim = tmp_path / "victim.txt"
 
     def edit(hp):
-        hp["_instantiator"] = "phrit.atomic.write_text"
+        hp["_instantiator"] = "phrit.util.atomic.write_text"
 
     path = _edited(legit, tmp_path / "inst.ckpt", edit)
     with pytest.raises(ValueError, match=r"inst.ckpt: .*_instantiator") as info:
@@ -230,7 +238,7 @@ def test_an_occupancy_checkpoint_naming_an_instantiator_is_refused(nasa_ckpt, tm
     victim = tmp_path / "victim.txt"
 
     def edit(hp):
-        hp["_instantiator"] = "phrit.atomic.write_text"
+        hp["_instantiator"] = "phrit.util.atomic.write_text"
 
     path = _edited(nasa_ckpt, tmp_path / "inst.ckpt", edit)
     with pytest.raises(ValueError, match=r"inst.ckpt: .*_instantiator") as info:
@@ -262,7 +270,7 @@ def _hostile_head(source: Path, tmp_path: Path) -> tuple[Path, Path]:
     def edit(hp):
         hp["head"] = {
             "builder": "hydra.utils.instantiate",
-            "args": {"_target_": "phrit.atomic.write_text", "path": str(victim), "text": "x"},
+            "args": {"_target_": "phrit.util.atomic.write_text", "path": str(victim), "text": "x"},
         }
 
     return _edited(source, tmp_path / "hostile_head.ckpt", edit), victim
@@ -281,7 +289,7 @@ def test_image_task_refuses_a_head_builder_outside_the_allow_list(mano_head_ckpt
 
 
 def test_phrit_image_refuses_a_hostile_head_in_one_line(mano_head_ckpt, tmp_path, capsys):
-    from phrit.image_cli import main as image_main
+    from phrit.cli.image import main as image_main
 
     path, victim = _hostile_head(mano_head_ckpt, tmp_path)
     photos = tmp_path / "photos"

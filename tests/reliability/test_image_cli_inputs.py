@@ -12,7 +12,7 @@ import pytest
 import torch
 from PIL import Image
 
-from phrit.image_cli import main
+from phrit.cli.image import main
 from tests.helpers import (
     tiny_phrit_checkpoint,
     untrained_image_checkpoint,

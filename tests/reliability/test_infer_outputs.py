@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from phrit.infer import MANIFEST
-from phrit.infer import main as infer_main
-from phrit.model import HandModel
+from phrit.cli.infer import MANIFEST
+from phrit.cli.infer import main as infer_main
+from phrit.layer.model import HandModel
 
 
 @pytest.fixture(scope="module")

@@ -1,5 +1,5 @@
 """The fused kernel's cache and what the layer does without the kernel (phrit.nets.fused,
-phrit.model.HandModel): a built kernel is used without a compiler, a broken cache entry is
+phrit.layer.model.HandModel): a built kernel is used without a compiler, a broken cache entry is
 rebuilt, a read-only cache folder is worked around, and without any kernel the layer runs the
 exact path and says so once."""
 
@@ -15,8 +15,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from phrit import model as model_module
-from phrit.model import FAST_PATH_TOLERANCE_M, HandModel, KernelFallbackWarning, layer_paths
+from phrit.layer import model as model_module
+from phrit.layer.model import FAST_PATH_TOLERANCE_M, HandModel, KernelFallbackWarning, layer_paths
 from phrit.nets import fused
 from tests.helpers import deformed_layer, posed_hands
 
@@ -237,7 +237,7 @@ def test_the_infer_summary_line_names_the_layer_path(
     kp = HandModel.from_checkpoint(checkpoint, resolution=24).network.canonical_keypoints
     hands = tmp_path / "hands.json"
     hands.write_text(json.dumps([kp.tolist()]))
-    from phrit.infer import main
+    from phrit.cli.infer import main
 
     args = ["--checkpoint", str(checkpoint), "--keypoints", str(hands), "--resolution", "24"]
     if COMPILER is not None:

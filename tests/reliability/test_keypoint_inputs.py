@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import torch
 
+from phrit.cli.infer import read_keypoints
 from phrit.formats.mano_model import load_mano_model
-from phrit.infer import read_keypoints
-from phrit.model import HandModel, PhritNetwork, template_keypoints
+from phrit.layer.model import HandModel, PhritNetwork, template_keypoints
 from tests.helpers import SMALL, posed_hands, randomise_deformations
 
 OFFSET_M = 1000.0  # 1 km

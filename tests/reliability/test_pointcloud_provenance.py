@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 import torch
 
-from phrit.run_dir import claim_run_dir
+from phrit.training.run_dir import claim_run_dir
 from tests.helpers import compose_config
 
 TINY = [
@@ -49,7 +49,7 @@ def _overrides(world: Path, checkpoint: Path, out: Path, bench_dir: Path) -> lis
 
 
 def _bench(tmp_path: Path, overrides: list[str]) -> list[dict]:
-    from phrit.pointcloud_bench import bench
+    from phrit.benchmarks.pointcloud import bench
 
     bench(compose_config("pointcloud", overrides, tmp_path))
     return _rows(Path(overrides[3].removeprefix("out=")))
@@ -64,7 +64,7 @@ def _rows(out: Path) -> list[dict]:
 def fits(monkeypatch) -> dict:
     """``fit_lbs`` / ``fit_phrit`` of the benchmark replaced by stand-ins (the MANO template
     at the scan's centroid; the scan's own mesh) that count their calls."""
-    import phrit.pointcloud_bench as pb
+    import phrit.benchmarks.pointcloud as pb
 
     calls = {"lbs": 0, "phrit": 0}
 
@@ -122,7 +122,7 @@ def test_new_weights_at_the_same_checkpoint_path_are_refitted(
     _perturb(checkpoint)
     new_sha = hashlib.sha256(checkpoint.read_bytes()).hexdigest()
     assert fits == {"lbs": 1, "phrit": 1}
-    with caplog.at_level(logging.INFO, logger="phrit.pointcloud_bench"):
+    with caplog.at_level(logging.INFO, logger="phrit.benchmarks.pointcloud"):
         after = _bench(tmp_path, overrides)
     assert fits == {"lbs": 2, "phrit": 2}  # both rows refitted
     assert sorted(r["method"] for r in after) == ["lbs", "phrit_registration"]
@@ -135,7 +135,7 @@ def test_new_weights_at_the_same_checkpoint_path_are_refitted(
 def test_a_killed_fresh_run_leaves_no_old_rows_to_adopt(
     tiny_world, checkpoint, fits, tmp_path, monkeypatch
 ):
-    import phrit.pointcloud_bench as pb
+    import phrit.benchmarks.pointcloud as pb
 
     out, bench_dir = tmp_path / "pc", tmp_path / "no-runs"
     bench_dir.mkdir()
@@ -182,7 +182,7 @@ def test_a_second_run_into_a_held_out_folder_stops_with_one_line(tiny_world, che
         assert ready.wait(30)
         overrides = _overrides(tiny_world, checkpoint, out, bench_dir)
         proc = subprocess.run(
-            [sys.executable, "-m", "phrit.pointcloud_bench", *overrides, "resume=false"],
+            [sys.executable, "-m", "phrit.benchmarks.pointcloud", *overrides, "resume=false"],
             capture_output=True,
             text=True,
             timeout=300,

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from phrit.run_dir import claim_run_dir
+from phrit.training.run_dir import claim_run_dir
 from tests.helpers import compose_train, compose_world
 
 REPO = Path(__file__).resolve().parents[2]
@@ -79,7 +79,7 @@ def _killed_run_folder(path: Path) -> Path:
 
 
 def test_a_fresh_run_into_a_folder_holding_checkpoints_is_refused(tmp_path):
-    from phrit.train import train
+    from phrit.cli.train import train
 
     run = _killed_run_folder(tmp_path / "run")
     last = run / "checkpoints" / "last.ckpt"
@@ -96,7 +96,7 @@ def test_a_fresh_run_into_a_folder_holding_checkpoints_is_refused(tmp_path):
 
 def test_the_cli_refuses_a_fresh_run_into_a_killed_runs_folder_before_writing(tmp_path):
     run = _killed_run_folder(tmp_path / "run")
-    proc = _entry("phrit.train", [*CLEAN_OVERRIDES, f"hydra.run.dir={run}"], tmp_path)
+    proc = _entry("phrit.cli.train", [*CLEAN_OVERRIDES, f"hydra.run.dir={run}"], tmp_path)
     assert proc.returncode == 2, proc.stderr
     line = _one_line(proc)
     assert line.startswith("phrit-train: error: "), line
@@ -105,7 +105,7 @@ def test_the_cli_refuses_a_fresh_run_into_a_killed_runs_folder_before_writing(tm
 
 
 def test_a_run_resumed_in_a_copied_folder_writes_last_ckpt(trained_run, tiny_world, tmp_path):
-    from phrit.train import train
+    from phrit.cli.train import train
 
     copy = tmp_path / "copy"
     shutil.copytree(trained_run["log_dir"], copy, ignore=shutil.ignore_patterns(".run.lock"))
@@ -127,7 +127,7 @@ def _make_dry_run(target: Path, yt3d_dir: Path) -> str:
     )
     assert proc.returncode == 0, proc.stderr
     commands = proc.stdout.replace("\\\n", " ").splitlines()  # continued lines joined
-    (line,) = [x for x in commands if "-m phrit.train" in x]
+    (line,) = [x for x in commands if "-m phrit.cli.train" in x]
     return line
 
 
@@ -143,7 +143,7 @@ def test_the_benchmark_targets_resume_a_killed_run_and_start_an_empty_one(tmp_pa
 
 # --- item 9: the lock is taken when Hydra claims the folder ----------------------------------
 def test_a_clean_run_claims_one_folder_without_a_warning(tmp_path):
-    proc = _entry("phrit.train", CLEAN_OVERRIDES, tmp_path)
+    proc = _entry("phrit.cli.train", CLEAN_OVERRIDES, tmp_path)
     assert proc.returncode == 2, proc.stderr
     last = proc.stderr.strip().splitlines()[-1]  # the missing data, and no UserWarning before
     assert last.startswith("phrit-train: error: ") and "nonexistent-phrit-data" in last
@@ -155,7 +155,7 @@ def test_a_clean_run_claims_one_folder_without_a_warning(tmp_path):
 @pytest.mark.parametrize(
     ("module", "prog", "run_dir", "args"),
     [
-        ("phrit.train", "phrit-train", "${paths.outputs}/x", CLEAN_OVERRIDES),
+        ("phrit.cli.train", "phrit-train", "${paths.outputs}/x", CLEAN_OVERRIDES),
         (
             "phrit.world.build",
             "phrit-world",
@@ -185,7 +185,7 @@ def test_a_second_run_into_a_live_runs_folder_leaves_its_files(
 def test_a_multirun_into_a_live_runs_sweep_folder_writes_no_job_folder(tmp_path, live_run):
     sweep = tmp_path / "sweep"
     pid = live_run(sweep)
-    proc = _entry("phrit.train", ["-m", *CLEAN_OVERRIDES, f"hydra.sweep.dir={sweep}"], tmp_path)
+    proc = _entry("phrit.cli.train", ["-m", *CLEAN_OVERRIDES, f"hydra.sweep.dir={sweep}"], tmp_path)
     assert proc.returncode == 2, proc.stderr
     line = _one_line(proc)
     assert line.startswith(f"phrit-train: error: {sweep}: another run (pid {pid})"), line
@@ -197,7 +197,7 @@ def test_a_multirun_job_holds_its_own_folder(tmp_path, live_run):
     job = sweep / "0_full"
     (job / ".hydra").mkdir(parents=True)
     pid = live_run(job)
-    proc = _entry("phrit.train", ["-m", *CLEAN_OVERRIDES, f"hydra.sweep.dir={sweep}"], tmp_path)
+    proc = _entry("phrit.cli.train", ["-m", *CLEAN_OVERRIDES, f"hydra.sweep.dir={sweep}"], tmp_path)
     assert proc.returncode == 2, proc.stderr
     assert f"{job}" in proc.stderr and f"pid {pid}" in proc.stderr, proc.stderr
     assert "Traceback" not in proc.stderr and "nonexistent-phrit-data" not in proc.stderr

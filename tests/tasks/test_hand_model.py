@@ -12,9 +12,9 @@ import pytest
 import torch
 from hydra.utils import instantiate
 
-from phrit.model import HandModel
+from phrit.cli.train import build_task
+from phrit.layer.model import HandModel
 from phrit.tasks.hand_model import HandModelTask
-from phrit.train import build_task
 from tests.helpers import compose_train
 
 
@@ -96,7 +96,7 @@ def test_a_checkpoint_from_before_loads_with_what_it_lacks(last_ckpt, tiny_world
 
 def test_bad_task_arguments_are_named(tiny_world, tmp_path):
     cfg = compose_train(tiny_world, tmp_path).task
-    from phrit.train import build_task
+    from phrit.cli.train import build_task
 
     with pytest.raises(ValueError, match="num_identities: expected a positive int"):
         build_task(cfg)  # null and no datamodule to fill it in

@@ -1,4 +1,4 @@
-"""The image task on the tiny world: training through phrit.train (each head, both datasets),
+"""The image task on the tiny world: training through phrit.cli.train (each head, both datasets),
 a few-step fit that lowers the loss, the checkpoint round trip, the benchmark's scoring."""
 
 import json
@@ -8,8 +8,8 @@ import pytest
 import torch
 from hydra.utils import instantiate
 
+from phrit.cli.train import build_task, train
 from phrit.tasks.image_recon import ImageReconTask
-from phrit.train import build_task, train
 from tests.helpers import compose_config, tiny_image_overrides, tiny_phrit_checkpoint
 
 
@@ -91,7 +91,7 @@ def test_a_phrit_head_without_a_checkpoint_says_how_to_pass_one(tiny_world, phri
 
 
 def test_bench_scores_the_trained_heads(tiny_world, phrit_ckpt, tmp_path):
-    from phrit.image_bench import score_dataset
+    from phrit.benchmarks.images import score_dataset
 
     train(_cfg(tiny_world, tmp_path / "phrit_low", "freihand_phrit_low", phrit_ckpt))
     out = tmp_path / "eval"
@@ -110,7 +110,7 @@ def test_bench_scores_the_trained_heads(tiny_world, phrit_ckpt, tmp_path):
 
 
 def test_dhm_bench_scores_single_views_at_the_true_wrist(tiny_world, phrit_ckpt, tmp_path):
-    from phrit.image_bench import score_dataset
+    from phrit.benchmarks.images import score_dataset
 
     train(_cfg(tiny_world, tmp_path / "mano", "dhm_mano", phrit_ckpt))
     out = tmp_path / "eval"

@@ -1,6 +1,6 @@
 """The YT3D-style benchmark end to end on the tiny world: NASA / HALO / HALO (keypoints)
-trained by `phrit.train exp=...`, PHRIT from the session's tiny training, all scored by
-`phrit.evaluate exp=yt3d` with the same metric code."""
+trained by `phrit.cli.train exp=...`, PHRIT from the session's tiny training, all scored by
+`phrit.cli.evaluate exp=yt3d` with the same metric code."""
 
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from phrit.baselines.occupancy import PartOccupancyNetwork
+from phrit.benchmarks.metrics import skeleton_recon_metrics
+from phrit.cli.evaluate import evaluate
 from phrit.data.yt3d import YT3DSkeletonDataset
-from phrit.evaluate import evaluate
-from phrit.metrics import skeleton_recon_metrics
 from phrit.tasks.skeleton_recon import summarise, table_markdown
 from tests.helpers import compose_config
 
@@ -165,7 +165,7 @@ def test_summary_means_and_ratios():
 def test_methods_can_be_switched_off_and_bad_figure_columns_are_named(
     tiny_world, bench_dir, tmp_path
 ):
-    from phrit.train import build_task
+    from phrit.cli.train import build_task
 
     nulls = [f"task.methods.{m}=null" for m in METHODS]
     cfg = compose_config(

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from phrit.metrics import closest_points_on_mesh
+from phrit.benchmarks.metrics import closest_points_on_mesh
 from phrit.world.model_template import barycentric, decimated_template
 from phrit.world.template import load_webxr_hand
 from phrit.world.true_hand import TrueHandModel

@@ -18,7 +18,7 @@ part frame::
   MANO-format model (:meth:`phrit.mano.ManoLayer.joint_frames`, the joint-centred rigid motion
   of each bone), as NASA and the paper's "HALO" row use; ``"keypoints"`` — HALO's
   keypoint-derived canonicalisation: the local coordinate systems ``LCS_i`` of
-  :func:`phrit.skeleton.skeleton_features` (the same frames PHRIT uses), with the wrist
+  :func:`phrit.layer.skeleton.skeleton_features` (the same frames PHRIT uses), with the wrist
   keypoint as ``t_0``: the "HALO (Keypoints)" row.
 * **Shape code** (``shape_code``): NASA has none (it was built for one subject; on many
   subjects this is what it lacks). HALO conditions on the skeleton's bone lengths ``l`` (20,
@@ -34,7 +34,7 @@ All left hands are mirrored to right hands before they reach the network (HALO's
 Where we simplified: HALO's keypoint canonicalisation also normalises bone lengths before the
 occupancy network and trains its own keypoint-to-transform module; here the LCS frames and the
 length code play those roles. The mesh is marching cubes on ``-O`` (see
-:func:`phrit.mesh.extract_mesh_mise`).
+:func:`phrit.layer.mesh.extract_mesh_mise`).
 """
 
 from __future__ import annotations
@@ -46,8 +46,8 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from phrit.conventions import NUM_BONES, NUM_PARTS
+from phrit.layer.skeleton import bone_lengths, invert_frames, skeleton_features, transform_points
 from phrit.nets.deformnets import PartMLP
-from phrit.skeleton import bone_lengths, invert_frames, skeleton_features, transform_points
 
 __all__ = ["FRAME_SOURCES", "PartOccupancyNetwork", "occupancy_loss"]
 
@@ -67,7 +67,8 @@ class PartOccupancyNetwork(nn.Module):
         layers: linear layers per part MLP.
         point_scale, length_scale: metres per network unit (module docstring).
         smooth_max_beta: β of the training blend.
-        level0_frames: frame rule of :func:`phrit.skeleton.skeleton_features` (keypoint frames).
+        level0_frames: frame rule of :func:`phrit.layer.skeleton.skeleton_features` (keypoint
+        frames).
     """
 
     def __init__(
@@ -210,7 +211,7 @@ class PartOccupancyNetwork(nn.Module):
             raise ValueError(
                 f"{path}: not an occupancy-task checkpoint (a NASA / HALO training's has "
                 "'hyper_parameters.network' and no 'template'; a PHRIT checkpoint loads with "
-                "phrit.model.HandModel.from_checkpoint)"
+                "phrit.layer.model.HandModel.from_checkpoint)"
             )
         prefix = "network."
         weights = {k[len(prefix) :]: v for k, v in state.items() if k.startswith(prefix)}

@@ -5,11 +5,11 @@ Each is built from a config (``_target_`` + arguments) and called on one sample 
 in metres (a right hand). Only the skeleton -- keypoints and, for methods that use them, the
 ground-truth bone transformations -- reaches a method; the ground-truth mesh never does.
 
-* :class:`PhritReconstructor`: the PHRIT layer (:class:`phrit.model.HandModel`) with the mean
+* :class:`PhritReconstructor`: the PHRIT layer (:class:`phrit.layer.model.HandModel`) with the mean
   shape code, i.e. fully skeleton-driven as in the paper; the canonical mesh is extracted once
   (at ``resolution``) and cached beside the checkpoint; a call deforms its vertices.
 * :class:`OccupancyReconstructor`: a NASA / HALO network (:mod:`phrit.baselines.occupancy`);
-  a call runs coarse-to-fine marching cubes (:func:`phrit.mesh.extract_mesh_mise`) on the
+  a call runs coarse-to-fine marching cubes (:func:`phrit.layer.mesh.extract_mesh_mise`) on the
   max-blended occupancy logits over the keypoints' bounding box grown by ``padding`` metres.
   ``resolution`` is the final samples per axis (129 = 128 cells, HALO's 128³ MISE output).
 * :class:`LbsOracle`: the MANO-format model fitted to the annotation (driven by the
@@ -24,8 +24,8 @@ import numpy as np
 import torch
 
 from phrit.baselines.occupancy import PartOccupancyNetwork
-from phrit.mesh import extract_mesh_mise
-from phrit.model import HandModel
+from phrit.layer.mesh import extract_mesh_mise
+from phrit.layer.model import HandModel
 
 
 class PhritReconstructor:

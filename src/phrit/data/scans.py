@@ -419,7 +419,7 @@ class ScanDataModule(L.LightningDataModule):
         self.test_sets: dict[str, Dataset] = {}
 
     def task_arguments(self) -> dict:
-        """What the task's config leaves to the data (:func:`phrit.train.build_task`):
+        """What the task's config leaves to the data (:func:`phrit.cli.train.build_task`):
         ``num_identities``, the training subjects (the shape-code table's rows)."""
         records = list_mano_scans(self.root, "train")
         if not records:

@@ -19,7 +19,7 @@ x -> -x, faces reversed, as HALO does; the metrics are mirror-invariant)::
     gt_vertices   (V, 3)     float64  the ground truth: ``truth/<split>/<id:06d>.ply`` when the
     gt_faces      (F, 3)     int64    root has it (the world's true hands), otherwise the
                                       annotation's own vertices with the model's faces
-                                      (wrist hole capped by :func:`phrit.mesh.close_holes`)
+                                      (wrist hole capped by :func:`phrit.layer.mesh.close_holes`)
     annotation_id, is_left
 
 Units: the world's files declare metres. Real YT3D is in pixels (``unit: px``, see
@@ -41,9 +41,9 @@ from phrit.formats._checks import json_array, load_json
 from phrit.formats.mano_model import load_mano_model
 from phrit.formats.ply import read_ply
 from phrit.formats.yt3d import read_yt3d
+from phrit.layer.mesh import close_holes
+from phrit.layer.skeleton import bone_lengths
 from phrit.mano import ManoLayer, fit_to_vertices, registration_keypoints
-from phrit.mesh import close_holes
-from phrit.skeleton import bone_lengths
 
 KEYPOINT_SOURCES = ("registration", "truth")
 _MIRROR = np.array([-1.0, 1.0, 1.0])

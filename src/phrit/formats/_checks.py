@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from phrit.atomic import atomic_open  # the project's atomic writer (re-exported here)
+from phrit.util.atomic import atomic_open  # the project's atomic writer (re-exported here)
 
 __all__ = [
     "as_array",

@@ -5,7 +5,7 @@
 * :mod:`phrit.geometry.closest`: exact closest points on a mesh (point-to-mesh distance);
 * :mod:`phrit.geometry.transforms`: rotations and the kinematic chain.
 
-Nothing here knows of Lightning, datasets or metrics; :mod:`phrit.metrics` builds on it.
+Nothing here knows of Lightning, datasets or metrics; :mod:`phrit.benchmarks.metrics` builds on it.
 """
 
 from phrit.geometry.closest import closest_points_on_mesh

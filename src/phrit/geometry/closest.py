@@ -17,7 +17,7 @@ from __future__ import annotations
 import igl
 import numpy as np
 
-from phrit.arrays import as_mesh_arrays, as_points
+from phrit.util.arrays import as_mesh_arrays, as_points
 
 __all__ = ["closest_points_on_mesh"]
 

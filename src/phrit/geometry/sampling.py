@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from phrit.arrays import as_array, as_count, as_mesh_arrays, as_rng
+from phrit.util.arrays import as_array, as_count, as_mesh_arrays, as_rng
 
 __all__ = ["SurfaceSampler", "sample_barycentric", "sample_surface"]
 

@@ -72,7 +72,7 @@ from phrit.geometry.transforms import (
     skinning_transforms,
     so3_left_jacobian,
 )
-from phrit.skeleton import parse_is_left
+from phrit.layer.skeleton import parse_is_left
 
 __all__ = ["NUM_POSE", "ManoLayer", "ManoOutput", "registration_keypoints"]
 

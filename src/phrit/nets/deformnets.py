@@ -31,7 +31,7 @@ Conventions and choices (where SPEC §3 and the paper leave them open)
   ``length_scale`` (default 0.1 m) so that they are O(1) like θ in radians; the code's inputs
   are still metres.
 * Padding: a DeformNet maps every point it is given; padded points are meaningless but finite,
-  and the losses ignore them through their masks (:func:`phrit.losses.masked_mean`).
+  and the losses ignore them through their masks (:func:`phrit.training.losses.masked_mean`).
 * InvDeformNets are a second :class:`DeformNet` with the same arguments.
 * Packed rows (:meth:`DeformNet.forward_packed`, the fused training step): the real slots of
   the grouped layout in (part, hand, slot) order (:class:`phrit.nets.segments.PartSegments`),
@@ -49,6 +49,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from phrit.conventions import NUM_BONES, NUM_PARTS
+from phrit.layer.skeleton import LENGTH_DIM, POSE_DIM
 from phrit.nets.activations import (
     Softplus,
     softplus_and_slope_autograd,
@@ -57,7 +58,6 @@ from phrit.nets.activations import (
     softplus_value_and_slope,
 )
 from phrit.nets.segments import PartSegments, segment_matmul
-from phrit.skeleton import LENGTH_DIM, POSE_DIM
 
 SHAPE_CODE_DIM = 128
 GLOBAL_BONE_DIM = 16
@@ -441,7 +441,8 @@ class DeformNet(nn.Module):
         Returns ``y (B, P, N, 3)`` and ``jac (B, P, N, 3, 3)`` with ``jac[..., a, c] =
         ∂y_c / ∂x_a`` (row ``a`` = derivative along input axis ``a``; dimensionless, as both are
         metres). About twice the work of :meth:`forward`; used by the inference layer's fast
-        path (:class:`phrit.model.HandModel`), which interpolates ``y`` between evaluated points.
+        path (:class:`phrit.layer.model.HandModel`), which interpolates ``y`` between evaluated
+        points.
         """
         parts = self._check_parts(parts, x.device)
         return self._chain_stages(

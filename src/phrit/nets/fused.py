@@ -1,7 +1,7 @@
 """The inference layer's DeformNets and skinning blend as one compiled CPU kernel.
 
 :func:`deform_blend` computes ``v'_b = Σ_i w_i D_i g_i(C_i⁻¹ v)`` for the slot layout of
-:class:`phrit.model.HandModel` (every live (vertex, part) pair, as ``exact=True`` does), with
+:class:`phrit.layer.model.HandModel` (every live (vertex, part) pair, as ``exact=True`` does), with
 ``g_i`` the skip-form :class:`~phrit.nets.DeformNet`, but in one pass per slot of points: each
 point goes through all stages with its hidden activations in registers
 (``fused_deform.c``), where the torch form writes and reads ``(B, P, N, H)`` tensors five
@@ -14,18 +14,18 @@ Choices
 * **Same function, float32 round-off apart.** The soft-plus is evaluated with two
   polynomials (``2^f``, relative error 1e-7; ``log1p``, absolute error 2e-7 in the unit
   form, i.e. 2e-9 after the ``1/β`` of β = 100), so the vertices agree with the torch path
-  to ~1e-8 m (``tests/test_fused_layer.py`` asserts ≤ 1e-6 m on a randomised network; the
+  to ~1e-8 m (``tests/layer/test_model_fused.py`` asserts ≤ 1e-6 m on a randomised network; the
   benchmark reports the maximum on the trained checkpoint).
 * **A backward for the per-hand inputs only.** ``phrit_deform_blend_backward`` gives the
   gradients with respect to the per-(hand, part) first-layer biases (the conditioning: keypoints
   and γ) and the posed part frames (keypoints), recomputing each slot's forward stage by stage
   (its stage inputs kept) and running it back, vectorised over the slot's points; not with
-  respect to the DeformNet's own weights. So :class:`~phrit.model.HandModel` uses the kernel
+  respect to the DeformNet's own weights. So :class:`~phrit.layer.model.HandModel` uses the kernel
   when autograd is off (``torch.no_grad`` / ``inference_mode``) *or* the DeformNet is frozen
   (fitting keypoints and γ to a scan, the image heads' frozen layer), on CPU, in float32, for a
   skip-form DeformNet whose stages have one hidden layer (the default and the paper-size
   configs); otherwise (a trainable DeformNet) the torch paths run. Gradients equal the exact
-  torch path's to ~1e-7 relative (``tests/test_fused_layer.py``). ``PHRIT_FUSED_KERNEL=0``
+  torch path's to ~1e-7 relative (``tests/layer/test_model_fused.py``). ``PHRIT_FUSED_KERNEL=0``
   turns it off.
 * **Built on first use, cached, optional.** The C file is compiled with the system C compiler
   (``$CC`` or ``cc``; ``-O3 -fopenmp``, plus ``-mavx2 -mfma`` when torch reports an AVX2 CPU)
@@ -41,7 +41,7 @@ Choices
   failing that a fresh temp folder. About a second; no torch headers, no ninja. Without a
   compiler and without a built library, or when the build fails, :func:`available` is False
   and :func:`unavailable_reason` says why (no compiler, no writable folder, or the compiler's
-  first error line); :class:`~phrit.model.HandModel` then runs its exact torch path where it
+  first error line); :class:`~phrit.layer.model.HandModel` then runs its exact torch path where it
   would have run the kernel (the same vertices, slower) and warns once per process.
 * **RefNet's training activations too** (:func:`softplus_and_slope`, :func:`slope_adjoint_`):
   the hand-written gradient pass of :meth:`phrit.nets.RefNet.value_and_gradient` needs the

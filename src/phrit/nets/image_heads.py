@@ -23,7 +23,7 @@ crop side.
     pose stage's wrist, mirrored for left hands; last layer zero-initialised, so the first
     predictions are the template's skeleton, never degenerate), a second one the shape code
     γ as an offset from the mean trained code; both into the frozen PHRIT layer
-    (:class:`phrit.model.HandModel`). ``phrit_low`` evaluates the layer at the MANO-format
+    (:class:`phrit.layer.model.HandModel`). ``phrit_low`` evaluates the layer at the MANO-format
     template's vertices (the paper's "replace our template with the MANO template"): the same
     topology as the ground truth. ``phrit_high`` at the layer's own high-resolution canonical
     mesh; its :attr:`HeadOutput.template_vertices` are the posed mesh read at each template
@@ -57,8 +57,8 @@ from torch import Tensor, nn
 
 from phrit.conventions import MANO21_TO_OPENPOSE, NUM_KEYPOINTS
 from phrit.geometry.transforms import matrix_to_axis_angle
+from phrit.layer.skeleton import mirror_keypoints, validate_keypoints
 from phrit.nets.lixel import LixelHead, LixelOutput, Upsampler, lixel_to_camera, root_depth
-from phrit.skeleton import mirror_keypoints, validate_keypoints
 
 __all__ = [
     "HeadOutput",
@@ -240,7 +240,7 @@ class PhritHead(nn.Module):
     """``head=phrit_low`` / ``phrit_high``: skeleton offsets + γ into the frozen PHRIT layer.
 
     Args:
-        hand_model: a :class:`phrit.model.HandModel` (frozen here): at the MANO-format
+        hand_model: a :class:`phrit.layer.model.HandModel` (frozen here): at the MANO-format
             template's vertices (low) or at its canonical mesh (high).
         correspondence: for the high mode, (face ids (T,), barycentric (T, 3)) of
             :func:`template_correspondence`, mapping the dense mesh to the template's vertices.

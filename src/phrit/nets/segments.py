@@ -1,6 +1,6 @@
 """Points packed by part, and the per-part matmul over them (the training step's DeformNet calls).
 
-The part-grouped layout ``(B, P, Q)`` of :func:`phrit.parts.group_by_part` pads every
+The part-grouped layout ``(B, P, Q)`` of :func:`phrit.layer.parts.group_by_part` pads every
 (hand, part) row to the same ``Q``: on the default world 42 % of the surface slots and 30 % of
 the correspondence slots are padding, and a DeformNet evaluates them all. :class:`PartSegments`
 packs the real slots into rows sorted by part (then hand, then slot), ``(M, D)``, and

@@ -1,49 +1,50 @@
 """Training PHRIT on MANO-layout scans (paper §3.2): a thin LightningModule.
 
-The maths lives in :mod:`phrit.model` (networks, inference layer), :mod:`phrit.objectives`
-(the seven terms through the deformation field) and :mod:`phrit.fitting` (γ for unseen scans);
-this module builds them from config, weighs and logs the terms, schedules the learning rate,
-and at validation / test time extracts meshes and scores them.
+The maths lives in :mod:`phrit.layer.model` (networks, inference layer),
+:mod:`phrit.training.objectives` (the seven terms through the deformation field) and
+:mod:`phrit.fitting.shape_code` (γ for unseen scans); this module builds them from config, weighs
+and logs the terms, schedules the learning rate, and at validation / test time extracts meshes and
+scores them.
 
 The network is built in ``__init__`` from the hyper-parameters alone: the canonical template
 comes from the MANO-format model file ``template`` (the data's ``model_path``) and the size of
-the shape-code table from ``num_identities`` (:func:`phrit.train.train` fills it in from the
+the shape-code table from ``num_identities`` (:func:`phrit.cli.train.train` fills it in from the
 datamodule's training subjects). Both are saved with the other hyper-parameters, so
 ``HandModelTask.load_from_checkpoint(path)`` rebuilds the task; the checkpoint's weights and
 template buffers then replace the freshly built ones. The template file must still exist at
 load time: a checkpoint moved elsewhere loads with
 ``load_from_checkpoint(path, template=<MANO_RIGHT.pkl>)``, and one written before these two
 hyper-parameters existed with both given as keyword arguments. The inference layer needs neither
-(:meth:`phrit.model.HandModel.from_checkpoint` builds the network from the checkpoint's
+(:meth:`phrit.layer.model.HandModel.from_checkpoint` builds the network from the checkpoint's
 ``network`` config and state dict). The correspondence builder is named from the allow-list
-of :mod:`phrit.registry`, checked before anything is built: a checkpoint carries data, never
-code.
+of :mod:`phrit.layer.registry`, checked before anything is built: a checkpoint carries data,
+never code.
 Validation and test ground truth (the scans, the registrations, the split and the scan's name)
 come in the batch (:func:`phrit.data.scans.collate_samples`), never from the datamodule.
 
 Logged (TensorBoard by default): ``train/<term>`` for every loss term and ``train/loss``;
-``val/canonical/*`` (RefNet's surface against the template, :mod:`phrit.diagnostics`: signed
-offset, mean |offset|, volume ratio, in total and per part); ``val/<term>``, ``val/loss`` and
+``val/canonical/*`` (RefNet's surface against the template, :mod:`phrit.training.diagnostics`:
+signed offset, mean |offset|, volume ratio, in total and per part); ``val/<term>``, ``val/loss`` and
 ``val/v2s_*_mm`` / ``val/v2v_*_mm`` (the validation scans
 reconstructed from their own keypoints and γ); at every validation the canonical mesh and the
 first deformed validation hands as TensorBoard meshes and renders
-(:class:`phrit.callbacks.ValidationMeshes`, from what :meth:`HandModelTask.validation_step`
+(:class:`phrit.training.callbacks.ValidationMeshes`, from what :meth:`HandModelTask.validation_step`
 returns and :meth:`HandModelTask.canonical_mesh`); the learning rate (``LearningRateMonitor``).
 
 Test: every split the datamodule's test loaders hold (each sample names its split). Training
 scans are reconstructed with their own trained γ; test scans (unseen subjects) with γ fitted by
-:func:`phrit.fitting.fit_shape_codes` with the network frozen, from the registration's
+:func:`phrit.fitting.shape_code.fit_shape_codes` with the network frozen, from the registration's
 keypoints (``phrit``). With ``evaluation.keypoint_fit`` set, each test scan is also fitted as
 the MANO-format model's registration was, keypoints *and* γ to the scan
-(:func:`phrit.scan_fit.fit_phrit` from the registration's keypoints, the point-cloud
+(:func:`phrit.fitting.scan.fit_phrit` from the registration's keypoints, the point-cloud
 benchmark's *registration-given* track; ``phrit_fit``): the registration's own pose and shape
 were fitted to the scan, so this is the like-for-like comparison, while ``phrit`` inherits the
 registration's skeleton error. Its inliers are the scan points within ``outlier_mm`` of the
 registration (the benchmark takes them from its own LBS fit). Each scan is scored with
-:func:`phrit.metrics.pointcloud_metrics` for PHRIT and for the fitted MANO-format model (the
-scan's registration, i.e. the LBS model at its fitted pose and shape) on the same scan;
+:func:`phrit.benchmarks.metrics.pointcloud_metrics` for PHRIT and for the fitted MANO-format
+model (the scan's registration, i.e. the LBS model at its fitted pose and shape) on the same scan;
 ``test_metrics.json`` and ``test_metrics.md`` (with the canonical-surface diagnostic,
-:mod:`phrit.reporting`) go to the log directory.
+:mod:`phrit.reports.markdown`) go to the log directory.
 """
 
 from __future__ import annotations
@@ -57,18 +58,18 @@ import lightning as L
 import numpy as np
 import torch
 
-from phrit.atomic import write_text
-from phrit.diagnostics import CanonicalSurfaceProbe, diagnostic_table
-from phrit.fitting import fit_shape_codes
+from phrit.benchmarks.metrics import pointcloud_metrics, truth_metrics
+from phrit.fitting.scan import ScanFitConfig, fit_phrit, prepare_scan, select_inliers
+from phrit.fitting.shape_code import fit_shape_codes
 from phrit.formats.mano_model import load_mano_model
-from phrit.losses import total_loss
-from phrit.metrics import pointcloud_metrics, truth_metrics
-from phrit.model import HandModel, PhritNetwork, template_keypoints
-from phrit.objectives import CYCLE_MAPS, OffSurfacePool, fit_refnet_to_template, loss_terms
-from phrit.registry import correspondence_builder
-from phrit.reporting import markdown_table
-from phrit.scan_fit import ScanFitConfig, fit_phrit, prepare_scan, select_inliers
+from phrit.layer.model import HandModel, PhritNetwork, template_keypoints
+from phrit.layer.registry import correspondence_builder
+from phrit.reports.markdown import markdown_table
 from phrit.tasks import adam_with_milestones
+from phrit.training.diagnostics import CanonicalSurfaceProbe, diagnostic_table
+from phrit.training.losses import total_loss
+from phrit.training.objectives import CYCLE_MAPS, OffSurfacePool, fit_refnet_to_template, loss_terms
+from phrit.util.atomic import write_text
 
 log = logging.getLogger(__name__)
 
@@ -94,11 +95,12 @@ class HandModelTask(L.LightningModule):
     """PHRIT training on the scan datamodule (:class:`phrit.data.scans.ScanDataModule`).
 
     Args:
-        network: keyword arguments of :class:`phrit.model.PhritNetwork` (sizes, frame rule).
+        network: keyword arguments of :class:`phrit.layer.model.PhritNetwork` (sizes, frame rule).
         weights: loss weights ``sdf, normal, cycle, mano, regu, off_surface, igr`` (the paper's
-            by default) and ``template`` (E_template, :mod:`phrit.objectives`; 0 = not computed).
+            by default) and ``template`` (E_template, :mod:`phrit.training.objectives`; 0 = not
+            computed).
         correspondence: config of a correspondence builder: ``_target_`` one of
-            :data:`phrit.registry.CORRESPONDENCE_BUILDERS` (E_mano or E_mano+), ``_partial_``
+            :data:`phrit.layer.registry.CORRESPONDENCE_BUILDERS` (E_mano or E_mano+), ``_partial_``
             and the builder's keyword arguments; it is called with the template's
             ``vertices, faces, weights``.
         sampling: per-step sample counts and Ω₀: ``cap``, ``mano_cap``, ``num_off``,
@@ -106,21 +108,21 @@ class HandModelTask(L.LightningModule):
         optimizer: ``lr``, ``milestones`` (fractions of the total steps), ``gamma`` (decay factor).
         validation: ``resolution`` (marching cubes of the canonical mesh).
         evaluation: ``resolution``, ``fit_steps``, ``fit_lr``, ``fit_regu``, ``max_parts`` (parts
-            the test-time layer blends per vertex, :class:`phrit.model.HandModel`; 1 = each
+            the test-time layer blends per vertex, :class:`phrit.layer.model.HandModel`; 1 = each
             vertex deformed by its largest-weight part only, docs/capacity.md), and
-            ``keypoint_fit`` (fields of :class:`phrit.scan_fit.ScanFitConfig`, or None: no
+            ``keypoint_fit`` (fields of :class:`phrit.fitting.scan.ScanFitConfig`, or None: no
             keypoint + γ fit of the test scans).
         template: path of the MANO-format model (``MANO_RIGHT.pkl``) whose rest mesh, skinning
             weights and skeleton are the canonical template (module docstring).
         num_identities: rows of the shape-code table γ (the training subjects).
         normal_term: compute E_norm through the deformation field (``ablation=no_enorm``:
             false; ``weights.normal`` is then unused).
-        warmup: keyword arguments of :func:`phrit.objectives.fit_refnet_to_template`, run once
-            at the start of a fresh fit (``steps: 0`` = none; skipped on resume).
+        warmup: keyword arguments of :func:`phrit.training.objectives.fit_refnet_to_template`,
+            run once at the start of a fresh fit (``steps: 0`` = none; skipped on resume).
         fused_step: the training step's shared network calls and hand-written RefNet gradient
             (``loss_terms(fused=True)``, the default); false runs the term-by-term reference
             (same terms to float round-off, slower: ``scripts/bench_train_step.py``).
-        cycle: E_cycle's forward map (:func:`phrit.objectives.loss_terms`): ``"part"`` (the
+        cycle: E_cycle's forward map (:func:`phrit.training.objectives.loss_terms`): ``"part"`` (the
             paper's, each point's own part) or ``"blend"`` (the inference layer's
             skinning-weighted blend of the parts; ``capacity_fix=blend_cycle``).
     """
@@ -301,7 +303,7 @@ class HandModelTask(L.LightningModule):
         return layer.canonical_vertices.cpu().numpy(), layer.canonical_faces.cpu().numpy()
 
     def _canonical_diagnostic(self):
-        """:class:`phrit.diagnostics.SurfaceDiagnostic` of RefNet against the template."""
+        """:class:`phrit.training.diagnostics.SurfaceDiagnostic` of RefNet against the template."""
         if getattr(self, "_surface_probe", None) is None:
             object.__setattr__(
                 self, "_surface_probe", CanonicalSurfaceProbe.for_network(self.network)

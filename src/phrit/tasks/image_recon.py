@@ -4,11 +4,11 @@
 the head as Hydra groups (``backbone=resnet18|resnet34|resnet50`` with ``task.backbone.width``,
 ``head=mano|phrit_low|phrit_high|lixel_mesh``; ``conf/exp/freihand_<head>.yaml``,
 ``dhm_<head>.yaml``). The networks are :mod:`phrit.nets.resnet`, :mod:`phrit.nets.lixel` and
-:mod:`phrit.nets.image_heads`; the loss terms :mod:`phrit.image_objectives`. A head config
+:mod:`phrit.nets.image_heads`; the loss terms :mod:`phrit.training.image_objectives`. A head config
 names its builder (``builder:``, one of the functions below, called with a
 :class:`HeadContext` and the config's ``args``), its loss on the vertices (``vertex_loss``) and
 its row label in the tables. The builder's name and arguments are checked against the
-allow-list of :mod:`phrit.registry` before anything is built (a checkpoint's saved ``head``
+allow-list of :mod:`phrit.layer.registry` before anything is built (a checkpoint's saved ``head``
 carries data, never code).
 
 The PHRIT layer comes from a trained PHRIT checkpoint, frozen: the PHRIT heads need
@@ -22,7 +22,7 @@ Logged: ``train/<term>`` and ``train/loss``; ``val/<term>``, ``val/loss``,
 ``val/mpjpe_rel_mm`` (root-relative keypoints), ``val/pa_mpjpe_mm``, ``val/mpvpe_rel_mm`` /
 ``val/pa_mpvpe_mm`` (MANO-topology vertices, FreiHAND), ``val/degenerate`` (the fraction of
 PHRIT skeletons replaced by the template's); ``test/*`` likewise. Keypoint overlays and
-rendered predictions: :class:`phrit.callbacks.ImageValidation`.
+rendered predictions: :class:`phrit.training.callbacks.ImageValidation`.
 """
 
 from __future__ import annotations
@@ -34,8 +34,8 @@ import lightning as L
 import numpy as np
 import torch
 
-from phrit.image_objectives import image_loss_terms
-from phrit.metrics import procrustes_align
+from phrit.benchmarks.metrics import procrustes_align
+from phrit.layer.registry import head_builder
 from phrit.nets.image_heads import (
     LixelMeshHead,
     ManoHead,
@@ -44,8 +44,8 @@ from phrit.nets.image_heads import (
     template_correspondence,
 )
 from phrit.nets.resnet import ResNet
-from phrit.registry import head_builder
 from phrit.tasks import adam_with_milestones
+from phrit.training.image_objectives import image_loss_terms
 
 __all__ = [
     "HeadContext",
@@ -76,7 +76,7 @@ def mano_head(ctx: HeadContext, hidden: int = 256, num_betas: int = 10) -> ManoH
 def phrit_head(ctx: HeadContext, hidden: int = 256, mesh: str = "template") -> PhritHead:
     """``head=phrit_low`` (``mesh: template``) / ``phrit_high`` (``mesh: canonical``, marching
     cubes at the task's ``phrit_resolution``, with the template correspondence)."""
-    from phrit.model import HandModel
+    from phrit.layer.model import HandModel
 
     if mesh not in ("template", "canonical"):
         raise ValueError(f"head.args.mesh: expected 'template' or 'canonical', got {mesh!r}")
@@ -106,7 +106,7 @@ class ImageReconTask(L.LightningModule):
 
     Args:
         backbone: :class:`phrit.nets.resnet.ResNet` keyword arguments (``depth``, ``width``).
-        head: ``builder`` (one of :data:`phrit.registry.IMAGE_HEAD_BUILDERS`), ``args`` (its
+        head: ``builder`` (one of :data:`phrit.layer.registry.IMAGE_HEAD_BUILDERS`), ``args`` (its
             keyword arguments), ``vertex_loss`` (l1 | chamfer), ``label``.
         mano_model: the MANO-format model file (topology, ``J_regressor``, the MANO head's
             layer).
@@ -115,7 +115,7 @@ class ImageReconTask(L.LightningModule):
         phrit_resolution: marching cubes of the PHRIT layer's canonical mesh (``phrit_high``).
         crop_size: the datamodule's crop side S.
         pose: :class:`~phrit.nets.image_heads.PoseStage` keyword arguments.
-        weights: loss weights (:mod:`phrit.image_objectives`).
+        weights: loss weights (:mod:`phrit.training.image_objectives`).
         losses: ``unit`` (metres), ``chamfer_points``, ``depth_points``.
         optimizer: ``lr``, ``milestones``, ``gamma`` (:func:`phrit.tasks.adam_with_milestones`).
     """

@@ -1,14 +1,15 @@
 """The skeleton-driven reconstruction benchmark (paper §4, YT3D table) as a thin LightningModule.
 
-``python -m phrit.evaluate exp=yt3d`` (or ``make bench-yt3d``, which first trains what is
+``python -m phrit.cli.evaluate exp=yt3d`` (or ``make bench-yt3d``, which first trains what is
 missing). Every method of ``methods`` -- a reconstructor config from
 :mod:`phrit.baselines.reconstruct` plus a ``label`` and a note on its ``inputs`` -- is called on
 every test annotation of :class:`phrit.data.yt3d.YT3DDataModule` and scored against the ground
-truth by the same code, :func:`phrit.metrics.skeleton_recon_metrics` (docs/design.md §5: IoU over
+truth by the same code, :func:`phrit.benchmarks.metrics.skeleton_recon_metrics` (docs/design.md §5:
+IoU over
 ``n_points`` uniform points in the padded box of both meshes, Chamfer-L1 and normal consistency
 over ``n_samples`` surface samples; the same random stream per annotation for every method), its
 ground-truth half computed once per annotation and shared by the methods
-(:class:`phrit.metrics.SkeletonReconReference`, the same numbers).
+(:class:`phrit.benchmarks.metrics.SkeletonReconReference`, the same numbers).
 Each call is timed (wall clock, after one untimed warm-up call per method, which also loads
 lazily built state: the method's ``warm_up(sample)`` where it has one, e.g. one small network
 call of an occupancy baseline, else a whole call); the table gives the mean seconds per hand
@@ -40,12 +41,12 @@ import lightning as L
 import numpy as np
 from hydra.utils import instantiate
 
-from phrit.atomic import write_json, write_text
+from phrit.benchmarks.metrics import SkeletonReconReference
 from phrit.conventions import MM_PER_M
 from phrit.geometry.closest import closest_points_on_mesh
-from phrit.metrics import SkeletonReconReference
-from phrit.render import contact_sheet
-from phrit.reporting import markdown_table
+from phrit.imaging.render import contact_sheet
+from phrit.reports.markdown import markdown_table
+from phrit.util.atomic import write_json, write_text
 
 log = logging.getLogger(__name__)
 

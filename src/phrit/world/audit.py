@@ -35,8 +35,8 @@ import hydra
 import yaml
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from phrit.atomic import write_json, write_text
-from phrit.config_dir import config_dir
+from phrit.util.atomic import write_json, write_text
+from phrit.util.config_dir import config_dir
 from phrit.world.generate import generate_world
 from phrit.world.misfit import TARGETS, audit_world, report
 
@@ -162,7 +162,7 @@ def write_ablation(root: Path, name: str, audit: dict, rows: dict, settings: dic
 @hydra.main(version_base="1.3", config_path=config_dir(), config_name="make_world")
 def main(cfg: DictConfig) -> None:
     """Build the world if needed, run the ablation, write world.json's blocks and AUDIT.md."""
-    from phrit.cli import hydra_errors
+    from phrit.cli.errors import hydra_errors
     from phrit.world.build import build
 
     with hydra_errors("phrit-audit-world"):

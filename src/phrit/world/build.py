@@ -24,7 +24,7 @@ a lock (``.<name>.lock``, ``fcntl.flock``): an interrupted build leaves nothing 
 (the temporary folder of a build that is no longer running is removed by the next one), and of
 two concurrent builds of one world the first publishes it and the second, finding that world
 complete with its config, keeps it (a build of another config replaces it). Every file is
-written atomically too (:mod:`phrit.atomic`). A ``world.out_dir`` that is a file, lies under a
+written atomically too (:mod:`phrit.util.atomic`). A ``world.out_dir`` that is a file, lies under a
 file, or whose parent cannot be written (a read-only file system) is an :class:`OutDirError`
 naming it and what is wrong, before anything is generated (``phrit-world``: one line, exit 2).
 """
@@ -46,8 +46,6 @@ import hydra
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from phrit.atomic import write_json, write_text
-from phrit.config_dir import config_dir
 from phrit.conventions import MM_PER_M
 from phrit.formats.freihand import write_freihand
 from phrit.formats.mano_model import save_mano_model
@@ -61,6 +59,8 @@ from phrit.formats.mano_scans import (
 from phrit.formats.ply import write_ply
 from phrit.formats.yt3d import YT3DSet, write_yt3d
 from phrit.geometry.closest import closest_points_on_mesh
+from phrit.util.atomic import write_json, write_text
+from phrit.util.config_dir import config_dir
 from phrit.world.generate import HandSample, World, generate_world
 from phrit.world.misfit import audit_world, report
 
@@ -402,7 +402,7 @@ def summary(out: Path, stats: dict) -> list[str]:
 
 @hydra.main(version_base="1.3", config_path=config_dir(), config_name="make_world")
 def main(cfg: DictConfig) -> None:
-    from phrit.cli import hydra_debug, hydra_errors, reported_errors
+    from phrit.cli.errors import hydra_debug, hydra_errors, reported_errors
 
     # a missing asset path, or an unusable world.out_dir: one line naming it, exit code 2
     with (

@@ -14,10 +14,10 @@ import hydra
 import numpy as np
 from omegaconf import DictConfig
 
-from phrit.config_dir import config_dir
 from phrit.conventions import MM_PER_M
 from phrit.geometry.closest import closest_points_on_mesh
-from phrit.render import contact_sheet
+from phrit.imaging.render import contact_sheet
+from phrit.util.config_dir import config_dir
 
 
 def draw(true_meshes, scan_meshes, reg_meshes, names, path: Path) -> None:

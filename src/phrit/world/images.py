@@ -60,7 +60,6 @@ from pathlib import Path
 import numpy as np
 from omegaconf import DictConfig
 
-from phrit.config_dir import config_dir
 from phrit.conventions import NUM_KEYPOINTS
 from phrit.formats.dhm import (
     DHM_PTS_TO_OPENPOSE,
@@ -86,6 +85,7 @@ from phrit.imaging.appearance import (
 from phrit.imaging.backgrounds import Backgrounds
 from phrit.imaging.renderer import Camera, Light, Lighting, make_renderer
 from phrit.imaging.scene import ImageStyle, render_hand_image
+from phrit.util.config_dir import config_dir
 from phrit.world.generate import image_hand_model, pose_resolver
 from phrit.world.progress import Progress
 
@@ -525,8 +525,8 @@ def write_image_contact_sheet(root: Path, path: Path, columns: int = 8, tile: in
     """A PNG of a built world's images: one row per FreiHAND training version, the evaluation
     split with its keypoints projected by the stored K (yellow), and one row of DHM views.
     FreiHAND's left hands are labelled ``L``."""
-    from phrit.atomic import atomic_open
     from phrit.formats.freihand import VERSIONS, read_freihand
+    from phrit.util.atomic import atomic_open
 
     rows = []
     fh = root / "freihand"
@@ -568,7 +568,7 @@ def main() -> None:
 
     @hydra.main(version_base="1.3", config_path=config_dir(), config_name="make_world")
     def run(cfg: DictConfig) -> None:
-        from phrit.cli import hydra_errors
+        from phrit.cli.errors import hydra_errors
 
         root = Path(cfg.world.out_dir)
         with hydra_errors("phrit-image-sheet"):

@@ -6,8 +6,8 @@ Per split (``test``: unseen subjects in unseen poses, the calibration split; ``t
 ``audit.train_samples`` scans, evenly spaced), per scan, then mean and std over the scans:
 
 * **vs scan** -- the registration (the model fitted to the scan) against the scan, as the
-  paper's point-cloud table measures MANO (:func:`phrit.metrics.pointcloud_metrics`'s four
-  numbers: V2V and V2S, recon->scan and scan->recon, mm);
+  paper's point-cloud table measures MANO (:func:`phrit.benchmarks.metrics.pointcloud_metrics`'s
+  four numbers: V2V and V2S, recon->scan and scan->recon, mm);
 * **vs truth** -- the same four against the closed true surface;
 * **truth vs scan** -- the true surface itself in the registration's place: the *scan floor*,
   what a perfect reconstruction of the hand scores against this scan (the four numbers). Its

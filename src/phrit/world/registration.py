@@ -15,8 +15,8 @@ world does the same for its scans:
    ~10 mm on the world's hands: 21 points do not fix a finger's twist, the prior does.)
 2. **Point-to-surface ICP**: ``rounds`` times, each of ``num_points`` scan points is paired
    with its closest point on the model's surface (a face and barycentric coordinates, exact,
-   :func:`phrit.metrics.closest_points_on_mesh`), and each model vertex with its nearest scan
-   point, kept only within ``trim`` metres (a model vertex over a hole or past the wrist cut
+   :func:`phrit.benchmarks.metrics.closest_points_on_mesh`), and each model vertex with its nearest
+   scan point, kept only within ``trim`` metres (a model vertex over a hole or past the wrist cut
    has no partner); then at most ``iters`` Levenberg-Marquardt iterations on
 
    ``mean_n d(s_n, p_n)² + model_weight · mean_kept d(v_i, q_i)²`` (mm²), where

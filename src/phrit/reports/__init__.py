@@ -1,0 +1,2 @@
+"""Tables and figures made from runs: Markdown helpers, the ablation, fidelity and scaling
+tables, the image benchmarks' figure."""
