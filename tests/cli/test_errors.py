@@ -320,7 +320,7 @@ def test_hydra_entry_point_names_a_missing_data_path(module, tmp_path):
         timeout=300,
         env={**os.environ, "HYDRA_FULL_ERROR": "0"},
     )
-    name = "phrit-" + module.split(".")[1]
+    name = "phrit-" + module.rsplit(".", 1)[-1]
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2, proc.stderr[-3000:]
     assert "Traceback" not in proc.stderr, proc.stderr[-3000:]

@@ -3,8 +3,12 @@ dotted paths, and the old ones (before the package regroup) that older checkpoin
 
 from __future__ import annotations
 
-import pytest
+from pathlib import Path
 
+import pytest
+import torch
+
+from phrit.layer.model import HandModel
 from phrit.layer.registry import (
     CORRESPONDENCE_BUILDERS,
     RENAMED_BUILDERS,
@@ -41,3 +45,23 @@ def test_a_name_outside_both_tables_is_refused():
         check_correspondence({"_target_": "phrit.objectives.fit_refnet_to_template"})
     with pytest.raises(ValueError, match="not an allowed builder"):
         check_correspondence({"_target_": ["phrit.objectives.vertex_correspondences"]})
+
+
+def test_a_checkpoint_that_names_the_old_path_still_loads(trained_run, tmp_path):
+    """A checkpoint written before the regroup (its E_mano builder named
+    ``phrit.objectives.vertex_correspondences``) loads as the layer and as the task."""
+    from phrit.tasks.hand_model import HandModelTask
+
+    legit = Path(trained_run["log_dir"]) / "checkpoints" / "last.ckpt"
+    ckpt = torch.load(legit, map_location="cpu", weights_only=True)
+    assert ckpt["hyper_parameters"]["correspondence"]["_target_"] in CORRESPONDENCE_BUILDERS
+    ckpt["hyper_parameters"]["correspondence"]["_target_"] = (
+        "phrit.objectives.vertex_correspondences"
+    )
+    old = tmp_path / "old.ckpt"
+    torch.save(ckpt, old)
+    layer = HandModel.from_checkpoint(old, resolution=24, cache=False)
+    same = HandModel.from_checkpoint(legit, resolution=24, cache=False)
+    assert torch.equal(layer.canonical_vertices, same.canonical_vertices)
+    task = HandModelTask.load_from_checkpoint(old, map_location="cpu", weights_only=True)
+    assert task.hparams["correspondence"]["_target_"] == "phrit.objectives.vertex_correspondences"
