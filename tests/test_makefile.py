@@ -57,4 +57,4 @@ def test_the_image_targets_build_the_image_sets_first_and_only_they(
     step = "-m phrit.world.build world=default image_sets=true"
     assert (step in done.stdout) == builds_image_sets, done.stdout
     if builds_image_sets:  # before anything reads them
-        assert done.stdout.index(step) < done.stdout.index("-m phrit.train")
+        assert done.stdout.index(step) < done.stdout.index("-m phrit.cli.train")
