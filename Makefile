@@ -9,8 +9,8 @@ TORCH  ?= torch==2.13.0
 # Hydra overrides forwarded to the world builder, e.g. make data WORLD=full
 WORLD  ?= default
 ARGS   ?=
-# Experiment of `make train` (conf/exp/<EXP>.yaml), e.g. make train EXP=mano ARGS="trainer=gpu"
-EXP    ?= mano
+# Experiment of `make train` (conf/exp/<EXP>.yaml), e.g. make train EXP=phrit ARGS="trainer=gpu"
+EXP    ?= phrit
 # Scale of every training / evaluation target (conf/size/): cpu | paper (the paper's sizes on a
 # GPU, on the full-size world data/world-full, which is built first if missing).
 SIZE   ?= cpu
@@ -123,7 +123,7 @@ SCALING_POINTS ?= s6_2k,s24_2k,s6_8k,s12_8k,s12p12_8k,s24_8k,s24_32k,s24_8k_wide
 SCALING_DIR    ?= outputs/scaling
 SCALING_WORLDS := data/world/world.json $(foreach w,s12 s24 s12_p12,data/world-scaling_$(w)/world.json)
 scaling: $(SCALING_WORLDS)
-	$(PY) -m phrit.cli.train -m exp=mano scaling=$(SCALING_POINTS) ckpt_path=auto \
+	$(PY) -m phrit.cli.train -m exp=phrit scaling=$(SCALING_POINTS) ckpt_path=auto \
 	  hydra.sweep.dir=$(abspath $(SCALING_DIR))/runs 'hydra.sweep.subdir=$${tag}' $(ARGS)
 	$(PY) -m phrit.benchmarks.pointcloud checkpoint=$(abspath $(SCALING_DIR))/runs/scaling_s6_2k/checkpoints/last.ckpt \
 	  'methods=[lbs,lbs_registration,igr]' out=$(abspath $(SCALING_DIR))/references
@@ -216,7 +216,7 @@ bench: $(WORLD_IF_NEEDED)
 	cat $(BENCH_DIR)/report.md
 
 # The skeleton-driven benchmark (paper §4, YT3D table) on the world's test sequences: trains
-# whatever is missing under $(YT3D_DIR) (PHRIT = exp=mano, NASA, HALO, HALO from keypoints; each
+# whatever is missing under $(YT3D_DIR) (PHRIT = exp=phrit, NASA, HALO, HALO from keypoints; each
 # run's metrics.json marks it finished; a killed one is resumed from its checkpoints/last.ckpt),
 # then scores every method with the same metric code:
 # $(YT3D_DIR)/eval/yt3d_table.md, yt3d_metrics.json, yt3d_figure.png. About an hour on 2 CPU
@@ -233,7 +233,7 @@ YT3D_RUNS := $(foreach m,phrit nasa halo halo_kp,$(YT3D_DIR)/$(m)/metrics.json)
 # resumes it (phrit.cli.train refuses a fresh run into a folder that holds checkpoints).
 resume_in = $(if $(wildcard $(1)/checkpoints/last.ckpt),ckpt_path=$(abspath $(1))/checkpoints/last.ckpt)
 $(YT3D_DIR)/phrit/metrics.json: | $(WORLD_DIR)/world.json
-	$(PY) -m phrit.cli.train exp=mano size=$(SIZE) hydra.run.dir=$(YT3D_DIR)/phrit \
+	$(PY) -m phrit.cli.train exp=phrit size=$(SIZE) hydra.run.dir=$(YT3D_DIR)/phrit \
 	  $(call resume_in,$(YT3D_DIR)/phrit) $(YT3D_ARGS)
 $(YT3D_DIR)/%/metrics.json: | $(WORLD_DIR)/world.json
 	$(PY) -m phrit.cli.train exp=$* size=$(SIZE) hydra.run.dir=$(YT3D_DIR)/$* \
@@ -269,7 +269,7 @@ bench-pointcloud: $(YT3D_RUNS)
 # ResNet-50, 256², 25 epochs on the full-size world, on a GPU
 # (conf/size_task/image_recon_paper.yaml).
 # IMAGE_ARGS: Hydra overrides for every head's training (e.g. trainer.max_steps=300); ARGS:
-# options of phrit.benchmarks.images (e.g. --heads mano,phrit_low).
+# Hydra overrides of the scoring (conf/image_bench.yaml, e.g. ARGS="heads=[mano,phrit_low]").
 IMAGE_ARGS    ?=
 PHRIT_CKPT    ?= $(YT3D_DIR)/phrit/checkpoints/last.ckpt
 FREIHAND_DIR  ?= outputs/bench-freihand$(if $(filter paper,$(SIZE)),-paper)
@@ -286,11 +286,11 @@ $(DHM_DIR)/%/metrics.json: | $(IMAGE_SETS) $(PHRIT_CKPT)
 	  task.phrit_checkpoint=$(abspath $(PHRIT_CKPT)) $(call resume_in,$(DHM_DIR)/$*) \
 	  $(IMAGE_ARGS)
 bench-freihand: $(foreach h,$(FREIHAND_HEADS),$(FREIHAND_DIR)/$(h)/metrics.json)
-	$(PY) -m phrit.benchmarks.images freihand --bench-dir $(FREIHAND_DIR) --root $(WORLD_DIR)/freihand \
-	  --out $(FREIHAND_DIR)/eval $(ARGS)
+	$(PY) -m phrit.benchmarks.images dataset=freihand bench_dir=$(FREIHAND_DIR) root=$(WORLD_DIR)/freihand \
+	  out=$(FREIHAND_DIR)/eval $(ARGS)
 bench-dhm: $(foreach h,$(DHM_HEADS),$(DHM_DIR)/$(h)/metrics.json)
-	$(PY) -m phrit.benchmarks.images dhm --bench-dir $(DHM_DIR) --root $(WORLD_DIR)/dhm \
-	  --out $(DHM_DIR)/eval $(ARGS)
+	$(PY) -m phrit.benchmarks.images dataset=dhm bench_dir=$(DHM_DIR) root=$(WORLD_DIR)/dhm \
+	  out=$(DHM_DIR)/eval $(ARGS)
 
 lint:
 	$(PY) -m ruff check src tests scripts

@@ -1,4 +1,4 @@
-# `make train EXP=mano` / `python -m phrit.cli.train exp=mano`: train (then test) a hand model.
+# `make train EXP=phrit` / `python -m phrit.cli.train exp=phrit`: train (then test) a hand model.
 # Ablations: `ablation=no_enorm|no_skip|mano_plus`; `make ablate` runs all four as a multirun.
 # Fidelity experiments: `fidelity=before|alpha_100|uniform_parts|sdf_paper|normal_paper|mano_x10`
 # (`make fidelity`). Scale: `size=cpu` (default) | `size=paper` (every model family; the

@@ -1,7 +1,7 @@
 """Benchmark PHRIT's training step (``loss_terms`` + weighted sum + backward + Adam step).
 
 Usage: ``python scripts/bench_train_step.py [--steps 5] [--threads N] [--profile]
-[--markdown PATH] [--override KEY=VALUE ...]``. Builds the default ``make train EXP=mano``
+[--markdown PATH] [--override KEY=VALUE ...]``. Builds the default ``make train EXP=phrit``
 task (network, correspondences, off-surface pool, loss weights, sampling sizes) on the
 world's training scans, without Lightning, and times the step as it was (``before``: the
 term-by-term evaluation, ``loss_terms(fused=False)``, with torch's soft-plus under autograd as
@@ -37,10 +37,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def build(batch_size: int | None, extra: list[str] | None = None):
-    """``(network, correspondences, pool, task config, a training batch)`` of exp=mano, with
+    """``(network, correspondences, pool, task config, a training batch)`` of exp=phrit, with
     ``extra`` Hydra overrides."""
     overrides = [
-        "exp=mano",
+        "exp=phrit",
         f"data.root={ROOT / 'data/world/scans'}",
         f"data.model_path={ROOT / 'data/world/mano/MANO_RIGHT.pkl'}",
     ]
@@ -112,7 +112,7 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=None, help="default: the config's")
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument(
-        "--override", action="append", default=[], help="a Hydra override of exp=mano (repeatable)"
+        "--override", action="append", default=[], help="a Hydra override of exp=phrit (repeatable)"
     )
     parser.add_argument("--profile", action="store_true")
     parser.add_argument("--markdown", default=None)
@@ -168,7 +168,7 @@ def main() -> None:
             tables += f"\nTop operators of one step, {name} (torch.profiler, self CPU time):\n\n"
             tables += "```\n" + table.strip() + "\n```\n"
     body = (
-        f"Default `exp=mano` step (loss terms, backward, Adam), batch {bsz}, "
+        f"Default `exp=phrit` step (loss terms, backward, Adam), batch {bsz}, "
         f"{torch.get_num_threads()} threads, median of {args.steps} steps after a warm-up, "
         "both from the same network state and random draws, alternating "
         "(`before`: term by term, `loss_terms(fused=False)`, torch's soft-plus under autograd, "

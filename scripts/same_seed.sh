@@ -12,7 +12,7 @@ W=$OUT/world
 TINY_WORLD="world.refine_iterations=1 world.model_fit.identities=12 world.model_fit.poses_per_identity=4 world.model_fit.registration_iters=30 world.scans.train_subjects=2 world.scans.train_poses=2 world.scans.test_subjects=1 world.scans.test_poses_per_subject=1 world.scans.noise_std=0.0001 world.yt3d.train_sequences=1 world.yt3d.test_sequences=2 world.yt3d.frames=2 world.freihand.training=2 world.freihand.evaluation=1"
 [ -f $W/world.json ] || $PY -m phrit.world.build $TINY_WORLD world.out_dir=$W > $OUT/world.log 2>&1
 DATA="data.root=$W/scans data.model_path=$W/mano/MANO_RIGHT.pkl"
-$PY -m phrit.cli.train exp=mano $DATA data.batch_size=2 data.num_val=1 data.num_surface=256 data.num_off_surface=16 \
+$PY -m phrit.cli.train exp=phrit $DATA data.batch_size=2 data.num_val=1 data.num_surface=256 data.num_off_surface=16 \
   task.network.refnet.hidden=32 task.network.refnet.layers=3 'task.network.refnet.skip_in=[2]' \
   task.network.deformnet.hidden=16 task.network.deformnet.stages=2 task.network.bone_encoder.hidden=16 \
   task.sampling.cap=16 task.sampling.mano_cap=8 task.sampling.num_off=128 task.sampling.pool_size=2000 \

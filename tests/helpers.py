@@ -82,7 +82,7 @@ def compose_world(out_dir: Path, overrides: list[str] = ()):
 #: A few-second PHRIT training on the tiny world: tiny networks and samples, a few steps.
 def tiny_train_overrides(world: Path, out_dir: Path) -> list[str]:
     return [
-        "exp=mano",
+        "exp=phrit",
         f"data.root={world / 'scans'}",
         f"data.model_path={world / 'mano' / 'MANO_RIGHT.pkl'}",
         "data.batch_size=2",

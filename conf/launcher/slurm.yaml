@@ -1,6 +1,6 @@
 # @package _global_
 # SLURM via hydra-submitit-launcher (pip install -e ".[launchers]"), e.g.
-#   python -m phrit.cli.train -m exp=mano size=paper launcher=slurm ablation=full,no_enorm,no_skip,mano_plus
+#   python -m phrit.cli.train -m exp=phrit size=paper launcher=slurm ablation=full,no_enorm,no_skip,mano_plus
 defaults:
   - override /hydra/launcher: submitit_slurm
 hydra:

@@ -95,14 +95,14 @@ def _compose(overrides):
 
 
 def test_ablations_are_configs():
-    full = _compose(["exp=mano"])
+    full = _compose(["exp=phrit"])
     assert full.tag == "full" and full.task.normal_term is True
-    no_enorm = _compose(["exp=mano", "ablation=no_enorm"])
+    no_enorm = _compose(["exp=phrit", "ablation=no_enorm"])
     assert no_enorm.tag == "no_enorm" and no_enorm.task.normal_term is False
     assert no_enorm.task.weights == full.task.weights  # the switch, not a zero weight
-    no_skip = _compose(["exp=mano", "ablation=no_skip"])
+    no_skip = _compose(["exp=phrit", "ablation=no_skip"])
     assert no_skip.task.network.deformnet.form == "holistic"
-    plus = _compose(["exp=mano", "ablation=mano_plus"])
+    plus = _compose(["exp=phrit", "ablation=mano_plus"])
     assert plus.task.correspondence._target_.endswith("barycentric_correspondences")
     assert plus.task.correspondence.factor == 10
 
@@ -110,8 +110,8 @@ def test_ablations_are_configs():
 def test_no_skip_has_the_same_depth():
     from phrit.nets import DeformNet
 
-    full = _compose(["exp=mano"]).task.network.deformnet
-    holistic = _compose(["exp=mano", "ablation=no_skip"]).task.network.deformnet
+    full = _compose(["exp=phrit"]).task.network.deformnet
+    holistic = _compose(["exp=phrit", "ablation=no_skip"]).task.network.deformnet
     a, b = DeformNet(**full), DeformNet(**holistic)
     assert a.num_linear_layers == b.num_linear_layers == full.stages * full.layers_per_stage
     assert len(a.stages) == full.stages and len(b.stages) == 1
@@ -122,9 +122,9 @@ def test_scaling_points_name_their_world_steps_and_sizes():
     conf/world/scaling_*.yaml's (the default world plus extra training subjects / poses)."""
     points = sorted(p.stem for p in (CONF / "scaling").glob("*.yaml"))
     assert {"s6_2k", "s6_8k", "s12_8k", "s24_8k", "s24_32k", "s24_8k_wide"} <= set(points)
-    base = _compose(["exp=mano"])
+    base = _compose(["exp=phrit"])
     for point in points:
-        cfg = _compose(["exp=mano", f"scaling={point}"])
+        cfg = _compose(["exp=phrit", f"scaling={point}"])
         assert cfg.tag == f"scaling_{point}"
         steps = int(point.split("_")[1].rstrip("k")) * 1000
         assert cfg.trainer.max_steps == steps, point
@@ -149,17 +149,17 @@ def test_scaling_points_name_their_world_steps_and_sizes():
 
 def test_trainer_configs_compose():
     for name, want in (("cpu", "cpu"), ("gpu", "gpu"), ("ddp", "gpu"), ("ddp_sim", "cpu")):
-        cfg = _compose(["exp=mano", f"trainer={name}"])
+        cfg = _compose(["exp=phrit", f"trainer={name}"])
         assert cfg.trainer.accelerator == want
         assert cfg.trainer.inference_mode is False
     assert _compose(["trainer=ddp"]).trainer.strategy == "ddp"
-    paper = _compose(["exp=mano", "size=paper"])
+    paper = _compose(["exp=phrit", "size=paper"])
     assert paper.trainer.accelerator == "gpu" and paper.data.batch_size == 32
     assert paper.trainer.max_epochs == 1000 and paper.trainer.max_steps == -1
     assert paper.task.network.refnet.hidden == 256
     assert OmegaConf.to_container(paper.paths)["world"].endswith("/data/world-full")
     # the size keeps a trainer chosen on the command line (here DDP) and sets its scale
-    ddp = _compose(["exp=mano", "size=paper", "trainer=ddp"])
+    ddp = _compose(["exp=phrit", "size=paper", "trainer=ddp"])
     assert ddp.trainer.strategy == "ddp" and ddp.trainer.max_epochs == 1000
 
 
@@ -201,7 +201,7 @@ def test_launcher_configs_compose(launcher, key, value):
     with initialize_config_dir(version_base="1.3", config_dir=CONF_DIR):
         cfg = compose(
             config_name="train",
-            overrides=["exp=mano", f"launcher={launcher}"],
+            overrides=["exp=phrit", f"launcher={launcher}"],
             return_hydra_config=True,
         )
     assert cfg.hydra.launcher[key] == value
@@ -236,7 +236,7 @@ def test_template_anchor_is_the_default_and_a_config_turns_it_off(
     """E_template (not a paper term) is weighted, trained and logged by default;
     fidelity=no_template (the paper's seven terms) neither weighs nor computes it."""
     assert float(trained_run["metrics"]["train/template"]) > 0
-    assert _compose(["exp=mano"]).task.weights.template == 1.0
+    assert _compose(["exp=phrit"]).task.weights.template == 1.0
     cfg = compose_train(
         tiny_world, tmp_path, ["fidelity=no_template", "trainer.max_steps=2", "test=false"]
     )
@@ -374,3 +374,22 @@ def test_finished_run_needs_its_test_metrics_when_the_run_tests(tmp_path):
     (tmp_path / "metrics.json").write_text(json.dumps({"metrics": {"val/loss": 1.0}}))
     assert finished_run(tmp_path, tested=False) == {"metrics": {"val/loss": 1.0}}
     assert finished_run(tmp_path, tested=True) is None  # killed in its test phase
+
+
+def test_the_old_exp_name_is_an_alias_that_says_it_is_deprecated(tiny_world, tmp_path):
+    """exp=mano (the old name of the PHRIT experiment) composes exp=phrit's run, and says so."""
+    from phrit.cli.train import train
+    from tests.helpers import compose_config, tiny_train_overrides
+
+    old, new = _compose(["exp=mano"]), _compose(["exp=phrit"])
+    assert "deprecated" not in new and "exp=phrit" in old.deprecated
+    old = OmegaConf.to_container(old)
+    del old["deprecated"]
+    assert old == OmegaConf.to_container(new) and new.name == "phrit"
+    overrides = [o for o in tiny_train_overrides(tiny_world, tmp_path / "run") if o != "exp=phrit"]
+    cfg = compose_config(
+        "train", [*overrides, "exp=mano", "trainer.max_steps=1", "test=false"], tmp_path / "run"
+    )
+    with pytest.warns(FutureWarning, match=r"^exp=mano is deprecated .* now exp=phrit$"):
+        result = train(cfg)
+    assert Path(result["log_dir"]) == tmp_path / "run"  # and the run is exp=phrit's

@@ -19,7 +19,7 @@ from phrit.training.run_dir import claim_run_dir
 from tests.helpers import compose_train, compose_world
 
 REPO = Path(__file__).resolve().parents[2]
-CLEAN_OVERRIDES = ["exp=mano", "data.root=/nonexistent-phrit-data", "test=false"]
+CLEAN_OVERRIDES = ["exp=phrit", "data.root=/nonexistent-phrit-data", "test=false"]
 
 
 def _entry(module: str, args: list[str], cwd: Path) -> subprocess.CompletedProcess:

@@ -40,7 +40,7 @@ def _resolved_run_dir(config_name: str, cwd: Path, key: str = "hydra.run.dir") -
     with initialize_config_dir(version_base="1.3", config_dir=CONF_DIR):
         cfg = compose(
             config_name=config_name,
-            overrides=["exp=mano"] * (config_name == "train"),
+            overrides=["exp=phrit"] * (config_name == "train"),
             return_hydra_config=True,
         )
     cfg.hydra.runtime.cwd = str(cwd)

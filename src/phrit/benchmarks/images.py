@@ -2,8 +2,8 @@
 ``make bench-dhm`` train each head (``conf/exp/<dataset>_<head>.yaml``, one run folder each
 under the bench folder, its ``metrics.json`` marking it done), then this module scores them:
 
-    python -m phrit.benchmarks.images freihand --bench-dir outputs/bench-freihand \
-        --root data/world/freihand --out outputs/bench-freihand/eval
+    python -m phrit.benchmarks.images dataset=freihand          # conf/image_bench.yaml
+    python -m phrit.benchmarks.images dataset=dhm 'heads=[mano,phrit_low]'
 
 For every ``<bench-dir>/<head>/checkpoints/last.ckpt`` (heads in the table's order, missing
 ones skipped with a note) the task is loaded (``ImageReconTask.load_from_checkpoint``), the
@@ -22,10 +22,10 @@ them:
   head's own mesh: dense for ``phrit_high``), each scored by
   :func:`phrit.benchmarks.image_eval.evaluate_dhm` (every test frame seen by that camera; a
   camera missing some frames is skipped), and
-  P_err / M_err averaged over the cameras. By default (``--dhm-root true``) every prediction is
+  P_err / M_err averaged over the cameras. By default (``dhm_root=true``) every prediction is
   first translated so that its wrist is the true wrist: a single view does not fix the hand's
   distance (the crop normalises its size), and the paper's millimetre-level DHM errors are
-  those of root-relative predictions; ``--dhm-root predicted`` scores the absolute ones.
+  those of root-relative predictions; ``dhm_root=predicted`` scores the absolute ones.
 
 Writes ``<out>/<dataset>_table.md`` (the paper's rows labelled "reported" above the measured
 ones), ``<out>/<dataset>_metrics.json`` (every score of every head),
@@ -36,7 +36,6 @@ per head).
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
@@ -356,40 +355,44 @@ def score_dataset(
     return measured
 
 
-def main(argv: list[str] | None = None) -> None:
-    from phrit.cli.errors import reported_errors
+def _hydra_main():
+    import hydra
 
-    ap = argparse.ArgumentParser(prog="phrit-image-bench", description=__doc__.split("\n")[0])
-    ap.add_argument("dataset", choices=sorted(HEADS))
-    ap.add_argument("--bench-dir", required=True, help="the folder of the heads' run folders")
-    ap.add_argument("--root", required=True, help="the dataset folder (FreiHAND / DHM layout)")
-    ap.add_argument("--out", required=True, help="where the table, JSON and figure go")
-    ap.add_argument("--heads", default=None, help="comma-separated heads (default: all)")
-    ap.add_argument("--figure-samples", type=int, default=3)
-    ap.add_argument("--batch-size", type=int, default=16)
-    ap.add_argument("--device", default="cpu")
-    ap.add_argument(
-        "--dhm-root",
-        default="true",
-        choices=("true", "predicted"),
-        help="DHM: place predictions at the true wrist (default) or at their predicted root",
-    )
-    ap.add_argument("--debug", action="store_true", help="full tracebacks")
-    args = ap.parse_args(argv)
-    with reported_errors("phrit-image-bench", debug=args.debug):
-        heads = tuple(args.heads.split(",")) if args.heads else None
-        score_dataset(
-            args.dataset,
-            args.bench_dir,
-            args.root,
-            args.out,
-            heads,
-            args.figure_samples,
-            args.batch_size,
-            args.device,
-            args.dhm_root,
-        )
-        print((Path(args.out) / f"{args.dataset}_table.md").read_text())
+    from phrit.util.config_dir import config_dir
+
+    @hydra.main(version_base="1.3", config_path=config_dir(), config_name="image_bench")
+    def main(cfg) -> None:
+        from phrit.cli.errors import hydra_debug, reported_errors
+
+        # a missing run folder or dataset, or a bad option: one line naming it, exit code 2
+        with reported_errors(
+            "phrit-image-bench",
+            hydra_debug(),
+            (FileNotFoundError, ValueError),
+            other_os_errors=False,
+            hint=" (HYDRA_FULL_ERROR=1 for the traceback)",
+        ):
+            heads = None if cfg.heads is None else tuple(str(h) for h in cfg.heads)
+            score_dataset(
+                str(cfg.dataset),
+                cfg.bench_dir,
+                cfg.root,
+                cfg.out,
+                heads,
+                int(cfg.figure_samples),
+                int(cfg.batch_size),
+                str(cfg.device),
+                str(cfg.dhm_root).lower(),  # dhm_root=true on a command line is a YAML bool
+            )
+            print((Path(cfg.out) / f"{cfg.dataset}_table.md").read_text())
+
+    return main
+
+
+def main() -> None:
+    """``python -m phrit.benchmarks.images dataset=freihand|dhm [overrides]`` (Hydra,
+    ``conf/image_bench.yaml``)."""
+    _hydra_main()()
 
 
 if __name__ == "__main__":

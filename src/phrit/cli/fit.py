@@ -2,7 +2,7 @@
 
 ::
 
-    phrit-fit --checkpoint outputs/train/mano/full/<time>/checkpoints/last.ckpt \\
+    phrit-fit --checkpoint outputs/train/phrit/full/<time>/checkpoints/last.ckpt \\
         --scan my_hand.ply [--keypoints kp.json | --registration reg.pkl] [--left] \\
         [--units auto|m|cm|mm] [--mano-model MANO_RIGHT.pkl] [--resolution 128] \\
         [--fit-resolution 64] [--steps 100] [--min-explained 0.5] [--texture IMAGE] \\

@@ -2,7 +2,7 @@
 
 ::
 
-    phrit-infer --checkpoint outputs/train/mano/full/<time>/checkpoints/last.ckpt \\
+    phrit-infer --checkpoint outputs/train/phrit/full/<time>/checkpoints/last.ckpt \\
         --keypoints hands.json --out meshes/ [--resolution 128] [--format ply] [--left] \\
         [--batch-size 64] [--texture IMAGE] [--debug]
 

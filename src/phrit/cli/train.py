@@ -1,4 +1,4 @@
-"""``python -m phrit.cli.train`` / ``make train EXP=mano``: train a hand model from the Hydra
+"""``python -m phrit.cli.train`` / ``make train EXP=phrit``: train a hand model from the Hydra
 config.
 
 Thin, in the lightning-hydra-template style: everything is instantiated from ``conf/train.yaml``
@@ -24,6 +24,7 @@ import contextlib
 import json
 import logging
 import time
+import warnings
 from pathlib import Path
 
 import hydra
@@ -97,7 +98,13 @@ def _resume_from(checkpoint_dirs: list[str]) -> str | None:
 
 
 def train(cfg: DictConfig) -> dict:
-    """Fit (and test) per ``cfg``; returns ``{"metrics": {...}, "log_dir": str}``."""
+    """Fit (and test) per ``cfg``; returns ``{"metrics": {...}, "log_dir": str}``.
+
+    An old config name kept as an alias for one release (``exp=phrit``, now ``exp=phrit``) sets
+    ``deprecated`` to its message, shown first as a ``FutureWarning``.
+    """
+    if cfg.get("deprecated"):
+        warnings.warn(str(cfg.deprecated), FutureWarning, stacklevel=2)
     L.seed_everything(cfg.seed, workers=True)
     datamodule = instantiate(cfg.data)
     loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values() if c is not None]
