@@ -148,7 +148,7 @@ def test_a_clean_run_claims_one_folder_without_a_warning(tmp_path):
     last = proc.stderr.strip().splitlines()[-1]  # the missing data, and no UserWarning before
     assert last.startswith("phrit-train: error: ") and "nonexistent-phrit-data" in last
     assert "Warning" not in proc.stderr, proc.stderr
-    (run,) = (tmp_path / "outputs" / "train" / "mano" / "full").iterdir()  # no _2
+    (run,) = (tmp_path / "outputs" / "train" / "phrit" / "full").iterdir()  # no _2
     assert (run / ".hydra" / "config.yaml").is_file() and (run / ".run.lock").is_file()
 
 

@@ -137,7 +137,7 @@ import sys
 import numpy as np
 from phrit.world.generate import generate_world
 from tests.helpers import compose_world
-w = generate_world(compose_world("/tmp/unused"), scans_only=True)
+w = generate_world(compose_world("/tmp/unused"), part="scans")
 np.save(sys.argv[1], np.stack([s.registration["v"] for s in w.train + w.test]))
 """
 
