@@ -386,6 +386,26 @@ def _generate_world(cfg, part: str) -> World:
         model.shapedirs,
     )
 
+    n_train = int(sc.train_subjects)
+    if part == "image_sets":  # the FreiHAND samples alone: no scan subjects posed
+        freihand, freihand_model = _freihand(
+            cfg,
+            true_model,
+            layer,
+            mt,
+            rngs["freihand"],
+            fit_ids[:n_train],
+            rest[:n_train],
+            fit_betas[:n_train],
+            test_ids,
+            test_rest,
+            test_betas,
+        )
+        return World(
+            template, true_model, mt, model, [], [], {}, freihand, test_rest, rest[:n_train],
+            freihand_model,
+        )  # fmt: skip
+
     def posed_samples(
         subjects, ids, rests, betas, local_poses, rng_glob, global_rotation, pose_ids
     ):
@@ -399,7 +419,6 @@ def _generate_world(cfg, part: str) -> World:
                 binit.append(b)
         return out, np.stack(binit) if binit else np.zeros((0, model.shapedirs.shape[-1]))
 
-    n_train = int(sc.train_subjects)
     train_poses = sample_local_poses(int(sc.train_poses), rngs["train_poses"], resolve=resolve)
     train, train_b = posed_samples(
         range(n_train),
@@ -447,24 +466,6 @@ def _generate_world(cfg, part: str) -> World:
             test_rest,
             test_betas,
         )
-    if part == "image_sets":
-        freihand, freihand_model = _freihand(
-            cfg,
-            true_model,
-            layer,
-            mt,
-            rngs["freihand"],
-            fit_ids[:n_train],
-            rest[:n_train],
-            fit_betas[:n_train],
-            test_ids,
-            test_rest,
-            test_betas,
-        )
-        return World(
-            template, true_model, mt, model, [], [], {}, freihand, test_rest, rest[:n_train],
-            freihand_model,
-        )  # fmt: skip
 
     scanner = scanner_config(sc)
     log.info("scanning and registering %d train and %d test scans", len(train), len(test))
