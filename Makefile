@@ -19,7 +19,7 @@ WORLD_DIR := $(if $(filter paper,$(SIZE)),data/world-full,data/world)
 # contact targets (set here, before any rule names it as a prerequisite).
 YT3D_DIR   ?= outputs/bench-yt3d$(if $(filter paper,$(SIZE)),-paper)
 
-.PHONY: capacity scaling scaling-fit textures figure-texture bench-correspondence contact install data data-images audit-world contact-sheet contact-sheet-images train ablate fidelity tensorboard test test-slow lint bench bench-yt3d bench-pointcloud bench-freihand bench-dhm clean-data
+.PHONY: stress-fit capacity scaling scaling-fit textures figure-texture bench-correspondence contact install data data-images audit-world contact-sheet contact-sheet-images train ablate fidelity tensorboard test test-slow lint bench bench-yt3d bench-pointcloud bench-freihand bench-dhm clean-data
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -160,6 +160,17 @@ figure-texture: $(WORLD_DIR)/world.json $(FIGURE_CKPT)
 bench-correspondence: $(WORLD_DIR)/world.json $(FIGURE_CKPT)
 	$(PY) scripts/correspondence_accuracy.py --checkpoint $(FIGURE_CKPT) --world $(WORLD_DIR) \
 	  --out $(BENCH_DIR)/correspondence.json
+# phrit-fit on hands from outside the world (docs/fitting.md "The stress corpus"): the corpus of
+# phrit.world.stress (STRESS_CASES cases: out-of-range identities, rest / spread / fist / pinch
+# poses, every orientation, remeshed closed meshes and partial scans, forearms, left copies in
+# both corner orders, m / cm / mm) through phrit-fit (scan-only) with STRESS_CKPT, scored against
+# the truth: $(STRESS_DIR)/stress_fit.{md,json,png}. Scored cases resume.
+STRESS_CKPT  ?= $(FIGURE_CKPT)
+STRESS_DIR   ?= outputs/stress-fit
+STRESS_CASES ?= 20
+stress-fit: $(WORLD_DIR)/world.json $(STRESS_CKPT)
+	$(PY) -m phrit.benchmarks.stress_fit checkpoint=$(abspath $(STRESS_CKPT)) \
+	  world_dir=$(abspath $(WORLD_DIR)) out=$(abspath $(STRESS_DIR)) cases=$(STRESS_CASES) $(STRESS_ARGS)
 # The hand–object contact example (docs/layer.md "Hand–object contact"): a world test hand pushed
 # out of a sphere, a box and a cylinder mesh with HandModel.sdf, beside the LBS model with a mesh
 # SDF each step: outputs/contact/contact.{md,json,png}.

@@ -30,6 +30,28 @@ def test_the_layer_targets_need_bench_yt3ds_phrit_run(tmp_path, target):
     assert "--checkpoint outputs/bench-yt3d/phrit/checkpoints/last.ckpt" in done.stdout
 
 
+def test_stress_fit_fits_the_corpus_with_bench_yt3ds_phrit_run(tmp_path):
+    """make stress-fit trains bench-yt3d's PHRIT run where it is missing, then runs the stress
+    benchmark on it, the world and the corpus size it names."""
+    if shutil.which("make") is None:
+        pytest.skip("no make on this machine")
+    shutil.copy(ROOT / "Makefile", tmp_path / "Makefile")
+    (tmp_path / "data" / "world").mkdir(parents=True)
+    (tmp_path / "data" / "world" / "world.json").write_text("{}")
+    done = subprocess.run(
+        ["make", "-n", "stress-fit", "STRESS_CASES=5"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "hydra.run.dir=outputs/bench-yt3d/phrit" in done.stdout
+    line = done.stdout[done.stdout.index("phrit.benchmarks.stress_fit") :].split("\n\n")[0]
+    assert f"checkpoint={tmp_path}/outputs/bench-yt3d/phrit/checkpoints/last.ckpt" in line
+    assert f"world_dir={tmp_path}/data/world" in line and "cases=5" in line
+
+
 @pytest.mark.parametrize(
     "args, builds_image_sets",
     [

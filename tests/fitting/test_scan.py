@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -79,6 +80,43 @@ def test_lbs_scan_only_recovers_a_placed_millimetre_hand(lbs):
     assert fit.quality.v2s_scan_to_fit_mm < 1.0  # from ~5 mm after the rigid placement
     assert fit.quality.explained > 0.99
     assert _vertex_error_mm(fit.vertices, back) < 5.0  # ICP slides a little
+
+
+def test_a_forearm_does_not_drag_the_placed_hand_up_the_arm(lbs):
+    """The mean-pose hand's own surface plus a 12 cm forearm (an elliptic cylinder below its
+    wrist, as many points per area): with ``arm_cut_mm`` the placement puts the model's wrist
+    on the hand's wrist; without it the arm's points pull the hand onto the arm."""
+    from phrit.benchmarks.metrics import sample_surface
+    from phrit.fitting.scan import place_lbs
+
+    pose = torch.cat([torch.zeros(3, dtype=torch.float64), lbs.hands_mean])[None]
+    with torch.no_grad():
+        out = lbs(pose=pose)
+    v, j = out.vertices[0].numpy(), out.joints[0].numpy()
+    hand, hand_n = sample_surface(v, lbs.faces().numpy(), 6000, rng=0)
+    axis = (j[4] - j[0]) / np.linalg.norm(j[4] - j[0])
+    side = np.cross(axis, [0.0, 0.0, 1.0])
+    side /= np.linalg.norm(side)
+    up = np.cross(axis, side)
+    rng = np.random.default_rng(0)
+    n_arm = 3000
+    phi, along = rng.uniform(0, 2 * np.pi, n_arm), rng.uniform(0.0, 0.12, n_arm)
+    ring = np.cos(phi)[:, None] * side * 0.03 + np.sin(phi)[:, None] * up * 0.02
+    arm = j[0] - along[:, None] * axis + ring
+    arm_n = ring / np.linalg.norm(ring, axis=1, keepdims=True)
+    rot = Rotation.random(random_state=3).as_matrix()
+    pts = np.concatenate([hand, arm]) @ rot.T
+    nrm = np.concatenate([hand_n, arm_n]) @ rot.T
+    errors = {}
+    for cut in (None, 15.0):
+        scan = prepare_scan(pts, nrm, name="arm")
+        config = replace(FAST, arm_cut_mm=cut, start_poses=("mean",))
+        params = place_lbs(lbs, scan, config=config)
+        with torch.no_grad():
+            wrist = lbs(pose=params["pose"], betas=params["betas"], transl=params["trans"])
+        errors[cut] = np.linalg.norm(wrist.joints[0, 0].numpy() - rot @ j[0]) * 1000
+    assert errors[15.0] < 5.0  # mm: on the hand's wrist
+    assert errors[None] > 10.0  # dragged up the arm
 
 
 def test_lbs_left_hand_is_the_mirror_of_the_right(lbs):
@@ -416,6 +454,34 @@ def test_phrit_recovers_gamma_of_its_own_scan(phrit_layer, lbs):
     assert np.allclose(fit.keypoints, kp, atol=1e-9)
 
 
+def test_phrit_recovers_the_girth_of_a_hand_thinner_than_its_bones_say(phrit_layer, lbs):
+    """The layer's own hand made 15 % thinner for its skeleton (scaled_hand: the same
+    keypoints, every part's girth × 0.85): the fitted global scale finds 0.85 with the
+    keypoints and γ held, and the fit beats the same fit without the scale."""
+    from phrit.fitting.scan import scaled_hand
+
+    layer = phrit_layer
+    _, kp = _lbs_hand(lbs, seed=17)
+    kp_t = torch.as_tensor(kp, dtype=torch.float32)[None]
+    gamma = layer.network.mean_code().detach()[None]
+    with torch.no_grad():
+        v = scaled_hand(layer, kp_t, gamma, 0.85)[0]
+        np.testing.assert_allclose(  # the skeleton is kept: the wrist does not move
+            scaled_hand(layer, kp_t, gamma, 1.0)[0].numpy(), layer(kp_t, gamma).vertices[0].numpy()
+        )
+    from phrit.benchmarks.metrics import sample_surface
+
+    pts, nrm = sample_surface(v.double().numpy(), layer.faces().numpy(), 8000, rng=0)
+    scan = prepare_scan(pts, nrm, name="thin")
+    config = ScanFitConfig(steps=150, lr_keypoints_mm=0.0, lr_gamma=0.0, **MESH_TERMS)
+    fit = fit_phrit(layer, scan, kp, config=config, check=False)
+    held = fit_phrit(layer, scan, kp, config=replace(config, fit_scale=False), check=False)
+    assert fit.scale == pytest.approx(0.85, abs=0.03)
+    assert held.scale == 1.0
+    assert fit.quality.v2s_scan_to_fit_mm < 0.5 * held.quality.v2s_scan_to_fit_mm
+    np.testing.assert_allclose(fit.keypoints, kp, atol=1e-7)  # lr 0: held (float32 frames)
+
+
 def _start_v2s(layer, kp, scan) -> float:
     from phrit.fitting.scan import fit_quality
 
@@ -562,6 +628,14 @@ def test_phrit_fit_cli_on_a_moved_millimetre_left_hand(trained_run, tiny_world, 
     assert np.abs(kp["keypoints"][0] * 1000 - moved.mean(0)).max() < 150  # metres, same place
     assert read_ply(out / "phrit.ply").faces is not None
     assert (out / "mano_fit.pkl").is_file()
+    # phrit-infer makes the fitted mesh again from keypoints.json (keypoints, γ, the scale)
+    assert kp["scale"].shape == (1,) and kp["scale"][0] == report["phrit"]["scale"] != 1.0
+    from phrit.cli.infer import run as infer
+
+    (again,) = infer(ckpt, out / "keypoints.json", tmp_path / "again", resolution=32)
+    np.testing.assert_allclose(
+        read_ply(again).vertices * 1000, read_ply(out / "phrit.ply").vertices, atol=1e-3
+    )
 
 
 def test_phrit_fit_on_the_webxr_left_hand_asset(trained_run, tiny_world, tmp_path, capsys):

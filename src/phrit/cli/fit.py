@@ -24,8 +24,9 @@ Writes to ``DIR`` (each file to a temporary name, then renamed), in the scan's f
 * ``phrit.ply`` -- the fitted PHRIT mesh; ``lbs.ply`` -- the fitted MANO-format mesh;
 * with ``--texture IMAGE`` (an image in the template's UV layout, :mod:`phrit.layer.texture`) also
   ``phrit.obj`` (+ ``phrit.mtl``, ``phrit.png``) and ``phrit.glb``, the PHRIT mesh textured;
-* ``keypoints.json`` -- ``{"keypoints" (21, 3) metres, "is_left", "gamma" (128,)}``, which
-  ``phrit-infer --keypoints`` reads back (the scan's frame, scaled to metres);
+* ``keypoints.json`` -- ``{"keypoints" (21, 3) metres, "is_left", "gamma" (128,), "scale"}``
+  (``scale``: the fitted global scale about the wrist, :func:`phrit.fitting.scan.scaled_hand`),
+  which ``phrit-infer --keypoints`` reads back (the scan's frame, scaled to metres);
 * ``mano_fit.pkl`` -- the MANO-format fit as a registration (pose, betas, trans, v,
   J_transformed; metres, left hands in the left convention);
 * ``fit.json`` -- units, side, whether the scan is a closed mesh, the shape test's
@@ -185,7 +186,12 @@ def run(
     kp_m = scan.to_file_frame(phrit.keypoints) * scan.scale
     write_json(
         out / "keypoints.json",
-        {"keypoints": kp_m.tolist(), "is_left": bool(scan.is_left), "gamma": phrit.gamma.tolist()},
+        {
+            "keypoints": kp_m.tolist(),
+            "is_left": bool(scan.is_left),
+            "gamma": phrit.gamma.tolist(),
+            "scale": phrit.scale,
+        },
     )
     from phrit.formats.mano_scans import write_registration
 
@@ -213,6 +219,7 @@ def run(
             **phrit.quality.to_dict(),
             **scan_metrics(phrit.vertices, phrit.faces, scan),
             "vertices": int(len(phrit.vertices)),
+            "scale": phrit.scale,
             "seconds": t_phrit,
         },
         "lbs": {

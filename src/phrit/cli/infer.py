@@ -56,7 +56,7 @@ from phrit.util.atomic import write_json
 
 PROG = "phrit-infer"
 MIN_RESOLUTION = 8
-_ENTRIES = ("keypoints", "is_left", "gamma")
+_ENTRIES = ("keypoints", "is_left", "gamma", "scale")
 #: The record of the meshes phrit-infer wrote into an output folder: ``{"written": [names]}``.
 MANIFEST = ".phrit-infer.json"
 _MESH_NAME = re.compile(r"hand_\d{4,}\.[a-z0-9]+")
@@ -106,7 +106,9 @@ def _load(path: Path) -> tuple[dict[str, Any], bool]:
 
 
 def read_keypoints(path: str | Path) -> dict[str, np.ndarray | None]:
-    """``{"keypoints": (B, 21, 3), "is_left": (B,) bool | None, "gamma": (B, S) | None}``.
+    """``{"keypoints": (B, 21, 3), "is_left": (B,) bool | None, "gamma": (B, S) | None,
+    "scale": (B,) | None}`` (``scale``: ``phrit-fit``'s global scale about the wrist, one
+    positive number or one per hand; :func:`phrit.fitting.scan.scaled_hand`).
 
     Strict: every problem is a ``ValueError`` naming the file and the entry (a missing file a
     ``FileNotFoundError``); nothing is coerced (``"is_left": "false"`` is an error, not
@@ -133,7 +135,7 @@ def read_keypoints(path: str | Path) -> dict[str, np.ndarray | None]:
             f"{path}: keypoints must have shape (21, 3) or (B, 21, 3) with B >= 1, got {shape}"
         )
     bsz = kp.shape[0]
-    for key in ("is_left", "gamma"):  # null is not an absent entry
+    for key in ("is_left", "gamma", "scale"):  # null is not an absent entry
         if key in data and data[key] is None:
             raise ValueError(f"{path}: {key}: null (leave the entry out for the default)")
     is_left = data.get("is_left")
@@ -158,7 +160,17 @@ def read_keypoints(path: str | Path) -> dict[str, np.ndarray | None]:
                 f"{path}: gamma: non-finite (NaN/inf) values for hand(s) "
                 f"{np.flatnonzero(bad)[:10].tolist()}"
             )
-    return {"keypoints": kp, "is_left": is_left, "gamma": gamma}
+    scale = data.get("scale")
+    if scale is not None:
+        scale = _numbers(scale, f"{path}: scale", from_json).reshape(-1)
+        if scale.shape == (1,):
+            scale = np.full(bsz, scale[0])
+        if scale.shape != (bsz,) or not (np.isfinite(scale) & (scale > 0)).all():
+            raise ValueError(
+                f"{path}: scale: expected one positive finite number per hand ({bsz}), got "
+                f"{data['scale']!r}"
+            )
+    return {"keypoints": kp, "is_left": is_left, "gamma": gamma, "scale": scale}
 
 
 def check_output_folder(out: str | Path) -> Path:
@@ -286,13 +298,17 @@ def run(
     for start in range(0, len(kp), int(batch_size)):
         chunk = slice(start, start + int(batch_size))
         g = None if gamma is None else torch.as_tensor(gamma[chunk], dtype=layer.dtype)
+        side = torch.as_tensor(is_left[chunk])
         with torch.no_grad():
-            verts = layer(
-                torch.as_tensor(kp[chunk]),
-                g,
-                is_left=torch.as_tensor(is_left[chunk]),
-                sanity_checks=False,
-            ).vertices
+            if data["scale"] is None:
+                verts = layer(torch.as_tensor(kp[chunk]), g, is_left=side, sanity_checks=False)
+                verts = verts.vertices
+            else:  # phrit-fit's global scale (phrit.fitting.scan.scaled_hand)
+                from phrit.fitting.scan import scaled_hand
+
+                s = torch.as_tensor(data["scale"][chunk], dtype=layer.dtype)[:, None, None]
+                kp_t = torch.as_tensor(kp[chunk], dtype=layer.dtype)
+                verts = scaled_hand(layer, kp_t, g, s, is_left=side, sanity_checks=False)
         for i, v in enumerate(verts.cpu().numpy(), start=start):
             if image is None:
                 paths.append(_write_mesh(out / names[i], v, faces[bool(is_left[i])], fmt))

@@ -202,6 +202,7 @@ __all__ = [
     "prepare_scan",
     "refine_lbs",
     "registration_keypoints",
+    "scaled_hand",
     "scan_metrics",
     "select_inliers",
     "vertex_normals",
@@ -256,12 +257,17 @@ class ScanFitConfig:
     w_betas: float = 1e-2
     lr_keypoints_mm: float = 0.3
     lr_gamma: float = 1e-2
+    fit_scale: bool = True
+    lr_log_scale: float = 5e-3
+    w_log_scale: float = 1.0
     lr_pose: float = 5e-3
     lr_trans_mm: float = 0.2
     lr_betas: float = 2e-2
     search_iters: int = 15
     icp_rounds: int = 30
     placement_candidates: int = 5
+    start_poses: tuple[str, ...] = ("mean",)
+    arm_cut_mm: float | None = None
     trim: float = 4.0
     seed: int = 0
 
@@ -1054,16 +1060,28 @@ def _placement_error(
     dst_normals: np.ndarray | None,
     trim: float | None,
     tree: cKDTree | None = None,
+    arm: tuple[np.ndarray, np.ndarray, float] | None = None,
 ):
     """Normal-compatible, trimmed two-way pairs of a model (V, 3) and the points (N, 3):
     (Chamfer-L1 in metres, model -> point indices (V,), point -> model indices (N,), kept
-    model vertices (V,) bool). Model vertices farther than ``trim`` × the median point ->
-    model distance from their partner are not kept (as :func:`phrit.mano.fit_to_points`)."""
+    model vertices (V,) bool, kept points (N,) bool). Model vertices farther than ``trim`` ×
+    the median point -> model distance from their partner are not kept (as
+    :func:`phrit.mano.fit_to_points`). With ``arm`` (the model's wrist (3,), its unit axis
+    towards the fingers (3,), a cut in metres): points farther than the cut below the wrist
+    (a forearm) are not paired, and each counts :data:`ARM_POINT_COST` in the error."""
     tree = tree if tree is not None else cKDTree(dst)
     d1, i1 = _compatible_nearest(tree, cur, cur_normals, dst_normals)
     d2, i2 = _compatible_nearest(cKDTree(cur), dst, dst_normals, cur_normals)
-    kept = d1 <= trim * np.median(d2) if trim else np.ones(len(cur), dtype=bool)
-    return 0.5 * (d1[kept].mean() + d2.mean()), i1, i2, kept
+    kept_p = np.ones(len(dst), dtype=bool)
+    if arm is not None:
+        wrist, axis, cut = arm
+        kept_p = (dst - wrist) @ axis >= -cut
+        if kept_p.sum() < 10:
+            kept_p[:] = True
+    d2k = d2[kept_p]
+    kept = d1 <= trim * np.median(d2k) if trim else np.ones(len(cur), dtype=bool)
+    term2 = (d2k.sum() + ARM_POINT_COST * (~kept_p).sum()) / len(dst)
+    return 0.5 * (d1[kept].mean() + term2), i1, i2, kept, kept_p
 
 
 def _rigid_icp(
@@ -1074,23 +1092,41 @@ def _rigid_icp(
     src_normals: np.ndarray | None = None,
     dst_normals: np.ndarray | None = None,
     trim: float | None = None,
+    shift: np.ndarray | None = None,
+    arm: tuple[np.ndarray, np.ndarray, float] | None = None,
 ):
     """Two-way point-to-point rigid ICP of ``src`` (V, 3) onto ``dst`` (N, 3) from ``rot``
-    (centroid on centroid), pairs by :func:`_placement_error`; returns (R, t, its Chamfer-L1
-    in metres)."""
+    (centroid on centroid, plus ``shift`` (3,)), pairs by :func:`_placement_error` (``arm``:
+    the model's own wrist, axis and cut, moved with it); returns (R, t, its error in
+    metres)."""
     tree = cKDTree(dst)
 
     def pairs(rot, t):
         cur_n = None if src_normals is None else src_normals @ rot.T
-        return _placement_error(src @ rot.T + t, cur_n, dst, dst_normals, trim, tree)
+        moved = None if arm is None else (rot @ arm[0] + t, rot @ arm[1], arm[2])
+        return _placement_error(src @ rot.T + t, cur_n, dst, dst_normals, trim, tree, moved)
 
-    t = dst.mean(0) - rot @ src.mean(0)
+    t = dst.mean(0) - rot @ src.mean(0) + (0.0 if shift is None else shift)
     for _ in range(iters):
-        _, i1, i2, kept = pairs(rot, t)
+        _, i1, i2, kept, kept_p = pairs(rot, t)
         rot, t = _kabsch_np(
-            np.concatenate([src[kept], src[i2]]), np.concatenate([dst[i1[kept]], dst])
+            np.concatenate([src[kept], src[i2[kept_p]]]),
+            np.concatenate([dst[i1[kept]], dst[kept_p]]),
         )
     return rot, t, pairs(rot, t)[0]
+
+
+#: A scan point more than :attr:`ScanFitConfig.arm_cut_mm` below the placed model's wrist (a
+#: forearm) costs this (metres) in the placement error instead of its distance.
+ARM_POINT_COST = 0.005
+#: A scan longer than the mean-pose model by more than this (metres, along their first
+#: principal axes) is also searched with the model at either end of it (a forearm).
+ARM_MIN_EXCESS = 0.02
+
+#: The scan-only placement's start hand poses (:attr:`ScanFitConfig.start_poses`): the
+#: model's mean hand pose times a factor -- "flat" every finger straight, "curled" twice the
+#: mean's flexion.
+START_POSES = {"mean": 1.0, "flat": 0.0, "curled": 2.0}
 
 
 def _search_orientation(
@@ -1100,20 +1136,39 @@ def _search_orientation(
     normals: np.ndarray | None = None,
     trim: float | None = None,
     keep: int = 1,
+    hand_pose: str = "mean",
+    arm_cut: float | None = None,
 ) -> list[tuple[dict, float]]:
-    """The ``keep`` best of the 24 principal-axis placements of the mean-pose hand on ``pts``
-    (N, 3) after a rigid two-way ICP (normal-compatible with the points' outward ``normals``
-    (N, 3), trimmed by ``trim``): [(LBS params, Chamfer-L1 in metres)], best first."""
+    """The ``keep`` best of the 24 principal-axis placements of the hand in ``hand_pose``
+    (:data:`START_POSES`) on ``pts`` (N, 3) after a rigid two-way ICP (normal-compatible with
+    the points' outward ``normals`` (N, 3), trimmed by ``trim``): [(LBS params, Chamfer-L1 in
+    metres)], best first."""
     dt = layer.dtype
-    mean_pose = torch.cat([layer.v_template.new_zeros(3), layer.hands_mean]).to(dt)[None]
+    mean_pose = torch.cat(
+        [layer.v_template.new_zeros(3), START_POSES[hand_pose] * layer.hands_mean]
+    ).to(dt)[None]
     with torch.no_grad():
         out = layer(pose=mean_pose)
     rest, root = out.vertices[0].double().numpy(), out.joints[0, 0].double().numpy()
     rest_n = None if normals is None else vertex_normals(rest, layer.faces().cpu().numpy())
     f_t, f_s = _proper_frame(rest), _proper_frame(pts)
+    shifts, arm = [None], None
+    if arm_cut is not None:
+        joints = out.joints[0].double().numpy()
+        axis = joints[4] - joints[0]  # wrist -> middle MCP (MANO joint order)
+        arm = (joints[0], axis / np.linalg.norm(axis), float(arm_cut))
+        # a scan longer than the hand (a forearm): the hand at either end of it too
+        ext_s = np.ptp((pts - pts.mean(0)) @ f_s[:, 0])
+        ext_t = np.ptp((rest - rest.mean(0)) @ f_t[:, 0])
+        if ext_s > ext_t + ARM_MIN_EXCESS:
+            half = 0.5 * (ext_s - ext_t) * f_s[:, 0]
+            shifts = [None, half, -half]
     found = []
     for q in _rotation_candidates():
-        found.append(_rigid_icp(rest, pts, f_s @ q @ f_t.T, iters, rest_n, normals, trim))
+        for shift in shifts:
+            found.append(
+                _rigid_icp(rest, pts, f_s @ q @ f_t.T, iters, rest_n, normals, trim, shift, arm)
+            )
     found.sort(key=lambda c: c[2])
     out = []
     for rot, t, err in found[:keep]:
@@ -1143,16 +1198,31 @@ def place_lbs(
     dt = layer.dtype
     faces = layer.faces().cpu().numpy()
 
+    arm_cut = None if config.arm_cut_mm is None or keypoints is not None else config.arm_cut_mm
+    arm_cut = None if arm_cut is None or registration is not None else arm_cut / MM_PER_M
+
+    def wrist_axis(params: dict) -> tuple[np.ndarray, np.ndarray]:
+        with torch.no_grad():
+            j = layer(pose=params["pose"], betas=params["betas"], transl=params["trans"])
+        j = j.joints[0].double().cpu().numpy()
+        return j[0], (j[4] - j[0]) / np.linalg.norm(j[4] - j[0])
+
     def anneal(params: dict) -> tuple[float, _Frame, dict, dict]:
         """The articulation freed step by step (one ICP from the mean pose falls into local
         minima), in the start's frame; returns the :func:`_placement_error`, the frame, the
-        parameters there and the ICP's targets there."""
+        parameters there and the ICP's targets there (without the points below the start's
+        wrist, a forearm, when ``config.arm_cut_mm`` is set)."""
         frame, params = _lbs_frame(layer, params)
         p, n = frame.local(pts), None if nrm is None else frame.turn(nrm)
+        hand = np.ones(len(p), dtype=bool)
+        if arm_cut is not None:
+            wrist, axis = wrist_axis(params)
+            hand = (p - wrist) @ axis >= -arm_cut
+            hand = hand if hand.sum() >= MIN_SCAN_POINTS else np.ones(len(p), dtype=bool)
         icp = dict(
-            target_points=torch.as_tensor(p, dtype=dt)[None],
+            target_points=torch.as_tensor(p[hand], dtype=dt)[None],
             trim=trim,
-            target_normals=None if n is None else torch.as_tensor(n, dtype=dt)[None],
+            target_normals=None if n is None else torch.as_tensor(n[hand], dtype=dt)[None],
         )
         for weight in (10.0, 1.0, 0.1):
             params = fit_to_points(
@@ -1162,7 +1232,8 @@ def place_lbs(
             v = layer(pose=params["pose"], betas=params["betas"], transl=params["trans"])
         v = v.vertices[0].double().cpu().numpy()
         vn = None if n is None else vertex_normals(v, faces)
-        return _placement_error(v, vn, p, n, trim)[0], frame, params, icp
+        arm = None if arm_cut is None else (*wrist_axis(params), arm_cut)
+        return _placement_error(v, vn, p, n, trim, arm=arm)[0], frame, params, icp
 
     if registration is not None and registration.get("pose") is not None:
         starts = [
@@ -1176,10 +1247,20 @@ def place_lbs(
         kp = torch.as_tensor(kp_frame.local(np.asarray(keypoints)), dtype=dt)[None]
         starts = [_lbs_to_world(layer, fit_to_keypoints(layer, kp).params(), kp_frame)]
     else:
-        found = _search_orientation(
-            layer, pts, config.search_iters, nrm, trim, keep=config.placement_candidates
-        )
-        starts = [params for params, _ in found]
+        starts = [  # the best few rigid placements of each start pose
+            params
+            for hand_pose in config.start_poses
+            for params, _ in _search_orientation(
+                layer,
+                pts,
+                config.search_iters,
+                nrm,
+                trim,
+                config.placement_candidates,
+                hand_pose,
+                arm_cut,
+            )
+        ]
     _, frame, params, icp = min((anneal(p) for p in starts), key=lambda c: c[0])
     params = fit_to_points(layer, init=params, rounds=config.icp_rounds, **icp).params()
     return _lbs_to_world(layer, params, frame)
@@ -1379,7 +1460,9 @@ class PhritFit:
     """A fitted PHRIT hand in the fitting frame (metres, right hand).
 
     keypoints (21, 3), gamma (S,), vertices (V, 3), faces (F, 3) of the output layer; quality;
-    history (the objective per step); start_keypoints (21, 3) where the fit began.
+    history (the objective per step); start_keypoints (21, 3) where the fit began; scale (the
+    fitted global scale about the wrist: the mesh is ``scale`` × the layer's hand for the
+    keypoints scaled by 1 / ``scale`` about the wrist, :func:`scaled_hand`).
     """
 
     keypoints: np.ndarray
@@ -1389,6 +1472,19 @@ class PhritFit:
     start_keypoints: np.ndarray
     quality: FitQuality | None = None
     history: list[float] = field(default_factory=list)
+    scale: float = 1.0
+
+
+def scaled_hand(layer, keypoints: Tensor, gamma: Tensor, scale, **kwargs) -> Tensor:
+    """(B, V, 3) vertices of ``layer``'s hand at ``keypoints`` (B, 21, 3) and ``gamma`` (B, S)
+    scaled by ``scale`` (a float or a tensor broadcasting to (B, 1, 1)) about each hand's
+    wrist: the layer evaluated at the keypoints scaled by 1 / ``scale`` about the wrist, its
+    vertices scaled back. The bones keep the lengths ``keypoints`` give; the girth of every
+    part (which the layer takes from γ alone) scales by ``scale`` -- a hand thicker or thinner
+    for its size than the training subjects."""
+    wrist = keypoints[:, :1]
+    inner = wrist + (keypoints - wrist) / scale
+    return wrist + scale * (layer(inner, gamma, **kwargs).vertices - wrist)
 
 
 def _check_start_keypoints(keypoints: Any, name: str) -> Tensor:
@@ -1438,12 +1534,14 @@ def fit_phrit(
     length0 = bone_lengths(kp0[None]).detach()
     delta = torch.zeros(21, 3, dtype=dt, device=dev, requires_grad=True)  # mm
     gamma = net.mean_code().detach().clone()[None].requires_grad_(True)
-    optim = torch.optim.Adam(
-        [
-            {"params": [delta], "lr": config.lr_keypoints_mm},
-            {"params": [gamma], "lr": config.lr_gamma},
-        ]
-    )
+    log_scale = torch.zeros((), dtype=dt, device=dev, requires_grad=config.fit_scale)
+    groups = [
+        {"params": [delta], "lr": config.lr_keypoints_mm},
+        {"params": [gamma], "lr": config.lr_gamma},
+    ]
+    if config.fit_scale:
+        groups.append({"params": [log_scale], "lr": config.lr_log_scale})
+    optim = torch.optim.Adam(groups)
     sched = _decayed(optim, config.steps)
     history, pairs = [], None
     flags = [p.requires_grad for p in net.parameters()]
@@ -1453,7 +1551,8 @@ def fit_phrit(
     try:
         for step in range(config.steps):
             kp = (kp0 + delta / MM_PER_M)[None]
-            verts = layer(kp, gamma, sanity_checks=False).vertices[0]
+            scale = log_scale.exp()
+            verts = scaled_hand(layer, kp, gamma, scale, sanity_checks=False)[0]
             if step % 10 == 0:
                 pairs = _Pairs(verts, pts_np, config.visible_mm)
                 parts = part_of_vertex[pairs.s2m][None]
@@ -1462,13 +1561,17 @@ def fit_phrit(
                 grouped_nrm = gather_grouped(nrm[None], index)
             t = _surface_terms(verts, faces, pts, nrm, pairs, scan.normals_estimated)
             e_sdf = e_sdf_n = verts.new_zeros(())
-            if config.w_sdf > 0:
-                feats = net.skeleton(kp)
+            if (
+                config.w_sdf > 0
+            ):  # in the scaled hand's frame: f(x) = scale f'(wrist + (x - wrist) / scale)
+                wrist = kp[:, :1]
+                feats = net.skeleton(wrist + (kp - wrist) / scale)
                 cond = net.conditioning(feats, gamma)
-                sdf, grad, _ = net.deformed_sdf(grouped_pts, feats.part_frames, cond)
+                inner = wrist[:, None] + (grouped_pts - wrist[:, None]) / scale
+                sdf, grad, _ = net.deformed_sdf(inner, feats.part_frames, cond)
                 m = mask.to(dt)
                 gnorm = grad.norm(dim=-1).clamp_min(1e-3)
-                e_sdf = (_huber(sdf * MM_PER_M / gnorm) * m).sum() / m.sum()
+                e_sdf = (_huber(scale * sdf * MM_PER_M / gnorm) * m).sum() / m.sum()
                 cos = (grad * grouped_nrm).sum(-1) / gnorm
                 e_sdf_n = ((1 - (cos.abs() if scan.normals_estimated else cos)) * m).sum() / m.sum()
             bones = ((torch.log(bone_lengths(kp) / length0)) ** 2).mean()
@@ -1480,6 +1583,7 @@ def fit_phrit(
                 + config.w_bone * bones
                 + config.w_keypoint * (delta**2).sum(-1).mean()
                 + config.w_gamma * gamma.norm(dim=-1).mean()
+                + config.w_log_scale * log_scale**2
             )
             optim.zero_grad()
             loss.backward()
@@ -1490,10 +1594,12 @@ def fit_phrit(
         for p, flag in zip(net.parameters(), flags, strict=True):
             p.requires_grad_(flag)
     kp = (kp0 + delta.detach() / MM_PER_M)[None]
+    scale = float(log_scale.detach().exp())
     with torch.no_grad():
-        v = output_layer(
-            kp.to(output_layer.dtype), gamma.detach().to(output_layer.dtype), sanity_checks=False
-        ).vertices[0]
+        odt = output_layer.dtype
+        v = scaled_hand(
+            output_layer, kp.to(odt), gamma.detach().to(odt), scale, sanity_checks=False
+        )[0]
     v = frame.world(v.double().cpu().numpy())
     f = output_layer.faces().cpu().numpy()
     kp = frame.world(kp[0].double().cpu().numpy())
@@ -1505,6 +1611,7 @@ def fit_phrit(
         start,
         fit_quality(v, f, scan, config.explained_mm, kp),
         history,
+        scale,
     )
     if check:
         check_fit(result.quality, scan, "PHRIT fit", config)

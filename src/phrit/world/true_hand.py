@@ -140,6 +140,9 @@ class Identity:
     fat_rms: float = 0.0
     fat_length: float = 10e-3
     nail: float = 1.0
+    #: the palm's length along the wrist frame's proximal axis (1: the template's); the
+    #: stress corpus (:mod:`phrit.world.stress`) stretches it, the world's subjects keep 1
+    palm_length: float = 1.0
 
 
 def sample_identities(n: int, rng: np.random.Generator, ranges: IdentityRanges) -> list[Identity]:
@@ -226,7 +229,8 @@ class TrueHandModel:
         t = self.template
         wrist = t.keypoints[0]
         frame = t.part_rotations[0]  # wrist frame columns: lateral, dorsal, proximal
-        affine = frame @ np.diag([identity.palm_width, identity.palm_thickness, 1.0]) @ frame.T
+        scales = [identity.palm_width, identity.palm_thickness, identity.palm_length]
+        affine = frame @ np.diag(scales) @ frame.T
         v1 = (self.rest_vertices - wrist) @ affine.T + wrist
         kp1 = (t.keypoints - wrist) @ affine.T + wrist
 
