@@ -32,25 +32,13 @@ import numpy as np
 import torch
 
 
-def world_model_template(world: Path):
-    """The world's model template (with its correspondence), rebuilt from its config."""
-    from phrit.formats.mano_model import load_mano_model
-    from phrit.world.generate import world_hand_models
-
-    cfg = json.loads((world / "world.json").read_text())["config"]
-    _, _, mt = world_hand_models(cfg)
-    model = load_mano_model(world / "mano" / "MANO_RIGHT.pkl")
-    if not np.array_equal(np.asarray(model.f), mt.faces):
-        raise ValueError(f"{world}: the rebuilt model template differs from the MANO model's")
-    return mt
-
-
 def main(argv: list[str] | None = None) -> None:
     from phrit.benchmarks.metrics import correspondence_error, vertex_locations
     from phrit.formats.mano_scans import list_mano_scans, read_registration
     from phrit.formats.ply import read_ply
     from phrit.formats.yt3d import read_yt3d
     from phrit.layer.model import HandModel
+    from phrit.world.generate import world_model_template
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", required=True)
@@ -60,6 +48,8 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     world = Path(args.world)
     mt = world_model_template(world)
+    if mt is None:
+        raise SystemExit(f"{world}: not an open hand world (no world.json): no truth to measure")
     layer = HandModel.from_checkpoint(args.checkpoint, resolution=args.resolution)
     net_faces = layer.network.template_faces.cpu().numpy()
     if not np.array_equal(net_faces, mt.faces):

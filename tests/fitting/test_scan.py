@@ -36,7 +36,12 @@ from phrit.mano import ManoLayer
 
 #: A quick protocol for tests (fewer points and steps; the same code).
 FAST = ScanFitConfig(
-    num_points=800, steps=40, icp_rounds=12, search_iters=8, placement_candidates=2
+    num_points=800,
+    steps=40,
+    icp_rounds=12,
+    search_iters=8,
+    placement_candidates=2,
+    start_poses=("mean",),
 )
 
 
@@ -656,7 +661,9 @@ def test_phrit_fit_on_the_webxr_left_hand_asset(trained_run, tiny_world, tmp_pat
         [
             *("--checkpoint", str(ckpt), "--scan", str(tmp_path / "left_hand.ply"), "--left"),
             *("--out", str(tmp_path / "fit"), "--resolution", "24", "--fit-resolution", "24"),
-            *("--steps", "5", "--min-explained", "0.2"),
+            # the tiny run's PHRIT is a few steps old: 15 % of this hand from the LBS fit's
+            # keypoints (the LBS fit explains 100 %); the LBS fit is what is checked here
+            *("--steps", "5", "--min-explained", "0.1"),
             *("--mano-model", str(tiny_world / "mano" / "MANO_RIGHT.pkl")),
         ]
     )
@@ -668,7 +675,7 @@ def test_phrit_fit_on_the_webxr_left_hand_asset(trained_run, tiny_world, tmp_pat
     assert report["units"] == "mm" and report["is_left"] and report["normals_estimated"]
     assert report["points"] == 4000
     # placed on it: the tiny world's LBS model (made from the right asset) explains most of it
-    assert report["lbs"]["explained"] > 0.8 and report["lbs"]["v2s_scan_to_fit_mm"] < 4.0
+    assert report["lbs"]["explained"] > 0.95 and report["lbs"]["v2s_scan_to_fit_mm"] < 4.0
 
 
 def test_phrit_fit_with_registration_or_keypoints(trained_run, tiny_world, tmp_path):
@@ -763,6 +770,31 @@ def test_pointcloud_benchmark_writes_every_row_table_and_figure(tiny_world, benc
             assert r["vertices"] > 0 and r["v2s_scan_to_recon_mm"] >= 0
             assert "v2s_recon_to_true_mm" in r  # the world has the true surfaces
             assert 0 <= r["past_cut"] < 1 and r["v2s_recon_to_scan_in_cut_mm"] >= 0
+            # dense correspondence for the models with a template, none for the others
+            template = r["method"] in (
+                "lbs",
+                "lbs_registration",
+                "phrit_registration",
+                "phrit_scan",
+            )
+            assert ("corr_mean_mm" in r) == template
+            if template:
+                assert 0 < r["corr_mean_mm"] <= r["corr_p95_mm"] * 1.5
+    # the registration sits at its own vertices' template locations: its error is its vertices'
+    # distance from the true hand's template vertices
+    from phrit.formats.mano_scans import list_mano_scans, read_registration
+    from phrit.formats.ply import read_ply
+    from phrit.world.generate import world_model_template
+
+    rec = list_mano_scans(tiny_world / "scans", "test")[0]
+    mt = world_model_template(tiny_world)
+    true = np.asarray(
+        mt.correspondence @ read_ply(tiny_world / "truth" / "test" / f"{rec.name}.ply").vertices
+    )
+    d = np.linalg.norm(read_registration(rec.registration_path).v - true, axis=1) * 1000
+    (reg_row,) = [r for r in rows if r["method"] == "lbs_registration"]
+    assert reg_row["corr_mean_mm"] == pytest.approx(d.mean())
+    assert "correspondence mean / p95" in result["table"]
     assert json.loads((out / "pointcloud_metrics.json").read_text())["rows"] == rows
     table = (out / "pointcloud_table.md").read_text()
     assert table == result["table"]

@@ -105,6 +105,12 @@ TRUTH_METRICS = ("v2s_recon_to_true_mm", "v2s_true_to_recon_mm")
 #: V2S r→s over the vertices on the scanned side of the scan's wrist cut (:func:`wrist_cut`),
 #: and the share of vertices past it (a reconstruction's forearm stub the scan never covers).
 CUT_METRICS = ("v2s_recon_to_scan_in_cut_mm", "past_cut")
+#: Dense correspondence on the open world (:func:`phrit.benchmarks.metrics.correspondence_error`):
+#: each vertex against the true hand at its template location (PHRIT: its output vertices'
+#: ``HandModel.correspondence()``; the LBS fit and registration: their own vertices'), the
+#: mean and 95th percentile over the vertices, mm; the methods without a template
+#: (NASA, HALO, the per-scan SDF) have none.
+CORR_METRICS = ("corr_mean_mm", "corr_p95_mm")
 LABELS = {
     "lbs": ("MANO-format LBS fit", "scan alone: pose, betas, translation"),
     "lbs_registration": ("LBS registration (given, reference)", "the scan's registration"),
@@ -470,6 +476,19 @@ def _fit_all(
     dev = s["device"]  # PHRIT and the per-scan SDF run there; the LBS fits on the CPU
     fit_layer = HandModel.from_checkpoint(checkpoint, config.fit_resolution, map_location=dev)
     out_layer = HandModel.from_checkpoint(checkpoint, s["resolution"], map_location=dev)
+    from phrit.benchmarks.metrics import correspondence_error, vertex_locations
+    from phrit.world.generate import world_model_template
+
+    mt = world_model_template(world)  # None on real data: no correspondence columns
+    locations = {}
+    if mt is not None:
+        lbs_loc = vertex_locations(mt.faces, len(mt.vertices))
+        locations = {"lbs": lbs_loc, "lbs_registration": lbs_loc}
+        if np.array_equal(out_layer.network.template_faces.cpu().numpy(), mt.faces):
+            c = out_layer.correspondence()  # (a layer of another world's template has none)
+            phrit_loc = (c.face.cpu().numpy(), c.barycentric.cpu().double().numpy())
+            locations.update(phrit_registration=phrit_loc, phrit_scan=phrit_loc)
+    true_template: dict[str, np.ndarray] = {}
     res = s["occupancy_resolution"]
     occupancy = {
         name: OccupancyReconstructor(str(path), resolution=res)
@@ -507,6 +526,11 @@ def _fit_all(
                 "vertices": int(len(v)),
                 **_row_metrics(v, f, scan, truth, cut),
                 **fit_quality(v, f, scan, config.explained_mm).to_dict(),
+                **(
+                    correspondence_error(v, *locations[method], mt.faces, true_template[name])
+                    if method in locations and name in true_template
+                    else {}
+                ),
                 "warnings": [str(w.message) for w in caught],
                 "provenance": made,
             }
@@ -581,6 +605,8 @@ def _fit_all(
         if truth_path.is_file():
             t = read_ply(truth_path)
             truth = (t.vertices, t.faces)
+            if mt is not None:
+                true_template[name] = np.asarray(mt.correspondence @ t.vertices)
         fits: dict = {}
         kp_reg = registration_keypoints(layer, reg.v, reg.J_transformed)
         cut = wrist_cut(scan.points, kp_reg)
@@ -670,7 +696,8 @@ def summarise(rows: list[dict], order: list[str]) -> list[dict]:
             "failed": len(mine) - len(ok),
             "seconds": float(np.mean([r["seconds"] for r in mine])),
         }
-        for k in (*METRICS, *TRUTH_METRICS, *CUT_METRICS, "vertices", "explained", "coverage"):
+        keys = (*METRICS, *TRUTH_METRICS, *CUT_METRICS, *CORR_METRICS)
+        for k in (*keys, "vertices", "explained", "coverage"):
             vals = [r[k] for r in ok if k in r]
             e[k] = float(np.mean(vals)) if vals else float("nan")
         out.append(e)
@@ -683,9 +710,9 @@ def table_markdown(summary: list[dict], title: str) -> str:
         f"### {title}",
         "",
         "| method | input | V2V r→s | V2S r→s | V2V s→r | V2S s→r | V2S r→true | "
-        "V2S true→r | V2S r→s within the wrist cut | past the cut | vertices | s / scan | "
-        "fitted |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "V2S true→r | V2S r→s within the wrist cut | past the cut | correspondence mean / p95 "
+        "| vertices | s / scan | fitted |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for e in summary:
         cells = " | ".join(
@@ -696,8 +723,10 @@ def table_markdown(summary: list[dict], title: str) -> str:
         cut_cells = ("–" if np.isnan(within) else f"{within:.3f}") + " | "
         cut_cells += "–" if np.isnan(past) else f"{100 * past:.1f} %"
         size = "–" if np.isnan(e["vertices"]) else f"{e['vertices']:.0f}"
+        cm, cp = e.get("corr_mean_mm", float("nan")), e.get("corr_p95_mm", float("nan"))
+        corr = "–" if np.isnan(cm) else f"{cm:.2f} / {cp:.2f}"
         lines.append(
-            f"| {e['label']} | {e['inputs']} | {cells} | {cut_cells} | {size} | "
+            f"| {e['label']} | {e['inputs']} | {cells} | {cut_cells} | {corr} | {size} | "
             f"{e['seconds']:.1f} | {e['scans'] - e['failed']}/{e['scans']} |"
         )
     paper = "; ".join(f"{k} {' / '.join(f'{x:.2f}' for x in v)}" for k, v in PAPER.items())
@@ -707,7 +736,9 @@ def table_markdown(summary: list[dict], title: str) -> str:
         "r→true / true→r: against the true hand surface (the open world only); within the "
         "wrist cut: V2S r→s over the vertices on the scanned side of the plane across the "
         "registration's wrist → middle-MCP axis through the scan's last point (past the cut: "
-        "the share of vertices beyond it, which no scan point can explain). mm.",
+        "the share of vertices beyond it, which no scan point can explain); correspondence: "
+        "each vertex against the true hand at its template location (the open world only; "
+        "models with a template). mm.",
         "",
         "Reported, not reproduced (the paper, real MANO test set; V2V r→s / V2S r→s / "
         f"V2V s→r / V2S s→r): {paper}.",

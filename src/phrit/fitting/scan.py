@@ -62,18 +62,32 @@ every method of the benchmark)
    8 × the median are set aside (isolated far points); after the LBS fit, every scan point
    farther than :attr:`ScanFitConfig.outlier_mm` from the fitted surface is an outlier for the
    rest of the fit (not for the metrics).
-3. **Placement of the LBS model (scan-only track).** The mean-pose hand is aligned to the
-   scan's principal axes in all 24 proper axis assignments (the rotation group of the cube),
-   centroid on centroid; each candidate is refined by a rigid two-way ICP. The
-   :attr:`ScanFitConfig.placement_candidates` (5) lowest-Chamfer candidates are each
-   articulated step by step, ICP (:func:`phrit.mano.fit_to_points`) with pose and shape
-   priors 10, 1, 0.1 (4 rounds each), and the one with the lowest Chamfer then wins and
+3. **Placement of the LBS model (scan-only track).** The hand in each of the
+   :attr:`ScanFitConfig.start_poses` (the model's mean hand pose, the flat hand, twice the
+   mean's flexion: :data:`START_POSES`) is aligned to the scan's principal axes in all 24
+   proper axis assignments (the rotation group of the cube), centroid on centroid (and, for
+   a scan longer than the hand by more than :data:`ARM_MIN_EXCESS`, also at either end of
+   it); each candidate is refined by a rigid two-way ICP. The
+   :attr:`ScanFitConfig.placement_candidates` (3) lowest-error candidates of each start pose
+   are each articulated step by step, ICP (:func:`phrit.mano.fit_to_points`) with pose and
+   shape priors 10, 1, 0.1 (4 rounds each), and the one with the lowest error then wins and
    gets :attr:`ScanFitConfig.icp_rounds` rounds with the default (weak) priors: one ICP from
    the mean pose falls into local minima (measured on the world's test scans: 1.5 mm V2S
    against 0.8 mm annealed), and for a strongly posed hand the best *rigid* fit of the mean
    pose is often a wrong orientation (2 of the calibrated world's 8 test scans: 4.9 / 4.3 mm
    V2S scan -> fit with the single best, 1.7 / 2.3 mm with 5; the world's 8: 1.61 mm mean,
-   2.29 mm before these changes). Every ICP here pairs points and
+   2.29 mm before these changes). **A forearm** (:attr:`ScanFitConfig.arm_cut_mm`, 15 mm):
+   the scan points farther than that below the placed model's wrist (along its wrist ->
+   middle MCP axis) are not paired, in the rigid search (where each costs
+   :data:`ARM_POINT_COST`, 5 mm, in the error) and in the articulation. The world's scans are
+   cut 0-10 mm below the wrist, so they lose nothing. **Measured** on the stress corpus
+   (``make stress-fit``'s 20 cases, the LBS fit alone: its tip vertices against the truth's
+   tip points), cases with a fingertip more than 20 mm off: 16 with the mean pose alone and
+   5 candidates; 15 with the flat start added (the rest poses come right: 23 -> 6 mm on a
+   small thin hand); 15 with all three start poses; 10 with the forearm cut too (every rest
+   and spread pose with a forearm came right; fists and fist-like natural poses did not).
+   The root-mean-square error instead of the Chamfer to choose the winner changed nothing.
+   Every ICP here pairs points and
    vertices only where their normals are less than 90° apart (not for estimated normals,
    whose sign is unknown), and leaves out of the vertex -> point term the vertices farther
    than :attr:`ScanFitConfig.trim` (4) × the median point -> vertex distance from their
@@ -128,7 +142,16 @@ every method of the benchmark)
    PHRIT starts from keypoints (the registration's -- *registration-given* track --, the
    user's, or the fitted LBS model's -- *scan-only* track) and the mean trained γ; it runs on a
    canonical mesh of :attr:`ScanFitConfig.fit_resolution` and is meshed at the output layer's
-   resolution at the end.
+   resolution at the end. **A global scale** ``s`` about the wrist is fitted with them
+   (:attr:`ScanFitConfig.fit_scale`; Adam on ``log s``, learning rate
+   :attr:`ScanFitConfig.lr_log_scale`, prior :attr:`ScanFitConfig.w_log_scale` ``(log s)²``):
+   the mesh is :func:`scaled_hand`, ``s`` × the layer's hand at the keypoints scaled by
+   ``1 / s``, so the bones keep the lengths the keypoints give and every part's girth scales
+   by ``s``. γ spans only the training subjects (six in the CPU default), and the layer takes
+   a hand's thickness from γ alone: without the scale, a small thin hand (scale 0.8, girth
+   0.8 of the world's) fitted 1.32 times its volume and 2.34 / 1.77 mm V2S against the truth,
+   with it 1.05 and 0.92 / 0.88 (stress corpus case 00, from the same LBS keypoints).
+   ``phrit-fit`` writes ``s`` to ``keypoints.json`` and ``phrit-infer`` reads it back.
 5. **Quality** (:class:`FitQuality`, in every result): V2S both ways against the scan, the
    fraction of scan points within :attr:`ScanFitConfig.explained_mm` of the fitted surface
    (*explained*) and of fitted vertices within it of the scan (*coverage*). A fit explaining
@@ -265,9 +288,9 @@ class ScanFitConfig:
     lr_betas: float = 2e-2
     search_iters: int = 15
     icp_rounds: int = 30
-    placement_candidates: int = 5
-    start_poses: tuple[str, ...] = ("mean",)
-    arm_cut_mm: float | None = None
+    placement_candidates: int = 3
+    start_poses: tuple[str, ...] = ("mean", "flat", "curled")
+    arm_cut_mm: float | None = 15.0
     trim: float = 4.0
     seed: int = 0
 

@@ -32,6 +32,7 @@ import contextlib
 import logging
 from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -283,6 +284,28 @@ def world_hand_models(cfg) -> tuple[HandTemplate, TrueHandModel, ModelTemplate]:
         None if tv is None else int(tv),
     )
     return template, true_model, mt
+
+
+def world_model_template(world: Path) -> ModelTemplate | None:
+    """The model template of a built open world at ``world`` (its correspondence to the true
+    hands: ``mt.correspondence @ true_vertices`` is a true hand at the template's vertices),
+    rebuilt from ``world.json``'s config and checked against the world's MANO-format model's
+    faces; None for a folder that is not an open world (real data: no ``world.json``)."""
+    import json
+
+    from phrit.formats.mano_model import load_mano_model
+
+    world = Path(world)
+    if not (world / "world.json").is_file():
+        return None
+    cfg = json.loads((world / "world.json").read_text()).get("config")
+    if cfg is None:
+        return None
+    _, _, mt = world_hand_models(cfg)
+    model = load_mano_model(world / "mano" / "MANO_RIGHT.pkl")
+    if not np.array_equal(np.asarray(model.f), mt.faces):
+        raise ValueError(f"{world}: the rebuilt model template differs from the MANO model's")
+    return mt
 
 
 #: What :func:`generate_world` draws: the core world (the MANO-format model, the scans and
