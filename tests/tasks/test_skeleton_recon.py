@@ -115,6 +115,15 @@ def test_the_oracle_row_is_the_metric_of_the_fitted_mesh(tiny_world, benchmark):
     )
     for k, v in want.items():
         assert row[k] == pytest.approx(v, rel=1e-12), k
+    # dense correspondence: the oracle's vertices sit at their own template places, so its
+    # error is their distance from the true hand's template vertices
+    assert s["gt_template"].shape == s["lbs_vertices"].shape
+    d = np.linalg.norm(s["lbs_vertices"] - s["gt_template"], axis=1) * 1000
+    assert row["corr_mean_mm"] == pytest.approx(d.mean())
+    assert row["corr_p95_mm"] == pytest.approx(np.percentile(d, 95))
+    phrit = next(r for r in doc["rows"] if r["method"] == "phrit" and r["annotation_id"] == 1)
+    assert 0 < phrit["corr_mean_mm"] <= phrit["corr_p95_mm"]
+    assert all("corr_mean_mm" not in r for r in doc["rows"] if r["method"] in ("nasa", "halo"))
     # the LBS fit of a MANO-format annotation is close to the true hand
     assert row["iou"] > 0.8 and row["chamfer_l1_mm"] < 4.0  # tiny world: a coarse model
 
@@ -151,7 +160,7 @@ def test_summary_means_and_ratios():
     halo = summary[1]
     assert halo["iou"] == pytest.approx(0.7) and halo["chamfer_l1_mm"] == pytest.approx(3.0)
     assert halo["ratio_to_phrit"] == pytest.approx(5.0 / 0.2)
-    assert "| HALO | kp | 0.700 | 3.000 | 0.900 | 5.000 | 25.0 | 2/2 |" in table_markdown(
+    assert "| HALO | kp | 0.700 | 3.000 | 0.900 | – | 5.000 | 25.0 | 2/2 |" in table_markdown(
         summary, "t"
     )
     assert summarise(rows[:2], ["halo"])[0]["ratio_to_phrit"] is None

@@ -15,7 +15,9 @@ ground-truth bone transformations -- reaches a method; the ground-truth mesh nev
 * :class:`LbsOracle`: the MANO-format model fitted to the annotation (driven by the
   ground-truth pose and shape): an upper bound for a template of its resolution.
 
-``describe()`` gives each method's stated resolution for the benchmark's table.
+``describe()`` gives each method's stated resolution for the benchmark's table;
+``template_locations(sample)``, where a method has one (PHRIT, the LBS oracle), each output
+vertex's place on the template, for the dense-correspondence columns.
 """
 
 from __future__ import annotations
@@ -49,6 +51,16 @@ class PhritReconstructor:
         with torch.no_grad():
             out = self.layer(sample["keypoints"][None].float())
         return out.vertices[0].double().cpu().numpy(), self.faces
+
+    def template_locations(self, sample: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Each output vertex's template location: face (V,), barycentric (V, 3), and the
+        template's faces (G, 3) the face indexes (``HandModel.correspondence()``)."""
+        c = self.layer.correspondence()
+        return (
+            c.face.cpu().numpy(),
+            c.barycentric.cpu().double().numpy(),
+            self.layer.network.template_faces.cpu().numpy(),
+        )
 
 
 class OccupancyReconstructor:
@@ -118,3 +130,10 @@ class LbsOracle:
 
     def __call__(self, sample: dict) -> tuple[np.ndarray, np.ndarray]:
         return np.asarray(sample["lbs_vertices"], dtype=np.float64), sample["lbs_faces"]
+
+    def template_locations(self, sample: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Its vertices' own template locations (the template's topology)."""
+        from phrit.benchmarks.metrics import vertex_locations
+
+        faces = np.asarray(sample["lbs_faces"])
+        return (*vertex_locations(faces, len(sample["lbs_vertices"])), faces)

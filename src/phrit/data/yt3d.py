@@ -20,6 +20,10 @@ x -> -x, faces reversed, as HALO does; the metrics are mirror-invariant)::
     gt_faces      (F, 3)     int64    root has it (the world's true hands), otherwise the
                                       annotation's own vertices with the model's faces
                                       (wrist hole capped by :func:`phrit.layer.mesh.close_holes`)
+    gt_template   (T, 3)     float64  the true hand at the template's vertices (the open world's
+                                      ``mt.correspondence @ gt_vertices``: all true hands share
+                                      the template's topology), for dense correspondence; None
+                                      where the root has no true hands or is not an open world
     annotation_id, is_left
 
 Units: the world's files declare metres. Real YT3D is in pixels (``unit: px``, see
@@ -118,6 +122,13 @@ class YT3DSkeletonDataset(Dataset):
         self.lbs_faces = close_holes(self.lbs_vertices[0], faces)[1]
         self._verts, self._faces = verts, faces
         self.truth_dir = self.root / "truth" / split
+        # the open world's true hands share the template's topology: their places at the
+        # template's vertices (``gt_template``) measure dense correspondence; real data has none
+        self._model_template = None
+        if self.truth_dir.is_dir():
+            from phrit.world.generate import world_model_template
+
+            self._model_template = world_model_template(self.root.parent)
 
     def _truth_keypoints(self, sign: np.ndarray) -> np.ndarray:
         path = self.root / "truth" / f"{self.split}_keypoints.json"
@@ -152,7 +163,13 @@ class YT3DSkeletonDataset(Dataset):
 
     def __getitem__(self, index: int) -> dict:
         gt_v, gt_f = self.ground_truth(index)
+        mt = self._model_template
+        truth_ply = self.truth_dir / f"{int(self.annotation_ids[index]):06d}.ply"
+        template = None
+        if mt is not None and truth_ply.is_file():
+            template = np.asarray(mt.correspondence @ gt_v)  # linear: mirrored with gt_v
         return {
+            "gt_template": template,
             "keypoints": torch.from_numpy(self.keypoints[index]),
             "joint_frames": torch.from_numpy(self.joint_frames[index]),
             "lbs_vertices": self.lbs_vertices[index],

@@ -28,6 +28,11 @@ or whose mesh the metrics reject (an open mesh has no inside test), is recorded 
 it: its row has ``failed`` (the message) and NaN metrics; the summary averages the metrics
 over the hands that were meshed and reports the count ("meshed").
 
+On the open world the methods with a template (PHRIT: its output vertices' template
+locations; the LBS oracle: its own vertices') also get dense correspondence: each vertex against
+the true hand at its template location, mean and 95th percentile (mm;
+:func:`phrit.benchmarks.metrics.correspondence_error`).
+
 Logged: ``test/<method>/{iou,chamfer_l1_mm,normal_consistency,seconds_per_hand}``.
 """
 
@@ -41,7 +46,7 @@ import lightning as L
 import numpy as np
 from hydra.utils import instantiate
 
-from phrit.benchmarks.metrics import SkeletonReconReference
+from phrit.benchmarks.metrics import SkeletonReconReference, correspondence_error
 from phrit.conventions import MM_PER_M
 from phrit.geometry.closest import closest_points_on_mesh
 from phrit.imaging.render import contact_sheet
@@ -51,6 +56,9 @@ from phrit.util.atomic import write_json, write_text
 log = logging.getLogger(__name__)
 
 METRICS = ("iou", "chamfer_l1_mm", "normal_consistency")
+#: Dense correspondence (:func:`phrit.benchmarks.metrics.correspondence_error`), for the methods
+#: with ``template_locations`` on annotations with a ``gt_template`` (the open world).
+CORR_METRICS = ("corr_mean_mm", "corr_p95_mm")
 #: The paper's YT3D table (real data): IoU, Chamfer-L1 (mm), normal consistency.
 PAPER_YT3D = {
     "NASA": (0.896, 1.057, 0.955),
@@ -81,6 +89,9 @@ def summarise(rows: list[dict], order: list[str]) -> list[dict]:
         }
         for k in (*METRICS, "vertices"):
             entry[k] = float(np.mean([r[k] for r in scored])) if scored else float("nan")
+        for k in CORR_METRICS:
+            vals = [r[k] for r in scored if k in r]
+            entry[k] = float(np.mean(vals)) if vals else float("nan")
         entry["seconds"] = float(np.mean([r["seconds"] for r in mine]))
         out.append(entry)
     ref = next((e["seconds"] for e in out if e["method"] == "phrit"), None)
@@ -97,6 +108,7 @@ def table_markdown(summary: list[dict], title: str) -> str:
         "IoU ↑",
         "Chamfer-L1 (mm) ↓",
         "normal consistency ↑",
+        "correspondence mean / p95 (mm) ↓",
         "time / hand (s)",
         "× PHRIT",
         "meshed",
@@ -113,6 +125,9 @@ def table_markdown(summary: list[dict], title: str) -> str:
                 f"{e['iou']:.3f}",
                 f"{e['chamfer_l1_mm']:.3f}",
                 f"{e['normal_consistency']:.3f}",
+                "–"
+                if np.isnan(e.get("corr_mean_mm", float("nan")))
+                else f"{e['corr_mean_mm']:.2f} / {e['corr_p95_mm']:.2f}",
                 f"{e['seconds']:.3f}",
                 ratio,
                 f"{e['hands'] - e['failed']}/{e['hands']}",
@@ -218,6 +233,14 @@ class SkeletonReconTask(L.LightningModule):
                             rng=np.random.default_rng([m["seed"], sample["index"]]),
                         )
                     scores = reference.score(mesh)
+                    locate = getattr(method, "template_locations", None)
+                    if locate is not None and sample.get("gt_template") is not None:
+                        face, bary, template_faces = locate(sample)
+                        scores.update(
+                            correspondence_error(
+                                mesh[0], face, bary, template_faces, sample["gt_template"]
+                            )
+                        )
                 except ValueError as err:  # e.g. an open mesh: no inside test, no IoU
                     failure = f"not scored: {err}"
                     log.warning(
