@@ -9,7 +9,7 @@ defaults:
   - paths: default
 
 world_dir: ${paths.world}    # the built world whose true-hand model and MANO-format model it uses
-checkpoint: ${paths.outputs}/train/phrit/checkpoints/last.ckpt
+checkpoint: ${paths.outputs}/bench-yt3d/phrit/checkpoints/last.ckpt   # make bench-yt3d's PHRIT run
 out: ${paths.outputs}/stress-fit
 cases: 20                    # the corpus's size (cases cycle through the axes: phrit.world.stress)
 seed: 0
