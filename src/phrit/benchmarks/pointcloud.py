@@ -528,7 +528,10 @@ def _fit_all(
                 **fit_quality(v, f, scan, config.explained_mm).to_dict(),
                 **(
                     correspondence_error(v, *locations[method], mt.faces, true_template[name])
-                    if method in locations and name in true_template
+                    # a mesh on the method's own output topology (its vertices' locations)
+                    if method in locations
+                    and name in true_template
+                    and len(v) == len(locations[method][0])
                     else {}
                 ),
                 "warnings": [str(w.message) for w in caught],
