@@ -92,6 +92,7 @@ from phrit.fitting.scan import (
 )
 from phrit.training.run_dir import LOCK_NAME, RunDirInUse, claim_run_dir, release_run_dir
 from phrit.util.atomic import savez, write_json, write_text
+from phrit.util.digest import sha256_file
 
 log = logging.getLogger("phrit.benchmarks.pointcloud")
 
@@ -257,15 +258,6 @@ def _occupancy_checkpoints(bench_dir: Path | None, wanted=OCCUPANCY) -> dict[str
         else:
             log.warning("%s: no finished run under %s; its rows are skipped", name, bench_dir)
     return out
-
-
-def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
-    """The SHA-256 hex digest of the file's bytes, read ``chunk`` bytes at a time."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        while block := fh.read(chunk):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def _files_sha256(paths: list[Path]) -> str:

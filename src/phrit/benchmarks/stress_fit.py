@@ -37,7 +37,6 @@ refitted; ``resume=false`` refits every case.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import subprocess
@@ -51,6 +50,7 @@ from scipy.spatial.transform import Rotation
 from phrit.conventions import FINGER_KEYPOINTS, FINGERS, MM_PER_M
 from phrit.geometry.closest import closest_points_on_mesh
 from phrit.util.atomic import write_json, write_text
+from phrit.util.digest import sha256_file
 
 log = logging.getLogger(__name__)
 
@@ -63,38 +63,12 @@ VOLUME_TOLERANCE = 0.10
 METHODS = ("lbs", "phrit")
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def closed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
-    """Volume (m³) of an outward-wound mesh whose boundary loops (an open wrist) are closed by
-    fans to their centroids; a closed mesh's own volume."""
-    v, f = np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64)
-    directed = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    present = {(int(a), int(b)) for a, b in directed}
-    boundary = np.array([(a, b) for a, b in present if (b, a) not in present], dtype=np.int64)
-    if len(boundary):
-        from scipy.sparse import coo_matrix
-        from scipy.sparse.csgraph import connected_components
+    """Volume (m³) of an outward-wound mesh whose boundary loops (an open wrist) are capped by
+    fans to their centroids (:func:`phrit.layer.mesh.close_holes`); a closed mesh's own."""
+    from phrit.layer.mesh import close_holes, signed_volume
 
-        n = len(v)
-        graph = coo_matrix((np.ones(len(boundary)), (boundary[:, 0], boundary[:, 1])), (n, n))
-        _, label = connected_components(graph, directed=False)
-        extra_v, extra_f = [], []
-        for comp in np.unique(label[boundary[:, 0]]):
-            loop = boundary[label[boundary[:, 0]] == comp]
-            c = n + len(extra_v)
-            extra_v.append(v[np.unique(loop)].mean(0))
-            extra_f += [[b, a, c] for a, b in loop]
-        v = np.concatenate([v, np.asarray(extra_v)])
-        f = np.concatenate([f, np.asarray(extra_f, dtype=np.int64)])
-    tri = v[f]
-    return float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0)
+    return signed_volume(*close_holes(vertices, faces))
 
 
 def _v2s(a_vertices: np.ndarray, b_vertices: np.ndarray, b_faces: np.ndarray) -> float:
@@ -338,7 +312,7 @@ def bench(cfg) -> dict:
     model = world / "mano" / "MANO_RIGHT.pkl"
     if not model.is_file():
         raise FileNotFoundError(f"{model}: no MANO-format model (make data)")
-    digest = _sha256(checkpoint)
+    digest = sha256_file(checkpoint)
     cases = build_corpus(world, corpus, n=int(cfg.cases), seed=int(cfg.seed))
     import torch
 

@@ -36,6 +36,7 @@ import yaml
 
 from phrit.reports.markdown import cell, markdown_table
 from phrit.util.atomic import write_bytes, write_text
+from phrit.util.digest import sha256_file
 
 R2T, T2R = "v2s_recon_to_true_mm", "v2s_true_to_recon_mm"
 R2S, S2R = "v2s_recon_to_scan_mm", "v2s_scan_to_recon_mm"
@@ -47,14 +48,6 @@ REFERENCES = {
     "lbs_registration": "LBS registration (given)",
     "igr": "per-scan SDF reference (not a hand model)",
 }
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 TEST_FOLDERS = {
@@ -74,7 +67,7 @@ def digest_of_test_scans(world: Path, part: str | None = None) -> str:
     if not files:
         raise FileNotFoundError(f"{world}: no test scans (scans/handsOnly_testDataset_SCANS)")
     for p in files:
-        h.update(str(p.relative_to(world)).encode() + b"\0" + _sha256(p).encode())
+        h.update(str(p.relative_to(world)).encode() + b"\0" + sha256_file(p).encode())
     return h.hexdigest()
 
 
