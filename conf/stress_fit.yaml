@@ -15,6 +15,7 @@ cases: 20                    # the corpus's size (cases cycle through the axes: 
 seed: 0
 resume: true                 # keep the cases already scored with this checkpoint (by content)
 contact_sheet: true
+fit_args: []                 # more phrit-fit flags, e.g. [--steps,30] (none: its default protocol)
 
 hydra:
   run:

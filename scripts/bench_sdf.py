@@ -1,8 +1,11 @@
 """HandModel.sdf on the world's test hands: accuracy against the true hands and against the
 layer's own mesh, and its speed against libigl on that mesh (a measurement, not a test).
 
-For each test hand (``<world>/truth/test/*.ply`` with ``truth/test_keypoints.json``), the layer
-is posed with the true keypoints (mean shape code) and queried at points near the true surface
+For each test hand (``<world>/truth/test/*.ply``), the layer is posed with the keypoints of the
+test scan's registration (``--keypoints registration``, the default: the MANO convention PHRIT
+is trained on, tips on the surface) or the true hand's own (``--keypoints true``,
+``truth/test_keypoints.json``: the WebXR tip joints, 6-13 mm inside the fingertips), with the
+mean shape code, and queried at points near the true surface
 (surface samples moved along the normal by N(0, 2 mm) and N(0, 10 mm)), uniform in the hand's
 box grown by 3 cm, and between the fingers (on segments joining the same bones of neighbouring
 fingers). Reference distances: libigl's exact signed distance (winding-number sign) to the true
@@ -71,6 +74,20 @@ def shell_stats(pred: np.ndarray, ref: np.ndarray) -> list[str]:
     return row
 
 
+def registration_keypoints_of(world: Path) -> dict[str, np.ndarray]:
+    """(21, 3) OpenPose keypoints of every test scan's registration (scan name -> metres)."""
+    from phrit.fitting.scan import registration_keypoints
+    from phrit.formats.mano_scans import list_mano_scans, read_registration
+    from phrit.mano import ManoLayer
+
+    mano = ManoLayer(world / "mano" / "MANO_RIGHT.pkl", dtype=torch.float64)
+    out = {}
+    for rec in list_mano_scans(world / "scans", "test"):
+        reg = read_registration(rec.registration_path)
+        out[rec.scan_path.stem] = registration_keypoints(mano, reg.v, reg.J_transformed)
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", required=True, help="a PHRIT training checkpoint (.ckpt)")
@@ -80,6 +97,13 @@ def main(argv=None) -> int:
     ap.add_argument("--timing-points", type=int, default=100_000)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--keypoints",
+        choices=("registration", "true"),
+        default="registration",
+        help="pose the layer with the test scan's registration keypoints (MANO convention) or "
+        "the true hand's (WebXR tip joints)",
+    )
     ap.add_argument("--out", default=None, help="write the Markdown table here")
     args = ap.parse_args(argv)
     truth_dir = Path(args.world) / "truth" / "test"
@@ -95,10 +119,14 @@ def main(argv=None) -> int:
         from phrit.layer.model import HandModel
 
         layer = HandModel.from_checkpoint(args.checkpoint, resolution=args.resolution)
+        keypoints = (
+            registration_keypoints_of(Path(args.world))
+            if args.keypoints == "registration"
+            else json.loads(kp_file.read_text())
+        )
     except (FileNotFoundError, ValueError) as err:
         print(f"bench_sdf: {err}", file=sys.stderr)
         return 2
-    keypoints = json.loads(kp_file.read_text())
     rng = np.random.default_rng(args.seed)
     acc = {}  # (reference, subset) -> (pred, ref) lists
     timing = None
@@ -145,7 +173,8 @@ def main(argv=None) -> int:
     name, t_sdf, t_igl, nv = timing
     body = markdown_table(header, rows) + (
         f"\nErrors in mm against libigl's exact signed distance; "
-        f"{len(list(truth_dir.glob('*.ply')))} test hands, true keypoints, mean shape code; "
+        f"{len(list(truth_dir.glob('*.ply')))} test hands, {args.keypoints} keypoints, "
+        "mean shape code; "
         f"layer at {args.resolution}³.\n\n"
         f"Time for {args.timing_points:,} points of one hand ({name}), "
         f"{torch.get_num_threads()} thread(s): HandModel.sdf {t_sdf:.3f} s; "

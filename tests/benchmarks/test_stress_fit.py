@@ -85,6 +85,7 @@ def test_one_case_through_phrit_fit_scored_and_resumed(trained_run, tiny_world, 
             "seed": 0,
             "resume": True,
             "contact_sheet": True,
+            "fit_args": ["--steps", "3", "--resolution", "24", "--fit-resolution", "24"],
         }
     )
     result = stress_fit.bench(cfg)
@@ -103,3 +104,4 @@ def test_one_case_through_phrit_fit_scored_and_resumed(trained_run, tiny_world, 
     assert run.stat().st_mtime_ns == before  # not refitted
     assert again["rows"][0]["lbs"] == row["lbs"]
     assert json.loads((tmp_path / "stress_fit.json").read_text())["summary"]["cases"] == 1
+    assert json.loads(run.read_text())["fit_args"] == list(cfg.fit_args)

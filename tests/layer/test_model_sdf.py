@@ -83,8 +83,9 @@ def test_sign_far_outside_and_inside(net_layer, posed):
 def test_sdf_vanishes_on_the_layers_own_vertices(net_layer, posed):
     """Single-part vertices are inverted exactly by the Newton steps (to the 1 % weight of the
     other parts), so the distance is RefNet's at the canonical vertex (marching cubes' linear
-    interpolation error at 48³); blended vertices within 3 mm (a part's own map is not the
-    blend; measured 2.0 mm at most, 0.1 mm median)."""
+    interpolation error at 48³). Blended vertices too, by the Newton step on the layer's
+    blended map, but for the few where the weight grid's weights differ from the vertex's own
+    (measured: p95 0.06 mm, median 0.003 mm; 0.71 / 0.20 mm with a part's own map alone)."""
     net, layer = net_layer
     kp, verts, _ = posed
     with torch.no_grad():
@@ -93,7 +94,11 @@ def test_sdf_vanishes_on_the_layers_own_vertices(net_layer, posed):
     ids = _single_part(layer)
     assert len(ids) > 10
     assert (d[ids] - f_canon[ids]).abs().max() < 2e-5, (d[ids] - f_canon[ids]).abs().max()
-    assert d.median() < 3e-4 and d.max() < 3e-3, (d.median(), d.max())
+    blended = (layer.skinning_weights.max(1).values < 0.9).nonzero().flatten()
+    assert len(blended) > 100
+    err = (d[blended] - f_canon[blended]).abs()
+    assert err.quantile(0.95) < 2e-4 and err.median() < 2e-5, (err.quantile(0.95), err.median())
+    assert d.max() < 3e-3, d.max()
 
 
 def test_canonical_points_of_vertices_are_their_canonical_vertices(net_layer, posed):

@@ -30,9 +30,10 @@ misassigned. ``<out>/stress_fit.md`` (per-case table and the summary: share misa
 of cases where PHRIT's truth V2S is <= the LBS fit's both ways, volume within +/-10 %, seconds),
 ``stress_fit.json`` (every number) and ``stress_fit.png`` (the contact sheet: input, LBS fit,
 PHRIT fit, the fits coloured by the distance to the truth, every hand turned back to the
-rest orientation) are rewritten from the rows at the end. Fits resume: a case whose
-``run.json`` records the same checkpoint (by content) is scored again from its files, not
-refitted; ``resume=false`` refits every case.
+rest orientation) are rewritten from the rows at the end. ``fit_args`` passes more flags to
+``phrit-fit`` (e.g. ``'fit_args=[--steps,30]'``; none: its default protocol). Fits resume: a
+case whose ``run.json`` records the same checkpoint (by content) and ``fit_args`` is scored
+again from its files, not refitted; ``resume=false`` refits every case.
 """
 
 from __future__ import annotations
@@ -117,8 +118,11 @@ def score_case(case: dict, fit_dir: Path, truth: dict, layer) -> dict:
     return row
 
 
-def run_fit(checkpoint: Path, scan: Path, out: Path, left: bool, model: Path) -> dict:
-    """``phrit-fit`` on one case in a process of its own: {rc, seconds, stderr lines}."""
+def run_fit(
+    checkpoint: Path, scan: Path, out: Path, left: bool, model: Path, extra: tuple[str, ...] = ()
+) -> dict:
+    """``phrit-fit`` on one case in a process of its own (``extra``: more of its flags):
+    {rc, seconds, stderr lines}."""
     cmd = [
         sys.executable,
         "-m",
@@ -136,6 +140,7 @@ def run_fit(checkpoint: Path, scan: Path, out: Path, left: bool, model: Path) ->
     ]  # score every fit, however poor
     if left:
         cmd.append("--left")
+    cmd += list(extra)
     t0 = time.perf_counter()
     done = subprocess.run(cmd, capture_output=True, text=True)
     return {
@@ -313,6 +318,7 @@ def bench(cfg) -> dict:
     if not model.is_file():
         raise FileNotFoundError(f"{model}: no MANO-format model (make data)")
     digest = sha256_file(checkpoint)
+    extra = tuple(str(a) for a in (cfg.get("fit_args") or ()))
     cases = build_corpus(world, corpus, n=int(cfg.cases), seed=int(cfg.seed))
     import torch
 
@@ -325,15 +331,21 @@ def bench(cfg) -> dict:
         folder = fits / case.name
         run_path = folder / "run.json"
         done = json.loads(run_path.read_text()) if cfg.resume and run_path.is_file() else None
-        if done is None or done.get("checkpoint_sha256") != digest:
+        made_by = (digest, list(extra))
+        if done is None or (done.get("checkpoint_sha256"), done.get("fit_args", [])) != made_by:
             if folder.exists():
                 import shutil
 
                 shutil.rmtree(folder)
             done = run_fit(
-                checkpoint, corpus / case.name / "input.ply", folder, case.side != "right", model
+                checkpoint,
+                corpus / case.name / "input.ply",
+                folder,
+                case.side != "right",
+                model,
+                extra,
             )
-            done["checkpoint_sha256"] = digest
+            done["checkpoint_sha256"], done["fit_args"] = digest, list(extra)
             folder.mkdir(parents=True, exist_ok=True)
             write_json(run_path, done, indent=2)
         row = {

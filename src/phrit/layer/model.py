@@ -788,6 +788,7 @@ class HandModel(nn.Module):
         super().__init__()
         self.network = network.eval()
         self.fused = bool(fused)
+        self.weight_threshold, self.max_parts = float(weight_threshold), int(max_parts)
         cv = np.asarray(canonical_vertices, dtype=np.float64)
         cf = np.asarray(canonical_faces, dtype=np.int64)
         weights = upsample_weights(
@@ -1223,9 +1224,14 @@ class HandModel(nn.Module):
     #: |d| < 2 mm against the layer's mesh and 96.2 / 98.2 / 97.6 % sign at 2-30 mm).
     REGION_WEIGHT = 0.3
     #: :meth:`sdf`: Newton steps that solve ``D_p g_p(y) = x`` from the InvDeformNet's ``y``
-    #: (residual 2.6 mm -> 0.055 mm -> 0.001 mm on the trained default), then one more step
-    #: that carries the gradients.
+    #: (residual 2.6 mm -> 0.055 mm -> 0.001 mm on the trained default).
     NEWTON_STEPS = 2
+    #: :meth:`sdf`: Newton steps on the layer's blended map ``Σ_k w_k D_k g_k(C_k⁻¹ y) = x``
+    #: after the part's own solution, then one more that carries the gradients.
+    BLEND_NEWTON_STEPS = 1
+    #: :meth:`sdf`: the gradients go through the fixed weights' Jacobian where the full one's
+    #: determinant is below this fraction of its.
+    MIN_JACOBIAN_RATIO = 0.1
     #: :meth:`sdf`: points per chunk and hand (16 candidates each).
     SDF_CHUNK_POINTS = 8192
 
@@ -1259,11 +1265,13 @@ class HandModel(nn.Module):
            index finger, say) is out;
         3. the part ``p`` with the smallest distance among them is taken (the hand is the
            union of its parts);
-        4. its candidate is refined by Newton's method on the layer's own forward map,
+        4. its candidate is refined by Newton's method on that part's forward map,
            ``D_p g_p(y) = x`` (:attr:`NEWTON_STEPS`; InvDeformNets are trained to invert the
-           DeformNets, not exactly), so that the distance is to the surface the layer's
-           meshes lie on, apart from blends between parts; the last step carries the
-           gradients (implicit differentiation: ``∂y/∂x = J⁻¹ D_p⁻¹``);
+           DeformNets, not exactly), and from there on the layer's own blended map,
+           ``Σ_k w_k(y) D_k g_k(C_k⁻¹ y) = x`` with the weights the layer gives a canonical
+           vertex at ``y`` (:attr:`BLEND_NEWTON_STEPS`), so that the distance is to the surface
+           the layer's meshes lie on, blends between parts included; the last step carries
+           the gradients (implicit differentiation: ``∂y/∂x = (∂F/∂y)⁻¹``);
         5. ``sdf = max(f(x_c), d_box(x_c))``, ``d_box`` the signed distance to the canonical
            box, where the layer's canonical mesh is capped (the wrist); outside the box
            ``f`` is taken at the closest box point ``b`` and combined as
@@ -1272,7 +1280,10 @@ class HandModel(nn.Module):
 
         Measured on the trained default (``scripts/bench_sdf.py``, docs/layer.md): the rules
         "min over every part" and "argmax region weight" are far worse (4.8 / 21.5 mm at
-        |d| < 2 mm, 67 / 82 % sign), skinning-weighted means worse still.
+        |d| < 2 mm, 67 / 82 % sign), skinning-weighted means worse still; the blended map of
+        step 4 takes the error against the layer's own mesh at |d| < 2 mm from 0.90 to
+        0.19 mm on one test hand (1 step; 2 steps: 0.17 mm there, but worse between the
+        fingers and at 10-30 mm).
 
         Differentiable w.r.t. ``points``, ``keypoints`` and ``gamma`` (a.e.: the part choice is
         piecewise constant), in chunks of :attr:`SDF_CHUNK_POINTS` points per hand.
@@ -1450,33 +1461,127 @@ class HandModel(nn.Module):
             target = local[part, ar]
             for _ in range(self.NEWTON_STEPS):
                 y = y - self._newton_step(y, target, part, cond)[0]
-        # the last step, with gradients: y* = y - J⁻ᵀ (g_p(y) - D_p⁻¹ x), y and J held fixed
-        target = transform_points(inv_posed[part], x[:, None])[:, 0]
-        delta, _ = self._newton_step(y, target, part, cond)
-        y = y - delta
-        xc = transform_points(net.canonical_frames.to(x.dtype)[part], y[:, None])[:, 0]
+            # from part p's own solution to the layer's blended map (step 5)
+            yc = transform_points(net.canonical_frames.to(x.dtype)[part], y[:, None])[:, 0]
+            xd = x.detach()
+            for _ in range(self.BLEND_NEWTON_STEPS):
+                yc = yc - self._blend_newton_step(yc, xd, frames.detach(), cond.detach())[0]
+        # the last step, with gradients: y* = y - J⁻¹ (F(y) - x), y and J held fixed
+        delta, _ = self._blend_newton_step(yc, x, frames, cond)
+        xc = yc - delta
         return xc, part, self._canonical_sdf(xc)
 
     def _newton_step(self, y: Tensor, target: Tensor, part: Tensor, cond: Tensor):
-        """The Newton update ``δ (M, 3)`` of ``g_p(y) = target`` (part-local; ``y`` and the
-        Jacobian without gradients, ``g_p(y)`` and ``target`` with them), one DeformNet call
-        per part present, and the residual ``(M, 3)``."""
+        """The Newton update ``δ (M, 3)`` of ``g_p(y) = target`` (part-local; ``y``, ``target``
+        and the Jacobian without gradients), one DeformNet call per part present, and the
+        residual ``(M, 3)``."""
         deform = self.network.deform
-        g = torch.zeros_like(target if target.requires_grad else y)
+        g = torch.zeros_like(y)
         jac = y.new_zeros(y.shape[0], 3, 3)
         for p in torch.unique(part).tolist():
             sel = (part == p).nonzero().flatten()
             pp = torch.tensor([p], device=y.device)
-            yp = y[sel][None, None]  # (1, 1, n, 3)
-            with torch.no_grad():
-                _, jp = deform.forward_with_jacobian(
-                    yp, cond.detach(), parts=pp, cond_per_part=True
-                )
-            jac[sel] = jp[0, 0]
-            g = g.index_put((sel,), deform(yp, cond, parts=pp, cond_per_part=True)[0, 0])
+            gp, jp = deform.forward_with_jacobian(
+                y[sel][None, None], cond.detach(), parts=pp, cond_per_part=True
+            )
+            g[sel], jac[sel] = gp[0, 0], jp[0, 0]
         residual = g - target
         # jac[a, c] = ∂g_c/∂y_a: g(y + δ) ≈ g(y) + δ J, so δ solves Jᵀ δ = residual
         delta = torch.linalg.solve(jac.transpose(-1, -2), residual[..., None])[..., 0]
+        return delta, residual
+
+    def _blend_weights(self, yc: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """The layer's weights at canonical points ``yc (M, 3)``: the template's
+        (:meth:`PhritNetwork.canonical_weights` on its grid), the ``max_parts`` largest, those
+        at or below ``weight_threshold`` zeroed (the largest kept), renormalised -- as the
+        layer's vertices' (:func:`~phrit.layer.mesh.sparse_weights`). Returns parts ``(M, K)``,
+        weights ``(M, K)`` and their derivatives ``(M, K, 3)`` in ``yc`` (the choice of parts
+        held fixed), all without autograd."""
+        net = self.network
+        with torch.enable_grad():
+            y = yc.detach().requires_grad_(True)
+            lo, hi = net.canonical_bounds.to(yc.dtype)
+            unit = (2 * (y - lo) / (hi - lo) - 1).reshape(1, -1, 1, 1, 3)
+            grid = net._weight_grid().to(yc.dtype)
+            w = torch.nn.functional.grid_sample(
+                grid.view(1, NUM_PARTS, *grid.shape[2:]),
+                unit,
+                mode="bilinear",
+                padding_mode="border",
+                align_corners=True,
+            )[0, :, :, 0, 0].T  # (M, 16)
+            val, idx = w.clamp_min(0).topk(min(self.max_parts, NUM_PARTS), dim=-1)
+            keep = val > self.weight_threshold
+            keep[:, 0] = True
+            val = torch.where(keep, val, torch.zeros_like(val))
+            val = val / val.sum(-1, keepdim=True).clamp_min(1e-12)
+            dval = torch.stack(
+                [
+                    torch.autograd.grad(val[:, k].sum(), y, retain_graph=True)[0]
+                    for k in range(val.shape[1])
+                ],
+                dim=1,
+            )  # (M, K, 3)
+        return idx, val.detach(), dval
+
+    def _blend_newton_step(self, yc: Tensor, x: Tensor, frames: Tensor, cond: Tensor):
+        """The Newton update ``δ (M, 3)`` (canonical) of the layer's blended map
+        ``F(y) = Σ_k w_k(y) D_k g_k(C_k⁻¹ y) = x``, and the residual ``F(y) - x`` ``(M, 3)``.
+
+        ``w`` are the layer's weights at ``y`` (:meth:`_blend_weights`). The step is taken with
+        the weights held fixed, ``J = Σ_k w_k R(D_k) J_kᵀ R(C_k)ᵀ`` (robust where the weights
+        turn fast); its gradients -- ``F(y)`` carries those of ``x``, ``frames (16, 4, 4)`` and
+        ``cond (1, 16, C)`` -- go through the full Jacobian ``J + Σ_k D_k g_k ⊗ ∂w_k/∂y``, the
+        implicit derivatives of ``F(y) = x`` (``∂y/∂x = (∂F/∂y)⁻¹``), or through ``J`` where
+        the full one is near-singular (:attr:`MIN_JACOBIAN_RATIO`). Returns
+        ``(δ, residual)``."""
+        net, deform = self.network, self.network.deform
+        m = yc.shape[0]
+        canon = net.canonical_frames.to(yc.dtype)
+        inv_c = invert_frames(canon)
+        idx, val, dval = self._blend_weights(yc)
+        grad = torch.is_grad_enabled() and (
+            x.requires_grad or frames.requires_grad or cond.requires_grad
+        )
+        f = x.new_zeros(m, 3) if grad else yc.new_zeros(m, 3)
+        jac = yc.new_zeros(m, 3, 3)  # the weights held fixed
+        jac_w = yc.new_zeros(m, 3, 3)  # the weights' own variation
+        for p in torch.unique(idx[val > 0]).tolist():
+            rows, slot = ((idx == p) & (val > 0)).nonzero(as_tuple=True)
+            wp, dwp = val[rows, slot], dval[rows, slot]
+            local = transform_points(inv_c[p : p + 1], yc.detach()[rows][None])  # (1, n, 3)
+            pp = torch.tensor([p], device=yc.device)
+            with torch.no_grad():
+                gp, jp = deform.forward_with_jacobian(
+                    local[None], cond.detach(), parts=pp, cond_per_part=True
+                )
+                rot_d = frames.detach()[p, :3, :3]
+                posed0 = transform_points(frames.detach()[p : p + 1], gp[0])[0]
+                # jp[a, c] = ∂g_c/∂y_a, so ∂(D_p g_p)/∂y = R(D_p) jpᵀ R(C_p)ᵀ
+                part_jac = rot_d @ jp[0, 0].transpose(-1, -2) @ canon[p, :3, :3].T
+                jac = jac.index_add(0, rows, wp[:, None, None] * part_jac)
+                jac_w = jac_w.index_add(0, rows, posed0[:, :, None] * dwp[:, None, :])
+            if grad:
+                gp = deform(local[None], cond, parts=pp, cond_per_part=True)
+                posed = transform_points(frames[p : p + 1], gp[0])[0]  # (n, 3)
+            else:
+                posed = posed0
+            f = f.index_add(0, rows, wp[:, None] * posed)
+        residual = f - x
+        # the step itself with the weights held fixed: where they change fast (between
+        # fingers, on the weight grid) the full Jacobian is near-singular and Newton jumps;
+        # the gradients through the full one (the implicit derivatives of F(y) = x)
+        delta = torch.linalg.solve(jac, residual.detach()[..., None])[..., 0]
+        if grad:
+            full = jac + jac_w
+            # near-singular (the weights turn faster than the parts move): the fixed weights'
+            full = torch.where(
+                (full.det().abs() < self.MIN_JACOBIAN_RATIO * jac.det().abs())[:, None, None],
+                jac,
+                full,
+            )
+            change = residual - residual.detach()  # zero, with the gradients of F(y) - x
+            delta = delta + torch.linalg.solve(full, change[..., None])[..., 0]
         return delta, residual
 
     def texture_layout(self):
