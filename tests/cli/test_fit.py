@@ -18,7 +18,7 @@ def _args(trained_run, scan, out, *extra) -> list[str]:
     return [
         *("--checkpoint", str(ckpt), "--scan", str(scan), "--out", str(out)),
         *("--resolution", "24", "--fit-resolution", "24", "--steps", "3"),
-        *("--min-explained", "0.2", *extra),
+        *("--min-explained", "0.2", "--start-poses", "mean", *extra),
     ]
 
 
@@ -63,3 +63,23 @@ def test_bad_texture_is_one_line_before_any_fit(trained_run, tiny_world, tmp_pat
     )
     assert len(err) == 1 and err[0].startswith(expected)
     assert not (tmp_path / "o" / "fit.json").exists()
+
+
+@pytest.mark.parametrize("value", ["fist", "mean,,fist", ","])
+def test_bad_start_poses_are_one_line_before_any_fit(
+    trained_run, tiny_world, tmp_path, capsys, value
+):
+    rec = list_mano_scans(tiny_world / "scans", "test")[0]
+    with pytest.raises(SystemExit) as exc:
+        main([*_args(trained_run, rec.scan_path, tmp_path / "o"), "--start-poses", value])
+    assert exc.value.code == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith("phrit-fit: error: --start-poses:") and "mean, flat, curled" in line
+    assert not (tmp_path / "o" / "fit.json").exists()
+
+
+def test_start_poses_parse_in_order():
+    from phrit.cli.fit import parse_start_poses
+
+    assert parse_start_poses("flat, curled") == ("flat", "curled")
+    assert parse_start_poses("mean") == ("mean",)

@@ -611,6 +611,8 @@ def test_phrit_fit_cli_on_a_moved_millimetre_left_hand(trained_run, tiny_world, 
             "10",
             "--min-explained",
             "0.2",
+            "--start-poses",
+            "mean",
         ]
     )  # a 4-step PHRIT explains ~50 %
     printed = capsys.readouterr().out

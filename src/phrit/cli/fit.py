@@ -6,13 +6,15 @@
         --scan my_hand.ply [--keypoints kp.json | --registration reg.pkl] [--left] \\
         [--units auto|m|cm|mm] [--mano-model MANO_RIGHT.pkl] [--resolution 128] \\
         [--fit-resolution 64] [--steps 100] [--min-explained 0.5] [--texture IMAGE] \\
-        --out DIR [--debug]
+        [--start-poses mean,flat,curled] --out DIR [--debug]
 
 The scan is a ``.ply`` / ``.obj`` / ``.npz`` mesh or point cloud (normals optional), of any
 vertex count, anywhere in space, in metres, centimetres or millimetres (detected, or
 ``--units``); ``--left`` for a left hand (mirrored, fitted as a right hand, mirrored back).
 Without ``--keypoints`` / ``--registration`` the scan-only track of :mod:`phrit.fitting.scan`
-places the MANO-format model itself and PHRIT starts from its keypoints; ``--keypoints`` (21
+places the MANO-format model itself, from each hand pose of ``--start-poses`` (a comma list of
+:data:`phrit.fitting.scan.START_POSES`; all three by default, one is three times faster), and
+PHRIT starts from its keypoints; ``--keypoints`` (21
 OpenPose keypoints, ``.json`` / ``.npy`` / ``.npz`` as ``phrit-infer`` reads them) and
 ``--registration`` (a MANO registration ``.pkl``) are in the scan's own frame and units.
 
@@ -62,6 +64,7 @@ import torch
 from phrit.cli.errors import reported_errors
 from phrit.cli.infer import check_output_folder, read_keypoints
 from phrit.fitting.scan import (
+    START_POSES,
     ScanFitConfig,
     ScanFitWarning,
     check_hand_shape,
@@ -109,6 +112,18 @@ def _write_mesh(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
     write_ply(path, vertices, faces, double=True)
 
 
+def parse_start_poses(text: str) -> tuple[str, ...]:
+    """``--start-poses``: ``"mean,flat"`` -> ``("mean", "flat")``; unknown or none: a
+    ValueError naming the flag and the choices."""
+    names = tuple(n.strip() for n in str(text).split(",") if n.strip())
+    bad = [n for n in names if n not in START_POSES]
+    if not names or bad:
+        raise ValueError(
+            f"--start-poses: expected a comma list of {', '.join(START_POSES)}, got {text!r}"
+        )
+    return names
+
+
 def run(
     checkpoint,
     scan_path,
@@ -124,6 +139,7 @@ def run(
     fit_resolution=None,
     echo=print,
     texture=None,
+    start_poses=None,
 ) -> dict:
     """Fit and write everything (see the module docstring); returns ``fit.json``'s content."""
     if keypoints and registration:
@@ -142,6 +158,8 @@ def run(
         config = replace(config, steps=int(steps))
     if fit_resolution is not None:
         config = replace(config, fit_resolution=int(fit_resolution))
+    if start_poses is not None:
+        config = replace(config, start_poses=parse_start_poses(start_poses))
     from phrit.layer.model import HandModel
 
     # the checkpoint before the scan: an unusable one is an error before any fitting
@@ -268,6 +286,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--texture", help="an image in the template's UV layout: also textured phrit.obj / .glb"
     )
+    parser.add_argument(
+        "--start-poses",
+        help="hand poses the scan-only placement starts from, comma-separated, of "
+        f"{', '.join(START_POSES)} (default: all)",
+    )
     parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
     args = parser.parse_args(argv)
     with reported_errors(PROG, debug=args.debug), warnings.catch_warnings():
@@ -295,6 +318,7 @@ def main(argv: list[str] | None = None) -> None:
             args.min_explained,
             args.fit_resolution,
             texture=args.texture,
+            start_poses=args.start_poses,
         )
     from phrit.layer.model import layer_paths
 
