@@ -198,7 +198,7 @@ data/world-scaling_%/world.json:
 	$(PY) -m phrit.world.build world=scaling_$*
 
 test:
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=15
 
 test-slow:
 	$(PY) -m pytest -q -m slow

@@ -1461,7 +1461,7 @@ class HandModel(nn.Module):
             target = local[part, ar]
             for _ in range(self.NEWTON_STEPS):
                 y = y - self._newton_step(y, target, part, cond)[0]
-            # from part p's own solution to the layer's blended map (step 5)
+            # from part p's own solution on to the layer's blended map (step 4)
             yc = transform_points(net.canonical_frames.to(x.dtype)[part], y[:, None])[:, 0]
             xd = x.detach()
             for _ in range(self.BLEND_NEWTON_STEPS):
@@ -1574,7 +1574,7 @@ class HandModel(nn.Module):
         delta = torch.linalg.solve(jac, residual.detach()[..., None])[..., 0]
         if grad:
             full = jac + jac_w
-            # near-singular (the weights turn faster than the parts move): the fixed weights'
+            # near-singular (the weights turn faster than the parts move): the fixed weights' J
             full = torch.where(
                 (full.det().abs() < self.MIN_JACOBIAN_RATIO * jac.det().abs())[:, None, None],
                 jac,
