@@ -71,6 +71,8 @@ def shell_stats(pred: np.ndarray, ref: np.ndarray) -> list[str]:
         row.append(f"{1e3 * np.abs(pred[m] - ref[m]).mean():.3f}" if m.any() else "-")
     m = (a >= SHELLS[1][0]) & (a < SHELLS[-1][1])
     row.append(f"{100 * (np.sign(pred[m]) == np.sign(ref[m])).mean():.2f}")
+    far = ref >= SHELLS[-1][1]
+    row.append(f"{100 * (pred[far] < 0).mean():.3f}" if far.any() else "-")
     return row
 
 
@@ -166,6 +168,7 @@ def main(argv=None) -> int:
         "2-10 mm MAE",
         "10-30 mm MAE",
         "sign 2-30 mm %",
+        "> 30 mm out, called inside %",
     ]
     rows = []
     for (ref_name, subset), (p, r) in acc.items():

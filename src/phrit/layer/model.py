@@ -1229,6 +1229,14 @@ class HandModel(nn.Module):
     #: :meth:`sdf`: Newton steps on the layer's blended map ``Σ_k w_k D_k g_k(C_k⁻¹ y) = x``
     #: after the part's own solution, then one more that carries the gradients.
     BLEND_NEWTON_STEPS = 1
+    #: :meth:`sdf`: the blended map's Newton steps only where the part's own solution is
+    #: within this of the surface (farther out they can jump into the hand: a point 5 cm away
+    #: taken inside; measured on 4 test hands, 20k box points each: 51-119 points of each
+    #: hand > 5 mm outside called inside without this, 2-29 with it as without the blend).
+    BLEND_NEAR_M = 0.01
+    #: :meth:`sdf`: ... nor where they would take a point more than this outside the surface
+    #: (by the part's own solution) to inside it.
+    BLEND_SIGN_MARGIN_M = 0.003
     #: :meth:`sdf`: the gradients go through the fixed weights' Jacobian where the full one's
     #: determinant is below this fraction of its.
     MIN_JACOBIAN_RATIO = 0.1
@@ -1270,8 +1278,11 @@ class HandModel(nn.Module):
            DeformNets, not exactly), and from there on the layer's own blended map,
            ``Σ_k w_k(y) D_k g_k(C_k⁻¹ y) = x`` with the weights the layer gives a canonical
            vertex at ``y`` (:attr:`BLEND_NEWTON_STEPS`), so that the distance is to the surface
-           the layer's meshes lie on, blends between parts included; the last step carries
-           the gradients (implicit differentiation: ``∂y/∂x = (∂F/∂y)⁻¹``);
+           the layer's meshes lie on, blends between parts included -- within
+           :attr:`BLEND_NEAR_M` of the surface, and unless that takes a point more than
+           :attr:`BLEND_SIGN_MARGIN_M` outside to inside (farther out the blended map's steps
+           can jump into the hand); the last step carries the gradients (implicit
+           differentiation: ``∂y/∂x = (∂F/∂y)⁻¹``);
         5. ``sdf = max(f(x_c), d_box(x_c))``, ``d_box`` the signed distance to the canonical
            box, where the layer's canonical mesh is capped (the wrist); outside the box
            ``f`` is taken at the closest box point ``b`` and combined as
@@ -1462,29 +1473,50 @@ class HandModel(nn.Module):
             for _ in range(self.NEWTON_STEPS):
                 y = y - self._newton_step(y, target, part, cond)[0]
             # from part p's own solution on to the layer's blended map (step 4)
-            yc = transform_points(net.canonical_frames.to(x.dtype)[part], y[:, None])[:, 0]
-            xd = x.detach()
+            yc0 = transform_points(net.canonical_frames.to(x.dtype)[part], y[:, None])[:, 0]
+            yc, xd = yc0, x.detach()
             for _ in range(self.BLEND_NEWTON_STEPS):
                 yc = yc - self._blend_newton_step(yc, xd, frames.detach(), cond.detach())[0]
-        # the last step, with gradients: y* = y - J⁻¹ (F(y) - x), y and J held fixed
-        delta, _ = self._blend_newton_step(yc, x, frames, cond)
-        xc = yc - delta
+            # far from the hand (where several parts' maps disagree and the blended map's
+            # Newton steps can jump into the hand) the part's own solution is kept; so is it
+            # where the blended one would turn a point clearly outside into one inside
+            f0 = self._canonical_sdf(yc0)
+            f1 = self._canonical_sdf(yc)
+            jump = ~torch.isfinite(yc).all(-1) | (f0.abs() > self.BLEND_NEAR_M)
+            jump |= (f0 > self.BLEND_SIGN_MARGIN_M) & (f1 < 0)
+            blended, own = (~jump).nonzero().flatten(), jump.nonzero().flatten()
+        # the last step, with gradients (y and J held fixed): on the blended map
+        # y* = y - (∂F/∂y)⁻¹ (F(y) - x), on the part's own y* = y - J⁻ᵀ (g_p(y) - D_p⁻¹ x)
+        xc = yc.new_zeros(m, 3)
+        if len(blended):
+            delta, _ = self._blend_newton_step(yc[blended], x[blended], frames, cond)
+            xc = xc.index_put((blended,), yc[blended] - delta)
+        if len(own):
+            target = transform_points(inv_posed[part[own]], x[own][:, None])[:, 0]
+            delta, _ = self._newton_step(y[own], target, part[own], cond)
+            y_own = (y[own] - delta)[:, None]
+            xc = xc.index_put(
+                (own,), transform_points(net.canonical_frames.to(x.dtype)[part[own]], y_own)[:, 0]
+            )
         return xc, part, self._canonical_sdf(xc)
 
     def _newton_step(self, y: Tensor, target: Tensor, part: Tensor, cond: Tensor):
-        """The Newton update ``δ (M, 3)`` of ``g_p(y) = target`` (part-local; ``y``, ``target``
-        and the Jacobian without gradients), one DeformNet call per part present, and the
-        residual ``(M, 3)``."""
+        """The Newton update ``δ (M, 3)`` of ``g_p(y) = target`` (part-local; ``y`` and the
+        Jacobian without gradients, ``g_p(y)`` and ``target`` with them), one DeformNet call
+        per part present, and the residual ``(M, 3)``."""
         deform = self.network.deform
-        g = torch.zeros_like(y)
+        g = torch.zeros_like(target if target.requires_grad else y)
         jac = y.new_zeros(y.shape[0], 3, 3)
         for p in torch.unique(part).tolist():
             sel = (part == p).nonzero().flatten()
             pp = torch.tensor([p], device=y.device)
-            gp, jp = deform.forward_with_jacobian(
-                y[sel][None, None], cond.detach(), parts=pp, cond_per_part=True
-            )
-            g[sel], jac[sel] = gp[0, 0], jp[0, 0]
+            yp = y[sel][None, None]  # (1, 1, n, 3)
+            with torch.no_grad():
+                _, jp = deform.forward_with_jacobian(
+                    yp, cond.detach(), parts=pp, cond_per_part=True
+                )
+            jac[sel] = jp[0, 0]
+            g = g.index_put((sel,), deform(yp, cond, parts=pp, cond_per_part=True)[0, 0])
         residual = g - target
         # jac[a, c] = ∂g_c/∂y_a: g(y + δ) ≈ g(y) + δ J, so δ solves Jᵀ δ = residual
         delta = torch.linalg.solve(jac.transpose(-1, -2), residual[..., None])[..., 0]
