@@ -152,3 +152,26 @@ def test_infer_texture_errors_are_one_line(checkpoint, tmp_path, capsys, case):
     }[case]
     assert re.search(expected, err), err
     assert not list(tmp_path.glob("out/hand_*"))
+
+
+def test_infer_texture_from_a_coloured_registered_mesh(checkpoint, tmp_path, capsys):
+    """--texture with a mesh in the template's topology: ply meshes with its colours carried
+    over (one colour for all: every output vertex gets it), no material files."""
+    layer = HandModel.from_checkpoint(checkpoint, resolution=24)
+    net = layer.network
+    tv, tf = net.template_vertices.numpy(), net.template_faces.numpy()
+    colour = np.array([180, 120, 90, 255], np.uint8)
+    reg = tmp_path / "registered.obj"
+    trimesh.Trimesh(tv, tf, vertex_colors=np.tile(colour, (len(tv), 1)), process=False).export(reg)
+    np.save(tmp_path / "k.npy", layer.rest_keypoints.numpy())
+    out = tmp_path / "out"
+    infer_main(
+        _infer_args(checkpoint, tmp_path / "k.npy", out, "--format", "ply", "--texture", str(reg))
+    )
+    assert "wrote 1 mesh(es)" in capsys.readouterr().out
+    mesh = trimesh.load(out / "hand_0000.ply", process=False)
+    assert len(mesh.vertices) == layer.num_vertices
+    np.testing.assert_array_equal(
+        np.asarray(mesh.visual.vertex_colors)[:, :3], np.tile(colour[:3], (len(mesh.vertices), 1))
+    )
+    assert json.loads((out / ".phrit-infer.json").read_text())["written"] == ["hand_0000.ply"]

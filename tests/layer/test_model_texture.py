@@ -77,3 +77,57 @@ def test_export_names_a_bad_texture(layer, tmp_path):
     write_png(tmp_path / "ok.png", checkerboard(16, 4))
     layer.export(tmp_path / "h.obj", v, texture=tmp_path / "ok.png")
     assert {p.name for p in tmp_path.glob("h.*")} == {"h.obj", "h.mtl", "h.png"}
+
+
+def _linear_colours(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """RGB linear in position over the box [lo, hi] (0..255 float), alpha 255."""
+    rgb = 255.0 * (points - lo) / (hi - lo)
+    return np.concatenate([rgb, np.full((len(points), 1), 255.0)], axis=1)
+
+
+@pytest.mark.parametrize("suffix", [".ply", ".obj", ".glb"])
+def test_export_vertex_colours_of_a_registered_mesh(layer, tmp_path, suffix):
+    """A coloured mesh in the template's topology whose colour is linear in its position: each
+    output vertex gets the colour at its template location (barycentric blend of a linear field
+    is exact, so within rounding), written and read back per vertex; a left hand the same."""
+    net = layer.network
+    tv, tf = net.template_vertices.double().numpy(), net.template_faces.numpy()
+    lo, hi = tv.min(0), tv.max(0)
+    colours = np.rint(_linear_colours(tv, lo, hi)).astype(np.uint8)
+    source = tmp_path / "registered.ply"
+    trimesh.Trimesh(tv, tf, vertex_colors=colours, process=False).export(source)
+    c = layer.correspondence()
+    at = (c.barycentric.double().numpy()[..., None] * tv[tf[c.face.numpy()]]).sum(1)
+    want = _linear_colours(at, lo, hi)
+    for left in (False, True):
+        with torch.no_grad():
+            kp = mirror_keypoints(layer.rest_keypoints) if left else layer.rest_keypoints
+            out = layer(kp, is_left=left, sanity_checks=False)
+        path = tmp_path / f"hand_{int(left)}{suffix}"
+        assert layer.export(path, out.vertices, is_left=left, texture=source) == path
+        back = trimesh.load(path, force="mesh", process=False)
+        assert len(back.vertices) == layer.num_vertices
+        got = np.asarray(back.visual.vertex_colors, dtype=np.float64)
+        np.testing.assert_allclose(got[:, :3], want[:, :3], atol=1.6)  # rounding of both
+        np.testing.assert_allclose(back.vertices, out.vertices.numpy(), atol=1e-6)
+        assert back.volume > 0  # outward, the left hand too
+
+
+def test_vertex_colours_of_another_topology_or_none_are_named(layer, tmp_path):
+    with torch.no_grad():
+        v = layer(layer.rest_keypoints, sanity_checks=False).vertices
+    box = trimesh.creation.box()
+    box.visual.vertex_colors = np.full((len(box.vertices), 4), 200, np.uint8)
+    box.export(tmp_path / "box.ply")
+    n = len(layer.network.template_vertices)
+    with pytest.raises(ValueError, match=rf"box\.ply: 8 vertices, the template has {n}"):
+        layer.export(tmp_path / "h.ply", v, texture=tmp_path / "box.ply")
+    trimesh.creation.box().export(tmp_path / "plain.ply")
+    with pytest.raises(ValueError, match=r"plain\.ply: no per-vertex colours"):
+        layer.export(tmp_path / "h.ply", v, texture=tmp_path / "plain.ply")
+    (tmp_path / "broken.ply").write_bytes(b"ply\nformat nonsense\n")
+    with pytest.raises(ValueError, match=r"broken\.ply: not a readable mesh"):
+        layer.export(tmp_path / "h.ply", v, texture=tmp_path / "broken.ply")
+    with pytest.raises(FileNotFoundError, match=r"texture mesh not found: .*gone\.glb"):
+        layer.export(tmp_path / "h.ply", v, texture=tmp_path / "gone.glb")
+    assert not (tmp_path / "h.ply").exists()

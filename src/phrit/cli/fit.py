@@ -25,7 +25,9 @@ Writes to ``DIR`` (each file to a temporary name, then renamed), in the scan's f
 
 * ``phrit.ply`` -- the fitted PHRIT mesh; ``lbs.ply`` -- the fitted MANO-format mesh;
 * with ``--texture IMAGE`` (an image in the template's UV layout, :mod:`phrit.layer.texture`) also
-  ``phrit.obj`` (+ ``phrit.mtl``, ``phrit.png``) and ``phrit.glb``, the PHRIT mesh textured;
+  ``phrit.obj`` (+ ``phrit.mtl``, ``phrit.png``) and ``phrit.glb``, the PHRIT mesh textured; with
+  ``--texture MESH`` (a ``.ply`` / ``.obj`` / ``.off`` / ``.glb`` hand mesh registered to the
+  template, with vertex colours) ``phrit.obj`` and ``phrit.glb`` with the colours carried over;
 * ``keypoints.json`` -- ``{"keypoints" (21, 3) metres, "is_left", "gamma" (128,), "scale"}``
   (``scale``: the fitted global scale about the wrist, :func:`phrit.fitting.scan.scaled_hand`),
   which ``phrit-infer --keypoints`` reads back (the scan's frame, scaled to metres);
@@ -149,9 +151,9 @@ def run(
         raise FileNotFoundError(f"{checkpoint}: checkpoint not found")
     out = check_output_folder(out)
     if texture is not None:
-        from phrit.layer.texture import load_texture
+        from phrit.layer.texture import load_texture_source
 
-        texture = load_texture(texture)
+        texture = load_texture_source(texture)
     model_path = find_mano_model(checkpoint, mano_model)
     config = ScanFitConfig(min_explained=float(min_explained))
     if steps is not None:
@@ -284,7 +286,9 @@ def main(argv: list[str] | None = None) -> None:
         help="refuse a fit explaining less of the scan than this (0.5)",
     )
     parser.add_argument(
-        "--texture", help="an image in the template's UV layout: also textured phrit.obj / .glb"
+        "--texture",
+        help="an image in the template's UV layout, or a coloured .ply/.obj/.off/.glb hand mesh "
+        "registered to the template: also textured phrit.obj / .glb",
     )
     parser.add_argument(
         "--start-poses",

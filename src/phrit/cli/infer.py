@@ -4,7 +4,7 @@
 
     phrit-infer --checkpoint outputs/train/phrit/full/<time>/checkpoints/last.ckpt \\
         --keypoints hands.json --out meshes/ [--resolution 128] [--format ply] [--left] \\
-        [--batch-size 64] [--texture IMAGE] [--debug]
+        [--batch-size 64] [--texture IMAGE|MESH] [--debug]
 
 Keypoints files (metres, OpenPose order, ``(21, 3)`` or ``(B, 21, 3)``):
 
@@ -259,8 +259,9 @@ def run(
     All inputs and the output folder are checked first; the hands then go through the layer
     ``batch_size`` at a time. Returns the paths written, ``<out>/hand_<i>.<fmt>`` (with
     ``texture``, an image in the template's UV layout: textured ``glb``, or ``obj`` with
-    ``hand_<i>.mtl`` and ``hand_<i>.png``); the files of an earlier run in ``out`` that are
-    not rewritten are removed (module docstring).
+    ``hand_<i>.mtl`` and ``hand_<i>.png``; or a coloured mesh registered to the template:
+    ``ply`` / ``obj`` / ``glb`` with vertex colours, :mod:`phrit.layer.texture`); the files
+    of an earlier run in ``out`` that are not rewritten are removed (module docstring).
     """
     if int(batch_size) != batch_size or batch_size < 1:
         raise ValueError(f"batch_size: expected an integer >= 1, got {batch_size!r}")
@@ -280,18 +281,23 @@ def run(
     fmt = check_mesh_format(fmt)
     image = None
     if texture is not None:
-        from phrit.layer.texture import load_texture
+        from phrit.layer.texture import VertexColours, load_texture_source
 
-        if fmt not in ("obj", "glb"):
-            raise ValueError(f"--texture: textured meshes are written as obj or glb, not {fmt}")
-        image = load_texture(texture)
+        image = load_texture_source(texture)
+        coloured = isinstance(image, VertexColours)
+        allowed = ("ply", "obj", "glb") if coloured else ("obj", "glb")
+        if fmt not in allowed:
+            kind = "meshes with vertex colours" if coloured else "textured meshes"
+            raise ValueError(f"--texture: {kind} are written as {' or '.join(allowed)}, not {fmt}")
     earlier = earlier_outputs(out)
 
     layer = HandModel.from_checkpoint(checkpoint, resolution=int(resolution))
     faces = {side: layer.faces(side).cpu().numpy() for side in (False, True)}
     gamma = data["gamma"]
     names = [f"hand_{i:04d}.{fmt}" for i in range(len(kp))]
-    extras = ("mtl", "png") if image is not None and fmt == "obj" else ()
+    extras = ()
+    if image is not None and fmt == "obj" and not isinstance(image, VertexColours):
+        extras = ("mtl", "png")
     names += [f"hand_{i:04d}.{ext}" for i in range(len(kp)) for ext in extras]
     write_json(out / MANIFEST, {"written": list(dict.fromkeys(earlier + names))})
     paths = []
@@ -348,7 +354,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--format", default="ply", help="mesh file type (ply, obj, off, stl, glb)")
     parser.add_argument("--left", action="store_true", help="treat hands as left hands")
     parser.add_argument(
-        "--texture", help="an image in the template's UV layout: textured obj / glb meshes"
+        "--texture",
+        help="an image in the template's UV layout (textured obj / glb meshes), or a "
+        ".ply/.obj/.off/.glb hand mesh registered to the template (vertex colours: ply/obj/glb)",
     )
     parser.add_argument(
         "--batch-size",

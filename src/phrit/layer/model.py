@@ -1642,11 +1642,19 @@ class HandModel(nn.Module):
     ) -> Path:
         """Write one hand ``vertices (V, 3)`` as .ply / .obj / any format trimesh knows.
 
-        With ``texture`` (an image path or an ``(H, W, 3)`` uint8 array in the template's UV
-        layout, :mod:`phrit.layer.texture`) the mesh is written textured, split along the UV seams
-        (:meth:`texture_layout`): ``.obj`` with ``<stem>.mtl`` and ``<stem>.png`` beside it,
-        or ``.glb`` with ``TEXCOORD_0``. A left hand (``is_left``: its vertices are already
-        mirrored) gets reversed faces and the same texture."""
+        With ``texture`` the mesh is written textured (:mod:`phrit.layer.texture`):
+
+        * an image (a path or an ``(H, W, 3)`` uint8 array) in the template's UV layout: split
+          along the UV seams (:meth:`texture_layout`), ``.obj`` with ``<stem>.mtl`` and
+          ``<stem>.png`` beside it, or ``.glb`` with ``TEXCOORD_0``;
+        * per-vertex colours of a hand mesh registered to the template
+          (:class:`~phrit.layer.texture.VertexColours`, a ``(T, 3|4)`` uint8 array, or a
+          ``.ply`` / ``.obj`` / ``.off`` / ``.glb`` / ``.gltf`` mesh path): each output vertex
+          gets the colour at its template location (:meth:`correspondence`), written as
+          ``.ply``, ``.obj`` or ``.glb`` with vertex colours.
+
+        A left hand (``is_left``: its vertices are already mirrored) gets reversed faces and
+        the same texture."""
         import trimesh
 
         path = Path(path)
@@ -1654,12 +1662,21 @@ class HandModel(nn.Module):
         if v.shape != (self.num_vertices, 3):
             raise ValueError(f"vertices: expected ({self.num_vertices}, 3), got {v.shape}")
         if texture is not None:
-            from phrit.layer.texture import load_texture, write_textured_mesh
+            from phrit.layer import texture as tx
 
-            image = load_texture(texture)
+            source = tx.load_texture_source(texture)
+            if isinstance(source, tx.VertexColours):
+                c = self.correspondence()
+                colours = source.on(
+                    self.network.template_faces.cpu().numpy(),
+                    c.face.cpu().numpy(),
+                    c.barycentric.cpu().numpy(),
+                )
+                tx.write_coloured_mesh(path, v, self.faces(is_left).cpu().numpy(), colours)
+                return path
             layout = self.texture_layout()
             split_v, split_f = layout.mesh(v, is_left=bool(is_left))
-            write_textured_mesh(path, split_v, split_f, layout.uv, image)
+            tx.write_textured_mesh(path, split_v, split_f, layout.uv, source)
             return path
         mesh = trimesh.Trimesh(v, self.faces(is_left).cpu().numpy(), process=False)
         from phrit.util.atomic import atomic_path

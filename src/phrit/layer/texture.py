@@ -23,7 +23,17 @@ chart), so no triangle interpolates across a seam: the layout's ``vertex`` maps 
 vertices back to the output's. The layout is the same for every hand (pose, γ, side); a left
 hand uses the same UVs with its faces reversed.
 
-Shapes: ``V`` output vertices, ``V'`` split vertices, ``F`` output faces, ``G`` template faces.
+Per-vertex colours (:class:`VertexColours`). A texture can also come as the colours of a hand
+mesh registered to the template -- the template's own topology, one colour per template vertex
+(a coloured MANO-format registration, say): read from ``.ply`` / ``.obj`` / ``.off`` / ``.glb``
+/ ``.gltf`` (vertex colours, or a UV texture sampled at the vertices), each output vertex takes
+the barycentric blend of its template face's corner colours (:meth:`VertexColours.on`), and the
+mesh is written with per-vertex colours (:func:`write_coloured_mesh`: ``.ply``, ``.obj`` with
+``v x y z r g b``, ``.glb`` with ``COLOR_0``). :func:`load_texture_source` tells the two kinds
+apart by the file's suffix.
+
+Shapes: ``V`` output vertices, ``V'`` split vertices, ``F`` output faces, ``G`` template faces,
+``T`` template vertices.
 """
 
 from __future__ import annotations
@@ -265,6 +275,128 @@ def write_textured_mesh(
         write_bytes(path, mesh.export(file_type="glb"))
         return [path]
     raise ValueError(f"{path}: a textured mesh is written as .obj or .glb, not {path.suffix!r}")
+
+
+# --- per-vertex colours ---------------------------------------------------------------------
+#: file suffixes read as a coloured hand mesh (per-vertex colours) rather than an image
+MESH_TEXTURE_SUFFIXES = (".ply", ".obj", ".off", ".glb", ".gltf")
+
+
+@dataclass(frozen=True)
+class VertexColours:
+    """RGBA ``colours (T, 4)`` uint8 of a hand mesh in the template's topology (``T`` its
+    vertices); ``source``: where they came from (for messages)."""
+
+    colours: np.ndarray
+    source: str = "vertex colours"
+
+    def on(self, template_faces: np.ndarray, face: np.ndarray, barycentric: np.ndarray):
+        """The colours ``(V, 4)`` uint8 of points at template locations (``face (V,)`` into
+        ``template_faces (G, 3)``, ``barycentric (V, 3)``): the blend of the face's corners'.
+        A colour count other than the template's vertex count is a ValueError naming both."""
+        tf = np.asarray(template_faces, dtype=np.int64)
+        num = int(tf.max()) + 1 if tf.size else 0
+        if len(self.colours) != num:
+            raise ValueError(
+                f"{self.source}: {len(self.colours)} vertices, the template has {num}: per-vertex "
+                "colours must come from a mesh registered to the template (its topology)"
+            )
+        corners = self.colours[tf[np.asarray(face)]].astype(np.float64)  # (V, 3, 4)
+        blend = (np.asarray(barycentric, dtype=np.float64)[..., None] * corners).sum(1)
+        return np.clip(np.rint(blend), 0, 255).astype(np.uint8)
+
+
+def load_vertex_colours(source) -> VertexColours:
+    """:class:`VertexColours` from a ``(T, 3 | 4)`` uint8 array, or a mesh file (any suffix of
+    :data:`MESH_TEXTURE_SUFFIXES`) with per-vertex colours or a UV texture (sampled at its
+    vertices). Missing files, unreadable meshes and meshes without colours are named."""
+    if isinstance(source, VertexColours):
+        return source
+    if isinstance(source, np.ndarray):
+        c = source
+        if c.ndim != 2 or c.shape[1] not in (3, 4) or c.dtype != np.uint8 or not len(c):
+            raise ValueError(
+                f"vertex colours: expected a (T, 3|4) uint8 array, got {c.shape} {c.dtype}"
+            )
+        if c.shape[1] == 3:
+            c = np.concatenate([c, np.full((len(c), 1), 255, np.uint8)], axis=1)
+        return VertexColours(np.ascontiguousarray(c))
+    import trimesh
+
+    path = Path(source)
+    if not path.is_file():
+        raise FileNotFoundError(f"texture mesh not found: {path}")
+    try:
+        mesh = trimesh.load(path, process=False, force="mesh")
+    except Exception as exc:  # trimesh raises many kinds on a corrupt file
+        raise ValueError(
+            f"texture {path}: not a readable mesh ({type(exc).__name__}: {exc})"
+        ) from exc
+    kind = getattr(mesh.visual, "kind", None)
+    if kind == "texture":
+        try:
+            mesh.visual = mesh.visual.to_color()
+        except Exception as exc:
+            raise ValueError(f"texture {path}: its UV texture cannot be sampled ({exc})") from exc
+        kind = mesh.visual.kind
+    if kind != "vertex":
+        raise ValueError(
+            f"texture {path}: no per-vertex colours (a coloured mesh registered to the template, "
+            "or an image in its UV layout)"
+        )
+    colours = np.asarray(mesh.visual.vertex_colors, dtype=np.uint8)
+    return VertexColours(np.ascontiguousarray(colours[:, :4]), source=str(path))
+
+
+def load_texture_source(texture):
+    """An image ``(H, W, 3)`` uint8 (:func:`load_texture`) or :class:`VertexColours`
+    (:func:`load_vertex_colours`): a path with a suffix of :data:`MESH_TEXTURE_SUFFIXES`, a
+    :class:`VertexColours` or a ``(T, 3|4)`` array are vertex colours, anything else an image."""
+    if isinstance(texture, VertexColours):
+        return texture
+    if isinstance(texture, np.ndarray) and texture.ndim == 2:
+        return load_vertex_colours(texture)
+    if isinstance(texture, (str, Path)) and Path(texture).suffix.lower() in MESH_TEXTURE_SUFFIXES:
+        return load_vertex_colours(texture)
+    return load_texture(texture)
+
+
+#: formats :func:`write_coloured_mesh` writes
+COLOURED_MESH_SUFFIXES = (".ply", ".obj", ".glb")
+
+
+def write_coloured_mesh(
+    path: str | Path, vertices: np.ndarray, faces: np.ndarray, colours: np.ndarray
+) -> Path:
+    """Write ``vertices (N, 3)``, ``faces (F, 3)`` with RGBA ``colours (N, 4)`` uint8 per vertex,
+    atomically: ``.ply`` (binary, ``red green blue alpha``), ``.obj`` (``v x y z r g b``, the
+    colour in [0, 1]) or ``.glb`` (``COLOR_0``)."""
+    from phrit.util.atomic import write_bytes, write_text
+
+    path = Path(path)
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    c = np.asarray(colours, dtype=np.uint8)
+    if v.ndim != 2 or v.shape[1] != 3 or c.shape != (len(v), 4):
+        raise ValueError(f"vertices {v.shape} and colours {c.shape}: expected (N, 3) and (N, 4)")
+    suffix = path.suffix.lower()
+    if suffix == ".obj":
+        rgb = c[:, :3] / 255.0
+        lines = [
+            f"v {a:.9g} {b:.9g} {z:.9g} {r:.6g} {g:.6g} {bl:.6g}"
+            for (a, b, z), (r, g, bl) in zip(v, rgb, strict=True)
+        ]
+        lines += [f"f {a} {b} {z}" for a, b, z in f + 1]
+        return write_text(path, "\n".join(lines) + "\n")
+    if suffix in (".ply", ".glb"):
+        import trimesh
+
+        mesh = trimesh.Trimesh(v, f, vertex_colors=c, process=False)
+        return write_bytes(path, mesh.export(file_type=suffix[1:]))
+    raise ValueError(
+        f"{path}: a mesh with vertex colours is written as {', '.join(COLOURED_MESH_SUFFIXES)}, "
+        f"not {path.suffix!r}"
+    )
 
 
 # --- the project's own textures ---------------------------------------------------------------
