@@ -330,17 +330,23 @@ class PhritNetwork(nn.Module):
             )
             out = torch.as_tensor(w, dtype=xc.dtype, device=xc.device)
             return out.reshape(*xc.shape[:-1], NUM_PARTS)
+        out = self.grid_weights(xc.detach().reshape(-1, 3), torch.float32)
+        return out.reshape(*xc.shape[:-1], NUM_PARTS).to(xc.dtype)
+
+    def grid_weights(self, xc: Tensor, dtype: torch.dtype) -> Tensor:
+        """Trilinear weights ``(N, 16)`` on :meth:`_weight_grid` at ``xc (N, 3)`` (clamped at
+        the box), sampled in ``dtype``; differentiable in ``xc``."""
         lo, hi = self.canonical_bounds.to(xc.dtype)
-        unit = (2 * (xc.detach() - lo) / (hi - lo) - 1).to(torch.float32).reshape(1, -1, 1, 1, 3)
-        grid = self._weight_grid()
+        unit = (2 * (xc - lo) / (hi - lo) - 1).to(dtype).reshape(1, -1, 1, 1, 3)
+        grid = self._weight_grid().to(dtype)
         out = torch.nn.functional.grid_sample(
             grid.view(1, NUM_PARTS, *grid.shape[2:]),
             unit,
             mode="bilinear",
             padding_mode="border",
             align_corners=True,
-        )  # (1, 16, n, 1, 1)
-        return out[0, :, :, 0, 0].T.reshape(*xc.shape[:-1], NUM_PARTS).to(xc.dtype)
+        )  # (1, 16, N, 1, 1)
+        return out[0, :, :, 0, 0].T
 
     def canonical_mesh(self, resolution: int, chunk: int = 65536) -> tuple[np.ndarray, np.ndarray]:
         """Marching cubes on ``f`` over the canonical box: vertices (V, 3), faces (F, 3);
@@ -1524,7 +1530,7 @@ class HandModel(nn.Module):
 
     def _blend_weights(self, yc: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """The layer's weights at canonical points ``yc (M, 3)``: the template's
-        (:meth:`PhritNetwork.canonical_weights` on its grid), the ``max_parts`` largest, those
+        (:meth:`PhritNetwork.grid_weights`), the ``max_parts`` largest, those
         at or below ``weight_threshold`` zeroed (the largest kept), renormalised -- as the
         layer's vertices' (:func:`~phrit.layer.mesh.sparse_weights`). Returns parts ``(M, K)``,
         weights ``(M, K)`` and their derivatives ``(M, K, 3)`` in ``yc`` (the choice of parts
@@ -1532,16 +1538,7 @@ class HandModel(nn.Module):
         net = self.network
         with torch.enable_grad():
             y = yc.detach().requires_grad_(True)
-            lo, hi = net.canonical_bounds.to(yc.dtype)
-            unit = (2 * (y - lo) / (hi - lo) - 1).reshape(1, -1, 1, 1, 3)
-            grid = net._weight_grid().to(yc.dtype)
-            w = torch.nn.functional.grid_sample(
-                grid.view(1, NUM_PARTS, *grid.shape[2:]),
-                unit,
-                mode="bilinear",
-                padding_mode="border",
-                align_corners=True,
-            )[0, :, :, 0, 0].T  # (M, 16)
+            w = net.grid_weights(y, yc.dtype)  # (M, 16)
             val, idx = w.clamp_min(0).topk(min(self.max_parts, NUM_PARTS), dim=-1)
             keep = val > self.weight_threshold
             keep[:, 0] = True
