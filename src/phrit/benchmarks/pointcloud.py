@@ -562,6 +562,10 @@ def _fit_all(
         )
         return mesh
 
+    def shown(method: str, mesh):
+        """A figure cell: the mesh, or why there is none (a method this run was not asked for)."""
+        return mesh if mesh is not None or method in wanted else "not run"
+
     for index, rec in enumerate(records):
         name = rec.name
         in_figure = index < figure_scans
@@ -584,8 +588,8 @@ def _fit_all(
                     (
                         name,
                         scan,
-                        record("lbs", name, None, scan, None, True),
-                        record("phrit_scan", name, None, scan, None, True),
+                        shown("lbs", record("lbs", name, None, scan, None, True)),
+                        shown("phrit_scan", record("phrit_scan", name, None, scan, None, True)),
                     )
                 )
             continue
@@ -658,7 +662,7 @@ def _fit_all(
 
         record("igr", name, igr, scan, truth, False, cut)
         if in_figure:
-            figure.append((name, scan, lbs_mesh, phrit_mesh))
+            figure.append((name, scan, shown("lbs", lbs_mesh), shown("phrit_scan", phrit_mesh)))
 
     names = {rec.name for rec in records}
     rows = [r for r in rows if r["scan"] in names]  # a resumed run with fewer scans
@@ -742,7 +746,9 @@ def table_markdown(summary: list[dict], title: str) -> str:
 
 
 def write_figure(path: Path, figure: list) -> None:
-    """Rows of scan | LBS fit | PHRIT fit (scan-only), fits coloured by distance to the scan."""
+    """Rows of scan | LBS fit | PHRIT fit (scan-only), fits coloured by distance to the scan;
+    ``figure``: ``(name, scan, lbs_mesh, phrit_mesh)`` per row, a mesh ``(vertices, faces)``,
+    or a string saying why there is none (``"not run"``), or None (failed)."""
     from phrit.imaging.render import contact_sheet
 
     panels = []
@@ -761,8 +767,8 @@ def write_figure(path: Path, figure: list) -> None:
         else:
             row.append({"title": f"scan {name} (point cloud)"})
         for label, mesh in (("LBS fit", lbs_mesh), ("PHRIT fit", phrit_mesh)):
-            if mesh is None:
-                row.append({"title": f"{label}: failed"})
+            if mesh is None or isinstance(mesh, str):
+                row.append({"title": f"{label}: {mesh or 'failed'}"})
                 continue
             v, f = mesh
             if scan.faces is not None:

@@ -27,8 +27,11 @@ def draw_mesh(
     vmax: float | None = None,
     cmap: str = "viridis",
     title: str | None = None,
+    vertex_colors: np.ndarray | None = None,
 ) -> None:
-    """Draw a mesh (V,3)/(F,3) into a 2-D axis as seen from ``view_dir`` (orthographic)."""
+    """Draw a mesh (V,3)/(F,3) into a 2-D axis as seen from ``view_dir`` (orthographic),
+    coloured by ``vertex_values (V,)`` through ``cmap`` (0 to ``vmax``), or by ``vertex_colors
+    (V, 3)`` RGB in [0, 1] (each face the mean of its corners), or plainly in ``color``."""
     view = np.asarray(view_dir, dtype=float) / np.linalg.norm(view_dir)
     up = np.asarray(up, dtype=float)
     up = up - (up @ view) * view
@@ -46,6 +49,8 @@ def draw_mesh(
         vals = vertex_values[faces].mean(1)
         vm = vmax if vmax is not None else max(float(np.percentile(vals, 99)), 1e-12)
         base = plt.get_cmap(cmap)(np.clip(vals / vm, 0, 1))[:, :3]
+    elif vertex_colors is not None:
+        base = np.asarray(vertex_colors, dtype=float)[faces].mean(1)
     else:
         base = np.tile(np.asarray(color, dtype=float), (len(faces), 1))
     rgb = np.clip(base * shade[:, None], 0, 1)

@@ -104,6 +104,42 @@ class World:
         return self.true_model if self.freihand_model is None else self.freihand_model
 
 
+#: The world's random streams, spawned from its seed in this order (a stream's place fixes its
+#: draws: append new ones at the end).
+STREAMS = (
+    "fit_ids",
+    "fit_poses",
+    "test_ids",
+    "train_poses",
+    "test_poses",
+    "globals",
+    "sequences",
+    "freihand",
+    "scans",
+    "registration",
+    "extra_poses",  # streams of the extra training scans (module docstring), after all else
+    "extra_globals",
+    "extra_scans",
+    "extra_registration",
+)
+
+
+def identity_ranges(cfg) -> IdentityRanges:
+    """The identity ranges of the world config ``cfg`` (the ``world`` group or a built world's
+    ``world.json`` ``config``)."""
+    return IdentityRanges(
+        **{k: tuple(v) if not isinstance(v, float) else v for k, v in cfg["identity"].items()}
+    )
+
+
+def test_identities(cfg) -> list[Identity]:
+    """The test subjects of the world config ``cfg``, as the world draws them: test subject
+    ``s`` (0-based) is scan subject ``train_subjects + s + 1`` (the ``07`` of ``07_01r`` in a
+    six-subject world)."""
+    rng = _streams(int(cfg["seed"]), *STREAMS)["test_ids"]
+    return sample_identities(int(cfg["scans"]["test_subjects"]), rng, identity_ranges(cfg))
+
+
 def _streams(seed: int, *names: str) -> dict[str, np.random.Generator]:
     seqs = np.random.SeedSequence(seed).spawn(len(names))
     return {n: np.random.default_rng(s) for n, s in zip(names, seqs, strict=True)}
@@ -332,26 +368,8 @@ def generate_world(cfg, part: str = "core") -> World:
 
 
 def _generate_world(cfg, part: str) -> World:
-    rngs = _streams(
-        int(cfg.seed),
-        "fit_ids",
-        "fit_poses",
-        "test_ids",
-        "train_poses",
-        "test_poses",
-        "globals",
-        "sequences",
-        "freihand",
-        "scans",
-        "registration",
-        "extra_poses",  # streams of the extra training scans (module docstring), after all else
-        "extra_globals",
-        "extra_scans",
-        "extra_registration",
-    )
-    ranges = IdentityRanges(
-        **{k: tuple(v) if not isinstance(v, float) else v for k, v in cfg.identity.items()}
-    )
+    rngs = _streams(int(cfg.seed), *STREAMS)
+    ranges = identity_ranges(cfg)
     mf, sc = cfg.model_fit, cfg.scans
     if sc.train_subjects > mf.identities:
         raise ValueError(
