@@ -124,6 +124,29 @@ def test_a_forearm_does_not_drag_the_placed_hand_up_the_arm(lbs):
     assert errors[None] > 10.0  # dragged up the arm
 
 
+def test_placement_candidates_are_every_start_annealed_best_first_and_place_lbs_keeps_the_first(
+    lbs,
+):
+    """Scan-only: ``placement_candidates`` rigid placements of each start pose, each annealed
+    and named by its pose, sorted by placement error; the known hand is placed within a few mm
+    by the best (what :func:`place_lbs` refines)."""
+    from phrit.fitting.scan import _lbs_eval, _lbs_to_world, placement_candidates
+
+    verts, _ = _lbs_hand(lbs, seed=5)
+    target = _placed(verts, seed=6)
+    scan = prepare_scan(target, faces=lbs.faces().numpy(), name="cands")
+    config = replace(FAST, start_poses=("mean", "flat"), placement_candidates=2)
+    found = placement_candidates(lbs, scan, config=config)
+    assert [c[1] for c in found].count("mean") == 2 and [c[1] for c in found].count("flat") == 2
+    errors = [c[0] for c in found]
+    assert errors == sorted(errors) and errors[-1] > errors[0]  # best first; the starts differ
+    _, _, frame, params, _ = found[0]
+    best = _lbs_to_world(lbs, params, frame)
+    with torch.no_grad():
+        v, _ = _lbs_eval(lbs, best["pose"], best["betas"], best["trans"])
+    assert _vertex_error_mm(scan.to_file_frame(v[0].numpy()), target) < 10.0  # the hand found
+
+
 def test_lbs_left_hand_is_the_mirror_of_the_right(lbs):
     verts, _ = _lbs_hand(lbs, seed=3)
     faces = lbs.faces().numpy()

@@ -1204,74 +1204,93 @@ def _search_orientation(
     return out
 
 
-def place_lbs(
+def _wrist_axis(layer: ManoLayer, params: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The LBS hand's wrist (3,) and unit wrist -> middle-MCP axis (3,) at ``params``."""
+    with torch.no_grad():
+        j = layer(pose=params["pose"], betas=params["betas"], transl=params["trans"])
+    j = j.joints[0].double().cpu().numpy()
+    return j[0], (j[4] - j[0]) / np.linalg.norm(j[4] - j[0])
+
+
+def _anneal(
+    layer: ManoLayer,
+    params: dict,
+    pts: np.ndarray,
+    nrm: np.ndarray | None,
+    trim: float | None,
+    arm_cut: float | None,
+) -> tuple[float, _Frame, dict, dict]:
+    """One placement start refined with the articulation freed step by step (one ICP from the
+    mean pose falls into local minima), in the start's frame, on the points ``pts`` (N, 3)
+    (outward ``nrm`` or None); returns the :func:`_placement_error`, the frame, the parameters
+    there and the ICP's targets there (without the points below the start's wrist, a forearm,
+    when ``arm_cut`` (metres) is set)."""
+    dt = layer.dtype
+    frame, params = _lbs_frame(layer, params)
+    p, n = frame.local(pts), None if nrm is None else frame.turn(nrm)
+    hand = np.ones(len(p), dtype=bool)
+    if arm_cut is not None:
+        wrist, axis = _wrist_axis(layer, params)
+        hand = (p - wrist) @ axis >= -arm_cut
+        hand = hand if hand.sum() >= MIN_SCAN_POINTS else np.ones(len(p), dtype=bool)
+    icp = dict(
+        target_points=torch.as_tensor(p[hand], dtype=dt)[None],
+        trim=trim,
+        target_normals=None if n is None else torch.as_tensor(n[hand], dtype=dt)[None],
+    )
+    for weight in (10.0, 1.0, 0.1):
+        params = fit_to_points(
+            layer, init=params, rounds=4, pose_prior_weight=weight, betas_weight=weight, **icp
+        ).params()
+    with torch.no_grad():
+        v = layer(pose=params["pose"], betas=params["betas"], transl=params["trans"])
+    v = v.vertices[0].double().cpu().numpy()
+    vn = None if n is None else vertex_normals(v, layer.faces().cpu().numpy())
+    arm = None if arm_cut is None else (*_wrist_axis(layer, params), arm_cut)
+    return _placement_error(v, vn, p, n, trim, arm=arm)[0], frame, params, icp
+
+
+def placement_candidates(
     layer: ManoLayer,
     scan: Scan,
     keypoints: np.ndarray | None = None,
     registration: dict | None = None,
     config: ScanFitConfig | None = None,
-) -> dict:
-    """Step 3 of the protocol: the LBS model's starting parameters ``{pose (1, 48), betas,
-    trans}`` (fitting frame)."""
+) -> list[tuple[float, str, _Frame, dict, dict]]:
+    """Every start of step 3, annealed (:func:`place_lbs` keeps the first): ``(placement error
+    in metres, where it started, frame, parameters in that frame, ICP targets)``, best first.
+    A start is the registration's parameters (``"registration"``), a fit to ``keypoints``
+    (``"keypoints"``), or, scan-only, each of the ``config.placement_candidates`` best rigid
+    placements of each of ``config.start_poses`` (named by its pose)."""
     config = config or ScanFitConfig()
     rng = np.random.default_rng(config.seed)
     pts, nrm = _sample(scan, min(config.num_points, 1500), rng)
     nrm = None if scan.normals_estimated else nrm  # an estimated normal's sign is a guess
     trim = config.trim or None
     dt = layer.dtype
-    faces = layer.faces().cpu().numpy()
 
     arm_cut = None if config.arm_cut_mm is None or keypoints is not None else config.arm_cut_mm
     arm_cut = None if arm_cut is None or registration is not None else arm_cut / MM_PER_M
 
-    def wrist_axis(params: dict) -> tuple[np.ndarray, np.ndarray]:
-        with torch.no_grad():
-            j = layer(pose=params["pose"], betas=params["betas"], transl=params["trans"])
-        j = j.joints[0].double().cpu().numpy()
-        return j[0], (j[4] - j[0]) / np.linalg.norm(j[4] - j[0])
-
-    def anneal(params: dict) -> tuple[float, _Frame, dict, dict]:
-        """The articulation freed step by step (one ICP from the mean pose falls into local
-        minima), in the start's frame; returns the :func:`_placement_error`, the frame, the
-        parameters there and the ICP's targets there (without the points below the start's
-        wrist, a forearm, when ``config.arm_cut_mm`` is set)."""
-        frame, params = _lbs_frame(layer, params)
-        p, n = frame.local(pts), None if nrm is None else frame.turn(nrm)
-        hand = np.ones(len(p), dtype=bool)
-        if arm_cut is not None:
-            wrist, axis = wrist_axis(params)
-            hand = (p - wrist) @ axis >= -arm_cut
-            hand = hand if hand.sum() >= MIN_SCAN_POINTS else np.ones(len(p), dtype=bool)
-        icp = dict(
-            target_points=torch.as_tensor(p[hand], dtype=dt)[None],
-            trim=trim,
-            target_normals=None if n is None else torch.as_tensor(n[hand], dtype=dt)[None],
-        )
-        for weight in (10.0, 1.0, 0.1):
-            params = fit_to_points(
-                layer, init=params, rounds=4, pose_prior_weight=weight, betas_weight=weight, **icp
-            ).params()
-        with torch.no_grad():
-            v = layer(pose=params["pose"], betas=params["betas"], transl=params["trans"])
-        v = v.vertices[0].double().cpu().numpy()
-        vn = None if n is None else vertex_normals(v, faces)
-        arm = None if arm_cut is None else (*wrist_axis(params), arm_cut)
-        return _placement_error(v, vn, p, n, trim, arm=arm)[0], frame, params, icp
-
     if registration is not None and registration.get("pose") is not None:
         starts = [
-            {
-                k: torch.as_tensor(np.asarray(registration[k]), dtype=dt)[None]
-                for k in ("pose", "betas", "trans")
-            }
+            (
+                "registration",
+                {
+                    k: torch.as_tensor(np.asarray(registration[k]), dtype=dt)[None]
+                    for k in ("pose", "betas", "trans")
+                },
+            )
         ]
     elif keypoints is not None:
         kp_frame = _keypoint_frame(keypoints, f"{scan.name}: keypoints")
         kp = torch.as_tensor(kp_frame.local(np.asarray(keypoints)), dtype=dt)[None]
-        starts = [_lbs_to_world(layer, fit_to_keypoints(layer, kp).params(), kp_frame)]
+        starts = [
+            ("keypoints", _lbs_to_world(layer, fit_to_keypoints(layer, kp).params(), kp_frame))
+        ]
     else:
         starts = [  # the best few rigid placements of each start pose
-            params
+            (hand_pose, params)
             for hand_pose in config.start_poses
             for params, _ in _search_orientation(
                 layer,
@@ -1284,7 +1303,25 @@ def place_lbs(
                 arm_cut,
             )
         ]
-    _, frame, params, icp = min((anneal(p) for p in starts), key=lambda c: c[0])
+    out = []
+    for name, params in starts:
+        err, frame, annealed, icp = _anneal(layer, params, pts, nrm, trim, arm_cut)
+        out.append((err, name, frame, annealed, icp))
+    out.sort(key=lambda c: c[0])  # stable: ties keep the start order
+    return out
+
+
+def place_lbs(
+    layer: ManoLayer,
+    scan: Scan,
+    keypoints: np.ndarray | None = None,
+    registration: dict | None = None,
+    config: ScanFitConfig | None = None,
+) -> dict:
+    """Step 3 of the protocol: the LBS model's starting parameters ``{pose (1, 48), betas,
+    trans}`` (fitting frame): the best of :func:`placement_candidates`, refined by ICP."""
+    config = config or ScanFitConfig()
+    _, _, frame, params, icp = placement_candidates(layer, scan, keypoints, registration, config)[0]
     params = fit_to_points(layer, init=params, rounds=config.icp_rounds, **icp).params()
     return _lbs_to_world(layer, params, frame)
 
