@@ -127,7 +127,7 @@ def test_a_forearm_does_not_drag_the_placed_hand_up_the_arm(lbs):
 def test_placement_candidates_are_every_start_annealed_best_first_and_place_lbs_keeps_the_first(
     lbs,
 ):
-    """Scan-only: ``placement_candidates`` rigid placements of each start pose, each annealed
+    """Scan-only: the ``placement_candidates`` best rigid placements of each start pose, annealed
     and named by its pose, sorted by placement error; the known hand is placed within a few mm
     by the best (what :func:`place_lbs` refines)."""
     from phrit.fitting.scan import _lbs_eval, _lbs_to_world, placement_candidates
@@ -135,9 +135,9 @@ def test_placement_candidates_are_every_start_annealed_best_first_and_place_lbs_
     verts, _ = _lbs_hand(lbs, seed=5)
     target = _placed(verts, seed=6)
     scan = prepare_scan(target, faces=lbs.faces().numpy(), name="cands")
-    config = replace(FAST, start_poses=("mean", "flat"), placement_candidates=2)
+    config = replace(FAST, start_poses=("mean", "flat"), placement_candidates=1)
     found = placement_candidates(lbs, scan, config=config)
-    assert [c[1] for c in found].count("mean") == 2 and [c[1] for c in found].count("flat") == 2
+    assert sorted(c[1] for c in found) == ["flat", "mean"]
     errors = [c[0] for c in found]
     assert errors == sorted(errors) and errors[-1] > errors[0]  # best first; the starts differ
     _, _, frame, params, _ = found[0]

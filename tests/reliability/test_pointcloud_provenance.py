@@ -110,12 +110,20 @@ def _perturb(path: Path) -> None:
 
 
 def test_new_weights_at_the_same_checkpoint_path_are_refitted(
-    tiny_world, checkpoint, fits, tmp_path, caplog
+    tiny_world, checkpoint, fits, tmp_path, caplog, monkeypatch
 ):
+    import phrit.benchmarks.pointcloud as pb
+
+    drawn = []
+    monkeypatch.setattr(pb, "write_figure", lambda path, figure: drawn.append(figure))
     out, bench_dir = tmp_path / "pc", tmp_path / "no-runs"
     bench_dir.mkdir()
-    overrides = _overrides(tiny_world, checkpoint, out, bench_dir)
+    overrides = [*_overrides(tiny_world, checkpoint, out, bench_dir), "figure_scans=1"]
     before = {r["method"]: r for r in _bench(tmp_path, overrides)}
+    # the figure's scan-only PHRIT cell says why it is empty: not asked for (not "failed")
+    ((_name, _scan, lbs_mesh, phrit_mesh),) = drawn[0]
+    assert phrit_mesh == "not run"
+    assert isinstance(lbs_mesh, tuple) and lbs_mesh[0].shape[1] == 3
     old_sha = hashlib.sha256(checkpoint.read_bytes()).hexdigest()
     assert before["phrit_registration"]["provenance"]["checkpoint_sha256"] == old_sha
     assert before["lbs"]["provenance"]["bench_dir"] == str(bench_dir.resolve())
@@ -196,21 +204,3 @@ def test_a_second_run_into_a_held_out_folder_stops_with_one_line(tiny_world, che
     assert len(lines) == 1, proc.stderr
     assert str(out.resolve()) in lines[0] and f"pid {holder.pid}" in lines[0], lines
     assert rows.read_text() == '{"method": "lbs", "scan": "holder"}\n'  # the holder's rows
-
-
-def test_the_figure_says_not_run_for_a_method_that_was_not_asked_for(
-    tiny_world, checkpoint, fits, tmp_path, monkeypatch
-):
-    """A run with ``methods=[lbs, phrit_registration]`` has no scan-only PHRIT fit: its figure
-    cell says "not run", not "failed" (the LBS fit's cell shows its mesh)."""
-    import phrit.benchmarks.pointcloud as pb
-
-    drawn = []
-    monkeypatch.setattr(pb, "write_figure", lambda path, figure: drawn.extend(figure))
-    out, bench_dir = tmp_path / "pc", tmp_path / "no-runs"
-    bench_dir.mkdir()
-    overrides = [*_overrides(tiny_world, checkpoint, out, bench_dir), "figure_scans=1"]
-    _bench(tmp_path, overrides)
-    ((_name, _scan, lbs_mesh, phrit_mesh),) = drawn
-    assert phrit_mesh == "not run"
-    assert isinstance(lbs_mesh, tuple) and lbs_mesh[0].shape[1] == 3
