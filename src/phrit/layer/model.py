@@ -1478,18 +1478,26 @@ class HandModel(nn.Module):
             target = local[part, ar]
             for _ in range(self.NEWTON_STEPS):
                 y = y - self._newton_step(y, target, part, cond)[0]
-            # from part p's own solution on to the layer's blended map (step 4)
+            # from part p's own solution on to the layer's blended map (step 4), near the
+            # surface only: far from the hand (where several parts' maps disagree and the
+            # blended map's Newton steps can jump into the hand) the part's own solution is
+            # kept; so is it where the blended one would turn a point clearly outside into one
+            # inside
             yc0 = transform_points(net.canonical_frames.to(x.dtype)[part], y[:, None])[:, 0]
-            yc, xd = yc0, x.detach()
-            for _ in range(self.BLEND_NEWTON_STEPS):
-                yc = yc - self._blend_newton_step(yc, xd, frames.detach(), cond.detach())[0]
-            # far from the hand (where several parts' maps disagree and the blended map's
-            # Newton steps can jump into the hand) the part's own solution is kept; so is it
-            # where the blended one would turn a point clearly outside into one inside
             f0 = self._canonical_sdf(yc0)
-            f1 = self._canonical_sdf(yc)
-            jump = ~torch.isfinite(yc).all(-1) | (f0.abs() > self.BLEND_NEAR_M)
-            jump |= (f0 > self.BLEND_SIGN_MARGIN_M) & (f1 < 0)
+            near = (f0.abs() <= self.BLEND_NEAR_M).nonzero().flatten()
+            yc = yc0.clone()
+            if len(near):
+                yn, xn = yc0[near], x.detach()[near]
+                for _ in range(self.BLEND_NEWTON_STEPS):
+                    yn = yn - self._blend_newton_step(yn, xn, frames.detach(), cond.detach())[0]
+                yc[near] = yn
+            jump = torch.ones(m, dtype=torch.bool, device=x.device)
+            if len(near):
+                f1 = self._canonical_sdf(yc[near])
+                jump[near] = ~torch.isfinite(yc[near]).all(-1) | (
+                    (f0[near] > self.BLEND_SIGN_MARGIN_M) & (f1 < 0)
+                )
             blended, own = (~jump).nonzero().flatten(), jump.nonzero().flatten()
         # the last step, with gradients (y and J held fixed): on the blended map
         # y* = y - (∂F/∂y)⁻¹ (F(y) - x), on the part's own y* = y - J⁻ᵀ (g_p(y) - D_p⁻¹ x)
