@@ -10,7 +10,7 @@ data:
   num_val: 1
   test_splits: [train]
 trainer:
-  max_steps: 1500
+  max_steps: 6000                 # where the check reaches its target (docs/capacity.md)
   check_val_every_n_epoch: 250    # one scan: one step per epoch
 task:
   evaluation:

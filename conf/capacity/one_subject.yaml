@@ -8,7 +8,7 @@ data:
   num_val: 2
   test_splits: [train]
 trainer:
-  max_steps: 1500
+  max_steps: 3000                 # where the check reaches its target (docs/capacity.md)
   check_val_every_n_epoch: 250    # six scans, batch 8: one step per epoch
 task:
   evaluation:
