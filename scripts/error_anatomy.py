@@ -112,30 +112,34 @@ def without_field(truth_vertices, truth_faces, offsets) -> np.ndarray:
     return truth_vertices - offsets[:, None] * n
 
 
-def signed_error_correlation(v, truth_vertices, truth_faces, offsets) -> float:
+def signed_error_correlation(v, truth_vertices, truth_faces, offsets, nearest=None) -> float:
     """The correlation over the vertices ``v (V, 3)`` between their signed distance to the true
     surface (positive outside) and the soft-tissue offset ``offsets (Vf,)`` at their closest
-    true point (its face's mean): -1 when the error is the field missed, 0 when it is unrelated."""
+    true point (its face's mean): -1 when the error is the field missed, 0 when it is unrelated.
+    ``nearest``: ``closest_points_on_mesh(v, truth_vertices, truth_faces)`` when already made."""
     import trimesh
 
     from phrit.benchmarks.metrics import closest_points_on_mesh
 
-    d, closest, face = closest_points_on_mesh(v, truth_vertices, truth_faces)
+    d, closest, face = nearest or closest_points_on_mesh(v, truth_vertices, truth_faces)
     normals = trimesh.Trimesh(truth_vertices, truth_faces, process=False).face_normals[face]
     signed = d * np.sign(np.einsum("vc,vc->v", v - closest, normals))
     return float(np.corrcoef(signed, offsets[truth_faces[face]].mean(1))[0, 1])
 
 
-def _mesh_distances(v, f, scan, truth):
+def _mesh_distances(v, scan, truth):
+    """``v (V, 3)``'s distance to the scan, its closest points on the true surface
+    (:func:`closest_points_on_mesh`'s triple) and their distance to the scan."""
     from phrit.benchmarks.metrics import closest_points_on_mesh
 
     d_scan = closest_points_on_mesh(v, scan.points, scan.faces)[0]
-    d_truth, closest = closest_points_on_mesh(v, *truth)[:2]
-    true_to_scan = closest_points_on_mesh(closest, scan.points, scan.faces)[0]
-    return d_scan, d_truth, true_to_scan
+    nearest = closest_points_on_mesh(v, *truth)
+    true_to_scan = closest_points_on_mesh(nearest[1], scan.points, scan.faces)[0]
+    return d_scan, nearest, true_to_scan
 
 
 def analyse(args) -> tuple[list[dict], list]:
+    from phrit.benchmarks.metrics import closest_points_on_mesh
     from phrit.benchmarks.pointcloud import wrist_cut
     from phrit.conventions import MM_PER_M, PART_NAMES
     from phrit.fitting.scan import (
@@ -153,13 +157,12 @@ def analyse(args) -> tuple[list[dict], list]:
 
     config = ScanFitConfig(steps=args.steps)
     lbs = ManoLayer(args.world / "mano" / "MANO_RIGHT.pkl", dtype=torch.float64)
-    lbs_weights = lbs.weights.detach().cpu().numpy() if hasattr(lbs, "weights") else None
     fit_layer = HandModel.from_checkpoint(args.checkpoint, config.fit_resolution)
     out_layer = HandModel.from_checkpoint(args.checkpoint, args.resolution)
     with torch.no_grad():
         w = out_layer.network.canonical_weights(out_layer.correspondence().canonical.float())
-    w = w.numpy()
-    phrit_part, phrit_maxw = w.argmax(1), w.max(1)
+    weights = {"phrit": w.numpy(), "lbs": lbs.weights.detach().cpu().numpy()}
+    weights["phrit_scan"] = weights["phrit"]
     far, hole = args.far_mm / MM_PER_M, args.hole_mm / MM_PER_M
     offsets, num_true = fat_offsets(args.world)
     rows, figure = [], []
@@ -185,9 +188,9 @@ def analyse(args) -> tuple[list[dict], list]:
             }
         for method, fit in fits.items():
             v = np.asarray(fit.vertices, dtype=np.float64)
-            f = np.asarray(fit.faces)
             kp = np.asarray(fit.keypoints, dtype=np.float64)
-            d_scan, d_truth, true_to_scan = _mesh_distances(v, f, scan, truth)
+            d_scan, nearest, true_to_scan = _mesh_distances(v, scan, truth)
+            d_truth = nearest[0]
             cls = classify(v, d_scan, d_truth, true_to_scan, cut, far, hole)
             row = {
                 "scan": rec.name,
@@ -199,10 +202,10 @@ def analyse(args) -> tuple[list[dict], list]:
                 "r2true_mm": float(d_truth.mean() * MM_PER_M),
             }
             if field_free is not None:
-                from phrit.benchmarks.metrics import closest_points_on_mesh
-
                 d_free = closest_points_on_mesh(v, *field_free)[0]
-                row["corr_field"] = signed_error_correlation(v, *truth, offsets[rec.name[:2]])
+                row["corr_field"] = signed_error_correlation(
+                    v, *truth, offsets[rec.name[:2]], nearest
+                )
                 row["r2true_no_field_mm"] = float(d_free.mean() * MM_PER_M)
                 row["share_model_no_field"] = float(((cls == 2) & (d_free > far)).mean())
                 row["field_rms_mm"] = float(np.sqrt(np.mean(offsets[rec.name[:2]] ** 2)) * MM_PER_M)
@@ -211,12 +214,8 @@ def analyse(args) -> tuple[list[dict], list]:
                 args.joint_mm / MM_PER_M
             )
             row["model_near_joint"] = float(near_joint[model].mean()) if model.any() else 0.0
-            if method != "lbs":
-                part, maxw = phrit_part, phrit_maxw
-            else:
-                part = lbs_weights.argmax(1) if lbs_weights is not None else None
-                maxw = lbs_weights.max(1) if lbs_weights is not None else None
-            if part is not None and model.any():
+            part, maxw = weights[method].argmax(1), weights[method].max(1)
+            if model.any():
                 row["model_in_blend"] = float((maxw[model] < args.blend_below).mean())
                 counts = np.bincount(part[model], minlength=len(PART_NAMES))
                 row["model_by_part"] = {
@@ -225,7 +224,10 @@ def analyse(args) -> tuple[list[dict], list]:
                 row["model_mean_true_mm"] = float(d_truth[model].mean() * MM_PER_M)
             rows.append(row)
             if method == "phrit_scan":  # the point-cloud figure's track
-                figure.append((rec.name, v, f, d_scan * MM_PER_M, d_truth * MM_PER_M, cls, scan))
+                faces = np.asarray(fit.faces)
+                figure.append(
+                    (rec.name, v, faces, d_scan * MM_PER_M, d_truth * MM_PER_M, cls, scan)
+                )
     return rows, figure
 
 

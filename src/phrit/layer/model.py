@@ -1487,16 +1487,14 @@ class HandModel(nn.Module):
             f0 = self._canonical_sdf(yc0)
             near = (f0.abs() <= self.BLEND_NEAR_M).nonzero().flatten()
             yc = yc0.clone()
+            jump = torch.ones(m, dtype=torch.bool, device=x.device)
             if len(near):
                 yn, xn = yc0[near], x.detach()[near]
                 for _ in range(self.BLEND_NEWTON_STEPS):
                     yn = yn - self._blend_newton_step(yn, xn, frames.detach(), cond.detach())[0]
                 yc[near] = yn
-            jump = torch.ones(m, dtype=torch.bool, device=x.device)
-            if len(near):
-                f1 = self._canonical_sdf(yc[near])
-                jump[near] = ~torch.isfinite(yc[near]).all(-1) | (
-                    (f0[near] > self.BLEND_SIGN_MARGIN_M) & (f1 < 0)
+                jump[near] = ~torch.isfinite(yn).all(-1) | (
+                    (f0[near] > self.BLEND_SIGN_MARGIN_M) & (self._canonical_sdf(yn) < 0)
                 )
             blended, own = (~jump).nonzero().flatten(), jump.nonzero().flatten()
         # the last step, with gradients (y and J held fixed): on the blended map

@@ -128,7 +128,7 @@ def identity_ranges(cfg) -> IdentityRanges:
     """The identity ranges of the world config ``cfg`` (the ``world`` group or a built world's
     ``world.json`` ``config``)."""
     return IdentityRanges(
-        **{k: tuple(v) if not isinstance(v, float) else v for k, v in cfg["identity"].items()}
+        **{k: v if isinstance(v, int | float) else tuple(v) for k, v in cfg["identity"].items()}
     )
 
 

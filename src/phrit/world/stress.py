@@ -256,26 +256,17 @@ def _world_models(world_root: Path):
     return cfg, true_model, pose_resolver(cfg, true_model)
 
 
-def _plain(node) -> dict:
-    from omegaconf import OmegaConf
-
-    return OmegaConf.to_container(node) if OmegaConf.is_config(node) else dict(node)
-
-
 def make_case(case: StressCase, cfg, true_model, resolve, seed: int = 0) -> dict:
     """One case's arrays: ``input`` (vertices, faces or None, normals or None) in the file's
     frame and units, and the truth (``truth_vertices``, ``truth_faces``, ``truth_keypoints``:
     right-handed metres, the fitting frame)."""
-    from phrit.world.generate import scanner_config
+    from phrit.world.generate import identity_ranges, scanner_config
     from phrit.world.scanner import scan_surface
-    from phrit.world.true_hand import IdentityRanges, sample_identities
+    from phrit.world.true_hand import sample_identities
 
     index = int(case.name.split("_")[0])
     rng = np.random.default_rng([seed, 34, index])
-    ranges = IdentityRanges(
-        **{k: tuple(v) if isinstance(v, list) else v for k, v in _plain(cfg["identity"]).items()}
-    )
-    ident = sample_identities(1, rng, ranges)[0]
+    ident = sample_identities(1, rng, identity_ranges(cfg))[0]
     over = IDENTITIES[case.identity]
     palm_length = float(over.get("palm_length", 1.0))
     bone_scale = ident.bone_scale.copy()
