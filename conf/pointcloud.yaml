@@ -26,6 +26,8 @@ pointcloud:             # the sizes (size=cpu: the default world's 8 test scans,
   resolution: 128       # PHRIT's output mesh (canonical marching cubes)
   fit_resolution: 64    # PHRIT's canonical mesh during the fit
   steps: 100            # refinement steps (phrit.fitting.scan.ScanFitConfig.steps)
+  start_poses: [mean, flat, curled]   # the scan-only placement's start hand poses and
+  placement_candidates: 3             # rigid placements annealed per pose (ScanFitConfig)
   igr_steps: 300        # the per-scan SDF reference's steps
   igr_resolution: 96
   occupancy_resolution: 129   # NASA / HALO marching-cubes grid

@@ -89,7 +89,7 @@ def main(argv=None) -> None:
         name, _, factor = item.partition("=")
         if not name or not factor:
             p.error(f"--extra-start: expected NAME=FACTOR, got {item!r}")
-        scan_fit.START_POSES[name] = float(factor)
+        scan_fit.START_POSES[name] = scan_fit.mean_hand_pose_times(float(factor))
     config = scan_fit.ScanFitConfig()
     if args.start_poses:
         config = dataclasses.replace(config, start_poses=tuple(args.start_poses.split(",")))
@@ -100,9 +100,33 @@ def main(argv=None) -> None:
         ok = "all tips < 20 mm" if max(r["tip_error_mm"]) < 20 else ""
         tips = " ".join(f"{x:4.0f}" for x in r["tip_error_mm"])
         print(f"  {r['placement_error_mm']:5.2f} mm  {r['start']:<8} tips {tips}  {ok}")
+    print(leave_one_out_summary(rows, config.start_poses))
     if args.out:
         write_json(args.out, {"rows": rows}, indent=2)
 
 
-if __name__ == "__main__":
-    main()
+def leave_one_out_summary(rows: list[dict], start_poses) -> str:
+    """With every start pose and with all but each one: how many cases' best-scoring start
+    (lowest placement error) has a fingertip more than 20 mm off (which), how many have
+    every tip within 15 mm, and the mean over cases of the best start's worst tip (mm): what
+    each start pose adds to the search."""
+    cases = sorted({r["case"] for r in rows})
+
+    def line(label: str, without: str | None) -> str:
+        worst = {}
+        for case in cases:
+            kept = [r for r in rows if r["case"] == case and r["start"] != without]
+            if kept:
+                worst[case] = max(min(kept, key=lambda r: r["rank"])["tip_error_mm"])
+        wrong = [c[:2] for c, w in worst.items() if w > 20]
+        within = sum(w <= 15 for w in worst.values())
+        mean = sum(worst.values()) / max(len(worst), 1)
+        return (
+            f"  {label:<18} tip > 20 mm: {len(wrong):2d} ({' '.join(wrong)}); "
+            f"every tip within 15 mm: {within}; mean worst tip {mean:.1f} mm"
+        )
+
+    lines = [f"the best-scoring start of each of {len(cases)} cases:"]
+    lines.append(line("every start pose", None))
+    lines += [line(f"without {pose}", pose) for pose in start_poses]
+    return "\n".join(lines)

@@ -85,7 +85,10 @@ def test_one_case_through_phrit_fit_scored_and_resumed(trained_run, tiny_world, 
             "seed": 0,
             "resume": True,
             "contact_sheet": True,
-            "fit_args": ["--steps", "3", "--resolution", "24", "--fit-resolution", "24"],
+            "fit_args": [
+                *("--steps", "3", "--resolution", "24", "--fit-resolution", "24"),
+                *("--start-poses", "mean"),  # the search of the scan-fit tests' FAST
+            ],
         }
     )
     result = stress_fit.bench(cfg)
@@ -105,3 +108,30 @@ def test_one_case_through_phrit_fit_scored_and_resumed(trained_run, tiny_world, 
     assert again["rows"][0]["lbs"] == row["lbs"]
     assert json.loads((tmp_path / "stress_fit.json").read_text())["summary"]["cases"] == 1
     assert json.loads(run.read_text())["fit_args"] == list(cfg.fit_args)
+
+
+def test_stress_starts_summary_counts_each_start_poses_share():
+    """scripts/stress_starts.py's leave-one-out lines on two made-up cases: case X's best start
+    (a) has a tip 30 mm off, its second (b) none; case Y's best (b) is within 10 mm."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[2] / "scripts" / "stress_starts.py"
+    spec = importlib.util.spec_from_file_location("stress_starts", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+
+    def row(case, rank, start, tips):
+        return {"case": case, "rank": rank, "start": start, "tip_error_mm": tips}
+
+    rows = [
+        row("00_x", 0, "a", [5, 5, 5, 5, 30]),
+        row("00_x", 1, "b", [5] * 5),
+        row("01_y", 0, "b", [10] * 5),
+        row("01_y", 1, "a", [12] * 5),
+    ]
+    every, without_a, without_b = script.leave_one_out_summary(rows, ["a", "b"]).splitlines()[1:]
+    assert "tip > 20 mm:  1 (00);" in every and "within 15 mm: 1;" in every
+    assert "worst tip 20.0 mm" in every
+    assert "tip > 20 mm:  0 ();" in without_a and "within 15 mm: 2;" in without_a
+    assert "worst tip 7.5 mm" in without_a
+    assert "tip > 20 mm:  1 (00);" in without_b and "worst tip 21.0 mm" in without_b

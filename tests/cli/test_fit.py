@@ -65,7 +65,7 @@ def test_bad_texture_is_one_line_before_any_fit(trained_run, tiny_world, tmp_pat
     assert not (tmp_path / "o" / "fit.json").exists()
 
 
-@pytest.mark.parametrize("value", ["fist", "mean,,fist", ","])
+@pytest.mark.parametrize("value", ["claw", "mean,,claw", ","])
 def test_bad_start_poses_are_one_line_before_any_fit(
     trained_run, tiny_world, tmp_path, capsys, value
 ):

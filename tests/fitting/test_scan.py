@@ -147,6 +147,65 @@ def test_placement_candidates_are_every_start_annealed_best_first_and_place_lbs_
     assert _vertex_error_mm(scan.to_file_frame(v[0].numpy()), target) < 10.0  # the hand found
 
 
+def test_fist_start_bends_every_joint_by_its_angle_towards_the_palm(lbs):
+    """The "fist" start pose turns each finger's MCP bone by exactly its fist angle (the
+    joints move rigidly, whatever the skinning), towards the palm (the side the model's mean
+    pose bends to); every joint turns by its angle about an axis across its rest bone; the
+    thumb's base turns across the palm, its tip to the palm's side and across it."""
+    from phrit.fitting.scan import (
+        _CHAIN_TIPS,
+        _CHAINS,
+        FIST_FINGER_DEG,
+        FIST_THUMB_DEG,
+        START_POSES,
+    )
+
+    def posed(hand_pose):
+        pose = torch.cat([torch.zeros(3, dtype=torch.float64), hand_pose])[None]
+        with torch.no_grad():
+            out = lbs(pose=pose)
+        return out.joints[0].numpy(), out.keypoints[0].numpy()
+
+    def angle(a, b):
+        return np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1)))
+
+    rest_j, rest_k = posed(START_POSES["flat"](lbs))
+    mean_j, mean_k = posed(START_POSES["mean"](lbs))
+    hand_pose = START_POSES["fist"](lbs)
+    fist_j, fist_k = posed(hand_pose)
+    hand_pose = hand_pose.numpy().reshape(15, 3)
+    long_axis = rest_j[4] - rest_j[0]
+    normal = (mean_k[[8, 12, 16, 20]] - rest_k[[8, 12, 16, 20]]).mean(0)
+    normal -= (normal @ long_axis) / (long_axis @ long_axis) * long_axis
+    for finger, (chain, tip) in enumerate(zip(_CHAINS, _CHAIN_TIPS, strict=True)):
+        degrees = FIST_THUMB_DEG if finger == 0 else FIST_FINGER_DEG
+        rest = [*rest_j[list(chain)], rest_k[tip]]
+        fist = [*fist_j[list(chain)], fist_k[tip]]
+        if finger > 0:  # the MCP bone (the thumb's base turns about the hand's axis instead)
+            turn = angle(rest[1] - rest[0], fist[1] - fist[0])
+            assert turn == pytest.approx(degrees[0], abs=1e-6)
+        # every joint turns by its angle about an axis across its own rest bone (MANO's
+        # axis-angles are in rest coordinates), for a finger also across the palm's normal
+        for level, j in enumerate(chain):
+            axis_angle = hand_pose[j - 1]
+            assert np.degrees(np.linalg.norm(axis_angle)) == pytest.approx(degrees[level])
+            bone = rest[level + 1] - rest[level]
+            if finger > 0 or level > 0:
+                assert abs(axis_angle @ bone) < 1e-9
+            if finger > 0:
+                assert abs(axis_angle @ normal) < 1e-9
+        # towards the palm: the fist's middle joint is nearer the palm's side than the flat one's
+        palmar = (mean_k[tip] - rest_k[tip]) if finger > 0 else (mean_k[8] - rest_k[8])
+        assert (fist[2] - rest[2]) @ palmar > 0
+    # the thumb's tip moves to the palm's side and across it, towards the little finger
+    moved = fist_k[4] - rest_k[4]
+    assert moved @ normal > 0 and moved @ (rest_j[7] - rest_j[1]) > 0
+    # curled: every fingertip nearer the wrist than in the flat hand
+    tips = [8, 12, 16, 20]
+    to_wrist = np.linalg.norm(fist_k[tips] - fist_j[0], axis=1)
+    assert (to_wrist < np.linalg.norm(rest_k[tips] - rest_j[0], axis=1)).all()
+
+
 def test_lbs_left_hand_is_the_mirror_of_the_right(lbs):
     verts, _ = _lbs_hand(lbs, seed=3)
     faces = lbs.faces().numpy()
@@ -318,7 +377,8 @@ def test_outliers_are_set_aside_and_reported(lbs):
     )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ScanFitWarning)
-        fit = fit_lbs(lbs, scan)  # the default protocol: FAST's ICP stops short on this model
+        # FAST's placement with the default ICP rounds (FAST's 12 stop short on this hand)
+        fit = fit_lbs(lbs, scan, config=replace(FAST, icp_rounds=ScanFitConfig.icp_rounds))
     assert fit.quality.outliers >= len(far)
     assert not scan.inlier[len(pts) :].any()
     assert fit.quality.explained == pytest.approx(len(pts) / (len(pts) + len(far)), abs=0.01)
@@ -688,7 +748,7 @@ def test_phrit_fit_on_the_webxr_left_hand_asset(trained_run, tiny_world, tmp_pat
             *("--out", str(tmp_path / "fit"), "--resolution", "24", "--fit-resolution", "24"),
             # the tiny run's PHRIT is a few steps old: 15 % of this hand from the LBS fit's
             # keypoints (the LBS fit explains 100 %); the LBS fit is what is checked here
-            *("--steps", "5", "--min-explained", "0.1"),
+            *("--steps", "5", "--min-explained", "0.1"),  # the default search, as a user's
             *("--mano-model", str(tiny_world / "mano" / "MANO_RIGHT.pkl")),
         ]
     )
@@ -764,6 +824,13 @@ def test_pointcloud_sizes_come_from_the_size_group(tmp_path):
         sizes = dict(cpu.pointcloud)
         sizes["step"] = sizes.pop("steps")
         check_sizes(sizes)
+    # the scan-only search is phrit-fit's by default, and a pose it does not know is named
+    default = ScanFitConfig()
+    sizes = check_sizes(cpu.pointcloud)
+    assert tuple(sizes["start_poses"]) == default.start_poses
+    assert sizes["placement_candidates"] == default.placement_candidates
+    with pytest.raises(ValueError, match=r"pointcloud.start_poses \['mean', 'claw'\]"):
+        check_sizes({**sizes, "start_poses": ["mean", "claw"]})
 
 
 def test_pointcloud_benchmark_writes_every_row_table_and_figure(tiny_world, bench_dir, tmp_path):
@@ -780,6 +847,8 @@ def test_pointcloud_benchmark_writes_every_row_table_and_figure(tiny_world, benc
         f"out={out}",
         "pointcloud.scans=1",
         "pointcloud.steps=3",
+        "pointcloud.start_poses=[mean]",  # the scan-only search of FAST
+        "pointcloud.placement_candidates=2",
         "pointcloud.igr_steps=5",
         "pointcloud.resolution=32",
         "pointcloud.fit_resolution=24",

@@ -81,6 +81,7 @@ import torch
 from phrit.benchmarks.metrics import closest_points_on_mesh, pointcloud_metrics, truth_metrics
 from phrit.conventions import MM_PER_M
 from phrit.fitting.scan import (
+    START_POSES,
     Scan,
     ScanFitConfig,
     ScanFitWarning,
@@ -139,6 +140,8 @@ SIZE_KEYS = (
     "resolution",
     "fit_resolution",
     "steps",
+    "start_poses",
+    "placement_candidates",
     "igr_steps",
     "igr_resolution",
     "occupancy_resolution",
@@ -344,6 +347,12 @@ def check_sizes(sizes) -> dict:
     extra = sorted(set(given) - set(SIZE_KEYS))
     if missing or extra:
         raise ValueError(f"pointcloud sizes: missing {missing}, unknown {extra}")
+    given["start_poses"] = [str(p) for p in given["start_poses"]]  # a Hydra list: JSON rows
+    unknown = [p for p in given["start_poses"] if p not in START_POSES]
+    if unknown or not given["start_poses"]:
+        raise ValueError(
+            f"pointcloud.start_poses {given['start_poses']}: each one of {', '.join(START_POSES)}"
+        )
     if given["device"] == "cuda" and not torch.cuda.is_available():
         log.warning("pointcloud.device=cuda but no GPU: running on the CPU")
         given["device"] = "cpu"
@@ -430,7 +439,12 @@ def _fit_all(
     from phrit.layer.model import HandModel
     from phrit.mano import ManoLayer
 
-    config = ScanFitConfig(steps=s["steps"], fit_resolution=s["fit_resolution"])
+    config = ScanFitConfig(
+        steps=s["steps"],
+        fit_resolution=s["fit_resolution"],
+        start_poses=tuple(s["start_poses"]),
+        placement_candidates=s["placement_candidates"],
+    )
     mano_path = world / "mano" / "MANO_RIGHT.pkl"
     layer = ManoLayer(mano_path, dtype=torch.float64)
     lbs_faces = layer.faces().numpy()

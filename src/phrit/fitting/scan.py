@@ -64,7 +64,9 @@ every method of the benchmark)
    rest of the fit (not for the metrics).
 3. **Placement of the LBS model (scan-only track).** The hand in each of the
    :attr:`ScanFitConfig.start_poses` (the model's mean hand pose, the flat hand, twice the
-   mean's flexion: :data:`START_POSES`) is aligned to the scan's principal axes in all 24
+   mean's flexion: :data:`START_POSES`, which also has a clenched fist,
+   :func:`fist_hand_pose`, not in the default set: on the stress corpus it finds a fist's
+   thumb but not its fingers, docs/benchmarks.md) is aligned to the scan's principal axes in all 24
    proper axis assignments (the rotation group of the cube), centroid on centroid (and, for
    a scan longer than the hand by more than :data:`ARM_MIN_EXCESS`, also at either end of
    it); each candidate is refined by a rigid two-way ICP. The
@@ -1067,13 +1069,18 @@ def _compatible_nearest(
     """Distances and indices of each of ``points`` (M, 3)'s nearest neighbour in ``tree``;
     with unit normals of both, the nearest of its ``k`` nearest whose normal is less than 90°
     from its own (the nearest of all where none is)."""
+    d, i = tree.query(points)
     if normals is None or tree_normals is None:
-        return tree.query(points)
-    d, i = tree.query(points, k=min(k, tree.n))
-    ok = np.einsum("mc,mkc->mk", normals, tree_normals[i]) > 0
-    first = np.where(ok.any(1), ok.argmax(1), 0)
-    rows = np.arange(len(points))
-    return d[rows, first], i[rows, first]
+        return d, i
+    # only the points whose nearest neighbour faces the other way look further (most do not)
+    far = np.flatnonzero(np.einsum("mc,mc->m", normals, tree_normals[i]) <= 0)
+    if len(far) and tree.n > 1:
+        dk, ik = tree.query(points[far], k=min(k, tree.n))
+        ok = np.einsum("mc,mkc->mk", normals[far], tree_normals[ik]) > 0
+        first = np.where(ok.any(1), ok.argmax(1), 0)
+        rows = np.arange(len(far))
+        d[far], i[far] = dk[rows, first], ik[rows, first]
+    return d, i
 
 
 def _placement_error(
@@ -1146,10 +1153,75 @@ ARM_POINT_COST = 0.005
 #: principal axes) is also searched with the model at either end of it (a forearm).
 ARM_MIN_EXCESS = 0.02
 
-#: The scan-only placement's start hand poses (:attr:`ScanFitConfig.start_poses`): the
-#: model's mean hand pose times a factor -- "flat" every finger straight, "curled" twice the
-#: mean's flexion.
-START_POSES = {"mean": 1.0, "flat": 0.0, "curled": 2.0}
+#: A clenched fist's flexion (degrees) of each finger's MCP, PIP and DIP joint, about the
+#: axis across its bone and the palm's normal (our choice, inside the normal active ranges
+#: MCP 0-90, PIP 0-100, DIP 0-90 degrees), and the thumb's: its base turned across the palm
+#: about the hand's long axis, then its MCP and IP joints flexed.
+FIST_FINGER_DEG = (85.0, 100.0, 60.0)
+FIST_THUMB_DEG = (45.0, 40.0, 45.0)
+#: MANO's finger chains (MANO joint order; thumb, index, middle, ring, pinky) and the OpenPose
+#: tip keypoint of each.
+_CHAINS = ((13, 14, 15), (1, 2, 3), (4, 5, 6), (10, 11, 12), (7, 8, 9))
+_CHAIN_TIPS = (4, 8, 12, 16, 20)
+
+
+def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
+    """(3, 3) rotation by ``angle`` radians about the unit ``axis`` (3,) (Rodrigues)."""
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    return np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * (k @ k)
+
+
+def fist_hand_pose(layer: ManoLayer) -> Tensor:
+    """(45,) the LBS model's hand pose (axis-angle, MANO's absolute convention) of a clenched
+    fist (:data:`FIST_FINGER_DEG`, :data:`FIST_THUMB_DEG`), built from the model's own flat
+    hand: each joint turns about the axis across its bone and the palm's normal (the side the
+    model's mean pose bends its fingers to), so the same code serves any MANO-format model."""
+    dt = layer.dtype
+    zero = layer.v_template.new_zeros(1, 48).to(dt)
+    mean = torch.cat([layer.v_template.new_zeros(3), layer.hands_mean]).to(dt)[None]
+    with torch.no_grad():
+        flat, bent = layer(pose=zero), layer(pose=mean)
+    joints = flat.joints[0].double().cpu().numpy()
+    tips = flat.keypoints[0].double().cpu().numpy()[list(_CHAIN_TIPS)]
+    bent_tips = bent.keypoints[0].double().cpu().numpy()[list(_CHAIN_TIPS)]
+    long_axis = joints[4] - joints[0]  # wrist -> middle MCP
+    long_axis /= np.linalg.norm(long_axis)
+    palmar = (bent_tips[1:] - tips[1:]).mean(0)
+    palmar -= (palmar @ long_axis) * long_axis
+    palmar /= np.linalg.norm(palmar)
+    pose = np.zeros((16, 3))
+    for finger, (chain, tip) in enumerate(zip(_CHAINS, tips, strict=True)):
+        points = [*joints[list(chain)], tip]
+        degrees = FIST_THUMB_DEG if finger == 0 else FIST_FINGER_DEG
+        for level, j in enumerate(chain):
+            bone = points[level + 1] - points[level]
+            if finger == 0 and level == 0:  # the thumb's base: across the palm
+                axis = long_axis.copy()
+                moved = _rotation(axis, math.radians(degrees[0])) @ bone
+                axis = axis if (moved - bone) @ palmar > 0 else -axis
+            else:  # flexion towards the palm
+                axis = np.cross(bone, palmar)
+                axis /= np.linalg.norm(axis)
+            # MANO's axis-angles are in rest coordinates and turn with the joints above, so
+            # a rest axis stays the joint's own axis in the posed hand
+            pose[j] = axis * math.radians(degrees[level])
+    return torch.as_tensor(pose[1:].reshape(45), dtype=dt)
+
+
+def mean_hand_pose_times(factor: float):
+    return lambda layer: factor * layer.hands_mean
+
+
+#: The scan-only placement's start hand poses (:attr:`ScanFitConfig.start_poses`): name ->
+#: the LBS model's (45,) hand pose. "mean" the model's mean hand pose, "flat" every finger
+#: straight, "curled" twice the mean's flexion, "fist" a clenched fist
+#: (:func:`fist_hand_pose`).
+START_POSES = {
+    "mean": mean_hand_pose_times(1.0),
+    "flat": mean_hand_pose_times(0.0),
+    "curled": mean_hand_pose_times(2.0),
+    "fist": fist_hand_pose,
+}
 
 
 def _search_orientation(
@@ -1168,8 +1240,8 @@ def _search_orientation(
     metres)], best first."""
     dt = layer.dtype
     mean_pose = torch.cat(
-        [layer.v_template.new_zeros(3), START_POSES[hand_pose] * layer.hands_mean]
-    ).to(dt)[None]
+        [layer.v_template.new_zeros(3).to(dt), START_POSES[hand_pose](layer).to(dt)]
+    )[None]
     with torch.no_grad():
         out = layer(pose=mean_pose)
     rest, root = out.vertices[0].double().numpy(), out.joints[0, 0].double().numpy()
