@@ -66,8 +66,8 @@ every method of the benchmark)
    :attr:`ScanFitConfig.start_poses` (the model's mean hand pose, the flat hand, twice the
    mean's flexion: :data:`START_POSES`, which also has a clenched fist,
    :func:`fist_hand_pose`, not in the default set: on the stress corpus it finds a fist's
-   thumb but not its fingers, docs/benchmarks.md) is aligned to the scan's principal axes in all 24
-   proper axis assignments (the rotation group of the cube), centroid on centroid (and, for
+   thumb but not its fingers, docs/benchmarks.md) is aligned to the scan's principal axes in
+   all 24 proper axis assignments (the rotation group of the cube), centroid on centroid (and, for
    a scan longer than the hand by more than :data:`ARM_MIN_EXCESS`, also at either end of
    it); each candidate is refined by a rigid two-way ICP. The
    :attr:`ScanFitConfig.placement_candidates` (3) lowest-error candidates of each start pose
@@ -1209,6 +1209,8 @@ def fist_hand_pose(layer: ManoLayer) -> Tensor:
 
 
 def mean_hand_pose_times(factor: float):
+    """A start pose (:data:`START_POSES`): ``layer -> (45,)`` the model's mean hand pose
+    times ``factor``."""
     return lambda layer: factor * layer.hands_mean
 
 
