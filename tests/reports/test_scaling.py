@@ -90,6 +90,19 @@ def test_main_writes_the_table_and_names_a_missing_study(tiny_world, tmp_path, c
     assert (tmp_path / "scaling.png").stat().st_size > 1000
     data = json.loads((tmp_path / "scaling.json").read_text())
     assert np.isclose(data["runs"][0]["summary"]["test"]["phrit_fit"][st.T2R], 1.5)
+    assert "Not finished" not in text
+    # a run still training (checkpoints, no test metrics) and one killed before its first
+    # checkpoint are named, with the step a resume starts from; the table keeps the finished
+    (tmp_path / "runs" / "b" / "checkpoints").mkdir(parents=True)
+    for name in ("step000500.ckpt", "step001000.ckpt", "last.ckpt"):
+        (tmp_path / "runs" / "b" / "checkpoints" / name).write_bytes(b"")
+    (tmp_path / "runs" / "c").mkdir()
+    assert st.unfinished(tmp_path) == [("b", 1000), ("c", None)]
+    assert st.main([str(tmp_path)]) == 0
+    text = (tmp_path / "scaling.md").read_text()
+    assert "| a |" in text and "| b |" not in text
+    named = "`b` (checkpoint at step 1,000), `c` (no checkpoint)."
+    assert f"Not finished (`make scaling` resumes them): {named}" in text
 
 
 def test_fit_sweep_table_orders_the_settings(tmp_path):

@@ -117,6 +117,22 @@ def collect(study: Path) -> list[dict]:
     return runs
 
 
+def unfinished(study: Path) -> list[tuple[str, int | None]]:
+    """The run folders under ``study/runs`` without test metrics (killed or still training):
+    (folder name, the step of its latest ``stepNNNNNN.ckpt`` or None), by name."""
+    out = []
+    for run in sorted(p for p in (study / "runs").iterdir() if p.is_dir()):
+        if (run / "metrics.json").is_file() and (run / "test_metrics.json").is_file():
+            continue
+        steps = [
+            int(c.stem[len("step") :])
+            for c in (run / "checkpoints").glob("step*.ckpt")
+            if c.stem[len("step") :].isdigit()
+        ]
+        out.append((run.name, max(steps) if steps else None))
+    return out
+
+
 def references(study: Path) -> dict[str, dict]:
     """The point-cloud benchmark's reference rows in ``study/references`` (method -> means)."""
     path = study / "references" / "pointcloud_metrics.json"
@@ -419,6 +435,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"phrit-scaling-table: error: {args.study}/runs: no finished run", file=sys.stderr)
         return 2
     body = table(args.study, runs) + fit_sweep_table(args.study)
+    waiting = unfinished(args.study)
+    if waiting:
+        named = ", ".join(
+            f"`{name}` ({'no checkpoint' if step is None else f'checkpoint at step {step:,}'})"
+            for name, step in waiting
+        )
+        body += f"\nNot finished (`make scaling` resumes them): {named}.\n"
     command = f"python -m phrit.reports.scaling {args.study}"
     write_text(
         args.study / "scaling.md",
