@@ -14,9 +14,8 @@ vertex count, anywhere in space, in metres, centimetres or millimetres (detected
 Without ``--keypoints`` / ``--registration`` the scan-only track of :mod:`phrit.fitting.scan`
 places the MANO-format model itself, from each hand pose of ``--start-poses`` (a comma list of
 :data:`phrit.fitting.scan.START_POSES`: mean, flat, curled by default, one is three times
-faster; also fist), and
-PHRIT starts from its keypoints; ``--keypoints`` (21
-OpenPose keypoints, ``.json`` / ``.npy`` / ``.npz`` as ``phrit-infer`` reads them) and
+faster; also fist), and PHRIT starts from its keypoints; ``--keypoints`` (21 OpenPose
+keypoints, ``.json`` / ``.npy`` / ``.npz`` as ``phrit-infer`` reads them) and
 ``--registration`` (a MANO registration ``.pkl``) are in the scan's own frame and units.
 
 The MANO-format model file is ``--mano-model``, else the training run's ``data.model_path``

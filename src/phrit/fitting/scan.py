@@ -1165,12 +1165,6 @@ _CHAINS = ((13, 14, 15), (1, 2, 3), (4, 5, 6), (10, 11, 12), (7, 8, 9))
 _CHAIN_TIPS = (4, 8, 12, 16, 20)
 
 
-def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
-    """(3, 3) rotation by ``angle`` radians about the unit ``axis`` (3,) (Rodrigues)."""
-    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
-    return np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * (k @ k)
-
-
 def fist_hand_pose(layer: ManoLayer) -> Tensor:
     """(45,) the LBS model's hand pose (axis-angle, MANO's absolute convention) of a clenched
     fist (:data:`FIST_FINGER_DEG`, :data:`FIST_THUMB_DEG`), built from the model's own flat
@@ -1197,7 +1191,8 @@ def fist_hand_pose(layer: ManoLayer) -> Tensor:
             bone = points[level + 1] - points[level]
             if finger == 0 and level == 0:  # the thumb's base: across the palm
                 axis = long_axis.copy()
-                moved = _rotation(axis, math.radians(degrees[0])) @ bone
+                turn = axis_angle_to_matrix(torch.as_tensor(axis * math.radians(degrees[0])))
+                moved = turn.numpy() @ bone
                 axis = axis if (moved - bone) @ palmar > 0 else -axis
             else:  # flexion towards the palm
                 axis = np.cross(bone, palmar)
@@ -1241,11 +1236,11 @@ def _search_orientation(
     the points' outward ``normals`` (N, 3), trimmed by ``trim``): [(LBS params, Chamfer-L1 in
     metres)], best first."""
     dt = layer.dtype
-    mean_pose = torch.cat(
+    start_pose = torch.cat(
         [layer.v_template.new_zeros(3).to(dt), START_POSES[hand_pose](layer).to(dt)]
     )[None]
     with torch.no_grad():
-        out = layer(pose=mean_pose)
+        out = layer(pose=start_pose)
     rest, root = out.vertices[0].double().numpy(), out.joints[0, 0].double().numpy()
     rest_n = None if normals is None else vertex_normals(rest, layer.faces().cpu().numpy())
     f_t, f_s = _proper_frame(rest), _proper_frame(pts)
@@ -1269,7 +1264,7 @@ def _search_orientation(
     found.sort(key=lambda c: c[2])
     out = []
     for rot, t, err in found[:keep]:
-        pose = mean_pose.clone()
+        pose = start_pose.clone()
         pose[:, :3] = matrix_to_axis_angle(torch.as_tensor(rot, dtype=dt))
         # R v + t = R (v - J0) + J0 + trans  =>  trans = t + R J0 - J0
         trans = torch.as_tensor(t + rot @ root - root, dtype=dt)[None]

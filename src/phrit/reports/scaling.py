@@ -124,11 +124,8 @@ def unfinished(study: Path) -> list[tuple[str, int | None]]:
     for run in sorted(p for p in (study / "runs").iterdir() if p.is_dir()):
         if (run / "metrics.json").is_file() and (run / "test_metrics.json").is_file():
             continue
-        steps = [
-            int(c.stem[len("step") :])
-            for c in (run / "checkpoints").glob("step*.ckpt")
-            if c.stem[len("step") :].isdigit()
-        ]
+        names = [c.stem.removeprefix("step") for c in (run / "checkpoints").glob("step*.ckpt")]
+        steps = [int(n) for n in names if n.isdigit()]
         out.append((run.name, max(steps) if steps else None))
     return out
 
