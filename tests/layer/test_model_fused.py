@@ -112,6 +112,54 @@ def test_kernel_matches_the_deformnet_over_the_softplus_range(points_per_slot):
 
 
 @pytest.mark.skipif(not HAS_COMPILER, reason="no C compiler")
+@pytest.mark.parametrize("num_points", [1, 150])  # one point; blocks of 64 and a remainder
+def test_jacobian_kernel_matches_the_deformnet_and_autograd(num_points):
+    """``deform_jacobian`` against the DeformNet's own Jacobian and against autograd, over
+    the soft-plus's range, with the points' parts in any order."""
+    torch.manual_seed(4)
+    net = DeformNet(hidden=24, stages=3)
+    with torch.no_grad():
+        for stage in net.stages:
+            stage.weights[0].mul_(8.0)
+            stage.weights[-1].normal_(0.0, 0.5)
+    part = torch.randint(0, 16, (num_points,))
+    x = 0.04 * torch.randn(num_points, 3)
+    cond = torch.randn(1, 16, net.cond_dim)
+    g, jac = fused.deform_jacobian(net, x, part, cond)
+    assert g.shape == (num_points, 3) and jac.shape == (num_points, 3, 3)
+    for i in range(num_points):
+        p = torch.tensor([int(part[i])])
+        xi = x[i : i + 1][None, None]
+        with torch.no_grad():
+            want_g, want_j = net.forward_with_jacobian(xi, cond, parts=p, cond_per_part=True)
+        torch.testing.assert_close(g[i], want_g[0, 0, 0], rtol=0, atol=2e-6)
+        torch.testing.assert_close(jac[i], want_j[0, 0, 0], rtol=1e-4, atol=2e-5)
+        auto = torch.autograd.functional.jacobian(
+            lambda y, p=p: net(y.view(1, 1, 1, 3), cond, parts=p, cond_per_part=True).view(3),
+            x[i],
+        )  # auto[c, a] = ∂g_c/∂y_a
+        torch.testing.assert_close(jac[i], auto.T, rtol=1e-4, atol=2e-5)
+    assert (jac - torch.eye(3)).abs().max() > 0.1  # the points really deform
+
+
+@pytest.mark.skipif(not HAS_COMPILER, reason="no C compiler")
+def test_trilinear_kernel_is_grid_sample():
+    """Channels of their own per point, points inside the grid and past its border."""
+    torch.manual_seed(5)
+    grid = torch.randn(3, 9, 7, 5)  # (C, z, y, x), each axis its own size
+    unit = 2.6 * torch.rand(4000, 3) - 1.3
+    channel = torch.randint(0, 3, (4000,))
+    got = fused.trilinear(grid, unit, channel)
+    want = torch.nn.functional.grid_sample(
+        grid[None], unit.view(1, -1, 1, 1, 3), align_corners=True, padding_mode="border"
+    )[0, :, :, 0, 0]
+    torch.testing.assert_close(got, want[channel, torch.arange(4000)], rtol=0, atol=1e-6)
+    first = fused.trilinear(grid, unit)  # no channels: channel 0
+    torch.testing.assert_close(first, want[0], rtol=0, atol=1e-6)
+    assert fused.trilinear(grid.double(), unit.double()) is None  # float32 CPU only
+
+
+@pytest.mark.skipif(not HAS_COMPILER, reason="no C compiler")
 def test_autograd_takes_the_fused_path_only_with_a_frozen_deformnet(deformed):
     """A trainable DeformNet under autograd gets the node path (its weights need gradients the
     kernel does not give); a frozen one the kernel and its backward, whose gradients with

@@ -128,7 +128,9 @@ def test_gradients_match_finite_differences(net_layer, posed):
     mesh = trimesh.Trimesh(verts.numpy(), faces.numpy(), process=False)
     ids = _single_part(layer)[:4]
     normals = torch.as_tensor(mesh.vertex_normals[ids.numpy()])
-    pts = (verts[ids].double() + 0.003 * normals)[None].requires_grad_(True)
+    # 3 mm out (refined by Newton's method) and 3 cm out (the candidate itself)
+    pts = torch.cat([verts[ids].double() + 0.003 * normals, verts[ids].double() + 0.03 * normals])
+    pts = pts[None].requires_grad_(True)
     kp64 = kp.double().requires_grad_(True)
     gamma = layer64.network.mean_code().detach()[None].clone().requires_grad_(True)
     d = layer64.sdf(pts, kp64, gamma)
@@ -154,6 +156,56 @@ def test_gradients_match_finite_differences(net_layer, posed):
         assert fd(kp64, (0, j, a)) == pytest.approx(float(g_kp[0, j, a]), abs=1e-5)
     for k in (0, 50):
         assert fd(gamma, (0, k)) == pytest.approx(float(g_gamma[0, k]), abs=1e-5)
+
+
+def _full_rule(layer: HandModel) -> HandModel:
+    """The layer with sdf's shortcuts off: every part's candidate, RefNet itself, Newton's
+    method for every point."""
+    full = copy.copy(layer)
+    full.SDF_CANDIDATE_PARTS, full.SDF_GRID, full.NEWTON_NEAR_M = None, None, float("inf")
+    return full
+
+
+def test_the_shortcuts_keep_the_full_rules_distances(net_layer, posed):
+    """Near the surface the points the fast rule refines get the full rule's distances;
+    farther out, where it takes the candidate as it is, the same sign and nearly the same
+    distance."""
+    net, layer = net_layer
+    kp, verts, faces = posed
+    mesh = trimesh.Trimesh(verts.numpy(), faces.numpy(), process=False)
+    normals = torch.as_tensor(mesh.vertex_normals.copy(), dtype=torch.float32)
+    ids = torch.arange(0, len(verts), 7)
+    offsets = torch.tensor([-0.002, 0.001, 0.003, 0.02, 0.04])
+    pts = (verts[ids][None] + offsets[:, None, None] * normals[ids][None]).reshape(1, -1, 3)
+    with torch.no_grad():
+        fast = layer.sdf(pts, kp)[0].view(len(offsets), -1)
+        full = _full_rule(layer).sdf(pts, kp)[0].view(len(offsets), -1)
+    near = (fast[:3] - full[:3]).abs()
+    assert near.median() < 1e-5 and near.quantile(0.9) < 3e-4, (near.median(), near.quantile(0.9))
+    far = fast[3:] - full[3:]
+    assert (fast[4] > 0.01).float().mean() > 0.95  # really far from the hand (past 1 cm)
+    assert (torch.sign(fast[3:]) == torch.sign(full[3:])).float().mean() > 0.99
+    assert far.abs().median() < 1e-3, far.abs().median()
+
+
+def test_the_refnet_grid_follows_refnets_weights(net_layer, posed):
+    """Points past NEWTON_NEAR_M read RefNet's grid; when RefNet's weights change (its output
+    bias moved by 5 mm) the grid is rebuilt, so their distances move with it."""
+    net, layer = net_layer
+    kp, verts, faces = posed
+    moved = copy.deepcopy(layer)
+    pts = (verts[::50] + torch.tensor([0.0, 0.0, 0.03]))[None]
+    with torch.no_grad():
+        before = moved.sdf(pts, kp)[0]
+        bias = moved.network.refnet.linears[-1].bias
+        bias += 0.005 / moved.network.refnet.scale
+        after = moved.sdf(pts, kp)[0]
+    far = before > moved.NEWTON_NEAR_M + 0.005
+    assert far.sum() > 5
+    # inside the canonical box the distance moves by the bias; past it, by less
+    shift = after[far] - before[far]
+    assert (shift > 0).all() and (shift <= 0.005 + 1e-6).all()
+    assert (shift - 0.005).abs().median() < 1e-6, shift
 
 
 def test_shapes_chunks_and_the_kernel(net_layer, posed):

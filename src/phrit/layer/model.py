@@ -71,7 +71,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from phrit.conventions import NUM_PARTS
+from phrit.conventions import BONE_END, BONE_START, NUM_PARTS, PART_BONE
 from phrit.layer.mesh import extract_mesh, sparse_weights, upsample_weights
 from phrit.layer.skeleton import (
     SkeletonFeatures,
@@ -1246,8 +1246,25 @@ class HandModel(nn.Module):
     #: :meth:`sdf`: the gradients go through the fixed weights' Jacobian where the full one's
     #: determinant is below this fraction of its.
     MIN_JACOBIAN_RATIO = 0.1
-    #: :meth:`sdf`: points per chunk and hand (16 candidates each).
-    SDF_CHUNK_POINTS = 8192
+    #: :meth:`sdf`: points per chunk and hand (:attr:`SDF_CANDIDATE_PARTS` candidates each).
+    SDF_CHUNK_POINTS = 32768
+    #: :meth:`sdf`: Newton's method (step 4) only for points whose chosen candidate is within
+    #: this of the surface, or inside; farther out the candidate is the answer (``inf``:
+    #: every point; measured on 4 test hands: 0.015 / 0.01 m give the same errors, within
+    #: 0.01 mm, and the sign at 2-30 mm the same to 0.01 %).
+    NEWTON_NEAR_M = 0.01
+    #: :meth:`sdf`: RefNet sampled once on a grid of this many points per axis over the
+    #: canonical box (:meth:`_refnet_grid`), read trilinearly for the choice of part (step 3),
+    #: for the tests of steps 4 and for the distance of the points past
+    #: :attr:`NEWTON_NEAR_M`; the points refined by Newton get RefNet's own value. ``None``:
+    #: RefNet everywhere.
+    SDF_GRID = 64
+    #: :meth:`sdf`: candidates (step 1) of this many parts per point, the palm and the finger
+    #: parts whose bones pass nearest (:meth:`_candidate_parts`); ``None``: all 16. Measured
+    #: on 4 test hands against the layer's mesh (|d| < 2 / 2-10 / 10-30 mm): 16 parts 0.390 /
+    #: 0.813 / 2.515 mm, 6 parts 0.376 / 0.739 / 2.150, 4 parts 0.416 / 0.759 / 2.042 (the
+    #: farther parts' maps only add wrong candidates).
+    SDF_CANDIDATE_PARTS = 6
 
     def sdf(
         self,
@@ -1269,8 +1286,10 @@ class HandModel(nn.Module):
         How a point ``x`` is taken back to the canonical space, where RefNet ``f`` gives the
         distance (the combination of the 16 parts):
 
-        1. every part's InvDeformNet gives a candidate ``x_c^i = C_i g_i⁻¹(D_i⁻¹ x)`` (the fused
-           kernel where :meth:`forward` would use it, else torch);
+        1. the InvDeformNets of :attr:`SDF_CANDIDATE_PARTS` parts -- the palm and the finger
+           parts whose bones pass nearest ``x`` -- give candidates
+           ``x_c^i = C_i g_i⁻¹(D_i⁻¹ x)`` (the fused kernel where :meth:`forward` would use
+           it, else torch);
         2. a candidate counts for part ``i`` only when it lies in that part's region: the
            template's skinning weight of part ``i`` at the candidate
            (:meth:`PhritNetwork.canonical_weights`, interpolated on a grid) is at least
@@ -1278,7 +1297,9 @@ class HandModel(nn.Module):
            point into another part's region (the middle finger's map of a point beside the
            index finger, say) is out;
         3. the part ``p`` with the smallest distance among them is taken (the hand is the
-           union of its parts);
+           union of its parts; the distances read from RefNet's grid, :attr:`SDF_GRID`);
+           past :attr:`NEWTON_NEAR_M` outside, that candidate and its grid distance are the
+           answer (step 5); nearer, and inside,
         4. its candidate is refined by Newton's method on that part's forward map,
            ``D_p g_p(y) = x`` (:attr:`NEWTON_STEPS`; InvDeformNets are trained to invert the
            DeformNets, not exactly), and from there on the layer's own blended map,
@@ -1288,7 +1309,7 @@ class HandModel(nn.Module):
            :attr:`BLEND_NEAR_M` of the surface, and unless that takes a point more than
            :attr:`BLEND_SIGN_MARGIN_M` outside to inside (farther out the blended map's steps
            can jump into the hand); the last step carries the gradients (implicit
-           differentiation: ``∂y/∂x = (∂F/∂y)⁻¹``);
+           differentiation: ``∂y/∂x = (∂F/∂y)⁻¹``), and RefNet itself gives its distance;
         5. ``sdf = max(f(x_c), d_box(x_c))``, ``d_box`` the signed distance to the canonical
            box, where the layer's canonical mesh is capped (the wrist); outside the box
            ``f`` is taken at the closest box point ``b`` and combined as
@@ -1300,7 +1321,9 @@ class HandModel(nn.Module):
         |d| < 2 mm, 67 / 82 % sign), skinning-weighted means worse still; the blended map of
         step 4 takes the error against the layer's own mesh at |d| < 2 mm from 0.90 to
         0.19 mm on one test hand (1 step; 2 steps: 0.17 mm there, but worse between the
-        fingers and at 10-30 mm).
+        fingers and at 10-30 mm). Steps 1 and 3's shortcuts (6 parts, the grid, no Newton
+        past 10 mm) made 100k points of a test hand 11× faster (9.1 -> 0.80 s, one thread) and
+        the errors smaller in every shell (docs/layer.md).
 
         Differentiable w.r.t. ``points``, ``keypoints`` and ``gamma`` (a.e.: the part choice is
         piecewise constant), in chunks of :attr:`SDF_CHUNK_POINTS` points per hand.
@@ -1323,61 +1346,159 @@ class HandModel(nn.Module):
         :meth:`correspondence` up to the layer's blend between parts."""
         return self._unpose(points, keypoints, gamma, is_left, sanity_checks, locate=True)
 
-    def _region_weights(self, xc: Tensor) -> Tensor:
-        """``xc (P, M, 3)`` canonical candidates of parts ``0..P-1`` -> ``(P, M)`` the
+    def _region_weights(self, xc: Tensor, parts: Tensor) -> Tensor:
+        """``xc (K, M, 3)`` canonical candidates of parts ``parts (K, M)`` -> ``(K, M)`` the
         template's weight of each candidate's own part there
         (:meth:`PhritNetwork.canonical_weights` on its grid, no autograd)."""
-        w = self.network.canonical_weights(xc, interpolated=True)  # (P, M, 16)
-        own = torch.arange(xc.shape[0], device=xc.device)
-        return w[own, :, own]
+        from phrit.nets import fused
 
-    def _canonical_sdf(self, xc: Tensor) -> Tensor:
+        net = self.network
+        lo, hi = net.canonical_bounds.to(xc.dtype)
+        unit = (2 * (xc.detach() - lo) / (hi - lo) - 1).to(torch.float32).reshape(-1, 3)
+        grid = net._weight_grid()  # (16, 1, R, R, R)
+        out = fused.trilinear(grid[:, 0], unit, parts.reshape(-1)) if self.fused else None
+        if out is None:
+            w = torch.nn.functional.grid_sample(
+                grid.view(1, NUM_PARTS, *grid.shape[2:]),
+                unit.reshape(1, -1, 1, 1, 3),
+                mode="bilinear",
+                padding_mode="border",
+                align_corners=True,
+            )[0, :, :, 0, 0]  # (16, K·M)
+            out = w.gather(0, parts.reshape(1, -1))[0]
+        return out.view(parts.shape).to(xc.dtype)
+
+    def _refnet_grid(self) -> Tensor | None:
+        """``(1, 1, R, R, R)`` RefNet at an ``R`` = :attr:`SDF_GRID` grid over the canonical box
+        (``grid_sample``'s ``[z, y, x]`` order), in the layer's dtype, no autograd; built on
+        the first call (~1 s at 64³ on one thread) and again when RefNet's weights change
+        (their version counters), per device. None when :attr:`SDF_GRID` is None."""
+        if self.SDF_GRID is None:
+            return None
+        net = self.network
+        ref = net.refnet
+        lo, hi = net.canonical_bounds.detach()
+        key = (
+            int(self.SDF_GRID),
+            lo.device,
+            self.dtype,
+            tuple((t.data_ptr(), t._version) for t in ref.parameters()),
+        )
+        cache = self.__dict__.setdefault("_refnet_grid_cache", {})
+        if key not in cache:
+            cache.clear()
+            r = int(self.SDF_GRID)
+            axes = [
+                torch.linspace(float(lo[a]), float(hi[a]), r, dtype=self.dtype) for a in range(3)
+            ]
+            z, y, x = torch.meshgrid(axes[2], axes[1], axes[0], indexing="ij")
+            pts = torch.stack([x, y, z], dim=-1).reshape(-1, 3).to(lo.device)
+            with torch.no_grad():
+                f = torch.cat([ref(c) for c in pts.split(65536)])
+            cache[key] = f.view(1, 1, r, r, r)
+        return cache[key]
+
+    def _canonical_sdf(self, xc: Tensor, coarse: bool = False) -> Tensor:
         """RefNet's distance ``(...)`` at ``xc (..., 3)``, cut by the canonical box (step 5 of
-        :meth:`sdf`)."""
+        :meth:`sdf`); ``coarse``: read trilinearly from :meth:`_refnet_grid` instead
+        (differentiable in ``xc``; RefNet itself when :attr:`SDF_GRID` is None)."""
         lo, hi = self.network.canonical_bounds.to(xc.dtype)
         inside_box = xc.clamp(lo, hi)
-        f = self.network.refnet(inside_box)
+        grid = self._refnet_grid() if coarse else None
+        if grid is None:
+            f = self.network.refnet(inside_box)
+        else:
+            from phrit.nets import fused
+
+            unit = 2 * (inside_box - lo) / (hi - lo) - 1
+            f = None
+            if self.fused and not (torch.is_grad_enabled() and xc.requires_grad):
+                f = fused.trilinear(grid[0], unit.reshape(-1, 3))
+            if f is None:
+                f = torch.nn.functional.grid_sample(
+                    grid.to(xc.dtype),
+                    unit.reshape(1, -1, 1, 1, 3),
+                    mode="bilinear",
+                    padding_mode="border",
+                    align_corners=True,
+                )
+            f = f.reshape(xc.shape[:-1])
         q = torch.maximum(lo - xc, xc - hi)
         outside = q.clamp_min(0).norm(dim=-1)
         d_box = outside + q.amax(-1).clamp_max(0)
         far = torch.where(f > 0, torch.sqrt(f.clamp_min(0) ** 2 + outside**2 + 1e-30), outside)
         return torch.where(outside > 0, far, torch.maximum(f, d_box))
 
-    def _candidates(self, local: Tensor, cond: Tensor) -> Tensor:
-        """``local (P, M, 3)`` part-local posed points ``D_i⁻¹ x`` -> ``(P, M, 3)`` canonical
-        candidates ``C_i g_i⁻¹(·)`` of one hand (``cond (1, P, C)``), no autograd; through
-        the fused kernel when the layer's forward would use it."""
+    def _candidate_parts(self, x: Tensor, keypoints: Tensor) -> Tensor | None:
+        """The parts whose candidates :meth:`sdf` computes for posed points ``x (M, 3)`` of
+        the hand of ``keypoints (21, 3)`` (both right-hand space, wrist at the origin):
+        ``(K, M)`` part indices, the palm and the ``K - 1`` finger parts whose bones (segment
+        from the part's joint to the next keypoint) pass nearest the point, K =
+        :attr:`SDF_CANDIDATE_PARTS` (all 16 when it is None or 16)."""
+        k = self.SDF_CANDIDATE_PARTS
+        if k is None or k >= NUM_PARTS:
+            return torch.arange(NUM_PARTS, device=x.device)[:, None].expand(-1, x.shape[0])
+        bones = torch.as_tensor(PART_BONE[1:] - 1, device=x.device)
+        start = keypoints[torch.as_tensor(BONE_START, device=x.device)[bones]]  # (15, 3)
+        end = keypoints[torch.as_tensor(BONE_END, device=x.device)[bones]]
+        seg = end - start
+        t = ((x[:, None] - start) * seg).sum(-1) / (seg * seg).sum(-1).clamp_min(1e-12)
+        foot = start + t.clamp(0, 1)[..., None] * seg  # (M, 15, 3)
+        dist = (x[:, None] - foot).norm(dim=-1)
+        nearest = dist.topk(k - 1, dim=1, largest=False).indices.T + 1  # (K - 1, M)
+        return torch.cat([torch.zeros_like(nearest[:1]), nearest])
+
+    def _candidates(self, local: Tensor, cond: Tensor, parts: Tensor) -> Tensor:
+        """``local (16, M, 3)`` part-local posed points ``D_i⁻¹ x`` of one hand
+        (``cond (1, 16, C)``) and ``parts (K, M)`` (:meth:`_candidate_parts`) -> ``(K, M, 3)``
+        the canonical candidates ``C_i g_i⁻¹(·)`` of those parts, no autograd; through the
+        fused kernel when the layer's forward would use it."""
         from phrit.nets import fused
 
         net = self.network
         frames = net.canonical_frames.to(local.dtype)
-        use_kernel = (
-            self.fused
-            and local.device.type == "cpu"
-            and local.dtype == torch.float32
-            and fused.supports(net.inv_deform)
-            and fused.available()
-        )
-        if not use_kernel:
-            return transform_points(frames, net.inv_deform(local[None], cond))[0]
-        parts, m = local.shape[:2]
-        q = 128
-        slots = -(-m // q)
-        pts = local.new_zeros(parts, slots * q, 3)
-        pts[:, :m] = local
-        slot_part = torch.arange(parts, device=local.device).repeat_interleave(slots)
-        slot_vertex = torch.arange(parts * slots * q, device=local.device).view(-1, q)
-        out = fused.deform_blend(
-            net.inv_deform,
-            pts.view(parts * slots, q, 3),
-            slot_part,
-            slot_vertex,
-            torch.ones(parts * slots, q, dtype=torch.float32, device=local.device),
-            cond,
-            frames[None],
-            parts * slots * q,
-        )
-        return out.view(parts, slots * q, 3)[:, :m]
+        m = local.shape[1]
+        pair_part, order = parts.reshape(-1).sort(stable=True)
+        pair_point = torch.arange(m, device=local.device).repeat(parts.shape[0])[order]
+        res = local.new_empty(len(pair_part), 3)  # the pairs by part
+        if not self._kernel_for(net.inv_deform, local):
+            counts = torch.bincount(pair_part, minlength=NUM_PARTS).tolist()
+            done = 0
+            for p, n in enumerate(counts):
+                if n:
+                    pp = torch.tensor([p], device=local.device)
+                    pts = local[p, pair_point[done : done + n]]
+                    y = net.inv_deform(pts[None, None], cond, parts=pp, cond_per_part=True)
+                    res[done : done + n] = transform_points(frames[p : p + 1], y[0])[0]
+                    done += n
+        else:
+            # each part's run padded to slots of q points
+            q = 128
+            counts = torch.bincount(pair_part, minlength=NUM_PARTS)
+            slots = (counts + q - 1) // q
+            first_slot = torch.cumsum(slots, 0) - slots
+            first_pair = torch.cumsum(counts, 0) - counts
+            rank = torch.arange(len(pair_part), device=local.device) - first_pair[pair_part]
+            where = first_slot[pair_part] * q + rank  # each pair's place in the slots
+            total = int(slots.sum())
+            pts = local.new_zeros(total * q, 3)
+            pts[where] = local[pair_part, pair_point]
+            slot_part = torch.arange(NUM_PARTS, device=local.device).repeat_interleave(slots)
+            slot_vertex = torch.arange(total * q, device=local.device).view(-1, q)
+            out = fused.deform_blend(
+                net.inv_deform,
+                pts.view(total, q, 3),
+                slot_part,
+                slot_vertex,
+                torch.ones(total, q, dtype=torch.float32, device=local.device),
+                cond,
+                frames[None],
+                total * q,
+            )[0]
+            res = out[where]
+        cand = local.new_empty(parts.numel(), 3)
+        cand[order] = res
+        return cand.view(*parts.shape, 3)
 
     def _unpose(self, points, keypoints, gamma, is_left, sanity_checks, locate: bool):
         """:meth:`sdf` / :meth:`canonical_points` for validated inputs (see there)."""
@@ -1413,7 +1534,9 @@ class HandModel(nn.Module):
         x = torch.where(flags[:, None, None], mirror_keypoints(x), x)
         step = self.SDF_CHUNK_POINTS
         chunks = [
-            self._unpose_hand(x[b, i : i + step], feats.part_frames[b], cond[b : b + 1])
+            self._unpose_hand(
+                x[b, i : i + step], feats.part_frames[b], cond[b : b + 1], feats.keypoints[b]
+            )
             for b in range(bsz)
             for i in range(0, x.shape[1], step)
         ]
@@ -1455,101 +1578,174 @@ class HandModel(nn.Module):
             face, bary = (None, None) if face is None else (face[0], bary[0])
         return PointCorrespondence(canonical, part, face, bary, dist)
 
-    def _unpose_hand(self, x: Tensor, frames: Tensor, cond: Tensor):
+    def _unpose_hand(self, x: Tensor, frames: Tensor, cond: Tensor, keypoints: Tensor):
         """One hand's chunk: ``x (M, 3)`` (right-hand space, wrist at the origin), posed part
-        frames ``(16, 4, 4)``, ``cond (1, 16, C)`` -> canonical ``(M, 3)``, part ``(M,)``,
-        sdf ``(M,)`` (:meth:`sdf`'s steps 1-5)."""
+        frames ``(16, 4, 4)``, ``cond (1, 16, C)``, ``keypoints (21, 3)`` -> canonical
+        ``(M, 3)``, part ``(M,)``, sdf ``(M,)`` (:meth:`sdf`'s steps 1-5)."""
         net = self.network
         m = x.shape[0]
+        ar = torch.arange(m, device=x.device)
         inv_posed = invert_frames(frames)  # (16, 4, 4)
+        canon = net.canonical_frames.to(x.dtype)
         with torch.no_grad():
             local = transform_points(inv_posed, x.detach()[None])
-            cand = self._candidates(local, cond.detach())  # (16, M, 3)
-            region = self._region_weights(cand)
+            parts = self._candidate_parts(x.detach(), keypoints.detach())  # (K, M)
+            cand = self._candidates(local, cond.detach(), parts)  # (K, M, 3)
+            region = self._region_weights(cand, parts)
             valid = region >= self.REGION_WEIGHT
-            valid[region.argmax(0), torch.arange(m, device=x.device)] = True
-            idx_p, idx_n = valid.nonzero(as_tuple=True)
+            valid[region.argmax(0), ar] = True
+            idx_k, idx_n = valid.nonzero(as_tuple=True)
             d = torch.full_like(region, float("inf"))
-            d[idx_p, idx_n] = self._canonical_sdf(cand[idx_p, idx_n])
-            part = d.argmin(0)  # (M,)
-            ar = torch.arange(m, device=x.device)
-            inv_c = invert_frames(net.canonical_frames.to(x.dtype))[part]  # (M, 4, 4)
-            y = transform_points(inv_c, cand[part, ar][:, None])[:, 0]
-            target = local[part, ar]
+            d[idx_k, idx_n] = self._canonical_sdf(cand[idx_k, idx_n], coarse=True)
+            best = d.argmin(0)  # (M,)
+            part, f_cand, cand = parts[best, ar], d[best, ar], cand[best, ar]  # (M,) (M, 3)
+            # Newton's method (step 4) near the surface and inside; farther out the candidate
+            solve = (f_cand <= self.NEWTON_NEAR_M).nonzero().flatten()
+            part_s = part[solve]
+            inv_c = invert_frames(canon)[part_s]  # (S, 4, 4)
+            y = transform_points(inv_c, cand[solve][:, None])[:, 0]
+            target = local[part_s, solve]
             for _ in range(self.NEWTON_STEPS):
-                y = y - self._newton_step(y, target, part, cond)[0]
+                y = y - self._newton_step(y, target, part_s, cond)[0]
             # from part p's own solution on to the layer's blended map (step 4), near the
             # surface only: far from the hand (where several parts' maps disagree and the
             # blended map's Newton steps can jump into the hand) the part's own solution is
             # kept; so is it where the blended one would turn a point clearly outside into one
             # inside
-            yc0 = transform_points(net.canonical_frames.to(x.dtype)[part], y[:, None])[:, 0]
-            f0 = self._canonical_sdf(yc0)
+            yc0 = transform_points(canon[part_s], y[:, None])[:, 0]
+            f0 = self._canonical_sdf(yc0, coarse=True)
             near = (f0.abs() <= self.BLEND_NEAR_M).nonzero().flatten()
             yc = yc0.clone()
-            jump = torch.ones(m, dtype=torch.bool, device=x.device)
+            jump = torch.ones(len(solve), dtype=torch.bool, device=x.device)
             if len(near):
-                yn, xn = yc0[near], x.detach()[near]
+                yn, xn = yc0[near], x.detach()[solve[near]]
                 for _ in range(self.BLEND_NEWTON_STEPS):
                     yn = yn - self._blend_newton_step(yn, xn, frames.detach(), cond.detach())[0]
                 yc[near] = yn
                 jump[near] = ~torch.isfinite(yn).all(-1) | (
-                    (f0[near] > self.BLEND_SIGN_MARGIN_M) & (self._canonical_sdf(yn) < 0)
+                    (f0[near] > self.BLEND_SIGN_MARGIN_M)
+                    & (self._canonical_sdf(yn, coarse=True) < 0)
                 )
             blended, own = (~jump).nonzero().flatten(), jump.nonzero().flatten()
+            unsolved = torch.ones(m, dtype=torch.bool, device=x.device)
+            unsolved[solve] = False
+            far = unsolved.nonzero().flatten()
         # the last step, with gradients (y and J held fixed): on the blended map
         # y* = y - (∂F/∂y)⁻¹ (F(y) - x), on the part's own y* = y - J⁻ᵀ (g_p(y) - D_p⁻¹ x)
-        xc = yc.new_zeros(m, 3)
+        xc = x.new_zeros(m, 3) if x.requires_grad else yc.new_zeros(m, 3)
+        dist = x.new_zeros(m)
         if len(blended):
-            delta, _ = self._blend_newton_step(yc[blended], x[blended], frames, cond)
-            xc = xc.index_put((blended,), yc[blended] - delta)
+            rows = solve[blended]
+            delta, _ = self._blend_newton_step(yc[blended], x[rows], frames, cond)
+            xc = xc.index_put((rows,), yc[blended] - delta)
         if len(own):
-            target = transform_points(inv_posed[part[own]], x[own][:, None])[:, 0]
-            delta, _ = self._newton_step(y[own], target, part[own], cond)
+            rows = solve[own]
+            target = transform_points(inv_posed[part[rows]], x[rows][:, None])[:, 0]
+            delta, _ = self._newton_step(y[own], target, part[rows], cond)
             y_own = (y[own] - delta)[:, None]
-            xc = xc.index_put(
-                (own,), transform_points(net.canonical_frames.to(x.dtype)[part[own]], y_own)[:, 0]
-            )
-        return xc, part, self._canonical_sdf(xc)
+            xc = xc.index_put((rows,), transform_points(canon[part[rows]], y_own)[:, 0])
+        if len(solve):
+            dist = dist.index_put((solve,), self._canonical_sdf(xc[solve]))
+        if len(far):
+            xc_far = self._candidate_of(x[far], part[far], inv_posed, cond)
+            if xc_far is None:  # no gradients wanted: the candidate and its distance as found
+                xc = xc.index_put((far,), cand[far])
+                dist = dist.index_put((far,), f_cand[far])
+            else:
+                xc = xc.index_put((far,), xc_far)
+                dist = dist.index_put((far,), self._canonical_sdf(xc_far, coarse=True))
+        return xc, part, dist
+
+    def _candidate_of(self, x: Tensor, part: Tensor, inv_posed: Tensor, cond: Tensor):
+        """The candidates ``C_p g_p⁻¹(D_p⁻¹ x)`` ``(M, 3)`` of posed points ``x (M, 3)`` for
+        their parts ``part (M,)``, with the gradients of ``x``, the frames and ``cond``; None
+        when none are wanted (autograd off, or nothing requires them)."""
+        if not torch.is_grad_enabled() or not (
+            x.requires_grad or inv_posed.requires_grad or cond.requires_grad
+        ):
+            return None
+        net = self.network
+        canon = net.canonical_frames.to(x.dtype)
+        out = x.new_zeros(x.shape[0], 3)
+        for p in torch.unique(part).tolist():
+            sel = (part == p).nonzero().flatten()
+            local = transform_points(inv_posed[p : p + 1], x[sel][None])  # (1, n, 3)
+            pp = torch.tensor([p], device=x.device)
+            y = net.inv_deform(local[None], cond, parts=pp, cond_per_part=True)[0]  # (1, n, 3)
+            out = out.index_put((sel,), transform_points(canon[p : p + 1], y)[0])
+        return out
+
+    def _kernel_for(self, deform, like: Tensor) -> bool:
+        """Whether :mod:`phrit.nets.fused` computes ``deform`` for tensors like ``like``
+        (the layer's kernel on, CPU, float32, a DeformNet of the kernel's form, built)."""
+        from phrit.nets import fused
+
+        return (
+            self.fused
+            and like.device.type == "cpu"
+            and like.dtype == torch.float32
+            and fused.supports(deform)
+            and fused.available()
+        )
+
+    def _deform_jacobian(self, y: Tensor, part: Tensor, cond: Tensor) -> tuple[Tensor, Tensor]:
+        """``g_p(y) (M, 3)`` and ``J (M, 3, 3)`` (``J[i, a, c] = ∂g_c/∂y_a``) of part-local
+        points ``y (M, 3)`` of parts ``part (M,)``, no autograd: the fused kernel where it
+        applies, else one torch call per part present."""
+        from phrit.nets import fused
+
+        deform = self.network.deform
+        if self._kernel_for(deform, y):
+            return fused.deform_jacobian(deform, y, part, cond)
+        g, jac = y.new_zeros(y.shape[0], 3), y.new_zeros(y.shape[0], 3, 3)
+        with torch.no_grad():
+            for p in torch.unique(part).tolist():
+                sel = (part == p).nonzero().flatten()
+                pp = torch.tensor([p], device=y.device)
+                gp, jp = deform.forward_with_jacobian(
+                    y[sel][None, None], cond.detach(), parts=pp, cond_per_part=True
+                )
+                g[sel], jac[sel] = gp[0, 0], jp[0, 0]
+        return g, jac
 
     def _newton_step(self, y: Tensor, target: Tensor, part: Tensor, cond: Tensor):
         """The Newton update ``δ (M, 3)`` of ``g_p(y) = target`` (part-local; ``y`` and the
-        Jacobian without gradients, ``g_p(y)`` and ``target`` with them), one DeformNet call
-        per part present, and the residual ``(M, 3)``."""
+        Jacobian without gradients, ``g_p(y)`` and ``target`` with them), and the residual
+        ``(M, 3)``."""
         deform = self.network.deform
-        g = torch.zeros_like(target if target.requires_grad else y)
-        jac = y.new_zeros(y.shape[0], 3, 3)
-        for p in torch.unique(part).tolist():
-            sel = (part == p).nonzero().flatten()
-            pp = torch.tensor([p], device=y.device)
-            yp = y[sel][None, None]  # (1, 1, n, 3)
-            with torch.no_grad():
-                _, jp = deform.forward_with_jacobian(
-                    yp, cond.detach(), parts=pp, cond_per_part=True
-                )
-            jac[sel] = jp[0, 0]
-            g = g.index_put((sel,), deform(yp, cond, parts=pp, cond_per_part=True)[0, 0])
+        g, jac = self._deform_jacobian(y.detach(), part, cond.detach())
+        if torch.is_grad_enabled() and (target.requires_grad or cond.requires_grad):
+            g = torch.zeros_like(target)
+            for p in torch.unique(part).tolist():
+                sel = (part == p).nonzero().flatten()
+                pp = torch.tensor([p], device=y.device)
+                yp = y.detach()[sel][None, None]  # (1, 1, n, 3)
+                g = g.index_put((sel,), deform(yp, cond, parts=pp, cond_per_part=True)[0, 0])
         residual = g - target
         # jac[a, c] = ∂g_c/∂y_a: g(y + δ) ≈ g(y) + δ J, so δ solves Jᵀ δ = residual
         delta = torch.linalg.solve(jac.transpose(-1, -2), residual[..., None])[..., 0]
         return delta, residual
 
-    def _blend_weights(self, yc: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    def _blend_weights(
+        self, yc: Tensor, derivatives: bool = True
+    ) -> tuple[Tensor, Tensor, Tensor | None]:
         """The layer's weights at canonical points ``yc (M, 3)``: the template's
         (:meth:`PhritNetwork.grid_weights`), the ``max_parts`` largest, those
         at or below ``weight_threshold`` zeroed (the largest kept), renormalised -- as the
         layer's vertices' (:func:`~phrit.layer.mesh.sparse_weights`). Returns parts ``(M, K)``,
         weights ``(M, K)`` and their derivatives ``(M, K, 3)`` in ``yc`` (the choice of parts
-        held fixed), all without autograd."""
+        held fixed; None unless ``derivatives``), all without autograd."""
         net = self.network
-        with torch.enable_grad():
-            y = yc.detach().requires_grad_(True)
+        with torch.set_grad_enabled(derivatives):
+            y = yc.detach().requires_grad_(derivatives)
             w = net.grid_weights(y, yc.dtype)  # (M, 16)
             val, idx = w.clamp_min(0).topk(min(self.max_parts, NUM_PARTS), dim=-1)
             keep = val > self.weight_threshold
             keep[:, 0] = True
             val = torch.where(keep, val, torch.zeros_like(val))
             val = val / val.sum(-1, keepdim=True).clamp_min(1e-12)
+            if not derivatives:
+                return idx, val, None
             dval = torch.stack(
                 [
                     torch.autograd.grad(val[:, k].sum(), y, retain_graph=True)[0]
@@ -1574,34 +1770,37 @@ class HandModel(nn.Module):
         m = yc.shape[0]
         canon = net.canonical_frames.to(yc.dtype)
         inv_c = invert_frames(canon)
-        idx, val, dval = self._blend_weights(yc)
         grad = torch.is_grad_enabled() and (
             x.requires_grad or frames.requires_grad or cond.requires_grad
         )
+        idx, val, dval = self._blend_weights(yc, derivatives=grad)
         f = x.new_zeros(m, 3) if grad else yc.new_zeros(m, 3)
         jac = yc.new_zeros(m, 3, 3)  # the weights held fixed
         jac_w = yc.new_zeros(m, 3, 3)  # the weights' own variation
-        for p in torch.unique(idx[val > 0]).tolist():
-            rows, slot = ((idx == p) & (val > 0)).nonzero(as_tuple=True)
-            wp, dwp = val[rows, slot], dval[rows, slot]
-            local = transform_points(inv_c[p : p + 1], yc.detach()[rows][None])  # (1, n, 3)
-            pp = torch.tensor([p], device=yc.device)
-            with torch.no_grad():
-                gp, jp = deform.forward_with_jacobian(
-                    local[None], cond.detach(), parts=pp, cond_per_part=True
-                )
-                rot_d = frames.detach()[p, :3, :3]
-                posed0 = transform_points(frames.detach()[p : p + 1], gp[0])[0]
-                # jp[a, c] = ∂g_c/∂y_a, so ∂(D_p g_p)/∂y = R(D_p) jpᵀ R(C_p)ᵀ
-                part_jac = rot_d @ jp[0, 0].transpose(-1, -2) @ canon[p, :3, :3].T
-                jac = jac.index_add(0, rows, wp[:, None, None] * part_jac)
-                jac_w = jac_w.index_add(0, rows, posed0[:, :, None] * dwp[:, None, :])
+        rows, slot = (val > 0).nonzero(as_tuple=True)  # every (point, part) pair in the blend
+        pair_part = idx[rows, slot]
+        wp = val[rows, slot]
+        with torch.no_grad():
+            local = transform_points(inv_c[pair_part], yc.detach()[rows][:, None])[:, 0]
+            gp, jp = self._deform_jacobian(local, pair_part, cond.detach())
+            fr = frames.detach()
+            posed0 = transform_points(fr[pair_part], gp[:, None])[:, 0]  # (n, 3)
+            # jp[a, c] = ∂g_c/∂y_a, so ∂(D_p g_p)/∂y = R(D_p) jpᵀ R(C_p)ᵀ
+            part_jac = fr[pair_part, :3, :3] @ jp.transpose(-1, -2)
+            part_jac = part_jac @ canon[pair_part, :3, :3].transpose(-1, -2)
+            jac = jac.index_add(0, rows, wp[:, None, None] * part_jac)
             if grad:
-                gp = deform(local[None], cond, parts=pp, cond_per_part=True)
-                posed = transform_points(frames[p : p + 1], gp[0])[0]  # (n, 3)
-            else:
-                posed = posed0
-            f = f.index_add(0, rows, wp[:, None] * posed)
+                dwp = dval[rows, slot]
+                jac_w = jac_w.index_add(0, rows, posed0[:, :, None] * dwp[:, None, :])
+        if grad:
+            for p in torch.unique(pair_part).tolist():
+                sel = (pair_part == p).nonzero().flatten()
+                pp = torch.tensor([p], device=yc.device)
+                gq = deform(local[sel][None, None], cond, parts=pp, cond_per_part=True)[0]
+                posed = transform_points(frames[p : p + 1], gq)[0]  # (n, 3)
+                f = f.index_add(0, rows[sel], wp[sel, None] * posed)
+        else:
+            f = f.index_add(0, rows, wp[:, None] * posed0)
         residual = f - x
         # the step itself with the weights held fixed: where they change fast (between
         # fingers, on the weight grid) the full Jacobian is near-singular and Newton jumps;

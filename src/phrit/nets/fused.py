@@ -79,11 +79,13 @@ if TYPE_CHECKING:  # a type only: the networks import this module's kernels
 __all__ = [
     "available",
     "deform_blend",
+    "deform_jacobian",
     "library_name",
     "slope_adjoint_",
     "softplus_and_slope",
     "softplus_pair_backward",
     "supports",
+    "trilinear",
     "unavailable_reason",
 ]
 
@@ -211,6 +213,12 @@ def _load(path: Path) -> ctypes.CDLL:
     adj = lib.phrit_slope_adjoint
     adj.argtypes = [p, p, p, p, i64, i64, i64, ctypes.c_float, ctypes.c_int]
     adj.restype = None
+    jac = lib.phrit_deform_jacobian
+    jac.argtypes = [p, p, i64, p, p, p, p, i64, i64, i64, ctypes.c_float, p, p, ctypes.c_int]
+    jac.restype = ctypes.c_int
+    tri = lib.phrit_trilinear
+    tri.argtypes = [p, i64, i64, i64, p, p, p, i64, ctypes.c_int]
+    tri.restype = None
     return lib
 
 
@@ -393,6 +401,110 @@ class _DeformBlend(torch.autograd.Function):
 MAX_STAGES = 8
 
 
+def _folded(deform: DeformNet, cond: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """The kernel's folded weights of ``deform`` (β applied): ``w0 (K, P, 3, H)``, the
+    per-(hand, part) first-layer biases ``b0 (B, K, P, H)`` from ``cond (B, 16, C)`` (with
+    ``cond``'s gradients), ``w1 (K, P, H, 3)`` and ``b1 (K, P, 3)`` (constants)."""
+    stages, parts, bsz = deform.stages, deform.num_parts, cond.shape[0]
+    beta = stages[0].activation.beta
+    f32 = torch.float32
+    with torch.no_grad():
+        w0 = torch.stack([m.weights[0] for m in stages]).to(f32).mul(beta).contiguous()
+        w1 = torch.stack([m.weights[1] for m in stages]).to(f32).div(beta).contiguous()
+        b1 = torch.stack([m.biases[1] for m in stages]).to(f32).contiguous()
+    # the first layers' per-(hand, part) biases: one (P, B, C) @ (P, C, K·H) product
+    cond_w = torch.cat([m.cond_weight for m in stages], dim=-1).to(f32)
+    base = torch.cat([m.biases[0] for m in stages], dim=-1).to(f32)  # (P, K·H)
+    b0 = torch.bmm(cond.to(f32).transpose(0, 1), cond_w) + base[:, None]  # (P, B, K·H)
+    hidden = w0.shape[-1]
+    b0 = b0.view(parts, bsz, len(stages), hidden).permute(1, 2, 0, 3).mul(beta)
+    return w0, b0, w1, b1
+
+
+def deform_jacobian(
+    deform: DeformNet, points: Tensor, part: Tensor, cond: Tensor
+) -> tuple[Tensor, Tensor]:
+    """The part DeformNets and their Jacobians at part-local points of one hand, no autograd:
+    ``g_p(y)`` ``(M, 3)`` metres and ``J (M, 3, 3)``, ``J[i, a, c] = ∂g_c/∂y_a`` (the layout of
+    :meth:`phrit.nets.DeformNet.forward_with_jacobian`), float32.
+
+    Args:
+        deform: the (skip-form, :func:`supports`) DeformNet ``g``.
+        points: ``(M, 3)`` part-local canonical points (metres).
+        part: ``(M,)`` long, each point's part.
+        cond: ``(1, 16, C)`` the hand's per-part conditioning.
+
+    For Newton's method on the forward map (:meth:`phrit.layer.model.HandModel.sdf`), where
+    the torch form costs ~12 µs per point; call it on CPU tensors after :func:`available`.
+    """
+    lib = _library()
+    if lib is None:
+        raise RuntimeError(f"the fused kernel is not available: {_state['reason']}")
+    if cond.shape[0] != 1:
+        raise ValueError(f"cond: expected one hand (1, 16, C), got {tuple(cond.shape)}")
+    f32 = torch.float32
+    with torch.no_grad():
+        w0, b0, w1, b1 = _folded(deform, cond.detach())
+        b0 = b0[0].contiguous()
+        idx, order = part.to(torch.int64).sort(stable=True)  # the kernel's blocks: one part
+        x = points.detach().to(f32)[order].contiguous()
+        m = x.shape[0]
+        g = torch.empty(m, 3, dtype=f32)
+        jac = torch.empty(m, 3, 3, dtype=f32)
+        stages, parts, hidden = w0.shape[0], w0.shape[1], w0.shape[-1]
+        status = lib.phrit_deform_jacobian(
+            x.data_ptr(),
+            idx.data_ptr(),
+            m,
+            w0.data_ptr(),
+            b0.data_ptr(),
+            w1.data_ptr(),
+            b1.data_ptr(),
+            stages,
+            parts,
+            hidden,
+            float(deform.point_scale),
+            g.data_ptr(),
+            jac.data_ptr(),
+            torch.get_num_threads(),
+        )
+        if status != 0:
+            raise MemoryError(f"deform_jacobian: no memory for the blocks of {m} points")
+        out_g, out_jac = torch.empty_like(g), torch.empty_like(jac)
+        out_g[order], out_jac[order] = g, jac
+    return out_g, out_jac
+
+
+def trilinear(grid: Tensor, unit: Tensor, channel: Tensor | None = None) -> Tensor | None:
+    """Trilinear reads ``(n,)`` of ``grid (C, R, R, R)`` (``[c, z, y, x]``) at ``unit (n, 3)``
+    (``[-1, 1]`` box units, ``x, y, z``) of channels ``channel (n,)`` (None: 0), no autograd:
+    ``torch.nn.functional.grid_sample(mode="bilinear", padding_mode="border",
+    align_corners=True)`` to float32 round-off, ~10× faster on CPU. None without the kernel
+    or for tensors it does not take (not float32 CPU), and the caller uses ``grid_sample``."""
+    lib = _library()
+    if lib is None or not all(
+        t.dtype == torch.float32 and t.device.type == "cpu" for t in (grid, unit)
+    ):
+        return None
+    g = grid.detach().contiguous()
+    u = unit.detach().reshape(-1, 3).contiguous()
+    ch = None if channel is None else channel.to(torch.int64).contiguous()
+    out = torch.empty(u.shape[0], dtype=torch.float32)
+    r2, r1, r0 = g.shape[-3:]
+    lib.phrit_trilinear(
+        g.data_ptr(),
+        r0,
+        r1,
+        r2,
+        u.data_ptr(),
+        None if ch is None else ch.data_ptr(),
+        out.data_ptr(),
+        u.shape[0],
+        torch.get_num_threads(),
+    )
+    return out
+
+
 def deform_blend(
     deform: DeformNet,
     points: Tensor,
@@ -424,22 +536,10 @@ def deform_blend(
     lib = _library()
     if lib is None:
         raise RuntimeError(f"the fused kernel is not available: {_state['reason']}")
-    bsz, parts = cond.shape[0], deform.num_parts
-    stages = deform.stages
-    if torch.is_grad_enabled() and len(stages) > MAX_STAGES:
+    if torch.is_grad_enabled() and len(deform.stages) > MAX_STAGES:
         raise ValueError(f"the kernel's backward takes at most {MAX_STAGES} stages")
-    beta = stages[0].activation.beta
     f32 = torch.float32
-    with torch.no_grad():
-        w0 = torch.stack([m.weights[0] for m in stages]).to(f32).mul(beta).contiguous()
-        w1 = torch.stack([m.weights[1] for m in stages]).to(f32).div(beta).contiguous()
-        b1 = torch.stack([m.biases[1] for m in stages]).to(f32).contiguous()
-    # the first layers' per-(hand, part) biases: one (P, B, C) @ (P, C, K·H) product
-    cond_w = torch.cat([m.cond_weight for m in stages], dim=-1).to(f32)
-    base = torch.cat([m.biases[0] for m in stages], dim=-1).to(f32)  # (P, K·H)
-    b0 = torch.bmm(cond.to(f32).transpose(0, 1), cond_w) + base[:, None]  # (P, B, K·H)
-    hidden = w0.shape[-1]
-    b0 = b0.view(parts, bsz, len(stages), hidden).permute(1, 2, 0, 3).mul(beta)
+    w0, b0, w1, b1 = _folded(deform, cond)
     consts = (
         points.detach().to(f32).contiguous(),
         slot_part.to(torch.int64).contiguous(),

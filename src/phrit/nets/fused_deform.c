@@ -23,6 +23,7 @@
  */
 #include <math.h>
 #include <stdint.h>
+#include <stdlib.h>
 #include <string.h>
 
 #if defined(__AVX2__) && defined(__FMA__)
@@ -408,5 +409,128 @@ void phrit_slope_adjoint(float *delta_bar, const float *s, const float *D, float
             zr[j] = beta * sj * (1.0f - sj) * g * dr[j];
             db[j] = g * sj;
         }
+    }
+}
+
+/* The part DeformNets with their Jacobians, for Newton's method on the forward map
+ * (phrit.layer.model.HandModel.sdf): for every point i of one hand (b0 of that hand,
+ * (K, P, H)), of part part[i],
+ *     g[i] = g_p(x_i) (metres),   jac[i][a][c] = d g_c / d x_a,
+ * x (M, 3) part-local metres, the points sorted by part (the caller's order).  A stage
+ * y += softplus_1(u) w1 + b1, u = y w0 + b0, has the Jacobian I + w0 diag(sigmoid(u)) w1
+ * (rows: input coordinates), and the stages chain as J := J (I + M_k).  The Jacobian is
+ * unit-free, so it is the same in network units (y = x / point_scale) as in metres.  Blocks
+ * of up to PHRIT_JB points of one part, OpenMP over the blocks; within a block the loop over
+ * its points vectorises.  Returns 0, or -1 when the points are not sorted by part or it runs
+ * out of memory (nothing written). */
+#define PHRIT_JB 64
+int phrit_deform_jacobian(const float *x, const int64_t *part, int64_t M, const float *w0,
+                          const float *b0, const float *w1, const float *b1, int64_t K,
+                          int64_t P, int64_t H, float point_scale, float *g, float *jac,
+                          int num_threads) {
+    const float inv_scale = 1.0f / point_scale;
+    int64_t num_blocks = 0;
+    for (int64_t i = 1; i < M; ++i)
+        if (part[i] < part[i - 1]) return -1;
+    /* block starts: a new block at every change of part and every PHRIT_JB points */
+    int64_t *starts = (int64_t *)malloc(sizeof(int64_t) * (M / PHRIT_JB + P + 2));
+    if (starts == NULL) return -1;
+    for (int64_t i = 0, run = 0; i < M; ++i, ++run) {
+        if (i == 0 || part[i] != part[i - 1] || run == PHRIT_JB) {
+            starts[num_blocks++] = i;
+            run = 0;
+        }
+    }
+    starts[num_blocks] = M;
+#pragma omp parallel for schedule(dynamic, 8) num_threads(num_threads)
+    for (int64_t blk = 0; blk < num_blocks; ++blk) {
+        const int64_t first = starts[blk], n = starts[blk + 1] - first, p = part[first];
+        float y0[PHRIT_JB], y1[PHRIT_JB], y2[PHRIT_JB];
+        float J[9][PHRIT_JB], A[3][PHRIT_JB], S[9][PHRIT_JB];
+        for (int64_t i = 0; i < n; ++i) {
+            const float *xi = x + 3 * (first + i);
+            y0[i] = xi[0] * inv_scale, y1[i] = xi[1] * inv_scale, y2[i] = xi[2] * inv_scale;
+            for (int r = 0; r < 9; ++r) J[r][i] = (r % 4 == 0) ? 1.0f : 0.0f;
+        }
+        for (int64_t k = 0; k < K; ++k) {
+            const float *w0k = w0 + (k * P + p) * 3 * H;
+            const float *b0k = b0 + (k * P + p) * H;
+            const float *w1k = w1 + (k * P + p) * H * 3;
+            const float *b1k = b1 + (k * P + p) * 3;
+            for (int64_t i = 0; i < n; ++i) {
+                A[0][i] = b1k[0], A[1][i] = b1k[1], A[2][i] = b1k[2];
+                for (int r = 0; r < 9; ++r) S[r][i] = (r % 4 == 0) ? 1.0f : 0.0f;
+            }
+            for (int64_t j = 0; j < H; ++j) {
+                const float c0 = w0k[j], c1 = w0k[H + j], c2 = w0k[2 * H + j], dj = b0k[j];
+                const float e0 = w1k[3 * j], e1 = w1k[3 * j + 1], e2 = w1k[3 * j + 2];
+#pragma omp simd
+                for (int64_t i = 0; i < n; ++i) {
+                    const float u = y0[i] * c0 + y1[i] * c1 + y2[i] * c2 + dj;
+                    float au = fabsf(u);
+                    au = au < 87.0f ? au : 87.0f;
+                    const float e = exp_neg(au);
+                    const float sp = (u > 0.0f ? u : 0.0f) + log1p_unit(e);
+                    const float r = 1.0f / (1.0f + e);
+                    const float sg = u > 0.0f ? r : e * r;
+                    A[0][i] += sp * e0, A[1][i] += sp * e1, A[2][i] += sp * e2;
+                    const float s0 = sg * c0, s1 = sg * c1, s2 = sg * c2;
+                    S[0][i] += s0 * e0, S[1][i] += s0 * e1, S[2][i] += s0 * e2;
+                    S[3][i] += s1 * e0, S[4][i] += s1 * e1, S[5][i] += s1 * e2;
+                    S[6][i] += s2 * e0, S[7][i] += s2 * e1, S[8][i] += s2 * e2;
+                }
+            }
+#pragma omp simd
+            for (int64_t i = 0; i < n; ++i) {
+                y0[i] += A[0][i], y1[i] += A[1][i], y2[i] += A[2][i];
+                float T[9];
+                for (int r = 0; r < 3; ++r)
+                    for (int c = 0; c < 3; ++c)
+                        T[3 * r + c] = J[3 * r][i] * S[c][i] + J[3 * r + 1][i] * S[3 + c][i] +
+                                       J[3 * r + 2][i] * S[6 + c][i];
+                for (int r = 0; r < 9; ++r) J[r][i] = T[r];
+            }
+        }
+        for (int64_t i = 0; i < n; ++i) {
+            float *gi = g + 3 * (first + i), *ji = jac + 9 * (first + i);
+            gi[0] = y0[i] * point_scale, gi[1] = y1[i] * point_scale;
+            gi[2] = y2[i] * point_scale;
+            for (int r = 0; r < 9; ++r) ji[r] = J[r][i];
+        }
+    }
+    free(starts);
+    return 0;
+}
+
+/* Trilinear reads of a grid of C channels (C, R2, R1, R0) (z, y, x order, grid_sample's),
+ * as torch's grid_sample(mode="bilinear", padding_mode="border", align_corners=True): for n
+ * points u (n, 3) in [-1, 1] box units (x, y, z), out[i] = grid[channel[i]] at u_i (channel
+ * NULL: 0), the coordinates clamped to the grid.  OpenMP over the points. */
+void phrit_trilinear(const float *grid, int64_t R0, int64_t R1, int64_t R2, const float *u,
+                     const int64_t *channel, float *out, int64_t n, int num_threads) {
+    const int64_t plane = R0 * R1, volume = plane * R2;
+#pragma omp parallel for schedule(static) num_threads(num_threads)
+    for (int64_t i = 0; i < n; ++i) {
+        const float *g = grid + (channel ? channel[i] : 0) * volume;
+        float c[3];
+        int64_t lo[3];
+        const int64_t R[3] = {R0, R1, R2};
+        for (int a = 0; a < 3; ++a) {
+            float pos = (u[3 * i + a] + 1.0f) * 0.5f * (float)(R[a] - 1);
+            pos = pos > 0.0f ? pos : 0.0f;
+            pos = pos < (float)(R[a] - 1) ? pos : (float)(R[a] - 1);
+            int64_t l = (int64_t)pos;
+            if (l > R[a] - 2) l = R[a] - 2 > 0 ? R[a] - 2 : 0;
+            lo[a] = l;
+            c[a] = pos - (float)l;
+        }
+        const float *b = g + lo[2] * plane + lo[1] * R0 + lo[0];
+        const int64_t dx = R0 > 1 ? 1 : 0, dy = R1 > 1 ? R0 : 0, dz = R2 > 1 ? plane : 0;
+        const float v00 = b[0] + c[0] * (b[dx] - b[0]);
+        const float v01 = b[dy] + c[0] * (b[dy + dx] - b[dy]);
+        const float v10 = b[dz] + c[0] * (b[dz + dx] - b[dz]);
+        const float v11 = b[dz + dy] + c[0] * (b[dz + dy + dx] - b[dz + dy]);
+        const float v0 = v00 + c[1] * (v01 - v00), v1 = v10 + c[1] * (v11 - v10);
+        out[i] = v0 + c[2] * (v1 - v0);
     }
 }
