@@ -1250,8 +1250,8 @@ class HandModel(nn.Module):
     SDF_CHUNK_POINTS = 32768
     #: :meth:`sdf`: Newton's method (step 4) only for points whose chosen candidate is within
     #: this of the surface, or inside; farther out the candidate is the answer (``inf``:
-    #: every point; measured on 4 test hands: 0.015 / 0.01 m give the same errors, within
-    #: 0.01 mm, and the sign at 2-30 mm the same to 0.01 %).
+    #: every point; measured on 4 test hands, near and box points: 0.015 / 0.01 m give the
+    #: same errors to 0.01 mm and the same sign at 2-30 mm to 0.01 %).
     NEWTON_NEAR_M = 0.01
     #: :meth:`sdf`: RefNet sampled once on a grid of this many points per axis over the
     #: canonical box (:meth:`_refnet_grid`), read trilinearly for the choice of part (step 3),
@@ -1432,12 +1432,12 @@ class HandModel(nn.Module):
     def _candidate_parts(self, x: Tensor, keypoints: Tensor) -> Tensor | None:
         """The parts whose candidates :meth:`sdf` computes for posed points ``x (M, 3)`` of
         the hand of ``keypoints (21, 3)`` (both right-hand space, wrist at the origin):
-        ``(K, M)`` part indices, the palm and the ``K - 1`` finger parts whose bones (segment
+        ``(M, K)`` part indices, the palm and the ``K - 1`` finger parts whose bones (segment
         from the part's joint to the next keypoint) pass nearest the point, K =
         :attr:`SDF_CANDIDATE_PARTS` (all 16 when it is None or 16)."""
         k = self.SDF_CANDIDATE_PARTS
         if k is None or k >= NUM_PARTS:
-            return torch.arange(NUM_PARTS, device=x.device)[:, None].expand(-1, x.shape[0])
+            return torch.arange(NUM_PARTS, device=x.device)[None].expand(x.shape[0], -1)
         bones = torch.as_tensor(PART_BONE[1:] - 1, device=x.device)
         start = keypoints[torch.as_tensor(BONE_START, device=x.device)[bones]]  # (15, 3)
         end = keypoints[torch.as_tensor(BONE_END, device=x.device)[bones]]
@@ -1445,58 +1445,63 @@ class HandModel(nn.Module):
         t = ((x[:, None] - start) * seg).sum(-1) / (seg * seg).sum(-1).clamp_min(1e-12)
         foot = start + t.clamp(0, 1)[..., None] * seg  # (M, 15, 3)
         dist = (x[:, None] - foot).norm(dim=-1)
-        nearest = dist.topk(k - 1, dim=1, largest=False).indices.T + 1  # (K - 1, M)
-        return torch.cat([torch.zeros_like(nearest[:1]), nearest])
+        nearest = dist.topk(k - 1, dim=1, largest=False).indices + 1  # (M, K - 1)
+        return torch.cat([torch.zeros_like(nearest[:, :1]), nearest], dim=1)
 
-    def _candidates(self, local: Tensor, cond: Tensor, parts: Tensor) -> Tensor:
-        """``local (16, M, 3)`` part-local posed points ``D_i⁻¹ x`` of one hand
-        (``cond (1, 16, C)``) and ``parts (K, M)`` (:meth:`_candidate_parts`) -> ``(K, M, 3)``
-        the canonical candidates ``C_i g_i⁻¹(·)`` of those parts, no autograd; through the
-        fused kernel when the layer's forward would use it."""
+    def _candidates(self, x: Tensor, inv_posed: Tensor, cond: Tensor, parts: Tensor) -> Tensor:
+        """Posed points ``x (M, 3)`` of one hand (inverse posed part frames ``(16, 4, 4)``,
+        ``cond (1, 16, C)``) and ``parts (M, K)`` (:meth:`_candidate_parts`) -> ``(M, K, 3)``
+        the canonical candidates ``C_i g_i⁻¹(D_i⁻¹ x)`` of those parts, no autograd; through
+        the fused kernel when the layer's forward would use it."""
         from phrit.nets import fused
 
         net = self.network
-        frames = net.canonical_frames.to(local.dtype)
-        m = local.shape[1]
-        pair_part, order = parts.reshape(-1).sort(stable=True)
-        pair_point = torch.arange(m, device=local.device).repeat(parts.shape[0])[order]
-        res = local.new_empty(len(pair_part), 3)  # the pairs by part
-        if not self._kernel_for(net.inv_deform, local):
-            counts = torch.bincount(pair_part, minlength=NUM_PARTS).tolist()
+        frames = net.canonical_frames.to(x.dtype)
+        num_pairs = parts.numel()
+        pair_part, order = parts.reshape(-1).sort(stable=True)  # the pairs by part
+        pair_point = order // parts.shape[1]
+        counts = torch.bincount(pair_part, minlength=NUM_PARTS)
+        runs = [(p, int(n)) for p, n in enumerate(counts.tolist()) if n]
+        local = x.new_empty(num_pairs, 3)
+        done = 0
+        for p, n in runs:  # part-local points D_p⁻¹ x
+            local[done : done + n] = transform_points(inv_posed[p], x[pair_point[done : done + n]])
+            done += n
+        res = x.new_empty(num_pairs, 3)
+        if not self._kernel_for(net.inv_deform, x):
             done = 0
-            for p, n in enumerate(counts):
-                if n:
-                    pp = torch.tensor([p], device=local.device)
-                    pts = local[p, pair_point[done : done + n]]
-                    y = net.inv_deform(pts[None, None], cond, parts=pp, cond_per_part=True)
-                    res[done : done + n] = transform_points(frames[p : p + 1], y[0])[0]
-                    done += n
+            for p, n in runs:
+                pp = torch.tensor([p], device=x.device)
+                y = net.inv_deform(
+                    local[None, None, done : done + n], cond, parts=pp, cond_per_part=True
+                )
+                res[done : done + n] = transform_points(frames[p], y[0, 0])
+                done += n
         else:
             # each part's run padded to slots of q points
             q = 128
-            counts = torch.bincount(pair_part, minlength=NUM_PARTS)
             slots = (counts + q - 1) // q
             first_slot = torch.cumsum(slots, 0) - slots
             first_pair = torch.cumsum(counts, 0) - counts
-            rank = torch.arange(len(pair_part), device=local.device) - first_pair[pair_part]
+            rank = torch.arange(num_pairs, device=x.device) - first_pair[pair_part]
             where = first_slot[pair_part] * q + rank  # each pair's place in the slots
             total = int(slots.sum())
-            pts = local.new_zeros(total * q, 3)
-            pts[where] = local[pair_part, pair_point]
-            slot_part = torch.arange(NUM_PARTS, device=local.device).repeat_interleave(slots)
-            slot_vertex = torch.arange(total * q, device=local.device).view(-1, q)
+            pts = x.new_zeros(total * q, 3)
+            pts[where] = local
+            slot_part = torch.arange(NUM_PARTS, device=x.device).repeat_interleave(slots)
+            slot_vertex = torch.arange(total * q, device=x.device).view(-1, q)
             out = fused.deform_blend(
                 net.inv_deform,
                 pts.view(total, q, 3),
                 slot_part,
                 slot_vertex,
-                torch.ones(total, q, dtype=torch.float32, device=local.device),
+                torch.ones(total, q, dtype=torch.float32, device=x.device),
                 cond,
                 frames[None],
                 total * q,
             )[0]
             res = out[where]
-        cand = local.new_empty(parts.numel(), 3)
+        cand = x.new_empty(num_pairs, 3)
         cand[order] = res
         return cand.view(*parts.shape, 3)
 
@@ -1588,23 +1593,22 @@ class HandModel(nn.Module):
         inv_posed = invert_frames(frames)  # (16, 4, 4)
         canon = net.canonical_frames.to(x.dtype)
         with torch.no_grad():
-            local = transform_points(inv_posed, x.detach()[None])
-            parts = self._candidate_parts(x.detach(), keypoints.detach())  # (K, M)
-            cand = self._candidates(local, cond.detach(), parts)  # (K, M, 3)
-            region = self._region_weights(cand, parts)
+            parts = self._candidate_parts(x.detach(), keypoints.detach())  # (M, K)
+            cand = self._candidates(x.detach(), inv_posed.detach(), cond.detach(), parts)
+            region = self._region_weights(cand, parts)  # (M, K)
             valid = region >= self.REGION_WEIGHT
-            valid[region.argmax(0), ar] = True
-            idx_k, idx_n = valid.nonzero(as_tuple=True)
+            valid[ar, region.argmax(1)] = True
+            idx_n, idx_k = valid.nonzero(as_tuple=True)
             d = torch.full_like(region, float("inf"))
-            d[idx_k, idx_n] = self._canonical_sdf(cand[idx_k, idx_n], coarse=True)
-            best = d.argmin(0)  # (M,)
-            part, f_cand, cand = parts[best, ar], d[best, ar], cand[best, ar]  # (M,) (M, 3)
+            d[idx_n, idx_k] = self._canonical_sdf(cand[idx_n, idx_k], coarse=True)
+            best = d.argmin(1)  # (M,)
+            part, f_cand, cand = parts[ar, best], d[ar, best], cand[ar, best]  # (M,) (M, 3)
             # Newton's method (step 4) near the surface and inside; farther out the candidate
             solve = (f_cand <= self.NEWTON_NEAR_M).nonzero().flatten()
             part_s = part[solve]
             inv_c = invert_frames(canon)[part_s]  # (S, 4, 4)
             y = transform_points(inv_c, cand[solve][:, None])[:, 0]
-            target = local[part_s, solve]
+            target = transform_points(inv_posed.detach()[part_s], x.detach()[solve][:, None])[:, 0]
             for _ in range(self.NEWTON_STEPS):
                 y = y - self._newton_step(y, target, part_s, cond)[0]
             # from part p's own solution on to the layer's blended map (step 4), near the
