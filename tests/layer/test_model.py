@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 import warnings
 from pathlib import Path
 
@@ -175,6 +176,39 @@ def test_from_checkpoint_caches_the_canonical_mesh(checkpoint):
     assert torch.equal(layer.canonical_vertices, again.canonical_vertices)
     kp = layer.network.canonical_keypoints[None]
     assert torch.allclose(layer(kp).vertices, again(kp).vertices)
+
+
+def test_the_refnet_grid_is_kept_in_the_mesh_cache(checkpoint, tmp_path):
+    """HandModel.sdf's RefNet grid is added to the canonical-mesh cache when first built and
+    read from it by a later layer, never for RefNet weights other than the checkpoint's."""
+    ckpt = tmp_path / "last.ckpt"
+    shutil.copy(checkpoint, ckpt)
+    layer = HandModel.from_checkpoint(ckpt, resolution=24)
+    cache = tmp_path / "last.canonical-r24.npz"
+    with np.load(cache) as data:
+        assert "refnet_grid" not in data.files
+    grid = layer._refnet_grid()
+    r = layer.SDF_GRID
+    assert grid.shape == (1, 1, r, r, r)
+    with np.load(cache) as data:
+        assert np.array_equal(data["refnet_grid"], grid[0, 0].numpy())
+        assert "vertices" in data.files and "faces" in data.files
+
+    again = HandModel.from_checkpoint(ckpt, resolution=24)
+
+    def refnet_called(*args, **kwargs):
+        raise AssertionError("the grid was rebuilt instead of read")
+
+    again.network.refnet.forward = refnet_called
+    assert torch.equal(again._refnet_grid(), grid)
+
+    moved = HandModel.from_checkpoint(ckpt, resolution=24)
+    with torch.no_grad():
+        moved.network.refnet.linears[-1].bias += 0.01 / moved.network.refnet.scale
+    rebuilt = moved._refnet_grid()
+    assert (rebuilt - grid).abs().max() > 5e-3  # its own weights', not the file's
+    with np.load(cache) as data:  # and the file keeps the checkpoint's
+        assert np.array_equal(data["refnet_grid"], grid[0, 0].numpy())
 
 
 def test_from_checkpoint_errors_name_the_file(tmp_path):

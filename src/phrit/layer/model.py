@@ -994,17 +994,29 @@ class HandModel(nn.Module):
         if cache and cache_path.is_file():
             cached = _read_mesh_cache(cache_path, digest)
             if cached is not None:
-                return cls(network, *cached, **kwargs)
+                layer = cls(network, *cached, **kwargs)
+                layer._attach_cache(cache_path, digest)
+                return layer
         with torch.no_grad():
             v, f = network.canonical_mesh(resolution)
+        layer = cls(network, v, f, **kwargs)
         if cache:
             from phrit.util.atomic import savez
 
             try:
                 savez(cache_path, vertices=v, faces=f, digest=np.array(digest))
             except OSError:  # an unwritable folder, a full disk: no cache (and no partial one)
-                pass
-        return cls(network, v, f, **kwargs)
+                return layer
+            layer._attach_cache(cache_path, digest)
+        return layer
+
+    def _attach_cache(self, path: Path, digest: str) -> None:
+        """Keep :meth:`_refnet_grid` in the canonical-mesh cache ``path`` (made for the RefNet
+        weights of ``digest``): read from it when it holds one of :attr:`SDF_GRID` points per
+        axis, added to it when the grid is first built, as long as RefNet's weights are those
+        it was loaded with (their version counters)."""
+        versions = tuple(t._version for t in self.network.refnet.parameters())
+        self.__dict__["_grid_file"] = (Path(path), digest, versions)
 
     def faces(self, is_left: bool = False) -> Tensor:
         """(F, 3) faces with outward winding for a right (or, ``is_left``, a left) hand."""
@@ -1387,6 +1399,10 @@ class HandModel(nn.Module):
         cache = self.__dict__.setdefault("_refnet_grid_cache", {})
         if key not in cache:
             cache.clear()
+            stored = self._stored_refnet_grid()
+            if stored is not None:
+                cache[key] = stored.to(device=lo.device, dtype=self.dtype)
+                return cache[key]
             r = int(self.SDF_GRID)
             axes = [
                 torch.linspace(float(lo[a]), float(hi[a]), r, dtype=self.dtype) for a in range(3)
@@ -1396,7 +1412,57 @@ class HandModel(nn.Module):
             with torch.no_grad():
                 f = torch.cat([ref(c) for c in pts.split(65536)])
             cache[key] = f.view(1, 1, r, r, r)
+            self._store_refnet_grid(cache[key])
         return cache[key]
+
+    def _grid_file_current(self) -> tuple[Path, str] | None:
+        """The cache file and digest of :meth:`_attach_cache` while RefNet's weights are
+        those it was loaded with; None otherwise."""
+        entry = self.__dict__.get("_grid_file")
+        if entry is None:
+            return None
+        path, digest, versions = entry
+        if versions != tuple(t._version for t in self.network.refnet.parameters()):
+            return None
+        return path, digest
+
+    def _stored_refnet_grid(self) -> Tensor | None:
+        """The grid kept in the canonical-mesh cache, ``(1, 1, R, R, R)`` float32, when it is
+        one for these weights and :attr:`SDF_GRID`; None otherwise (then it is built)."""
+        current = self._grid_file_current()
+        if current is None:
+            return None
+        path, digest = current
+        r = int(self.SDF_GRID)
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                if str(data["digest"]) != digest or "refnet_grid" not in data.files:
+                    return None
+                grid = np.asarray(data["refnet_grid"])
+        except Exception:  # unreadable now: build the grid (the mesh was read at load time)
+            return None
+        if grid.shape != (r, r, r) or not np.isfinite(grid).all():
+            return None
+        return torch.as_tensor(grid, dtype=torch.float32).view(1, 1, r, r, r)
+
+    def _store_refnet_grid(self, grid: Tensor) -> None:
+        """Add ``grid`` to the canonical-mesh cache (rewritten atomically); nothing when the
+        layer has none, its weights changed or the file cannot be written."""
+        current = self._grid_file_current()
+        if current is None:
+            return
+        path, digest = current
+        from phrit.util.atomic import savez
+
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                if str(data["digest"]) != digest:
+                    return
+                arrays = {k: data[k] for k in data.files if k != "refnet_grid"}
+            arrays["refnet_grid"] = grid.detach().cpu().to(torch.float32).numpy()[0, 0]
+            savez(path, **arrays)
+        except Exception:  # unreadable, unwritable, a full disk: the grid stays in memory only
+            pass
 
     def _canonical_sdf(self, xc: Tensor, coarse: bool = False) -> Tensor:
         """RefNet's distance ``(...)`` at ``xc (..., 3)``, cut by the canonical box (step 5 of
