@@ -305,37 +305,32 @@ class PhritNetwork(nn.Module):
             cache[dev] = grid.to(dev)
         return cache[dev]
 
-    def canonical_weights(self, xc: Tensor, interpolated: bool = False) -> Tensor:
+    def canonical_weights(self, xc: Tensor) -> Tensor:
         """The template's skinning weights at canonical points ``xc (..., 3)`` metres ->
         ``(..., 16)``, no autograd: those of the closest template-surface point
         (:func:`phrit.layer.mesh.upsample_weights`, how the inference layer weights its canonical
-        vertices; ~40 ms per 16k points on CPU).
+        vertices; ~40 ms per 16k points on CPU). :meth:`grid_weights` reads them trilinearly
+        from a grid, for many points at once."""
+        from phrit.layer.mesh import upsample_weights
 
-        ``interpolated=True``: trilinear on :meth:`_weight_grid` (clamped at the box) instead,
-        for many points at once. It is approximate where the closest template point jumps
-        between fingers: measured at a 48³ layer's vertices on the tiny test world, the L1
-        distance to the exact weights is 0.006 at the median, 0.11 at the 95th percentile.
-        """
-        if not interpolated:
-            from phrit.layer.mesh import upsample_weights
-
-            pts = xc.detach().reshape(-1, 3).cpu().double().numpy()
-            if len(pts) == 0:
-                return xc.new_zeros(*xc.shape[:-1], NUM_PARTS)
-            w = upsample_weights(
-                pts,
-                self.template_vertices.detach().cpu().double().numpy(),
-                self.template_faces.cpu().numpy(),
-                self.template_weights.detach().cpu().double().numpy(),
-            )
-            out = torch.as_tensor(w, dtype=xc.dtype, device=xc.device)
-            return out.reshape(*xc.shape[:-1], NUM_PARTS)
-        out = self.grid_weights(xc.detach().reshape(-1, 3), torch.float32)
-        return out.reshape(*xc.shape[:-1], NUM_PARTS).to(xc.dtype)
+        pts = xc.detach().reshape(-1, 3).cpu().double().numpy()
+        if len(pts) == 0:
+            return xc.new_zeros(*xc.shape[:-1], NUM_PARTS)
+        w = upsample_weights(
+            pts,
+            self.template_vertices.detach().cpu().double().numpy(),
+            self.template_faces.cpu().numpy(),
+            self.template_weights.detach().cpu().double().numpy(),
+        )
+        out = torch.as_tensor(w, dtype=xc.dtype, device=xc.device)
+        return out.reshape(*xc.shape[:-1], NUM_PARTS)
 
     def grid_weights(self, xc: Tensor, dtype: torch.dtype) -> Tensor:
         """Trilinear weights ``(N, 16)`` on :meth:`_weight_grid` at ``xc (N, 3)`` (clamped at
-        the box), sampled in ``dtype``; differentiable in ``xc``."""
+        the box), sampled in ``dtype``; differentiable in ``xc``. Approximate where the closest
+        template point jumps between fingers: measured at a 48³ layer's vertices on the tiny
+        test world, the L1 distance to :meth:`canonical_weights` is 0.006 at the median, 0.11
+        at the 95th percentile."""
         lo, hi = self.canonical_bounds.to(xc.dtype)
         unit = (2 * (xc - lo) / (hi - lo) - 1).to(dtype).reshape(1, -1, 1, 1, 3)
         grid = self._weight_grid().to(dtype)
@@ -1304,7 +1299,7 @@ class HandModel(nn.Module):
            it, else torch);
         2. a candidate counts for part ``i`` only when it lies in that part's region: the
            template's skinning weight of part ``i`` at the candidate
-           (:meth:`PhritNetwork.canonical_weights`, interpolated on a grid) is at least
+           (:meth:`PhritNetwork.canonical_weights`, read from its grid) is at least
            :attr:`REGION_WEIGHT`, or it is the point's best such weight; a part that maps the
            point into another part's region (the middle finger's map of a point beside the
            index finger, say) is out;
@@ -1361,7 +1356,7 @@ class HandModel(nn.Module):
     def _region_weights(self, xc: Tensor, parts: Tensor) -> Tensor:
         """``xc (K, M, 3)`` canonical candidates of parts ``parts (K, M)`` -> ``(K, M)`` the
         template's weight of each candidate's own part there
-        (:meth:`PhritNetwork.canonical_weights` on its grid, no autograd)."""
+        (:meth:`PhritNetwork.grid_weights`' grid, no autograd)."""
         from phrit.nets import fused
 
         net = self.network
