@@ -9,6 +9,7 @@ import pytest
 import torch
 import trimesh
 
+from phrit.conventions import BONE_END, BONE_START, PART_BONE
 from phrit.layer.model import HandModel
 from phrit.layer.skeleton import mirror_keypoints
 from tests.helpers import randomise_deformations, small_network, torch_rotation
@@ -186,6 +187,24 @@ def test_the_shortcuts_keep_the_full_rules_distances(net_layer, posed):
     assert (fast[4] > 0.01).float().mean() > 0.95  # really far from the hand (past 1 cm)
     assert (torch.sign(fast[3:]) == torch.sign(full[3:])).float().mean() > 0.99
     assert far.abs().median() < 1e-3, far.abs().median()
+
+
+def test_candidate_parts_are_the_palm_and_the_nearest_bones(net_layer):
+    """A point on a finger bone's midpoint gets that bone's part first after the palm; every
+    row is the palm and SDF_CANDIDATE_PARTS - 1 distinct finger parts."""
+    net, layer = net_layer
+    kp = layer.rest_keypoints
+    bones = PART_BONE[1:] - 1  # parts 1..15
+    mid = 0.5 * (kp[BONE_START[bones]] + kp[BONE_END[bones]])  # (15, 3)
+    parts = layer._candidate_parts(mid, kp)
+    k = layer.SDF_CANDIDATE_PARTS
+    assert parts.shape == (15, k)
+    assert (parts[:, 0] == 0).all()
+    assert torch.equal(parts[:, 1], torch.arange(1, 16))
+    assert all(len(set(row.tolist())) == k for row in parts)
+    everything = copy.copy(layer)
+    everything.SDF_CANDIDATE_PARTS = None
+    assert torch.equal(everything._candidate_parts(mid, kp)[0], torch.arange(16))
 
 
 def test_the_refnet_grid_follows_refnets_weights(net_layer, posed):
