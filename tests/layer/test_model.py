@@ -211,6 +211,19 @@ def test_the_refnet_grid_is_kept_in_the_mesh_cache(checkpoint, tmp_path):
         assert np.array_equal(data["refnet_grid"], grid[0, 0].numpy())
 
 
+def test_frozen_takes_the_gradients_off_the_weights_and_gives_them_back(layer):
+    params = list(layer.network.parameters())
+    params[0].requires_grad_(False)  # a flag of its own, kept as it was
+    before = [p.requires_grad for p in params]
+    assert any(before) and not all(before)
+    with pytest.raises(RuntimeError, match="inside"):
+        with layer.frozen():
+            assert not any(p.requires_grad for p in params)
+            raise RuntimeError("inside")
+    assert [p.requires_grad for p in params] == before
+    params[0].requires_grad_(True)
+
+
 def test_from_checkpoint_errors_name_the_file(tmp_path):
     with pytest.raises(FileNotFoundError, match="nope.ckpt"):
         HandModel.from_checkpoint(tmp_path / "nope.ckpt")

@@ -550,7 +550,8 @@ def push_out(
         )
         return penetration_weight * pen + keypoint_prior(kp, start, bone_weight)
 
-    times = _optimise([(kp, lr)], loss, steps)
+    with layer.frozen():  # the weights' gradients unneeded; the fused kernel's backward serves
+        times = _optimise([(kp, lr)], loss, steps)
     kp = kp.detach()
     after, v1, _ = _phrit_state(layer, kp, pts, obj, gamma, is_left, volume_points, seed, False)
     return PushOutResult(

@@ -1673,11 +1673,8 @@ def fit_phrit(
     optim = torch.optim.Adam(groups)
     sched = _decayed(optim, config.steps)
     history, pairs = [], None
-    flags = [p.requires_grad for p in net.parameters()]
-    for p in net.parameters():
-        p.requires_grad_(False)
     gen = torch.Generator(device=dev).manual_seed(config.seed)
-    try:
+    with layer.frozen():  # the inputs' gradients only (and the fused kernel's backward)
         for step in range(config.steps):
             kp = (kp0 + delta / MM_PER_M)[None]
             scale = log_scale.exp()
@@ -1719,9 +1716,6 @@ def fit_phrit(
             optim.step()
             sched.step()
             history.append(float(loss.detach()))
-    finally:
-        for p, flag in zip(net.parameters(), flags, strict=True):
-            p.requires_grad_(flag)
     kp = (kp0 + delta.detach() / MM_PER_M)[None]
     scale = float(log_scale.detach().exp())
     with torch.no_grad():

@@ -64,6 +64,7 @@ from __future__ import annotations
 
 import hashlib
 import warnings
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -921,6 +922,22 @@ class HandModel(nn.Module):
 
     def _deform_trainable(self) -> bool:
         return any(p.requires_grad for p in self.network.deform.parameters())
+
+    @contextmanager
+    def frozen(self):
+        """Inside, the network's parameters take no gradients (their flags restored after):
+        for optimising the layer's inputs (keypoints, γ, points), where the weights'
+        gradients would be computed for nothing, and where the fused kernel, whose backward
+        gives the inputs' gradients only, can then serve :meth:`forward` under autograd."""
+        params = list(self.network.parameters())
+        flags = [p.requires_grad for p in params]
+        for p in params:
+            p.requires_grad_(False)
+        try:
+            yield self
+        finally:
+            for p, flag in zip(params, flags, strict=True):
+                p.requires_grad_(flag)
 
     @property
     def inference_path(self) -> str:
