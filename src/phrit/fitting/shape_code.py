@@ -20,6 +20,7 @@ from torch import Tensor
 from phrit.layer.model import PhritNetwork
 from phrit.layer.parts import gather_grouped, group_by_part
 from phrit.training.losses import code_regularizer, sdf_loss
+from phrit.util.frozen import frozen
 
 __all__ = ["fit_shape_codes"]
 
@@ -56,12 +57,9 @@ def fit_shape_codes(
     optim = torch.optim.Adam([gamma], lr=lr)
     was_training = network.training
     network.eval()
-    flags = [p.requires_grad for p in network.parameters()]
-    for p in network.parameters():
-        p.requires_grad_(False)
     history = []
     try:
-        with torch.enable_grad():
+        with frozen(network), torch.enable_grad():
             feats = network.skeleton(keypoints)
             frames = feats.part_frames
             index, mask = group_by_part(surface_parts, frames.shape[1], cap)
@@ -77,8 +75,6 @@ def fit_shape_codes(
                 optim.step()
                 history.append(float(loss.detach()))
     finally:
-        for p, flag in zip(network.parameters(), flags, strict=True):
-            p.requires_grad_(flag)
         network.train(was_training)
     return gamma.detach(), history
 

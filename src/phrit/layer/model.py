@@ -925,19 +925,14 @@ class HandModel(nn.Module):
 
     @contextmanager
     def frozen(self):
-        """Inside, the network's parameters take no gradients (their flags restored after):
-        for optimising the layer's inputs (keypoints, γ, points), where the weights'
-        gradients would be computed for nothing, and where the fused kernel, whose backward
-        gives the inputs' gradients only, can then serve :meth:`forward` under autograd."""
-        params = list(self.network.parameters())
-        flags = [p.requires_grad for p in params]
-        for p in params:
-            p.requires_grad_(False)
-        try:
+        """Inside, the network's parameters take no gradients (:func:`phrit.util.frozen.frozen`):
+        for optimising the layer's inputs (keypoints, γ, points), where the weights' gradients
+        would be computed for nothing, and where the fused kernel, whose backward gives the
+        inputs' gradients only, can then serve :meth:`forward` under autograd."""
+        from phrit.util.frozen import frozen
+
+        with frozen(self.network):
             yield self
-        finally:
-            for p, flag in zip(params, flags, strict=True):
-                p.requires_grad_(flag)
 
     @property
     def inference_path(self) -> str:
