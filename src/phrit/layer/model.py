@@ -1274,7 +1274,7 @@ class HandModel(nn.Module):
     NEWTON_NEAR_M = 0.01
     #: :meth:`sdf`: RefNet sampled once on a grid of this many points per axis over the
     #: canonical box (:meth:`_refnet_grid`), read trilinearly for the choice of part (step 3),
-    #: for the tests of steps 4 and for the distance of the points past
+    #: for the tests of step 4 and for the distance of the points past
     #: :attr:`NEWTON_NEAR_M`; the points refined by Newton get RefNet's own value. ``None``:
     #: RefNet everywhere.
     SDF_GRID = 64
@@ -1366,7 +1366,7 @@ class HandModel(nn.Module):
         return self._unpose(points, keypoints, gamma, is_left, sanity_checks, locate=True)
 
     def _region_weights(self, xc: Tensor, parts: Tensor) -> Tensor:
-        """``xc (K, M, 3)`` canonical candidates of parts ``parts (K, M)`` -> ``(K, M)`` the
+        """``xc (M, K, 3)`` canonical candidates of parts ``parts (M, K)`` -> ``(M, K)`` the
         template's weight of each candidate's own part there
         (:meth:`PhritNetwork.grid_weights`' grid, no autograd)."""
         from phrit.nets import fused
@@ -1390,8 +1390,9 @@ class HandModel(nn.Module):
     def _refnet_grid(self) -> Tensor | None:
         """``(1, 1, R, R, R)`` RefNet at an ``R`` = :attr:`SDF_GRID` grid over the canonical box
         (``grid_sample``'s ``[z, y, x]`` order), in the layer's dtype, no autograd; built on
-        the first call (~1 s at 64³ on one thread) and again when RefNet's weights change
-        (their version counters), per device. None when :attr:`SDF_GRID` is None."""
+        the first call (~2.5 s at 64³ on one thread) and again when RefNet's weights change
+        (their version counters), per device, or read from the canonical-mesh cache of
+        :meth:`from_checkpoint` (:meth:`_attach_cache`). None when :attr:`SDF_GRID` is None."""
         if self.SDF_GRID is None:
             return None
         net = self.network
