@@ -42,6 +42,27 @@ def _run(study: Path, tag: str, world: Path, steps: int, error: float, refnet=(1
     (run / "test_metrics.json").write_text(json.dumps({"summary": summary}))
 
 
+def test_a_world_with_more_poses_is_a_line_of_its_own(tiny_world, tmp_path):
+    """Runs that differ in the world's poses per subject are not one curve: the trend is fitted
+    over the runs of one (subjects, poses) world only, and the table names both."""
+    study = tmp_path / "study"
+    posed = tmp_path / "world-poses"
+    shutil.copytree(tiny_world, posed)
+    info = json.loads((posed / "world.json").read_text())
+    info["config"]["scans"]["extra_train_poses"] = 3
+    (posed / "world.json").write_text(json.dumps(info))
+    for tag, n in {"a": 2000, "b": 8000}.items():  # error = 3 - 0.5 log10(samples)
+        _run(study, tag, tiny_world, n, 3.0 - 0.5 * math.log10(n * 8))
+    _run(study, "c", posed, 32000, 0.1)  # far off the line: joining it would bend the trend
+    runs = st.collect(study)
+    poses = {r["tag"]: r["poses"] for r in runs}
+    assert poses["c"] == poses["a"] + 3
+    t = st.trend(runs, "test", "phrit_fit", st.R2T)
+    assert t["points"] == 2 and t["per_decade"] == pytest.approx(-0.5)
+    subjects = runs[0]["subjects"]
+    assert f"| {subjects} × {poses['a']} | 2 |" in st.table(study, runs)
+
+
 def test_table_ratio_trend_digest_and_figure(tiny_world, tmp_path):
     study = tmp_path / "study"
     other = tmp_path / "world-more"

@@ -162,15 +162,16 @@ def _get(summary: dict, split: str, method: str, key: str) -> float | None:
 
 
 def trend(runs: list[dict], split: str, method: str, key: str) -> dict | None:
-    """Least-squares ``error = a + b log10(samples)`` over the runs of the most training
-    subjects with at least two budgets; its slope per decade and value at
-    :data:`PAPER_SAMPLES` (None when no subject count has two budgets)."""
-    counts = sorted({r["subjects"] for r in runs}, reverse=True)
-    for n in counts:
+    """Least-squares ``error = a + b log10(samples)`` over the runs of one world size --
+    (training subjects, poses), the most subjects first -- with at least two budgets; its
+    slope per decade and value at :data:`PAPER_SAMPLES` (None when no world size has two
+    budgets)."""
+    sizes = sorted({(r["subjects"], r["poses"]) for r in runs}, reverse=True)
+    for n, poses in sizes:
         pts = [
             (r["samples"], _get(r["summary"], split, method, key))
             for r in runs
-            if r["subjects"] == n and r["refnet"] == runs[0]["refnet"]
+            if (r["subjects"], r["poses"]) == (n, poses) and r["refnet"] == runs[0]["refnet"]
         ]
         pts = [(s, e) for s, e in pts if e is not None]
         if len({s for s, _ in pts}) >= 2:
@@ -179,6 +180,7 @@ def trend(runs: list[dict], split: str, method: str, key: str) -> dict | None:
             b, a = np.polyfit(x, y, 1)
             return {
                 "subjects": n,
+                "poses": poses,
                 "points": len(pts),
                 "per_decade": float(b),
                 "at_paper": float(a + b * np.log10(PAPER_SAMPLES)),
@@ -289,7 +291,7 @@ def table(study: Path, runs: list[dict]) -> str:
             trends.append(
                 [
                     label,
-                    str(t["subjects"]),
+                    f"{t['subjects']} × {t['poses']}",
                     str(t["points"]),
                     f"{t['per_decade']:+.3f}",
                     f"{t['at_paper']:.3f}",
@@ -302,7 +304,8 @@ def table(study: Path, runs: list[dict]) -> str:
             f"paper budget {PAPER_SAMPLES:,})",
             "",
             markdown_table(
-                ["error", "subjects", "runs", "b (mm per decade)", "at the paper's budget"], trends
+                ["error", "subjects × poses", "runs", "b (mm per decade)", "at the paper's budget"],
+                trends,
             ),
             "A straight line through two or three points: an indication, not a prediction.",
         ]
@@ -367,18 +370,17 @@ def figure(study: Path, runs: list[dict]) -> bytes:
     base = runs[0]["refnet"] if runs else None
     styles = {"lbs": ("k", "--"), "lbs_registration": ("0.45", ":"), "igr": ("tab:green", "-.")}
     for ax, (title, split, key) in zip(axes, panels, strict=True):
-        for n in sorted({r["subjects"] for r in runs}):
+        for n, poses in sorted({(r["subjects"], r["poses"]) for r in runs}):
             for method, marker, dash in (("phrit_fit", "o", "-"), ("phrit", "s", ":")):
                 pts = sorted(
                     (r["samples"], _get(r["summary"], split, method, key))
                     for r in runs
-                    if r["subjects"] == n and r["refnet"] == base
+                    if (r["subjects"], r["poses"]) == (n, poses) and r["refnet"] == base
                 )
                 pts = [(x, y) for x, y in pts if y is not None]
                 if pts:
-                    label = (
-                        f"{n} subjects, {'kp + γ fitted' if method == 'phrit_fit' else 'reg. kp'}"
-                    )
+                    what = "kp + γ fitted" if method == "phrit_fit" else "reg. kp"
+                    label = f"{n} subjects × {poses} poses, {what}"
                     ax.plot(*zip(*pts, strict=True), marker=marker, linestyle=dash, label=label)
         for r in runs:
             if r["refnet"] != base:
