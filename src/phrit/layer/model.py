@@ -1522,11 +1522,14 @@ class HandModel(nn.Module):
         nearest = dist.topk(k - 1, dim=1, largest=False).indices + 1  # (M, K - 1)
         return torch.cat([torch.zeros_like(nearest[:, :1]), nearest], dim=1)
 
-    def _candidates(self, x: Tensor, inv_posed: Tensor, cond: Tensor, parts: Tensor) -> Tensor:
+    def _candidates(
+        self, x: Tensor, inv_posed: Tensor, cond: Tensor, parts: Tensor, exact: bool = False
+    ) -> Tensor:
         """Posed points ``x (M, 3)`` of one hand (inverse posed part frames ``(16, 4, 4)``,
         ``cond (1, 16, C)``) and ``parts (M, K)`` (:meth:`_candidate_parts`) -> ``(M, K, 3)``
-        the canonical candidates ``C_i g_i⁻¹(D_i⁻¹ x)`` of those parts, no autograd; through
-        the fused kernel when the layer's forward would use it."""
+        the canonical candidates ``C_i g_i⁻¹(D_i⁻¹ x)`` of those parts; through the fused
+        kernel when the layer's forward would use it (no gradients of ``x``), or with
+        ``exact`` in torch, differentiable in ``x``, the frames and ``cond``."""
         from phrit.nets import fused
 
         net = self.network
@@ -1542,7 +1545,7 @@ class HandModel(nn.Module):
             local[done : done + n] = transform_points(inv_posed[p], x[pair_point[done : done + n]])
             done += n
         res = x.new_empty(num_pairs, 3)
-        if not self._kernel_for(net.inv_deform, x):
+        if exact or not self._kernel_for(net.inv_deform, x):
             done = 0
             for p, n in runs:
                 pp = torch.tensor([p], device=x.device)
@@ -1742,16 +1745,7 @@ class HandModel(nn.Module):
             x.requires_grad or inv_posed.requires_grad or cond.requires_grad
         ):
             return None
-        net = self.network
-        canon = net.canonical_frames.to(x.dtype)
-        out = x.new_zeros(x.shape[0], 3)
-        for p in torch.unique(part).tolist():
-            sel = (part == p).nonzero().flatten()
-            local = transform_points(inv_posed[p : p + 1], x[sel][None])  # (1, n, 3)
-            pp = torch.tensor([p], device=x.device)
-            y = net.inv_deform(local[None], cond, parts=pp, cond_per_part=True)[0]  # (1, n, 3)
-            out = out.index_put((sel,), transform_points(canon[p : p + 1], y)[0])
-        return out
+        return self._candidates(x, inv_posed, cond, part[:, None], exact=True)[:, 0]
 
     def _kernel_for(self, deform, like: Tensor) -> bool:
         """Whether :mod:`phrit.nets.fused` computes ``deform`` for tensors like ``like``
