@@ -59,18 +59,26 @@ def test_fused_path_equals_the_exact_path(deformed):
     assert not torch.equal(out, node)  # it is not the node path
 
 
-@pytest.mark.skipif(not HAS_COMPILER, reason="no C compiler")
-@pytest.mark.parametrize("points_per_slot", [32, 21])  # 16-point blocks; a remainder
-def test_kernel_matches_the_deformnet_over_the_softplus_range(points_per_slot):
-    """Large weights drive the pre-activations from 0 to far past the soft-plus's cap (|βz| >
-    87); identity frames and unit weights make the blend return g_i(x) itself."""
-    torch.manual_seed(3)
+def _steep_deformnet(seed: int, last_bias_std: float | None = None) -> DeformNet:
+    """A small DeformNet whose large first-layer weights drive the soft-plus over its whole
+    range, with random output weights (and output biases of ``last_bias_std``)."""
+    torch.manual_seed(seed)
     net = DeformNet(hidden=24, stages=3)
     with torch.no_grad():
         for stage in net.stages:
             stage.weights[0].mul_(8.0)
             stage.weights[-1].normal_(0.0, 0.5)
-            stage.biases[-1].normal_(0.0, 0.1)
+            if last_bias_std is not None:
+                stage.biases[-1].normal_(0.0, last_bias_std)
+    return net
+
+
+@pytest.mark.skipif(not HAS_COMPILER, reason="no C compiler")
+@pytest.mark.parametrize("points_per_slot", [32, 21])  # 16-point blocks; a remainder
+def test_kernel_matches_the_deformnet_over_the_softplus_range(points_per_slot):
+    """Large weights drive the pre-activations from 0 to far past the soft-plus's cap (|βz| >
+    87); identity frames and unit weights make the blend return g_i(x) itself."""
+    net = _steep_deformnet(seed=3, last_bias_std=0.1)
     parts = torch.tensor([0, 5, 5, 15])
     x = 0.04 * torch.randn(len(parts), points_per_slot, 3)
     cond = torch.randn(2, 16, net.cond_dim)
@@ -116,12 +124,7 @@ def test_kernel_matches_the_deformnet_over_the_softplus_range(points_per_slot):
 def test_jacobian_kernel_matches_the_deformnet_and_autograd(num_points):
     """``deform_jacobian`` against the DeformNet's own Jacobian and against autograd, over
     the soft-plus's range, with the points' parts in any order."""
-    torch.manual_seed(4)
-    net = DeformNet(hidden=24, stages=3)
-    with torch.no_grad():
-        for stage in net.stages:
-            stage.weights[0].mul_(8.0)
-            stage.weights[-1].normal_(0.0, 0.5)
+    net = _steep_deformnet(seed=4)
     part = torch.randint(0, 16, (num_points,))
     x = 0.04 * torch.randn(num_points, 3)
     cond = torch.randn(1, 16, net.cond_dim)
