@@ -1503,7 +1503,7 @@ class HandModel(nn.Module):
         far = torch.where(f > 0, torch.sqrt(f.clamp_min(0) ** 2 + outside**2 + 1e-30), outside)
         return torch.where(outside > 0, far, torch.maximum(f, d_box))
 
-    def _candidate_parts(self, x: Tensor, keypoints: Tensor) -> Tensor | None:
+    def _candidate_parts(self, x: Tensor, keypoints: Tensor) -> Tensor:
         """The parts whose candidates :meth:`sdf` computes for posed points ``x (M, 3)`` of
         the hand of ``keypoints (21, 3)`` (both right-hand space, wrist at the origin):
         ``(M, K)`` part indices, the palm and the ``K - 1`` finger parts whose bones (segment
